@@ -1,0 +1,308 @@
+//! Isolation logic (paper eq. 12 and Table 2) and the alarm state machine.
+//!
+//! `γ_j > δ_j` gives a 4-bit signature. Exactly one residual below its threshold and three above
+//! isolates a fault on that actuator (Table 2); all four above is a fault that cannot be isolated
+//! (several faults, or a model mismatch); all below is healthy; any other pattern is
+//! inconsistent, which neither raises nor clears. A raw comparison chatters under noise, so a
+//! pattern must hold for `raise_hold` seconds of vehicle time to raise and "healthy" must hold
+//! for `clear_hold` to clear; interruptions shorter than `grace` do not restart either timer.
+
+use serde::{Deserialize, Serialize};
+
+/// What the 4-bit signature says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Isolation {
+    Healthy,
+    /// Fault on this actuator (1..4).
+    Actuator(u8),
+    Unisolated,
+    Inconsistent,
+}
+
+/// Classifies a signature `bits[j] = γ_j > δ_j` by Table 2.
+pub fn classify(bits: [bool; 4]) -> Isolation {
+    let high = bits.iter().filter(|b| **b).count();
+    match high {
+        0 => Isolation::Healthy,
+        4 => Isolation::Unisolated,
+        3 => {
+            let j = bits.iter().position(|b| !*b).unwrap_or(0);
+            Isolation::Actuator(j as u8 + 1)
+        }
+        _ => Isolation::Inconsistent,
+    }
+}
+
+/// The kind of an alarm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum AlarmKind {
+    /// A fault isolated to one actuator (1..4).
+    ActuatorFault(u8),
+    /// All four residuals high.
+    UnisolatedFault,
+}
+
+impl AlarmKind {
+    /// The wire name: `actuator_fault` or `unisolated_fault`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            AlarmKind::ActuatorFault(_) => "actuator_fault",
+            AlarmKind::UnisolatedFault => "unisolated_fault",
+        }
+    }
+
+    pub fn actuator(&self) -> Option<u8> {
+        match self {
+            AlarmKind::ActuatorFault(j) => Some(*j),
+            AlarmKind::UnisolatedFault => None,
+        }
+    }
+
+    fn from_isolation(i: Isolation) -> Option<Self> {
+        match i {
+            Isolation::Actuator(j) => Some(AlarmKind::ActuatorFault(j)),
+            Isolation::Unisolated => Some(AlarmKind::UnisolatedFault),
+            Isolation::Healthy | Isolation::Inconsistent => None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Transition {
+    Raised,
+    Cleared,
+}
+
+/// One alarm event, stamped with the vehicle time of the sample that caused it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AlarmEvent {
+    pub transition: Transition,
+    pub kind: AlarmKind,
+    pub t: f64,
+    pub residuals: [f64; 4],
+    pub thresholds: [f64; 4],
+}
+
+/// Up to two events per sample (a kind change clears the old alarm and raises the new one),
+/// held inline so that producing them never allocates.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Events {
+    buf: [Option<AlarmEvent>; 2],
+}
+
+impl Events {
+    pub fn push(&mut self, e: AlarmEvent) {
+        if let Some(slot) = self.buf.iter_mut().find(|s| s.is_none()) {
+            *slot = Some(e);
+        }
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = &AlarmEvent> {
+        self.buf.iter().flatten()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.buf[0].is_none()
+    }
+}
+
+/// Hold times of the alarm state machine, s of vehicle time.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Holds {
+    pub raise_hold: f64,
+    pub clear_hold: f64,
+    pub grace: f64,
+}
+
+impl Default for Holds {
+    fn default() -> Self {
+        Self {
+            raise_hold: 0.2,
+            clear_hold: 1.0,
+            grace: 0.05,
+        }
+    }
+}
+
+/// A pattern seen since `since`, last seen at `last`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Run<T> {
+    what: T,
+    since: f64,
+    last: f64,
+}
+
+/// Continues `run` if it is the same pattern and was seen within `grace`, else starts a new one.
+fn extend<T: PartialEq>(run: Option<Run<T>>, what: T, t: f64, grace: f64) -> Option<Run<T>> {
+    match run {
+        Some(r) if r.what == what && t - r.last <= grace => Some(Run { last: t, ..r }),
+        _ => Some(Run {
+            what,
+            since: t,
+            last: t,
+        }),
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct AlarmLogic {
+    holds: Holds,
+    active: Option<AlarmKind>,
+    candidate: Option<Run<AlarmKind>>,
+    healthy: Option<Run<()>>,
+}
+
+impl AlarmLogic {
+    pub fn new(holds: Holds) -> Self {
+        Self {
+            holds,
+            active: None,
+            candidate: None,
+            healthy: None,
+        }
+    }
+
+    pub fn active(&self) -> Option<AlarmKind> {
+        self.active
+    }
+
+    /// Forgets pending candidates (after a gap), keeping the active alarm.
+    pub fn interrupt(&mut self) {
+        self.candidate = None;
+        self.healthy = None;
+    }
+
+    /// Feeds one armed sample's classification at vehicle time `t`.
+    pub fn update(
+        &mut self,
+        t: f64,
+        isolation: Isolation,
+        residuals: [f64; 4],
+        thresholds: [f64; 4],
+    ) -> Events {
+        let mut events = Events::default();
+        let event = |transition, kind| AlarmEvent {
+            transition,
+            kind,
+            t,
+            residuals,
+            thresholds,
+        };
+        let grace = self.holds.grace;
+        let extend = |run, what| extend(run, what, t, grace);
+        let expire = |run: Option<Run<AlarmKind>>| run.filter(|r| t - r.last <= grace);
+
+        let target = AlarmKind::from_isolation(isolation);
+        match target {
+            Some(kind) if Some(kind) == self.active => self.candidate = None,
+            Some(kind) => {
+                self.candidate = extend(self.candidate, kind);
+                if let Some(run) = self.candidate
+                    && t - run.since >= self.holds.raise_hold
+                {
+                    if let Some(old) = self.active.take() {
+                        events.push(event(Transition::Cleared, old));
+                    }
+                    events.push(event(Transition::Raised, kind));
+                    self.active = Some(kind);
+                    self.candidate = None;
+                }
+            }
+            None => self.candidate = expire(self.candidate),
+        }
+        if isolation == Isolation::Healthy {
+            self.healthy = self::extend(self.healthy, (), t, grace);
+            if let (Some(kind), Some(run)) = (self.active, self.healthy)
+                && t - run.since >= self.holds.clear_hold
+            {
+                events.push(event(Transition::Cleared, kind));
+                self.active = None;
+                self.healthy = None;
+            }
+        } else {
+            self.healthy = self.healthy.filter(|r| t - r.last <= grace);
+        }
+        events
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn table_2_signatures() {
+        assert_eq!(classify([false, true, true, true]), Isolation::Actuator(1));
+        assert_eq!(classify([true, false, true, true]), Isolation::Actuator(2));
+        assert_eq!(classify([true, true, false, true]), Isolation::Actuator(3));
+        assert_eq!(classify([true, true, true, false]), Isolation::Actuator(4));
+        assert_eq!(classify([true; 4]), Isolation::Unisolated);
+        assert_eq!(classify([false; 4]), Isolation::Healthy);
+        assert_eq!(
+            classify([true, true, false, false]),
+            Isolation::Inconsistent
+        );
+    }
+
+    fn drive(logic: &mut AlarmLogic, from: f64, to: f64, iso: Isolation) -> Vec<AlarmEvent> {
+        let mut out = vec![];
+        let mut t = from;
+        while t < to - 1e-9 {
+            out.extend(logic.update(t, iso, [0.0; 4], [1.0; 4]).iter().copied());
+            t += 0.01;
+        }
+        out
+    }
+
+    #[test]
+    fn hysteresis_raise_and_clear() {
+        let mut l = AlarmLogic::new(Holds::default());
+        // Shorter than the raise hold: nothing.
+        assert!(drive(&mut l, 0.0, 0.15, Isolation::Actuator(3)).is_empty());
+        assert!(drive(&mut l, 0.15, 0.5, Isolation::Healthy).is_empty());
+        let ev = drive(&mut l, 0.5, 1.0, Isolation::Actuator(3));
+        assert_eq!(ev.len(), 1);
+        assert_eq!(ev[0].transition, Transition::Raised);
+        assert_eq!(ev[0].kind, AlarmKind::ActuatorFault(3));
+        assert!((ev[0].t - 0.7).abs() < 0.011, "{}", ev[0].t);
+        // A short healthy spell does not clear; a long one does.
+        assert!(drive(&mut l, 1.0, 1.5, Isolation::Healthy).is_empty());
+        assert!(drive(&mut l, 1.5, 1.6, Isolation::Actuator(3)).is_empty());
+        let ev = drive(&mut l, 1.6, 3.0, Isolation::Healthy);
+        assert_eq!(ev.len(), 1);
+        assert_eq!(ev[0].transition, Transition::Cleared);
+        assert!((ev[0].t - 2.6).abs() < 0.011);
+    }
+
+    #[test]
+    fn kind_change_clears_then_raises() {
+        let mut l = AlarmLogic::new(Holds::default());
+        drive(&mut l, 0.0, 1.0, Isolation::Actuator(2));
+        let ev = drive(&mut l, 1.0, 2.0, Isolation::Unisolated);
+        assert_eq!(ev.len(), 2);
+        assert_eq!(ev[0].transition, Transition::Cleared);
+        assert_eq!(ev[0].kind, AlarmKind::ActuatorFault(2));
+        assert_eq!(ev[1].kind, AlarmKind::UnisolatedFault);
+    }
+
+    #[test]
+    fn brief_interruptions_within_grace_do_not_restart_the_hold() {
+        let mut l = AlarmLogic::new(Holds::default());
+        let mut raised = None;
+        for i in 0..100 {
+            let t = i as f64 * 0.01;
+            let iso = if i % 5 == 4 {
+                Isolation::Inconsistent
+            } else {
+                Isolation::Actuator(1)
+            };
+            if !l.update(t, iso, [0.0; 4], [1.0; 4]).is_empty() {
+                raised.get_or_insert(t);
+            }
+        }
+        let t = raised.expect("raised despite chatter");
+        assert!(t <= 0.21, "{t}");
+    }
+}

@@ -1,0 +1,545 @@
+//! The detector: observer bank, residuals, arming, isolation, alarms and friction estimation for
+//! one vehicle, fed one sample at a time. No I/O, no allocation per sample; the server, the CLI
+//! and a robot's own code use exactly this.
+//!
+//! ```no_run
+//! use ugv_fdi::detector::{Detector, DetectorConfig, Sample};
+//! use ugv_fdi::dynamics::VehicleParams;
+//!
+//! let mut det = Detector::new(VehicleParams::default(), DetectorConfig::default()).unwrap();
+//! let step = det.push(&Sample { t: 0.0, y: [0.0, 0.0, 0.0, 0.0], tau: [0.0; 4] }).unwrap();
+//! for e in step.events.iter() { println!("{:?} {:?} at {}", e.transition, e.kind, e.t); }
+//! ```
+
+pub mod bank;
+pub mod decision;
+pub mod design;
+pub mod discretize;
+mod thresholds;
+
+pub use decision::{AlarmEvent, AlarmKind, Events, Holds, Isolation, Transition};
+pub use design::{Design, ObserverPoles, Polytope};
+pub use thresholds::{NoiseModel, ThresholdModel};
+
+use crate::dynamics::VehicleParams;
+use crate::friction::{FrictionConfig, FrictionRls};
+use bank::ObserverBank;
+use decision::{AlarmLogic, classify};
+use nalgebra::{Vector3, Vector4};
+use serde::{Deserialize, Serialize};
+use std::f64::consts::{PI, TAU};
+
+/// One measurement: vehicle time (s), `y = [x, y, θ, θ̇]` (m, m, rad, rad/s) and the commanded
+/// wheel torques (N·m).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sample {
+    pub t: f64,
+    pub y: [f64; 4],
+    pub tau: [f64; 4],
+}
+
+/// How the detector knows the friction coefficient.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FrictionMode {
+    /// β̄ is fixed at this value.
+    Fixed(f64),
+    /// Start unarmed, estimate β, arm once the estimate has converged, then keep adapting β̄
+    /// slowly while healthy.
+    Auto,
+}
+
+impl Serialize for FrictionMode {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            FrictionMode::Fixed(b) => s.serialize_f64(*b),
+            FrictionMode::Auto => s.serialize_str("auto"),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for FrictionMode {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Number(f64),
+            Word(String),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Number(b) => Ok(FrictionMode::Fixed(b)),
+            Raw::Word(w) => w.parse().map_err(serde::de::Error::custom),
+        }
+    }
+}
+
+impl std::str::FromStr for FrictionMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s.eq_ignore_ascii_case("auto") {
+            return Ok(FrictionMode::Auto);
+        }
+        s.parse::<f64>()
+            .ok()
+            .filter(|b| b.is_finite() && *b >= 0.0)
+            .map(FrictionMode::Fixed)
+            .ok_or_else(|| format!("friction must be a non-negative number or \"auto\", got {s:?}"))
+    }
+}
+
+/// Everything about the detector that is not the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DetectorConfig {
+    pub poles: ObserverPoles,
+    /// Thresholds δ_j; `None` derives them from `threshold_model` (see [`ThresholdModel`]).
+    pub thresholds: Option<[f64; 4]>,
+    pub threshold_model: ThresholdModel,
+    pub holds: Holds,
+    /// Time constant of the first-order filter on each output error before its norm is taken,
+    /// s (0 gives the paper's raw γ_j).
+    pub residual_filter: f64,
+    /// A longer interval between samples re-initialises the bank, s.
+    pub gap_limit: f64,
+    /// Residuals must stay below `settle_fraction · δ` for this long before the bank arms, s.
+    pub settle_time: f64,
+    pub settle_fraction: f64,
+    /// The bank arms regardless after this long (so that a fault present from the start is
+    /// still reported), s.
+    pub max_warmup: f64,
+    pub friction_estimator: FrictionConfig,
+    /// Time constant with which β̄ follows β̂ in auto mode while healthy, s.
+    pub friction_adapt_time: f64,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        Self {
+            poles: ObserverPoles::default(),
+            thresholds: None,
+            threshold_model: ThresholdModel::default(),
+            holds: Holds::default(),
+            residual_filter: 0.1,
+            gap_limit: 1.0,
+            settle_time: 1.0,
+            settle_fraction: 0.8,
+            max_warmup: 30.0,
+            friction_estimator: FrictionConfig::default(),
+            friction_adapt_time: 20.0,
+        }
+    }
+}
+
+impl DetectorConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        self.poles.validate()?;
+        self.threshold_model.validate()?;
+        if let Some(th) = self.thresholds
+            && !th.iter().all(|d| d.is_finite() && *d > 0.0)
+        {
+            return Err(format!(
+                "thresholds must be positive finite numbers, got {th:?}"
+            ));
+        }
+        let nonneg = [
+            ("residual_filter", self.residual_filter),
+            ("holds.raise_hold", self.holds.raise_hold),
+            ("holds.clear_hold", self.holds.clear_hold),
+            ("holds.grace", self.holds.grace),
+            ("settle_time", self.settle_time),
+            ("max_warmup", self.max_warmup),
+        ];
+        for (name, v) in nonneg {
+            if !v.is_finite() || v < 0.0 {
+                return Err(format!(
+                    "{name} must be a non-negative finite number, got {v}"
+                ));
+            }
+        }
+        let positive = [
+            ("gap_limit", self.gap_limit),
+            ("settle_fraction", self.settle_fraction),
+            ("friction_adapt_time", self.friction_adapt_time),
+            (
+                "friction_estimator.filter_time",
+                self.friction_estimator.filter_time,
+            ),
+            (
+                "friction_estimator.forgetting_time",
+                self.friction_estimator.forgetting_time,
+            ),
+            (
+                "friction_estimator.convergence",
+                self.friction_estimator.convergence,
+            ),
+        ];
+        for (name, v) in positive {
+            if !v.is_finite() || v <= 0.0 {
+                return Err(format!("{name} must be a positive finite number, got {v}"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Where the detector is in its life cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DetectorState {
+    /// Not armed: starting, after a gap, or (auto friction) still estimating.
+    Initializing,
+    Healthy,
+    /// An actuator fault is raised on this actuator.
+    Fault(u8),
+    Unisolated,
+}
+
+/// Why a sample was refused. A refused sample changes nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SampleError {
+    NotFinite,
+    /// The sample's time is not after the last accepted one.
+    TimeNotIncreasing,
+}
+
+impl std::fmt::Display for SampleError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            SampleError::NotFinite => "sample contains a NaN or infinite number",
+            SampleError::TimeNotIncreasing => "sample time is not after the previous sample's",
+        })
+    }
+}
+
+impl std::error::Error for SampleError {}
+
+/// What one sample produced.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step {
+    /// Filtered residuals r_j (γ_j when `residual_filter` is 0); zero on the sample that
+    /// (re)starts the bank.
+    pub residuals: [f64; 4],
+    /// `r_j > δ_j`.
+    pub signature: [bool; 4],
+    pub armed: bool,
+    pub events: Events,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Previous {
+    t: f64,
+    y: Vector4<f64>,
+    tau: Vector4<f64>,
+}
+
+/// The per-vehicle detector.
+#[derive(Debug, Clone)]
+pub struct Detector {
+    params: VehicleParams,
+    config: DetectorConfig,
+    mode: FrictionMode,
+    thresholds: [f64; 4],
+    bank: ObserverBank,
+    friction: FrictionRls,
+    friction_armed: bool,
+    logic: AlarmLogic,
+    prev: Option<Previous>,
+    filtered: [Vector4<f64>; 4],
+    residuals: [f64; 4],
+    warmup_since: f64,
+    settled_since: Option<f64>,
+    armed: bool,
+    samples: u64,
+}
+
+impl Detector {
+    /// Builds a detector with β̄ = `params.friction`; in auto mode that is the starting guess.
+    pub fn new(params: VehicleParams, config: DetectorConfig) -> Result<Self, String> {
+        Self::with_friction(params, config, FrictionMode::Fixed(params.friction))
+    }
+
+    pub fn with_friction(
+        mut params: VehicleParams,
+        config: DetectorConfig,
+        mode: FrictionMode,
+    ) -> Result<Self, String> {
+        if let FrictionMode::Fixed(b) = mode {
+            params.friction = b;
+        }
+        params.validate()?;
+        config.validate()?;
+        let design = Design::new(params, params.friction, config.poles);
+        let thresholds = config.thresholds.unwrap_or_else(|| {
+            config
+                .threshold_model
+                .thresholds(&design, config.residual_filter)
+        });
+        Ok(Self {
+            params,
+            config,
+            mode,
+            thresholds,
+            bank: ObserverBank::new(design),
+            friction: FrictionRls::new(config.friction_estimator, params.mass, params.inertia),
+            friction_armed: mode != FrictionMode::Auto,
+            logic: AlarmLogic::new(config.holds),
+            prev: None,
+            filtered: [Vector4::zeros(); 4],
+            residuals: [0.0; 4],
+            warmup_since: 0.0,
+            settled_since: None,
+            armed: false,
+            samples: 0,
+        })
+    }
+
+    pub fn params(&self) -> &VehicleParams {
+        &self.params
+    }
+
+    pub fn config(&self) -> &DetectorConfig {
+        &self.config
+    }
+
+    pub fn friction_mode(&self) -> FrictionMode {
+        self.mode
+    }
+
+    pub fn thresholds(&self) -> [f64; 4] {
+        self.thresholds
+    }
+
+    pub fn residuals(&self) -> [f64; 4] {
+        self.residuals
+    }
+
+    /// The β̄ the observers currently use.
+    pub fn friction_nominal(&self) -> f64 {
+        self.bank.design().beta_bar
+    }
+
+    /// The least-squares estimate β̂, once there has been excitation.
+    pub fn friction_estimate(&self) -> Option<f64> {
+        self.friction.estimate()
+    }
+
+    pub fn friction_converged(&self) -> bool {
+        self.friction.converged()
+    }
+
+    pub fn is_armed(&self) -> bool {
+        self.armed
+    }
+
+    pub fn samples(&self) -> u64 {
+        self.samples
+    }
+
+    /// Vehicle time of the last accepted sample.
+    pub fn last_time(&self) -> Option<f64> {
+        self.prev.map(|p| p.t)
+    }
+
+    pub fn active_alarm(&self) -> Option<AlarmKind> {
+        self.logic.active()
+    }
+
+    pub fn state(&self) -> DetectorState {
+        match self.logic.active() {
+            Some(AlarmKind::ActuatorFault(j)) => DetectorState::Fault(j),
+            Some(AlarmKind::UnisolatedFault) => DetectorState::Unisolated,
+            None if self.armed => DetectorState::Healthy,
+            None => DetectorState::Initializing,
+        }
+    }
+
+    /// The state estimate of observer j (0-based) for the last sample.
+    pub fn estimate(&self, j: usize) -> Option<nalgebra::Vector6<f64>> {
+        self.prev.map(|p| self.bank.estimate(j, &p.y))
+    }
+
+    /// Feeds one sample. A refused sample leaves the detector exactly as it was.
+    pub fn push(&mut self, s: &Sample) -> Result<Step, SampleError> {
+        let finite = s.t.is_finite()
+            && s.y.iter().all(|v| v.is_finite())
+            && s.tau.iter().all(|v| v.is_finite());
+        if !finite {
+            return Err(SampleError::NotFinite);
+        }
+        if let Some(p) = self.prev
+            && s.t <= p.t
+        {
+            return Err(SampleError::TimeNotIncreasing);
+        }
+        let mut y = Vector4::from(s.y);
+        let tau = Vector4::from(s.tau);
+        self.samples += 1;
+
+        let Some(prev) = self.prev.filter(|p| s.t - p.t <= self.config.gap_limit) else {
+            if let Some(p) = self.prev {
+                y[2] = unwrap_angle(y[2], p.y[2]);
+            }
+            self.restart(s.t, &y, &tau);
+            return Ok(self.step([false; 4], Events::default()));
+        };
+        y[2] = unwrap_angle(y[2], prev.y[2]);
+        let dt = s.t - prev.t;
+
+        // Inputs held over the interval at their mid-point values: τ was constant over it, and
+        // the mid-point of y and θ is second-order accurate for the rest.
+        let mid = (prev.y + y) * 0.5;
+        self.bank.propagate(dt, &prev.tau, &mid);
+        self.prev = Some(Previous { t: s.t, y, tau });
+
+        let errors = self.bank.output_errors(&y);
+        let alpha = if self.config.residual_filter > 0.0 {
+            -(-dt / self.config.residual_filter).exp_m1()
+        } else {
+            1.0
+        };
+        for (f, e) in self.filtered.iter_mut().zip(errors) {
+            *f += (e - *f) * alpha;
+        }
+        self.residuals = std::array::from_fn(|j| self.filtered[j].norm());
+        let signature = std::array::from_fn(|j| self.residuals[j] > self.thresholds[j]);
+
+        let healthy = self.logic.active().is_none() && (!self.armed || !signature.contains(&true));
+        let u: Vector3<f64> = self.params.accel_matrix(mid[2]) * prev.tau;
+        self.friction.update(dt, &mid, &u, healthy);
+
+        let mut events = Events::default();
+        if self.armed {
+            events = self
+                .logic
+                .update(s.t, classify(signature), self.residuals, self.thresholds);
+            if self.mode == FrictionMode::Auto && healthy {
+                self.adapt_friction(dt);
+            }
+        } else {
+            self.try_arm(s.t);
+        }
+        Ok(self.step(signature, events))
+    }
+
+    fn step(&self, signature: [bool; 4], events: Events) -> Step {
+        Step {
+            residuals: self.residuals,
+            signature,
+            armed: self.armed,
+            events,
+        }
+    }
+
+    fn restart(&mut self, t: f64, y: &Vector4<f64>, tau: &Vector4<f64>) {
+        self.bank.reset(y);
+        let u = self.params.accel_matrix(y[2]) * tau;
+        self.friction.reset(y, &u);
+        self.filtered = [Vector4::zeros(); 4];
+        self.residuals = [0.0; 4];
+        self.logic.interrupt();
+        self.armed = false;
+        self.warmup_since = t;
+        self.settled_since = None;
+        self.prev = Some(Previous {
+            t,
+            y: *y,
+            tau: *tau,
+        });
+    }
+
+    fn try_arm(&mut self, t: f64) {
+        if !self.friction_armed {
+            if !self.friction.converged() {
+                return;
+            }
+            if let Some(b) = self.friction.estimate() {
+                self.set_nominal_friction(b);
+            }
+            self.friction_armed = true;
+            self.settled_since = None;
+        }
+        let settled =
+            (0..4).all(|j| self.residuals[j] < self.config.settle_fraction * self.thresholds[j]);
+        self.settled_since = if settled {
+            self.settled_since.or(Some(t))
+        } else {
+            None
+        };
+        let min_warmup = 5.0 * self.config.poles.slowest_time_constant();
+        let since = t - self.warmup_since;
+        let settled_long = self
+            .settled_since
+            .is_some_and(|s0| t - s0 >= self.config.settle_time);
+        if (since >= min_warmup && settled_long) || since >= self.config.max_warmup {
+            self.armed = true;
+        }
+    }
+
+    fn adapt_friction(&mut self, dt: f64) {
+        let Some(b) = self.friction.estimate().filter(|b| *b >= 0.0) else {
+            return;
+        };
+        let current = self.bank.design().beta_bar;
+        let a = -(-dt / self.config.friction_adapt_time).exp_m1();
+        let next = current + a * (b - current);
+        // Redesigning is cheap, but there is no reason to do it for changes far below what the
+        // thresholds can see.
+        if (next - current).abs() > 1e-4 * current.max(0.05) {
+            self.set_nominal_friction(next);
+        }
+    }
+
+    fn set_nominal_friction(&mut self, beta_bar: f64) {
+        self.params.friction = beta_bar;
+        self.bank
+            .set_design(Design::new(self.params, beta_bar, self.config.poles));
+    }
+}
+
+/// The representative of `angle` closest to `reference` (yaw arrives wrapped; the observers
+/// need it continuous).
+pub fn unwrap_angle(angle: f64, reference: f64) -> f64 {
+    angle - TAU * ((angle - reference + PI) / TAU).floor()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unwrap_follows_the_reference() {
+        assert!((unwrap_angle(-3.1, 3.1) - (TAU - 3.1)).abs() < 1e-12);
+        assert!((unwrap_angle(0.2, 12.7) - (0.2 + 2.0 * TAU)).abs() < 1e-12);
+        assert_eq!(unwrap_angle(0.5, 0.4), 0.5);
+    }
+
+    #[test]
+    fn refused_samples_change_nothing() {
+        let mut d = Detector::new(VehicleParams::default(), DetectorConfig::default()).unwrap();
+        let s = |t| Sample {
+            t,
+            y: [0.0; 4],
+            tau: [0.0; 4],
+        };
+        d.push(&s(0.0)).unwrap();
+        d.push(&s(0.01)).unwrap();
+        assert_eq!(d.push(&s(0.01)), Err(SampleError::TimeNotIncreasing));
+        assert_eq!(d.push(&s(0.005)), Err(SampleError::TimeNotIncreasing));
+        let mut bad = s(0.02);
+        bad.y[1] = f64::NAN;
+        assert_eq!(d.push(&bad), Err(SampleError::NotFinite));
+        assert_eq!(d.samples(), 2);
+        assert_eq!(d.last_time(), Some(0.01));
+    }
+
+    #[test]
+    fn friction_mode_parses() {
+        assert_eq!("auto".parse::<FrictionMode>(), Ok(FrictionMode::Auto));
+        assert_eq!("0.7".parse::<FrictionMode>(), Ok(FrictionMode::Fixed(0.7)));
+        assert!("-1".parse::<FrictionMode>().is_err());
+        let m: FrictionMode = serde_json::from_str("\"auto\"").unwrap();
+        assert_eq!(m, FrictionMode::Auto);
+        let m: FrictionMode = serde_json::from_str("1.5").unwrap();
+        assert_eq!(m, FrictionMode::Fixed(1.5));
+    }
+}

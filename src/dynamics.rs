@@ -1,0 +1,287 @@
+//! Vehicle model of a four-mecanum-wheel UGV with viscous wheel friction (paper eq. 1-7).
+//!
+//! State `x = [x, y, θ, ẋ, ẏ, θ̇]` in the world frame, input `τ ∈ R⁴` (wheel torques, wheels
+//! numbered 1..4 as in the paper), additive actuator fault `w ∈ R⁴`, output `y = C x`:
+//!
+//! ```text
+//! ẋ = A(β) x + B(θ) (τ + w)                         (1)
+//! A: rows 1-3 = [0 | I₃];  A[4,4] = A[5,5] = -β/m;  A[6,6] = -β/I      (3)
+//! B rows 4-6 = [ρ2  ρ1  ρ2  ρ1; ρ1 -ρ2  ρ1 -ρ2; h -h -h h]            (4)
+//! ρ1 = (cos θ + sin θ)/(2mR),  ρ2 = (cos θ - sin θ)/(2mR)               (5)
+//! h = (a + b)/(2 I R)                                                   (6)
+//! y = [x, y, θ, θ̇]                                                      (7)
+//! ```
+//!
+//! The extracted paper prints B with five rows; it is 6×4 with rows 1-3 zero (method notes).
+
+use nalgebra::{Matrix3x4, Matrix4x6, Matrix6, Matrix6x4, Vector4, Vector6};
+use serde::{Deserialize, Serialize};
+
+/// Physical parameters of one vehicle. Defaults are the paper's Table 3.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct VehicleParams {
+    /// m, kg
+    pub mass: f64,
+    /// I, yaw moment of inertia, kg·m²
+    pub inertia: f64,
+    /// R, m
+    pub wheel_radius: f64,
+    /// a, half the track width (2a = vehicle width), m
+    pub half_width: f64,
+    /// b, half the wheelbase (2b = vehicle length), m
+    pub half_length: f64,
+    /// β, viscous friction coefficient (N·s/m translational, N·m·s/rad in yaw)
+    pub friction: f64,
+}
+
+impl Default for VehicleParams {
+    fn default() -> Self {
+        Self {
+            mass: 6.0,
+            inertia: 0.0945,
+            wheel_radius: 0.05,
+            half_width: 0.11,
+            half_length: 0.18,
+            friction: 1.2,
+        }
+    }
+}
+
+/// Signs of the yaw row of B: `B[6, j] = YAW_SIGN[j] · h`.
+pub const YAW_SIGN: [f64; 4] = [1.0, -1.0, -1.0, 1.0];
+
+impl VehicleParams {
+    /// Checks that every parameter is finite and physically meaningful.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("mass", self.mass),
+            ("inertia", self.inertia),
+            ("wheel_radius", self.wheel_radius),
+            ("half_width", self.half_width),
+            ("half_length", self.half_length),
+        ];
+        for (name, v) in positive {
+            if !v.is_finite() || v <= 0.0 {
+                return Err(format!("{name} must be a positive finite number, got {v}"));
+            }
+        }
+        if !self.friction.is_finite() || self.friction < 0.0 {
+            return Err(format!(
+                "friction must be a non-negative finite number, got {}",
+                self.friction
+            ));
+        }
+        Ok(())
+    }
+
+    /// h = (a + b) / (2 I R), eq. 6.
+    pub fn h(&self) -> f64 {
+        (self.half_width + self.half_length) / (2.0 * self.inertia * self.wheel_radius)
+    }
+
+    /// (ρ1, ρ2) of eq. 5.
+    pub fn rho(&self, theta: f64) -> (f64, f64) {
+        let (s, c) = theta.sin_cos();
+        let k = 2.0 * self.mass * self.wheel_radius;
+        ((c + s) / k, (c - s) / k)
+    }
+
+    /// Rows 4-6 of B(θ): the map from wheel torques to world-frame accelerations [ẍ, ÿ, θ̈].
+    pub fn accel_matrix(&self, theta: f64) -> Matrix3x4<f64> {
+        let (r1, r2) = self.rho(theta);
+        let h = self.h();
+        Matrix3x4::new(r2, r1, r2, r1, r1, -r2, r1, -r2, h, -h, -h, h)
+    }
+
+    /// B(θ), eq. 4 (6×4, rows 1-3 zero).
+    pub fn input_matrix(&self, theta: f64) -> Matrix6x4<f64> {
+        let mut b = Matrix6x4::zeros();
+        b.fixed_view_mut::<3, 4>(3, 0)
+            .copy_from(&self.accel_matrix(theta));
+        b
+    }
+
+    /// ∂B/∂θ: with dρ1/dθ = ρ2 and dρ2/dθ = -ρ1, so that Ḃ = ∂B/∂θ · θ̇.
+    pub fn input_matrix_dtheta(&self, theta: f64) -> Matrix6x4<f64> {
+        let (r1, r2) = self.rho(theta);
+        let (d1, d2) = (r2, -r1);
+        let mut b = Matrix6x4::zeros();
+        b.fixed_view_mut::<2, 4>(3, 0)
+            .copy_from(&nalgebra::Matrix2x4::new(d2, d1, d2, d1, d1, -d2, d1, -d2));
+        b
+    }
+
+    /// A(β), eq. 3, for a given friction coefficient.
+    pub fn system_matrix(&self, beta: f64) -> Matrix6<f64> {
+        let mut a = Matrix6::zeros();
+        a[(0, 3)] = 1.0;
+        a[(1, 4)] = 1.0;
+        a[(2, 5)] = 1.0;
+        a[(3, 3)] = -beta / self.mass;
+        a[(4, 4)] = -beta / self.mass;
+        a[(5, 5)] = -beta / self.inertia;
+        a
+    }
+
+    /// ẋ = A(β) x + B(θ) τ_actual, eq. 1, where τ_actual already includes any fault.
+    pub fn derivative(&self, x: &Vector6<f64>, torque: &Vector4<f64>) -> Vector6<f64> {
+        let acc = self.accel_matrix(x[2]) * torque;
+        let f = self.friction;
+        Vector6::new(
+            x[3],
+            x[4],
+            x[5],
+            acc[0] - f / self.mass * x[3],
+            acc[1] - f / self.mass * x[4],
+            acc[2] - f / self.inertia * x[5],
+        )
+    }
+
+    /// One classical Runge-Kutta 4 step of length `dt` with the torque held constant.
+    pub fn rk4_step(&self, x: &Vector6<f64>, torque: &Vector4<f64>, dt: f64) -> Vector6<f64> {
+        let k1 = self.derivative(x, torque);
+        let k2 = self.derivative(&(x + k1 * (dt / 2.0)), torque);
+        let k3 = self.derivative(&(x + k2 * (dt / 2.0)), torque);
+        let k4 = self.derivative(&(x + k3 * dt), torque);
+        x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt / 6.0)
+    }
+}
+
+/// C of eq. 7: the measured outputs are x, y, θ and θ̇.
+pub fn output_matrix() -> Matrix4x6<f64> {
+    let mut c = Matrix4x6::zeros();
+    c[(0, 0)] = 1.0;
+    c[(1, 1)] = 1.0;
+    c[(2, 2)] = 1.0;
+    c[(3, 5)] = 1.0;
+    c
+}
+
+/// C x without a matrix product.
+pub fn measure(x: &Vector6<f64>) -> Vector4<f64> {
+    Vector4::new(x[0], x[1], x[2], x[5])
+}
+
+/// How an actuator fault evolves after its onset.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "profile", rename_all = "snake_case")]
+pub enum FaultProfile {
+    /// A constant additive torque, N·m.
+    Bias { magnitude: f64 },
+    /// An additive torque growing at `rate` N·m/s from the onset, saturating at `limit` N·m.
+    Ramp { rate: f64, limit: f64 },
+    /// The wheel delivers only `(1 - fraction)` of the commanded torque.
+    LossOfEffectiveness { fraction: f64 },
+    /// The wheel delivers no torque at all.
+    StuckAtZero,
+}
+
+/// An additive fault on one actuator: `w_j(t)` of eq. 1.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ActuatorFault {
+    /// 1..4, as numbered in the paper.
+    pub actuator: u8,
+    /// Onset time, s.
+    pub onset: f64,
+    #[serde(flatten)]
+    pub profile: FaultProfile,
+}
+
+impl ActuatorFault {
+    pub fn bias(actuator: u8, onset: f64, magnitude: f64) -> Self {
+        Self {
+            actuator,
+            onset,
+            profile: FaultProfile::Bias { magnitude },
+        }
+    }
+
+    /// The fault torque w (4-vector) at time `t` for the commanded torques `tau`.
+    pub fn torque(&self, t: f64, tau: &Vector4<f64>) -> Vector4<f64> {
+        let mut w = Vector4::zeros();
+        if t < self.onset || !(1..=4).contains(&self.actuator) {
+            return w;
+        }
+        let j = usize::from(self.actuator - 1);
+        w[j] = match self.profile {
+            FaultProfile::Bias { magnitude } => magnitude,
+            FaultProfile::Ramp { rate, limit } => {
+                let v = rate * (t - self.onset);
+                if limit >= 0.0 {
+                    v.min(limit)
+                } else {
+                    v.max(limit)
+                }
+            }
+            FaultProfile::LossOfEffectiveness { fraction } => -fraction * tau[j],
+            FaultProfile::StuckAtZero => -tau[j],
+        };
+        w
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn h_matches_independent_vectors() {
+        let p = VehicleParams::default();
+        assert!((p.h() - 30.687830687830687).abs() < 1e-12);
+    }
+
+    #[test]
+    fn dtheta_is_the_derivative_of_b() {
+        let p = VehicleParams::default();
+        let th = 0.83;
+        let eps = 1e-6;
+        let fd = (p.input_matrix(th + eps) - p.input_matrix(th - eps)) / (2.0 * eps);
+        assert!((fd - p.input_matrix_dtheta(th)).amax() < 1e-8);
+    }
+
+    #[test]
+    fn free_decay_matches_exponential() {
+        // With no torque the velocity decays as exp(-β t / m): an analytic check of A and RK4.
+        let p = VehicleParams::default();
+        let mut x = Vector6::new(0.0, 0.0, 0.0, 1.0, -0.5, 0.3);
+        for _ in 0..1000 {
+            x = p.rk4_step(&x, &Vector4::zeros(), 0.001);
+        }
+        let k = (-p.friction / p.mass).exp();
+        assert!((x[3] - k).abs() < 1e-10);
+        assert!((x[4] + 0.5 * k).abs() < 1e-10);
+        assert!((x[5] - 0.3 * (-p.friction / p.inertia).exp()).abs() < 1e-9);
+        assert!((x[0] - p.mass / p.friction * (1.0 - k)).abs() < 1e-10);
+    }
+
+    #[test]
+    fn fault_profiles() {
+        let tau = Vector4::new(0.1, 0.2, 0.3, 0.4);
+        let bias = ActuatorFault::bias(3, 1.0, 0.25);
+        assert_eq!(bias.torque(0.5, &tau), Vector4::zeros());
+        assert_eq!(bias.torque(1.0, &tau)[2], 0.25);
+        let ramp = ActuatorFault {
+            actuator: 1,
+            onset: 1.0,
+            profile: FaultProfile::Ramp {
+                rate: 0.1,
+                limit: 0.3,
+            },
+        };
+        assert!((ramp.torque(2.0, &tau)[0] - 0.1).abs() < 1e-12);
+        assert!((ramp.torque(10.0, &tau)[0] - 0.3).abs() < 1e-12);
+        let loe = ActuatorFault {
+            actuator: 2,
+            onset: 0.0,
+            profile: FaultProfile::LossOfEffectiveness { fraction: 0.5 },
+        };
+        assert!((loe.torque(1.0, &tau)[1] + 0.1).abs() < 1e-12);
+        let stuck = ActuatorFault {
+            actuator: 4,
+            onset: 0.0,
+            profile: FaultProfile::StuckAtZero,
+        };
+        assert!((stuck.torque(1.0, &tau)[3] + 0.4).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,311 @@
+//! Friction estimation (paper section 3.2, eq. 17, and the least-squares estimator we ship).
+//!
+//! The model's rows give, with `u = B_v(θ) τ` the acceleration the torques alone would cause:
+//!
+//! ```text
+//! ẍ = -(β/m) ẋ + u_x,   ÿ = -(β/m) ẏ + u_y,   θ̈ = -(β/I) θ̇ + u_θ,   u_θ = h(τ1 - τ2 - τ3 + τ4)
+//! ```
+//!
+//! [`FrictionRls`] filters both sides of each row with the same `F(s) = 1/(T s + 1)²`, so no
+//! signal is ever differenced raw, and fits β by exponentially weighted least squares:
+//!
+//! ```text
+//! F u_x - s²F x = β · (sF x)/m        (and the same for y)
+//! F u_θ - sF θ̇  = β · (F θ̇)/I
+//! ```
+//!
+//! The translational rows use the measured positions through the state-variable filter rather
+//! than the observers' velocity estimates, which are built with β̄ and would pull β̂ towards β̄.
+//! Weighting is exponential in time (forgetting time T_f), so irregular sampling is handled.
+//!
+//! [`Eq17`] is the paper's estimator, corrected in sign and gated against small yaw rate:
+//! `β̂ = I/θ̇ · [h(τ1 - τ2 - τ3 + τ4) - θ̈]`, kept for comparison.
+
+use crate::zoh;
+use nalgebra::{Matrix2, SMatrix, Vector2, Vector3, Vector4};
+use serde::{Deserialize, Serialize};
+
+/// Settings of the least-squares friction estimator.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FrictionConfig {
+    /// T of the filter F(s) = 1/(T s + 1)², s.
+    pub filter_time: f64,
+    /// Forgetting time constant of the weighted least squares, s.
+    pub forgetting_time: f64,
+    /// Converged once the estimate's standard error is below this fraction of the estimate.
+    pub convergence: f64,
+    /// Least time of learning before the estimate may count as converged, s.
+    pub min_time: f64,
+}
+
+impl Default for FrictionConfig {
+    fn default() -> Self {
+        Self {
+            filter_time: 0.5,
+            forgetting_time: 30.0,
+            convergence: 0.005,
+            min_time: 5.0,
+        }
+    }
+}
+
+const CHANNELS: usize = 6;
+
+/// Six channels (x, y, θ̇, u_x, u_y, u_θ) through `F(s) = 1/(T s + 1)²`, as states
+/// `[F q, sF q]`, discretised exactly with the input held over each interval.
+#[derive(Debug, Clone)]
+struct StateVariableFilter {
+    t: f64,
+    m: Matrix2<f64>,
+    cached_dt: f64,
+    phi: Matrix2<f64>,
+    gamma_b: Vector2<f64>,
+    w: SMatrix<f64, 2, CHANNELS>,
+    last_input: SMatrix<f64, 1, CHANNELS>,
+}
+
+impl StateVariableFilter {
+    fn new(t: f64) -> Self {
+        Self {
+            t,
+            m: Matrix2::new(0.0, 1.0, -1.0 / (t * t), -2.0 / t),
+            cached_dt: f64::NAN,
+            phi: Matrix2::identity(),
+            gamma_b: Vector2::zeros(),
+            w: SMatrix::zeros(),
+            last_input: SMatrix::zeros(),
+        }
+    }
+
+    fn reset(&mut self, q: &SMatrix<f64, 1, CHANNELS>) {
+        self.w.fill(0.0);
+        self.w.set_row(0, q);
+        self.last_input = *q;
+    }
+
+    fn step(&mut self, dt: f64, q: &SMatrix<f64, 1, CHANNELS>) {
+        if dt != self.cached_dt {
+            let (phi, gamma) = zoh::block2(&self.m, dt);
+            self.phi = phi;
+            self.gamma_b = gamma.column(1) / (self.t * self.t);
+            self.cached_dt = dt;
+        }
+        self.w = self.phi * self.w + self.gamma_b * q;
+        self.last_input = *q;
+    }
+
+    fn value(&self, c: usize) -> f64 {
+        self.w[(0, c)]
+    }
+
+    fn rate(&self, c: usize) -> f64 {
+        self.w[(1, c)]
+    }
+
+    /// s²F q = (q - F q - 2T sF q)/T², with q the input held over the last interval.
+    fn accel(&self, c: usize) -> f64 {
+        (self.last_input[c] - self.w[(0, c)] - 2.0 * self.t * self.w[(1, c)]) / (self.t * self.t)
+    }
+}
+
+/// Exponentially weighted least-squares estimate of β from all three rows of the model.
+#[derive(Debug, Clone)]
+pub struct FrictionRls {
+    cfg: FrictionConfig,
+    mass: f64,
+    inertia: f64,
+    filter: StateVariableFilter,
+    since_reset: f64,
+    learned_for: f64,
+    s_pp: f64,
+    s_py: f64,
+    s_yy: f64,
+    s_n: f64,
+    mean_dt: f64,
+}
+
+impl FrictionRls {
+    pub fn new(cfg: FrictionConfig, mass: f64, inertia: f64) -> Self {
+        Self {
+            cfg,
+            mass,
+            inertia,
+            filter: StateVariableFilter::new(cfg.filter_time),
+            since_reset: 0.0,
+            learned_for: 0.0,
+            s_pp: 0.0,
+            s_py: 0.0,
+            s_yy: 0.0,
+            s_n: 0.0,
+            mean_dt: 0.01,
+        }
+    }
+
+    fn inputs(y: &Vector4<f64>, u: &Vector3<f64>) -> SMatrix<f64, 1, CHANNELS> {
+        SMatrix::<f64, 1, CHANNELS>::from_row_slice(&[y[0], y[1], y[3], u[0], u[1], u[2]])
+    }
+
+    /// Restarts the filters from one measurement (after a start or a gap); what has been
+    /// learned so far is kept.
+    pub fn reset(&mut self, y: &Vector4<f64>, u: &Vector3<f64>) {
+        self.filter.reset(&Self::inputs(y, u));
+        self.since_reset = 0.0;
+    }
+
+    /// Advances the filters over `dt` with `y` = [x, y, θ, θ̇] and `u` = B_v(θ) τ held, and, when
+    /// `learn` is true and the filters have settled, adds the three rows to the fit.
+    pub fn update(&mut self, dt: f64, y: &Vector4<f64>, u: &Vector3<f64>, learn: bool) {
+        self.filter.step(dt, &Self::inputs(y, u));
+        self.since_reset += dt;
+        if !learn || self.since_reset < 5.0 * self.cfg.filter_time {
+            return;
+        }
+        let f = &self.filter;
+        let rows = [
+            (f.value(3) - f.accel(0), f.rate(0) / self.mass),
+            (f.value(4) - f.accel(1), f.rate(1) / self.mass),
+            (f.value(5) - f.rate(2), f.value(2) / self.inertia),
+        ];
+        let lambda = (-dt / self.cfg.forgetting_time).exp();
+        self.s_pp *= lambda;
+        self.s_py *= lambda;
+        self.s_yy *= lambda;
+        self.s_n *= lambda;
+        for (yv, phi) in rows {
+            self.s_pp += phi * phi;
+            self.s_py += phi * yv;
+            self.s_yy += yv * yv;
+            self.s_n += 1.0;
+        }
+        self.mean_dt += 0.01 * (dt - self.mean_dt);
+        self.learned_for += dt;
+    }
+
+    /// β̂, once any excitation has been seen.
+    pub fn estimate(&self) -> Option<f64> {
+        (self.s_pp > 1e-9).then(|| self.s_py / self.s_pp)
+    }
+
+    /// The standard error of β̂, inflated for the correlation the filter puts between rows.
+    pub fn std_error(&self) -> Option<f64> {
+        let beta = self.estimate()?;
+        let rss = (self.s_yy - beta * self.s_py).max(0.0);
+        let var = rss / (self.s_n - 1.0).max(1.0);
+        let correlated = (2.0 * self.cfg.filter_time / self.mean_dt).max(1.0);
+        Some((var / self.s_pp * correlated).sqrt())
+    }
+
+    pub fn converged(&self) -> bool {
+        match (self.estimate(), self.std_error()) {
+            (Some(b), Some(se)) => {
+                self.learned_for >= self.cfg.min_time
+                    && b > 0.0
+                    && se <= self.cfg.convergence * b.max(0.05)
+            }
+            _ => false,
+        }
+    }
+}
+
+/// The paper's eq. 17 (corrected sign), with first-order filters of time constant `filter_time`
+/// on θ̇ and on the torque term, the derivative taken through the same filter, evaluated only
+/// while |θ̇| exceeds `min_yaw_rate`, and the result smoothed with `output_time`.
+#[derive(Debug, Clone)]
+pub struct Eq17 {
+    inertia: f64,
+    filter_time: f64,
+    output_time: f64,
+    min_yaw_rate: f64,
+    rate_f: f64,
+    u_f: f64,
+    estimate: Option<f64>,
+}
+
+impl Eq17 {
+    pub fn new(inertia: f64) -> Self {
+        Self {
+            inertia,
+            filter_time: 0.1,
+            output_time: 1.0,
+            min_yaw_rate: 0.1,
+            rate_f: 0.0,
+            u_f: 0.0,
+            estimate: None,
+        }
+    }
+
+    /// `u_theta` = h(τ1 - τ2 - τ3 + τ4).
+    pub fn update(&mut self, dt: f64, theta_dot: f64, u_theta: f64) {
+        let a = -(-dt / self.filter_time).exp_m1();
+        let prev = self.rate_f;
+        self.rate_f += a * (theta_dot - self.rate_f);
+        self.u_f += a * (u_theta - self.u_f);
+        let accel = (self.rate_f - prev) / dt;
+        if self.rate_f.abs() < self.min_yaw_rate {
+            return;
+        }
+        let raw = self.inertia / self.rate_f * (self.u_f - accel);
+        let b = -(-dt / self.output_time).exp_m1();
+        self.estimate = Some(match self.estimate {
+            Some(e) => e + b * (raw - e),
+            None => raw,
+        });
+    }
+
+    pub fn estimate(&self) -> Option<f64> {
+        self.estimate
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Exact yaw-only motion under a sinusoidal torque term: θ̈ = -(β/I) θ̇ + u_θ.
+    #[test]
+    fn rls_recovers_friction_from_yaw_row() {
+        let (m, i, beta) = (6.0, 0.0945, 0.8);
+        let mut rls = FrictionRls::new(FrictionConfig::default(), m, i);
+        let mut eq17 = Eq17::new(i);
+        let dt = 0.01;
+        let mut rate: f64 = 0.5;
+        let mut t = 0.0;
+        let u_of = |t: f64| 6.0 + 4.0 * (0.7 * t).sin();
+        rls.reset(
+            &Vector4::new(0.0, 0.0, 0.0, rate),
+            &Vector3::new(0.0, 0.0, u_of(0.0)),
+        );
+        for _ in 0..3000 {
+            let u = u_of(t);
+            // Exact solution of the linear ODE over one step with u held.
+            let k = -beta / i;
+            let next = rate * (k * dt).exp() + u * (k * dt).exp_m1() / k;
+            rls.update(
+                dt,
+                &Vector4::new(0.0, 0.0, 0.0, 0.5 * (rate + next)),
+                &Vector3::new(0.0, 0.0, u),
+                true,
+            );
+            eq17.update(dt, next, u);
+            rate = next;
+            t += dt;
+        }
+        let b = rls.estimate().unwrap();
+        assert!((b - beta).abs() < 0.01 * beta, "{b}");
+        assert!(rls.converged());
+        let e = eq17.estimate().unwrap();
+        assert!((e - beta).abs() < 0.1 * beta, "eq17 {e}");
+    }
+
+    #[test]
+    fn no_excitation_no_estimate() {
+        let mut rls = FrictionRls::new(FrictionConfig::default(), 6.0, 0.0945);
+        rls.reset(&Vector4::zeros(), &Vector3::zeros());
+        for _ in 0..1000 {
+            rls.update(0.01, &Vector4::zeros(), &Vector3::zeros(), true);
+        }
+        assert!(rls.estimate().is_none());
+        assert!(!rls.converged());
+    }
+}
