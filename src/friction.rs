@@ -33,10 +33,13 @@ pub struct FrictionConfig {
     pub filter_time: f64,
     /// Forgetting time constant of the weighted least squares, s.
     pub forgetting_time: f64,
-    /// Converged once the estimate's standard error is below this fraction of the estimate.
+    /// Converged once the estimate's standard error is below this fraction of the estimate
+    /// (of 1.0 for estimates below 1.0: the noise floor is absolute).
     pub convergence: f64,
     /// Least time of learning before the estimate may count as converged, s.
     pub min_time: f64,
+    /// Clean time that must follow a row before it enters the fit, s.
+    pub commit_delay: f64,
 }
 
 impl Default for FrictionConfig {
@@ -44,8 +47,9 @@ impl Default for FrictionConfig {
         Self {
             filter_time: 0.5,
             forgetting_time: 30.0,
-            convergence: 0.005,
+            convergence: 0.02,
             min_time: 5.0,
+            commit_delay: 1.0,
         }
     }
 }
@@ -62,7 +66,7 @@ struct StateVariableFilter {
     phi: Matrix2<f64>,
     gamma_b: Vector2<f64>,
     w: SMatrix<f64, 2, CHANNELS>,
-    last_input: SMatrix<f64, 1, CHANNELS>,
+    current: SMatrix<f64, 1, CHANNELS>,
 }
 
 impl StateVariableFilter {
@@ -74,25 +78,32 @@ impl StateVariableFilter {
             phi: Matrix2::identity(),
             gamma_b: Vector2::zeros(),
             w: SMatrix::zeros(),
-            last_input: SMatrix::zeros(),
+            current: SMatrix::zeros(),
         }
     }
 
     fn reset(&mut self, q: &SMatrix<f64, 1, CHANNELS>) {
         self.w.fill(0.0);
         self.w.set_row(0, q);
-        self.last_input = *q;
+        self.current = *q;
     }
 
-    fn step(&mut self, dt: f64, q: &SMatrix<f64, 1, CHANNELS>) {
+    /// Advances over `dt` with `held` as the input over the interval; `current` is the input's
+    /// value at the end of it.
+    fn step(
+        &mut self,
+        dt: f64,
+        held: &SMatrix<f64, 1, CHANNELS>,
+        current: &SMatrix<f64, 1, CHANNELS>,
+    ) {
         if dt != self.cached_dt {
             let (phi, gamma) = zoh::block2(&self.m, dt);
             self.phi = phi;
             self.gamma_b = gamma.column(1) / (self.t * self.t);
             self.cached_dt = dt;
         }
-        self.w = self.phi * self.w + self.gamma_b * q;
-        self.last_input = *q;
+        self.w = self.phi * self.w + self.gamma_b * held;
+        self.current = *current;
     }
 
     fn value(&self, c: usize) -> f64 {
@@ -103,9 +114,11 @@ impl StateVariableFilter {
         self.w[(1, c)]
     }
 
-    /// s²F q = (q - F q - 2T sF q)/T², with q the input held over the last interval.
+    /// s²F q = (q - F q - 2T sF q)/T² at the end of the interval. It takes the input's value
+    /// there, not the held one: with the held value a ramp would read an acceleration of
+    /// -q̇Δt/(2T²), a bias of the order of the friction term itself.
     fn accel(&self, c: usize) -> f64 {
-        (self.last_input[c] - self.w[(0, c)] - 2.0 * self.t * self.w[(1, c)]) / (self.t * self.t)
+        (self.current[c] - self.w[(0, c)] - 2.0 * self.t * self.w[(1, c)]) / (self.t * self.t)
     }
 }
 
@@ -118,11 +131,40 @@ pub struct FrictionRls {
     filter: StateVariableFilter,
     since_reset: f64,
     learned_for: f64,
-    s_pp: f64,
-    s_py: f64,
-    s_yy: f64,
-    s_n: f64,
-    mean_dt: f64,
+    /// Rows enter the fit only after `commit_delay` s of clean data have followed them: a fault
+    /// biases the regression from its onset, but the residuals take a while to show it. Rows
+    /// pass through two pending blocks of that length, and a suspicious sample discards both.
+    committed: Sums,
+    older: Sums,
+    newer: Sums,
+    block_age: f64,
+}
+
+/// Exponentially weighted sums of one regression.
+#[derive(Debug, Clone, Copy, Default)]
+struct Sums {
+    pp: f64,
+    py: f64,
+    yy: f64,
+    n: f64,
+    time: f64,
+}
+
+impl Sums {
+    fn decay(&mut self, lambda: f64) {
+        self.pp *= lambda;
+        self.py *= lambda;
+        self.yy *= lambda;
+        self.n *= lambda;
+    }
+
+    fn add(&mut self, other: &Sums) {
+        self.pp += other.pp;
+        self.py += other.py;
+        self.yy += other.yy;
+        self.n += other.n;
+        self.time += other.time;
+    }
 }
 
 impl FrictionRls {
@@ -134,11 +176,10 @@ impl FrictionRls {
             filter: StateVariableFilter::new(cfg.filter_time),
             since_reset: 0.0,
             learned_for: 0.0,
-            s_pp: 0.0,
-            s_py: 0.0,
-            s_yy: 0.0,
-            s_n: 0.0,
-            mean_dt: 0.01,
+            committed: Sums::default(),
+            older: Sums::default(),
+            newer: Sums::default(),
+            block_age: 0.0,
         }
     }
 
@@ -153,12 +194,27 @@ impl FrictionRls {
         self.since_reset = 0.0;
     }
 
-    /// Advances the filters over `dt` with `y` = [x, y, θ, θ̇] and `u` = B_v(θ) τ held, and, when
-    /// `learn` is true and the filters have settled, adds the three rows to the fit.
-    pub fn update(&mut self, dt: f64, y: &Vector4<f64>, u: &Vector3<f64>, learn: bool) {
-        self.filter.step(dt, &Self::inputs(y, u));
+    /// Advances the filters over `dt` with `y` = [x, y, θ, θ̇] and `u` = B_v(θ) τ held over the
+    /// interval (`y_end` is the measurement at its end), and, when `learn` is true and the
+    /// filters have settled, adds the three rows to the fit.
+    pub fn update(
+        &mut self,
+        dt: f64,
+        y: &Vector4<f64>,
+        y_end: &Vector4<f64>,
+        u: &Vector3<f64>,
+        learn: bool,
+    ) {
+        self.filter
+            .step(dt, &Self::inputs(y, u), &Self::inputs(y_end, u));
         self.since_reset += dt;
-        if !learn || self.since_reset < 5.0 * self.cfg.filter_time {
+        if !learn {
+            self.older = Sums::default();
+            self.newer = Sums::default();
+            self.block_age = 0.0;
+            return;
+        }
+        if self.since_reset < 5.0 * self.cfg.filter_time {
             return;
         }
         let f = &self.filter;
@@ -168,32 +224,41 @@ impl FrictionRls {
             (f.value(5) - f.rate(2), f.value(2) / self.inertia),
         ];
         let lambda = (-dt / self.cfg.forgetting_time).exp();
-        self.s_pp *= lambda;
-        self.s_py *= lambda;
-        self.s_yy *= lambda;
-        self.s_n *= lambda;
-        for (yv, phi) in rows {
-            self.s_pp += phi * phi;
-            self.s_py += phi * yv;
-            self.s_yy += yv * yv;
-            self.s_n += 1.0;
+        for s in [&mut self.committed, &mut self.older, &mut self.newer] {
+            s.decay(lambda);
         }
-        self.mean_dt += 0.01 * (dt - self.mean_dt);
-        self.learned_for += dt;
+        for (yv, phi) in rows {
+            self.newer.pp += phi * phi;
+            self.newer.py += phi * yv;
+            self.newer.yy += yv * yv;
+            self.newer.n += 1.0;
+        }
+        self.newer.time += dt;
+        self.block_age += dt;
+        if self.block_age >= self.cfg.commit_delay {
+            let older = std::mem::replace(&mut self.older, self.newer);
+            self.committed.add(&older);
+            self.learned_for += older.time;
+            self.newer = Sums::default();
+            self.block_age = 0.0;
+        }
     }
 
     /// β̂, once any excitation has been seen.
     pub fn estimate(&self) -> Option<f64> {
-        (self.s_pp > 1e-9).then(|| self.s_py / self.s_pp)
+        let c = &self.committed;
+        (c.pp > 1e-9).then(|| c.py / c.pp)
     }
 
-    /// The standard error of β̂, inflated for the correlation the filter puts between rows.
+    /// The standard error of β̂.
     pub fn std_error(&self) -> Option<f64> {
         let beta = self.estimate()?;
-        let rss = (self.s_yy - beta * self.s_py).max(0.0);
-        let var = rss / (self.s_n - 1.0).max(1.0);
-        let correlated = (2.0 * self.cfg.filter_time / self.mean_dt).max(1.0);
-        Some((var / self.s_pp * correlated).sqrt())
+        let c = &self.committed;
+        let rss = (c.yy - beta * c.py).max(0.0);
+        let var = rss / (c.n - 1.0).max(1.0);
+        // The fit's residuals are dominated by the sensor noise that enters s²F x directly
+        // (white, sample to sample), so no correlation correction is applied.
+        Some((var / c.pp).sqrt())
     }
 
     pub fn converged(&self) -> bool {
@@ -201,7 +266,7 @@ impl FrictionRls {
             (Some(b), Some(se)) => {
                 self.learned_for >= self.cfg.min_time
                     && b > 0.0
-                    && se <= self.cfg.convergence * b.max(0.05)
+                    && se <= self.cfg.convergence * b.max(1.0)
             }
             _ => false,
         }
@@ -303,7 +368,13 @@ mod tests {
         let mut rls = FrictionRls::new(FrictionConfig::default(), 6.0, 0.0945);
         rls.reset(&Vector4::zeros(), &Vector3::zeros());
         for _ in 0..1000 {
-            rls.update(0.01, &Vector4::zeros(), &Vector3::zeros(), true);
+            rls.update(
+                0.01,
+                &Vector4::zeros(),
+                &Vector4::zeros(),
+                &Vector3::zeros(),
+                true,
+            );
         }
         assert!(rls.estimate().is_none());
         assert!(!rls.converged());

@@ -8,6 +8,7 @@
 pub mod control;
 pub mod detector;
 pub mod dynamics;
+pub mod evaluate;
 pub mod friction;
 pub mod sim;
 pub mod trajectory;

@@ -269,16 +269,11 @@ impl Detector {
         params.validate()?;
         config.validate()?;
         let design = Design::new(params, params.friction, config.poles);
-        let thresholds = config.thresholds.unwrap_or_else(|| {
-            config
-                .threshold_model
-                .thresholds(&design, config.residual_filter)
-        });
-        Ok(Self {
+        let mut det = Self {
             params,
             config,
             mode,
-            thresholds,
+            thresholds: [0.0; 4],
             bank: ObserverBank::new(design),
             friction: FrictionRls::new(config.friction_estimator, params.mass, params.inertia),
             friction_armed: mode != FrictionMode::Auto,
@@ -290,7 +285,26 @@ impl Detector {
             settled_since: None,
             armed: false,
             samples: 0,
-        })
+        };
+        det.update_thresholds();
+        Ok(det)
+    }
+
+    /// Thresholds from the configuration, or derived for the current β̄ (see [`ThresholdModel`]);
+    /// in auto mode with the tolerance of a converged estimate.
+    fn update_thresholds(&mut self) {
+        let m = &self.config.threshold_model;
+        let beta_bar = self.bank.design().beta_bar.max(1e-3);
+        let uncertainty = match (self.mode, self.friction.std_error()) {
+            // Three standard errors of the estimate, but never below the configured tolerance.
+            (FrictionMode::Auto, Some(se)) if self.friction_armed => {
+                m.auto_friction_uncertainty.max(3.0 * se / beta_bar)
+            }
+            _ => m.friction_uncertainty,
+        };
+        self.thresholds = self.config.thresholds.unwrap_or_else(|| {
+            m.thresholds(self.bank.design(), self.config.residual_filter, uncertainty)
+        });
     }
 
     pub fn params(&self) -> &VehicleParams {
@@ -321,6 +335,10 @@ impl Detector {
     /// The least-squares estimate β̂, once there has been excitation.
     pub fn friction_estimate(&self) -> Option<f64> {
         self.friction.estimate()
+    }
+
+    pub fn friction_std_error(&self) -> Option<f64> {
+        self.friction.std_error()
     }
 
     pub fn friction_converged(&self) -> bool {
@@ -405,7 +423,7 @@ impl Detector {
 
         let healthy = self.logic.active().is_none() && (!self.armed || !signature.contains(&true));
         let u: Vector3<f64> = self.params.accel_matrix(mid[2]) * prev.tau;
-        self.friction.update(dt, &mid, &u, healthy);
+        self.friction.update(dt, &mid, &y, &u, healthy);
 
         let mut events = Events::default();
         if self.armed {
@@ -452,10 +470,10 @@ impl Detector {
             if !self.friction.converged() {
                 return;
             }
+            self.friction_armed = true;
             if let Some(b) = self.friction.estimate() {
                 self.set_nominal_friction(b);
             }
-            self.friction_armed = true;
             self.settled_since = None;
         }
         let settled =
@@ -493,6 +511,7 @@ impl Detector {
         self.params.friction = beta_bar;
         self.bank
             .set_design(Design::new(self.params, beta_bar, self.config.poles));
+        self.update_thresholds();
     }
 }
 

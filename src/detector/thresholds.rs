@@ -59,8 +59,10 @@ impl NoiseModel {
 #[serde(default, deny_unknown_fields)]
 pub struct ThresholdModel {
     pub noise: NoiseModel,
-    /// |β - β̄| / β̄ the detector must tolerate.
+    /// |β - β̄| / β̄ the detector must tolerate with a fixed β̄.
     pub friction_uncertainty: f64,
+    /// The same once the auto-friction estimator has converged.
+    pub auto_friction_uncertainty: f64,
     /// The operating envelope: largest speed (m/s) and yaw rate (rad/s).
     pub max_speed: f64,
     pub max_yaw_rate: f64,
@@ -77,6 +79,7 @@ impl Default for ThresholdModel {
         Self {
             noise: NoiseModel::default(),
             friction_uncertainty: 0.1,
+            auto_friction_uncertainty: 0.01,
             max_speed: 1.0,
             max_yaw_rate: 1.0,
             sample_rate: 100.0,
@@ -94,6 +97,7 @@ impl ThresholdModel {
             self.noise.theta,
             self.noise.theta_dot,
             self.friction_uncertainty,
+            self.auto_friction_uncertainty,
             self.max_speed,
             self.max_yaw_rate,
             self.n_sigma,
@@ -108,8 +112,14 @@ impl ThresholdModel {
         Ok(())
     }
 
-    /// δ_j for a design (the same for all four observers, which are symmetric).
-    pub fn thresholds(&self, design: &Design, residual_filter: f64) -> [f64; 4] {
+    /// δ_j for a design (the same for all four observers, which are symmetric), tolerating a
+    /// relative friction error `friction_uncertainty`.
+    pub fn thresholds(
+        &self,
+        design: &Design,
+        residual_filter: f64,
+        friction_uncertainty: f64,
+    ) -> [f64; 4] {
         let dt = 1.0 / self.sample_rate;
         let alpha = if residual_filter > 0.0 {
             -(-dt / residual_filter).exp_m1()
@@ -120,7 +130,7 @@ impl ThresholdModel {
         let n = &self.noise;
         let noise = self.n_sigma * k * (n.x * n.x + n.y * n.y + n.theta * n.theta).sqrt();
         let p = &design.params;
-        let dbeta = self.friction_uncertainty * design.beta_bar;
+        let dbeta = friction_uncertainty * design.beta_bar;
         let col = 1.0 / (std::f64::consts::SQRT_2 * p.mass * p.wheel_radius * p.h());
         let accel = dbeta * (self.max_speed / p.mass + col * self.max_yaw_rate / p.inertia);
         let [p1, p2] = design.poles.position;

@@ -1,0 +1,106 @@
+//! Offline evaluation: a simulated run through a detector, and the verdict on what it raised.
+//! Shared by the tests, `scenario` and the studies in the notes.
+
+use crate::detector::{AlarmEvent, AlarmKind, Detector, Transition};
+use crate::sim::{Record, SimConfig, Simulator};
+
+/// What a detector made of one run.
+#[derive(Debug, Clone, Default)]
+pub struct Outcome {
+    pub events: Vec<AlarmEvent>,
+    /// Vehicle time at which the bank first armed.
+    pub armed_at: Option<f64>,
+    pub samples: usize,
+    /// Largest residuals while armed and before the first fault's onset.
+    pub max_healthy_residuals: [f64; 4],
+    pub friction_estimate: Option<f64>,
+    pub friction_nominal: f64,
+}
+
+/// Runs `cfg` through `det`, calling `each` with every record and what the detector made of it
+/// (`None` for a dropped sample).
+pub fn run_with(
+    cfg: SimConfig,
+    det: &mut Detector,
+    mut each: impl FnMut(&Record, Option<&crate::detector::Step>, &Detector),
+) -> Outcome {
+    let onset = cfg
+        .faults
+        .iter()
+        .map(|f| f.onset + cfg.start_time)
+        .fold(f64::INFINITY, f64::min);
+    let mut out = Outcome::default();
+    for rec in Simulator::new(cfg) {
+        if rec.dropped {
+            each(&rec, None, det);
+            continue;
+        }
+        let step = det
+            .push(&rec.sample)
+            .expect("the simulator produces valid, increasing samples");
+        out.samples += 1;
+        if step.armed {
+            out.armed_at.get_or_insert(rec.sample.t);
+            if rec.sample.t < onset {
+                for (m, r) in out.max_healthy_residuals.iter_mut().zip(step.residuals) {
+                    *m = m.max(r);
+                }
+            }
+        }
+        out.events.extend(step.events.iter().copied());
+        each(&rec, Some(&step), det);
+    }
+    out.friction_estimate = det.friction_estimate();
+    out.friction_nominal = det.friction_nominal();
+    out
+}
+
+pub fn run(cfg: SimConfig, det: &mut Detector) -> Outcome {
+    run_with(cfg, det, |_, _, _| {})
+}
+
+/// The verdict on a run with at most one injected fault.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Verdict {
+    /// Nothing raised, and nothing was injected.
+    Quiet,
+    /// The right actuator raised, `delay` s after the onset, and nothing else at any time.
+    Isolated { delay: f64 },
+    /// Something was raised that should not have been (before the onset, or another kind).
+    FalseAlarm { kind: AlarmKind, t: f64 },
+    /// A fault was injected and not isolated within the allowed delay.
+    Missed,
+}
+
+impl Outcome {
+    pub fn raised(&self) -> impl Iterator<Item = &AlarmEvent> {
+        self.events
+            .iter()
+            .filter(|e| e.transition == Transition::Raised)
+    }
+
+    /// Judges against an injected fault `(actuator, onset)` (or none), allowing `within` s.
+    pub fn verdict(&self, fault: Option<(u8, f64)>, within: f64) -> Verdict {
+        for e in self.raised() {
+            match fault {
+                Some((j, onset)) if e.kind == AlarmKind::ActuatorFault(j) && e.t >= onset => {}
+                _ => {
+                    return Verdict::FalseAlarm {
+                        kind: e.kind,
+                        t: e.t,
+                    };
+                }
+            }
+        }
+        match fault {
+            None => Verdict::Quiet,
+            Some((j, onset)) => match self
+                .raised()
+                .find(|e| e.kind == AlarmKind::ActuatorFault(j))
+            {
+                Some(e) if e.t - onset <= within => Verdict::Isolated { delay: e.t - onset },
+                _ => Verdict::Missed,
+            },
+        }
+    }
+}
