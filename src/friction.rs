@@ -349,6 +349,7 @@ mod tests {
             rls.update(
                 dt,
                 &Vector4::new(0.0, 0.0, 0.0, 0.5 * (rate + next)),
+                &Vector4::new(0.0, 0.0, 0.0, next),
                 &Vector3::new(0.0, 0.0, u),
                 true,
             );
