@@ -10,27 +10,28 @@ fn main() {
                 radius: 2.0,
                 speed: 1.0,
             },
-            Heading::Fixed(0.0),
+            Heading::Fixed(0.3),
         ),
         (
             Path::Line {
                 speed: 1.0,
                 direction: 0.5,
             },
-            Heading::Fixed(0.0),
+            Heading::AlongPath,
         ),
         (
-            Path::Circle {
-                radius: 2.0,
+            Path::FigureEight {
+                size: 2.0,
                 speed: 1.0,
             },
             Heading::AlongPath,
         ),
     ] {
-        for beta in [0.5, 2.0] {
+        for beta in [0.5] {
             let mut cfg = SimConfig::new(Trajectory::new(p, h));
             cfg.plant.friction = beta;
-            cfg.duration = 30.0;
+            cfg.duration = 50.0;
+            cfg.seed = 77;
             let mut det = Detector::with_friction(
                 VehicleParams::default(),
                 DetectorConfig::default(),
@@ -40,14 +41,14 @@ fn main() {
             let mut k = 0;
             let out = evaluate::run_with(cfg, &mut det, |r, _s, d| {
                 k += 1;
-                if k % 300 == 0 {
+                if k % 500 == 0 {
                     println!(
-                        "  t {:.1} est {:?} conv {:?} armed {} res {:.4?} th {:.4}",
+                        "  t {:.1} est {:?} se {:?} armed {} nominal {:.4} th {:.4}",
                         r.sample.t,
                         d.friction_estimate(),
                         d.friction_std_error(),
                         d.is_armed(),
-                        d.residuals(),
+                        d.friction_nominal(),
                         d.thresholds()[0]
                     );
                 }

@@ -138,6 +138,8 @@ pub struct FrictionRls {
     older: Sums,
     newer: Sums,
     block_age: f64,
+    /// The estimate before the last commit: convergence also asks that it has stopped moving.
+    previous_estimate: Option<f64>,
 }
 
 /// Exponentially weighted sums of one regression.
@@ -180,6 +182,7 @@ impl FrictionRls {
             older: Sums::default(),
             newer: Sums::default(),
             block_age: 0.0,
+            previous_estimate: None,
         }
     }
 
@@ -214,7 +217,9 @@ impl FrictionRls {
             self.block_age = 0.0;
             return;
         }
-        if self.since_reset < 5.0 * self.cfg.filter_time {
+        // The filters start from rest while the vehicle may be moving: their transient
+        // (t/T)·e^{-t/T} is below 1e-3 of the initial error after 10 T.
+        if self.since_reset < 10.0 * self.cfg.filter_time {
             return;
         }
         let f = &self.filter;
@@ -236,6 +241,7 @@ impl FrictionRls {
         self.newer.time += dt;
         self.block_age += dt;
         if self.block_age >= self.cfg.commit_delay {
+            self.previous_estimate = self.estimate();
             let older = std::mem::replace(&mut self.older, self.newer);
             self.committed.add(&older);
             self.learned_for += older.time;
@@ -262,11 +268,13 @@ impl FrictionRls {
     }
 
     pub fn converged(&self) -> bool {
-        match (self.estimate(), self.std_error()) {
-            (Some(b), Some(se)) => {
+        match (self.estimate(), self.std_error(), self.previous_estimate) {
+            (Some(b), Some(se), Some(prev)) => {
+                let tol = self.cfg.convergence * b.max(1.0);
                 self.learned_for >= self.cfg.min_time
                     && b > 0.0
-                    && se <= self.cfg.convergence * b.max(1.0)
+                    && se <= tol
+                    && (b - prev).abs() <= 0.25 * tol
             }
             _ => false,
         }

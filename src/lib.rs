@@ -5,11 +5,13 @@
 //! The math ([`dynamics`], [`detector`], [`friction`], [`zoh`]) depends only on nalgebra and
 //! serde: no async and no I/O, so it runs on a robot as well as in the server.
 
+pub mod cli;
 pub mod control;
 pub mod detector;
 pub mod dynamics;
 pub mod evaluate;
 pub mod friction;
+pub mod samplelog;
 pub mod sim;
 pub mod trajectory;
 pub mod zoh;

@@ -242,6 +242,8 @@ pub struct Detector {
     bank: ObserverBank,
     friction: FrictionRls,
     friction_armed: bool,
+    /// β̄ follows β̂ through this first-order filter; the design follows it in steps.
+    friction_target: f64,
     logic: AlarmLogic,
     prev: Option<Previous>,
     filtered: [Vector4<f64>; 4],
@@ -277,6 +279,7 @@ impl Detector {
             bank: ObserverBank::new(design),
             friction: FrictionRls::new(config.friction_estimator, params.mass, params.inertia),
             friction_armed: mode != FrictionMode::Auto,
+            friction_target: params.friction,
             logic: AlarmLogic::new(config.holds),
             prev: None,
             filtered: [Vector4::zeros(); 4],
@@ -497,18 +500,19 @@ impl Detector {
         let Some(b) = self.friction.estimate().filter(|b| *b >= 0.0) else {
             return;
         };
-        let current = self.bank.design().beta_bar;
         let a = -(-dt / self.config.friction_adapt_time).exp_m1();
-        let next = current + a * (b - current);
+        self.friction_target += a * (b - self.friction_target);
         // Redesigning is cheap, but there is no reason to do it for changes far below what the
         // thresholds can see.
-        if (next - current).abs() > 1e-4 * current.max(0.05) {
-            self.set_nominal_friction(next);
+        let current = self.bank.design().beta_bar;
+        if (self.friction_target - current).abs() > 1e-3 * current.max(0.05) {
+            self.set_nominal_friction(self.friction_target);
         }
     }
 
     fn set_nominal_friction(&mut self, beta_bar: f64) {
         self.params.friction = beta_bar;
+        self.friction_target = beta_bar;
         self.bank
             .set_design(Design::new(self.params, beta_bar, self.config.poles));
         self.update_thresholds();

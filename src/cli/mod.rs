@@ -1,0 +1,92 @@
+//! The `ugv-fdi` command line.
+
+mod design;
+mod detect;
+
+use crate::detector::{Detector, DetectorConfig, FrictionMode};
+use crate::dynamics::VehicleParams;
+use clap::{Args, Parser, Subcommand};
+use std::path::{Path, PathBuf};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "ugv-fdi",
+    version,
+    about = "Actuator fault detection and isolation for mecanum-wheel UGV fleets"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Replay a sample log through the detector; one JSON line per alarm event on stdout.
+    Detect(detect::DetectArgs),
+    /// Derive thresholds from a fault-free log, as JSON that `detect --thresholds` accepts.
+    Calibrate(detect::CalibrateArgs),
+    /// Print the observer matrices at one operating point and the polytope stability check.
+    Design(design::DesignArgs),
+}
+
+/// How to build a detector: shared by `detect` and `calibrate`.
+#[derive(Args, Debug, Clone)]
+pub struct DetectorArgs {
+    /// JSON file with vehicle parameters (mass, inertia, wheel_radius, half_width, half_length,
+    /// friction); missing fields take the paper's values.
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Nominal friction β̄, or `auto` to estimate it online (defaults to params.friction).
+    #[arg(long)]
+    pub friction: Option<FrictionMode>,
+    /// JSON file with detector settings (poles, holds, noise model, ...); see DetectorConfig.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// JSON file with `{"thresholds": [4 numbers]}` (the output of `calibrate`).
+    #[arg(long)]
+    pub thresholds: Option<PathBuf>,
+}
+
+#[derive(serde::Deserialize)]
+struct ThresholdFile {
+    thresholds: [f64; 4],
+}
+
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+impl DetectorArgs {
+    pub fn params(&self) -> Result<VehicleParams, String> {
+        let p: VehicleParams = match &self.params {
+            Some(path) => read_json(path)?,
+            None => VehicleParams::default(),
+        };
+        p.validate().map(|_| p)
+    }
+
+    pub fn build(&self) -> Result<Detector, String> {
+        let params = self.params()?;
+        let mut config: DetectorConfig = match &self.config {
+            Some(path) => read_json(path)?,
+            None => DetectorConfig::default(),
+        };
+        if let Some(path) = &self.thresholds {
+            config.thresholds = Some(read_json::<ThresholdFile>(path)?.thresholds);
+        }
+        let mode = self
+            .friction
+            .unwrap_or(FrictionMode::Fixed(params.friction));
+        Detector::with_friction(params, config, mode)
+    }
+}
+
+pub fn run(cli: Cli) -> Result<(), String> {
+    match cli.command {
+        Command::Detect(a) => detect::detect(&a),
+        Command::Calibrate(a) => detect::calibrate(&a),
+        Command::Design(a) => design::design(&a),
+    }
+}
