@@ -90,6 +90,11 @@ impl VehicleParams {
     /// Rows 4-6 of B(θ): the map from wheel torques to world-frame accelerations [ẍ, ÿ, θ̈].
     pub fn accel_matrix(&self, theta: f64) -> Matrix3x4<f64> {
         let (r1, r2) = self.rho(theta);
+        self.accel_matrix_rho(r1, r2)
+    }
+
+    /// [`Self::accel_matrix`] from (ρ1, ρ2), for callers that already have them.
+    pub fn accel_matrix_rho(&self, r1: f64, r2: f64) -> Matrix3x4<f64> {
         let h = self.h();
         Matrix3x4::new(r2, r1, r2, r1, r1, -r2, r1, -r2, h, -h, -h, h)
     }

@@ -138,6 +138,8 @@ pub struct FrictionRls {
     older: Sums,
     newer: Sums,
     block_age: f64,
+    lambda: f64,
+    lambda_dt: f64,
     /// The estimate before the last commit: convergence also asks that it has stopped moving.
     previous_estimate: Option<f64>,
 }
@@ -183,6 +185,8 @@ impl FrictionRls {
             newer: Sums::default(),
             block_age: 0.0,
             previous_estimate: None,
+            lambda: 1.0,
+            lambda_dt: f64::NAN,
         }
     }
 
@@ -228,7 +232,11 @@ impl FrictionRls {
             (f.value(4) - f.accel(1), f.rate(1) / self.mass),
             (f.value(5) - f.rate(2), f.value(2) / self.inertia),
         ];
-        let lambda = (-dt / self.cfg.forgetting_time).exp();
+        if dt != self.lambda_dt {
+            self.lambda_dt = dt;
+            self.lambda = (-dt / self.cfg.forgetting_time).exp();
+        }
+        let lambda = self.lambda;
         for s in [&mut self.committed, &mut self.older, &mut self.newer] {
             s.decay(lambda);
         }

@@ -37,8 +37,10 @@ fn quiet() -> NoiseModel {
 }
 
 fn detector(beta_bar: f64) -> Detector {
-    let mut p = VehicleParams::default();
-    p.friction = beta_bar;
+    let p = VehicleParams {
+        friction: beta_bar,
+        ..Default::default()
+    };
     Detector::new(p, DetectorConfig::default()).unwrap()
 }
 

@@ -11,7 +11,7 @@
 
 use super::design::Design;
 use super::discretize::Discretizer;
-use nalgebra::{Matrix6x4, Vector4, Vector6};
+use nalgebra::{Matrix6x4, Vector3, Vector4, Vector6};
 
 #[derive(Debug, Clone)]
 pub struct ObserverBank {
@@ -50,28 +50,36 @@ impl ObserverBank {
     }
 
     /// Advances all four observers over an interval of length `dt` with τ and y held at the given
-    /// values, and the varying matrices evaluated at (θ, θ̇) = (y₃, y₄).
-    pub fn propagate(&mut self, dt: f64, tau: &Vector4<f64>, y: &Vector4<f64>) {
+    /// values, and the varying matrices evaluated at (θ, θ̇) = (y₃, y₄). Returns B_v(θ) τ, the
+    /// accelerations the torques alone command (the friction estimator's input).
+    pub fn propagate(&mut self, dt: f64, tau: &Vector4<f64>, y: &Vector4<f64>) -> Vector3<f64> {
         let d = &self.design;
-        let (theta, theta_dot) = (y[2], y[3]);
-        let b_tau = d.params.input_matrix(theta) * tau;
+        let theta_dot = y[3];
+        let (r1, r2) = d.params.rho(y[2]);
+        let u_acc = d.params.accel_matrix_rho(r1, r2) * tau;
+        let b_tau = Vector6::new(0.0, 0.0, 0.0, u_acc[0], u_acc[1], u_acc[2]);
+        // The part of K_j y that is the same for every j.
+        let k_common = Vector6::new(
+            d.l1 * y[0],
+            d.l1 * y[1],
+            -d.poles.heading * y[2] + y[3],
+            d.l2 * y[0],
+            d.l2 * y[1],
+            -d.poles.yaw_rate * y[3],
+        );
         let mut u = Matrix6x4::zeros();
         for j in 0..4 {
-            let hc = d.h_column(j, theta);
-            let [v0, v1] = d.varying_entries(j, theta, theta_dot);
-            let k_y = Vector6::new(
-                d.l1 * y[0],
-                d.l1 * y[1],
-                -d.poles.heading * y[2] + y[3],
-                d.l2 * y[0] + v0 * y[3],
-                d.l2 * y[1] + v1 * y[3],
-                -d.poles.yaw_rate * y[3],
-            );
-            let col = b_tau + hc * b_tau[5] + k_y - d.n * hc * y[3];
+            let hc = d.h_column_rho(j, r1, r2);
+            let [v0, v1] = d.varying_entries_rho(j, r1, r2, theta_dot);
+            // N H_j[:,4]: H_j[:,4] = [0, 0, 0, a, b, -1] meets only columns 4-6 of N.
+            let n_hc = d.n.column(3) * hc[3] + d.n.column(4) * hc[4] - d.n.column(5);
+            let mut col = b_tau + hc * b_tau[5] + k_common - n_hc * theta_dot;
+            col[3] += v0 * theta_dot;
+            col[4] += v1 * theta_dot;
             u.set_column(j, &col);
         }
-        let (phi, gamma) = self.disc.get(dt);
-        self.z = phi * self.z + gamma * u;
+        self.disc.get(dt).apply(&mut self.z, &u);
+        u_acc
     }
 
     /// x̂_j = z_j - H_j y.
@@ -81,9 +89,10 @@ impl ObserverBank {
 
     /// The four output errors `y - C x̂_j` (eq. 11; γ_j is the norm of each).
     pub fn output_errors(&self, y: &Vector4<f64>) -> [Vector4<f64>; 4] {
+        // C H_j y = [0, 0, 0, -θ̇] for every j, so C x̂_j = C z_j + [0, 0, 0, θ̇].
         std::array::from_fn(|j| {
-            let x = self.estimate(j, y);
-            y - Vector4::new(x[0], x[1], x[2], x[5])
+            let z = self.z.column(j);
+            Vector4::new(y[0] - z[0], y[1] - z[1], y[2] - z[2], -z[5])
         })
     }
 }

@@ -228,6 +228,21 @@ impl AlarmLogic {
     }
 }
 
+/// The wire form: `{"event", "kind", "actuator", "t", "residuals", "thresholds"}`.
+impl Serialize for AlarmEvent {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        let mut m = s.serialize_struct("AlarmEvent", 6)?;
+        m.serialize_field("event", &self.transition)?;
+        m.serialize_field("kind", self.kind.name())?;
+        m.serialize_field("actuator", &self.kind.actuator())?;
+        m.serialize_field("t", &self.t)?;
+        m.serialize_field("residuals", &self.residuals)?;
+        m.serialize_field("thresholds", &self.thresholds)?;
+        m.end()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -304,20 +319,5 @@ mod tests {
         }
         let t = raised.expect("raised despite chatter");
         assert!(t <= 0.21, "{t}");
-    }
-}
-
-/// The wire form: `{"event", "kind", "actuator", "t", "residuals", "thresholds"}`.
-impl Serialize for AlarmEvent {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        use serde::ser::SerializeStruct;
-        let mut m = s.serialize_struct("AlarmEvent", 6)?;
-        m.serialize_field("event", &self.transition)?;
-        m.serialize_field("kind", self.kind.name())?;
-        m.serialize_field("actuator", &self.kind.actuator())?;
-        m.serialize_field("t", &self.t)?;
-        m.serialize_field("residuals", &self.residuals)?;
-        m.serialize_field("thresholds", &self.thresholds)?;
-        m.end()
     }
 }

@@ -102,6 +102,9 @@ pub struct Design {
     pub l2: f64,
     /// The constant N shared by all four observers.
     pub n: Matrix6<f64>,
+    /// 1/h and β̄/I, precomputed for the per-sample path.
+    inv_h: f64,
+    beta_over_inertia: f64,
 }
 
 impl Design {
@@ -126,6 +129,8 @@ impl Design {
             l1,
             l2,
             n,
+            inv_h: 1.0 / params.h(),
+            beta_over_inertia: beta_bar / params.inertia,
         }
     }
 
@@ -146,8 +151,15 @@ impl Design {
 
     /// `H_j[:, 4] = -b_j / (σ_j h)`: the only non-zero column of H_j, since `C b_j = σ_j h e₄`.
     pub fn h_column(&self, j: usize, theta: f64) -> Vector6<f64> {
-        let b = self.params.input_matrix(theta).column(j).into_owned();
-        -b / (YAW_SIGN[j] * self.params.h())
+        let (r1, r2) = self.params.rho(theta);
+        self.h_column_rho(j, r1, r2)
+    }
+
+    /// [`Self::h_column`] from (ρ1, ρ2) of eq. 5.
+    pub fn h_column_rho(&self, j: usize, r1: f64, r2: f64) -> Vector6<f64> {
+        let [b4, b5] = velocity_rows(j, r1, r2);
+        let inv_sh = YAW_SIGN[j] * self.inv_h;
+        Vector6::new(0.0, 0.0, 0.0, -b4 * inv_sh, -b5 * inv_sh, -1.0)
     }
 
     /// Ã_j[4..5, 6] (0-based rows 3 and 4): the only entries of Ã_j that vary with θ and θ̇.
@@ -158,19 +170,19 @@ impl Design {
     /// wrong).
     pub fn varying_entries(&self, j: usize, theta: f64, theta_dot: f64) -> [f64; 2] {
         let (r1, r2) = self.params.rho(theta);
-        let (d1, d2) = (r2, -r1);
-        // Rows 4 and 5 of b_j and of ∂b_j/∂θ, read off eq. 4.
-        let (b, db) = match j {
-            0 => ([r2, r1], [d2, d1]),
-            1 => ([r1, -r2], [d1, -d2]),
-            2 => ([r2, r1], [d2, d1]),
-            _ => ([r1, -r2], [d1, -d2]),
-        };
-        let sh = YAW_SIGN[j] * self.params.h();
-        let k = self.beta_bar / self.params.inertia;
+        self.varying_entries_rho(j, r1, r2, theta_dot)
+    }
+
+    /// [`Self::varying_entries`] from (ρ1, ρ2).
+    pub fn varying_entries_rho(&self, j: usize, r1: f64, r2: f64, theta_dot: f64) -> [f64; 2] {
+        let b = velocity_rows(j, r1, r2);
+        // dρ1/dθ = ρ2, dρ2/dθ = -ρ1.
+        let db = velocity_rows(j, r2, -r1);
+        let inv_sh = YAW_SIGN[j] * self.inv_h;
+        let k = self.beta_over_inertia;
         [
-            -db[0] * theta_dot / sh + b[0] / sh * k,
-            -db[1] * theta_dot / sh + b[1] / sh * k,
+            (-db[0] * theta_dot + b[0] * k) * inv_sh,
+            (-db[1] * theta_dot + b[1] * k) * inv_sh,
         ]
     }
 
@@ -214,6 +226,14 @@ impl Design {
             k.set_column(i, &diff.column(col));
         }
         k
+    }
+}
+
+/// Rows 4 and 5 of column j of B (eq. 4) for given (ρ1, ρ2).
+fn velocity_rows(j: usize, r1: f64, r2: f64) -> [f64; 2] {
+    match j {
+        0 | 2 => [r2, r1],
+        _ => [r1, -r2],
     }
 }
 

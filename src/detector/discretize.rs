@@ -11,18 +11,74 @@
 
 use super::design::Design;
 use crate::zoh;
-use nalgebra::{Matrix6, SMatrix};
+use nalgebra::{Matrix2, Matrix6, Matrix6x4, SMatrix};
 
 /// (pos, vel) index pairs of the two 2×2 blocks, and the two scalar states.
 const BLOCKS: [(usize, usize); 2] = [(0, 3), (1, 4)];
 const SCALARS: [usize; 2] = [2, 5];
 
+/// Φ and Γ of one Δt, kept in the block form of N: the two (position, velocity) pairs share one
+/// 2×2 block, θ and the sixth state have one scalar each.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BlockZoh {
+    pub pos: (Matrix2<f64>, Matrix2<f64>),
+    pub heading: (f64, f64),
+    pub yaw_rate: (f64, f64),
+}
+
+impl BlockZoh {
+    pub fn new(n: &Matrix6<f64>, dt: f64) -> Self {
+        let (p, v) = BLOCKS[0];
+        let m = Matrix2::new(n[(p, p)], n[(p, v)], n[(v, p)], n[(v, v)]);
+        Self {
+            pos: zoh::block2(&m, dt),
+            heading: zoh::scalar(n[(SCALARS[0], SCALARS[0])], dt),
+            yaw_rate: zoh::scalar(n[(SCALARS[1], SCALARS[1])], dt),
+        }
+    }
+
+    /// `Z⁺ = Φ Z + Γ U` using only the non-zero entries (10 of each 36).
+    pub fn apply(&self, z: &mut Matrix6x4<f64>, u: &Matrix6x4<f64>) {
+        let (phi, gam) = &self.pos;
+        for j in 0..4 {
+            for (p, v) in BLOCKS {
+                let (zp, zv, up, uv) = (z[(p, j)], z[(v, j)], u[(p, j)], u[(v, j)]);
+                z[(p, j)] =
+                    phi[(0, 0)] * zp + phi[(0, 1)] * zv + gam[(0, 0)] * up + gam[(0, 1)] * uv;
+                z[(v, j)] =
+                    phi[(1, 0)] * zp + phi[(1, 1)] * zv + gam[(1, 0)] * up + gam[(1, 1)] * uv;
+            }
+            for (s, (f, g)) in SCALARS.into_iter().zip([self.heading, self.yaw_rate]) {
+                z[(s, j)] = f * z[(s, j)] + g * u[(s, j)];
+            }
+        }
+    }
+
+    /// The full 6×6 (Φ, Γ).
+    pub fn matrices(&self) -> (Matrix6<f64>, Matrix6<f64>) {
+        let mut phi = Matrix6::zeros();
+        let mut gamma = Matrix6::zeros();
+        for (p, v) in BLOCKS {
+            for (r, rr) in [(0, p), (1, v)] {
+                for (c, cc) in [(0, p), (1, v)] {
+                    phi[(rr, cc)] = self.pos.0[(r, c)];
+                    gamma[(rr, cc)] = self.pos.1[(r, c)];
+                }
+            }
+        }
+        for (s, (f, g)) in SCALARS.into_iter().zip([self.heading, self.yaw_rate]) {
+            phi[(s, s)] = f;
+            gamma[(s, s)] = g;
+        }
+        (phi, gamma)
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct Discretizer {
     n: Matrix6<f64>,
     cached_dt: f64,
-    phi: Matrix6<f64>,
-    gamma: Matrix6<f64>,
+    zoh: BlockZoh,
 }
 
 impl Discretizer {
@@ -30,43 +86,23 @@ impl Discretizer {
         Self {
             n: design.n,
             cached_dt: f64::NAN,
-            phi: Matrix6::identity(),
-            gamma: Matrix6::zeros(),
+            zoh: BlockZoh::new(&design.n, 0.0),
         }
     }
 
-    /// (Φ(Δt), Γ(Δt)) for the design's N.
-    pub fn get(&mut self, dt: f64) -> (&Matrix6<f64>, &Matrix6<f64>) {
+    /// (Φ(Δt), Γ(Δt)) for the design's N, in block form.
+    pub fn get(&mut self, dt: f64) -> &BlockZoh {
         if dt != self.cached_dt {
-            let (phi, gamma) = block_diagonal(&self.n, dt);
-            self.phi = phi;
-            self.gamma = gamma;
+            self.zoh = BlockZoh::new(&self.n, dt);
             self.cached_dt = dt;
         }
-        (&self.phi, &self.gamma)
+        &self.zoh
     }
 }
 
-/// Φ and Γ of a matrix with the bank's block structure, in closed form.
+/// Φ and Γ of a matrix with the bank's block structure, in closed form, as full matrices.
 pub fn block_diagonal(n: &Matrix6<f64>, dt: f64) -> (Matrix6<f64>, Matrix6<f64>) {
-    let mut phi = Matrix6::zeros();
-    let mut gamma = Matrix6::zeros();
-    for (p, v) in BLOCKS {
-        let m = nalgebra::Matrix2::new(n[(p, p)], n[(p, v)], n[(v, p)], n[(v, v)]);
-        let (bp, bg) = zoh::block2(&m, dt);
-        for (r, rr) in [(0, p), (1, v)] {
-            for (c, cc) in [(0, p), (1, v)] {
-                phi[(rr, cc)] = bp[(r, c)];
-                gamma[(rr, cc)] = bg[(r, c)];
-            }
-        }
-    }
-    for s in SCALARS {
-        let (p, g) = zoh::scalar(n[(s, s)], dt);
-        phi[(s, s)] = p;
-        gamma[(s, s)] = g;
-    }
-    (phi, gamma)
+    BlockZoh::new(n, dt).matrices()
 }
 
 /// The general augmented-matrix exponential, for any 6×6 N (the reference implementation).
@@ -99,6 +135,18 @@ mod tests {
                 assert!((g - gr).amax() < 1e-10, "Γ at Δt={dt}");
             }
         }
+    }
+
+    #[test]
+    fn block_apply_equals_matrix_products() {
+        let d = Design::new(VehicleParams::default(), 1.2, ObserverPoles::default());
+        let b = BlockZoh::new(&d.n, 0.013);
+        let (phi, gamma) = b.matrices();
+        let z0 = Matrix6x4::from_fn(|r, c| (r * 4 + c) as f64 * 0.1 - 1.0);
+        let u = Matrix6x4::from_fn(|r, c| ((r + 2 * c) % 5) as f64 - 2.0);
+        let mut z = z0;
+        b.apply(&mut z, &u);
+        assert!((z - (phi * z0 + gamma * u)).amax() < 1e-14);
     }
 
     #[test]

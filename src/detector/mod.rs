@@ -25,7 +25,7 @@ use crate::dynamics::VehicleParams;
 use crate::friction::{FrictionConfig, FrictionRls};
 use bank::ObserverBank;
 use decision::{AlarmLogic, classify};
-use nalgebra::{Vector3, Vector4};
+use nalgebra::Vector4;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{PI, TAU};
 
@@ -247,6 +247,9 @@ pub struct Detector {
     logic: AlarmLogic,
     prev: Option<Previous>,
     filtered: [Vector4<f64>; 4],
+    /// The residual filter's gain for the last Δt.
+    alpha: f64,
+    alpha_dt: f64,
     residuals: [f64; 4],
     warmup_since: f64,
     settled_since: Option<f64>,
@@ -283,6 +286,8 @@ impl Detector {
             logic: AlarmLogic::new(config.holds),
             prev: None,
             filtered: [Vector4::zeros(); 4],
+            alpha: 1.0,
+            alpha_dt: f64::NAN,
             residuals: [0.0; 4],
             warmup_since: 0.0,
             settled_since: None,
@@ -409,15 +414,19 @@ impl Detector {
         // Inputs held over the interval at their mid-point values: τ was constant over it, and
         // the mid-point of y and θ is second-order accurate for the rest.
         let mid = (prev.y + y) * 0.5;
-        self.bank.propagate(dt, &prev.tau, &mid);
+        let u = self.bank.propagate(dt, &prev.tau, &mid);
         self.prev = Some(Previous { t: s.t, y, tau });
 
         let errors = self.bank.output_errors(&y);
-        let alpha = if self.config.residual_filter > 0.0 {
-            -(-dt / self.config.residual_filter).exp_m1()
-        } else {
-            1.0
-        };
+        if dt != self.alpha_dt {
+            self.alpha_dt = dt;
+            self.alpha = if self.config.residual_filter > 0.0 {
+                -(-dt / self.config.residual_filter).exp_m1()
+            } else {
+                1.0
+            };
+        }
+        let alpha = self.alpha;
         for (f, e) in self.filtered.iter_mut().zip(errors) {
             *f += (e - *f) * alpha;
         }
@@ -425,7 +434,6 @@ impl Detector {
         let signature = std::array::from_fn(|j| self.residuals[j] > self.thresholds[j]);
 
         let healthy = self.logic.active().is_none() && (!self.armed || !signature.contains(&true));
-        let u: Vector3<f64> = self.params.accel_matrix(mid[2]) * prev.tau;
         self.friction.update(dt, &mid, &y, &u, healthy);
 
         let mut events = Events::default();

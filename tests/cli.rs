@@ -1,0 +1,205 @@
+//! The offline commands, run as a user would: the real binary on real files.
+
+use std::process::Command;
+use ugv_fdi::dynamics::ActuatorFault;
+use ugv_fdi::samplelog;
+use ugv_fdi::sim::{SimConfig, Simulator};
+use ugv_fdi::trajectory::{Heading, Path, Trajectory};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("ugv-fdi-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+fn write_log(path: &std::path::Path, fault: Option<(u8, f64)>, ndjson: bool) {
+    let tr = Trajectory::new(
+        Path::FigureEight {
+            size: 2.0,
+            speed: 0.8,
+        },
+        Heading::AlongPath,
+    );
+    let mut cfg = SimConfig::new(tr);
+    cfg.duration = 45.0;
+    cfg.seed = 3;
+    if let Some((j, t)) = fault {
+        cfg.faults.push(ActuatorFault::bias(j, t, 0.3));
+    }
+    let samples = Simulator::new(cfg).map(|r| r.sample);
+    if ndjson {
+        let text: String = samples
+            .map(|s| serde_json::to_string(&s).unwrap() + "\n")
+            .collect();
+        std::fs::write(path, text).unwrap();
+    } else {
+        samplelog::write_csv(std::fs::File::create(path).unwrap(), samples).unwrap();
+    }
+}
+
+fn events(stdout: &[u8]) -> Vec<serde_json::Value> {
+    std::str::from_utf8(stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn detect_reports_the_fault_from_csv_and_ndjson() {
+    for ndjson in [false, true] {
+        let log = tmp(if ndjson { "fault.ndjson" } else { "fault.csv" });
+        write_log(&log, Some((3, 30.0)), ndjson);
+        let out = bin()
+            .args(["detect", "--input"])
+            .arg(&log)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let ev = events(&out.stdout);
+        assert_eq!(ev.len(), 1, "{ev:?}");
+        assert_eq!(ev[0]["event"], "raised");
+        assert_eq!(ev[0]["kind"], "actuator_fault");
+        assert_eq!(ev[0]["actuator"], 3);
+        let t = ev[0]["t"].as_f64().unwrap();
+        assert!((30.0..32.0).contains(&t), "{t}");
+        assert_eq!(ev[0]["residuals"].as_array().unwrap().len(), 4);
+        assert_eq!(ev[0]["thresholds"].as_array().unwrap().len(), 4);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains("1 alarm(s) raised"), "{stderr}");
+    }
+}
+
+#[test]
+fn calibrate_then_detect_with_its_thresholds() {
+    let clean = tmp("clean.csv");
+    write_log(&clean, None, false);
+    let out = bin()
+        .args(["calibrate", "--input"])
+        .arg(&clean)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let cal: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let th: Vec<f64> = serde_json::from_value(cal["thresholds"].clone()).unwrap();
+    let max: Vec<f64> = serde_json::from_value(cal["max_residuals"].clone()).unwrap();
+    for (t, m) in th.iter().zip(&max) {
+        assert!((t - 1.5 * m).abs() < 1e-12 || *t > 1.5 * m);
+    }
+    let th_file = tmp("thresholds.json");
+    std::fs::write(&th_file, &out.stdout).unwrap();
+
+    let faulty = tmp("faulty.csv");
+    write_log(&faulty, Some((2, 30.0)), false);
+    let out = bin()
+        .args(["detect", "--input"])
+        .arg(&faulty)
+        .arg("--thresholds")
+        .arg(&th_file)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let ev = events(&out.stdout);
+    assert_eq!(ev[0]["actuator"], 2);
+    let used: Vec<f64> = serde_json::from_value(ev[0]["thresholds"].clone()).unwrap();
+    assert_eq!(used, th);
+}
+
+#[test]
+fn malformed_rows_stop_with_the_line_number() {
+    let bad = tmp("bad.csv");
+    std::fs::write(
+        &bad,
+        "t,x,y,theta,theta_dot,tau1,tau2,tau3,tau4\n0,0,0,0,0,0,0,0,0\n0.01,0,0,0,0,0,0,0\n",
+    )
+    .unwrap();
+    let out = bin()
+        .args(["detect", "--input"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("line 3"), "{err}");
+
+    std::fs::write(
+        &bad,
+        "t,x,y,theta,theta_dot,tau1,tau2,tau3,tau4\n0,0,0,0,0,0,0,0,0\n0.02,0,0,0,0,0,0,0,0\n0.01,0,0,0,0,0,0,0,0\n",
+    )
+    .unwrap();
+    let out = bin()
+        .args(["detect", "--input"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("line 4") && err.contains("time"), "{err}");
+
+    std::fs::write(
+        &bad,
+        "{\"t\": 0, \"y\": [0, 0, NaN, 0], \"tau\": [0, 0, 0, 0]}\n",
+    )
+    .unwrap();
+    let out = bin()
+        .args(["detect", "--input"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("line 1"));
+}
+
+#[test]
+fn params_file_and_friction_flag() {
+    let params = tmp("params.json");
+    std::fs::write(&params, r#"{"mass": 7.5}"#).unwrap();
+    let out = bin()
+        .args([
+            "design",
+            "--theta",
+            "0.7",
+            "--theta-dot",
+            "-0.4",
+            "--friction",
+            "0.9",
+            "--params",
+        ])
+        .arg(&params)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let d: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(d["params"]["mass"], 7.5);
+    assert_eq!(d["params"]["inertia"], 0.0945);
+    assert_eq!(d["beta_bar"], 0.9);
+    assert_eq!(d["polytope"]["all_hurwitz"], true);
+    assert_eq!(d["observers"].as_array().unwrap().len(), 4);
+    // -β̄/m on the diagonal of Ā.
+    assert!((d["Abar"][3][3].as_f64().unwrap() + 0.9 / 7.5).abs() < 1e-12);
+
+    std::fs::write(&params, r#"{"mass": -1}"#).unwrap();
+    let out = bin()
+        .args(["design", "--params"])
+        .arg(&params)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("mass"));
+}
