@@ -39,7 +39,7 @@ fn main() {
                                 let (params, friction) = if mode == "auto" {
                                     (VehicleParams::default(), FrictionMode::Auto)
                                 } else {
-                                    let off = if seed % 2 == 0 { 1.1 } else { 0.9 };
+                                    let off = if seed.is_multiple_of(2) { 1.1 } else { 0.9 };
                                     (VehicleParams::default(), FrictionMode::Fixed(beta * off))
                                 };
                                 let mut det = Detector::with_friction(params, config, friction).unwrap();
