@@ -20,7 +20,10 @@ fn main() {
                     let mut delay_sum = 0.0;
                     for path in [
                         Path::Circle { radius: 2.0, speed },
-                        Path::Line { speed, direction: 0.5 },
+                        Path::Line {
+                            speed,
+                            direction: 0.5,
+                        },
                         Path::FigureEight { size: 2.0, speed },
                     ] {
                         for heading in [Heading::Fixed(0.3), Heading::AlongPath] {
@@ -42,7 +45,8 @@ fn main() {
                                     let off = if seed.is_multiple_of(2) { 1.1 } else { 0.9 };
                                     (VehicleParams::default(), FrictionMode::Fixed(beta * off))
                                 };
-                                let mut det = Detector::with_friction(params, config, friction).unwrap();
+                                let mut det =
+                                    Detector::with_friction(params, config, friction).unwrap();
                                 let out = evaluate::run(cfg, &mut det);
                                 runs += 1;
                                 faulted += usize::from(fault.is_some());
@@ -57,7 +61,11 @@ fn main() {
                             }
                         }
                     }
-                    let mean = if isolated > 0 { delay_sum / isolated as f64 } else { f64::NAN };
+                    let mean = if isolated > 0 {
+                        delay_sum / isolated as f64
+                    } else {
+                        f64::NAN
+                    };
                     println!(
                         "| {speed} | {beta} | {magnitude} | {mode} | {isolated}/{faulted} | {false_alarms}/{runs} | {mean:.2} |"
                     );

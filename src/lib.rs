@@ -13,5 +13,6 @@ pub mod evaluate;
 pub mod friction;
 pub mod samplelog;
 pub mod sim;
+pub mod swarm;
 pub mod trajectory;
 pub mod zoh;

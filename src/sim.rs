@@ -117,6 +117,7 @@ pub struct Simulator {
     rng: Rng,
     x: Vector6<f64>,
     t: f64,
+    steps: u64,
     last_control: f64,
 }
 
@@ -133,6 +134,7 @@ impl Simulator {
             rng: Rng::new(cfg.seed),
             x,
             t: 0.0,
+            steps: 0,
             last_control: 0.0,
             cfg,
         }
@@ -192,7 +194,13 @@ impl Iterator for Simulator {
             let actual = tau + self.fault_torque(ts, &tau);
             self.x = self.cfg.plant.rk4_step(&self.x, &actual, h);
         }
-        self.t = t + interval;
+        self.steps += 1;
+        // Regular sampling keeps an exact clock (k / rate) instead of accumulating rounding.
+        self.t = if self.cfg.jitter == 0.0 {
+            self.steps as f64 * period
+        } else {
+            t + interval
+        };
         Some(record)
     }
 }

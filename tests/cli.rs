@@ -203,3 +203,25 @@ fn params_file_and_friction_flag() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("mass"));
 }
+
+#[test]
+fn demo_isolates_the_two_swarm_faults() {
+    let out = bin().args(["demo"]).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let raised: Vec<&str> = text.lines().filter(|l| l.contains("RAISED")).collect();
+    assert_eq!(raised.len(), 2, "{text}");
+    assert!(
+        raised[0].contains("ugv2") && raised[0].contains("actuator 2"),
+        "{text}"
+    );
+    assert!(
+        raised[1].contains("ugv5") && raised[1].contains("actuator 3"),
+        "{text}"
+    );
+    assert_eq!(text.matches("| quiet |").count(), 3, "{text}");
+}

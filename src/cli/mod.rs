@@ -1,5 +1,6 @@
 //! The `ugv-fdi` command line.
 
+mod demo;
 mod design;
 mod detect;
 
@@ -27,6 +28,9 @@ pub enum Command {
     Calibrate(detect::CalibrateArgs),
     /// Print the observer matrices at one operating point and the polytope stability check.
     Design(design::DesignArgs),
+    /// Run the paper's swarm scenario (five UGVs, two faults) through the detectors and print
+    /// the alarms and a table of injected faults against alarms.
+    Demo(demo::DemoArgs),
 }
 
 /// How to build a detector: shared by `detect` and `calibrate`.
@@ -88,5 +92,6 @@ pub fn run(cli: Cli) -> Result<(), String> {
         Command::Detect(a) => detect::detect(&a),
         Command::Calibrate(a) => detect::calibrate(&a),
         Command::Design(a) => design::design(&a),
+        Command::Demo(a) => demo::demo(&a),
     }
 }
