@@ -117,49 +117,30 @@ fn calibrate_then_detect_with_its_thresholds() {
     assert_eq!(used, th);
 }
 
+/// Runs `detect` on a log with this text, expects failure, returns stderr.
+fn detect_fails(text: &str) -> String {
+    let bad = tmp("bad.log");
+    std::fs::write(&bad, text).unwrap();
+    let out = bin()
+        .args(["detect", "--input"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!out.status.success(), "accepted {text:?}");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
 #[test]
 fn malformed_rows_stop_with_the_line_number() {
-    let bad = tmp("bad.csv");
-    std::fs::write(
-        &bad,
-        "t,x,y,theta,theta_dot,tau1,tau2,tau3,tau4\n0,0,0,0,0,0,0,0,0\n0.01,0,0,0,0,0,0,0\n",
-    )
-    .unwrap();
-    let out = bin()
-        .args(["detect", "--input"])
-        .arg(&bad)
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let h = "t,x,y,theta,theta_dot,tau1,tau2,tau3,tau4\n";
+    let err = detect_fails(&format!("{h}0,0,0,0,0,0,0,0,0\n0.01,0,0,0,0,0,0,0\n"));
     assert!(err.contains("line 3"), "{err}");
-
-    std::fs::write(
-        &bad,
-        "t,x,y,theta,theta_dot,tau1,tau2,tau3,tau4\n0,0,0,0,0,0,0,0,0\n0.02,0,0,0,0,0,0,0,0\n0.01,0,0,0,0,0,0,0,0\n",
-    )
-    .unwrap();
-    let out = bin()
-        .args(["detect", "--input"])
-        .arg(&bad)
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = detect_fails(&format!(
+        "{h}0,0,0,0,0,0,0,0,0\n0.02,0,0,0,0,0,0,0,0\n0.01,0,0,0,0,0,0,0,0\n"
+    ));
     assert!(err.contains("line 4") && err.contains("time"), "{err}");
-
-    std::fs::write(
-        &bad,
-        "{\"t\": 0, \"y\": [0, 0, NaN, 0], \"tau\": [0, 0, 0, 0]}\n",
-    )
-    .unwrap();
-    let out = bin()
-        .args(["detect", "--input"])
-        .arg(&bad)
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("line 1"));
+    let err = detect_fails("{\"t\": 0, \"y\": [0, 0, NaN, 0], \"tau\": [0, 0, 0, 0]}\n");
+    assert!(err.contains("line 1"), "{err}");
 }
 
 #[test]
