@@ -96,7 +96,7 @@ impl StateVariableFilter {
         held: &SMatrix<f64, 1, CHANNELS>,
         current: &SMatrix<f64, 1, CHANNELS>,
     ) {
-        if dt != self.cached_dt {
+        if !crate::zoh::same_interval(dt, self.cached_dt) {
             let (phi, gamma) = zoh::block2(&self.m, dt);
             self.phi = phi;
             self.gamma_b = gamma.column(1) / (self.t * self.t);
@@ -232,7 +232,7 @@ impl FrictionRls {
             (f.value(4) - f.accel(1), f.rate(1) / self.mass),
             (f.value(5) - f.rate(2), f.value(2) / self.inertia),
         ];
-        if dt != self.lambda_dt {
+        if !crate::zoh::same_interval(dt, self.lambda_dt) {
             self.lambda_dt = dt;
             self.lambda = (-dt / self.cfg.forgetting_time).exp();
         }

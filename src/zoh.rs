@@ -13,6 +13,13 @@
 
 use nalgebra::Matrix2;
 
+/// Whether a cached discretisation for `cached` serves `dt`. Sample times like k·0.01 give
+/// intervals that differ in the last bits, which would defeat an exact-key cache; a relative
+/// difference of 1e-9 changes Φ by far less than the sensors can see.
+pub fn same_interval(dt: f64, cached: f64) -> bool {
+    (dt - cached).abs() <= 1e-9 * cached.abs()
+}
+
 /// `(e^{mΔt}, ∫₀^Δt e^{ms} ds)` for a scalar `m`.
 pub fn scalar(m: f64, dt: f64) -> (f64, f64) {
     let phi = (m * dt).exp();

@@ -92,7 +92,7 @@ impl Discretizer {
 
     /// (Φ(Δt), Γ(Δt)) for the design's N, in block form.
     pub fn get(&mut self, dt: f64) -> &BlockZoh {
-        if dt != self.cached_dt {
+        if !crate::zoh::same_interval(dt, self.cached_dt) {
             self.zoh = BlockZoh::new(&self.n, dt);
             self.cached_dt = dt;
         }

@@ -418,7 +418,7 @@ impl Detector {
         self.prev = Some(Previous { t: s.t, y, tau });
 
         let errors = self.bank.output_errors(&y);
-        if dt != self.alpha_dt {
+        if !crate::zoh::same_interval(dt, self.alpha_dt) {
             self.alpha_dt = dt;
             self.alpha = if self.config.residual_filter > 0.0 {
                 -(-dt / self.config.residual_filter).exp_m1()
