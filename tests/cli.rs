@@ -1,13 +1,28 @@
 //! The offline commands, run as a user would: the real binary on real files.
 
-use std::process::Command;
+use std::ffi::OsStr;
+use std::process::{Command, Output};
 use ugv_fdi::dynamics::ActuatorFault;
 use ugv_fdi::samplelog;
 use ugv_fdi::sim::{SimConfig, Simulator};
 use ugv_fdi::trajectory::{Heading, Path, Trajectory};
 
-fn bin() -> Command {
+fn run<S: AsRef<OsStr>>(args: impl IntoIterator<Item = S>) -> Output {
     Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// Runs the binary and insists that it succeeds.
+fn run_ok<S: AsRef<OsStr>>(args: impl IntoIterator<Item = S>) -> Output {
+    let out = run(args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
 }
 
 fn tmp(name: &str) -> std::path::PathBuf {
@@ -54,16 +69,7 @@ fn detect_reports_the_fault_from_csv_and_ndjson() {
     for ndjson in [false, true] {
         let log = tmp(if ndjson { "fault.ndjson" } else { "fault.csv" });
         write_log(&log, Some((3, 30.0)), ndjson);
-        let out = bin()
-            .args(["detect", "--input"])
-            .arg(&log)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let out = run_ok([OsStr::new("detect"), "--input".as_ref(), log.as_os_str()]);
         let ev = events(&out.stdout);
         assert_eq!(ev.len(), 1, "{ev:?}");
         assert_eq!(ev[0]["event"], "raised");
@@ -82,16 +88,11 @@ fn detect_reports_the_fault_from_csv_and_ndjson() {
 fn calibrate_then_detect_with_its_thresholds() {
     let clean = tmp("clean.csv");
     write_log(&clean, None, false);
-    let out = bin()
-        .args(["calibrate", "--input"])
-        .arg(&clean)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = run_ok([
+        OsStr::new("calibrate"),
+        "--input".as_ref(),
+        clean.as_os_str(),
+    ]);
     let cal: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let th: Vec<f64> = serde_json::from_value(cal["thresholds"].clone()).unwrap();
     let max: Vec<f64> = serde_json::from_value(cal["max_residuals"].clone()).unwrap();
@@ -103,14 +104,13 @@ fn calibrate_then_detect_with_its_thresholds() {
 
     let faulty = tmp("faulty.csv");
     write_log(&faulty, Some((2, 30.0)), false);
-    let out = bin()
-        .args(["detect", "--input"])
-        .arg(&faulty)
-        .arg("--thresholds")
-        .arg(&th_file)
-        .output()
-        .unwrap();
-    assert!(out.status.success());
+    let out = run_ok([
+        OsStr::new("detect"),
+        "--input".as_ref(),
+        faulty.as_os_str(),
+        "--thresholds".as_ref(),
+        th_file.as_os_str(),
+    ]);
     let ev = events(&out.stdout);
     assert_eq!(ev[0]["actuator"], 2);
     let used: Vec<f64> = serde_json::from_value(ev[0]["thresholds"].clone()).unwrap();
@@ -121,11 +121,7 @@ fn calibrate_then_detect_with_its_thresholds() {
 fn detect_fails(text: &str) -> String {
     let bad = tmp("bad.log");
     std::fs::write(&bad, text).unwrap();
-    let out = bin()
-        .args(["detect", "--input"])
-        .arg(&bad)
-        .output()
-        .unwrap();
+    let out = run([OsStr::new("detect"), "--input".as_ref(), bad.as_os_str()]);
     assert!(!out.status.success(), "accepted {text:?}");
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
@@ -147,25 +143,17 @@ fn malformed_rows_stop_with_the_line_number() {
 fn params_file_and_friction_flag() {
     let params = tmp("params.json");
     std::fs::write(&params, r#"{"mass": 7.5}"#).unwrap();
-    let out = bin()
-        .args([
-            "design",
-            "--theta",
-            "0.7",
-            "--theta-dot",
-            "-0.4",
-            "--friction",
-            "0.9",
-            "--params",
-        ])
-        .arg(&params)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let args = [
+        "design",
+        "--theta",
+        "0.7",
+        "--theta-dot",
+        "-0.4",
+        "--friction",
+        "0.9",
+    ];
+    let params_arg = [OsStr::new("--params"), params.as_os_str()];
+    let out = run_ok(args.iter().map(OsStr::new).chain(params_arg));
     let d: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(d["params"]["mass"], 7.5);
     assert_eq!(d["params"]["inertia"], 0.0945);
@@ -176,23 +164,18 @@ fn params_file_and_friction_flag() {
     assert!((d["Abar"][3][3].as_f64().unwrap() + 0.9 / 7.5).abs() < 1e-12);
 
     std::fs::write(&params, r#"{"mass": -1}"#).unwrap();
-    let out = bin()
-        .args(["design", "--params"])
-        .arg(&params)
-        .output()
-        .unwrap();
+    let out = run([
+        OsStr::new("design"),
+        "--params".as_ref(),
+        params.as_os_str(),
+    ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("mass"));
 }
 
 #[test]
 fn demo_isolates_the_two_swarm_faults() {
-    let out = bin().args(["demo"]).output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = run_ok(["demo"]);
     let text = String::from_utf8_lossy(&out.stdout);
     let raised: Vec<&str> = text.lines().filter(|l| l.contains("RAISED")).collect();
     assert_eq!(raised.len(), 2, "{text}");

@@ -84,9 +84,9 @@ fn decoupling_for_every_actuator_on_three_trajectories() {
                     return;
                 }
                 for k in 0..4 {
-                    let mut e = rec.truth - d.estimate(k).unwrap();
-                    e[2] = ugv_fdi::detector::unwrap_angle(rec.truth[2], d.estimate(k).unwrap()[2])
-                        - d.estimate(k).unwrap()[2];
+                    let x = d.estimate(k).unwrap();
+                    let mut e = rec.truth - x;
+                    e[2] = ugv_fdi::detector::unwrap_angle(rec.truth[2], x[2]) - x[2];
                     let n = e.norm();
                     if k + 1 == j as usize {
                         worst_own = worst_own.max(n);
