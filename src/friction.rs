@@ -138,8 +138,7 @@ pub struct FrictionRls {
     older: Sums,
     newer: Sums,
     block_age: f64,
-    lambda: f64,
-    lambda_dt: f64,
+    forgetting: zoh::Decay,
     /// The estimate before the last commit: convergence also asks that it has stopped moving.
     previous_estimate: Option<f64>,
 }
@@ -185,8 +184,7 @@ impl FrictionRls {
             newer: Sums::default(),
             block_age: 0.0,
             previous_estimate: None,
-            lambda: 1.0,
-            lambda_dt: f64::NAN,
+            forgetting: zoh::Decay::new(cfg.forgetting_time),
         }
     }
 
@@ -232,11 +230,7 @@ impl FrictionRls {
             (f.value(4) - f.accel(1), f.rate(1) / self.mass),
             (f.value(5) - f.rate(2), f.value(2) / self.inertia),
         ];
-        if !crate::zoh::same_interval(dt, self.lambda_dt) {
-            self.lambda_dt = dt;
-            self.lambda = (-dt / self.cfg.forgetting_time).exp();
-        }
-        let lambda = self.lambda;
+        let lambda = self.forgetting.factor(dt);
         for s in [&mut self.committed, &mut self.older, &mut self.newer] {
             s.decay(lambda);
         }
@@ -289,14 +283,14 @@ impl FrictionRls {
     }
 }
 
-/// The paper's eq. 17 (corrected sign), with first-order filters of time constant `filter_time`
+/// The paper's eq. 17 (corrected sign), with first-order filters of time constant 0.1 s
 /// on θ̇ and on the torque term, the derivative taken through the same filter, evaluated only
-/// while |θ̇| exceeds `min_yaw_rate`, and the result smoothed with `output_time`.
+/// while |θ̇| exceeds `min_yaw_rate`, and the result smoothed with a 1 s time constant.
 #[derive(Debug, Clone)]
 pub struct Eq17 {
     inertia: f64,
-    filter_time: f64,
-    output_time: f64,
+    filter: zoh::Decay,
+    output: zoh::Decay,
     min_yaw_rate: f64,
     rate_f: f64,
     u_f: f64,
@@ -307,8 +301,8 @@ impl Eq17 {
     pub fn new(inertia: f64) -> Self {
         Self {
             inertia,
-            filter_time: 0.1,
-            output_time: 1.0,
+            filter: zoh::Decay::new(0.1),
+            output: zoh::Decay::new(1.0),
             min_yaw_rate: 0.1,
             rate_f: 0.0,
             u_f: 0.0,
@@ -318,7 +312,7 @@ impl Eq17 {
 
     /// `u_theta` = h(τ1 - τ2 - τ3 + τ4).
     pub fn update(&mut self, dt: f64, theta_dot: f64, u_theta: f64) {
-        let a = -(-dt / self.filter_time).exp_m1();
+        let a = self.filter.gain(dt);
         let prev = self.rate_f;
         self.rate_f += a * (theta_dot - self.rate_f);
         self.u_f += a * (u_theta - self.u_f);
@@ -327,7 +321,7 @@ impl Eq17 {
             return;
         }
         let raw = self.inertia / self.rate_f * (self.u_f - accel);
-        let b = -(-dt / self.output_time).exp_m1();
+        let b = self.output.gain(dt);
         self.estimate = Some(match self.estimate {
             Some(e) => e + b * (raw - e),
             None => raw,

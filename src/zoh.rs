@@ -20,6 +20,42 @@ pub fn same_interval(dt: f64, cached: f64) -> bool {
     (dt - cached).abs() <= 1e-9 * cached.abs()
 }
 
+/// The decay factor `e^{-Δt/τ}` of a first-order filter or a forgetting factor, cached for the
+/// last Δt (τ = 0 gives 0: no memory).
+#[derive(Debug, Clone, Copy)]
+pub struct Decay {
+    tau: f64,
+    dt: f64,
+    factor: f64,
+}
+
+impl Decay {
+    pub fn new(tau: f64) -> Self {
+        Self {
+            tau,
+            dt: f64::NAN,
+            factor: 0.0,
+        }
+    }
+
+    pub fn factor(&mut self, dt: f64) -> f64 {
+        if !same_interval(dt, self.dt) {
+            self.dt = dt;
+            self.factor = if self.tau > 0.0 {
+                (-dt / self.tau).exp()
+            } else {
+                0.0
+            };
+        }
+        self.factor
+    }
+
+    /// `1 - e^{-Δt/τ}`: the gain of `x += gain · (input - x)`.
+    pub fn gain(&mut self, dt: f64) -> f64 {
+        1.0 - self.factor(dt)
+    }
+}
+
 /// `(e^{mΔt}, ∫₀^Δt e^{ms} ds)` for a scalar `m`.
 pub fn scalar(m: f64, dt: f64) -> (f64, f64) {
     let phi = (m * dt).exp();

@@ -23,6 +23,7 @@ pub use thresholds::{NoiseModel, ThresholdModel};
 
 use crate::dynamics::VehicleParams;
 use crate::friction::{FrictionConfig, FrictionRls};
+use crate::zoh::Decay;
 use bank::ObserverBank;
 use decision::{AlarmLogic, classify};
 use nalgebra::Vector4;
@@ -247,9 +248,8 @@ pub struct Detector {
     logic: AlarmLogic,
     prev: Option<Previous>,
     filtered: [Vector4<f64>; 4],
-    /// The residual filter's gain for the last Δt.
-    alpha: f64,
-    alpha_dt: f64,
+    residual_decay: Decay,
+    adapt_decay: Decay,
     residuals: [f64; 4],
     warmup_since: f64,
     settled_since: Option<f64>,
@@ -286,8 +286,8 @@ impl Detector {
             logic: AlarmLogic::new(config.holds),
             prev: None,
             filtered: [Vector4::zeros(); 4],
-            alpha: 1.0,
-            alpha_dt: f64::NAN,
+            residual_decay: Decay::new(config.residual_filter),
+            adapt_decay: Decay::new(config.friction_adapt_time),
             residuals: [0.0; 4],
             warmup_since: 0.0,
             settled_since: None,
@@ -418,15 +418,7 @@ impl Detector {
         self.prev = Some(Previous { t: s.t, y, tau });
 
         let errors = self.bank.output_errors(&y);
-        if !crate::zoh::same_interval(dt, self.alpha_dt) {
-            self.alpha_dt = dt;
-            self.alpha = if self.config.residual_filter > 0.0 {
-                -(-dt / self.config.residual_filter).exp_m1()
-            } else {
-                1.0
-            };
-        }
-        let alpha = self.alpha;
+        let alpha = self.residual_decay.gain(dt);
         for (f, e) in self.filtered.iter_mut().zip(errors) {
             *f += (e - *f) * alpha;
         }
@@ -508,7 +500,7 @@ impl Detector {
         let Some(b) = self.friction.estimate().filter(|b| *b >= 0.0) else {
             return;
         };
-        let a = -(-dt / self.config.friction_adapt_time).exp_m1();
+        let a = self.adapt_decay.gain(dt);
         self.friction_target += a * (b - self.friction_target);
         // Redesigning is cheap, but there is no reason to do it for changes far below what the
         // thresholds can see.

@@ -121,11 +121,7 @@ impl ThresholdModel {
         friction_uncertainty: f64,
     ) -> [f64; 4] {
         let dt = 1.0 / self.sample_rate;
-        let alpha = if residual_filter > 0.0 {
-            -(-dt / residual_filter).exp_m1()
-        } else {
-            1.0
-        };
+        let alpha = crate::zoh::Decay::new(residual_filter).gain(dt);
         let k = (alpha / (2.0 - alpha)).sqrt();
         let n = &self.noise;
         let noise = self.n_sigma * k * (n.x * n.x + n.y * n.y + n.theta * n.theta).sqrt();
