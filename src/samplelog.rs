@@ -105,19 +105,22 @@ impl<R: BufRead> Iterator for Reader<R> {
 }
 
 fn parse_csv_row(text: &str) -> Result<Sample, String> {
-    let fields: Vec<&str> = text.split(',').map(str::trim).collect();
-    if fields.len() != 9 {
-        return Err(format!(
-            "expected 9 comma-separated values, found {}",
-            fields.len()
-        ));
-    }
-    let names: Vec<&str> = CSV_HEADER.split(',').collect();
     let mut v = [0.0; 9];
-    for (i, f) in fields.iter().enumerate() {
-        v[i] = f
-            .parse::<f64>()
-            .map_err(|_| format!("{} is not a number: {f:?}", names[i]))?;
+    let mut n = 0;
+    for (f, name) in text
+        .split(',')
+        .zip(CSV_HEADER.split(',').chain(std::iter::repeat("")))
+    {
+        if n < 9 {
+            let f = f.trim();
+            v[n] = f
+                .parse::<f64>()
+                .map_err(|_| format!("{name} is not a number: {f:?}"))?;
+        }
+        n += 1;
+    }
+    if n != 9 {
+        return Err(format!("expected 9 comma-separated values, found {n}"));
     }
     Ok(Sample {
         t: v[0],
