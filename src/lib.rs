@@ -5,14 +5,21 @@
 //! The math ([`dynamics`], [`detector`], [`friction`], [`zoh`]) depends only on nalgebra and
 //! serde: no async and no I/O, so it runs on a robot as well as in the server.
 
+pub mod alarms;
+pub mod api;
 pub mod cli;
+pub mod clock;
 pub mod control;
 pub mod detector;
 pub mod dynamics;
 pub mod evaluate;
+pub mod fleet;
 pub mod friction;
+pub mod metrics;
 pub mod samplelog;
+pub mod server;
 pub mod sim;
+pub mod store;
 pub mod swarm;
 pub mod trajectory;
 pub mod zoh;

@@ -3,6 +3,7 @@
 mod demo;
 mod design;
 mod detect;
+pub mod serve;
 
 use crate::detector::{Detector, DetectorConfig, FrictionMode};
 use crate::dynamics::VehicleParams;
@@ -28,6 +29,9 @@ pub enum Command {
     Calibrate(detect::CalibrateArgs),
     /// Print the observer matrices at one operating point and the polytope stability check.
     Design(design::DesignArgs),
+    /// Run the fleet server: streaming ingestion, per-vehicle detectors, alarms in SQLite,
+    /// REST and WebSocket API.
+    Serve(serve::ServeArgs),
     /// Run the paper's swarm scenario (five UGVs, two faults) through the detectors and print
     /// the alarms and a table of injected faults against alarms.
     Demo(demo::DemoArgs),
@@ -93,5 +97,6 @@ pub fn run(cli: Cli) -> Result<(), String> {
         Command::Calibrate(a) => detect::calibrate(&a),
         Command::Design(a) => design::design(&a),
         Command::Demo(a) => demo::demo(&a),
+        Command::Serve(a) => serve::serve(&a),
     }
 }

@@ -361,6 +361,11 @@ impl Detector {
         self.samples
     }
 
+    /// The last accepted measurement `[x, y, θ, θ̇]` (θ unwrapped).
+    pub fn last_output(&self) -> Option<[f64; 4]> {
+        self.prev.map(|p| p.y.into())
+    }
+
     /// Vehicle time of the last accepted sample.
     pub fn last_time(&self) -> Option<f64> {
         self.prev.map(|p| p.t)

@@ -1,0 +1,121 @@
+//! /healthz, /metrics and /openapi.json.
+
+use super::AppState;
+use super::error::ApiError;
+use axum::Json;
+use axum::extract::State;
+use axum::http::{HeaderMap, header};
+use axum::response::IntoResponse;
+use serde_json::{Value, json};
+
+pub async fn healthz(State(state): State<AppState>) -> Json<Value> {
+    Json(json!({"status": "ok", "vehicles": state.fleet.len()}))
+}
+
+/// Prometheus text. Readable without a token: it names no vehicle and no secret.
+pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
+    (
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        state.metrics.render(state.fleet.len()),
+    )
+}
+
+pub async fn openapi(_headers: HeaderMap) -> Result<Json<Value>, ApiError> {
+    Ok(Json(spec()))
+}
+
+fn problem_responses(codes: &[&str]) -> Value {
+    let mut m = serde_json::Map::new();
+    for c in codes {
+        m.insert(
+            c.to_string(),
+            json!({"description": "problem", "content": {"application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}}}),
+        );
+    }
+    Value::Object(m)
+}
+
+fn op(summary: &str, ok: (&str, &str), errors: &[&str], extra: Value) -> Value {
+    let mut responses = problem_responses(errors);
+    responses[ok.0] = json!({"description": ok.1});
+    let mut o = json!({"summary": summary, "responses": responses});
+    if let Value::Object(m) = extra {
+        for (k, v) in m {
+            o[k] = v;
+        }
+    }
+    o
+}
+
+fn id_param(name: &str, kind: &str) -> Value {
+    json!({"name": name, "in": "path", "required": true, "schema": {"type": kind}})
+}
+
+fn query(name: &str, kind: &str, desc: &str) -> Value {
+    json!({"name": name, "in": "query", "required": false, "schema": {"type": kind}, "description": desc})
+}
+
+/// The OpenAPI 3.1 description of every endpoint.
+pub fn spec() -> Value {
+    let sample = json!({
+        "type": "object", "required": ["t", "y", "tau"], "additionalProperties": false,
+        "properties": {
+            "t": {"type": "number", "description": "vehicle time, s"},
+            "y": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4, "description": "[x m, y m, theta rad, theta_dot rad/s]"},
+            "tau": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4, "description": "commanded wheel torques, N·m"}
+        }
+    });
+    let body = |schema: Value| json!({"required": true, "content": {"application/json": {"schema": schema}}});
+    json!({
+        "openapi": "3.1.0",
+        "info": {"title": "ugv-fdi", "version": env!("CARGO_PKG_VERSION"),
+                 "description": "Actuator fault detection and isolation for mecanum-wheel UGV fleets. Operator endpoints take `Authorization: Bearer <admin token>`; ingest endpoints take the vehicle's device token. WebSocket endpoints also accept `?access_token=` from a same-origin browser."},
+        "components": {
+            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
+            "schemas": {
+                "Problem": {"type": "object", "properties": {"type": {"type": "string"}, "title": {"type": "string"}, "status": {"type": "integer"}, "detail": {"type": "string"}}},
+                "Sample": sample,
+                "VehicleConfig": {"type": "object", "properties": {
+                    "params": {"type": "object", "properties": {"mass": {"type": "number"}, "inertia": {"type": "number"}, "wheel_radius": {"type": "number"}, "half_width": {"type": "number"}, "half_length": {"type": "number"}}},
+                    "friction": {"oneOf": [{"type": "number"}, {"const": "auto"}]},
+                    "detector": {"type": "object", "description": "DetectorConfig: poles, thresholds, threshold_model, holds, residual_filter, gap_limit, ..."},
+                    "noise": {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "theta": {"type": "number"}, "theta_dot": {"type": "number"}}}
+                }},
+                "Alarm": {"type": "object", "properties": {
+                    "id": {"type": "integer"}, "seq": {"type": "integer"}, "vehicle": {"type": "string"},
+                    "kind": {"enum": ["actuator_fault", "unisolated_fault", "stale"]}, "actuator": {"type": ["integer", "null"]},
+                    "status": {"enum": ["ACTIVE_UNACK", "ACTIVE_ACK", "CLEARED_UNACK", "CLEARED_ACK"]},
+                    "raised_t": {"type": ["number", "null"]}, "raised_at": {"type": "string"}, "cleared_t": {"type": ["number", "null"]},
+                    "cleared_at": {"type": ["string", "null"]}, "acked_at": {"type": ["string", "null"]}, "acked_by": {"type": ["string", "null"]},
+                    "comment": {"type": ["string", "null"]}, "residuals": {"type": ["array", "null"]}, "thresholds": {"type": ["array", "null"]}
+                }},
+                "BatchResult": {"type": "object", "properties": {"accepted": {"type": "integer"}, "last_t": {"type": ["number", "null"]},
+                    "rejected": {"type": "array", "items": {"type": "object", "properties": {"index": {"type": "integer"}, "t": {"type": ["number", "null"]}, "reason": {"type": "string"}}}}}}
+            }
+        },
+        "security": [{"bearer": []}],
+        "paths": {
+            "/api/v1/vehicles": {"get": op("List vehicles with live status", ("200", "{items: [status]}"), &["401", "403"], json!({}))},
+            "/api/v1/vehicles/{id}": {
+                "parameters": [id_param("id", "string")],
+                "put": op("Register (201, returns the device token once) or update (200) a vehicle", ("200", "updated"), &["400", "401", "403", "413"],
+                          json!({"requestBody": body(json!({"$ref": "#/components/schemas/VehicleConfig"})), "responses": {"201": {"description": "created: {id, token, ...status}"}}})),
+                "get": op("A vehicle's live status: state, isolated actuator, residuals, thresholds, friction, last sample, counts", ("200", "status"), &["401", "403", "404"], json!({})),
+                "delete": op("Delete a vehicle", ("204", "deleted"), &["401", "403", "404"], json!({}))
+            },
+            "/api/v1/vehicles/{id}/samples": {"post": op("Post a batch of samples (JSON array or NDJSON); device token", ("200", "BatchResult"), &["400", "401", "403", "404", "413"],
+                json!({"parameters": [id_param("id", "string")], "requestBody": body(json!({"type": "array", "items": {"$ref": "#/components/schemas/Sample"}}))}))},
+            "/api/v1/vehicles/{id}/stream": {"get": op("Vehicle sample stream (WebSocket). Text frames: a sample or an array; binary frames: 72-byte records of 9 little-endian f64 (t, x, y, theta, theta_dot, tau1..tau4). Server sends hello {last_t} then an ack {last_t, accepted, rejected} per frame. Close codes 1007 invalid frame, 1009 too big, 1008 deleted, 1001 shutdown.", ("101", "switching protocols"), &["401", "403", "404", "503"],
+                json!({"parameters": [id_param("id", "string"), query("access_token", "string", "device token for clients that cannot set headers")]}))},
+            "/api/v1/alarms": {"get": op("Alarm history, newest first, cursor pagination: {items, next_cursor}", ("200", "page"), &["400", "401", "403"],
+                json!({"parameters": [query("vehicle", "string", ""), query("status", "string", "ACTIVE_UNACK | ACTIVE_ACK | CLEARED_UNACK | CLEARED_ACK | ACTIVE | CLEARED"), query("kind", "string", "actuator_fault | unisolated_fault | stale"), query("since", "string", "raised at or after (RFC 3339 UTC)"), query("limit", "integer", "1..500, default 50"), query("cursor", "string", "next_cursor of the previous page")]}))},
+            "/api/v1/alarms/{id}/ack": {"post": op("Acknowledge an alarm", ("200", "the alarm"), &["400", "401", "403", "404"],
+                json!({"parameters": [id_param("id", "integer")], "requestBody": body(json!({"type": "object", "required": ["by"], "properties": {"by": {"type": "string"}, "comment": {"type": "string"}}}))}))},
+            "/api/v1/alarms/stream": {"get": op("Live alarm events (WebSocket): hello {last_seq}, then {type: alarm, seq, event, alarm}; since_seq replays from SQLite first; {type: resync} after falling behind", ("101", "switching protocols"), &["400", "401", "403", "503"],
+                json!({"parameters": [query("since_seq", "integer", "replay events after this seq"), query("access_token", "string", "operator token for browsers (same origin only)")]}))},
+            "/healthz": {"get": op("Liveness", ("200", "{status: ok}"), &[], json!({"security": []}))},
+            "/metrics": {"get": op("Prometheus metrics", ("200", "text/plain"), &[], json!({"security": []}))},
+            "/openapi.json": {"get": op("This document", ("200", "OpenAPI JSON"), &[], json!({"security": []}))}
+        }
+    })
+}

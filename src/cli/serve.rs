@@ -1,0 +1,92 @@
+//! `serve`: run the fleet server until SIGINT or SIGTERM.
+
+use crate::server::{self, ServerConfig};
+use clap::Args;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Args, Debug)]
+pub struct ServeArgs {
+    /// Address to listen on.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub bind: SocketAddr,
+    /// SQLite database file (created if missing).
+    #[arg(long, default_value = "ugv-fdi.db")]
+    pub db: PathBuf,
+    /// Operator token; without one (and without UGV_FDI_ADMIN_TOKEN) the server runs in
+    /// development mode: operator endpoints open, loopback only.
+    #[arg(long, env = "UGV_FDI_ADMIN_TOKEN", hide_env_values = true)]
+    pub admin_token: Option<String>,
+    /// Seconds without samples after which a vehicle is stale.
+    #[arg(long, default_value_t = 5.0)]
+    pub stale_after: f64,
+}
+
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).try_init();
+}
+
+/// Resolves on SIGINT (Ctrl-C) or SIGTERM.
+pub async fn signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! { _ = ctrl_c => {}, _ = term => {} }
+}
+
+/// The server configuration of these arguments, refusing development mode off loopback.
+pub fn config(a: &ServeArgs) -> Result<ServerConfig, String> {
+    let token = a.admin_token.clone().filter(|t| !t.is_empty());
+    if token.is_none() && !a.bind.ip().is_loopback() {
+        return Err(format!(
+            "no admin token (--admin-token or UGV_FDI_ADMIN_TOKEN): development mode may only bind to loopback, not {}",
+            a.bind
+        ));
+    }
+    if !(a.stale_after.is_finite() && a.stale_after > 0.0) {
+        return Err("--stale-after must be positive".into());
+    }
+    let mut c = ServerConfig {
+        db: a.db.clone(),
+        stale_after: Duration::from_secs_f64(a.stale_after),
+        ..ServerConfig::default()
+    };
+    c.api.admin_token = token;
+    Ok(c)
+}
+
+pub fn serve(a: &ServeArgs) -> Result<(), String> {
+    init_logging();
+    let cfg = config(a)?;
+    let rt = tokio::runtime::Runtime::new().map_err(|e| e.to_string())?;
+    rt.block_on(async {
+        let listener = tokio::net::TcpListener::bind(a.bind)
+            .await
+            .map_err(|e| format!("cannot listen on {}: {e}", a.bind))?;
+        if cfg.api.admin_token.is_none() {
+            tracing::warn!(
+                "development mode: no admin token, operator endpoints are open (loopback only)"
+            );
+        }
+        tracing::info!(
+            "listening on http://{} (database {})",
+            a.bind,
+            cfg.db.display()
+        );
+        server::run(listener, cfg, signal()).await
+    })
+}
