@@ -8,6 +8,7 @@
 pub mod alarms;
 pub mod api;
 pub mod cli;
+pub mod client;
 pub mod clock;
 pub mod control;
 pub mod detector;

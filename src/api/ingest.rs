@@ -99,7 +99,7 @@ pub fn parse_json(body: &[u8]) -> Result<Parsed, String> {
 
 /// Records of nine little-endian f64.
 pub fn parse_binary(frame: &[u8]) -> Result<Parsed, String> {
-    if frame.len() % RECORD_BYTES != 0 {
+    if !frame.len().is_multiple_of(RECORD_BYTES) {
         return Err(format!(
             "binary frames carry {RECORD_BYTES}-byte records; got {} bytes",
             frame.len()
@@ -227,7 +227,16 @@ async fn ingest_loop(state: AppState, v: Arc<Vehicle>, mut socket: WebSocket) {
                 break;
             }
         };
-        let Ok(r) = process(&v, parsed).await else {
+        // The vehicle as registered now: an update restarts its actor, a delete ends it.
+        let current = state
+            .fleet
+            .get(&v.id)
+            .filter(|c| c.token_hash == v.token_hash);
+        let r = match current {
+            Some(c) => process(&c, parsed).await,
+            None => Err(ApiError::NotFound(String::new())),
+        };
+        let Ok(r) = r else {
             let _ = socket.send(close(1008, "vehicle deleted")).await;
             break;
         };

@@ -1,0 +1,136 @@
+//! A real server on an ephemeral port with a temporary SQLite file, and helpers around it.
+#![allow(dead_code)]
+
+use serde_json::{Value, json};
+use std::path::PathBuf;
+use std::time::Duration;
+use tokio::sync::oneshot;
+use ugv_fdi::detector::Sample;
+use ugv_fdi::dynamics::ActuatorFault;
+use ugv_fdi::server::{self, ServerConfig};
+use ugv_fdi::sim::{SimConfig, Simulator};
+use ugv_fdi::trajectory::{Heading, Path, Trajectory};
+
+pub const ADMIN: &str = "admin-secret";
+
+pub struct TestServer {
+    pub url: String,
+    pub db: PathBuf,
+    stop: Option<oneshot::Sender<()>>,
+    task: Option<tokio::task::JoinHandle<Result<(), String>>>,
+}
+
+/// A fresh database path under the system temp directory.
+pub fn temp_db(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("ugv-fdi-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join("test.db")
+}
+
+pub fn config(db: PathBuf) -> ServerConfig {
+    let mut c = ServerConfig {
+        db,
+        stale_after: Duration::from_secs(30),
+        ..ServerConfig::default()
+    };
+    c.api.admin_token = Some(ADMIN.into());
+    c
+}
+
+impl TestServer {
+    pub async fn start(cfg: ServerConfig) -> Self {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let url = format!("http://{}", listener.local_addr().unwrap());
+        let (tx, rx) = oneshot::channel();
+        let db = cfg.db.clone();
+        let task = tokio::spawn(server::run(listener, cfg, async {
+            let _ = rx.await;
+        }));
+        Self {
+            url,
+            db,
+            stop: Some(tx),
+            task: Some(task),
+        }
+    }
+
+    /// Graceful shutdown; returns once the server has committed everything and exited.
+    pub async fn stop(mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(t) = self.task.take() {
+            t.await.unwrap().unwrap();
+        }
+    }
+
+    pub fn api(&self, path: &str) -> String {
+        format!("{}/api/v1{path}", self.url)
+    }
+}
+
+pub fn http() -> reqwest::Client {
+    reqwest::Client::new()
+}
+
+/// Registers a vehicle and returns its device token.
+pub async fn register(s: &TestServer, id: &str, config: Value) -> String {
+    let r = http()
+        .put(s.api(&format!("/vehicles/{id}")))
+        .bearer_auth(ADMIN)
+        .json(&config)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201, "{}", r.text().await.unwrap());
+    let v: Value = r.json().await.unwrap();
+    v["token"].as_str().unwrap().to_string()
+}
+
+pub async fn get_json(s: &TestServer, path: &str) -> Value {
+    let r = http()
+        .get(s.api(path))
+        .bearer_auth(ADMIN)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200, "{path}");
+    r.json().await.unwrap()
+}
+
+/// A faulted run: circle at 1 m/s, actuator 3 biased by 0.4 N·m from 15 s to 25 s.
+pub fn faulted_run(seed: u64, duration: f64) -> Vec<Sample> {
+    let tr = Trajectory::new(
+        Path::Circle {
+            radius: 2.0,
+            speed: 1.0,
+        },
+        Heading::AlongPath,
+    );
+    let mut cfg = SimConfig::new(tr);
+    cfg.duration = duration;
+    cfg.seed = seed;
+    cfg.faults.push(ActuatorFault::bias(3, 15.0, 0.4));
+    cfg.faults.push(ActuatorFault::bias(3, 25.0, -0.4));
+    Simulator::new(cfg).map(|r| r.sample).collect()
+}
+
+pub fn default_config() -> Value {
+    json!({"friction": 1.2})
+}
+
+/// Waits for a condition with a generous limit (liveness, not speed).
+pub async fn eventually<F, Fut>(what: &str, mut f: F)
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = bool>,
+{
+    for _ in 0..400 {
+        if f().await {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(25)).await;
+    }
+    panic!("timed out waiting for {what}");
+}

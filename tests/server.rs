@@ -1,0 +1,790 @@
+//! The fleet server end to end: real server, real SQLite file, real HTTP and WebSocket clients.
+
+mod common;
+
+use common::*;
+use serde_json::{Value, json};
+use std::time::Duration;
+use ugv_fdi::client::{AlarmStream, ClientError, VehicleStream};
+
+async fn alarms_of(s: &TestServer, vehicle: &str) -> Vec<Value> {
+    let v = get_json(s, &format!("/alarms?vehicle={vehicle}")).await;
+    v["items"].as_array().unwrap().clone()
+}
+
+/// Register, stream a faulted run over the WebSocket, see the alarm live and in history,
+/// acknowledge it, see it clear; the same run posted as batches gives the same alarms.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stream_raise_ack_clear_and_batches_agree() {
+    let s = TestServer::start(config(temp_db("stream"))).await;
+    let token = register(&s, "ugv1", default_config()).await;
+    let mut sub = AlarmStream::connect(&s.url, ADMIN, None).await.unwrap();
+    let run = faulted_run(1, 35.0);
+    let mut ws = VehicleStream::connect(&s.url, "ugv1", &token, false)
+        .await
+        .unwrap();
+    assert_eq!(ws.resume_after, None);
+
+    // Up to 20 s: the fault (15 s) is raised by then.
+    let split = run.iter().position(|x| x.t >= 20.0).unwrap();
+    for chunk in run[..split].chunks(50) {
+        let ack = ws.send(chunk).await.unwrap();
+        assert_eq!(ack.accepted, chunk.len());
+        assert!(ack.rejected.is_empty());
+    }
+    let raised = tokio::time::timeout(Duration::from_secs(10), sub.next_alarm())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(raised["event"], "raised");
+    assert_eq!(raised["alarm"]["vehicle"], "ugv1");
+    assert_eq!(raised["alarm"]["kind"], "actuator_fault");
+    assert_eq!(raised["alarm"]["actuator"], 3);
+    assert_eq!(raised["alarm"]["status"], "ACTIVE_UNACK");
+    let t_raised = raised["alarm"]["raised_t"].as_f64().unwrap();
+    assert!((15.0..17.0).contains(&t_raised), "{t_raised}");
+
+    let history = alarms_of(&s, "ugv1").await;
+    assert_eq!(history.len(), 1);
+    assert_eq!(history[0]["actuator"], 3);
+    let id = history[0]["id"].as_i64().unwrap();
+
+    let state = get_json(&s, "/vehicles/ugv1").await;
+    assert_eq!(state["state"], "fault");
+    assert_eq!(state["isolated_actuator"], 3);
+
+    let r = http()
+        .post(s.api(&format!("/alarms/{id}/ack")))
+        .bearer_auth(ADMIN)
+        .json(&json!({"by": "operator-1", "comment": "wheel 3 checked"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let acked: Value = r.json().await.unwrap();
+    assert_eq!(acked["status"], "ACTIVE_ACK");
+    assert_eq!(acked["acked_by"], "operator-1");
+    let ev = sub.next_alarm().await.unwrap();
+    assert_eq!(ev["event"], "acked");
+
+    for chunk in run[split..].chunks(50) {
+        ws.send(chunk).await.unwrap();
+    }
+    let cleared = tokio::time::timeout(Duration::from_secs(10), sub.next_alarm())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(cleared["event"], "cleared");
+    assert_eq!(cleared["alarm"]["status"], "CLEARED_ACK");
+    assert_eq!(cleared["alarm"]["comment"], "wheel 3 checked");
+    let t_cleared = cleared["alarm"]["cleared_t"].as_f64().unwrap();
+    assert!((25.0..28.0).contains(&t_cleared), "{t_cleared}");
+    assert!(
+        raised["seq"].as_i64() < ev["seq"].as_i64() && ev["seq"].as_i64() < cleared["seq"].as_i64()
+    );
+    ws.close().await;
+
+    // The same run as HTTP batches.
+    let token2 = register(&s, "ugv2", default_config()).await;
+    for chunk in run.chunks(400) {
+        let r = http()
+            .post(s.api("/vehicles/ugv2/samples"))
+            .bearer_auth(&token2)
+            .json(&chunk)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200);
+        let b: Value = r.json().await.unwrap();
+        assert_eq!(b["accepted"], chunk.len());
+    }
+    eventually("ugv2's alarm to clear", || async {
+        let a = alarms_of(&s, "ugv2").await;
+        a.len() == 1 && a[0]["status"] == "CLEARED_UNACK"
+    })
+    .await;
+    let a2 = alarms_of(&s, "ugv2").await;
+    assert_eq!(a2[0]["actuator"], 3);
+    assert_eq!(a2[0]["raised_t"].as_f64().unwrap(), t_raised);
+    assert_eq!(a2[0]["cleared_t"].as_f64().unwrap(), t_cleared);
+    assert_eq!(a2[0]["residuals"], history[0]["residuals"]);
+
+    let all = get_json(&s, "/vehicles").await;
+    let ugv1 = &all["items"][0];
+    assert_eq!(ugv1["samples_processed"], run.len());
+    assert_eq!(ugv1["samples_rejected"], 0);
+    s.stop().await;
+}
+
+/// Vehicles and alarms survive a restart; a subscriber with since_seq gets exactly what it
+/// missed.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn restart_keeps_vehicles_and_alarms_and_replays_since_seq() {
+    let db = temp_db("restart");
+    let s = TestServer::start(config(db.clone())).await;
+    let t1 = register(&s, "ugv1", default_config()).await;
+    let t2 = register(&s, "ugv2", json!({"friction": "auto"})).await;
+    let run = faulted_run(2, 35.0);
+    let mut ws = VehicleStream::connect(&s.url, "ugv1", &t1, true)
+        .await
+        .unwrap();
+    for chunk in run.chunks(100) {
+        ws.send(chunk).await.unwrap();
+    }
+    ws.close().await;
+    // Stop at once: the alarms still queued must be in SQLite when stop() returns.
+    s.stop().await;
+
+    let s = TestServer::start(config(db.clone())).await;
+    let before = alarms_of(&s, "ugv1").await;
+    assert_eq!(before.len(), 1, "{before:?}");
+    assert_eq!(before[0]["status"], "CLEARED_UNACK");
+    let v = get_json(&s, "/vehicles/ugv1").await;
+    assert_eq!(v["state"], "initializing");
+    assert_eq!(v["samples_processed"], 0);
+    let v2 = get_json(&s, "/vehicles/ugv2").await;
+    assert_eq!(v2["config"]["friction"], "auto");
+    let sub0 = AlarmStream::connect(&s.url, ADMIN, None).await.unwrap();
+    let seen = sub0.last_seq;
+    assert_eq!(seen, before[0]["seq"].as_i64().unwrap());
+    drop(sub0);
+
+    // The old device token still works; new alarms while no one listens.
+    let run2 = faulted_run(3, 35.0);
+    for chunk in run2.chunks(500) {
+        let r = http()
+            .post(s.api("/vehicles/ugv1/samples"))
+            .bearer_auth(&t1)
+            .json(&chunk)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200);
+    }
+    let _ = t2;
+    eventually("the second run's alarm to clear", || async {
+        let a = alarms_of(&s, "ugv1").await;
+        a.len() == 2 && a[0]["status"] == "CLEARED_UNACK"
+    })
+    .await;
+    let mut sub = AlarmStream::connect(&s.url, ADMIN, Some(seen))
+        .await
+        .unwrap();
+    let a = sub.next_alarm().await.unwrap();
+    let b = sub.next_alarm().await.unwrap();
+    assert_eq!(
+        (a["seq"].as_i64().unwrap(), a["event"].as_str().unwrap()),
+        (seen + 1, "raised")
+    );
+    assert_eq!(
+        (b["seq"].as_i64().unwrap(), b["event"].as_str().unwrap()),
+        (seen + 2, "cleared")
+    );
+    assert_eq!(sub.last_seq, seen + 2);
+    // Nothing more was missed: the next message does not come within a short wait.
+    assert!(
+        tokio::time::timeout(Duration::from_millis(300), sub.next())
+            .await
+            .is_err()
+    );
+    s.stop().await;
+}
+
+async fn status_of(r: reqwest::Response) -> (u16, Value) {
+    let code = r.status().as_u16();
+    let ct = r
+        .headers()
+        .get("content-type")
+        .map(|v| v.to_str().unwrap().to_string());
+    let body: Value = r.json().await.unwrap_or(Value::Null);
+    if code >= 400 {
+        assert_eq!(
+            ct.as_deref(),
+            Some("application/problem+json"),
+            "{code} {body}"
+        );
+        assert_eq!(body["status"], code);
+        assert!(
+            body["title"].is_string() && body["detail"].is_string() && body["type"].is_string()
+        );
+    }
+    (code, body)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_gets_clear_errors_and_the_server_keeps_serving() {
+    let mut cfg = config(temp_db("bad"));
+    cfg.api.max_body_bytes = 64 * 1024;
+    cfg.api.max_frame_bytes = 64 * 1024;
+    let s = TestServer::start(cfg).await;
+    let token = register(&s, "ugv1", default_config()).await;
+    let post = |body: String| {
+        http()
+            .post(s.api("/vehicles/ugv1/samples"))
+            .bearer_auth(&token)
+            .header("content-type", "application/json")
+            .body(body)
+            .send()
+    };
+    let ok = |t: f64| json!({"t": t, "y": [0, 0, 0, 0], "tau": [0, 0, 0, 0]});
+    let (c, b) = status_of(post(json!([ok(0.0), ok(0.01)]).to_string()).await.unwrap()).await;
+    assert_eq!((c, b["accepted"].as_u64()), (200, Some(2)));
+    // Malformed JSON, NaN, infinity: the body is not JSON.
+    for body in [
+        "[{\"t\": 0.02,",
+        "[{\"t\": NaN, \"y\": [0,0,0,0], \"tau\": [0,0,0,0]}]",
+        "[{\"t\": 1e999, \"y\": [0,0,0,0], \"tau\": [0,0,0,0]}]",
+        "42",
+    ] {
+        let (c, b) = status_of(post(body.into()).await.unwrap()).await;
+        assert_eq!(c, 400, "{body}: {b}");
+    }
+    // Wrong lengths and time going backwards are rejected one by one.
+    let batch = json!([
+        ok(0.02),
+        {"t": 0.03, "y": [0, 0, 0], "tau": [0, 0, 0, 0]},
+        ok(0.015),
+        ok(0.02),
+        {"t": 0.04, "y": [0, 0, 0, 0], "tau": [0, 0, 0, 0, 0]},
+        ok(0.05),
+    ]);
+    let (c, b) = status_of(post(batch.to_string()).await.unwrap()).await;
+    assert_eq!(c, 200);
+    assert_eq!(b["accepted"], 2);
+    let rejected: Vec<u64> = b["rejected"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["index"].as_u64().unwrap())
+        .collect();
+    assert_eq!(rejected, vec![1, 2, 3, 4]);
+    assert!(
+        b["rejected"][0]["reason"]
+            .as_str()
+            .unwrap()
+            .contains("invalid sample")
+    );
+    assert!(
+        b["rejected"][1]["reason"]
+            .as_str()
+            .unwrap()
+            .contains("not after")
+    );
+    assert_eq!(b["last_t"], 0.05);
+    // NDJSON works too.
+    let nd = format!("{}\n{}\n", ok(0.06), ok(0.07));
+    let (c, b) = status_of(post(nd).await.unwrap()).await;
+    assert_eq!((c, b["accepted"].as_u64()), (200, Some(2)));
+    // Oversize body.
+    let big: Vec<Value> = (0..2000).map(|k| ok(1.0 + k as f64 * 0.01)).collect();
+    let (c, _) = status_of(post(json!(big).to_string()).await.unwrap()).await;
+    assert_eq!(c, 413);
+    // Unknown vehicle, missing and wrong tokens, bad configuration, bad queries, bad ack.
+    let r = http()
+        .post(s.api("/vehicles/nope/samples"))
+        .bearer_auth(&token)
+        .body("[]")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(status_of(r).await.0, 404);
+    let r = http()
+        .post(s.api("/vehicles/ugv1/samples"))
+        .body("[]")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(status_of(r).await.0, 401);
+    let r = http()
+        .post(s.api("/vehicles/ugv1/samples"))
+        .bearer_auth("nope")
+        .body("[]")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(status_of(r).await.0, 401);
+    let r = http()
+        .put(s.api("/vehicles/ugv9"))
+        .bearer_auth(ADMIN)
+        .body("{\"friction\": -3}")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(status_of(r).await.0, 400);
+    let r = http()
+        .put(s.api("/vehicles/bad%20id"))
+        .bearer_auth(ADMIN)
+        .body("{}")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(status_of(r).await.0, 400);
+    let r = http()
+        .put(s.api("/vehicles/ugv9"))
+        .bearer_auth(ADMIN)
+        .body("{\"colour\": 1}")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(status_of(r).await.0, 400);
+    for q in [
+        "?status=OPEN",
+        "?limit=0",
+        "?cursor=x",
+        "?since=yesterday",
+        "?kind=flat_tyre",
+        "?bogus=1",
+    ] {
+        let r = http()
+            .get(s.api(&format!("/alarms{q}")))
+            .bearer_auth(ADMIN)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(status_of(r).await.0, 400, "{q}");
+    }
+    let r = http()
+        .post(s.api("/alarms/999/ack"))
+        .bearer_auth(ADMIN)
+        .json(&json!({"by": "me"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(status_of(r).await.0, 404);
+    let r = http()
+        .post(s.api("/alarms/999/ack"))
+        .bearer_auth(ADMIN)
+        .body("{")
+        .header("content-type", "application/json")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(status_of(r).await.0, 400);
+    let r = http().get(s.api("/no/such")).send().await.unwrap();
+    assert_eq!(status_of(r).await.0, 404);
+    let r = http()
+        .delete(s.api("/alarms"))
+        .bearer_auth(ADMIN)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(status_of(r).await.0, 405);
+
+    // WebSocket: per-sample rejections keep the connection; a malformed frame closes it with
+    // 1007 and a reason; an oversize frame with 1009.
+    let mut ws = VehicleStream::connect(&s.url, "ugv1", &token, false)
+        .await
+        .unwrap();
+    assert_eq!(ws.resume_after, Some(0.07));
+    let ack = ws
+        .send_raw(tokio_tungstenite::tungstenite::Message::Text(
+            json!([ok(0.05), ok(0.08)]).to_string().into(),
+        ))
+        .await
+        .unwrap();
+    assert_eq!((ack.accepted, ack.rejected.len()), (1, 1));
+    let err = ws
+        .send_raw(tokio_tungstenite::tungstenite::Message::Text(
+            "{not json".into(),
+        ))
+        .await
+        .unwrap_err();
+    match err {
+        ClientError::Closed(c) => assert_eq!(c.code, 1007, "{c:?}"),
+        e => panic!("{e}"),
+    }
+    let mut ws = VehicleStream::connect(&s.url, "ugv1", &token, true)
+        .await
+        .unwrap();
+    let mut nan = ugv_fdi::api::ingest::encode_binary(&[ugv_fdi::detector::Sample {
+        t: 0.09,
+        y: [0.0; 4],
+        tau: [0.0; 4],
+    }]);
+    nan[8..16].copy_from_slice(&f64::NAN.to_le_bytes());
+    let ack = ws
+        .send_raw(tokio_tungstenite::tungstenite::Message::Binary(nan.into()))
+        .await
+        .unwrap();
+    assert_eq!((ack.accepted, ack.rejected.len()), (0, 1));
+    let err = ws
+        .send_raw(tokio_tungstenite::tungstenite::Message::Binary(
+            vec![0u8; 71].into(),
+        ))
+        .await
+        .unwrap_err();
+    assert!(
+        matches!(err, ClientError::Closed(ref c) if c.code == 1007),
+        "{err}"
+    );
+    let mut ws = VehicleStream::connect(&s.url, "ugv1", &token, false)
+        .await
+        .unwrap();
+    let err = ws
+        .send_raw(tokio_tungstenite::tungstenite::Message::Text(
+            "x".repeat(100_000).into(),
+        ))
+        .await
+        .unwrap_err();
+    assert!(
+        matches!(err, ClientError::Closed(ref c) if c.code == 1009)
+            || matches!(err, ClientError::Protocol(_)),
+        "{err}"
+    );
+
+    // Still serving, and nothing accepted was lost.
+    let h: Value = http()
+        .get(format!("{}/healthz", s.url))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(h["status"], "ok");
+    let v = get_json(&s, "/vehicles/ugv1").await;
+    assert_eq!(v["samples_processed"], 7);
+    assert_eq!(v["last_t"], 0.08);
+    let metrics = http()
+        .get(format!("{}/metrics", s.url))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert!(
+        metrics.contains("ugv_fdi_samples_accepted_total 7"),
+        "{metrics}"
+    );
+    assert!(metrics.contains("ugv_fdi_sample_processing_seconds_count"));
+    let spec: Value = http()
+        .get(format!("{}/openapi.json", s.url))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert!(spec["paths"]["/api/v1/alarms/stream"].is_object());
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn device_tokens_are_scoped_to_their_vehicle() {
+    let s = TestServer::start(config(temp_db("tokens"))).await;
+    let t1 = register(&s, "ugv1", default_config()).await;
+    let t2 = register(&s, "ugv2", default_config()).await;
+    assert_ne!(t1, t2);
+    let body = json!([{"t": 0.0, "y": [0, 0, 0, 0], "tau": [0, 0, 0, 0]}]);
+    let r = http()
+        .post(s.api("/vehicles/ugv2/samples"))
+        .bearer_auth(&t1)
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(status_of(r).await.0, 403);
+    let r = http()
+        .post(s.api("/vehicles/ugv2/samples"))
+        .bearer_auth(&t2)
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(status_of(r).await.0, 200);
+    for (method, path) in [
+        ("GET", "/vehicles"),
+        ("GET", "/alarms"),
+        ("PUT", "/vehicles/ugv3"),
+        ("DELETE", "/vehicles/ugv2"),
+    ] {
+        let req = http()
+            .request(method.parse().unwrap(), s.api(path))
+            .body("{}");
+        let r = req
+            .try_clone()
+            .unwrap()
+            .bearer_auth(&t1)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(
+            status_of(r).await.0,
+            403,
+            "{method} {path} with a device token"
+        );
+        let r = req.try_clone().unwrap().send().await.unwrap();
+        assert_eq!(status_of(r).await.0, 401, "{method} {path} without a token");
+        let r = req
+            .try_clone()
+            .unwrap()
+            .bearer_auth("wrong")
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(
+            status_of(r).await.0,
+            401,
+            "{method} {path} with a wrong token"
+        );
+    }
+    assert!(matches!(
+        VehicleStream::connect(&s.url, "ugv2", &t1, false).await,
+        Err(ClientError::Connect(_))
+    ));
+    assert!(matches!(
+        AlarmStream::connect(&s.url, &t1, None).await,
+        Err(ClientError::Connect(_))
+    ));
+    // The admin token is not a device token.
+    let r = http()
+        .post(s.api("/vehicles/ugv1/samples"))
+        .bearer_auth(ADMIN)
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(status_of(r).await.0, 401);
+    // Deleting a vehicle revokes its token.
+    let r = http()
+        .delete(s.api("/vehicles/ugv1"))
+        .bearer_auth(ADMIN)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 204);
+    let r = http()
+        .post(s.api("/vehicles/ugv1/samples"))
+        .bearer_auth(&t1)
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(status_of(r).await.0, 404);
+    s.stop().await;
+}
+
+/// A subscriber that connects with a tiny receive window and then never reads.
+async fn stalled_subscriber(
+    s: &TestServer,
+) -> tokio_tungstenite::WebSocketStream<tokio::net::TcpStream> {
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let addr: std::net::SocketAddr = s.url.trim_start_matches("http://").parse().unwrap();
+    let sock = tokio::net::TcpSocket::new_v4().unwrap();
+    sock.set_recv_buffer_size(2048).unwrap();
+    let stream = sock.connect(addr).await.unwrap();
+    let mut req = format!("ws://{addr}/api/v1/alarms/stream")
+        .into_client_request()
+        .unwrap();
+    req.headers_mut()
+        .insert("authorization", format!("Bearer {ADMIN}").parse().unwrap());
+    let (ws, _) = tokio_tungstenite::client_async(req, stream).await.unwrap();
+    ws
+}
+
+async fn open_subscribers(s: &TestServer) -> u64 {
+    let m = http()
+        .get(format!("{}/metrics", s.url))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    let line = m
+        .lines()
+        .find(|l| l.starts_with("ugv_fdi_open_connections{kind=\"alarms\"}"))
+        .unwrap();
+    line.rsplit(' ').next().unwrap().parse().unwrap()
+}
+
+/// A subscriber that never reads neither stalls ingestion nor the other subscribers; one that
+/// falls behind the hub is re-synced and misses nothing; one whose socket stops taking data is
+/// closed after the send timeout.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalled_subscriber_stalls_nothing() {
+    let mut cfg = config(temp_db("stall"));
+    cfg.hub_capacity = 2;
+    cfg.api.send_timeout = Duration::from_millis(500);
+    let s = TestServer::start(cfg).await;
+    let _stalled = stalled_subscriber(&s).await;
+    let mut reader = AlarmStream::connect(&s.url, ADMIN, None).await.unwrap();
+    assert_eq!(open_subscribers(&s).await, 2);
+    let run = faulted_run(4, 35.0);
+    let mut tokens = vec![];
+    for k in 0..4 {
+        tokens.push(register(&s, &format!("ugv{k}"), default_config()).await);
+    }
+    let mut tasks = vec![];
+    for (k, token) in tokens.into_iter().enumerate() {
+        let url = s.url.clone();
+        let run = run.clone();
+        tasks.push(tokio::spawn(async move {
+            let mut ws = VehicleStream::connect(&url, &format!("ugv{k}"), &token, true)
+                .await
+                .unwrap();
+            for chunk in run.chunks(200) {
+                ws.send(chunk).await.unwrap();
+            }
+        }));
+    }
+    for t in tasks {
+        tokio::time::timeout(Duration::from_secs(60), t)
+            .await
+            .unwrap()
+            .unwrap();
+    }
+    // 4 vehicles × (raised + cleared), then 400 acknowledgements: enough to fill the stalled
+    // socket. The reader gets every event, in seq order, without gaps.
+    let total = 8 + 400;
+    let collect = tokio::spawn(async move {
+        let mut seqs = vec![];
+        while seqs.len() < total {
+            let m = reader.next_alarm().await.unwrap();
+            seqs.push(m["seq"].as_i64().unwrap());
+        }
+        seqs
+    });
+    eventually("the first alarm", || async {
+        !get_json(&s, "/alarms").await["items"]
+            .as_array()
+            .unwrap()
+            .is_empty()
+    })
+    .await;
+    let id = get_json(&s, "/alarms").await["items"][0]["id"]
+        .as_i64()
+        .unwrap();
+    for k in 0..400 {
+        let r = http()
+            .post(s.api(&format!("/alarms/{id}/ack")))
+            .bearer_auth(ADMIN)
+            .json(&json!({"by": "op", "comment": format!("check {k} {}", "x".repeat(500))}))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200);
+    }
+    let seqs = tokio::time::timeout(Duration::from_secs(30), collect)
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(seqs, (1..=total as i64).collect::<Vec<i64>>());
+    eventually("the stalled subscriber to be closed", || async {
+        open_subscribers(&s).await == 1
+    })
+    .await;
+    s.stop().await;
+}
+
+/// A client that drops mid-run and reconnects resumes after the server's last processed sample:
+/// nothing lost, nothing duplicated.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reconnect_resumes_without_loss_or_duplicates() {
+    let mut cfg = config(temp_db("resume"));
+    cfg.stale_after = Duration::from_millis(400);
+    let s = TestServer::start(cfg).await;
+    let token = register(&s, "ugv1", default_config()).await;
+    let run = faulted_run(5, 20.0);
+    let mut sent = 0;
+    let mut sub = AlarmStream::connect(&s.url, ADMIN, None).await.unwrap();
+    for round in 0..3 {
+        let mut ws = VehicleStream::connect(&s.url, "ugv1", &token, round % 2 == 0)
+            .await
+            .unwrap();
+        let start = match ws.resume_after {
+            Some(t) => run.iter().position(|x| x.t > t).unwrap(),
+            None => 0,
+        };
+        assert_eq!(start, sent, "resume point");
+        let end = if round == 2 { run.len() } else { start + 700 };
+        for chunk in run[start..end].chunks(64) {
+            let ack = ws.send(chunk).await.unwrap();
+            assert_eq!(ack.accepted, chunk.len());
+            sent += chunk.len();
+        }
+        // Drop without a close handshake, as a lost link would.
+        drop(ws);
+        if round == 0 {
+            // Long enough to go stale and raise a stale alarm.
+            let m = tokio::time::timeout(Duration::from_secs(10), sub.next_alarm())
+                .await
+                .unwrap()
+                .unwrap();
+            assert_eq!(
+                (m["event"].as_str(), m["alarm"]["kind"].as_str()),
+                (Some("raised"), Some("stale"))
+            );
+            assert_eq!(get_json(&s, "/vehicles/ugv1").await["state"], "stale");
+        }
+    }
+    let v = get_json(&s, "/vehicles/ugv1").await;
+    assert_eq!(v["samples_processed"], run.len());
+    assert_eq!(v["samples_rejected"], 0);
+    // The stale alarm cleared when samples resumed.
+    let stale = get_json(&s, "/alarms?kind=stale").await;
+    assert_eq!(stale["items"][0]["status"], "CLEARED_UNACK");
+    s.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn alarm_history_pages_with_a_cursor() {
+    let s = TestServer::start(config(temp_db("pages"))).await;
+    let run = faulted_run(6, 30.0);
+    for k in 0..3 {
+        let token = register(&s, &format!("v{k}"), default_config()).await;
+        let r = http()
+            .post(s.api(&format!("/vehicles/v{k}/samples")))
+            .bearer_auth(&token)
+            .json(&run)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200);
+    }
+    eventually("three alarms", || async {
+        get_json(&s, "/alarms?status=CLEARED").await["items"]
+            .as_array()
+            .unwrap()
+            .len()
+            == 3
+    })
+    .await;
+    let p1 = get_json(&s, "/alarms?limit=2").await;
+    assert_eq!(p1["items"].as_array().unwrap().len(), 2);
+    let cursor = p1["next_cursor"].as_str().unwrap().to_string();
+    let p2 = get_json(&s, &format!("/alarms?limit=2&cursor={cursor}")).await;
+    assert_eq!(p2["items"].as_array().unwrap().len(), 1);
+    assert!(p2["next_cursor"].is_null());
+    let ids: Vec<i64> = p1["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .chain(p2["items"].as_array().unwrap())
+        .map(|a| a["id"].as_i64().unwrap())
+        .collect();
+    assert_eq!(ids, vec![3, 2, 1]);
+    assert_eq!(
+        get_json(&s, "/alarms?vehicle=v1&kind=actuator_fault").await["items"]
+            .as_array()
+            .unwrap()
+            .len(),
+        1
+    );
+    assert_eq!(
+        get_json(&s, "/alarms?status=ACTIVE_UNACK").await["items"]
+            .as_array()
+            .unwrap()
+            .len(),
+        0
+    );
+    assert_eq!(
+        get_json(&s, "/alarms?since=2999-01-01T00:00:00Z").await["items"]
+            .as_array()
+            .unwrap()
+            .len(),
+        0
+    );
+    s.stop().await;
+}
