@@ -74,7 +74,14 @@ pub async fn writer(
             })
             .collect();
         let now = crate::clock::now_rfc3339();
-        let result = store.commit(&changes, next_seq, &now).await;
+        let mut result = store.commit(&changes, next_seq, &now).await;
+        // A transient failure (the disk, a lock) must not lose alarms: retry with back-off.
+        for attempt in 0..6 {
+            let Err(e) = &result else { break };
+            tracing::warn!("alarm commit failed (attempt {}): {e}", attempt + 1);
+            tokio::time::sleep(std::time::Duration::from_millis(50 << attempt)).await;
+            result = store.commit(&changes, next_seq, &now).await;
+        }
         match result {
             Ok(done) => {
                 for (cmd, committed) in batch.drain(..).zip(done) {

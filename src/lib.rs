@@ -20,6 +20,7 @@ pub mod metrics;
 pub mod samplelog;
 pub mod server;
 pub mod sim;
+pub mod simulate;
 pub mod store;
 pub mod swarm;
 pub mod trajectory;

@@ -219,7 +219,9 @@ impl Store {
         mut next_seq: i64,
         now: &str,
     ) -> Result<Vec<Option<Committed>>, sqlx::Error> {
-        let mut tx = self.pool.begin().await?;
+        // IMMEDIATE: take the write lock up front. A deferred transaction that reads and then
+        // writes fails at once with SQLITE_BUSY when another connection wrote in between.
+        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
         let mut out = Vec::with_capacity(changes.len());
         for c in changes {
             let done = apply(&mut tx, c, next_seq, now).await?;

@@ -174,18 +174,32 @@ fn params_file_and_friction_flag() {
 }
 
 #[test]
-fn demo_isolates_the_two_swarm_faults() {
-    let out = run_ok(["demo"]);
+fn demo_runs_the_swarm_through_a_real_server() {
+    let db = tmp("demo.db");
+    let out = run_ok([
+        OsStr::new("demo"),
+        "--bind".as_ref(),
+        "127.0.0.1:0".as_ref(),
+        "--as-fast-as-possible".as_ref(),
+        "--db".as_ref(),
+        db.as_os_str(),
+    ]);
     let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("Dashboard: http://127.0.0.1:"), "{text}");
     let raised: Vec<&str> = text.lines().filter(|l| l.contains("RAISED")).collect();
     assert_eq!(raised.len(), 2, "{text}");
     assert!(
-        raised[0].contains("ugv2") && raised[0].contains("actuator 2"),
+        raised
+            .iter()
+            .any(|l| l.contains("ugv2") && l.contains("actuator 2")),
         "{text}"
     );
     assert!(
-        raised[1].contains("ugv5") && raised[1].contains("actuator 3"),
+        raised
+            .iter()
+            .any(|l| l.contains("ugv5") && l.contains("actuator 3")),
         "{text}"
     );
-    assert_eq!(text.matches("| quiet |").count(), 3, "{text}");
+    assert_eq!(text.matches("| ok |").count(), 5, "{text}");
+    assert!(db.exists());
 }

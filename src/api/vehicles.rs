@@ -2,8 +2,9 @@
 
 use super::error::ApiError;
 use super::{AppState, auth};
+use crate::alarms::Command;
 use crate::fleet::VehicleConfig;
-use crate::store::VehicleRow;
+use crate::store::{AlarmQuery, Change, VehicleRow};
 use axum::Json;
 use axum::body::Bytes;
 use axum::extract::{Path, State, rejection::PathRejection};
@@ -121,5 +122,29 @@ pub async fn delete(
     }
     state.store.delete_vehicle(&id).await?;
     state.fleet.remove(&id);
+    // A vehicle that no longer exists has no active alarms: clear them (cleared_t stays null,
+    // there is no vehicle time for it).
+    let active = state
+        .store
+        .alarms(&AlarmQuery {
+            vehicle: Some(id.clone()),
+            status: Some("ACTIVE".into()),
+            limit: 500,
+            ..AlarmQuery::default()
+        })
+        .await?;
+    for a in active {
+        let change = Change::Clear {
+            vehicle: id.clone(),
+            kind: a.kind,
+            actuator: a.actuator,
+            t: None,
+        };
+        state
+            .alarms
+            .send(Command::Change(change))
+            .await
+            .map_err(|_| ApiError::Unavailable("the server is shutting down".into()))?;
+    }
     Ok(StatusCode::NO_CONTENT)
 }

@@ -1,9 +1,9 @@
 //! The `ugv-fdi` command line.
 
-mod demo;
 mod design;
 mod detect;
 pub mod serve;
+mod simulate;
 
 use crate::detector::{Detector, DetectorConfig, FrictionMode};
 use crate::dynamics::VehicleParams;
@@ -32,9 +32,12 @@ pub enum Command {
     /// Run the fleet server: streaming ingestion, per-vehicle detectors, alarms in SQLite,
     /// REST and WebSocket API.
     Serve(serve::ServeArgs),
-    /// Run the paper's swarm scenario (five UGVs, two faults) through the detectors and print
-    /// the alarms and a table of injected faults against alarms.
-    Demo(demo::DemoArgs),
+    /// Start a server and run the paper's swarm scenario against it (five UGVs, two faults):
+    /// the dashboard URL, each alarm as it arrives, and the final table.
+    Demo(simulate::DemoArgs),
+    /// Simulated vehicles streaming to a server over their WebSockets, with injected faults;
+    /// ends with injected faults against the alarms raised.
+    Simulate(simulate::SimulateArgs),
 }
 
 /// How to build a detector: shared by `detect` and `calibrate`.
@@ -96,7 +99,8 @@ pub fn run(cli: Cli) -> Result<(), String> {
         Command::Detect(a) => detect::detect(&a),
         Command::Calibrate(a) => detect::calibrate(&a),
         Command::Design(a) => design::design(&a),
-        Command::Demo(a) => demo::demo(&a),
+        Command::Demo(a) => simulate::demo(&a),
+        Command::Simulate(a) => simulate::simulate(&a),
         Command::Serve(a) => serve::serve(&a),
     }
 }

@@ -29,6 +29,13 @@ pub fn init_logging() {
     let _ = tracing_subscriber::fmt().with_env_filter(filter).try_init();
 }
 
+/// Logging for commands whose own output is the point (`demo`): warnings only by default.
+pub fn init_logging_quiet() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).try_init();
+}
+
 /// Resolves on SIGINT (Ctrl-C) or SIGTERM.
 pub async fn signal() {
     let ctrl_c = async {

@@ -1,0 +1,50 @@
+//! The paper's swarm scenario through a real server, as fast as possible: exactly two alarms,
+//! UGV2 actuator 2 and UGV5 actuator 3, each raised within 2 s after 50 s, and no other.
+
+mod common;
+
+use common::*;
+use serde_json::Value;
+use ugv_fdi::simulate::{self, Options, Pace};
+use ugv_fdi::swarm;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn paper_swarm_raises_exactly_the_two_faults() {
+    let s = TestServer::start(config(temp_db("swarm"))).await;
+    for binary in [false, true] {
+        let report = simulate::run(Options {
+            server: s.url.clone(),
+            admin_token: Some(ADMIN.into()),
+            members: swarm::paper_swarm(70.0, 11),
+            pace: Pace::AsFastAsPossible,
+            binary,
+            progress: false,
+            on_alarm: None,
+        })
+        .await
+        .unwrap();
+        if !report.agree() {
+            let all = get_json(&s, "/alarms").await;
+            panic!("binary={binary}\n{}\n{all:#}", report.table());
+        }
+        assert_eq!(report.samples, 5 * 7001);
+        // And the server's own history says the same.
+        let active = get_json(&s, "/alarms?status=ACTIVE").await;
+        let items = active["items"].as_array().unwrap();
+        let mut got: Vec<(String, u64)> = items
+            .iter()
+            .map(|a: &Value| {
+                let t = a["raised_t"].as_f64().unwrap();
+                assert!((50.0..=52.0).contains(&t), "{a}");
+                assert_eq!(a["kind"], "actuator_fault");
+                (
+                    a["vehicle"].as_str().unwrap().to_string(),
+                    a["actuator"].as_u64().unwrap(),
+                )
+            })
+            .collect();
+        got.sort();
+        assert_eq!(got, vec![("ugv2".to_string(), 2), ("ugv5".to_string(), 3)]);
+    }
+    s.stop().await;
+}
