@@ -69,7 +69,9 @@ async fn connect(url: &str, token: &str) -> Result<Ws, ClientError> {
     let auth = HeaderValue::from_str(&format!("Bearer {token}"))
         .map_err(|e| ClientError::Connect(e.to_string()))?;
     req.headers_mut().insert("authorization", auth);
-    let (ws, _) = tokio_tungstenite::connect_async(req)
+    let config = tokio_tungstenite::tungstenite::protocol::WebSocketConfig::default()
+        .read_buffer_size(crate::api::ingest::READ_BUFFER);
+    let (ws, _) = tokio_tungstenite::connect_async_with_config(req, Some(config), false)
         .await
         .map_err(|e| ClientError::Connect(e.to_string()))?;
     Ok(ws)
@@ -77,6 +79,11 @@ async fn connect(url: &str, token: &str) -> Result<Ws, ClientError> {
 
 /// Reads the next text message as JSON, answering pings; a close becomes `ClientError::Closed`.
 async fn next_json(ws: &mut Ws) -> Result<Value, ClientError> {
+    next_message(ws).await
+}
+
+/// The next text message, parsed as `T`.
+async fn next_message<T: serde::de::DeserializeOwned>(ws: &mut Ws) -> Result<T, ClientError> {
     loop {
         match ws.next().await {
             Some(Ok(Message::Text(t))) => {
@@ -148,8 +155,7 @@ impl VehicleStream {
             .send(msg)
             .await
             .map_err(|e| ClientError::Protocol(e.to_string()))?;
-        let v = next_json(&mut self.ws).await?;
-        serde_json::from_value(v).map_err(|e| ClientError::Protocol(e.to_string()))
+        next_message(&mut self.ws).await
     }
 
     pub async fn close(mut self) {

@@ -16,6 +16,7 @@ pub mod dynamics;
 pub mod evaluate;
 pub mod fleet;
 pub mod friction;
+pub mod load;
 pub mod metrics;
 pub mod samplelog;
 pub mod server;

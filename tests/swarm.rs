@@ -48,3 +48,31 @@ async fn paper_swarm_raises_exactly_the_two_faults() {
     }
     s.stop().await;
 }
+
+/// The load generator against a real server: everything sent is processed, every injected
+/// fault comes back as an alarm. (Its speed figures are measured, not asserted.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn load_generator_counts_add_up() {
+    let s = TestServer::start(config(temp_db("load"))).await;
+    for binary in [false, true] {
+        let r = ugv_fdi::load::run(ugv_fdi::load::LoadOptions {
+            server: s.url.clone(),
+            admin_token: Some(ADMIN.into()),
+            vehicles: 6,
+            rate: 100.0,
+            batch: 10,
+            binary,
+            duration: 8.0,
+            fault_every: 2,
+        })
+        .await
+        .unwrap();
+        assert_eq!(r.errors, 0, "{:?}", r.first_error);
+        assert_eq!(r.samples_processed, r.samples_sent);
+        assert_eq!(r.samples_sent, 6 * 800);
+        assert_eq!(r.faults_injected, 3);
+        assert_eq!(r.alarms_received, 3, "{}", r.table());
+        assert_eq!(r.latency.as_ref().unwrap().count, 6 * 80);
+    }
+    s.stop().await;
+}

@@ -161,7 +161,9 @@ pub async fn stream(
             "since_seq must be non-negative".into(),
         ));
     }
-    Ok(ws.on_upgrade(move |socket| subscriber(state, socket, q.since_seq)))
+    Ok(ws
+        .read_buffer_size(super::ingest::READ_BUFFER)
+        .on_upgrade(move |socket| subscriber(state, socket, q.since_seq)))
 }
 
 fn message(c: &Committed) -> Message {

@@ -27,6 +27,9 @@ use std::sync::atomic::Ordering::Relaxed;
 
 pub const RECORD_BYTES: usize = 72;
 
+/// Read buffer of each WebSocket: a frame of ten samples is under 1.5 KiB.
+pub const READ_BUFFER: usize = 8 * 1024;
+
 /// Samples that parsed, with their positions in the request, and those that did not.
 #[derive(Debug, Default)]
 pub struct Parsed {
@@ -72,6 +75,12 @@ pub fn parse_json(body: &[u8]) -> Result<Parsed, String> {
     let trimmed = text.trim_start();
     let mut p = Parsed::default();
     if trimmed.starts_with('[') {
+        // Fast path: a well-formed batch parses straight into samples.
+        if let Ok(samples) = serde_json::from_str::<Vec<Sample>>(text) {
+            p.index = (0..samples.len()).collect();
+            p.samples = samples;
+            return Ok(p);
+        }
         let items: Vec<Value> =
             serde_json::from_str(text).map_err(|e| format!("invalid JSON: {e}"))?;
         for (i, v) in items.into_iter().enumerate() {
@@ -172,9 +181,22 @@ pub async fn stream(
     }
     let max = state.config.max_frame_bytes;
     Ok(ws
+        // tungstenite zero-fills its whole read buffer on every read: at the default 128 KiB
+        // that memset was 40 % of the server's CPU with thousands of small-frame streams.
+        .read_buffer_size(READ_BUFFER)
         .max_message_size(max)
         .max_frame_size(max)
         .on_upgrade(move |socket| ingest_loop(state, v, socket)))
+}
+
+/// `{"type": "ack", "last_t", "accepted", "rejected"}`.
+#[derive(serde::Serialize)]
+struct AckMessage<'a> {
+    #[serde(rename = "type")]
+    kind: &'static str,
+    last_t: Option<f64>,
+    accepted: usize,
+    rejected: &'a [Rejection],
 }
 
 fn close(code: u16, reason: &str) -> Message {
@@ -240,12 +262,14 @@ async fn ingest_loop(state: AppState, v: Arc<Vehicle>, mut socket: WebSocket) {
             let _ = socket.send(close(1008, "vehicle deleted")).await;
             break;
         };
-        let ack = json!({"type": "ack", "last_t": r.last_t, "accepted": r.accepted, "rejected": r.rejected});
-        if socket
-            .send(Message::Text(ack.to_string().into()))
-            .await
-            .is_err()
-        {
+        let ack = AckMessage {
+            kind: "ack",
+            last_t: r.last_t,
+            accepted: r.accepted,
+            rejected: &r.rejected,
+        };
+        let text = serde_json::to_string(&ack).unwrap_or_default();
+        if socket.send(Message::Text(text.into())).await.is_err() {
             break;
         }
     }

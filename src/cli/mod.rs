@@ -2,6 +2,7 @@
 
 mod design;
 mod detect;
+mod load;
 pub mod serve;
 mod simulate;
 
@@ -38,6 +39,8 @@ pub enum Command {
     /// Simulated vehicles streaming to a server over their WebSockets, with injected faults;
     /// ends with injected faults against the alarms raised.
     Simulate(simulate::SimulateArgs),
+    /// Load generator: many vehicles streaming at a fixed rate; reports throughput and latency.
+    Load(load::LoadArgs),
 }
 
 /// How to build a detector: shared by `detect` and `calibrate`.
@@ -101,6 +104,7 @@ pub fn run(cli: Cli) -> Result<(), String> {
         Command::Design(a) => design::design(&a),
         Command::Demo(a) => simulate::demo(&a),
         Command::Simulate(a) => simulate::simulate(&a),
+        Command::Load(a) => load::load(&a),
         Command::Serve(a) => serve::serve(&a),
     }
 }

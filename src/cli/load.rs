@@ -1,0 +1,50 @@
+//! `load`: the load generator.
+
+use crate::load::{self, LoadOptions};
+use clap::Args;
+
+#[derive(Args, Debug)]
+pub struct LoadArgs {
+    #[arg(long)]
+    pub server: String,
+    #[arg(long, default_value_t = 100)]
+    pub vehicles: usize,
+    /// Samples per second per vehicle.
+    #[arg(long, default_value_t = 100.0)]
+    pub rate: f64,
+    /// Samples per frame.
+    #[arg(long, default_value_t = 10)]
+    pub batch: usize,
+    /// Binary frames instead of JSON.
+    #[arg(long)]
+    pub binary: bool,
+    /// Seconds of streaming.
+    #[arg(long, default_value_t = 20.0)]
+    pub duration: f64,
+    /// One vehicle in this many carries a fault at half time (0: none).
+    #[arg(long, default_value_t = 100)]
+    pub fault_every: usize,
+}
+
+pub fn load(a: &LoadArgs) -> Result<(), String> {
+    let opts = LoadOptions {
+        server: a.server.clone(),
+        admin_token: std::env::var("UGV_FDI_ADMIN_TOKEN")
+            .ok()
+            .filter(|t| !t.is_empty()),
+        vehicles: a.vehicles,
+        rate: a.rate,
+        batch: a.batch,
+        binary: a.binary,
+        duration: a.duration,
+        fault_every: a.fault_every,
+    };
+    let rt = tokio::runtime::Runtime::new().map_err(|e| e.to_string())?;
+    let report = rt.block_on(load::run(opts))?;
+    println!("{}", report.table());
+    println!(
+        "{}",
+        serde_json::to_string(&report).map_err(|e| e.to_string())?
+    );
+    Ok(())
+}

@@ -1,0 +1,339 @@
+//! The load generator: many simulated vehicles streaming at a fixed rate over their vehicle
+//! WebSockets, measuring what the server sustains: samples per second sent and processed, the
+//! latency from a frame's send to its acknowledgement (the server has processed every sample
+//! in it by then), and the latency from a fault's onset to its alarm on `/alarms/stream`.
+
+use crate::api::ingest::encode_binary;
+use crate::client::{AlarmStream, VehicleStream};
+use crate::detector::Sample;
+use crate::dynamics::ActuatorFault;
+use crate::sim::{SimConfig, Simulator};
+use crate::trajectory::{Heading, Path, Trajectory};
+use serde::Serialize;
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone)]
+pub struct LoadOptions {
+    pub server: String,
+    pub admin_token: Option<String>,
+    pub vehicles: usize,
+    /// Samples per second per vehicle.
+    pub rate: f64,
+    /// Samples per frame.
+    pub batch: usize,
+    pub binary: bool,
+    /// Wall seconds of streaming.
+    pub duration: f64,
+    /// One vehicle in this many carries a fault at half time (for the alarm latency).
+    pub fault_every: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Percentiles {
+    pub p50_ms: f64,
+    pub p99_ms: f64,
+    pub max_ms: f64,
+    pub count: usize,
+}
+
+impl Percentiles {
+    fn of(mut v: Vec<f64>) -> Option<Self> {
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize] * 1e3;
+        Some(Self {
+            p50_ms: at(0.5),
+            p99_ms: at(0.99),
+            max_ms: v[v.len() - 1] * 1e3,
+            count: v.len(),
+        })
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LoadReport {
+    pub vehicles: usize,
+    pub rate_hz: f64,
+    pub batch: usize,
+    pub binary: bool,
+    pub duration_s: f64,
+    pub target_samples_per_s: f64,
+    pub sent_samples_per_s: f64,
+    pub processed_samples_per_s: f64,
+    pub samples_sent: u64,
+    pub samples_processed: u64,
+    /// Send → acknowledgement, per frame.
+    pub latency: Option<Percentiles>,
+    /// Fault onset (the send of the frame that carries it) → the alarm on the stream.
+    pub fault_to_alarm: Option<Percentiles>,
+    pub faults_injected: usize,
+    pub alarms_received: usize,
+    pub errors: u64,
+    pub first_error: Option<String>,
+}
+
+impl LoadReport {
+    pub fn table(&self) -> String {
+        let lat = |p: &Option<Percentiles>| match p {
+            Some(p) => format!(
+                "p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms (n = {})",
+                p.p50_ms, p.p99_ms, p.max_ms, p.count
+            ),
+            None => "-".into(),
+        };
+        format!(
+            "| measure | value |\n|---|---|\n\
+             | vehicles × rate | {} × {} Hz, {} samples/frame, {} |\n\
+             | target | {:.0} samples/s |\n\
+             | sent | {:.0} samples/s ({} samples) |\n\
+             | processed | {:.0} samples/s ({} samples) |\n\
+             | send → processed | {} |\n\
+             | fault onset → alarm | {} ({} of {} faults) |\n\
+             | errors | {}{} |\n",
+            self.vehicles,
+            self.rate_hz,
+            self.batch,
+            if self.binary { "binary" } else { "JSON" },
+            self.target_samples_per_s,
+            self.sent_samples_per_s,
+            self.samples_sent,
+            self.processed_samples_per_s,
+            self.samples_processed,
+            lat(&self.latency),
+            lat(&self.fault_to_alarm),
+            self.alarms_received,
+            self.faults_injected,
+            self.errors,
+            self.first_error
+                .as_ref()
+                .map(|e| format!(" (first: {e})"))
+                .unwrap_or_default(),
+        )
+    }
+}
+
+/// The frames every vehicle sends: a fault-free run and one with a fault at half time,
+/// encoded once and shared.
+struct Frames {
+    clean: Vec<Arc<Payload>>,
+    faulted: Vec<Arc<Payload>>,
+    onset_frame: usize,
+}
+
+enum Payload {
+    Text(String),
+    Binary(Vec<u8>),
+}
+
+fn encode(samples: &[Sample], binary: bool) -> Payload {
+    if binary {
+        Payload::Binary(encode_binary(samples))
+    } else {
+        Payload::Text(serde_json::to_string(samples).unwrap_or_default())
+    }
+}
+
+fn frames(o: &LoadOptions) -> Frames {
+    let tr = Trajectory::new(
+        Path::Circle {
+            radius: 2.0,
+            speed: 1.0,
+        },
+        Heading::AlongPath,
+    );
+    let mut cfg = SimConfig::new(tr);
+    cfg.rate = o.rate;
+    cfg.duration = o.duration;
+    let clean: Vec<Sample> = Simulator::new(cfg.clone()).map(|r| r.sample).collect();
+    let onset = o.duration / 2.0;
+    cfg.faults.push(ActuatorFault::bias(2, onset, 0.5));
+    let faulted: Vec<Sample> = Simulator::new(cfg).map(|r| r.sample).collect();
+    let onset_index = faulted.iter().position(|s| s.t >= onset).unwrap_or(0);
+    let enc = |v: &[Sample]| -> Vec<Arc<Payload>> {
+        v.chunks(o.batch)
+            .map(|c| Arc::new(encode(c, o.binary)))
+            .collect()
+    };
+    Frames {
+        clean: enc(&clean),
+        faulted: enc(&faulted),
+        onset_frame: onset_index / o.batch,
+    }
+}
+
+#[derive(Default)]
+struct Totals {
+    sent: AtomicU64,
+    processed: AtomicU64,
+    errors: AtomicU64,
+    first_error: Mutex<Option<String>>,
+}
+
+impl Totals {
+    fn error(&self, e: String) {
+        self.errors.fetch_add(1, Relaxed);
+        self.first_error
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .get_or_insert(e);
+    }
+}
+
+pub async fn run(o: LoadOptions) -> Result<LoadReport, String> {
+    let positive = |x: f64| x.is_finite() && x > 0.0;
+    if o.vehicles == 0 || o.batch == 0 || !positive(o.rate) || !positive(o.duration) {
+        return Err("vehicles, rate, batch and duration must be positive".into());
+    }
+    let http = reqwest::Client::new();
+    let admin = o.admin_token.as_deref();
+    let names: Vec<String> = (1..=o.vehicles).map(|k| format!("load-{k:05}")).collect();
+    let mut tokens = Vec::with_capacity(o.vehicles);
+    for n in &names {
+        let cfg = serde_json::json!({"friction": 1.2});
+        tokens.push(crate::simulate::register(&http, &o.server, admin, n, &cfg).await?);
+    }
+    let frames = Arc::new(frames(&o));
+    let faulty: Vec<bool> = (0..o.vehicles)
+        .map(|k| o.fault_every > 0 && k % o.fault_every == 0)
+        .collect();
+    let onsets: Arc<Mutex<HashMap<String, Instant>>> = Arc::default();
+    let alarm_latencies: Arc<Mutex<Vec<f64>>> = Arc::default();
+
+    let mut alarms = AlarmStream::connect(&o.server, admin.unwrap_or(""), None)
+        .await
+        .map_err(|e| format!("alarm stream: {e}"))?;
+    let collector = {
+        let onsets = onsets.clone();
+        let lat = alarm_latencies.clone();
+        tokio::spawn(async move {
+            while let Ok(m) = alarms.next_alarm().await {
+                if m["event"] != "raised" {
+                    continue;
+                }
+                let v = m["alarm"]["vehicle"].as_str().unwrap_or("").to_string();
+                if let Some(t0) = onsets.lock().unwrap_or_else(|e| e.into_inner()).remove(&v) {
+                    lat.lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .push(t0.elapsed().as_secs_f64());
+                }
+            }
+        })
+    };
+
+    let totals = Arc::new(Totals::default());
+    let interval = Duration::from_secs_f64(o.batch as f64 / o.rate);
+    let start = Instant::now() + Duration::from_millis(200);
+    let end = start + Duration::from_secs_f64(o.duration);
+    let mut tasks = Vec::with_capacity(o.vehicles);
+    for (k, (name, token)) in names.iter().zip(tokens).enumerate() {
+        let frames = frames.clone();
+        let totals = totals.clone();
+        let onsets = onsets.clone();
+        let (server, name, binary, batch) = (o.server.clone(), name.clone(), o.binary, o.batch);
+        let faulted = faulty[k];
+        // Spread the vehicles over one frame interval, so that frames do not arrive in bursts.
+        let offset = interval.mul_f64(k as f64 / o.vehicles as f64);
+        tasks.push(tokio::spawn(async move {
+            let mut lat = Vec::new();
+            let mut ws = match VehicleStream::connect(&server, &name, &token, binary).await {
+                Ok(ws) => ws,
+                Err(e) => {
+                    totals.error(format!("{name}: {e}"));
+                    return lat;
+                }
+            };
+            let list = if faulted {
+                &frames.faulted
+            } else {
+                &frames.clean
+            };
+            for (i, payload) in list.iter().enumerate() {
+                let due = start + offset + interval.mul_f64(i as f64);
+                if due >= end {
+                    break;
+                }
+                tokio::time::sleep_until(due.into()).await;
+                let sent_at = Instant::now();
+                if faulted && i == frames.onset_frame {
+                    onsets
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .insert(name.clone(), sent_at);
+                }
+                let msg = match payload.as_ref() {
+                    Payload::Text(t) => {
+                        tokio_tungstenite::tungstenite::Message::Text(t.clone().into())
+                    }
+                    Payload::Binary(b) => {
+                        tokio_tungstenite::tungstenite::Message::Binary(b.clone().into())
+                    }
+                };
+                totals.sent.fetch_add(batch as u64, Relaxed);
+                match ws.send_raw(msg).await {
+                    Ok(ack) => {
+                        lat.push(sent_at.elapsed().as_secs_f64());
+                        totals.processed.fetch_add(ack.accepted as u64, Relaxed);
+                        if !ack.rejected.is_empty() {
+                            totals
+                                .error(format!("{name}: {} samples rejected", ack.rejected.len()));
+                        }
+                    }
+                    Err(e) => {
+                        totals.error(format!("{name}: {e}"));
+                        return lat;
+                    }
+                }
+            }
+            ws.close().await;
+            lat
+        }));
+    }
+    let mut latencies = Vec::new();
+    for t in tasks {
+        if let Ok(l) = t.await {
+            latencies.extend(l);
+        }
+    }
+    let elapsed = start.elapsed().as_secs_f64().max(1e-9);
+    // Give the last alarms a moment to arrive.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    collector.abort();
+    let faults_injected = if frames.onset_frame * o.batch < (o.duration * o.rate) as usize {
+        faulty.iter().filter(|f| **f).count()
+    } else {
+        0
+    };
+    let alarm_lat = alarm_latencies
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .clone();
+    let sent = totals.sent.load(Relaxed);
+    let processed = totals.processed.load(Relaxed);
+    Ok(LoadReport {
+        vehicles: o.vehicles,
+        rate_hz: o.rate,
+        batch: o.batch,
+        binary: o.binary,
+        duration_s: elapsed,
+        target_samples_per_s: o.vehicles as f64 * o.rate,
+        sent_samples_per_s: sent as f64 / elapsed,
+        processed_samples_per_s: processed as f64 / elapsed,
+        samples_sent: sent,
+        samples_processed: processed,
+        latency: Percentiles::of(latencies),
+        alarms_received: alarm_lat.len(),
+        fault_to_alarm: Percentiles::of(alarm_lat),
+        faults_injected,
+        errors: totals.errors.load(Relaxed),
+        first_error: totals
+            .first_error
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone(),
+    })
+}
