@@ -2,6 +2,7 @@
 
 mod alarms;
 pub mod auth;
+mod dashboard;
 pub mod error;
 pub mod ingest;
 mod meta;
@@ -82,6 +83,9 @@ pub fn app(state: AppState) -> Router {
         .route("/openapi.json", get(meta::openapi));
     Router::new()
         .nest("/api/v1", api)
+        .route("/", get(dashboard::index))
+        .route("/app.js", get(dashboard::app))
+        .route("/style.css", get(dashboard::style))
         .route("/healthz", get(meta::healthz))
         .route("/metrics", get(meta::metrics))
         .route("/openapi.json", get(meta::openapi))

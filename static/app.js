@@ -1,0 +1,359 @@
+// ugv-fdi dashboard: plain ES module, only the public REST and WebSocket API.
+
+const $ = (s) => document.querySelector(s);
+const state = {
+  token: sessionStorage.getItem("ugv-fdi-token") || "",
+  vehicles: [],
+  history: new Map(), // id -> { path: [[x, y]], residuals: [[4]], thresholds: [[4]], friction: [[est, nom]] }
+  selected: null,
+  sort: { key: "id", dir: 1 },
+  alarms: new Map(), // id -> alarm (the list shown)
+  cursor: null,
+  lastSeq: null,
+  ws: null,
+};
+const HISTORY = 600;
+const STATE_COLOUR = { healthy: "#1a9850", initializing: "#4575b4", fault: "#d73027", unisolated: "#f46d43", stale: "#9ca3af" };
+const LINE_COLOUR = ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd"];
+
+function banner(text) {
+  const b = $("#banner");
+  b.hidden = !text;
+  b.textContent = text || "";
+}
+
+function askToken(reason) {
+  $("#login-reason").textContent = reason;
+  const d = $("#login");
+  if (!d.open) d.showModal();
+}
+
+$("#login-form").addEventListener("submit", () => {
+  state.token = $("#token").value.trim();
+  sessionStorage.setItem("ugv-fdi-token", state.token);
+  $("#logout").hidden = false;
+  banner("");
+  reloadAlarms();
+  connectAlarms();
+});
+$("#logout").addEventListener("click", () => askToken("Enter another operator token."));
+
+async function api(path, opts = {}) {
+  const headers = Object.assign({ "content-type": "application/json" }, opts.headers || {});
+  if (state.token) headers.authorization = `Bearer ${state.token}`;
+  let r;
+  try {
+    r = await fetch(`/api/v1${path}`, { ...opts, headers });
+  } catch (e) {
+    banner("The server is unreachable; retrying…");
+    throw e;
+  }
+  if (r.status === 401 || r.status === 403) {
+    askToken(r.status === 401 ? "The token is missing or wrong." : "That token is not an operator token.");
+    throw new Error(`auth ${r.status}`);
+  }
+  if (!r.ok) {
+    const p = await r.json().catch(() => ({}));
+    throw new Error(p.detail || `HTTP ${r.status}`);
+  }
+  banner("");
+  return r.status === 204 ? null : r.json();
+}
+
+// ---- fleet ---------------------------------------------------------------
+
+function remember(v) {
+  let h = state.history.get(v.id);
+  if (!h) state.history.set(v.id, (h = { path: [], residuals: [], thresholds: [], friction: [], lastT: null }));
+  if (v.last_t === h.lastT) return;
+  h.lastT = v.last_t;
+  if (v.position) h.path.push([v.position[0], v.position[1]]);
+  h.residuals.push(v.residuals);
+  h.thresholds.push(v.thresholds);
+  h.friction.push([v.friction_estimate, v.friction_nominal]);
+  for (const k of ["path", "residuals", "thresholds", "friction"]) if (h[k].length > HISTORY) h[k].shift();
+}
+
+async function pollVehicles() {
+  try {
+    const r = await api("/vehicles");
+    state.vehicles = r.items;
+    r.items.forEach(remember);
+    drawTable();
+    drawMap();
+    drawVehicle();
+    const faults = r.items.filter((v) => v.state === "fault" || v.state === "unisolated").length;
+    $("#summary").textContent = `${r.items.length} vehicles · ${faults} in fault`;
+  } catch (_) {
+    /* banner or dialog already shown */
+  }
+}
+
+function drawTable() {
+  const { key, dir } = state.sort;
+  const rows = [...state.vehicles].sort((a, b) => {
+    const x = a[key] ?? "", y = b[key] ?? "";
+    return (x < y ? -1 : x > y ? 1 : 0) * dir;
+  });
+  const body = $("#vehicles tbody");
+  body.replaceChildren(
+    ...rows.map((v) => {
+      const tr = document.createElement("tr");
+      tr.dataset.vehicle = v.id;
+      tr.className = `row-${v.state}${v.id === state.selected ? " selected" : ""}`;
+      const cells = [
+        v.id,
+        v.state,
+        v.isolated_actuator ?? "–",
+        v.friction_estimate == null ? "–" : v.friction_estimate.toFixed(3),
+        v.last_seen_at ? new Date(v.last_seen_at).toLocaleTimeString() : "never",
+      ];
+      cells.forEach((c, i) => {
+        const td = document.createElement("td");
+        td.textContent = c;
+        if (i === 1) td.className = `state ${v.state}`;
+        tr.append(td);
+      });
+      tr.addEventListener("click", () => select(v.id));
+      return tr;
+    }),
+  );
+  document.querySelectorAll("#vehicles th").forEach((th) => {
+    th.classList.toggle("sorted", th.dataset.sort === key);
+    th.classList.toggle("asc", th.dataset.sort === key && dir > 0);
+  });
+}
+
+document.querySelectorAll("#vehicles th").forEach((th) =>
+  th.addEventListener("click", () => {
+    const k = th.dataset.sort;
+    state.sort = { key: k, dir: state.sort.key === k ? -state.sort.dir : 1 };
+    drawTable();
+  }),
+);
+
+function drawMap() {
+  const svg = $("#map");
+  const pts = [];
+  for (const h of state.history.values()) pts.push(...h.path.slice(-HISTORY));
+  if (!pts.length) return;
+  const xs = pts.map((p) => p[0]), ys = pts.map((p) => p[1]);
+  const pad = 1;
+  const x0 = Math.min(...xs) - pad, x1 = Math.max(...xs) + pad, y0 = Math.min(...ys) - pad, y1 = Math.max(...ys) + pad;
+  // World y points up; SVG y points down: draw in (x, -y).
+  svg.setAttribute("viewBox", `${x0} ${-y1} ${x1 - x0} ${y1 - y0}`);
+  const ns = "http://www.w3.org/2000/svg";
+  const nodes = [];
+  for (const v of state.vehicles) {
+    const h = state.history.get(v.id);
+    if (!h || !h.path.length) continue;
+    const colour = STATE_COLOUR[v.state] || "#888";
+    const line = document.createElementNS(ns, "polyline");
+    line.setAttribute("points", h.path.map((p) => `${p[0]},${-p[1]}`).join(" "));
+    line.setAttribute("stroke", colour);
+    const [x, y] = h.path[h.path.length - 1];
+    const c = document.createElementNS(ns, "circle");
+    Object.entries({ cx: x, cy: -y, r: 0.25, fill: colour }).forEach(([k, val]) => c.setAttribute(k, val));
+    c.dataset.vehicle = v.id;
+    c.dataset.state = v.state;
+    c.addEventListener("click", () => select(v.id));
+    const t = document.createElementNS(ns, "text");
+    t.setAttribute("x", x + 0.35);
+    t.setAttribute("y", -y + 0.15);
+    t.textContent = v.id;
+    nodes.push(line, c, t);
+  }
+  svg.replaceChildren(...nodes);
+}
+
+// ---- one vehicle ---------------------------------------------------------
+
+function select(id) {
+  state.selected = id;
+  $("#vehicle").hidden = false;
+  $("#vehicle-name").textContent = id;
+  drawTable();
+  drawVehicle();
+  loadVehicleAlarms();
+}
+
+function chart(canvas, series, dashed) {
+  const ctx = canvas.getContext("2d");
+  const w = canvas.width, h = canvas.height, m = 28;
+  ctx.clearRect(0, 0, w, h);
+  const all = [...series, ...dashed].flat().filter((v) => v != null && isFinite(v));
+  const top = Math.max(1e-6, ...all) * 1.15;
+  const n = Math.max(2, ...series.map((s) => s.length));
+  const X = (i) => m + (i / (n - 1)) * (w - m - 8), Y = (v) => h - 18 - (v / top) * (h - 28);
+  ctx.strokeStyle = "#cbd5e1";
+  ctx.fillStyle = "#6b7280";
+  ctx.font = "11px system-ui";
+  for (let k = 0; k <= 4; k++) {
+    const v = (top * k) / 4;
+    ctx.beginPath(); ctx.moveTo(m, Y(v)); ctx.lineTo(w - 8, Y(v)); ctx.stroke();
+    ctx.fillText(v.toPrecision(2), 2, Y(v) + 4);
+  }
+  const draw = (s, colour, dash) => {
+    ctx.setLineDash(dash ? [5, 4] : []);
+    ctx.strokeStyle = colour;
+    ctx.beginPath();
+    s.forEach((v, i) => (v == null ? null : i ? ctx.lineTo(X(i), Y(v)) : ctx.moveTo(X(i), Y(v))));
+    ctx.stroke();
+  };
+  series.forEach((s, j) => draw(s, LINE_COLOUR[j % 4], false));
+  dashed.forEach((s, j) => draw(s, LINE_COLOUR[j % 4], true));
+  ctx.setLineDash([]);
+  ctx.fillText("older ← samples → now", w / 2 - 60, h - 4);
+}
+
+function drawVehicle() {
+  const id = state.selected;
+  if (!id) return;
+  const v = state.vehicles.find((x) => x.id === id);
+  const h = state.history.get(id);
+  if (!v || !h) return;
+  $("#lamps").replaceChildren(
+    ...[0, 1, 2, 3].map((j) => {
+      const on = v.residuals[j] > v.thresholds[j];
+      const d = document.createElement("span");
+      d.className = `lamp${on ? " on" : ""}`;
+      d.dataset.lamp = j + 1;
+      d.dataset.on = on;
+      d.innerHTML = `<i></i>γ${j + 1} ${on ? "&gt;" : "≤"} δ`;
+      return d;
+    }),
+  );
+  const res = [0, 1, 2, 3].map((j) => h.residuals.map((r) => r[j]));
+  const th = [0, 1, 2, 3].map((j) => h.thresholds.map((r) => r[j]));
+  chart($("#residual-chart"), res, th);
+  chart($("#friction-chart"), [h.friction.map((f) => f[0])], [h.friction.map((f) => f[1])]);
+}
+
+async function loadVehicleAlarms() {
+  if (!state.selected) return;
+  try {
+    const r = await api(`/alarms?vehicle=${encodeURIComponent(state.selected)}&limit=50`);
+    $("#vehicle-alarms").replaceChildren(...r.items.map((a) => alarmItem(a, false)));
+  } catch (_) {}
+}
+
+// ---- alarms --------------------------------------------------------------
+
+function filterQuery() {
+  const q = new URLSearchParams();
+  const v = $("#f-vehicle").value.trim(), k = $("#f-kind").value, s = $("#f-status").value;
+  if (v) q.set("vehicle", v);
+  if (k) q.set("kind", k);
+  if (s) q.set("status", s);
+  return q;
+}
+
+function matches(a) {
+  const v = $("#f-vehicle").value.trim(), k = $("#f-kind").value, s = $("#f-status").value;
+  if (v && a.vehicle !== v) return false;
+  if (k && a.kind !== k) return false;
+  if (s === "ACTIVE") return a.status.startsWith("ACTIVE");
+  if (s === "CLEARED") return a.status.startsWith("CLEARED");
+  return !s || a.status === s;
+}
+
+function alarmItem(a, withAck) {
+  const li = document.createElement("li");
+  li.className = a.status;
+  Object.assign(li.dataset, { alarmId: a.id, vehicle: a.vehicle, kind: a.kind, actuator: a.actuator ?? "", status: a.status });
+  const what = a.actuator ? `${a.kind.replace("_", " ")} · actuator ${a.actuator}` : a.kind.replace("_", " ");
+  const t = a.raised_t == null ? "" : ` at t = ${a.raised_t.toFixed(2)} s`;
+  li.innerHTML = `<strong></strong> <span class="what"></span><div class="meta"></div>`;
+  li.querySelector("strong").textContent = a.vehicle;
+  li.querySelector(".what").textContent = what;
+  const acked = a.acked_by ? ` · acked by ${a.acked_by}${a.comment ? ` (“${a.comment}”)` : ""}` : "";
+  li.querySelector(".meta").textContent = `${a.status}${t} · raised ${new Date(a.raised_at).toLocaleTimeString()}${acked}`;
+  if (withAck && !a.acked_at) {
+    const f = document.createElement("form");
+    f.className = "ack";
+    f.innerHTML = `<input name="comment" placeholder="comment"><button type="submit">Acknowledge</button>`;
+    f.addEventListener("submit", async (e) => {
+      e.preventDefault();
+      try {
+        const done = await api(`/alarms/${a.id}/ack`, {
+          method: "POST",
+          body: JSON.stringify({ by: "dashboard", comment: f.comment.value || null }),
+        });
+        upsert(done);
+      } catch (err) {
+        banner(`Acknowledge failed: ${err.message}`);
+      }
+    });
+    li.append(f);
+  }
+  return li;
+}
+
+function drawAlarms(freshId) {
+  const items = [...state.alarms.values()].filter(matches).sort((a, b) => b.id - a.id);
+  $("#alarms").replaceChildren(
+    ...items.map((a) => {
+      const li = alarmItem(a, true);
+      if (a.id === freshId) li.classList.add("fresh");
+      return li;
+    }),
+  );
+}
+
+function upsert(a) {
+  state.alarms.set(a.id, a);
+  drawAlarms(a.id);
+  if (a.vehicle === state.selected) loadVehicleAlarms();
+}
+
+async function reloadAlarms(older = false) {
+  const q = filterQuery();
+  q.set("limit", "25");
+  if (older && state.cursor) q.set("cursor", state.cursor);
+  try {
+    const r = await api(`/alarms?${q}`);
+    if (!older) state.alarms.clear();
+    r.items.forEach((a) => state.alarms.set(a.id, a));
+    state.cursor = r.next_cursor;
+    $("#older").hidden = !r.next_cursor;
+    drawAlarms();
+  } catch (_) {}
+}
+
+$("#older").addEventListener("click", () => reloadAlarms(true));
+$("#filters").addEventListener("input", () => reloadAlarms());
+$("#filters").addEventListener("submit", (e) => e.preventDefault());
+
+function connectAlarms() {
+  if (state.ws) state.ws.onclose = null, state.ws.close();
+  const proto = location.protocol === "https:" ? "wss:" : "ws:";
+  const q = new URLSearchParams();
+  if (state.lastSeq != null) q.set("since_seq", state.lastSeq);
+  if (state.token) q.set("access_token", state.token);
+  const ws = new WebSocket(`${proto}//${location.host}/api/v1/alarms/stream?${q}`);
+  state.ws = ws;
+  ws.onopen = () => { $("#live").textContent = "live"; $("#live").classList.add("on"); };
+  ws.onmessage = (m) => {
+    const msg = JSON.parse(m.data);
+    if (msg.type === "hello" && state.lastSeq == null) state.lastSeq = msg.last_seq;
+    if (msg.type === "alarm") {
+      state.lastSeq = msg.seq;
+      upsert(msg.alarm);
+    }
+  };
+  ws.onclose = () => {
+    $("#live").textContent = "reconnecting";
+    $("#live").classList.remove("on");
+    // Reconnect by itself, resuming after the last event seen.
+    setTimeout(connectAlarms, 1000);
+  };
+}
+
+// ---- start ---------------------------------------------------------------
+
+if (state.token) $("#logout").hidden = false;
+reloadAlarms();
+connectAlarms();
+pollVehicles();
+setInterval(pollVehicles, 500);
+setInterval(() => state.selected && loadVehicleAlarms(), 3000);

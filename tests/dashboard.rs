@@ -1,0 +1,303 @@
+//! The dashboard in a real browser (Debian's headless Chromium, driven over the DevTools
+//! protocol) against a real server fed by the simulator: what a person would see.
+
+mod common;
+
+use base64::Engine;
+use common::*;
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+use tokio_tungstenite::tungstenite::Message;
+use ugv_fdi::simulate::{self, Options, Pace};
+
+fn chromium() -> Option<PathBuf> {
+    ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
+        .into_iter()
+        .map(PathBuf::from)
+        .find(|p| p.exists())
+}
+
+struct Browser {
+    child: Child,
+    ws: tokio_tungstenite::WebSocketStream<
+        tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>,
+    >,
+    id: u64,
+}
+
+impl Browser {
+    async fn launch(exe: &PathBuf, url: &str) -> Self {
+        let profile = std::env::temp_dir().join(format!("ugv-fdi-chromium-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&profile);
+        let mut child = Command::new(exe)
+            .args([
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--remote-debugging-port=0",
+                "--window-size=1280,900",
+            ])
+            .arg(format!("--user-data-dir={}", profile.display()))
+            .arg(url)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start chromium");
+        let stderr = child.stderr.take().unwrap();
+        let port = tokio::task::spawn_blocking(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                if let Some(rest) = line.split("ws://127.0.0.1:").nth(1) {
+                    return rest.split('/').next().unwrap().parse::<u16>().unwrap();
+                }
+            }
+            panic!("chromium did not print its DevTools address");
+        })
+        .await
+        .unwrap();
+        let mut page = None;
+        for _ in 0..100 {
+            let list: Value = reqwest::get(format!("http://127.0.0.1:{port}/json/list"))
+                .await
+                .unwrap()
+                .json()
+                .await
+                .unwrap();
+            page = list
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|t| t["type"] == "page")
+                .map(|t| t["webSocketDebuggerUrl"].as_str().unwrap().to_string());
+            if page.is_some() {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        let (ws, _) = tokio_tungstenite::connect_async(page.expect("a page target"))
+            .await
+            .unwrap();
+        Self { child, ws, id: 0 }
+    }
+
+    async fn call(&mut self, method: &str, params: Value) -> Value {
+        self.id += 1;
+        let id = self.id;
+        let msg = json!({"id": id, "method": method, "params": params}).to_string();
+        self.ws.send(Message::Text(msg.into())).await.unwrap();
+        while let Some(Ok(m)) = self.ws.next().await {
+            if let Message::Text(t) = m {
+                let v: Value = serde_json::from_str(&t).unwrap();
+                if v["id"] == id {
+                    assert!(v.get("error").is_none(), "{method}: {v}");
+                    return v["result"].clone();
+                }
+            }
+        }
+        panic!("DevTools connection closed");
+    }
+
+    async fn eval(&mut self, expr: &str) -> Value {
+        let r = self
+            .call(
+                "Runtime.evaluate",
+                json!({"expression": expr, "returnByValue": true, "awaitPromise": true}),
+            )
+            .await;
+        assert!(r.get("exceptionDetails").is_none(), "{expr}: {r}");
+        r["result"]["value"].clone()
+    }
+
+    async fn wait_for(&mut self, what: &str, expr: &str) {
+        let guarded = format!(
+            "(() => {{ try {{ return ({expr}) === true; }} catch (e) {{ return false; }} }})()"
+        );
+        for _ in 0..300 {
+            let v = self.eval(&guarded).await;
+            if v.as_bool() == Some(true) {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        panic!("the page never showed {what} ({expr})");
+    }
+
+    async fn screenshot(&mut self, name: &str) -> PathBuf {
+        let r = self
+            .call("Page.captureScreenshot", json!({"format": "png"}))
+            .await;
+        let png = base64::engine::general_purpose::STANDARD
+            .decode(r["data"].as_str().unwrap())
+            .unwrap();
+        let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("dashboard-screenshots");
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(name);
+        std::fs::write(&path, png).unwrap();
+        eprintln!("screenshot: {}", path.display());
+        path
+    }
+}
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it() {
+    let Some(exe) = chromium() else {
+        if std::env::var("CI").as_deref() == Ok("true") {
+            panic!("Chromium is required in CI (.ci/run installs Debian's chromium)");
+        }
+        eprintln!(
+            "\n!!!!! SKIPPED: no Chromium at /usr/bin/chromium; `apt-get install chromium` to run the dashboard test !!!!!\n"
+        );
+        return;
+    };
+    let s = TestServer::start(config(temp_db("dashboard"))).await;
+    let mut b = Browser::launch(&exe, &format!("{}/", s.url)).await;
+
+    // The page asks for the operator token once.
+    b.wait_for(
+        "the token dialog",
+        "document.querySelector('#login').open === true",
+    )
+    .await;
+    b.eval(&format!(
+        "document.querySelector('#token').value = '{ADMIN}'; document.querySelector('#login-form').requestSubmit(); true"
+    ))
+    .await;
+    b.wait_for(
+        "the live alarm stream",
+        "document.querySelector('#live').textContent === 'live'",
+    )
+    .await;
+
+    let url = s.url.clone();
+    let sim = tokio::spawn(async move {
+        simulate::run(Options {
+            server: url,
+            admin_token: Some(ADMIN.into()),
+            members: ugv_fdi::swarm::paper_swarm(60.0, 3),
+            pace: Pace::Speed(15.0),
+            binary: false,
+            progress: false,
+            on_alarm: None,
+        })
+        .await
+    });
+
+    b.wait_for(
+        "five vehicles in the table",
+        "document.querySelectorAll('#vehicles tbody tr').length === 5",
+    )
+    .await;
+    b.wait_for(
+        "five vehicles on the map",
+        "document.querySelectorAll('#map circle[data-vehicle]').length === 5",
+    )
+    .await;
+    let sel = "#alarms li[data-vehicle='ugv2'][data-kind='actuator_fault'][data-actuator='2']";
+    b.wait_for(
+        "ugv2's fault alarm, live",
+        &format!("!!document.querySelector(\"{sel}\")"),
+    )
+    .await;
+    b.wait_for(
+        "ugv5's fault alarm, live",
+        "!!document.querySelector(\"#alarms li[data-vehicle='ugv5'][data-actuator='3']\")",
+    )
+    .await;
+    // No other fault alarm is shown.
+    let kinds = b
+        .eval("[...document.querySelectorAll('#alarms li')].map(l => l.dataset.vehicle + ':' + l.dataset.actuator).sort().join(',')")
+        .await;
+    assert_eq!(kinds, "ugv2:2,ugv5:3");
+    b.wait_for(
+        "ugv2 shown in fault in the table",
+        "document.querySelector(\"#vehicles tr[data-vehicle='ugv2'] td.state\").textContent === 'fault'",
+    )
+    .await;
+    b.wait_for(
+        "ugv2 drawn in the fault colour",
+        "document.querySelector(\"#map circle[data-vehicle='ugv2']\").dataset.state === 'fault'",
+    )
+    .await;
+    b.screenshot("1-fleet-and-alarms.png").await;
+
+    // Vehicle view: residual chart and the Table 2 lamps (actuator 2: γ2 low, the others high).
+    b.eval("document.querySelector(\"#vehicles tr[data-vehicle='ugv2']\").click(); true")
+        .await;
+    b.wait_for(
+        "the lamps of ugv2",
+        "[...document.querySelectorAll('#lamps .lamp')].map(l => l.dataset.on).join() === 'true,false,true,true'",
+    )
+    .await;
+    b.wait_for(
+        "ugv2's alarm history",
+        "document.querySelectorAll('#vehicle-alarms li').length === 1",
+    )
+    .await;
+    b.screenshot("2-vehicle-ugv2.png").await;
+
+    // Acknowledge with a comment: reflected in the list and in GET /alarms.
+    b.eval(&format!(
+        "const li = document.querySelector(\"{sel}\"); li.querySelector('input').value = 'wheel 2 inspected'; \
+         li.querySelector('form').requestSubmit(); true"
+    ))
+    .await;
+    b.wait_for(
+        "the acknowledgement in the list",
+        &format!("document.querySelector(\"{sel}\").dataset.status === 'ACTIVE_ACK'"),
+    )
+    .await;
+    let meta = b
+        .eval(&format!(
+            "document.querySelector(\"{sel} .meta\").textContent"
+        ))
+        .await;
+    assert!(
+        meta.as_str().unwrap().contains("wheel 2 inspected"),
+        "{meta}"
+    );
+    let a = get_json(&s, "/alarms?vehicle=ugv2").await;
+    assert_eq!(a["items"][0]["status"], "ACTIVE_ACK");
+    assert_eq!(a["items"][0]["acked_by"], "dashboard");
+    assert_eq!(a["items"][0]["comment"], "wheel 2 inspected");
+    b.screenshot("3-acknowledged.png").await;
+
+    // Readable on a phone.
+    b.call(
+        "Emulation.setDeviceMetricsOverride",
+        json!({"width": 390, "height": 844, "deviceScaleFactor": 2, "mobile": true}),
+    )
+    .await;
+    b.screenshot("4-phone.png").await;
+
+    let report = sim.await.unwrap().unwrap();
+    assert!(report.agree(), "{}", report.table());
+
+    // The server goes away: the page says so and keeps trying.
+    s.stop().await;
+    b.wait_for(
+        "the unreachable notice",
+        "!document.querySelector('#banner').hidden",
+    )
+    .await;
+    b.wait_for(
+        "the stream reconnecting",
+        "document.querySelector('#live').textContent === 'reconnecting'",
+    )
+    .await;
+    b.screenshot("5-server-unreachable.png").await;
+}
