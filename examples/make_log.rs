@@ -5,20 +5,13 @@
 use ugv_fdi::dynamics::ActuatorFault;
 use ugv_fdi::samplelog;
 use ugv_fdi::sim::{SimConfig, Simulator};
-use ugv_fdi::trajectory::{Heading, Path, Trajectory};
+use ugv_fdi::trajectory::Trajectory;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let fault = args.get(1).map(String::as_str).unwrap_or("3");
     let seed = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(1);
-    let tr = Trajectory::new(
-        Path::Circle {
-            radius: 2.0,
-            speed: 1.0,
-        },
-        Heading::AlongPath,
-    );
-    let mut cfg = SimConfig::new(tr);
+    let mut cfg = SimConfig::new(Trajectory::turning_circle(2.0, 1.0));
     cfg.duration = 80.0;
     cfg.seed = seed;
     if let Ok(j) = fault.parse::<u8>() {

@@ -8,7 +8,7 @@ use crate::client::{AlarmStream, VehicleStream};
 use crate::detector::Sample;
 use crate::dynamics::ActuatorFault;
 use crate::sim::{SimConfig, Simulator};
-use crate::trajectory::{Heading, Path, Trajectory};
+use crate::trajectory::Trajectory;
 use serde::Serialize;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
@@ -139,14 +139,7 @@ fn encode(samples: &[Sample], binary: bool) -> Payload {
 }
 
 fn frames(o: &LoadOptions) -> Frames {
-    let tr = Trajectory::new(
-        Path::Circle {
-            radius: 2.0,
-            speed: 1.0,
-        },
-        Heading::AlongPath,
-    );
-    let mut cfg = SimConfig::new(tr);
+    let mut cfg = SimConfig::new(Trajectory::turning_circle(2.0, 1.0));
     cfg.rate = o.rate;
     cfg.duration = o.duration;
     let clean: Vec<Sample> = Simulator::new(cfg.clone()).map(|r| r.sample).collect();

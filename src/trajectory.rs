@@ -92,6 +92,12 @@ impl Trajectory {
         }
     }
 
+    /// A circle of `radius` at `speed` with the heading along the path: the turning run the
+    /// examples, the load generator and the tests use.
+    pub fn turning_circle(radius: f64, speed: f64) -> Self {
+        Self::new(Path::Circle { radius, speed }, Heading::AlongPath)
+    }
+
     pub fn with_offset(mut self, offset: [f64; 2]) -> Self {
         self.offset = offset;
         self

@@ -9,7 +9,7 @@ use ugv_fdi::detector::Sample;
 use ugv_fdi::dynamics::ActuatorFault;
 use ugv_fdi::server::{self, ServerConfig};
 use ugv_fdi::sim::{SimConfig, Simulator};
-use ugv_fdi::trajectory::{Heading, Path, Trajectory};
+use ugv_fdi::trajectory::Trajectory;
 
 pub const ADMIN: &str = "admin-secret";
 
@@ -101,14 +101,7 @@ pub async fn get_json(s: &TestServer, path: &str) -> Value {
 
 /// A faulted run: circle at 1 m/s, actuator 3 biased by 0.4 N·m from 15 s to 25 s.
 pub fn faulted_run(seed: u64, duration: f64) -> Vec<Sample> {
-    let tr = Trajectory::new(
-        Path::Circle {
-            radius: 2.0,
-            speed: 1.0,
-        },
-        Heading::AlongPath,
-    );
-    let mut cfg = SimConfig::new(tr);
+    let mut cfg = SimConfig::new(Trajectory::turning_circle(2.0, 1.0));
     cfg.duration = duration;
     cfg.seed = seed;
     cfg.faults.push(ActuatorFault::bias(3, 15.0, 0.4));
