@@ -1,7 +1,7 @@
 //! Offline evaluation: a simulated run through a detector, and the verdict on what it raised.
 //! Shared by the tests, `scenario` and the studies in the notes.
 
-use crate::detector::{AlarmEvent, AlarmKind, Detector, Transition};
+use crate::detector::{AlarmEvent, AlarmKind, Detector, Step, Transition};
 use crate::sim::{Record, SimConfig, Simulator};
 
 /// What a detector made of one run.
@@ -17,46 +17,86 @@ pub struct Outcome {
     pub friction_nominal: f64,
 }
 
-/// Runs `cfg` through `det`, calling `each` with every record and what the detector made of it
-/// (`None` for a dropped sample).
-pub fn run_with(
-    cfg: SimConfig,
-    det: &mut Detector,
-    mut each: impl FnMut(&Record, Option<&crate::detector::Step>, &Detector),
-) -> Outcome {
-    let onset = cfg
-        .faults
-        .iter()
-        .map(|f| f.onset + cfg.start_time)
-        .fold(f64::INFINITY, f64::min);
-    let mut out = Outcome::default();
-    for rec in Simulator::new(cfg) {
-        if rec.dropped {
-            each(&rec, None, det);
-            continue;
+/// What [`Outcome`] accumulates, sample by sample, for one detector.
+struct Tally {
+    onset: f64,
+    out: Outcome,
+}
+
+impl Tally {
+    fn new(cfg: &SimConfig) -> Self {
+        let onset = cfg
+            .faults
+            .iter()
+            .map(|f| f.onset + cfg.start_time)
+            .fold(f64::INFINITY, f64::min);
+        Self {
+            onset,
+            out: Outcome::default(),
         }
+    }
+
+    fn push(&mut self, det: &mut Detector, rec: &Record) -> Step {
         let step = det
             .push(&rec.sample)
             .expect("the simulator produces valid, increasing samples");
+        let out = &mut self.out;
         out.samples += 1;
         if step.armed {
             out.armed_at.get_or_insert(rec.sample.t);
-            if rec.sample.t < onset {
+            if rec.sample.t < self.onset {
                 for (m, r) in out.max_healthy_residuals.iter_mut().zip(step.residuals) {
                     *m = m.max(r);
                 }
             }
         }
         out.events.extend(step.events.iter().copied());
+        step
+    }
+
+    fn finish(mut self, det: &Detector) -> Outcome {
+        self.out.friction_estimate = det.friction_estimate();
+        self.out.friction_nominal = det.friction_nominal();
+        self.out
+    }
+}
+
+/// Runs `cfg` through `det`, calling `each` with every record and what the detector made of it
+/// (`None` for a dropped sample).
+pub fn run_with(
+    cfg: SimConfig,
+    det: &mut Detector,
+    mut each: impl FnMut(&Record, Option<&Step>, &Detector),
+) -> Outcome {
+    let mut tally = Tally::new(&cfg);
+    for rec in Simulator::new(cfg) {
+        if rec.dropped {
+            each(&rec, None, det);
+            continue;
+        }
+        let step = tally.push(det, &rec);
         each(&rec, Some(&step), det);
     }
-    out.friction_estimate = det.friction_estimate();
-    out.friction_nominal = det.friction_nominal();
-    out
+    tally.finish(det)
 }
 
 pub fn run(cfg: SimConfig, det: &mut Detector) -> Outcome {
     run_with(cfg, det, |_, _, _| {})
+}
+
+/// One simulated run through several detectors at once (the plant is simulated once).
+pub fn run_many(cfg: SimConfig, dets: &mut [Detector]) -> Vec<Outcome> {
+    let mut tallies: Vec<Tally> = dets.iter().map(|_| Tally::new(&cfg)).collect();
+    for rec in Simulator::new(cfg).filter(|r| !r.dropped) {
+        for (t, det) in tallies.iter_mut().zip(dets.iter_mut()) {
+            t.push(det, &rec);
+        }
+    }
+    tallies
+        .into_iter()
+        .zip(dets.iter())
+        .map(|(t, d)| t.finish(d))
+        .collect()
 }
 
 /// The verdict on a run with at most one injected fault.

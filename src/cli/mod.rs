@@ -3,6 +3,7 @@
 mod design;
 mod detect;
 mod load;
+mod scenario;
 pub mod serve;
 mod simulate;
 
@@ -39,6 +40,9 @@ pub enum Command {
     /// Simulated vehicles streaming to a server over their WebSockets, with injected faults;
     /// ends with injected faults against the alarms raised.
     Simulate(simulate::SimulateArgs),
+    /// Reproduce the paper's simulation results (figures as SVG, signals as CSV, summary.json),
+    /// and the friction-mismatch Monte Carlo study.
+    Scenario(scenario::ScenarioArgs),
     /// Load generator: many vehicles streaming at a fixed rate; reports throughput and latency.
     Load(load::LoadArgs),
 }
@@ -105,6 +109,7 @@ pub fn run(cli: Cli) -> Result<(), String> {
         Command::Demo(a) => simulate::demo(&a),
         Command::Simulate(a) => simulate::simulate(&a),
         Command::Load(a) => load::load(&a),
+        Command::Scenario(a) => scenario::scenario(&a),
         Command::Serve(a) => serve::serve(&a),
     }
 }

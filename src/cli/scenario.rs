@@ -1,0 +1,65 @@
+use crate::scenario::{self, Context};
+use clap::Args;
+use std::path::PathBuf;
+
+#[derive(Args, Debug)]
+pub struct ScenarioArgs {
+    /// The scenario (see --list).
+    #[arg(required_unless_present = "list")]
+    pub name: Option<String>,
+    /// Name every scenario with one line each.
+    #[arg(long, exclusive = true)]
+    pub list: bool,
+    /// Directory for the CSVs, SVG figures and summary.json (created if missing).
+    #[arg(long, required_unless_present = "list")]
+    pub out: Option<PathBuf>,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Simulated time per run, s (default: the scenario's, 100 s).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Also write each run's sample log under OUT/log/, in the CSV that `detect` reads.
+    #[arg(long)]
+    pub log: bool,
+    /// mismatch-sweep: Monte Carlo replicates of each cell (default 12, 1,080 runs).
+    #[arg(long)]
+    pub replicates: Option<usize>,
+    /// mismatch-sweep: worker threads (default: every core).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+}
+
+pub fn scenario(a: &ScenarioArgs) -> Result<(), String> {
+    if a.list {
+        for s in scenario::ALL {
+            println!("{:<18} {:<10} {}", s.name, s.paper, s.about);
+        }
+        return Ok(());
+    }
+    let name = a
+        .name
+        .as_deref()
+        .expect("clap requires a name without --list");
+    let out = a.out.clone().expect("clap requires --out without --list");
+    let found = scenario::find(name).ok_or_else(|| {
+        let names: Vec<_> = scenario::ALL.iter().map(|s| s.name).collect();
+        format!("unknown scenario {name:?}; one of: {}", names.join(", "))
+    })?;
+    let mut ctx = Context::new(out, a.seed, a.duration.unwrap_or(found.default_duration));
+    ctx.log = a.log;
+    ctx.progress = true;
+    ctx.replicates = a.replicates;
+    ctx.jobs = a.jobs;
+    let summary = scenario::run(name, &ctx)?;
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&summary).expect("a summary is plain JSON")
+    );
+    eprintln!(
+        "{}: wrote {} files and summary.json to {}",
+        name,
+        summary["files"].as_array().map_or(0, Vec::len),
+        ctx.out.display()
+    );
+    Ok(())
+}

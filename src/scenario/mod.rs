@@ -1,0 +1,322 @@
+//! The paper's simulation results (section 4), reproduced: each scenario simulates, runs the
+//! detector offline, and writes the CSV of every plotted signal, SVG figures and
+//! `summary.json` into one directory. Deterministic for a seed.
+
+mod circle;
+mod friction;
+mod swarm;
+mod sweep;
+
+use crate::detector::{AlarmKind, Detector, DetectorConfig, FrictionMode, Sample};
+use crate::dynamics::{ActuatorFault, VehicleParams};
+use crate::evaluate::{self, Outcome};
+use crate::plot::{Figure, Table};
+use crate::sim::SimConfig;
+use crate::trajectory::Trajectory;
+use nalgebra::{Vector3, Vector6};
+use serde_json::{Value, json};
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+/// One named scenario.
+pub struct Scenario {
+    pub name: &'static str,
+    /// Where in the paper.
+    pub paper: &'static str,
+    pub about: &'static str,
+    /// Simulated duration, s, unless `--duration` says otherwise.
+    pub default_duration: f64,
+    run: fn(&Context) -> Result<Value, String>,
+}
+
+pub const ALL: &[Scenario] = &[
+    Scenario {
+        name: "friction-estimate",
+        paper: "Fig. 1",
+        about: "friction estimate over time for β = 0.5, 1.0, 1.5 on a circle: eq. 17 and the least-squares estimator",
+        default_duration: 100.0,
+        run: friction::estimate,
+    },
+    Scenario {
+        name: "circle",
+        paper: "Fig. 2-3",
+        about: "circle tracking without fault: trajectory against reference, observer 1's estimates against the true states",
+        default_duration: 100.0,
+        run: circle::healthy,
+    },
+    Scenario {
+        name: "circle-fault",
+        paper: "Fig. 4-5",
+        about: "actuator 3 fails at 50 s: trajectory, per-actuator fault flags, residuals with thresholds",
+        default_duration: 100.0,
+        run: circle::faulty,
+    },
+    Scenario {
+        name: "friction-free",
+        paper: "Fig. 6",
+        about: "observer 1's residual when the detector ignores friction (β̄ = 0), for β = 0.5, 1.0, 1.5",
+        default_duration: 100.0,
+        run: friction::ignored,
+    },
+    Scenario {
+        name: "friction-known",
+        paper: "Fig. 7",
+        about: "observer 1's residual with the friction known (β̄ = β), for β = 0.5, 1.0, 1.5",
+        default_duration: 100.0,
+        run: friction::known,
+    },
+    Scenario {
+        name: "friction-mismatch",
+        paper: "Fig. 8",
+        about: "observer 1's residual with β̄ = 1.2 (Table 3) while β = 0.5, 1.0, 1.5",
+        default_duration: 100.0,
+        run: friction::mismatched,
+    },
+    Scenario {
+        name: "swarm",
+        paper: "Fig. 9-11",
+        about: "five UGVs in a triangle on a circle; UGV2/actuator 2 and UGV5/actuator 3 fail at 50 s",
+        default_duration: 100.0,
+        run: swarm::run,
+    },
+    Scenario {
+        name: "mismatch-sweep",
+        paper: "Sec. 5",
+        about: "Monte Carlo over β̄/β, fault, magnitude, trajectory and seed: isolation accuracy, false alarms and delay for β̄ = 0, fixed β̄ and auto",
+        default_duration: 100.0,
+        run: sweep::run,
+    },
+];
+
+pub fn find(name: &str) -> Option<&'static Scenario> {
+    ALL.iter().find(|s| s.name == name)
+}
+
+/// How to run a scenario, and where its files go.
+#[derive(Debug)]
+pub struct Context {
+    pub out: PathBuf,
+    pub seed: u64,
+    pub duration: f64,
+    /// Also write each run's sample log (the CSV `detect` reads) under `log/`.
+    pub log: bool,
+    /// Show a progress bar (long scenarios).
+    pub progress: bool,
+    /// Monte Carlo replicates per cell (`mismatch-sweep`).
+    pub replicates: Option<usize>,
+    /// Worker threads (`mismatch-sweep`); all cores by default.
+    pub jobs: Option<usize>,
+    files: Mutex<Vec<String>>,
+}
+
+impl Context {
+    pub fn new(out: impl Into<PathBuf>, seed: u64, duration: f64) -> Self {
+        Self {
+            out: out.into(),
+            seed,
+            duration,
+            log: false,
+            progress: false,
+            replicates: None,
+            jobs: None,
+            files: Mutex::new(Vec::new()),
+        }
+    }
+
+    fn record(&self, name: String) {
+        self.files.lock().expect("file list").push(name);
+    }
+
+    /// Writes `STEM.svg` and `STEM.csv`, the table holding every plotted signal.
+    fn figure(&self, stem: &str, figure: &Figure, table: &Table) -> Result<(), String> {
+        figure.write_svg(&self.out.join(format!("{stem}.svg")))?;
+        table.write_csv(&self.out.join(format!("{stem}.csv")))?;
+        self.record(format!("{stem}.svg"));
+        self.record(format!("{stem}.csv"));
+        Ok(())
+    }
+
+    /// Writes a table alone (data behind a summary rather than a plot).
+    fn table(&self, stem: &str, table: &Table) -> Result<(), String> {
+        table.write_csv(&self.out.join(format!("{stem}.csv")))?;
+        self.record(format!("{stem}.csv"));
+        Ok(())
+    }
+
+    /// With `--log`, writes `log/NAME.csv` and returns how to replay it with `detect`.
+    fn log(&self, name: &str, samples: &[Sample], detector: &Detector) -> Result<Value, String> {
+        if !self.log {
+            return Ok(Value::Null);
+        }
+        let dir = self.out.join("log");
+        std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
+        let file = format!("log/{name}.csv");
+        let path = self.out.join(&file);
+        let err = |e: std::io::Error| format!("writing {}: {e}", path.display());
+        let w = std::io::BufWriter::new(std::fs::File::create(&path).map_err(err)?);
+        crate::samplelog::write_csv(w, samples.iter().copied()).map_err(err)?;
+        self.record(file.clone());
+        let mut cmd = format!(
+            "ugv-fdi detect --input {file} --friction {}",
+            friction_arg(detector)
+        );
+        if let Some(thresholds) = detector.config().thresholds {
+            let th_file = format!("log/{name}.thresholds.json");
+            let text = json!({ "thresholds": thresholds }).to_string();
+            std::fs::write(self.out.join(&th_file), text)
+                .map_err(|e| format!("writing {th_file}: {e}"))?;
+            cmd.push_str(&format!(" --thresholds {th_file}"));
+            self.record(th_file);
+        }
+        Ok(json!({ "log": file, "detect": cmd }))
+    }
+}
+
+/// `--friction` as `detect` takes it.
+fn friction_arg(det: &Detector) -> String {
+    match det.friction_mode() {
+        FrictionMode::Auto => "auto".to_string(),
+        FrictionMode::Fixed(b) => b.to_string(),
+    }
+}
+
+/// Runs the named scenario into `ctx.out` and returns its summary (also in `summary.json`).
+pub fn run(name: &str, ctx: &Context) -> Result<Value, String> {
+    let scenario = find(name).ok_or_else(|| {
+        let names: Vec<_> = ALL.iter().map(|s| s.name).collect();
+        format!("unknown scenario {name:?}; one of {}", names.join(", "))
+    })?;
+    if !(ctx.duration.is_finite() && ctx.duration > 0.0) {
+        return Err("--duration must be a positive number of seconds".into());
+    }
+    std::fs::create_dir_all(&ctx.out)
+        .map_err(|e| format!("creating {}: {e}", ctx.out.display()))?;
+    let results = (scenario.run)(ctx)?;
+    let mut files = ctx.files.lock().expect("file list").clone();
+    files.sort();
+    let summary = json!({
+        "scenario": scenario.name,
+        "paper": scenario.paper,
+        "about": scenario.about,
+        "seed": ctx.seed,
+        "duration": ctx.duration,
+        "results": results,
+        "files": files,
+    });
+    let path = ctx.out.join("summary.json");
+    let text = serde_json::to_string_pretty(&summary).expect("a summary is plain JSON");
+    std::fs::write(&path, text + "\n").map_err(|e| format!("writing {}: {e}", path.display()))?;
+    Ok(summary)
+}
+
+/// The circle every single-vehicle scenario tracks: radius 2 m at 1 m/s, heading along the
+/// path (so that the yaw row excites the friction estimate).
+fn paper_circle() -> Trajectory {
+    Trajectory::turning_circle(2.0, 1.0)
+}
+
+/// The frictions of Figs. 1 and 6-8.
+const FRICTIONS: [f64; 3] = [0.5, 1.0, 1.5];
+
+/// A fault-free run of the paper circle with true friction `beta`.
+fn circle_run(ctx: &Context, beta: f64, seed_offset: u64) -> SimConfig {
+    let mut cfg = SimConfig::new(paper_circle());
+    cfg.plant.friction = beta;
+    cfg.duration = ctx.duration;
+    cfg.seed = ctx.seed.wrapping_add(seed_offset);
+    cfg
+}
+
+fn detector(friction: FrictionMode, config: DetectorConfig) -> Result<Detector, String> {
+    Detector::with_friction(VehicleParams::default(), config, friction)
+}
+
+/// One sample of a run, as the figures need it.
+#[derive(Debug, Clone, Copy)]
+struct Point {
+    sample: Sample,
+    truth: Vector6<f64>,
+    reference: Vector3<f64>,
+    residuals: [f64; 4],
+    thresholds: [f64; 4],
+    alarm: Option<AlarmKind>,
+    /// Observer 1's state estimate.
+    estimate: Option<Vector6<f64>>,
+}
+
+impl Point {
+    /// 0/1 flag of an actuator-`j` fault (1..4), or of an unisolated fault for `j = 0`.
+    fn flag(&self, j: u8) -> f64 {
+        let on = match self.alarm {
+            Some(AlarmKind::ActuatorFault(a)) => a == j,
+            Some(AlarmKind::UnisolatedFault) => j == 0,
+            None => false,
+        };
+        f64::from(u8::from(on))
+    }
+}
+
+/// Runs `cfg` through `det` and keeps every sample.
+fn trace(cfg: SimConfig, det: &mut Detector) -> (Vec<Point>, Outcome) {
+    let mut points = Vec::with_capacity((cfg.duration * cfg.rate) as usize + 2);
+    let out = evaluate::run_with(cfg, det, |rec, step, det| {
+        if let Some(step) = step {
+            points.push(Point {
+                sample: rec.sample,
+                truth: rec.truth,
+                reference: rec.reference.pos,
+                residuals: step.residuals,
+                thresholds: det.thresholds(),
+                alarm: det.active_alarm(),
+                estimate: det.estimate(0),
+            });
+        }
+    });
+    (points, out)
+}
+
+fn samples(points: &[Point]) -> Vec<Sample> {
+    points.iter().map(|p| p.sample).collect()
+}
+
+/// The injected fault of `circle-fault` and of the swarm: a 0.5 N·m bias from 50 s.
+const FAULT_ONSET: f64 = 50.0;
+const FAULT_MAGNITUDE: f64 = 0.5;
+
+fn require_onset(ctx: &Context) -> Result<(), String> {
+    if ctx.duration <= FAULT_ONSET + 2.0 {
+        return Err(format!(
+            "the fault starts at {FAULT_ONSET} s: --duration must be over {} s",
+            FAULT_ONSET + 2.0
+        ));
+    }
+    Ok(())
+}
+
+fn paper_fault(actuator: u8) -> ActuatorFault {
+    ActuatorFault::bias(actuator, FAULT_ONSET, FAULT_MAGNITUDE)
+}
+
+/// Every raised alarm of a run, for a summary.
+fn raised(out: &Outcome) -> Vec<Value> {
+    out.raised()
+        .map(|e| {
+            json!({
+                "kind": e.kind.name(),
+                "actuator": match e.kind { AlarmKind::ActuatorFault(j) => Some(j), _ => None },
+                "t": e.t,
+            })
+        })
+        .collect()
+}
+
+/// Mean and largest value of `f` over the points at or after `from` s.
+fn mean_max(points: &[Point], from: f64, f: impl Fn(&Point) -> f64) -> (f64, f64) {
+    let v: Vec<f64> = points
+        .iter()
+        .filter(|p| p.sample.t >= from)
+        .map(f)
+        .collect();
+    let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
+    (mean, v.iter().copied().fold(0.0, f64::max))
+}
