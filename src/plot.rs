@@ -186,7 +186,7 @@ fn draw_panel<'a>(area: &DrawingArea<SVGBackend<'a>, Shift>, panel: &Panel) -> D
             .map(|s| s.label.chars().count())
             .max()
             .unwrap_or(0);
-        let width = (longest as i32 * 8 + 48).clamp(110, 280);
+        let width = (longest as i32 * 7 + 44).clamp(100, 260);
         let (w, _) = area.dim_in_pixel();
         let (p, l) = area.split_horizontally(w as i32 - width);
         (p, Some(l))

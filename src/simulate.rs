@@ -190,16 +190,79 @@ async fn stream_vehicle(v: Streamer) -> Result<(), String> {
     Ok(())
 }
 
+/// One vehicle to stream: how to register it and what it sends.
+pub struct Feed {
+    pub name: String,
+    /// The registration body (`PUT /vehicles/{id}`).
+    pub config: Value,
+    pub samples: Vec<Sample>,
+}
+
+/// Where to stream, how fast, and who hears the alarms.
+pub struct Connection {
+    pub server: String,
+    pub admin_token: Option<String>,
+    pub pace: Pace,
+    pub binary: bool,
+    pub progress: bool,
+    pub on_alarm: Option<AlarmCallback>,
+}
+
+/// What the server made of the feeds.
+#[derive(Debug, Clone)]
+pub struct Streamed {
+    /// Every alarm of the streamed vehicles raised while they streamed, as the server sent it.
+    pub raised: Vec<Value>,
+    pub samples: u64,
+    pub wall: Duration,
+}
+
+/// Simulates each member and streams it; judges the alarms against the injected faults.
 pub async fn run(opts: Options) -> Result<Report, String> {
+    let feeds = opts
+        .members
+        .iter()
+        .map(|m| Feed {
+            name: m.name.clone(),
+            config: json!({"friction": m.sim.plant.friction}),
+            samples: crate::sim::Simulator::new(m.sim.clone())
+                .filter(|r| !r.dropped)
+                .map(|r| r.sample)
+                .collect(),
+        })
+        .collect();
+    let conn = Connection {
+        server: opts.server,
+        admin_token: opts.admin_token,
+        pace: opts.pace,
+        binary: opts.binary,
+        progress: opts.progress,
+        on_alarm: opts.on_alarm,
+    };
+    let streamed = stream(conn, feeds).await?;
+    let rows = opts
+        .members
+        .iter()
+        .map(|m| judge(m, &streamed.raised))
+        .collect();
+    Ok(Report {
+        rows,
+        samples: streamed.samples,
+        wall: streamed.wall,
+    })
+}
+
+/// Registers each feed's vehicle (afresh), streams all of them concurrently over their
+/// WebSockets, and collects their alarms from the alarm stream until it has been quiet.
+pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, String> {
     let http = reqwest::Client::new();
     let server = opts.server.trim_end_matches('/').to_string();
     let admin = opts.admin_token.as_deref();
     let mut tokens = Vec::new();
-    for m in &opts.members {
-        let config = json!({"friction": m.sim.plant.friction});
-        tokens.push(register(&http, &server, admin, &m.name, &config).await?);
+    for f in &feeds {
+        tokens.push(register(&http, &server, admin, &f.name, &f.config).await?);
     }
-    let names: Vec<String> = opts.members.iter().map(|m| m.name.clone()).collect();
+    let names: Vec<String> = feeds.iter().map(|f| f.name.clone()).collect();
     let mut alarms_ws = AlarmStream::connect(&server, admin.unwrap_or(""), None)
         .await
         .map_err(|e| format!("alarm stream: {e}"))?;
@@ -230,11 +293,7 @@ pub async fn run(opts: Options) -> Result<Report, String> {
         })
     };
 
-    let total: u64 = opts
-        .members
-        .iter()
-        .map(|m| (m.sim.duration * m.sim.rate) as u64 + 1)
-        .sum();
+    let total: u64 = feeds.iter().map(|f| f.samples.len() as u64).sum();
     let bar = if opts.progress {
         indicatif::ProgressBar::new(total)
     } else {
@@ -249,16 +308,12 @@ pub async fn run(opts: Options) -> Result<Report, String> {
     let sent = Arc::new(AtomicU64::new(0));
     let start = Instant::now();
     let mut tasks = Vec::new();
-    for (m, token) in opts.members.iter().zip(tokens) {
-        let samples: Vec<Sample> = crate::sim::Simulator::new(m.sim.clone())
-            .filter(|r| !r.dropped)
-            .map(|r| r.sample)
-            .collect();
+    for (f, token) in feeds.into_iter().zip(tokens) {
         tasks.push(tokio::spawn(stream_vehicle(Streamer {
             server: server.clone(),
-            id: m.name.clone(),
+            id: f.name,
             token,
-            samples,
+            samples: f.samples,
             pace: opts.pace,
             binary: opts.binary,
             start,
@@ -308,9 +363,8 @@ pub async fn run(opts: Options) -> Result<Report, String> {
     collector.abort();
     let wall = start.elapsed();
     let raised = raised.lock().unwrap_or_else(|e| e.into_inner()).clone();
-    let rows = opts.members.iter().map(|m| judge(m, &raised)).collect();
-    Ok(Report {
-        rows,
+    Ok(Streamed {
+        raised,
         samples: sent.load(Relaxed),
         wall,
     })

@@ -43,6 +43,9 @@ pub enum Command {
     /// Reproduce the paper's simulation results (figures as SVG, signals as CSV, summary.json),
     /// and the friction-mismatch Monte Carlo study.
     Scenario(scenario::ScenarioArgs),
+    /// Stream sample logs (e.g. from `scenario --log`) to a server as vehicles, and print the
+    /// alarms it raises.
+    Replay(simulate::ReplayArgs),
     /// Load generator: many vehicles streaming at a fixed rate; reports throughput and latency.
     Load(load::LoadArgs),
 }
@@ -110,6 +113,7 @@ pub fn run(cli: Cli) -> Result<(), String> {
         Command::Simulate(a) => simulate::simulate(&a),
         Command::Load(a) => load::load(&a),
         Command::Scenario(a) => scenario::scenario(&a),
+        Command::Replay(a) => simulate::replay(&a),
         Command::Serve(a) => serve::serve(&a),
     }
 }

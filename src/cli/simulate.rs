@@ -1,6 +1,7 @@
 //! `simulate` and `demo`: the swarm simulator driving a server over the network.
 
-use crate::simulate::{self, Options, Pace, Report};
+use crate::samplelog::Reader;
+use crate::simulate::{self, Connection, Feed, Options, Pace, Report};
 use crate::swarm::{self, FaultSpec, Formation, Route};
 use clap::Args;
 use serde_json::Value;
@@ -210,4 +211,119 @@ pub fn demo(a: &DemoArgs) -> Result<(), String> {
             }
         }
     })
+}
+
+#[derive(Args, Debug)]
+pub struct ReplayArgs {
+    /// Base URL of the server, e.g. http://127.0.0.1:8080
+    #[arg(long)]
+    pub server: String,
+    /// Sample logs (CSV or NDJSON, as `detect` reads); each streams as its own vehicle.
+    #[arg(long, required = true)]
+    pub input: Vec<PathBuf>,
+    /// Vehicle id (one input only); by default each file's name without its extension.
+    #[arg(long)]
+    pub vehicle: Option<String>,
+    /// β̄ to register, or `auto`.
+    #[arg(long)]
+    pub friction: Option<crate::detector::FrictionMode>,
+    /// JSON with detector settings (DetectorConfig), registered with the vehicle.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// JSON with `{"thresholds": [4 numbers]}` (the output of `calibrate`).
+    #[arg(long)]
+    pub thresholds: Option<PathBuf>,
+    #[command(flatten)]
+    pub pace: PaceArgs,
+    /// Send binary frames instead of JSON.
+    #[arg(long)]
+    pub binary: bool,
+}
+
+/// The registration body for replayed logs.
+fn replay_config(a: &ReplayArgs) -> Result<Value, String> {
+    let mut detector: Value = match &a.config {
+        Some(p) => super::read_json(p)?,
+        None => Value::Object(Default::default()),
+    };
+    if let Some(p) = &a.thresholds {
+        let th: Value = super::read_json(p)?;
+        let th = th
+            .get("thresholds")
+            .cloned()
+            .ok_or_else(|| format!("{}: no \"thresholds\" field", p.display()))?;
+        detector["thresholds"] = th;
+    }
+    let mut config = serde_json::json!({ "detector": detector });
+    if let Some(f) = a.friction {
+        config["friction"] = serde_json::to_value(f).map_err(|e| e.to_string())?;
+    }
+    Ok(config)
+}
+
+pub fn replay(a: &ReplayArgs) -> Result<(), String> {
+    if a.vehicle.is_some() && a.input.len() != 1 {
+        return Err("--vehicle names one vehicle: give one --input".into());
+    }
+    let config = replay_config(a)?;
+    let mut feeds = Vec::new();
+    for path in &a.input {
+        let file = std::fs::File::open(path)
+            .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+        let samples = Reader::new(std::io::BufReader::new(file))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        let name = match &a.vehicle {
+            Some(v) => v.clone(),
+            None => path
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .ok_or_else(|| format!("{}: give --vehicle", path.display()))?
+                .to_string(),
+        };
+        feeds.push(Feed {
+            name,
+            config: config.clone(),
+            samples,
+        });
+    }
+    let conn = Connection {
+        server: a.server.clone(),
+        admin_token: admin_token(),
+        pace: a.pace.pace()?,
+        binary: a.binary,
+        progress: true,
+        on_alarm: Some(Box::new(print_alarm)),
+    };
+    let names: Vec<String> = feeds.iter().map(|f| f.name.clone()).collect();
+    let rt = tokio::runtime::Runtime::new().map_err(|e| e.to_string())?;
+    let streamed = rt.block_on(simulate::stream(conn, feeds))?;
+    println!();
+    for name in names {
+        let mine: Vec<String> = streamed
+            .raised
+            .iter()
+            .filter(|r| r["vehicle"] == name.as_str())
+            .map(|r| match r["actuator"].as_u64() {
+                Some(j) => format!(
+                    "{} {j} @ {}",
+                    r["kind"].as_str().unwrap_or(""),
+                    r["raised_t"]
+                ),
+                None => format!("{} @ {}", r["kind"].as_str().unwrap_or(""), r["raised_t"]),
+            })
+            .collect();
+        let list = if mine.is_empty() {
+            "-".to_string()
+        } else {
+            mine.join(", ")
+        };
+        println!("{name}: {list}");
+    }
+    println!(
+        "{} samples in {:.1} s",
+        streamed.samples,
+        streamed.wall.as_secs_f64()
+    );
+    Ok(())
 }

@@ -156,19 +156,22 @@ impl Context {
         let w = std::io::BufWriter::new(std::fs::File::create(&path).map_err(err)?);
         crate::samplelog::write_csv(w, samples.iter().copied()).map_err(err)?;
         self.record(file.clone());
-        let mut cmd = format!(
-            "ugv-fdi detect --input {file} --friction {}",
-            friction_arg(detector)
-        );
+        let mut args = format!("--input {file} --friction {}", friction_arg(detector));
         if let Some(thresholds) = detector.config().thresholds {
             let th_file = format!("log/{name}.thresholds.json");
             let text = json!({ "thresholds": thresholds }).to_string();
             std::fs::write(self.out.join(&th_file), text)
                 .map_err(|e| format!("writing {th_file}: {e}"))?;
-            cmd.push_str(&format!(" --thresholds {th_file}"));
+            args.push_str(&format!(" --thresholds {th_file}"));
             self.record(th_file);
         }
-        Ok(json!({ "log": file, "detect": cmd }))
+        Ok(json!({
+            "log": file,
+            "detect": format!("ugv-fdi detect {args}"),
+            "server": format!(
+                "ugv-fdi replay --server http://127.0.0.1:8080 {args} --as-fast-as-possible"
+            ),
+        }))
     }
 }
 

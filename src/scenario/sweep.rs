@@ -455,21 +455,45 @@ fn merit_figure(merits: &[Merit], duration: f64, runs: usize) -> (Figure, Table)
         p.y_range = y;
         p
     };
+    let mut isolation = panel(
+        "faults isolated within 2 s",
+        "fraction of faulted runs",
+        |m| m.isolation_rate,
+        Some((0.0, 1.05)),
+    );
+    for (k, &magnitude) in MAGNITUDES.iter().enumerate() {
+        let points = merits
+            .iter()
+            .filter(|m| m.detector == "fixed")
+            .filter_map(|m| {
+                let rate = m
+                    .isolation_rate_by_magnitude
+                    .iter()
+                    .find(|r| r.0 == magnitude)?;
+                Some((m.ratio?, rate.1))
+            })
+            .collect();
+        isolation = isolation.series(
+            Series::new(format!("fixed β̄, {magnitude} N·m"), Style::Markers, 8 + k)
+                .with_points(points),
+        );
+    }
     let fig = Figure::new(
         format!(
             "Friction mismatch: {runs} runs of {duration} s, each through β̄ = 0, 9 fixed β̄ and auto"
         ),
-        3,
+        2,
     )
-    .panel_size(560, 420)
+    .panel_size(800, 420)
     .panel(panel(
-        "accuracy (correct verdicts)",
+        "accuracy (correct verdicts, all runs)",
         "fraction of runs",
         |m| m.accuracy,
         Some((0.0, 1.05)),
     ))
+    .panel(isolation)
     .panel(panel(
-        "false alarms (before the fault)",
+        "false alarms (raised before the fault)",
         "fraction of runs",
         |m| m.false_alarm_rate,
         Some((0.0, 1.05)),
