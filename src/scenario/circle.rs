@@ -40,12 +40,13 @@ fn trajectory_figure(title: &str, points: &[Point], split: Option<f64>) -> (Figu
         after.points.insert(0, last);
     }
     let mut panel = Panel::new("", "x (m)", "y (m)")
-        .series(reference)
         .series(before)
         .equal_aspect();
     if split.is_some() {
         panel = panel.series(after);
     }
+    // On top: where the vehicle tracks perfectly, the dashes lie on its trace.
+    panel = panel.series(reference);
     let fig = Figure::new(title, 1).panel_size(900, 700).panel(panel);
     (fig, table)
 }

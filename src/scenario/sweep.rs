@@ -401,7 +401,9 @@ pub fn run(ctx: &Context) -> Result<Value, String> {
         "faults": "none, or a bias on actuator 1, 2, 3 or 4",
         "thresholds": "fixed and friction-free detectors: the default model's for the true β (10 % tolerance); auto: its own",
         "table": merits,
-        "replay": ctx.log.then_some("log/case-NNNN.csv with β̄ = β: see the detect command line in summary of any scenario; cases.csv gives each case's parameters"),
+        "replay": ctx.log.then_some(
+            "log/case-NNNN.csv for every case (cases.csv gives its parameters); replay one with `ugv-fdi detect --input log/case-NNNN.csv --friction BETA --thresholds log/case-NNNN.thresholds.json`, BETA its true friction"
+        ),
         "timing": {
             "wall_s": wall,
             "runs_per_s": all.len() as f64 / wall,
