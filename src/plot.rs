@@ -350,38 +350,57 @@ fn steps(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
     out
 }
 
-/// Named columns of numbers, written as CSV.
+/// Named columns of numbers, written as CSV; optionally led by one text column (a label).
 #[derive(Debug, Clone, Default)]
 pub struct Table {
     pub columns: Vec<String>,
     pub rows: Vec<Vec<f64>>,
+    label_column: Option<String>,
+    labels: Vec<String>,
 }
 
 impl Table {
     pub fn new<S: Into<String>>(columns: impl IntoIterator<Item = S>) -> Self {
         Self {
             columns: columns.into_iter().map(Into::into).collect(),
-            rows: Vec::new(),
+            ..Self::default()
+        }
+    }
+
+    /// A table whose rows start with a text label in a column named `label`.
+    pub fn labelled<S: Into<String>>(label: &str, columns: impl IntoIterator<Item = S>) -> Self {
+        Self {
+            label_column: Some(label.into()),
+            ..Self::new(columns)
         }
     }
 
     pub fn push(&mut self, row: Vec<f64>) {
+        debug_assert!(
+            self.label_column.is_none(),
+            "a labelled table takes push_labelled"
+        );
         debug_assert_eq!(row.len(), self.columns.len());
         self.rows.push(row);
     }
 
-    pub fn column(&self, name: &str) -> Option<Vec<f64>> {
-        let i = self.columns.iter().position(|c| c == name)?;
-        Some(self.rows.iter().map(|r| r[i]).collect())
+    pub fn push_labelled(&mut self, label: &str, row: Vec<f64>) {
+        debug_assert!(self.label_column.is_some());
+        debug_assert_eq!(row.len(), self.columns.len());
+        self.labels.push(label.into());
+        self.rows.push(row);
     }
 
     pub fn write_csv(&self, path: &Path) -> Result<(), String> {
         let err = |e: std::io::Error| format!("writing {}: {e}", path.display());
         let file = std::fs::File::create(path).map_err(err)?;
         let mut out = std::io::BufWriter::new(file);
-        writeln!(out, "{}", self.columns.join(",")).map_err(err)?;
-        for row in &self.rows {
-            let line: Vec<String> = row.iter().map(|v| format_number(*v)).collect();
+        let mut header: Vec<&str> = self.label_column.iter().map(String::as_str).collect();
+        header.extend(self.columns.iter().map(String::as_str));
+        writeln!(out, "{}", header.join(",")).map_err(err)?;
+        for (k, row) in self.rows.iter().enumerate() {
+            let mut line: Vec<String> = self.labels.get(k).cloned().into_iter().collect();
+            line.extend(row.iter().map(|v| format_number(*v)));
             writeln!(out, "{}", line.join(",")).map_err(err)?;
         }
         out.flush().map_err(err)

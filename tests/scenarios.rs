@@ -364,7 +364,7 @@ fn mismatch_sweep_is_most_accurate_at_the_true_friction() {
     }
     assert!(f(&merit(table, "fixed", Some(1.0))["false_alarm_rate"]) == 0.0);
     let (header, rows) = csv_rows(&dir.join("runs.csv"));
-    assert_eq!(header[0], "case");
+    assert_eq!(header[..3], ["detector", "case", "ratio"]);
     assert_eq!(rows, 90 * 11);
     assert_eq!(csv_rows(&dir.join("cases.csv")).1, 90);
     assert_svg(
@@ -523,6 +523,13 @@ fn bad_requests_fail_with_a_reason() {
             .unwrap();
         assert!(!out.status.success(), "{bad}");
     }
+    let out = bin()
+        .args(["scenario", "circle", "--replicates", "3", "--out"])
+        .arg(out_dir("replicates"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("mismatch-sweep only"));
     let out = bin().args(["scenario", "circle"]).output().unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--out"));

@@ -45,6 +45,12 @@ pub fn scenario(a: &ScenarioArgs) -> Result<(), String> {
         let names: Vec<_> = scenario::ALL.iter().map(|s| s.name).collect();
         format!("unknown scenario {name:?}; one of: {}", names.join(", "))
     })?;
+    if found.name != "mismatch-sweep" && (a.replicates.is_some() || a.jobs.is_some()) {
+        return Err("--replicates and --jobs apply to mismatch-sweep only".into());
+    }
+    if a.replicates == Some(0) || a.jobs == Some(0) {
+        return Err("--replicates and --jobs must be at least 1".into());
+    }
     let mut ctx = Context::new(out, a.seed, a.duration.unwrap_or(found.default_duration));
     ctx.log = a.log;
     ctx.progress = true;

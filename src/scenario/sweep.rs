@@ -112,7 +112,8 @@ struct Verdicts {
     friction_error: Option<f64>,
 }
 
-fn judge(out: &Outcome, case: &Case, onset: f64) -> Verdicts {
+/// `friction_error` only for auto: every detector estimates β, only auto uses the estimate.
+fn judge(out: &Outcome, kind: Kind, case: &Case, onset: f64) -> Verdicts {
     let fault = case.fault.map(|j| (j, onset));
     let verdict = out.verdict(fault, WITHIN);
     let delay = match verdict {
@@ -136,6 +137,7 @@ fn judge(out: &Outcome, case: &Case, onset: f64) -> Verdicts {
         armed_at: out.armed_at,
         friction_error: out
             .friction_estimate
+            .filter(|_| kind == Kind::Auto)
             .map(|b| (b - case.friction).abs() / case.friction),
     }
 }
@@ -202,6 +204,12 @@ fn cases(replicates: usize, seed: u64) -> Vec<Case> {
     out
 }
 
+#[derive(Debug, Clone, serde::Serialize)]
+struct ByMagnitude {
+    magnitude: f64,
+    isolation_rate: f64,
+}
+
 /// Figures of merit of one detector over a set of runs.
 #[derive(Debug, Clone, serde::Serialize)]
 struct Merit {
@@ -211,7 +219,7 @@ struct Merit {
     faulted: usize,
     accuracy: f64,
     isolation_rate: f64,
-    isolation_rate_by_magnitude: Vec<(f64, f64)>,
+    isolation_rate_by_magnitude: Vec<ByMagnitude>,
     detection_rate: f64,
     false_alarm_rate: f64,
     mean_delay: Option<f64>,
@@ -234,10 +242,10 @@ fn merit(kind: Kind, rows: &[(&Case, Verdicts)]) -> Merit {
         .iter()
         .map(|&m| {
             let of: Vec<_> = faulted.iter().filter(|(c, _)| c.magnitude == m).collect();
-            (
-                m,
-                frac(of.iter().filter(|(_, v)| v.isolated).count(), of.len()),
-            )
+            ByMagnitude {
+                magnitude: m,
+                isolation_rate: frac(of.iter().filter(|(_, v)| v.isolated).count(), of.len()),
+            }
         })
         .collect();
     let errors: Vec<f64> = rows.iter().filter_map(|(_, v)| v.friction_error).collect();
@@ -305,7 +313,11 @@ pub fn run(ctx: &Context) -> Result<Value, String> {
                 }
                 let outcomes = evaluate::run_many(cfg, &mut dets);
                 bar.inc(1);
-                Ok(outcomes.iter().map(|o| judge(o, case, onset)).collect())
+                Ok(outcomes
+                    .iter()
+                    .zip(&kinds)
+                    .map(|(o, &k)| judge(o, k, case, onset))
+                    .collect())
             })
             .collect()
     });
@@ -334,33 +346,37 @@ pub fn run(ctx: &Context) -> Result<Value, String> {
         ]);
     }
     ctx.table("cases", &case_table)?;
-    let mut run_table = Table::new([
-        "case",
+    let mut run_table = Table::labelled(
         "detector",
-        "ratio",
-        "correct",
-        "isolated",
-        "false_alarm",
-        "detected",
-        "delay",
-        "armed_at",
-        "friction_error",
-    ]);
+        [
+            "case",
+            "ratio",
+            "correct",
+            "isolated",
+            "false_alarm",
+            "detected",
+            "delay",
+            "armed_at",
+            "friction_error",
+        ],
+    );
     for (c, row) in all.iter().zip(&results) {
-        for (k, (kind, v)) in kinds.iter().zip(row).enumerate() {
+        for (kind, v) in kinds.iter().zip(row) {
             let flag = |b: bool| f64::from(u8::from(b));
-            run_table.push(vec![
-                c.index as f64,
-                k as f64,
-                kind.ratio(),
-                flag(v.correct),
-                flag(v.isolated),
-                flag(v.false_alarm),
-                flag(v.detected),
-                v.delay.unwrap_or(f64::NAN),
-                v.armed_at.unwrap_or(f64::NAN),
-                v.friction_error.unwrap_or(f64::NAN),
-            ]);
+            run_table.push_labelled(
+                kind.name(),
+                vec![
+                    c.index as f64,
+                    kind.ratio(),
+                    flag(v.correct),
+                    flag(v.isolated),
+                    flag(v.false_alarm),
+                    flag(v.detected),
+                    v.delay.unwrap_or(f64::NAN),
+                    v.armed_at.unwrap_or(f64::NAN),
+                    v.friction_error.unwrap_or(f64::NAN),
+                ],
+            );
         }
     }
     ctx.table("runs", &run_table)?;
@@ -415,8 +431,7 @@ pub fn run(ctx: &Context) -> Result<Value, String> {
 /// Accuracy, false-alarm rate and delay against β̄/β (fixed), with the friction-free detector
 /// at β̄/β = 0 and auto as a level line.
 fn merit_figure(merits: &[Merit], duration: f64, runs: usize) -> (Figure, Table) {
-    let mut table = Table::new([
-        "detector",
+    let mut columns: Vec<String> = [
         "ratio",
         "accuracy",
         "isolation_rate",
@@ -424,10 +439,13 @@ fn merit_figure(merits: &[Merit], duration: f64, runs: usize) -> (Figure, Table)
         "false_alarm_rate",
         "mean_delay",
         "p90_delay",
-    ]);
-    for (k, m) in merits.iter().enumerate() {
-        table.push(vec![
-            k as f64,
+    ]
+    .map(String::from)
+    .into();
+    columns.extend(MAGNITUDES.map(|m| format!("isolation_rate_{m}")));
+    let mut table = Table::labelled("detector", columns);
+    for m in merits {
+        let mut row = vec![
             m.ratio.unwrap_or(f64::NAN),
             m.accuracy,
             m.isolation_rate,
@@ -435,7 +453,13 @@ fn merit_figure(merits: &[Merit], duration: f64, runs: usize) -> (Figure, Table)
             m.false_alarm_rate,
             m.mean_delay.unwrap_or(f64::NAN),
             m.p90_delay.unwrap_or(f64::NAN),
-        ]);
+        ];
+        row.extend(
+            m.isolation_rate_by_magnitude
+                .iter()
+                .map(|r| r.isolation_rate),
+        );
+        table.push_labelled(m.detector, row);
     }
     let x_max = RATIOS[RATIOS.len() - 1];
     let panel = |title: &str, y_label: &str, f: fn(&Merit) -> f64, y: Option<(f64, f64)>| {
@@ -471,8 +495,8 @@ fn merit_figure(merits: &[Merit], duration: f64, runs: usize) -> (Figure, Table)
                 let rate = m
                     .isolation_rate_by_magnitude
                     .iter()
-                    .find(|r| r.0 == magnitude)?;
-                Some((m.ratio?, rate.1))
+                    .find(|r| r.magnitude == magnitude)?;
+                Some((m.ratio?, rate.isolation_rate))
             })
             .collect();
         isolation = isolation.series(
