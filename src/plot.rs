@@ -199,8 +199,11 @@ fn draw_panel<'a>(area: &DrawingArea<SVGBackend<'a>, Shift>, panel: &Panel) -> D
         .x_label_area_size(X_LABEL_AREA)
         .y_label_area_size(Y_LABEL_AREA)
         .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)?;
+    let (x_fmt, y_fmt) = (tick_format(xr.1 - xr.0), tick_format(yr.1 - yr.0));
     chart
         .configure_mesh()
+        .x_label_formatter(&x_fmt)
+        .y_label_formatter(&y_fmt)
         .x_desc(&panel.x_label)
         .y_desc(&panel.y_label)
         .label_style(("sans-serif", LABEL_FONT))
@@ -235,6 +238,22 @@ fn draw_panel<'a>(area: &DrawingArea<SVGBackend<'a>, Shift>, panel: &Panel) -> D
         draw_legend(&legend, &labelled)?;
     }
     Ok(())
+}
+
+/// Tick labels with as many decimals as the axis span needs, and never "-0".
+fn tick_format(span: f64) -> impl Fn(&f64) -> String {
+    let decimals = (-(span / 20.0).log10().floor()).clamp(0.0, 8.0) as usize;
+    move |v: &f64| {
+        let s = format!("{v:.decimals$}");
+        if s.trim_start_matches('-')
+            .chars()
+            .all(|c| c == '0' || c == '.')
+        {
+            s.trim_start_matches('-').to_string()
+        } else {
+            s
+        }
+    }
 }
 
 /// One line per labelled series: a sample of its stroke, then its label.
@@ -432,6 +451,19 @@ mod tests {
         assert_eq!(d.last(), Some(&(19_999.0, 0.0)));
         let line = decimate(&pts, Style::Line);
         assert!(line.len() <= MAX_POINTS + 1);
+    }
+
+    #[test]
+    fn tick_labels_fit_the_span() {
+        let f = tick_format(100.0);
+        assert_eq!((f(&10.0), f(&-0.0)), ("10".to_string(), "0".to_string()));
+        let f = tick_format(2.0);
+        assert_eq!(
+            (f(&0.5), f(&-0.04), f(&1.0)),
+            ("0.5".into(), "0.0".into(), "1.0".into())
+        );
+        let f = tick_format(0.04);
+        assert_eq!(f(&0.015), "0.015");
     }
 
     #[test]

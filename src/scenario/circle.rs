@@ -94,7 +94,8 @@ fn estimates_figure(points: &[Point]) -> (Figure, Table) {
     }
     for ((k, tr), es) in truth.into_iter().enumerate().zip(est) {
         let (_, label) = STATES[k];
-        fig = fig.panel(Panel::new(label, "time (s)", label).series(tr).series(es));
+        // The truth on top: the θ̇ estimate carries the sensor noise and would hide it.
+        fig = fig.panel(Panel::new(label, "time (s)", label).series(es).series(tr));
     }
     (fig, table)
 }
