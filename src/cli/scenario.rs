@@ -61,6 +61,18 @@ pub fn scenario(a: &ScenarioArgs) -> Result<(), String> {
         "{}",
         serde_json::to_string_pretty(&summary).expect("a summary is plain JSON")
     );
+    let r = &summary["results"];
+    if let Some(wall) = r["timing"]["wall_s"].as_f64() {
+        eprintln!(
+            "{name}: {} runs of {} s through {} detectors each ({} detector runs) in {wall:.1} s: {:.1} runs/s on {} threads",
+            r["runs"],
+            ctx.duration,
+            r["detectors_per_run"],
+            r["detector_runs"],
+            r["timing"]["runs_per_s"].as_f64().unwrap_or(f64::NAN),
+            r["timing"]["threads"],
+        );
+    }
     eprintln!(
         "{}: wrote {} files and summary.json to {}",
         name,

@@ -393,16 +393,6 @@ pub fn run(ctx: &Context) -> Result<Value, String> {
     ctx.figure("mismatch-sweep", &fig, &table)?;
 
     let detector_runs = all.len() * kinds.len();
-    eprintln!(
-        "mismatch-sweep: {} runs of {} s through {} detectors each ({} detector runs) in {:.1} s: {:.1} runs/s on {} threads",
-        all.len(),
-        ctx.duration,
-        kinds.len(),
-        detector_runs,
-        wall,
-        all.len() as f64 / wall,
-        pool.current_num_threads()
-    );
     let trajectories: Vec<&str> = trajectories().iter().map(|t| t.0).collect();
     Ok(json!({
         "runs": all.len(),
@@ -420,6 +410,7 @@ pub fn run(ctx: &Context) -> Result<Value, String> {
         "replay": ctx.log.then_some(
             "log/case-NNNN.csv for every case (cases.csv gives its parameters); replay one with `ugv-fdi detect --input log/case-NNNN.csv --friction BETA --thresholds log/case-NNNN.thresholds.json`, BETA its true friction"
         ),
+        "detectors_per_run": kinds.len(),
         "timing": {
             "wall_s": wall,
             "runs_per_s": all.len() as f64 / wall,
