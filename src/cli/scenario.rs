@@ -13,12 +13,14 @@ pub struct ScenarioArgs {
     /// Directory for the CSVs, SVG figures and summary.json (created if missing).
     #[arg(long, required_unless_present = "list")]
     pub out: Option<PathBuf>,
+    /// Seed of the sensor noise (and of each Monte Carlo replicate): same seed, same files.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Simulated time per run, s (default: the scenario's, 100 s).
     #[arg(long)]
     pub duration: Option<f64>,
-    /// Also write each run's sample log under OUT/log/, in the CSV that `detect` reads.
+    /// Also write each run's sample log under OUT/log/, in the CSV that `detect` reads
+    /// (mismatch-sweep: about 1.5 MB per 100 s run).
     #[arg(long)]
     pub log: bool,
     /// mismatch-sweep: Monte Carlo replicates of each cell (default 12, 1,080 runs).
