@@ -42,7 +42,7 @@ fn bench(c: &mut Criterion) {
                         .unwrap()
                 })
                 .collect();
-            black_box(evaluate::run_many(run(10.0), &mut dets))
+            black_box(evaluate::run_many(run(10.0), &mut dets, |_| {}))
         })
     });
     g.finish();

@@ -84,13 +84,19 @@ pub fn run(cfg: SimConfig, det: &mut Detector) -> Outcome {
     run_with(cfg, det, |_, _, _| {})
 }
 
-/// One simulated run through several detectors at once (the plant is simulated once).
-pub fn run_many(cfg: SimConfig, dets: &mut [Detector]) -> Vec<Outcome> {
+/// One simulated run through several detectors at once (the plant is simulated once), calling
+/// `each` with every record the detectors saw.
+pub fn run_many(
+    cfg: SimConfig,
+    dets: &mut [Detector],
+    mut each: impl FnMut(&Record),
+) -> Vec<Outcome> {
     let mut tallies: Vec<Tally> = dets.iter().map(|_| Tally::new(&cfg)).collect();
     for rec in Simulator::new(cfg).filter(|r| !r.dropped) {
         for (t, det) in tallies.iter_mut().zip(dets.iter_mut()) {
             t.push(det, &rec);
         }
+        each(&rec);
     }
     tallies
         .into_iter()

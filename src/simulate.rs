@@ -22,17 +22,6 @@ pub enum Pace {
 /// A callback for alarm events as they arrive.
 pub type AlarmCallback = Box<dyn Fn(&Value) + Send + Sync>;
 
-pub struct Options {
-    pub server: String,
-    pub admin_token: Option<String>,
-    pub members: Vec<Member>,
-    pub pace: Pace,
-    pub binary: bool,
-    pub progress: bool,
-    /// Called with every alarm event of the simulated vehicles as it arrives.
-    pub on_alarm: Option<AlarmCallback>,
-}
-
 /// One injected fault against what the server raised.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Row {
@@ -218,9 +207,8 @@ pub struct Streamed {
 }
 
 /// Simulates each member and streams it; judges the alarms against the injected faults.
-pub async fn run(opts: Options) -> Result<Report, String> {
-    let feeds = opts
-        .members
+pub async fn run(conn: Connection, members: Vec<Member>) -> Result<Report, String> {
+    let feeds = members
         .iter()
         .map(|m| Feed {
             name: m.name.clone(),
@@ -231,20 +219,8 @@ pub async fn run(opts: Options) -> Result<Report, String> {
                 .collect(),
         })
         .collect();
-    let conn = Connection {
-        server: opts.server,
-        admin_token: opts.admin_token,
-        pace: opts.pace,
-        binary: opts.binary,
-        progress: opts.progress,
-        on_alarm: opts.on_alarm,
-    };
     let streamed = stream(conn, feeds).await?;
-    let rows = opts
-        .members
-        .iter()
-        .map(|m| judge(m, &streamed.raised))
-        .collect();
+    let rows = members.iter().map(|m| judge(m, &streamed.raised)).collect();
     Ok(Report {
         rows,
         samples: streamed.samples,

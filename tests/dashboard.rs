@@ -12,7 +12,7 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 use tokio_tungstenite::tungstenite::Message;
-use ugv_fdi::simulate::{self, Options, Pace};
+use ugv_fdi::simulate::{self, Connection, Pace};
 
 fn chromium() -> Option<PathBuf> {
     ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
@@ -185,16 +185,15 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it() {
 
     let url = s.url.clone();
     let sim = tokio::spawn(async move {
-        simulate::run(Options {
+        let conn = Connection {
             server: url,
             admin_token: Some(ADMIN.into()),
-            members: ugv_fdi::swarm::paper_swarm(60.0, 3),
             pace: Pace::Speed(15.0),
             binary: false,
             progress: false,
             on_alarm: None,
-        })
-        .await
+        };
+        simulate::run(conn, ugv_fdi::swarm::paper_swarm(60.0, 3)).await
     });
 
     b.wait_for(

@@ -279,54 +279,37 @@ async fn bad_input_gets_clear_errors_and_the_server_keeps_serving() {
     let big: Vec<Value> = (0..2000).map(|k| ok(1.0 + k as f64 * 0.01)).collect();
     let (c, _) = status_of(post(json!(big).to_string()).await.unwrap()).await;
     assert_eq!(c, 413);
-    // Unknown vehicle, missing and wrong tokens, bad configuration, bad queries, bad ack.
-    let r = http()
-        .post(s.api("/vehicles/nope/samples"))
-        .bearer_auth(&token)
-        .body("[]")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(status_of(r).await.0, 404);
-    let r = http()
-        .post(s.api("/vehicles/ugv1/samples"))
-        .body("[]")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(status_of(r).await.0, 401);
-    let r = http()
-        .post(s.api("/vehicles/ugv1/samples"))
-        .bearer_auth("nope")
-        .body("[]")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(status_of(r).await.0, 401);
-    let r = http()
-        .put(s.api("/vehicles/ugv9"))
-        .bearer_auth(ADMIN)
-        .body("{\"friction\": -3}")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(status_of(r).await.0, 400);
-    let r = http()
-        .put(s.api("/vehicles/bad%20id"))
-        .bearer_auth(ADMIN)
-        .body("{}")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(status_of(r).await.0, 400);
-    let r = http()
-        .put(s.api("/vehicles/ugv9"))
-        .bearer_auth(ADMIN)
-        .body("{\"colour\": 1}")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(status_of(r).await.0, 400);
+    // Unknown vehicle, missing and wrong tokens, bad configuration, bad ack, unknown route and
+    // method: (method, path, token, body, sent as JSON, expected status).
+    use reqwest::Method;
+    #[rustfmt::skip]
+    let cases = [
+        (Method::POST, "/vehicles/nope/samples", Some(token.as_str()), Some("[]"), false, 404),
+        (Method::POST, "/vehicles/ugv1/samples", None, Some("[]"), false, 401),
+        (Method::POST, "/vehicles/ugv1/samples", Some("nope"), Some("[]"), false, 401),
+        (Method::PUT, "/vehicles/ugv9", Some(ADMIN), Some("{\"friction\": -3}"), false, 400),
+        (Method::PUT, "/vehicles/bad%20id", Some(ADMIN), Some("{}"), false, 400),
+        (Method::PUT, "/vehicles/ugv9", Some(ADMIN), Some("{\"colour\": 1}"), false, 400),
+        (Method::POST, "/alarms/999/ack", Some(ADMIN), Some("{\"by\": \"me\"}"), true, 404),
+        (Method::POST, "/alarms/999/ack", Some(ADMIN), Some("{"), true, 400),
+        (Method::GET, "/no/such", None, None, false, 404),
+        (Method::DELETE, "/alarms", Some(ADMIN), None, false, 405),
+    ];
+    for (method, path, bearer, body, as_json, want) in cases {
+        let mut req = http().request(method.clone(), s.api(path));
+        if let Some(t) = bearer {
+            req = req.bearer_auth(t);
+        }
+        if let Some(b) = body {
+            req = req.body(b);
+        }
+        if as_json {
+            req = req.header("content-type", "application/json");
+        }
+        let r = req.send().await.unwrap();
+        assert_eq!(status_of(r).await.0, want, "{method} {path}");
+    }
+    // Bad queries.
     for q in [
         "?status=OPEN",
         "?limit=0",
@@ -343,32 +326,6 @@ async fn bad_input_gets_clear_errors_and_the_server_keeps_serving() {
             .unwrap();
         assert_eq!(status_of(r).await.0, 400, "{q}");
     }
-    let r = http()
-        .post(s.api("/alarms/999/ack"))
-        .bearer_auth(ADMIN)
-        .json(&json!({"by": "me"}))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(status_of(r).await.0, 404);
-    let r = http()
-        .post(s.api("/alarms/999/ack"))
-        .bearer_auth(ADMIN)
-        .body("{")
-        .header("content-type", "application/json")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(status_of(r).await.0, 400);
-    let r = http().get(s.api("/no/such")).send().await.unwrap();
-    assert_eq!(status_of(r).await.0, 404);
-    let r = http()
-        .delete(s.api("/alarms"))
-        .bearer_auth(ADMIN)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(status_of(r).await.0, 405);
 
     // WebSocket: per-sample rejections keep the connection; a malformed frame closes it with
     // 1007 and a reason; an oversize frame with 1009.

@@ -5,24 +5,24 @@ mod common;
 
 use common::*;
 use serde_json::Value;
-use ugv_fdi::simulate::{self, Options, Pace};
+use ugv_fdi::simulate::{self, Connection, Pace};
 use ugv_fdi::swarm;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn paper_swarm_raises_exactly_the_two_faults() {
     let s = TestServer::start(config(temp_db("swarm"))).await;
     for binary in [false, true] {
-        let report = simulate::run(Options {
+        let conn = Connection {
             server: s.url.clone(),
             admin_token: Some(ADMIN.into()),
-            members: swarm::paper_swarm(70.0, 11),
             pace: Pace::AsFastAsPossible,
             binary,
             progress: false,
             on_alarm: None,
-        })
-        .await
-        .unwrap();
+        };
+        let report = simulate::run(conn, swarm::paper_swarm(70.0, 11))
+            .await
+            .unwrap();
         if !report.agree() {
             let all = get_json(&s, "/alarms").await;
             panic!("binary={binary}\n{}\n{all:#}", report.table());

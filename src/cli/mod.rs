@@ -9,6 +9,7 @@ mod simulate;
 
 use crate::detector::{Detector, DetectorConfig, FrictionMode};
 use crate::dynamics::VehicleParams;
+use crate::fleet::{BodyParams, VehicleConfig};
 use clap::{Args, Parser, Subcommand};
 use std::path::{Path, PathBuf};
 
@@ -88,7 +89,8 @@ impl DetectorArgs {
         p.validate().map(|_| p)
     }
 
-    pub fn build(&self) -> Result<Detector, String> {
+    /// The registration a server needs to build the same detector (`replay`).
+    pub fn vehicle_config(&self) -> Result<VehicleConfig, String> {
         let params = self.params()?;
         let mut config: DetectorConfig = match &self.config {
             Some(path) => read_json(path)?,
@@ -97,10 +99,25 @@ impl DetectorArgs {
         if let Some(path) = &self.thresholds {
             config.thresholds = Some(read_json::<ThresholdFile>(path)?.thresholds);
         }
-        let mode = self
-            .friction
-            .unwrap_or(FrictionMode::Fixed(params.friction));
-        Detector::with_friction(params, config, mode)
+        Ok(VehicleConfig {
+            params: Some(BodyParams {
+                mass: Some(params.mass),
+                inertia: Some(params.inertia),
+                wheel_radius: Some(params.wheel_radius),
+                half_width: Some(params.half_width),
+                half_length: Some(params.half_length),
+            }),
+            friction: Some(
+                self.friction
+                    .unwrap_or(FrictionMode::Fixed(params.friction)),
+            ),
+            detector: Some(config),
+            noise: None,
+        })
+    }
+
+    pub fn build(&self) -> Result<Detector, String> {
+        self.vehicle_config()?.detector()
     }
 }
 

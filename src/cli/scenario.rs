@@ -43,10 +43,7 @@ pub fn scenario(a: &ScenarioArgs) -> Result<(), String> {
         .as_deref()
         .expect("clap requires a name without --list");
     let out = a.out.clone().expect("clap requires --out without --list");
-    let found = scenario::find(name).ok_or_else(|| {
-        let names: Vec<_> = scenario::ALL.iter().map(|s| s.name).collect();
-        format!("unknown scenario {name:?}; one of: {}", names.join(", "))
-    })?;
+    let found = scenario::find(name)?;
     if found.name != "mismatch-sweep" && (a.replicates.is_some() || a.jobs.is_some()) {
         return Err("--replicates and --jobs apply to mismatch-sweep only".into());
     }
@@ -58,7 +55,7 @@ pub fn scenario(a: &ScenarioArgs) -> Result<(), String> {
     ctx.progress = true;
     ctx.replicates = a.replicates;
     ctx.jobs = a.jobs;
-    let summary = scenario::run(name, &ctx)?;
+    let summary = scenario::run(found, &ctx)?;
     println!(
         "{}",
         serde_json::to_string_pretty(&summary).expect("a summary is plain JSON")

@@ -1,7 +1,7 @@
 //! `simulate` and `demo`: the swarm simulator driving a server over the network.
 
 use crate::samplelog::Reader;
-use crate::simulate::{self, Connection, Feed, Options, Pace, Report};
+use crate::simulate::{self, Connection, Feed, Pace, Report};
 use crate::swarm::{self, FaultSpec, Formation, Route};
 use clap::Args;
 use serde_json::Value;
@@ -93,6 +93,18 @@ fn finish(report: &Report) -> Result<(), String> {
     }
 }
 
+/// How the commands stream: with a progress bar, printing each alarm as it arrives.
+fn connection(server: String, admin_token: Option<String>, pace: Pace, binary: bool) -> Connection {
+    Connection {
+        server,
+        admin_token,
+        pace,
+        binary,
+        progress: true,
+        on_alarm: Some(Box::new(print_alarm)),
+    }
+}
+
 fn admin_token() -> Option<String> {
     std::env::var("UGV_FDI_ADMIN_TOKEN")
         .ok()
@@ -120,17 +132,9 @@ pub fn simulate(a: &SimulateArgs) -> Result<(), String> {
         a.duration,
         a.seed,
     );
-    let opts = Options {
-        server: a.server.clone(),
-        admin_token: admin_token(),
-        members,
-        pace: a.pace.pace()?,
-        binary: a.binary,
-        progress: true,
-        on_alarm: Some(Box::new(print_alarm)),
-    };
+    let conn = connection(a.server.clone(), admin_token(), a.pace.pace()?, a.binary);
     let rt = tokio::runtime::Runtime::new().map_err(|e| e.to_string())?;
-    let report = rt.block_on(simulate::run(opts))?;
+    let report = rt.block_on(simulate::run(conn, members))?;
     finish(&report)
 }
 
@@ -180,17 +184,10 @@ pub fn demo(a: &DemoArgs) -> Result<(), String> {
         println!(
             "Paper swarm scenario: 5 UGVs in a triangle formation on a circle; actuator 2 of ugv2 and actuator 3 of ugv5 fail at 50 s.\n"
         );
-        let opts = Options {
-            server: url,
-            admin_token: admin,
-            members: swarm::paper_swarm(a.duration, a.seed),
-            pace,
-            binary: false,
-            progress: true,
-            on_alarm: Some(Box::new(print_alarm)),
-        };
+        let conn = connection(url, admin, pace, false);
+        let members = swarm::paper_swarm(a.duration, a.seed);
         let outcome = tokio::select! {
-            r = simulate::run(opts) => Some(r),
+            r = simulate::run(conn, members) => Some(r),
             _ = super::serve::signal() => None,
         };
         let _ = stop_tx.send(());
@@ -224,15 +221,9 @@ pub struct ReplayArgs {
     /// Vehicle id (one input only); by default each file's name without its extension.
     #[arg(long)]
     pub vehicle: Option<String>,
-    /// β̄ to register, or `auto`.
-    #[arg(long)]
-    pub friction: Option<crate::detector::FrictionMode>,
-    /// JSON with detector settings (DetectorConfig), registered with the vehicle.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// JSON with `{"thresholds": [4 numbers]}` (the output of `calibrate`).
-    #[arg(long)]
-    pub thresholds: Option<PathBuf>,
+    /// The detector to register for each vehicle, as `detect` takes it.
+    #[command(flatten)]
+    pub detector: super::DetectorArgs,
     #[command(flatten)]
     pub pace: PaceArgs,
     /// Send binary frames instead of JSON.
@@ -240,32 +231,11 @@ pub struct ReplayArgs {
     pub binary: bool,
 }
 
-/// The registration body for replayed logs.
-fn replay_config(a: &ReplayArgs) -> Result<Value, String> {
-    let mut detector: Value = match &a.config {
-        Some(p) => super::read_json(p)?,
-        None => Value::Object(Default::default()),
-    };
-    if let Some(p) = &a.thresholds {
-        let th: Value = super::read_json(p)?;
-        let th = th
-            .get("thresholds")
-            .cloned()
-            .ok_or_else(|| format!("{}: no \"thresholds\" field", p.display()))?;
-        detector["thresholds"] = th;
-    }
-    let mut config = serde_json::json!({ "detector": detector });
-    if let Some(f) = a.friction {
-        config["friction"] = serde_json::to_value(f).map_err(|e| e.to_string())?;
-    }
-    Ok(config)
-}
-
 pub fn replay(a: &ReplayArgs) -> Result<(), String> {
     if a.vehicle.is_some() && a.input.len() != 1 {
         return Err("--vehicle names one vehicle: give one --input".into());
     }
-    let config = replay_config(a)?;
+    let config = serde_json::to_value(a.detector.vehicle_config()?).map_err(|e| e.to_string())?;
     let mut feeds = Vec::new();
     for path in &a.input {
         let file = std::fs::File::open(path)
@@ -287,14 +257,7 @@ pub fn replay(a: &ReplayArgs) -> Result<(), String> {
             samples,
         });
     }
-    let conn = Connection {
-        server: a.server.clone(),
-        admin_token: admin_token(),
-        pace: a.pace.pace()?,
-        binary: a.binary,
-        progress: true,
-        on_alarm: Some(Box::new(print_alarm)),
-    };
+    let conn = connection(a.server.clone(), admin_token(), a.pace.pace()?, a.binary);
     let names: Vec<String> = feeds.iter().map(|f| f.name.clone()).collect();
     let rt = tokio::runtime::Runtime::new().map_err(|e| e.to_string())?;
     let streamed = rt.block_on(simulate::stream(conn, feeds))?;

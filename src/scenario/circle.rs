@@ -103,10 +103,7 @@ fn estimates_figure(points: &[Point]) -> (Figure, Table) {
 /// Position tracking error and observer 1's estimation errors after the first 5 s.
 fn tracking_summary(points: &[Point]) -> Value {
     let (rms, max) = {
-        let err: Vec<f64> = points
-            .iter()
-            .map(|p| (p.truth.xy() - p.reference.xy()).norm())
-            .collect();
+        let err: Vec<f64> = points.iter().map(Point::deviation).collect();
         let rms = (err.iter().map(|e| e * e).sum::<f64>() / err.len().max(1) as f64).sqrt();
         (rms, err.iter().copied().fold(0.0, f64::max))
     };

@@ -56,13 +56,12 @@ pub fn estimate(ctx: &Context) -> Result<Value, String> {
                 log.push(*s);
             },
         );
-        let c = i;
         let truth = || {
             Series::new(if i == 0 { "true β" } else { "" }, Style::Dashed, 7)
                 .with_points(vec![(0.0, beta), (ctx.duration, beta)])
         };
         let line = |v: &[f64]| {
-            Series::new(format!("β̂ (β = {beta})"), Style::Line, c)
+            Series::new(format!("β̂ (β = {beta})"), Style::Line, i)
                 .with_points(ts.iter().copied().zip(v.iter().copied()).collect())
         };
         // The true value first, so that an estimate on it stays visible.

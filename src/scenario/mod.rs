@@ -88,8 +88,11 @@ pub const ALL: &[Scenario] = &[
     },
 ];
 
-pub fn find(name: &str) -> Option<&'static Scenario> {
-    ALL.iter().find(|s| s.name == name)
+pub fn find(name: &str) -> Result<&'static Scenario, String> {
+    ALL.iter().find(|s| s.name == name).ok_or_else(|| {
+        let names: Vec<_> = ALL.iter().map(|s| s.name).collect();
+        format!("unknown scenario {name:?}; one of: {}", names.join(", "))
+    })
 }
 
 /// How to run a scenario, and where its files go.
@@ -130,10 +133,8 @@ impl Context {
     /// Writes `STEM.svg` and `STEM.csv`, the table holding every plotted signal.
     fn figure(&self, stem: &str, figure: &Figure, table: &Table) -> Result<(), String> {
         figure.write_svg(&self.out.join(format!("{stem}.svg")))?;
-        table.write_csv(&self.out.join(format!("{stem}.csv")))?;
         self.record(format!("{stem}.svg"));
-        self.record(format!("{stem}.csv"));
-        Ok(())
+        self.table(stem, table)
     }
 
     /// Writes a table alone (data behind a summary rather than a plot).
@@ -183,12 +184,8 @@ fn friction_arg(det: &Detector) -> String {
     }
 }
 
-/// Runs the named scenario into `ctx.out` and returns its summary (also in `summary.json`).
-pub fn run(name: &str, ctx: &Context) -> Result<Value, String> {
-    let scenario = find(name).ok_or_else(|| {
-        let names: Vec<_> = ALL.iter().map(|s| s.name).collect();
-        format!("unknown scenario {name:?}; one of {}", names.join(", "))
-    })?;
+/// Runs a scenario into `ctx.out` and returns its summary (also in `summary.json`).
+pub fn run(scenario: &Scenario, ctx: &Context) -> Result<Value, String> {
     if !(ctx.duration.is_finite() && ctx.duration > 0.0) {
         return Err("--duration must be a positive number of seconds".into());
     }
@@ -248,6 +245,11 @@ struct Point {
 }
 
 impl Point {
+    /// Distance from the reference position, m.
+    fn deviation(&self) -> f64 {
+        (self.truth.xy() - self.reference.xy()).norm()
+    }
+
     /// 0/1 flag of an actuator-`j` fault (1..4), or of an unisolated fault for `j = 0`.
     fn flag(&self, j: u8) -> f64 {
         let on = match self.alarm {

@@ -40,8 +40,13 @@ pub fn run(ctx: &Context) -> Result<Value, String> {
         let mut path = Series::new(m.name.to_uppercase(), Style::Line, i);
         let mut slot = Series::new("", Style::Dashed, 7);
         let mut dev = Series::new(m.name.to_uppercase(), Style::Line, i);
+        let (mut max_dev_before, mut final_dev) = (0.0f64, None);
         for p in &points {
-            let d = (p.truth.xy() - p.reference.xy()).norm();
+            let d = p.deviation();
+            if p.sample.t < FAULT_ONSET {
+                max_dev_before = max_dev_before.max(d);
+            }
+            final_dev = Some(d);
             path.push(p.truth[0], p.truth[1]);
             slot.push(p.reference.x, p.reference.y);
             dev.push(p.sample.t, d);
@@ -60,11 +65,6 @@ pub fn run(ctx: &Context) -> Result<Value, String> {
         }
         paths = paths.series(slot).series(path);
         deviation = deviation.series(dev);
-        let max_dev_before = points
-            .iter()
-            .filter(|p| p.sample.t < FAULT_ONSET)
-            .map(|p| (p.truth.xy() - p.reference.xy()).norm())
-            .fold(0.0, f64::max);
         let replay = ctx.log(&m.name, &samples(&points), &det)?;
         vehicles.push(json!({
             "vehicle": m.name,
@@ -72,7 +72,7 @@ pub fn run(ctx: &Context) -> Result<Value, String> {
             "alarms_raised": raised(&out),
             "armed_at": out.armed_at,
             "max_deviation_before_onset_m": max_dev_before,
-            "final_deviation_m": points.last().map(|p| (p.truth.xy() - p.reference.xy()).norm()),
+            "final_deviation_m": final_dev,
             "replay": replay,
         }));
         traces.push((m.name, points));

@@ -10,7 +10,7 @@ use crate::detector::{Detector, DetectorConfig, FrictionMode};
 use crate::dynamics::{ActuatorFault, VehicleParams};
 use crate::evaluate::{self, Outcome, Verdict};
 use crate::plot::{Figure, Panel, Series, Style, Table};
-use crate::sim::{SimConfig, Simulator};
+use crate::sim::SimConfig;
 use crate::trajectory::{Heading, Path, Trajectory};
 use rayon::prelude::*;
 use serde_json::{Value, json};
@@ -302,16 +302,17 @@ pub fn run(ctx: &Context) -> Result<Value, String> {
             .map(|case| {
                 let cfg = sim_config(case, ctx.duration, onset);
                 let mut dets = detectors(case)?;
+                let mut samples = Vec::new();
+                let outcomes = evaluate::run_many(cfg, &mut dets, |rec| {
+                    if ctx.log {
+                        samples.push(rec.sample);
+                    }
+                });
                 if ctx.log {
-                    let samples: Vec<_> = Simulator::new(cfg.clone())
-                        .filter(|r| !r.dropped)
-                        .map(|r| r.sample)
-                        .collect();
                     let known =
                         &dets[1 + RATIOS.iter().position(|&r| r == 1.0).expect("1 is a ratio")];
                     ctx.log(&format!("case-{:04}", case.index), &samples, known)?;
                 }
-                let outcomes = evaluate::run_many(cfg, &mut dets);
                 bar.inc(1);
                 Ok(outcomes
                     .iter()
