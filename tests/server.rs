@@ -567,7 +567,11 @@ async fn a_stalled_subscriber_stalls_nothing() {
     let s = TestServer::start(cfg).await;
     let _stalled = stalled_subscriber(&s).await;
     let mut reader = AlarmStream::connect(&s.url, ADMIN, None).await.unwrap();
-    assert_eq!(open_subscribers(&s).await, 2);
+    // The server counts a subscriber once its task runs, which can be just after the handshake.
+    eventually("both subscribers to be counted", || async {
+        open_subscribers(&s).await == 2
+    })
+    .await;
     let run = faulted_run(4, 35.0);
     let mut tokens = vec![];
     for k in 0..4 {
