@@ -4,10 +4,11 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use std::time::Instant;
-use ugv_fdi::detector::{Detector, DetectorConfig, FrictionMode, Sample};
+use ugv_fdi::detector::{Detector, DetectorConfig, FrictionMode};
+use ugv_fdi::dynamics::Sample;
 use ugv_fdi::dynamics::VehicleParams;
+use ugv_fdi::sim::trajectory::{Heading, Path, Trajectory};
 use ugv_fdi::sim::{SimConfig, Simulator};
-use ugv_fdi::trajectory::{Heading, Path, Trajectory};
 
 fn stream(jitter: f64) -> Vec<Sample> {
     let tr = Trajectory::new(

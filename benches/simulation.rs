@@ -7,9 +7,9 @@ use std::hint::black_box;
 use std::time::Instant;
 use ugv_fdi::detector::{Detector, DetectorConfig, FrictionMode};
 use ugv_fdi::dynamics::{ActuatorFault, VehicleParams};
-use ugv_fdi::evaluate;
+use ugv_fdi::sim::evaluate;
+use ugv_fdi::sim::trajectory::Trajectory;
 use ugv_fdi::sim::{SimConfig, Simulator};
-use ugv_fdi::trajectory::Trajectory;
 
 fn run(duration: f64) -> SimConfig {
     let mut cfg = SimConfig::new(Trajectory::turning_circle(2.0, 1.0));

@@ -4,8 +4,8 @@
 
 use ugv_fdi::dynamics::ActuatorFault;
 use ugv_fdi::samplelog;
+use ugv_fdi::sim::trajectory::Trajectory;
 use ugv_fdi::sim::{SimConfig, Simulator};
-use ugv_fdi::trajectory::Trajectory;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();

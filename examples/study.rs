@@ -4,9 +4,9 @@
 
 use ugv_fdi::detector::{Detector, DetectorConfig, FrictionMode};
 use ugv_fdi::dynamics::{ActuatorFault, VehicleParams};
-use ugv_fdi::evaluate::{self, Verdict};
 use ugv_fdi::sim::SimConfig;
-use ugv_fdi::trajectory::{Heading, Path, Trajectory};
+use ugv_fdi::sim::evaluate::{self, Verdict};
+use ugv_fdi::sim::trajectory::{Heading, Path, Trajectory};
 
 fn main() {
     println!("| speed m/s | β | fault N·m | mode | isolated ≤ 2 s | false alarms | mean delay s |");

@@ -13,9 +13,131 @@
 //! ```
 //!
 //! The extracted paper prints B with five rows; it is 6×4 with rows 1-3 zero (method notes).
+//!
+//! Also here: what a vehicle measures ([`Sample`]), how noisy it is ([`NoiseModel`]), and the
+//! angle conventions (yaw arrives wrapped, the observers need it continuous).
+
+#![warn(missing_docs)]
 
 use nalgebra::{Matrix3x4, Matrix4x6, Matrix6, Matrix6x4, Vector4, Vector6};
 use serde::{Deserialize, Serialize};
+use std::f64::consts::{PI, TAU};
+
+/// One measurement: vehicle time (s), `y = [x, y, θ, θ̇]` (m, m, rad, rad/s) and the commanded
+/// wheel torques (N·m).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sample {
+    /// Vehicle time, s.
+    pub t: f64,
+    /// `[x, y, θ, θ̇]`: the output y = C x of eq. 7.
+    pub y: [f64; 4],
+    /// Commanded wheel torques τ1..τ4, N·m.
+    pub tau: [f64; 4],
+}
+
+impl Sample {
+    /// Every number is finite.
+    pub fn is_finite(&self) -> bool {
+        self.t.is_finite()
+            && self.y.iter().all(|v| v.is_finite())
+            && self.tau.iter().all(|v| v.is_finite())
+    }
+}
+
+/// Standard deviations of the sensor noise on y = [x, y, θ, θ̇].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NoiseModel {
+    /// m
+    pub x: f64,
+    /// m
+    pub y: f64,
+    /// rad
+    pub theta: f64,
+    /// rad/s
+    pub theta_dot: f64,
+}
+
+impl Default for NoiseModel {
+    fn default() -> Self {
+        Self {
+            x: 0.005,
+            y: 0.005,
+            theta: 0.002,
+            theta_dot: 0.005,
+        }
+    }
+}
+
+impl NoiseModel {
+    /// `[σ_x, σ_y, σ_θ, σ_θ̇]`.
+    pub fn sigma(&self) -> [f64; 4] {
+        [self.x, self.y, self.theta, self.theta_dot]
+    }
+}
+
+/// A parameter outside the range in which the model means anything.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{name} must be {expected}, got {value}")]
+pub struct InvalidParameter {
+    /// The parameter's name as it is spelled in configuration files and requests.
+    pub name: &'static str,
+    /// The value given.
+    pub value: f64,
+    /// What it must be, e.g. "a positive finite number".
+    pub expected: &'static str,
+}
+
+impl InvalidParameter {
+    /// Checks `value > 0` and finite.
+    pub fn positive(name: &'static str, value: f64) -> Result<(), Self> {
+        Self::check(
+            name,
+            value,
+            value.is_finite() && value > 0.0,
+            "a positive finite number",
+        )
+    }
+
+    /// Checks `value >= 0` and finite.
+    pub fn non_negative(name: &'static str, value: f64) -> Result<(), Self> {
+        Self::check(
+            name,
+            value,
+            value.is_finite() && value >= 0.0,
+            "a non-negative finite number",
+        )
+    }
+
+    /// Checks `value < 0` and finite.
+    pub fn negative(name: &'static str, value: f64) -> Result<(), Self> {
+        Self::check(
+            name,
+            value,
+            value.is_finite() && value < 0.0,
+            "a negative finite number",
+        )
+    }
+
+    /// `Ok` when `ok`, else this error.
+    pub fn check(
+        name: &'static str,
+        value: f64,
+        ok: bool,
+        expected: &'static str,
+    ) -> Result<(), Self> {
+        if ok {
+            Ok(())
+        } else {
+            Err(Self {
+                name,
+                value,
+                expected,
+            })
+        }
+    }
+}
 
 /// Physical parameters of one vehicle. Defaults are the paper's Table 3.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -53,26 +175,13 @@ pub const YAW_SIGN: [f64; 4] = [1.0, -1.0, -1.0, 1.0];
 
 impl VehicleParams {
     /// Checks that every parameter is finite and physically meaningful.
-    pub fn validate(&self) -> Result<(), String> {
-        let positive = [
-            ("mass", self.mass),
-            ("inertia", self.inertia),
-            ("wheel_radius", self.wheel_radius),
-            ("half_width", self.half_width),
-            ("half_length", self.half_length),
-        ];
-        for (name, v) in positive {
-            if !v.is_finite() || v <= 0.0 {
-                return Err(format!("{name} must be a positive finite number, got {v}"));
-            }
-        }
-        if !self.friction.is_finite() || self.friction < 0.0 {
-            return Err(format!(
-                "friction must be a non-negative finite number, got {}",
-                self.friction
-            ));
-        }
-        Ok(())
+    pub fn validate(&self) -> Result<(), InvalidParameter> {
+        InvalidParameter::positive("mass", self.mass)?;
+        InvalidParameter::positive("inertia", self.inertia)?;
+        InvalidParameter::positive("wheel_radius", self.wheel_radius)?;
+        InvalidParameter::positive("half_width", self.half_width)?;
+        InvalidParameter::positive("half_length", self.half_length)?;
+        InvalidParameter::non_negative("friction", self.friction)
     }
 
     /// h = (a + b) / (2 I R), eq. 6.
@@ -173,11 +282,22 @@ pub fn measure(x: &Vector6<f64>) -> Vector4<f64> {
 #[serde(tag = "profile", rename_all = "snake_case")]
 pub enum FaultProfile {
     /// A constant additive torque, N·m.
-    Bias { magnitude: f64 },
+    Bias {
+        /// N·m
+        magnitude: f64,
+    },
     /// An additive torque growing at `rate` N·m/s from the onset, saturating at `limit` N·m.
-    Ramp { rate: f64, limit: f64 },
+    Ramp {
+        /// N·m/s
+        rate: f64,
+        /// N·m (of either sign)
+        limit: f64,
+    },
     /// The wheel delivers only `(1 - fraction)` of the commanded torque.
-    LossOfEffectiveness { fraction: f64 },
+    LossOfEffectiveness {
+        /// 0..1
+        fraction: f64,
+    },
     /// The wheel delivers no torque at all.
     StuckAtZero,
 }
@@ -189,11 +309,13 @@ pub struct ActuatorFault {
     pub actuator: u8,
     /// Onset time, s.
     pub onset: f64,
+    /// How it evolves after the onset.
     #[serde(flatten)]
     pub profile: FaultProfile,
 }
 
 impl ActuatorFault {
+    /// A constant bias of `magnitude` N·m on `actuator` from `onset` s.
     pub fn bias(actuator: u8, onset: f64, magnitude: f64) -> Self {
         Self {
             actuator,
@@ -226,9 +348,38 @@ impl ActuatorFault {
     }
 }
 
+/// The representative of `angle` closest to `reference` (yaw arrives wrapped; the observers
+/// need it continuous).
+pub fn unwrap_angle(angle: f64, reference: f64) -> f64 {
+    angle - TAU * ((angle - reference + PI) / TAU).floor()
+}
+
+/// θ wrapped to (-π, π].
+pub fn wrap_angle(a: f64) -> f64 {
+    let w = a.rem_euclid(TAU);
+    if w > PI { w - TAU } else { w }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn unwrap_follows_the_reference() {
+        assert!((unwrap_angle(-3.1, 3.1) - (TAU - 3.1)).abs() < 1e-12);
+        assert!((unwrap_angle(0.2, 12.7) - (0.2 + 2.0 * TAU)).abs() < 1e-12);
+        assert_eq!(unwrap_angle(0.5, 0.4), 0.5);
+        assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn invalid_parameters_name_the_field() {
+        let p = VehicleParams {
+            wheel_radius: 0.0,
+            ..Default::default()
+        };
+        assert_eq!(p.validate().unwrap_err().name, "wheel_radius");
+    }
 
     #[test]
     fn h_matches_independent_vectors() {

@@ -2,29 +2,32 @@
 //! "Actuator Fault Detection for Unmanned Ground Vehicles Considering Friction Coefficients"
 //! (Sensors 2021, 21(22), 7674), with the corrections of the method notes.
 //!
-//! The math ([`dynamics`], [`detector`], [`friction`], [`zoh`]) depends only on nalgebra and
-//! serde: no async and no I/O, so it runs on a robot as well as in the server.
+//! The layers, from the bottom:
+//! - the math, with no I/O and no async, built with nalgebra and serde alone
+//!   (`default-features = false`): [`dynamics`], [`detector`], [`sim`], [`samplelog`], and
+//!   the vocabulary the server and its clients share, [`alarm`] and [`wire`];
+//! - `server` (feature `server`): the store, the alarm log, one actor per vehicle, and `api`,
+//!   the HTTP and WebSocket interface;
+//! - `client` (feature `client`): the API from the outside, the fleet driver and the load
+//!   generator;
+//! - `scenario` and `cli` (feature `tools`): the paper's figures and the command line.
 
-pub mod alarms;
-pub mod api;
-pub mod cli;
-pub mod client;
-pub mod clock;
-pub mod control;
+pub mod alarm;
 pub mod detector;
 pub mod dynamics;
-pub mod evaluate;
-pub mod fleet;
-pub mod friction;
-pub mod load;
-pub mod metrics;
-pub mod plot;
 pub mod samplelog;
-pub mod scenario;
-pub mod server;
 pub mod sim;
-pub mod simulate;
-pub mod store;
-pub mod swarm;
-pub mod trajectory;
-pub mod zoh;
+pub mod wire;
+
+#[cfg(feature = "server")]
+pub mod api;
+#[cfg(feature = "server")]
+pub mod server;
+
+#[cfg(feature = "client")]
+pub mod client;
+
+#[cfg(feature = "tools")]
+pub mod cli;
+#[cfg(feature = "tools")]
+pub mod scenario;

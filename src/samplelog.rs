@@ -1,33 +1,52 @@
 //! Sample logs: CSV with the header `t,x,y,theta,theta_dot,tau1,tau2,tau3,tau4`, or NDJSON with
 //! lines `{"t": .., "y": [x, y, theta, theta_dot], "tau": [4]}`, told apart by content.
 
-use crate::detector::Sample;
+use crate::dynamics::Sample;
 use std::io::{BufRead, Write};
 
+/// The header line of a CSV log.
 pub const CSV_HEADER: &str = "t,x,y,theta,theta_dot,tau1,tau2,tau3,tau4";
 
-#[derive(Debug)]
+/// Why a log cannot be read.
+#[derive(Debug, thiserror::Error)]
 pub enum LogError {
-    Io(std::io::Error),
+    /// The file or stream failed.
+    #[error("cannot read the log: {0}")]
+    Io(#[from] std::io::Error),
     /// A line (1-based) that is not a valid sample.
+    #[error("line {line}: {problem}")]
     Line {
+        /// 1-based.
         line: usize,
-        message: String,
+        /// What is wrong with it.
+        problem: LineProblem,
     },
+    /// Not one sample.
+    #[error("the log has no samples")]
     Empty,
 }
 
-impl std::fmt::Display for LogError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            LogError::Io(e) => write!(f, "cannot read the log: {e}"),
-            LogError::Line { line, message } => write!(f, "line {line}: {message}"),
-            LogError::Empty => f.write_str("the log has no samples"),
-        }
-    }
+/// What is wrong with one line of a log.
+#[derive(Debug, thiserror::Error)]
+pub enum LineProblem {
+    /// The first line is neither the CSV header nor an NDJSON object.
+    #[error("expected the CSV header `{CSV_HEADER}` or an NDJSON object")]
+    Header,
+    /// A CSV field that does not parse.
+    #[error("{column} is not a number: {text:?}")]
+    NotANumber {
+        /// The column's name in the header.
+        column: &'static str,
+        /// The field as written.
+        text: String,
+    },
+    /// A CSV row with the wrong number of fields.
+    #[error("expected 9 comma-separated values, found {0}")]
+    Columns(usize),
+    /// An NDJSON line that is not a sample object.
+    #[error("invalid sample: {0}")]
+    Json(serde_json::Error),
 }
-
-impl std::error::Error for LogError {}
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Format {
@@ -44,6 +63,7 @@ pub struct Reader<R> {
 }
 
 impl<R: BufRead> Reader<R> {
+    /// A reader of CSV or NDJSON, told apart by the first line.
     pub fn new(input: R) -> Self {
         Self {
             input,
@@ -58,10 +78,10 @@ impl<R: BufRead> Reader<R> {
         self.line
     }
 
-    fn error(&self, message: impl Into<String>) -> LogError {
+    fn error(&self, problem: LineProblem) -> LogError {
         LogError::Line {
             line: self.line,
-            message: message.into(),
+            problem,
         }
     }
 }
@@ -86,9 +106,7 @@ impl<R: BufRead> Iterator for Reader<R> {
                 None => {
                     let header: Vec<&str> = text.split(',').map(str::trim).collect();
                     if header.join(",") != CSV_HEADER {
-                        return Some(Err(self.error(format!(
-                            "expected the CSV header `{CSV_HEADER}` or an NDJSON object"
-                        ))));
+                        return Some(Err(self.error(LineProblem::Header)));
                     }
                     self.format = Some(Format::Csv);
                     continue;
@@ -97,14 +115,14 @@ impl<R: BufRead> Iterator for Reader<R> {
             }
             return Some(match self.format {
                 Some(Format::Ndjson) => serde_json::from_str::<Sample>(text)
-                    .map_err(|e| self.error(format!("invalid sample: {e}"))),
-                _ => parse_csv_row(text).map_err(|m| self.error(m)),
+                    .map_err(|e| self.error(LineProblem::Json(e))),
+                _ => parse_csv_row(text).map_err(|p| self.error(p)),
             });
         }
     }
 }
 
-fn parse_csv_row(text: &str) -> Result<Sample, String> {
+fn parse_csv_row(text: &str) -> Result<Sample, LineProblem> {
     let mut v = [0.0; 9];
     let mut n = 0;
     for (f, name) in text
@@ -113,14 +131,15 @@ fn parse_csv_row(text: &str) -> Result<Sample, String> {
     {
         if n < 9 {
             let f = f.trim();
-            v[n] = f
-                .parse::<f64>()
-                .map_err(|_| format!("{name} is not a number: {f:?}"))?;
+            v[n] = f.parse::<f64>().map_err(|_| LineProblem::NotANumber {
+                column: name,
+                text: f.to_string(),
+            })?;
         }
         n += 1;
     }
     if n != 9 {
-        return Err(format!("expected 9 comma-separated values, found {n}"));
+        return Err(LineProblem::Columns(n));
     }
     Ok(Sample {
         t: v[0],
@@ -175,9 +194,9 @@ mod tests {
         let text = format!("{CSV_HEADER}\n0,0,0,0,0,0,0,0,0\n\n0.1,0,0,oops,0,0,0,0,0\n");
         let r = read(&text);
         match &r[1] {
-            Err(LogError::Line { line, message }) => {
+            Err(LogError::Line { line, problem }) => {
                 assert_eq!(*line, 4);
-                assert!(message.contains("theta"), "{message}");
+                assert!(problem.to_string().contains("theta"), "{problem}");
             }
             other => panic!("{other:?}"),
         }

@@ -8,17 +8,22 @@
 //! within the send timeout is closed (1008).
 
 use super::error::ApiError;
-use super::{AppState, auth};
-use crate::alarms::Command;
-use crate::store::{AlarmQuery, Change, Committed, STATUSES};
+use super::extract::Operator;
+use super::ingest::close;
+use super::{AppState, READ_BUFFER};
+use crate::alarm::Entry;
+use crate::alarm::{KindName, StatusFilter};
+use crate::server::alarm_log::{CommitError, Request};
+use crate::server::store::{AlarmQuery, Change};
+use crate::wire::AlarmMessage;
 use axum::Json;
-use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
-use axum::extract::{Path, Query, State, rejection::PathRejection, rejection::QueryRejection};
-use axum::http::HeaderMap;
+use axum::extract::rejection::{JsonRejection, PathRejection, QueryRejection};
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::{Path, Query, State};
 use axum::response::Response;
 use serde::Deserialize;
 use serde_json::{Value, json};
-use std::sync::atomic::Ordering::Relaxed;
+use tokio::sync::OwnedSemaphorePermit;
 use tokio::sync::broadcast::error::RecvError;
 
 #[derive(Deserialize)]
@@ -34,29 +39,25 @@ pub struct ListQuery {
 
 pub async fn list(
     State(state): State<AppState>,
-    headers: HeaderMap,
+    _: Operator,
     q: Result<Query<ListQuery>, QueryRejection>,
 ) -> Result<Json<Value>, ApiError> {
-    auth::operator(&state, &headers, None)?;
     let Query(q) = q?;
-    if let Some(s) = &q.status
-        && !STATUSES.contains(&s.as_str())
-        && s != "ACTIVE"
-        && s != "CLEARED"
-    {
-        return Err(ApiError::BadRequest(format!(
-            "status must be one of {STATUSES:?}, ACTIVE or CLEARED; got {s:?}"
-        )));
-    }
-    if let Some(k) = &q.kind
-        && !["actuator_fault", "unisolated_fault", "stale"].contains(&k.as_str())
-    {
-        return Err(ApiError::BadRequest(format!(
-            "kind must be actuator_fault, unisolated_fault or stale; got {k:?}"
-        )));
-    }
+    let bad = |e: crate::alarm::UnknownName| ApiError::BadRequest(e.to_string());
+    let status = q
+        .status
+        .as_deref()
+        .map(str::parse::<StatusFilter>)
+        .transpose()
+        .map_err(bad)?;
+    let kind = q
+        .kind
+        .as_deref()
+        .map(str::parse::<KindName>)
+        .transpose()
+        .map_err(bad)?;
     if let Some(s) = &q.since
-        && !crate::clock::is_rfc3339_utc(s)
+        && !crate::server::clock::is_rfc3339_utc(s)
     {
         return Err(ApiError::BadRequest(format!(
             "since must be an RFC 3339 UTC time such as 2026-12-13T08:00:00Z; got {s:?}"
@@ -79,8 +80,8 @@ pub async fn list(
         .store
         .alarms(&AlarmQuery {
             vehicle: q.vehicle,
-            status: q.status,
-            kind: q.kind,
+            status,
+            kind,
             since: q.since,
             before_id,
             limit,
@@ -101,11 +102,10 @@ pub struct AckBody {
 
 pub async fn ack(
     State(state): State<AppState>,
-    headers: HeaderMap,
+    _: Operator,
     path: Result<Path<i64>, PathRejection>,
-    body: Result<Json<AckBody>, axum::extract::rejection::JsonRejection>,
+    body: Result<Json<AckBody>, JsonRejection>,
 ) -> Result<Json<Value>, ApiError> {
-    auth::operator(&state, &headers, None)?;
     let Path(id) = path?;
     let Json(b) = body?;
     if b.by.trim().is_empty() || b.by.len() > 200 {
@@ -118,21 +118,22 @@ pub async fn ack(
             "`comment` is limited to 2000 characters".into(),
         ));
     }
-    let (reply, rx) = tokio::sync::oneshot::channel();
-    let change = Change::Ack {
+    let (req, done) = Request::with_reply(Change::Ack {
         id,
         by: b.by,
         comment: b.comment,
+    });
+    let shutting_down = || ApiError::Unavailable("the server is shutting down".into());
+    state.alarms.send(req).await.map_err(|_| shutting_down())?;
+    let entries = match done.await.map_err(|_| shutting_down())? {
+        Ok(entries) => entries,
+        Err(e @ CommitError::Unavailable) => return Err(ApiError::Unavailable(e.to_string())),
+        Err(e @ CommitError::Change(_)) => return Err(ApiError::internal(e)),
     };
-    state
-        .alarms
-        .send(Command::Ack { change, reply })
-        .await
-        .map_err(|_| ApiError::Unavailable("the server is shutting down".into()))?;
-    let alarm = rx
-        .await
-        .map_err(|_| ApiError::Unavailable("the server is shutting down".into()))?
-        .map_err(ApiError::Internal)?
+    let alarm = entries
+        .into_iter()
+        .next()
+        .map(|e| e.alarm)
         .ok_or_else(|| ApiError::NotFound(format!("no alarm {id}")))?;
     Ok(Json(
         serde_json::to_value(alarm).map_err(ApiError::internal)?,
@@ -142,33 +143,41 @@ pub async fn ack(
 #[derive(Deserialize)]
 pub struct StreamQuery {
     since_seq: Option<i64>,
-    access_token: Option<String>,
 }
 
 pub async fn stream(
     State(state): State<AppState>,
-    headers: HeaderMap,
+    _: Operator,
     q: Result<Query<StreamQuery>, QueryRejection>,
     ws: WebSocketUpgrade,
 ) -> Result<Response, ApiError> {
     let Query(q) = q?;
-    auth::operator(&state, &headers, q.access_token.as_deref())?;
-    if state.metrics.subscriber_connections.load(Relaxed) >= state.config.max_connections {
-        return Err(ApiError::Unavailable("too many alarm subscribers".into()));
-    }
     if q.since_seq.is_some_and(|s| s < 0) {
         return Err(ApiError::BadRequest(
             "since_seq must be non-negative".into(),
         ));
     }
-    Ok(ws
-        .read_buffer_size(super::ingest::READ_BUFFER)
-        .on_upgrade(move |socket| subscriber(state, socket, q.since_seq)))
+    let permit = state
+        .subscriber_permits
+        .clone()
+        .try_acquire_owned()
+        .map_err(|_| ApiError::Unavailable("too many alarm subscribers".into()))?;
+    let tasks = state.tasks.clone();
+    Ok(ws.read_buffer_size(READ_BUFFER).on_upgrade(move |socket| {
+        tasks.track_future(subscriber(state, socket, q.since_seq, permit))
+    }))
 }
 
-fn message(c: &Committed) -> Message {
-    let v = json!({"type": "alarm", "seq": c.seq, "event": c.event, "alarm": c.alarm});
-    Message::Text(v.to_string().into())
+fn message(m: &AlarmMessage) -> Message {
+    Message::Text(serde_json::to_string(m).unwrap_or_default().into())
+}
+
+fn entry(e: &Entry) -> Message {
+    Message::Text(
+        serde_json::to_string(&AlarmMessage::Alarm(Box::new(e.clone())))
+            .unwrap_or_default()
+            .into(),
+    )
 }
 
 /// Sends with the send timeout; false when the subscriber is gone or too slow.
@@ -177,18 +186,13 @@ async fn send(state: &AppState, socket: &mut WebSocket, m: Message) -> bool {
         Ok(Ok(())) => true,
         Ok(Err(_)) => false,
         Err(_) => {
-            let _ = socket
-                .send(Message::Close(Some(CloseFrame {
-                    code: 1008,
-                    reason: "subscriber too slow".into(),
-                })))
-                .await;
+            let _ = socket.send(close(1008, "subscriber too slow")).await;
             false
         }
     }
 }
 
-/// Replays committed events after `*last` from SQLite; false when the subscriber is gone.
+/// Replays committed events after `*last` from the store; false when the subscriber is gone.
 async fn replay(state: &AppState, socket: &mut WebSocket, last: &mut i64) -> bool {
     loop {
         let page = match state.store.events_since(*last, 500).await {
@@ -201,43 +205,46 @@ async fn replay(state: &AppState, socket: &mut WebSocket, last: &mut i64) -> boo
         if page.is_empty() {
             return true;
         }
-        for c in &page {
-            if !send(state, socket, message(c)).await {
+        for e in &page {
+            if !send(state, socket, entry(e)).await {
                 return false;
             }
-            *last = c.seq;
+            *last = e.seq;
         }
     }
 }
 
-async fn subscriber(state: AppState, mut socket: WebSocket, since: Option<i64>) {
-    state.metrics.subscriber_connections.fetch_add(1, Relaxed);
+async fn subscriber(
+    state: AppState,
+    mut socket: WebSocket,
+    since: Option<i64>,
+    _permit: OwnedSemaphorePermit,
+) {
     // Subscribe before reading the database, so nothing committed in between is missed.
     let mut rx = state.hub.subscribe();
-    let mut shutdown = state.shutdown.clone();
     let current = state.store.last_seq().await.unwrap_or(0);
     let mut last = since.unwrap_or(current);
-    let hello = json!({"type": "hello", "last_seq": current});
-    let mut alive = send(&state, &mut socket, Message::Text(hello.to_string().into())).await;
+    let hello = AlarmMessage::Hello { last_seq: current };
+    let mut alive = send(&state, &mut socket, message(&hello)).await;
     if alive && since.is_some() {
         alive = replay(&state, &mut socket, &mut last).await;
     }
     while alive {
         tokio::select! {
             r = rx.recv() => match r {
-                Ok(c) if c.seq <= last => {}
-                Ok(c) => {
-                    alive = send(&state, &mut socket, message(&c)).await;
-                    last = c.seq;
+                Ok(e) if e.seq <= last => {}
+                Ok(e) => {
+                    alive = send(&state, &mut socket, entry(&e)).await;
+                    last = e.seq;
                 }
                 Err(RecvError::Lagged(missed)) => {
-                    state.metrics.subscribers_lagged.fetch_add(1, Relaxed);
-                    let m = json!({"type": "resync", "missed": missed, "from_seq": last});
-                    alive = send(&state, &mut socket, Message::Text(m.to_string().into())).await
+                    state.metrics.subscribers_lagged.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let m = AlarmMessage::Resync { missed, from_seq: last };
+                    alive = send(&state, &mut socket, message(&m)).await
                         && replay(&state, &mut socket, &mut last).await;
                 }
                 Err(RecvError::Closed) => {
-                    let _ = socket.send(Message::Close(Some(CloseFrame { code: 1001, reason: "server shutting down".into() }))).await;
+                    let _ = socket.send(close(1001, "server shutting down")).await;
                     break;
                 }
             },
@@ -245,11 +252,10 @@ async fn subscriber(state: AppState, mut socket: WebSocket, since: Option<i64>) 
                 Some(Ok(Message::Close(_))) | None | Some(Err(_)) => break,
                 Some(Ok(_)) => {}
             },
-            _ = super::shutting_down(&mut shutdown) => {
-                let _ = socket.send(Message::Close(Some(CloseFrame { code: 1001, reason: "server shutting down".into() }))).await;
+            _ = state.cancel.cancelled() => {
+                let _ = socket.send(close(1001, "server shutting down")).await;
                 break;
             }
         }
     }
-    state.metrics.subscriber_connections.fetch_sub(1, Relaxed);
 }

@@ -1,22 +1,44 @@
 //! Every error answer is application/problem+json (RFC 9457): type, title, status, detail.
 //! Internal errors are logged and never shown.
 
+use crate::dynamics::InvalidParameter;
+use crate::server::fleet::Refused;
+use crate::server::store::StoreError;
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde_json::json;
 
-#[derive(Debug)]
+/// Every way a request can fail, each with its status; the text is the problem's `detail`.
+#[derive(Debug, thiserror::Error)]
 pub enum ApiError {
+    /// 400.
+    #[error("{0}")]
     BadRequest(String),
+    /// 401.
+    #[error("{0}")]
     Unauthorized(String),
+    /// 403.
+    #[error("{0}")]
     Forbidden(String),
+    /// 404.
+    #[error("{0}")]
     NotFound(String),
+    /// 409: the request conflicts with the resource's state.
+    #[error("{0}")]
+    Conflict(String),
+    /// 413.
+    #[error("{0}")]
     PayloadTooLarge(String),
+    /// 503.
+    #[error("{0}")]
     Unavailable(String),
+    /// 500: logged, never shown.
+    #[error("{0}")]
     Internal(String),
 }
 
 impl ApiError {
+    /// An internal error: its text is logged, the client sees a generic detail.
     pub fn internal(e: impl std::fmt::Display) -> Self {
         ApiError::Internal(e.to_string())
     }
@@ -37,6 +59,7 @@ impl ApiError {
             ),
             ApiError::Forbidden(d) => (StatusCode::FORBIDDEN, "forbidden", "Forbidden", d.clone()),
             ApiError::NotFound(d) => (StatusCode::NOT_FOUND, "not-found", "Not found", d.clone()),
+            ApiError::Conflict(d) => (StatusCode::CONFLICT, "conflict", "Conflict", d.clone()),
             ApiError::PayloadTooLarge(d) => (
                 StatusCode::PAYLOAD_TOO_LARGE,
                 "payload-too-large",
@@ -62,13 +85,28 @@ impl ApiError {
     }
 }
 
-impl From<sqlx::Error> for ApiError {
-    fn from(e: sqlx::Error) -> Self {
+impl From<StoreError> for ApiError {
+    fn from(e: StoreError) -> Self {
         ApiError::internal(e)
     }
 }
 
-/// A problem+json response.
+impl From<InvalidParameter> for ApiError {
+    fn from(e: InvalidParameter) -> Self {
+        ApiError::BadRequest(format!("invalid vehicle configuration: {e}"))
+    }
+}
+
+impl From<Refused> for ApiError {
+    fn from(e: Refused) -> Self {
+        match e {
+            Refused::Gone(_) => ApiError::NotFound(e.to_string()),
+            Refused::OutOfService { .. } => ApiError::Conflict(e.to_string()),
+        }
+    }
+}
+
+/// A problem+json response (RFC 9457).
 pub fn problem(status: StatusCode, slug: &str, title: &str, detail: &str) -> Response {
     let body = json!({
         "type": format!("/problems/{slug}"),

@@ -1,10 +1,11 @@
 //! /healthz, /metrics and /openapi.json.
 
 use super::AppState;
-use super::error::ApiError;
+use crate::alarm::{AlarmStatus, EventKind, KindName, StatusFilter};
+use crate::server::metrics::Gauges;
 use axum::Json;
 use axum::extract::State;
-use axum::http::{HeaderMap, header};
+use axum::http::header;
 use axum::response::IntoResponse;
 use serde_json::{Value, json};
 
@@ -16,12 +17,16 @@ pub async fn healthz(State(state): State<AppState>) -> Json<Value> {
 pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
     (
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
-        state.metrics.render(state.fleet.len()),
+        state.metrics.render(Gauges {
+            vehicles: state.fleet.len(),
+            ingest_connections: state.in_use(&state.ingest_permits),
+            subscriber_connections: state.in_use(&state.subscriber_permits),
+        }),
     )
 }
 
-pub async fn openapi(_headers: HeaderMap) -> Result<Json<Value>, ApiError> {
-    Ok(Json(spec()))
+pub async fn openapi() -> Json<Value> {
+    Json(spec())
 }
 
 fn problem_responses(codes: &[&str]) -> Value {
@@ -83,8 +88,8 @@ pub fn spec() -> Value {
                 }},
                 "Alarm": {"type": "object", "properties": {
                     "id": {"type": "integer"}, "seq": {"type": "integer"}, "vehicle": {"type": "string"},
-                    "kind": {"enum": ["actuator_fault", "unisolated_fault", "stale"]}, "actuator": {"type": ["integer", "null"]},
-                    "status": {"enum": ["ACTIVE_UNACK", "ACTIVE_ACK", "CLEARED_UNACK", "CLEARED_ACK"]},
+                    "kind": {"enum": KindName::NAMES}, "actuator": {"type": ["integer", "null"]},
+                    "status": {"enum": AlarmStatus::NAMES},
                     "raised_t": {"type": ["number", "null"]}, "raised_at": {"type": "string"}, "cleared_t": {"type": ["number", "null"]},
                     "cleared_at": {"type": ["string", "null"]}, "acked_at": {"type": ["string", "null"]}, "acked_by": {"type": ["string", "null"]},
                     "comment": {"type": ["string", "null"]}, "residuals": {"type": ["array", "null"]}, "thresholds": {"type": ["array", "null"]}
@@ -108,10 +113,10 @@ pub fn spec() -> Value {
             "/api/v1/vehicles/{id}/stream": {"get": op("Vehicle sample stream (WebSocket). Text frames: a sample or an array; binary frames: 72-byte records of 9 little-endian f64 (t, x, y, theta, theta_dot, tau1..tau4). Server sends hello {last_t} then an ack {last_t, accepted, rejected} per frame. Close codes 1007 invalid frame, 1009 too big, 1008 deleted, 1001 shutdown.", ("101", "switching protocols"), &["401", "403", "404", "503"],
                 json!({"parameters": [id_param("id", "string"), query("access_token", "string", "device token for clients that cannot set headers")]}))},
             "/api/v1/alarms": {"get": op("Alarm history, newest first, cursor pagination: {items, next_cursor}", ("200", "page"), &["400", "401", "403"],
-                json!({"parameters": [query("vehicle", "string", ""), query("status", "string", "ACTIVE_UNACK | ACTIVE_ACK | CLEARED_UNACK | CLEARED_ACK | ACTIVE | CLEARED"), query("kind", "string", "actuator_fault | unisolated_fault | stale"), query("since", "string", "raised at or after (RFC 3339 UTC)"), query("limit", "integer", "1..500, default 50"), query("cursor", "string", "next_cursor of the previous page")]}))},
+                json!({"parameters": [query("vehicle", "string", ""), query("status", "string", &StatusFilter::NAMES.join(" | ")), query("kind", "string", &KindName::NAMES.join(" | ")), query("since", "string", "raised at or after (RFC 3339 UTC)"), query("limit", "integer", "1..500, default 50"), query("cursor", "string", "next_cursor of the previous page")]}))},
             "/api/v1/alarms/{id}/ack": {"post": op("Acknowledge an alarm", ("200", "the alarm"), &["400", "401", "403", "404"],
                 json!({"parameters": [id_param("id", "integer")], "requestBody": body(json!({"type": "object", "required": ["by"], "properties": {"by": {"type": "string"}, "comment": {"type": "string"}}}))}))},
-            "/api/v1/alarms/stream": {"get": op("Live alarm events (WebSocket): hello {last_seq}, then {type: alarm, seq, event, alarm}; since_seq replays from SQLite first; {type: resync} after falling behind", ("101", "switching protocols"), &["400", "401", "403", "503"],
+            "/api/v1/alarms/stream": {"get": op(&format!("Live alarm events (WebSocket): hello {{last_seq}}, then {{type: alarm, seq, event ({}), alarm}}; since_seq replays from SQLite first; {{type: resync}} after falling behind", EventKind::NAMES.join(" | ")), ("101", "switching protocols"), &["400", "401", "403", "503"],
                 json!({"parameters": [query("since_seq", "integer", "replay events after this seq"), query("access_token", "string", "operator token for browsers (same origin only)")]}))},
             "/healthz": {"get": op("Liveness", ("200", "{status: ok}"), &[], json!({"security": []}))},
             "/metrics": {"get": op("Prometheus metrics", ("200", "text/plain"), &[], json!({"security": []}))},

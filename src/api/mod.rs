@@ -1,17 +1,19 @@
-//! The HTTP and WebSocket API under /api/v1, plus /healthz, /metrics and /openapi.json.
+//! The HTTP and WebSocket API under /api/v1, plus /healthz, /metrics, /openapi.json and the
+//! dashboard. [`app`] builds the router on the one state object, so that tests drive it with
+//! `oneshot` as well as over a real socket.
 
 mod alarms;
-pub mod auth;
 mod dashboard;
 pub mod error;
-pub mod ingest;
+pub mod extract;
+mod ingest;
 mod meta;
 mod vehicles;
 
-use crate::alarms::{Command, Hub};
-use crate::fleet::Fleet;
-use crate::metrics::Metrics;
-use crate::store::Store;
+use crate::server::alarm_log::{Hub, Inbox};
+use crate::server::fleet::Fleet;
+use crate::server::metrics::Metrics;
+use crate::server::store::Store;
 use axum::Router;
 use axum::extract::DefaultBodyLimit;
 use axum::http::StatusCode;
@@ -19,7 +21,14 @@ use axum::routing::{get, post, put};
 use error::problem;
 use std::sync::Arc;
 use std::time::Duration;
-use tokio::sync::{mpsc, watch};
+use tokio::sync::Semaphore;
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+/// Read buffer of each WebSocket: a frame of ten samples is under 1.5 KiB. tungstenite
+/// zero-fills its whole read buffer on every read: at the default 128 KiB that memset was 40 %
+/// of the server's CPU with thousands of small-frame streams.
+pub const READ_BUFFER: usize = 8 * 1024;
 
 /// Limits and settings of a running server.
 #[derive(Debug, Clone)]
@@ -29,7 +38,7 @@ pub struct ApiConfig {
     pub max_body_bytes: usize,
     pub max_frame_bytes: usize,
     /// WebSocket connections of each kind (ingest, alarm subscribers).
-    pub max_connections: u64,
+    pub max_connections: usize,
     pub request_timeout: Duration,
     /// A subscriber whose socket takes longer than this to accept one message is closed.
     pub send_timeout: Duration,
@@ -50,20 +59,43 @@ impl Default for ApiConfig {
 
 /// The one state object every handler gets.
 pub struct Inner {
+    /// The registry of vehicles and their actors.
     pub fleet: Fleet,
+    /// Vehicles and the alarm history.
     pub store: Store,
-    pub alarms: mpsc::Sender<Command>,
+    /// The alarm log's inbox (acknowledgements).
+    pub alarms: Inbox,
+    /// Committed alarm events, live.
     pub hub: Hub,
+    /// Counters.
     pub metrics: Arc<Metrics>,
+    /// Vehicle streams still allowed (a permit per open stream).
+    pub ingest_permits: Arc<Semaphore>,
+    /// Alarm subscriptions still allowed.
+    pub subscriber_permits: Arc<Semaphore>,
+    /// Limits and settings.
     pub config: ApiConfig,
-    /// Becomes true when the server shuts down; WebSocket loops close with a reason.
-    pub shutdown: watch::Receiver<bool>,
+    /// Every socket task is tracked here, so that shutdown waits for it.
+    pub tasks: TaskTracker,
+    /// Cancelled at shutdown: WebSocket loops close with a reason.
+    pub cancel: CancellationToken,
     /// Serialises registrations, so that two PUTs of one id cannot both create it.
     pub registry: tokio::sync::Mutex<()>,
 }
 
+impl Inner {
+    /// Open connections of a kind: its permits in use.
+    fn in_use(&self, permits: &Semaphore) -> usize {
+        self.config
+            .max_connections
+            .saturating_sub(permits.available_permits())
+    }
+}
+
+/// What every handler extracts with `State`.
 pub type AppState = Arc<Inner>;
 
+/// The whole router on its state.
 pub fn app(state: AppState) -> Router {
     let body_limit = state.config.max_body_bytes;
     let timeout = state.config.request_timeout;
@@ -111,9 +143,4 @@ pub fn app(state: AppState) -> Router {
             timeout,
         ))
         .with_state(state)
-}
-
-/// Resolves once the server starts shutting down (holding no borrow of the flag).
-pub async fn shutting_down(rx: &mut watch::Receiver<bool>) {
-    let _ = rx.wait_for(|s| *s).await;
 }

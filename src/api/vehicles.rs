@@ -1,14 +1,17 @@
-//! Registering, reading and deleting vehicles.
+//! Registering, reading, reconfiguring and deleting vehicles. Every change to a registered
+//! vehicle is a message to its actor, handled in order with its samples.
 
+use super::AppState;
 use super::error::ApiError;
-use super::{AppState, auth};
-use crate::alarms::Command;
-use crate::fleet::VehicleConfig;
-use crate::store::{AlarmQuery, Change, VehicleRow};
+use super::extract::{Operator, hash_token, new_token};
+use crate::server::fleet::DeleteError;
+use crate::server::store::VehicleRow;
+use crate::wire::VehicleConfig;
 use axum::Json;
 use axum::body::Bytes;
-use axum::extract::{Path, State, rejection::PathRejection};
-use axum::http::{HeaderMap, StatusCode};
+use axum::extract::rejection::{BytesRejection, PathRejection};
+use axum::extract::{Path, State};
+use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde_json::{Value, json};
 
@@ -28,20 +31,16 @@ pub fn valid_id(id: &str) -> Result<(), ApiError> {
     }
 }
 
-fn describe(v: &crate::fleet::Vehicle) -> Value {
-    let mut s = serde_json::to_value(v.status()).unwrap_or(Value::Null);
-    s["config"] = serde_json::to_value(&v.config).unwrap_or(Value::Null);
-    s["created_at"] = json!(v.created_at);
-    s
+fn describe(v: &crate::server::fleet::VehicleHandle) -> Value {
+    serde_json::to_value(v.status()).unwrap_or(Value::Null)
 }
 
 pub async fn put(
     State(state): State<AppState>,
-    headers: HeaderMap,
+    _: Operator,
     path: Result<Path<String>, PathRejection>,
-    body: Result<Bytes, axum::extract::rejection::BytesRejection>,
+    body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    auth::operator(&state, &headers, None)?;
     let Path(id) = path?;
     valid_id(&id)?;
     let body = body?;
@@ -51,34 +50,28 @@ pub async fn put(
         serde_json::from_slice(&body)
             .map_err(|e| ApiError::BadRequest(format!("invalid vehicle configuration: {e}")))?
     };
-    config
-        .detector()
-        .map_err(|e| ApiError::BadRequest(format!("invalid vehicle configuration: {e}")))?;
+    let detector = config.detector()?;
     let text = serde_json::to_string(&config).map_err(ApiError::internal)?;
-    let now = crate::clock::now_rfc3339();
+    let now = crate::server::clock::now_rfc3339();
     let _guard = state.registry.lock().await;
     match state.fleet.get(&id) {
-        Some(old) => {
+        Some(v) => {
             state.store.update_vehicle(&id, &text, &now).await?;
-            let v = state
-                .fleet
-                .insert(&id, config, old.token_hash.clone(), old.created_at.clone())
-                .map_err(ApiError::internal)?;
+            v.reconfigure(config, detector).await?;
             Ok((StatusCode::OK, Json(describe(&v))).into_response())
         }
         None => {
-            let token = auth::new_token()?;
+            let token = new_token()?;
             let row = VehicleRow {
                 id: id.clone(),
                 config: text,
-                token_hash: auth::hash_token(&token),
+                token_hash: hash_token(&token),
                 created_at: now,
             };
             state.store.insert_vehicle(&row).await?;
             let v = state
                 .fleet
-                .insert(&id, config, row.token_hash, row.created_at)
-                .map_err(ApiError::internal)?;
+                .spawn(&id, config, Ok(detector), row.token_hash, row.created_at);
             let mut body = describe(&v);
             body["token"] = json!(token);
             Ok((StatusCode::CREATED, Json(body)).into_response())
@@ -86,21 +79,16 @@ pub async fn put(
     }
 }
 
-pub async fn list(
-    State(state): State<AppState>,
-    headers: HeaderMap,
-) -> Result<Json<Value>, ApiError> {
-    auth::operator(&state, &headers, None)?;
+pub async fn list(State(state): State<AppState>, _: Operator) -> Json<Value> {
     let items: Vec<Value> = state.fleet.all().iter().map(|v| describe(v)).collect();
-    Ok(Json(json!({ "items": items })))
+    Json(json!({ "items": items }))
 }
 
 pub async fn get(
     State(state): State<AppState>,
-    headers: HeaderMap,
+    _: Operator,
     path: Result<Path<String>, PathRejection>,
 ) -> Result<Json<Value>, ApiError> {
-    auth::operator(&state, &headers, None)?;
     let Path(id) = path?;
     let v = state
         .fleet
@@ -111,40 +99,24 @@ pub async fn get(
 
 pub async fn delete(
     State(state): State<AppState>,
-    headers: HeaderMap,
+    _: Operator,
     path: Result<Path<String>, PathRejection>,
 ) -> Result<StatusCode, ApiError> {
-    auth::operator(&state, &headers, None)?;
     let Path(id) = path?;
     let _guard = state.registry.lock().await;
     if state.fleet.get(&id).is_none() {
         return Err(ApiError::NotFound(format!("no vehicle {id:?}")));
     }
     state.store.delete_vehicle(&id).await?;
-    state.fleet.remove(&id);
-    // A vehicle that no longer exists has no active alarms: clear them (cleared_t stays null,
-    // there is no vehicle time for it).
-    let active = state
-        .store
-        .alarms(&AlarmQuery {
-            vehicle: Some(id.clone()),
-            status: Some("ACTIVE".into()),
-            limit: 500,
-            ..AlarmQuery::default()
-        })
-        .await?;
-    for a in active {
-        let change = Change::Clear {
-            vehicle: id.clone(),
-            kind: a.kind,
-            actuator: a.actuator,
-            t: None,
-        };
-        state
-            .alarms
-            .send(Command::Change(change))
-            .await
-            .map_err(|_| ApiError::Unavailable("the server is shutting down".into()))?;
+    let Some(v) = state.fleet.remove(&id) else {
+        return Err(ApiError::NotFound(format!("no vehicle {id:?}")));
+    };
+    // The actor finishes what was queued before, then clears the vehicle's active alarms
+    // (cleared_t stays null: there is no vehicle time for it) and ends.
+    match v.delete().await {
+        Ok(()) | Err(DeleteError::Gone) => Ok(StatusCode::NO_CONTENT),
+        Err(DeleteError::Commit(e)) => Err(ApiError::Unavailable(format!(
+            "the vehicle was deleted, but clearing its alarms failed: {e}"
+        ))),
     }
-    Ok(StatusCode::NO_CONTENT)
 }

@@ -1,6 +1,6 @@
 //! `design`: the observer matrices at one operating point, and the polytope check.
 
-use super::read_json;
+use super::{CliError, read_json};
 use crate::detector::design::max_real_eigenvalue;
 use crate::detector::{Design, ObserverPoles, Polytope};
 use crate::dynamics::VehicleParams;
@@ -42,7 +42,7 @@ fn rows<R: Dim, C: Dim, S: RawStorage<f64, R, C>>(m: &Matrix<f64, R, C, S>) -> V
     json!(v)
 }
 
-pub fn design(a: &DesignArgs) -> Result<(), String> {
+pub fn design(a: &DesignArgs) -> Result<(), CliError> {
     let mut params: VehicleParams = match &a.params {
         Some(p) => read_json(p)?,
         None => VehicleParams::default(),
@@ -57,7 +57,9 @@ pub fn design(a: &DesignArgs) -> Result<(), String> {
     };
     poles.validate()?;
     if !(a.theta.is_finite() && a.theta_dot.is_finite()) {
-        return Err("--theta and --theta-dot must be finite".into());
+        return Err(CliError::Usage(
+            "--theta and --theta-dot must be finite".into(),
+        ));
     }
     let d = Design::new(params, params.friction, poles);
     let observers: Vec<Value> = (0..4)
@@ -97,7 +99,7 @@ pub fn design(a: &DesignArgs) -> Result<(), String> {
     });
     println!(
         "{}",
-        serde_json::to_string_pretty(&out).map_err(|e| e.to_string())?
+        serde_json::to_string_pretty(&out).map_err(std::io::Error::from)?
     );
     if stable {
         eprintln!(
@@ -106,6 +108,6 @@ pub fn design(a: &DesignArgs) -> Result<(), String> {
         );
         Ok(())
     } else {
-        Err("N is not Hurwitz at some vertex of the polytope".into())
+        Err(CliError::NotHurwitz)
     }
 }

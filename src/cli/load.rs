@@ -1,6 +1,7 @@
 //! `load`: the load generator.
 
-use crate::load::{self, LoadOptions};
+use super::CliError;
+use crate::client::load::{self, LoadOptions};
 use clap::Args;
 
 #[derive(Args, Debug)]
@@ -26,7 +27,7 @@ pub struct LoadArgs {
     pub fault_every: usize,
 }
 
-pub fn load(a: &LoadArgs) -> Result<(), String> {
+pub fn load(a: &LoadArgs) -> Result<(), CliError> {
     let opts = LoadOptions {
         server: a.server.clone(),
         admin_token: std::env::var("UGV_FDI_ADMIN_TOKEN")
@@ -39,12 +40,11 @@ pub fn load(a: &LoadArgs) -> Result<(), String> {
         duration: a.duration,
         fault_every: a.fault_every,
     };
-    let rt = tokio::runtime::Runtime::new().map_err(|e| e.to_string())?;
-    let report = rt.block_on(load::run(opts))?;
+    let report = super::runtime()?.block_on(load::run(opts))?;
     println!("{}", report.table());
     println!(
         "{}",
-        serde_json::to_string(&report).map_err(|e| e.to_string())?
+        serde_json::to_string(&report).map_err(std::io::Error::from)?
     );
     Ok(())
 }

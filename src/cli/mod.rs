@@ -1,15 +1,25 @@
-//! The `ugv-fdi` command line.
+//! The `ugv-fdi` command line: one file per command, sharing the detector options
+//! ([`DetectorArgs`]) and, for the commands that drive a server, the connection options.
 
+mod calibrate;
+mod connect;
+mod demo;
 mod design;
 mod detect;
 mod load;
+mod replay;
 mod scenario;
 pub mod serve;
 mod simulate;
 
-use crate::detector::{Detector, DetectorConfig, FrictionMode};
-use crate::dynamics::VehicleParams;
-use crate::fleet::{BodyParams, VehicleConfig};
+use crate::client::drive::DriveError;
+use crate::client::load::LoadError;
+use crate::detector::{Detector, DetectorConfig, FrictionMode, SampleError};
+use crate::dynamics::{InvalidParameter, VehicleParams};
+use crate::samplelog::LogError;
+use crate::scenario::ScenarioError;
+use crate::server::ServerError;
+use crate::wire::VehicleConfig;
 use clap::{Args, Parser, Subcommand};
 use std::path::{Path, PathBuf};
 
@@ -29,7 +39,7 @@ pub enum Command {
     /// Replay a sample log through the detector; one JSON line per alarm event on stdout.
     Detect(detect::DetectArgs),
     /// Derive thresholds from a fault-free log, as JSON that `detect --thresholds` accepts.
-    Calibrate(detect::CalibrateArgs),
+    Calibrate(calibrate::CalibrateArgs),
     /// Print the observer matrices at one operating point and the polytope stability check.
     Design(design::DesignArgs),
     /// Run the fleet server: streaming ingestion, per-vehicle detectors, alarms in SQLite,
@@ -37,7 +47,7 @@ pub enum Command {
     Serve(serve::ServeArgs),
     /// Start a server and run the paper's swarm scenario against it (five UGVs, two faults):
     /// the dashboard URL, each alarm as it arrives, and the final table.
-    Demo(simulate::DemoArgs),
+    Demo(demo::DemoArgs),
     /// Simulated vehicles streaming to a server over their WebSockets, with injected faults;
     /// ends with injected faults against the alarms raised.
     Simulate(simulate::SimulateArgs),
@@ -46,12 +56,81 @@ pub enum Command {
     Scenario(scenario::ScenarioArgs),
     /// Stream sample logs (e.g. from `scenario --log`) to a server as vehicles, and print the
     /// alarms it raises.
-    Replay(simulate::ReplayArgs),
+    Replay(replay::ReplayArgs),
     /// Load generator: many vehicles streaming at a fixed rate; reports throughput and latency.
     Load(load::LoadArgs),
 }
 
-/// How to build a detector: shared by `detect` and `calibrate`.
+/// Why a command failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    /// Arguments that do not make sense together or are out of range.
+    #[error("{0}")]
+    Usage(String),
+    /// A file that cannot be read.
+    #[error("cannot read {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        source: std::io::Error,
+    },
+    /// A JSON file that does not parse as what it should be.
+    #[error("{path}: {source}")]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// What the parser said.
+        source: serde_json::Error,
+    },
+    /// A sample log that cannot be read.
+    #[error("{path}: {source}")]
+    Log {
+        /// The log.
+        path: String,
+        /// What is wrong.
+        source: LogError,
+    },
+    /// A sample the detector refused.
+    #[error("{path}: line {line}: {source}")]
+    Sample {
+        /// The log.
+        path: String,
+        /// 1-based.
+        line: usize,
+        /// Why.
+        source: SampleError,
+    },
+    /// A vehicle or detector parameter out of range.
+    #[error(transparent)]
+    Parameter(#[from] InvalidParameter),
+    /// A scenario failed.
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    /// The server failed.
+    #[error(transparent)]
+    Server(#[from] ServerError),
+    /// Driving a server failed.
+    #[error(transparent)]
+    Drive(#[from] DriveError),
+    /// The load generator failed.
+    #[error(transparent)]
+    Load(#[from] LoadError),
+    /// Writing the output, or starting the runtime, failed.
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    /// A run whose alarms do not match what was injected.
+    #[error("the alarms the server raised disagree with the faults injected")]
+    Disagree,
+    /// The design is not stable over the paper's polytope.
+    #[error("N is not Hurwitz at some vertex of the polytope")]
+    NotHurwitz,
+    /// A calibration log on which the detector never armed.
+    #[error("the detector never armed on this log: nothing to calibrate from")]
+    NeverArmed,
+}
+
+/// How to build a detector: shared by `detect`, `calibrate` and `replay`.
 #[derive(Args, Debug, Clone)]
 pub struct DetectorArgs {
     /// JSON file with vehicle parameters (mass, inertia, wheel_radius, half_width, half_length,
@@ -74,23 +153,31 @@ struct ThresholdFile {
     thresholds: [f64; 4],
 }
 
-pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, String> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+/// Reads a JSON file as `T`.
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, CliError> {
+    let text = std::fs::read_to_string(path).map_err(|source| CliError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    serde_json::from_str(&text).map_err(|source| CliError::Json {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 impl DetectorArgs {
-    pub fn params(&self) -> Result<VehicleParams, String> {
+    /// The vehicle parameters of `--params` (or the paper's).
+    pub fn params(&self) -> Result<VehicleParams, CliError> {
         let p: VehicleParams = match &self.params {
             Some(path) => read_json(path)?,
             None => VehicleParams::default(),
         };
-        p.validate().map(|_| p)
+        p.validate()?;
+        Ok(p)
     }
 
     /// The registration a server needs to build the same detector (`replay`).
-    pub fn vehicle_config(&self) -> Result<VehicleConfig, String> {
+    pub fn vehicle_config(&self) -> Result<VehicleConfig, CliError> {
         let params = self.params()?;
         let mut config: DetectorConfig = match &self.config {
             Some(path) => read_json(path)?,
@@ -99,38 +186,34 @@ impl DetectorArgs {
         if let Some(path) = &self.thresholds {
             config.thresholds = Some(read_json::<ThresholdFile>(path)?.thresholds);
         }
-        Ok(VehicleConfig {
-            params: Some(BodyParams {
-                mass: Some(params.mass),
-                inertia: Some(params.inertia),
-                wheel_radius: Some(params.wheel_radius),
-                half_width: Some(params.half_width),
-                half_length: Some(params.half_length),
-            }),
-            friction: Some(
-                self.friction
-                    .unwrap_or(FrictionMode::Fixed(params.friction)),
-            ),
-            detector: Some(config),
-            noise: None,
-        })
+        let friction = self
+            .friction
+            .unwrap_or(FrictionMode::Fixed(params.friction));
+        Ok(VehicleConfig::of(params, friction, config))
     }
 
-    pub fn build(&self) -> Result<Detector, String> {
-        self.vehicle_config()?.detector()
+    /// The detector these options describe: the same one `replay` registers.
+    pub fn build(&self) -> Result<Detector, CliError> {
+        Ok(self.vehicle_config()?.detector()?)
     }
 }
 
-pub fn run(cli: Cli) -> Result<(), String> {
+/// A multi-threaded runtime for the commands that talk to a server.
+fn runtime() -> Result<tokio::runtime::Runtime, CliError> {
+    Ok(tokio::runtime::Runtime::new()?)
+}
+
+/// Runs one command.
+pub fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Detect(a) => detect::detect(&a),
-        Command::Calibrate(a) => detect::calibrate(&a),
+        Command::Calibrate(a) => calibrate::calibrate(&a),
         Command::Design(a) => design::design(&a),
-        Command::Demo(a) => simulate::demo(&a),
+        Command::Demo(a) => demo::demo(&a),
         Command::Simulate(a) => simulate::simulate(&a),
         Command::Load(a) => load::load(&a),
         Command::Scenario(a) => scenario::scenario(&a),
-        Command::Replay(a) => simulate::replay(&a),
+        Command::Replay(a) => replay::replay(&a),
         Command::Serve(a) => serve::serve(&a),
     }
 }

@@ -1,3 +1,6 @@
+//! `scenario`: the paper's figures and the friction-mismatch study.
+
+use super::CliError;
 use crate::scenario::{self, Context};
 use clap::Args;
 use std::path::PathBuf;
@@ -31,7 +34,7 @@ pub struct ScenarioArgs {
     pub jobs: Option<usize>,
 }
 
-pub fn scenario(a: &ScenarioArgs) -> Result<(), String> {
+pub fn scenario(a: &ScenarioArgs) -> Result<(), CliError> {
     if a.list {
         for s in scenario::ALL {
             println!("{:<18} {:<10} {}", s.name, s.paper, s.about);
@@ -45,10 +48,14 @@ pub fn scenario(a: &ScenarioArgs) -> Result<(), String> {
     let out = a.out.clone().expect("clap requires --out without --list");
     let found = scenario::find(name)?;
     if found.name != "mismatch-sweep" && (a.replicates.is_some() || a.jobs.is_some()) {
-        return Err("--replicates and --jobs apply to mismatch-sweep only".into());
+        return Err(CliError::Usage(
+            "--replicates and --jobs apply to mismatch-sweep only".into(),
+        ));
     }
     if a.replicates == Some(0) || a.jobs == Some(0) {
-        return Err("--replicates and --jobs must be at least 1".into());
+        return Err(CliError::Usage(
+            "--replicates and --jobs must be at least 1".into(),
+        ));
     }
     let mut ctx = Context::new(out, a.seed, a.duration.unwrap_or(found.default_duration));
     ctx.log = a.log;

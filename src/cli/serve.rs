@@ -1,5 +1,6 @@
 //! `serve`: run the fleet server until SIGINT or SIGTERM.
 
+use super::CliError;
 use crate::server::{self, ServerConfig};
 use clap::Args;
 use std::net::SocketAddr;
@@ -56,16 +57,16 @@ pub async fn signal() {
 }
 
 /// The server configuration of these arguments, refusing development mode off loopback.
-pub fn config(a: &ServeArgs) -> Result<ServerConfig, String> {
+pub fn config(a: &ServeArgs) -> Result<ServerConfig, CliError> {
     let token = a.admin_token.clone().filter(|t| !t.is_empty());
     if token.is_none() && !a.bind.ip().is_loopback() {
-        return Err(format!(
+        return Err(CliError::Usage(format!(
             "no admin token (--admin-token or UGV_FDI_ADMIN_TOKEN): development mode may only bind to loopback, not {}",
             a.bind
-        ));
+        )));
     }
     if !(a.stale_after.is_finite() && a.stale_after > 0.0) {
-        return Err("--stale-after must be positive".into());
+        return Err(CliError::Usage("--stale-after must be positive".into()));
     }
     let mut c = ServerConfig {
         db: a.db.clone(),
@@ -76,14 +77,13 @@ pub fn config(a: &ServeArgs) -> Result<ServerConfig, String> {
     Ok(c)
 }
 
-pub fn serve(a: &ServeArgs) -> Result<(), String> {
+pub fn serve(a: &ServeArgs) -> Result<(), CliError> {
     init_logging();
     let cfg = config(a)?;
-    let rt = tokio::runtime::Runtime::new().map_err(|e| e.to_string())?;
-    rt.block_on(async {
+    super::runtime()?.block_on(async {
         let listener = tokio::net::TcpListener::bind(a.bind)
             .await
-            .map_err(|e| format!("cannot listen on {}: {e}", a.bind))?;
+            .map_err(|e| CliError::Usage(format!("cannot listen on {}: {e}", a.bind)))?;
         if cfg.api.admin_token.is_none() {
             tracing::warn!(
                 "development mode: no admin token, operator endpoints are open (loopback only)"
@@ -94,6 +94,6 @@ pub fn serve(a: &ServeArgs) -> Result<(), String> {
             a.bind,
             cfg.db.display()
         );
-        server::run(listener, cfg, signal()).await
+        Ok(server::run(listener, cfg, signal()).await?)
     })
 }

@@ -13,6 +13,7 @@ use super::design::Design;
 use super::discretize::Discretizer;
 use nalgebra::{Matrix6x4, Vector3, Vector4, Vector6};
 
+/// The four observers' states and the design and discretisation they share.
 #[derive(Debug, Clone)]
 pub struct ObserverBank {
     design: Design,
@@ -21,6 +22,7 @@ pub struct ObserverBank {
 }
 
 impl ObserverBank {
+    /// A bank at rest (call [`Self::reset`] with the first measurement).
     pub fn new(design: Design) -> Self {
         let disc = Discretizer::new(&design);
         Self {
@@ -30,6 +32,7 @@ impl ObserverBank {
         }
     }
 
+    /// The design in use.
     pub fn design(&self) -> &Design {
         &self.design
     }

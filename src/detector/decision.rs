@@ -7,15 +7,19 @@
 //! pattern must hold for `raise_hold` seconds of vehicle time to raise and "healthy" must hold
 //! for `clear_hold` to clear; interruptions shorter than `grace` do not restart either timer.
 
+use crate::alarm::{AlarmKind, EventKind};
 use serde::{Deserialize, Serialize};
 
 /// What the 4-bit signature says.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Isolation {
+    /// All residuals below their thresholds.
     Healthy,
     /// Fault on this actuator (1..4).
     Actuator(u8),
+    /// All four above.
     Unisolated,
+    /// Two above: no Table 2 signature.
     Inconsistent,
 }
 
@@ -33,54 +37,49 @@ pub fn classify(bits: [bool; 4]) -> Isolation {
     }
 }
 
-/// The kind of an alarm.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub enum AlarmKind {
-    /// A fault isolated to one actuator (1..4).
-    ActuatorFault(u8),
-    /// All four residuals high.
-    UnisolatedFault,
-}
-
-impl AlarmKind {
-    /// The wire name: `actuator_fault` or `unisolated_fault`.
-    pub fn name(&self) -> &'static str {
-        match self {
-            AlarmKind::ActuatorFault(_) => "actuator_fault",
-            AlarmKind::UnisolatedFault => "unisolated_fault",
-        }
-    }
-
-    pub fn actuator(&self) -> Option<u8> {
-        match self {
-            AlarmKind::ActuatorFault(j) => Some(*j),
-            AlarmKind::UnisolatedFault => None,
-        }
-    }
-
-    fn from_isolation(i: Isolation) -> Option<Self> {
-        match i {
-            Isolation::Actuator(j) => Some(AlarmKind::ActuatorFault(j)),
-            Isolation::Unisolated => Some(AlarmKind::UnisolatedFault),
-            Isolation::Healthy | Isolation::Inconsistent => None,
-        }
+/// The alarm a classification calls for, if any.
+fn alarm_for(i: Isolation) -> Option<AlarmKind> {
+    match i {
+        Isolation::Actuator(j) => Some(AlarmKind::Actuator(j)),
+        Isolation::Unisolated => Some(AlarmKind::Unisolated),
+        Isolation::Healthy | Isolation::Inconsistent => None,
     }
 }
 
+/// Which way an alarm goes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Transition {
+    /// The alarm starts.
     Raised,
+    /// The alarm ends.
     Cleared,
 }
 
-/// One alarm event, stamped with the vehicle time of the sample that caused it.
-#[derive(Debug, Clone, Copy, PartialEq)]
+impl From<Transition> for EventKind {
+    fn from(t: Transition) -> Self {
+        match t {
+            Transition::Raised => EventKind::Raised,
+            Transition::Cleared => EventKind::Cleared,
+        }
+    }
+}
+
+/// One alarm event, stamped with the vehicle time of the sample that caused it. The wire
+/// form (`detect`'s output) is `{"event", "kind", "actuator", "t", "residuals", "thresholds"}`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct AlarmEvent {
+    /// Raised or cleared.
+    #[serde(rename = "event")]
     pub transition: Transition,
+    /// What the alarm is about.
+    #[serde(flatten)]
     pub kind: AlarmKind,
+    /// Vehicle time of the sample, s.
     pub t: f64,
+    /// The residuals r_j at that sample.
     pub residuals: [f64; 4],
+    /// The thresholds δ_j at that sample.
     pub thresholds: [f64; 4],
 }
 
@@ -92,16 +91,19 @@ pub struct Events {
 }
 
 impl Events {
+    /// Adds an event (a third one in one sample is impossible by construction).
     pub fn push(&mut self, e: AlarmEvent) {
         if let Some(slot) = self.buf.iter_mut().find(|s| s.is_none()) {
             *slot = Some(e);
         }
     }
 
+    /// The events, in order.
     pub fn iter(&self) -> impl Iterator<Item = &AlarmEvent> {
         self.buf.iter().flatten()
     }
 
+    /// No event.
     pub fn is_empty(&self) -> bool {
         self.buf[0].is_none()
     }
@@ -111,8 +113,11 @@ impl Events {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Holds {
+    /// A fault pattern must hold this long to raise, s.
     pub raise_hold: f64,
+    /// "Healthy" must hold this long to clear, s.
     pub clear_hold: f64,
+    /// Interruptions shorter than this restart neither timer, s.
     pub grace: f64,
 }
 
@@ -146,6 +151,7 @@ fn extend<T: PartialEq>(run: Option<Run<T>>, what: T, t: f64, grace: f64) -> Opt
     }
 }
 
+/// The alarm state machine: at most one active alarm, raised and cleared with hysteresis.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AlarmLogic {
     holds: Holds,
@@ -155,6 +161,7 @@ pub struct AlarmLogic {
 }
 
 impl AlarmLogic {
+    /// No alarm, nothing pending.
     pub fn new(holds: Holds) -> Self {
         Self {
             holds,
@@ -164,6 +171,7 @@ impl AlarmLogic {
         }
     }
 
+    /// The active alarm.
     pub fn active(&self) -> Option<AlarmKind> {
         self.active
     }
@@ -194,7 +202,7 @@ impl AlarmLogic {
         let extend = |run, what| extend(run, what, t, grace);
         let expire = |run: Option<Run<AlarmKind>>| run.filter(|r| t - r.last <= grace);
 
-        let target = AlarmKind::from_isolation(isolation);
+        let target = alarm_for(isolation);
         match target {
             Some(kind) if Some(kind) == self.active => self.candidate = None,
             Some(kind) => {
@@ -225,21 +233,6 @@ impl AlarmLogic {
             self.healthy = self.healthy.filter(|r| t - r.last <= grace);
         }
         events
-    }
-}
-
-/// The wire form: `{"event", "kind", "actuator", "t", "residuals", "thresholds"}`.
-impl Serialize for AlarmEvent {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        use serde::ser::SerializeStruct;
-        let mut m = s.serialize_struct("AlarmEvent", 6)?;
-        m.serialize_field("event", &self.transition)?;
-        m.serialize_field("kind", self.kind.name())?;
-        m.serialize_field("actuator", &self.kind.actuator())?;
-        m.serialize_field("t", &self.t)?;
-        m.serialize_field("residuals", &self.residuals)?;
-        m.serialize_field("thresholds", &self.thresholds)?;
-        m.end()
     }
 }
 
@@ -280,7 +273,7 @@ mod tests {
         let ev = drive(&mut l, 0.5, 1.0, Isolation::Actuator(3));
         assert_eq!(ev.len(), 1);
         assert_eq!(ev[0].transition, Transition::Raised);
-        assert_eq!(ev[0].kind, AlarmKind::ActuatorFault(3));
+        assert_eq!(ev[0].kind, AlarmKind::Actuator(3));
         assert!((ev[0].t - 0.7).abs() < 0.011, "{}", ev[0].t);
         // A short healthy spell does not clear; a long one does.
         assert!(drive(&mut l, 1.0, 1.5, Isolation::Healthy).is_empty());
@@ -298,8 +291,8 @@ mod tests {
         let ev = drive(&mut l, 1.0, 2.0, Isolation::Unisolated);
         assert_eq!(ev.len(), 2);
         assert_eq!(ev[0].transition, Transition::Cleared);
-        assert_eq!(ev[0].kind, AlarmKind::ActuatorFault(2));
-        assert_eq!(ev[1].kind, AlarmKind::UnisolatedFault);
+        assert_eq!(ev[0].kind, AlarmKind::Actuator(2));
+        assert_eq!(ev[1].kind, AlarmKind::Unisolated);
     }
 
     #[test]

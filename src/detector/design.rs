@@ -20,7 +20,7 @@
 //! sixth state one pole each. The paper's polytope (vertices from θ̇_max and β_max, weights μ) is
 //! kept in [`Polytope`] to verify this gain.
 
-use crate::dynamics::{VehicleParams, YAW_SIGN, output_matrix};
+use crate::dynamics::{InvalidParameter, VehicleParams, YAW_SIGN, output_matrix};
 use nalgebra::{Matrix2, Matrix6, Matrix6x4, Vector6};
 use serde::{Deserialize, Serialize};
 
@@ -47,20 +47,12 @@ impl Default for ObserverPoles {
 }
 
 impl ObserverPoles {
-    pub fn validate(&self) -> Result<(), String> {
-        let all = [
-            self.position[0],
-            self.position[1],
-            self.heading,
-            self.yaw_rate,
-        ];
-        if all.iter().all(|p| p.is_finite() && *p < 0.0) {
-            Ok(())
-        } else {
-            Err(format!(
-                "observer poles must be finite and negative, got {all:?}"
-            ))
-        }
+    /// Every pole must be real, finite and negative.
+    pub fn validate(&self) -> Result<(), InvalidParameter> {
+        InvalidParameter::negative("poles.position[0]", self.position[0])?;
+        InvalidParameter::negative("poles.position[1]", self.position[1])?;
+        InvalidParameter::negative("poles.heading", self.heading)?;
+        InvalidParameter::negative("poles.yaw_rate", self.yaw_rate)
     }
 
     /// The slowest pole's time constant, s.
@@ -80,25 +72,37 @@ impl ObserverPoles {
 /// The matrices of observer j at one operating point (θ, θ̇).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ObserverMatrices {
+    /// H_j, step 1.
     pub h: Matrix6x4<f64>,
+    /// P_j = I + H_j C, step 2.
     pub p: Matrix6<f64>,
+    /// Ṗ_j = Ḣ_j C.
     pub p_dot: Matrix6<f64>,
+    /// G_j = P_j B, step 3.
     pub g: Matrix6x4<f64>,
+    /// Ã_j = Ṗ_j + P_j Ā(β̄), step 4.
     pub a_tilde: Matrix6<f64>,
+    /// K_j, the exact-cancellation gain.
     pub k: Matrix6x4<f64>,
+    /// N_j = Ã_j - K_j C, step 5.
     pub n: Matrix6<f64>,
+    /// L_j = K_j - N_j H_j, step 6.
     pub l: Matrix6x4<f64>,
 }
 
 /// The bank's design for one vehicle, nominal friction β̄ and set of poles.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Design {
+    /// The vehicle (its friction is β̄).
     pub params: VehicleParams,
+    /// The nominal friction β̄ of Ā(β̄), eq. 9.
     pub beta_bar: f64,
+    /// The poles N is placed at.
     pub poles: ObserverPoles,
     /// Output-injection gains of the position blocks: `l1 = -(p1 + p2) - β̄/m`,
     /// `l2 = p1 p2 - l1 β̄/m`, so that `[[-l1, 1], [-l2, -β̄/m]]` has eigenvalues p1, p2.
     pub l1: f64,
+    /// See `l1`.
     pub l2: f64,
     /// The constant N shared by all four observers.
     pub n: Matrix6<f64>,
@@ -108,6 +112,7 @@ pub struct Design {
 }
 
 impl Design {
+    /// The design for a vehicle, β̄ and poles.
     pub fn new(params: VehicleParams, beta_bar: f64, poles: ObserverPoles) -> Self {
         let d = beta_bar / params.mass;
         let [p1, p2] = poles.position;
@@ -242,13 +247,16 @@ fn velocity_rows(j: usize, r1: f64, r2: f64) -> [f64; 2] {
 /// θ̇_max and β_max.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Polytope {
+    /// θ̇_max of Assumption 2, rad/s.
     pub theta_dot_max: f64,
+    /// β_max of Assumption 3.
     pub beta_max: f64,
     /// `s_max = (θ̇_max/h + β_max/(hI)) · 2/(2mR)`; `s_min = -s_max` for both s1 and s2.
     pub s_max: f64,
 }
 
 impl Polytope {
+    /// The polytope for a vehicle and the two bounds.
     pub fn new(params: &VehicleParams, theta_dot_max: f64, beta_max: f64) -> Self {
         let h = params.h();
         let s_max = (theta_dot_max / h + beta_max / (h * params.inertia)) * 2.0

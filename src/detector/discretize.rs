@@ -6,11 +6,11 @@
 //! ```
 //!
 //! N is block diagonal by design ([`Design`]), so Φ and Γ are assembled from closed-form 2×2 and
-//! scalar exponentials ([`crate::zoh`]): exact and stable for every Δt, with no series to
+//! scalar exponentials ([`super::zoh`]): exact and stable for every Δt, with no series to
 //! truncate. The last Δt is cached, which makes regularly sampled streams free.
 
 use super::design::Design;
-use crate::zoh;
+use super::zoh;
 use nalgebra::{Matrix2, Matrix6, Matrix6x4, SMatrix};
 
 /// (pos, vel) index pairs of the two 2×2 blocks, and the two scalar states.
@@ -21,12 +21,16 @@ const SCALARS: [usize; 2] = [2, 5];
 /// 2×2 block, θ and the sixth state have one scalar each.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BlockZoh {
+    /// (Φ, Γ) of each (position, velocity) block.
     pub pos: (Matrix2<f64>, Matrix2<f64>),
+    /// (Φ, Γ) of the heading state.
     pub heading: (f64, f64),
+    /// (Φ, Γ) of the sixth (yaw-rate) state.
     pub yaw_rate: (f64, f64),
 }
 
 impl BlockZoh {
+    /// Φ(Δt), Γ(Δt) of a matrix with the bank's block structure.
     pub fn new(n: &Matrix6<f64>, dt: f64) -> Self {
         let (p, v) = BLOCKS[0];
         let m = Matrix2::new(n[(p, p)], n[(p, v)], n[(v, p)], n[(v, v)]);
@@ -74,6 +78,7 @@ impl BlockZoh {
     }
 }
 
+/// Φ and Γ of one design, cached for the last Δt.
 #[derive(Debug, Clone)]
 pub struct Discretizer {
     n: Matrix6<f64>,
@@ -82,6 +87,7 @@ pub struct Discretizer {
 }
 
 impl Discretizer {
+    /// A cache for the design's N.
     pub fn new(design: &Design) -> Self {
         Self {
             n: design.n,
@@ -92,7 +98,7 @@ impl Discretizer {
 
     /// (Φ(Δt), Γ(Δt)) for the design's N, in block form.
     pub fn get(&mut self, dt: f64) -> &BlockZoh {
-        if !crate::zoh::same_interval(dt, self.cached_dt) {
+        if !zoh::same_interval(dt, self.cached_dt) {
             self.zoh = BlockZoh::new(&self.n, dt);
             self.cached_dt = dt;
         }

@@ -3,185 +3,38 @@
 //! and a robot's own code use exactly this.
 //!
 //! ```no_run
-//! use ugv_fdi::detector::{Detector, DetectorConfig, Sample};
-//! use ugv_fdi::dynamics::VehicleParams;
+//! use ugv_fdi::detector::{Detector, DetectorConfig};
+//! use ugv_fdi::dynamics::{Sample, VehicleParams};
 //!
 //! let mut det = Detector::new(VehicleParams::default(), DetectorConfig::default()).unwrap();
 //! let step = det.push(&Sample { t: 0.0, y: [0.0, 0.0, 0.0, 0.0], tau: [0.0; 4] }).unwrap();
 //! for e in step.events.iter() { println!("{:?} {:?} at {}", e.transition, e.kind, e.t); }
 //! ```
 
+#![warn(missing_docs)]
+
 pub mod bank;
+mod config;
 pub mod decision;
 pub mod design;
 pub mod discretize;
+pub mod friction;
 mod thresholds;
+pub mod zoh;
 
-pub use decision::{AlarmEvent, AlarmKind, Events, Holds, Isolation, Transition};
+pub use config::{DetectorConfig, FrictionMode, InvalidFriction};
+pub use decision::{AlarmEvent, Events, Holds, Isolation, Transition};
 pub use design::{Design, ObserverPoles, Polytope};
-pub use thresholds::{NoiseModel, ThresholdModel};
+pub use thresholds::ThresholdModel;
 
-use crate::dynamics::VehicleParams;
-use crate::friction::{FrictionConfig, FrictionRls};
-use crate::zoh::Decay;
+use crate::alarm::AlarmKind;
+use crate::dynamics::{InvalidParameter, Sample, VehicleParams, unwrap_angle};
 use bank::ObserverBank;
 use decision::{AlarmLogic, classify};
+use friction::FrictionRls;
 use nalgebra::Vector4;
 use serde::{Deserialize, Serialize};
-use std::f64::consts::{PI, TAU};
-
-/// One measurement: vehicle time (s), `y = [x, y, θ, θ̇]` (m, m, rad, rad/s) and the commanded
-/// wheel torques (N·m).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Sample {
-    pub t: f64,
-    pub y: [f64; 4],
-    pub tau: [f64; 4],
-}
-
-/// How the detector knows the friction coefficient.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum FrictionMode {
-    /// β̄ is fixed at this value.
-    Fixed(f64),
-    /// Start unarmed, estimate β, arm once the estimate has converged, then keep adapting β̄
-    /// slowly while healthy.
-    Auto,
-}
-
-impl Serialize for FrictionMode {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        match self {
-            FrictionMode::Fixed(b) => s.serialize_f64(*b),
-            FrictionMode::Auto => s.serialize_str("auto"),
-        }
-    }
-}
-
-impl<'de> Deserialize<'de> for FrictionMode {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
-        #[derive(Deserialize)]
-        #[serde(untagged)]
-        enum Raw {
-            Number(f64),
-            Word(String),
-        }
-        match Raw::deserialize(d)? {
-            Raw::Number(b) => Ok(FrictionMode::Fixed(b)),
-            Raw::Word(w) => w.parse().map_err(serde::de::Error::custom),
-        }
-    }
-}
-
-impl std::str::FromStr for FrictionMode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        if s.eq_ignore_ascii_case("auto") {
-            return Ok(FrictionMode::Auto);
-        }
-        s.parse::<f64>()
-            .ok()
-            .filter(|b| b.is_finite() && *b >= 0.0)
-            .map(FrictionMode::Fixed)
-            .ok_or_else(|| format!("friction must be a non-negative number or \"auto\", got {s:?}"))
-    }
-}
-
-/// Everything about the detector that is not the vehicle.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct DetectorConfig {
-    pub poles: ObserverPoles,
-    /// Thresholds δ_j; `None` derives them from `threshold_model` (see [`ThresholdModel`]).
-    pub thresholds: Option<[f64; 4]>,
-    pub threshold_model: ThresholdModel,
-    pub holds: Holds,
-    /// Time constant of the first-order filter on each output error before its norm is taken,
-    /// s (0 gives the paper's raw γ_j).
-    pub residual_filter: f64,
-    /// A longer interval between samples re-initialises the bank, s.
-    pub gap_limit: f64,
-    /// Residuals must stay below `settle_fraction · δ` for this long before the bank arms, s.
-    pub settle_time: f64,
-    pub settle_fraction: f64,
-    /// The bank arms regardless after this long (so that a fault present from the start is
-    /// still reported), s.
-    pub max_warmup: f64,
-    pub friction_estimator: FrictionConfig,
-    /// Time constant with which β̄ follows β̂ in auto mode while healthy, s.
-    pub friction_adapt_time: f64,
-}
-
-impl Default for DetectorConfig {
-    fn default() -> Self {
-        Self {
-            poles: ObserverPoles::default(),
-            thresholds: None,
-            threshold_model: ThresholdModel::default(),
-            holds: Holds::default(),
-            residual_filter: 0.1,
-            gap_limit: 1.0,
-            settle_time: 1.0,
-            settle_fraction: 0.8,
-            max_warmup: 30.0,
-            friction_estimator: FrictionConfig::default(),
-            friction_adapt_time: 20.0,
-        }
-    }
-}
-
-impl DetectorConfig {
-    pub fn validate(&self) -> Result<(), String> {
-        self.poles.validate()?;
-        self.threshold_model.validate()?;
-        if let Some(th) = self.thresholds
-            && !th.iter().all(|d| d.is_finite() && *d > 0.0)
-        {
-            return Err(format!(
-                "thresholds must be positive finite numbers, got {th:?}"
-            ));
-        }
-        let nonneg = [
-            ("residual_filter", self.residual_filter),
-            ("holds.raise_hold", self.holds.raise_hold),
-            ("holds.clear_hold", self.holds.clear_hold),
-            ("holds.grace", self.holds.grace),
-            ("settle_time", self.settle_time),
-            ("max_warmup", self.max_warmup),
-        ];
-        for (name, v) in nonneg {
-            if !v.is_finite() || v < 0.0 {
-                return Err(format!(
-                    "{name} must be a non-negative finite number, got {v}"
-                ));
-            }
-        }
-        let positive = [
-            ("gap_limit", self.gap_limit),
-            ("settle_fraction", self.settle_fraction),
-            ("friction_adapt_time", self.friction_adapt_time),
-            (
-                "friction_estimator.filter_time",
-                self.friction_estimator.filter_time,
-            ),
-            (
-                "friction_estimator.forgetting_time",
-                self.friction_estimator.forgetting_time,
-            ),
-            (
-                "friction_estimator.convergence",
-                self.friction_estimator.convergence,
-            ),
-        ];
-        for (name, v) in positive {
-            if !v.is_finite() || v <= 0.0 {
-                return Err(format!("{name} must be a positive finite number, got {v}"));
-            }
-        }
-        Ok(())
-    }
-}
+use zoh::Decay;
 
 /// Where the detector is in its life cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -189,30 +42,24 @@ impl DetectorConfig {
 pub enum DetectorState {
     /// Not armed: starting, after a gap, or (auto friction) still estimating.
     Initializing,
+    /// Armed, and no alarm is active.
     Healthy,
     /// An actuator fault is raised on this actuator.
     Fault(u8),
+    /// All four residuals are high: a fault that cannot be isolated is raised.
     Unisolated,
 }
 
 /// Why a sample was refused. A refused sample changes nothing.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum SampleError {
+    /// A NaN or an infinity.
+    #[error("sample contains a NaN or infinite number")]
     NotFinite,
     /// The sample's time is not after the last accepted one.
+    #[error("sample time is not after the previous sample's")]
     TimeNotIncreasing,
 }
-
-impl std::fmt::Display for SampleError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            SampleError::NotFinite => "sample contains a NaN or infinite number",
-            SampleError::TimeNotIncreasing => "sample time is not after the previous sample's",
-        })
-    }
-}
-
-impl std::error::Error for SampleError {}
 
 /// What one sample produced.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -222,7 +69,9 @@ pub struct Step {
     pub residuals: [f64; 4],
     /// `r_j > δ_j`.
     pub signature: [bool; 4],
+    /// Whether alarms can be raised (the bank has settled since its last start).
     pub armed: bool,
+    /// The alarm transitions this sample caused.
     pub events: Events,
 }
 
@@ -258,16 +107,18 @@ pub struct Detector {
 }
 
 impl Detector {
-    /// Builds a detector with β̄ = `params.friction`; in auto mode that is the starting guess.
-    pub fn new(params: VehicleParams, config: DetectorConfig) -> Result<Self, String> {
+    /// Builds a detector with β̄ = `params.friction`.
+    pub fn new(params: VehicleParams, config: DetectorConfig) -> Result<Self, InvalidParameter> {
         Self::with_friction(params, config, FrictionMode::Fixed(params.friction))
     }
 
+    /// Builds a detector that knows friction as `mode` says; with [`FrictionMode::Auto`],
+    /// `params.friction` is the starting guess.
     pub fn with_friction(
         mut params: VehicleParams,
         config: DetectorConfig,
         mode: FrictionMode,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, InvalidParameter> {
         if let FrictionMode::Fixed(b) = mode {
             params.friction = b;
         }
@@ -315,22 +166,27 @@ impl Detector {
         });
     }
 
+    /// The vehicle's parameters, with the friction the observers use now.
     pub fn params(&self) -> &VehicleParams {
         &self.params
     }
 
+    /// The configuration it was built with.
     pub fn config(&self) -> &DetectorConfig {
         &self.config
     }
 
+    /// How friction is known.
     pub fn friction_mode(&self) -> FrictionMode {
         self.mode
     }
 
+    /// The thresholds δ_j in use.
     pub fn thresholds(&self) -> [f64; 4] {
         self.thresholds
     }
 
+    /// The residuals r_j of the last sample.
     pub fn residuals(&self) -> [f64; 4] {
         self.residuals
     }
@@ -345,18 +201,22 @@ impl Detector {
         self.friction.estimate()
     }
 
+    /// The standard error of β̂.
     pub fn friction_std_error(&self) -> Option<f64> {
         self.friction.std_error()
     }
 
+    /// Whether β̂ has converged.
     pub fn friction_converged(&self) -> bool {
         self.friction.converged()
     }
 
+    /// Whether alarms can be raised.
     pub fn is_armed(&self) -> bool {
         self.armed
     }
 
+    /// Samples accepted since the detector was built.
     pub fn samples(&self) -> u64 {
         self.samples
     }
@@ -371,14 +231,16 @@ impl Detector {
         self.prev.map(|p| p.t)
     }
 
+    /// The alarm raised now, if any.
     pub fn active_alarm(&self) -> Option<AlarmKind> {
         self.logic.active()
     }
 
+    /// Where the detector is in its life cycle.
     pub fn state(&self) -> DetectorState {
         match self.logic.active() {
-            Some(AlarmKind::ActuatorFault(j)) => DetectorState::Fault(j),
-            Some(AlarmKind::UnisolatedFault) => DetectorState::Unisolated,
+            Some(AlarmKind::Actuator(j)) => DetectorState::Fault(j),
+            Some(AlarmKind::Unisolated | AlarmKind::Stale) => DetectorState::Unisolated,
             None if self.armed => DetectorState::Healthy,
             None => DetectorState::Initializing,
         }
@@ -391,10 +253,7 @@ impl Detector {
 
     /// Feeds one sample. A refused sample leaves the detector exactly as it was.
     pub fn push(&mut self, s: &Sample) -> Result<Step, SampleError> {
-        let finite = s.t.is_finite()
-            && s.y.iter().all(|v| v.is_finite())
-            && s.tau.iter().all(|v| v.is_finite());
-        if !finite {
+        if !s.is_finite() {
             return Err(SampleError::NotFinite);
         }
         if let Some(p) = self.prev
@@ -524,22 +383,9 @@ impl Detector {
     }
 }
 
-/// The representative of `angle` closest to `reference` (yaw arrives wrapped; the observers
-/// need it continuous).
-pub fn unwrap_angle(angle: f64, reference: f64) -> f64 {
-    angle - TAU * ((angle - reference + PI) / TAU).floor()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn unwrap_follows_the_reference() {
-        assert!((unwrap_angle(-3.1, 3.1) - (TAU - 3.1)).abs() < 1e-12);
-        assert!((unwrap_angle(0.2, 12.7) - (0.2 + 2.0 * TAU)).abs() < 1e-12);
-        assert_eq!(unwrap_angle(0.5, 0.4), 0.5);
-    }
 
     #[test]
     fn refused_samples_change_nothing() {
@@ -558,16 +404,5 @@ mod tests {
         assert_eq!(d.push(&bad), Err(SampleError::NotFinite));
         assert_eq!(d.samples(), 2);
         assert_eq!(d.last_time(), Some(0.01));
-    }
-
-    #[test]
-    fn friction_mode_parses() {
-        assert_eq!("auto".parse::<FrictionMode>(), Ok(FrictionMode::Auto));
-        assert_eq!("0.7".parse::<FrictionMode>(), Ok(FrictionMode::Fixed(0.7)));
-        assert!("-1".parse::<FrictionMode>().is_err());
-        let m: FrictionMode = serde_json::from_str("\"auto\"").unwrap();
-        assert_eq!(m, FrictionMode::Auto);
-        let m: FrictionMode = serde_json::from_str("1.5").unwrap();
-        assert_eq!(m, FrictionMode::Fixed(1.5));
     }
 }

@@ -21,50 +21,22 @@
 //! `calibrate` replaces these with thresholds measured on fault-free data.
 
 use super::design::Design;
+use crate::dynamics::{InvalidParameter, NoiseModel};
 use serde::{Deserialize, Serialize};
-
-/// Standard deviations of the sensor noise on y = [x, y, θ, θ̇].
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct NoiseModel {
-    /// m
-    pub x: f64,
-    /// m
-    pub y: f64,
-    /// rad
-    pub theta: f64,
-    /// rad/s
-    pub theta_dot: f64,
-}
-
-impl Default for NoiseModel {
-    fn default() -> Self {
-        Self {
-            x: 0.005,
-            y: 0.005,
-            theta: 0.002,
-            theta_dot: 0.005,
-        }
-    }
-}
-
-impl NoiseModel {
-    pub fn sigma(&self) -> [f64; 4] {
-        [self.x, self.y, self.theta, self.theta_dot]
-    }
-}
 
 /// What the default thresholds are derived from.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ThresholdModel {
+    /// The sensor noise.
     pub noise: NoiseModel,
     /// |β - β̄| / β̄ the detector must tolerate with a fixed β̄.
     pub friction_uncertainty: f64,
     /// The same once the auto-friction estimator has converged.
     pub auto_friction_uncertainty: f64,
-    /// The operating envelope: largest speed (m/s) and yaw rate (rad/s).
+    /// The operating envelope: largest speed, m/s.
     pub max_speed: f64,
+    /// The operating envelope: largest yaw rate, rad/s.
     pub max_yaw_rate: f64,
     /// Nominal sample rate, Hz (for the noise reduction of the residual filter).
     pub sample_rate: f64,
@@ -90,26 +62,30 @@ impl Default for ThresholdModel {
 }
 
 impl ThresholdModel {
-    pub fn validate(&self) -> Result<(), String> {
-        let v = [
-            self.noise.x,
-            self.noise.y,
-            self.noise.theta,
-            self.noise.theta_dot,
-            self.friction_uncertainty,
-            self.auto_friction_uncertainty,
-            self.max_speed,
-            self.max_yaw_rate,
-            self.n_sigma,
-            self.margin,
-        ];
-        if !v.iter().all(|x| x.is_finite() && *x >= 0.0) {
-            return Err("noise and threshold-model values must be non-negative and finite".into());
+    /// Checks every value against its meaningful range.
+    pub fn validate(&self) -> Result<(), InvalidParameter> {
+        let n = &self.noise;
+        for (name, v) in [
+            ("noise.x", n.x),
+            ("noise.y", n.y),
+            ("noise.theta", n.theta),
+            ("noise.theta_dot", n.theta_dot),
+            (
+                "threshold_model.friction_uncertainty",
+                self.friction_uncertainty,
+            ),
+            (
+                "threshold_model.auto_friction_uncertainty",
+                self.auto_friction_uncertainty,
+            ),
+            ("threshold_model.max_speed", self.max_speed),
+            ("threshold_model.max_yaw_rate", self.max_yaw_rate),
+            ("threshold_model.n_sigma", self.n_sigma),
+            ("threshold_model.margin", self.margin),
+        ] {
+            InvalidParameter::non_negative(name, v)?;
         }
-        if !(self.sample_rate.is_finite() && self.sample_rate > 0.0) {
-            return Err("threshold_model.sample_rate must be positive".into());
-        }
-        Ok(())
+        InvalidParameter::positive("threshold_model.sample_rate", self.sample_rate)
     }
 
     /// δ_j for a design (the same for all four observers, which are symmetric), tolerating a
@@ -121,7 +97,7 @@ impl ThresholdModel {
         friction_uncertainty: f64,
     ) -> [f64; 4] {
         let dt = 1.0 / self.sample_rate;
-        let alpha = crate::zoh::Decay::new(residual_filter).gain(dt);
+        let alpha = super::zoh::Decay::new(residual_filter).gain(dt);
         let k = (alpha / (2.0 - alpha)).sqrt();
         let n = &self.noise;
         let noise = self.n_sigma * k * (n.x * n.x + n.y * n.y + n.theta * n.theta).sqrt();

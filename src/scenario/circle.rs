@@ -1,12 +1,13 @@
 //! Figs. 2-5: one vehicle tracking the circle, without and with an actuator fault.
 
+use super::plot::{Figure, Panel, Series, Style, Table};
 use super::{
-    Context, FAULT_MAGNITUDE, FAULT_ONSET, Point, circle_run, detector, mean_max, paper_fault,
-    raised, require_onset, samples, trace,
+    Context, FAULT_MAGNITUDE, FAULT_ONSET, Point, ScenarioError, circle_run, detector, mean_max,
+    paper_fault, raised, require_onset, samples, trace,
 };
-use crate::detector::{AlarmKind, DetectorConfig, FrictionMode};
-use crate::evaluate::Verdict;
-use crate::plot::{Figure, Panel, Series, Style, Table};
+use crate::alarm::AlarmKind;
+use crate::detector::{DetectorConfig, FrictionMode};
+use crate::sim::evaluate::Verdict;
 use serde_json::{Value, json};
 
 /// Table 3's friction, known to the detector.
@@ -122,7 +123,7 @@ fn tracking_summary(points: &[Point]) -> Value {
     })
 }
 
-pub fn healthy(ctx: &Context) -> Result<Value, String> {
+pub fn healthy(ctx: &Context) -> Result<Value, ScenarioError> {
     let mut det = detector(FrictionMode::Fixed(BETA), DetectorConfig::default())?;
     let (points, out) = trace(circle_run(ctx, BETA, 0), &mut det);
     let (fig, table) = trajectory_figure("Fig. 2: circle tracking, no fault", &points, None);
@@ -135,7 +136,7 @@ pub fn healthy(ctx: &Context) -> Result<Value, String> {
         "friction_nominal": BETA,
         "armed_at": out.armed_at,
         "tracking": tracking_summary(&points),
-        "alarms_raised": super::raised(&out),
+        "alarms_raised": raised(&out),
         "max_residuals_while_armed": out.max_healthy_residuals,
         "thresholds": det.thresholds(),
         "replay": replay,
@@ -222,7 +223,7 @@ fn residuals_figure(title: &str, points: &[Point], onset: f64) -> (Figure, Table
     (fig, table)
 }
 
-pub fn faulty(ctx: &Context) -> Result<Value, String> {
+pub fn faulty(ctx: &Context) -> Result<Value, ScenarioError> {
     require_onset(ctx)?;
     const ACTUATOR: u8 = 3;
     let mut det = detector(FrictionMode::Fixed(BETA), DetectorConfig::default())?;
@@ -250,7 +251,7 @@ pub fn faulty(ctx: &Context) -> Result<Value, String> {
 
     let first_after = out.raised().find(|e| e.t >= FAULT_ONSET);
     let isolated = match first_after.map(|e| e.kind) {
-        Some(AlarmKind::ActuatorFault(j)) => Some(j),
+        Some(AlarmKind::Actuator(j)) => Some(j),
         _ => None,
     };
     let verdict = match out.verdict(Some((ACTUATOR, FAULT_ONSET)), 2.0) {

@@ -1,11 +1,11 @@
 //! Fig. 1 (friction estimation) and Figs. 6-8 (observer 1's residual when friction is ignored,
 //! known, or wrong).
 
-use super::{Context, FRICTIONS, circle_run, detector, mean_max, samples, trace};
+use super::plot::{Figure, Panel, Series, Style, Table};
+use super::{Context, FRICTIONS, ScenarioError, circle_run, detector, mean_max, samples, trace};
+use crate::detector::friction::Eq17;
 use crate::detector::{DetectorConfig, FrictionMode};
-use crate::evaluate;
-use crate::friction::Eq17;
-use crate::plot::{Figure, Panel, Series, Style, Table};
+use crate::sim::evaluate;
 use serde_json::{Value, json};
 
 /// The first time after which `estimate` stays within `tol` (relative) of `truth` to the end.
@@ -21,7 +21,7 @@ fn settles_within(ts: &[f64], estimate: &[f64], truth: f64, tol: f64) -> Option<
     since
 }
 
-pub fn estimate(ctx: &Context) -> Result<Value, String> {
+pub fn estimate(ctx: &Context) -> Result<Value, ScenarioError> {
     let mut times = Vec::new();
     let mut columns: Vec<(String, Vec<f64>)> = Vec::new();
     let mut eq17_panel = Panel::new("eq. 17 (the paper)", "time (s)", "β̂ (N·s/m)");
@@ -128,7 +128,7 @@ fn residual_study(
     stem: &str,
     title: &str,
     nominal: fn(f64) -> f64,
-) -> Result<Value, String> {
+) -> Result<Value, ScenarioError> {
     let reference = detector(FrictionMode::Fixed(1.2), DetectorConfig::default())?;
     let shared = reference.thresholds();
     let config = DetectorConfig {
@@ -177,7 +177,7 @@ fn residual_study(
     Ok(json!({ "threshold": shared[0], "runs": results }))
 }
 
-pub fn ignored(ctx: &Context) -> Result<Value, String> {
+pub fn ignored(ctx: &Context) -> Result<Value, ScenarioError> {
     residual_study(
         ctx,
         "fig6-residual-friction-free",
@@ -186,7 +186,7 @@ pub fn ignored(ctx: &Context) -> Result<Value, String> {
     )
 }
 
-pub fn known(ctx: &Context) -> Result<Value, String> {
+pub fn known(ctx: &Context) -> Result<Value, ScenarioError> {
     residual_study(
         ctx,
         "fig7-residual-friction-known",
@@ -195,7 +195,7 @@ pub fn known(ctx: &Context) -> Result<Value, String> {
     )
 }
 
-pub fn mismatched(ctx: &Context) -> Result<Value, String> {
+pub fn mismatched(ctx: &Context) -> Result<Value, ScenarioError> {
     residual_study(
         ctx,
         "fig8-residual-friction-mismatch",

@@ -4,19 +4,70 @@
 
 mod circle;
 mod friction;
+pub mod plot;
 mod swarm;
 mod sweep;
 
-use crate::detector::{AlarmKind, Detector, DetectorConfig, FrictionMode, Sample};
-use crate::dynamics::{ActuatorFault, VehicleParams};
-use crate::evaluate::{self, Outcome};
-use crate::plot::{Figure, Table};
+use crate::alarm::AlarmKind;
+use crate::detector::{Detector, DetectorConfig, FrictionMode};
+use crate::dynamics::{ActuatorFault, InvalidParameter, Sample, VehicleParams};
+use crate::scenario::plot::{Figure, Table};
 use crate::sim::SimConfig;
-use crate::trajectory::Trajectory;
+use crate::sim::evaluate::{self, Outcome};
+use crate::sim::trajectory::Trajectory;
 use nalgebra::{Vector3, Vector6};
 use serde_json::{Value, json};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Mutex;
+
+/// Why a scenario could not run or write its files.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// No scenario of that name.
+    #[error("unknown scenario {name:?}; one of: {}", ALL.iter().map(|s| s.name).collect::<Vec<_>>().join(", "))]
+    Unknown {
+        /// The name given.
+        name: String,
+    },
+    /// A duration that is not positive.
+    #[error("--duration must be a positive number of seconds")]
+    Duration,
+    /// A duration that ends before the fault.
+    #[error("the fault starts at {FAULT_ONSET} s: --duration must be over {} s", FAULT_ONSET + 2.0)]
+    TooShort,
+    /// A file could not be written.
+    #[error("writing {path}: {source}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        source: std::io::Error,
+    },
+    /// A figure could not be drawn.
+    #[error("drawing {path}: {reason}")]
+    Plot {
+        /// The figure's file.
+        path: PathBuf,
+        /// What the plotting library said.
+        reason: String,
+    },
+    /// A detector setting out of range.
+    #[error(transparent)]
+    Detector(#[from] InvalidParameter),
+    /// The worker threads could not start.
+    #[error("worker threads: {0}")]
+    Threads(#[from] rayon::ThreadPoolBuildError),
+}
+
+impl ScenarioError {
+    /// An I/O error writing `path`.
+    pub(crate) fn writing(path: &Path) -> impl Fn(std::io::Error) -> ScenarioError + '_ {
+        move |source| ScenarioError::Write {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+}
 
 /// One named scenario.
 pub struct Scenario {
@@ -26,7 +77,7 @@ pub struct Scenario {
     pub about: &'static str,
     /// Simulated duration, s, unless `--duration` says otherwise.
     pub default_duration: f64,
-    run: fn(&Context) -> Result<Value, String>,
+    run: fn(&Context) -> Result<Value, ScenarioError>,
 }
 
 pub const ALL: &[Scenario] = &[
@@ -88,11 +139,13 @@ pub const ALL: &[Scenario] = &[
     },
 ];
 
-pub fn find(name: &str) -> Result<&'static Scenario, String> {
-    ALL.iter().find(|s| s.name == name).ok_or_else(|| {
-        let names: Vec<_> = ALL.iter().map(|s| s.name).collect();
-        format!("unknown scenario {name:?}; one of: {}", names.join(", "))
-    })
+/// The scenario of this name.
+pub fn find(name: &str) -> Result<&'static Scenario, ScenarioError> {
+    ALL.iter()
+        .find(|s| s.name == name)
+        .ok_or_else(|| ScenarioError::Unknown {
+            name: name.to_string(),
+        })
 }
 
 /// How to run a scenario, and where its files go.
@@ -131,38 +184,43 @@ impl Context {
     }
 
     /// Writes `STEM.svg` and `STEM.csv`, the table holding every plotted signal.
-    fn figure(&self, stem: &str, figure: &Figure, table: &Table) -> Result<(), String> {
+    fn figure(&self, stem: &str, figure: &Figure, table: &Table) -> Result<(), ScenarioError> {
         figure.write_svg(&self.out.join(format!("{stem}.svg")))?;
         self.record(format!("{stem}.svg"));
         self.table(stem, table)
     }
 
     /// Writes a table alone (data behind a summary rather than a plot).
-    fn table(&self, stem: &str, table: &Table) -> Result<(), String> {
+    fn table(&self, stem: &str, table: &Table) -> Result<(), ScenarioError> {
         table.write_csv(&self.out.join(format!("{stem}.csv")))?;
         self.record(format!("{stem}.csv"));
         Ok(())
     }
 
     /// With `--log`, writes `log/NAME.csv` and returns how to replay it with `detect`.
-    fn log(&self, name: &str, samples: &[Sample], detector: &Detector) -> Result<Value, String> {
+    fn log(
+        &self,
+        name: &str,
+        samples: &[Sample],
+        detector: &Detector,
+    ) -> Result<Value, ScenarioError> {
         if !self.log {
             return Ok(Value::Null);
         }
         let dir = self.out.join("log");
-        std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
+        std::fs::create_dir_all(&dir).map_err(ScenarioError::writing(&dir))?;
         let file = format!("log/{name}.csv");
         let path = self.out.join(&file);
-        let err = |e: std::io::Error| format!("writing {}: {e}", path.display());
-        let w = std::io::BufWriter::new(std::fs::File::create(&path).map_err(err)?);
-        crate::samplelog::write_csv(w, samples.iter().copied()).map_err(err)?;
+        let err = ScenarioError::writing(&path);
+        let w = std::io::BufWriter::new(std::fs::File::create(&path).map_err(&err)?);
+        crate::samplelog::write_csv(w, samples.iter().copied()).map_err(&err)?;
         self.record(file.clone());
         let mut args = format!("--input {file} --friction {}", friction_arg(detector));
         if let Some(thresholds) = detector.config().thresholds {
             let th_file = format!("log/{name}.thresholds.json");
             let text = json!({ "thresholds": thresholds }).to_string();
-            std::fs::write(self.out.join(&th_file), text)
-                .map_err(|e| format!("writing {th_file}: {e}"))?;
+            let th_path = self.out.join(&th_file);
+            std::fs::write(&th_path, text).map_err(ScenarioError::writing(&th_path))?;
             args.push_str(&format!(" --thresholds {th_file}"));
             self.record(th_file);
         }
@@ -185,12 +243,11 @@ fn friction_arg(det: &Detector) -> String {
 }
 
 /// Runs a scenario into `ctx.out` and returns its summary (also in `summary.json`).
-pub fn run(scenario: &Scenario, ctx: &Context) -> Result<Value, String> {
+pub fn run(scenario: &Scenario, ctx: &Context) -> Result<Value, ScenarioError> {
     if !(ctx.duration.is_finite() && ctx.duration > 0.0) {
-        return Err("--duration must be a positive number of seconds".into());
+        return Err(ScenarioError::Duration);
     }
-    std::fs::create_dir_all(&ctx.out)
-        .map_err(|e| format!("creating {}: {e}", ctx.out.display()))?;
+    std::fs::create_dir_all(&ctx.out).map_err(ScenarioError::writing(&ctx.out))?;
     let results = (scenario.run)(ctx)?;
     let mut files = ctx.files.lock().expect("file list").clone();
     files.sort();
@@ -205,7 +262,7 @@ pub fn run(scenario: &Scenario, ctx: &Context) -> Result<Value, String> {
     });
     let path = ctx.out.join("summary.json");
     let text = serde_json::to_string_pretty(&summary).expect("a summary is plain JSON");
-    std::fs::write(&path, text + "\n").map_err(|e| format!("writing {}: {e}", path.display()))?;
+    std::fs::write(&path, text + "\n").map_err(ScenarioError::writing(&path))?;
     Ok(summary)
 }
 
@@ -227,7 +284,7 @@ fn circle_run(ctx: &Context, beta: f64, seed_offset: u64) -> SimConfig {
     cfg
 }
 
-fn detector(friction: FrictionMode, config: DetectorConfig) -> Result<Detector, String> {
+fn detector(friction: FrictionMode, config: DetectorConfig) -> Result<Detector, InvalidParameter> {
     Detector::with_friction(VehicleParams::default(), config, friction)
 }
 
@@ -253,9 +310,9 @@ impl Point {
     /// 0/1 flag of an actuator-`j` fault (1..4), or of an unisolated fault for `j = 0`.
     fn flag(&self, j: u8) -> f64 {
         let on = match self.alarm {
-            Some(AlarmKind::ActuatorFault(a)) => a == j,
-            Some(AlarmKind::UnisolatedFault) => j == 0,
-            None => false,
+            Some(AlarmKind::Actuator(a)) => a == j,
+            Some(AlarmKind::Unisolated) => j == 0,
+            Some(AlarmKind::Stale) | None => false,
         };
         f64::from(u8::from(on))
     }
@@ -288,12 +345,9 @@ fn samples(points: &[Point]) -> Vec<Sample> {
 const FAULT_ONSET: f64 = 50.0;
 const FAULT_MAGNITUDE: f64 = 0.5;
 
-fn require_onset(ctx: &Context) -> Result<(), String> {
+fn require_onset(ctx: &Context) -> Result<(), ScenarioError> {
     if ctx.duration <= FAULT_ONSET + 2.0 {
-        return Err(format!(
-            "the fault starts at {FAULT_ONSET} s: --duration must be over {} s",
-            FAULT_ONSET + 2.0
-        ));
+        return Err(ScenarioError::TooShort);
     }
     Ok(())
 }
@@ -307,8 +361,8 @@ fn raised(out: &Outcome) -> Vec<Value> {
     out.raised()
         .map(|e| {
             json!({
-                "kind": e.kind.name(),
-                "actuator": match e.kind { AlarmKind::ActuatorFault(j) => Some(j), _ => None },
+                "kind": e.kind.name().as_str(),
+                "actuator": e.kind.actuator(),
                 "t": e.t,
             })
         })

@@ -1,17 +1,17 @@
 //! Figs. 9-11: the five-UGV triangle formation with two faulty vehicles.
 
 use super::circle::flags_figure;
-use super::{Context, FAULT_ONSET, Point, raised, require_onset, samples, trace};
+use super::plot::{Figure, Panel, Series, Style, Table};
+use super::{Context, FAULT_ONSET, Point, ScenarioError, raised, require_onset, samples, trace};
 use crate::detector::{Detector, DetectorConfig};
 use crate::dynamics::VehicleParams;
-use crate::plot::{Figure, Panel, Series, Style, Table};
-use crate::swarm::paper_swarm;
+use crate::sim::formation::paper_swarm;
 use serde_json::{Value, json};
 
 /// The formation is marked at multiples of this, s.
 const SNAPSHOT_EVERY: f64 = 20.0;
 
-pub fn run(ctx: &Context) -> Result<Value, String> {
+pub fn run(ctx: &Context) -> Result<Value, ScenarioError> {
     require_onset(ctx)?;
     let members = paper_swarm(ctx.duration, ctx.seed);
     let mut paths = Panel::new("formation", "x (m)", "y (m)").equal_aspect();

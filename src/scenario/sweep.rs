@@ -5,13 +5,13 @@
 //! and `auto`. The fixed detectors share one set of thresholds, the default model's for the true
 //! β with its 10 % tolerance, so that they differ only in the β̄ of their observers.
 
-use super::Context;
+use super::plot::{Figure, Panel, Series, Style, Table};
+use super::{Context, ScenarioError};
 use crate::detector::{Detector, DetectorConfig, FrictionMode};
-use crate::dynamics::{ActuatorFault, VehicleParams};
-use crate::evaluate::{self, Outcome, Verdict};
-use crate::plot::{Figure, Panel, Series, Style, Table};
+use crate::dynamics::{ActuatorFault, InvalidParameter, VehicleParams};
 use crate::sim::SimConfig;
-use crate::trajectory::{Heading, Path, Trajectory};
+use crate::sim::evaluate::{self, Outcome, Verdict};
+use crate::sim::trajectory::{Heading, Path, Trajectory};
 use rayon::prelude::*;
 use serde_json::{Value, json};
 use std::time::Instant;
@@ -126,10 +126,7 @@ fn judge(out: &Outcome, kind: Kind, case: &Case, onset: f64) -> Verdicts {
         f64::INFINITY
     };
     Verdicts {
-        correct: matches!(
-            (fault, verdict),
-            (None, Verdict::Quiet) | (Some(_), Verdict::Isolated { .. })
-        ),
+        correct: verdict.is_correct(),
         isolated: delay.is_some(),
         false_alarm: out.raised().any(|e| e.t < before),
         detected: fault.is_some() && out.raised().any(|e| e.t >= onset && e.t <= onset + WITHIN),
@@ -142,7 +139,7 @@ fn judge(out: &Outcome, kind: Kind, case: &Case, onset: f64) -> Verdicts {
     }
 }
 
-fn detectors(case: &Case) -> Result<Vec<Detector>, String> {
+fn detectors(case: &Case) -> Result<Vec<Detector>, InvalidParameter> {
     let params = VehicleParams::default();
     let known = Detector::with_friction(
         params,
@@ -276,15 +273,14 @@ fn merit(kind: Kind, rows: &[(&Case, Verdicts)]) -> Merit {
     }
 }
 
-pub fn run(ctx: &Context) -> Result<Value, String> {
+pub fn run(ctx: &Context) -> Result<Value, ScenarioError> {
     let replicates = ctx.replicates.unwrap_or(DEFAULT_REPLICATES).max(1);
     let onset = ctx.duration / 2.0;
     let all = cases(replicates, ctx.seed);
     let kinds = Kind::all();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(ctx.jobs.unwrap_or(0))
-        .build()
-        .map_err(|e| format!("starting worker threads: {e}"))?;
+        .build()?;
     let bar = if ctx.progress {
         indicatif::ProgressBar::new(all.len() as u64).with_style(
             indicatif::ProgressStyle::with_template(
@@ -297,7 +293,7 @@ pub fn run(ctx: &Context) -> Result<Value, String> {
         indicatif::ProgressBar::hidden()
     };
     let started = Instant::now();
-    let results: Result<Vec<Vec<Verdicts>>, String> = pool.install(|| {
+    let results: Result<Vec<Vec<Verdicts>>, ScenarioError> = pool.install(|| {
         all.par_iter()
             .map(|case| {
                 let cfg = sim_config(case, ctx.duration, onset);

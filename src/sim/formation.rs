@@ -2,7 +2,7 @@
 
 use crate::dynamics::ActuatorFault;
 use crate::sim::SimConfig;
-use crate::trajectory::{Heading, Path, Trajectory};
+use crate::sim::trajectory::{Heading, Path, Trajectory};
 
 /// One simulated member of a formation.
 #[derive(Debug, Clone)]
@@ -29,7 +29,8 @@ pub fn triangle(n: usize, spacing: f64) -> Vec<[f64; 2]> {
 }
 
 /// Formation shapes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "tools", derive(clap::ValueEnum))]
 pub enum Formation {
     Triangle,
     Line,
@@ -51,7 +52,8 @@ pub fn offsets(formation: Formation, n: usize, spacing: f64) -> Vec<[f64; 2]> {
 }
 
 /// The common path a formation tracks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "tools", derive(clap::ValueEnum))]
 pub enum Route {
     Circle,
     FigureEight,
@@ -86,11 +88,15 @@ pub struct FaultSpec {
     pub fault: ActuatorFault,
 }
 
+/// Text that is not `VEHICLE:ACTUATOR@TIME[:MAGNITUDE]`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("expected VEHICLE:ACTUATOR@TIME[:MAGNITUDE], e.g. 2:2@50:0.5; got {0:?}")]
+pub struct InvalidFaultSpec(pub String);
+
 impl std::str::FromStr for FaultSpec {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        let bad =
-            || format!("expected VEHICLE:ACTUATOR@TIME[:MAGNITUDE], e.g. 2:2@50:0.5; got {s:?}");
+    type Err = InvalidFaultSpec;
+    fn from_str(s: &str) -> Result<Self, InvalidFaultSpec> {
+        let bad = || InvalidFaultSpec(s.to_string());
         let (vehicle, rest) = s.split_once(':').ok_or_else(bad)?;
         let (actuator, rest) = rest.split_once('@').ok_or_else(bad)?;
         let (time, magnitude) = match rest.split_once(':') {

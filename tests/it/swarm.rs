@@ -1,12 +1,10 @@
 //! The paper's swarm scenario through a real server, as fast as possible: exactly two alarms,
 //! UGV2 actuator 2 and UGV5 actuator 3, each raised within 2 s after 50 s, and no other.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use serde_json::Value;
-use ugv_fdi::simulate::{self, Connection, Pace};
-use ugv_fdi::swarm;
+use ugv_fdi::client::drive::{self, Connection, Pace};
+use ugv_fdi::sim::formation;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn paper_swarm_raises_exactly_the_two_faults() {
@@ -20,7 +18,7 @@ async fn paper_swarm_raises_exactly_the_two_faults() {
             progress: false,
             on_alarm: None,
         };
-        let report = simulate::run(conn, swarm::paper_swarm(70.0, 11))
+        let report = drive::run(conn, formation::paper_swarm(70.0, 11))
             .await
             .unwrap();
         if !report.agree() {
@@ -55,7 +53,7 @@ async fn paper_swarm_raises_exactly_the_two_faults() {
 async fn load_generator_counts_add_up() {
     let s = TestServer::start(config(temp_db("load"))).await;
     for binary in [false, true] {
-        let r = ugv_fdi::load::run(ugv_fdi::load::LoadOptions {
+        let r = ugv_fdi::client::load::run(ugv_fdi::client::load::LoadOptions {
             server: s.url.clone(),
             admin_token: Some(ADMIN.into()),
             vehicles: 6,

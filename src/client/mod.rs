@@ -1,54 +1,51 @@
 //! Clients of the server's public API, as a vehicle or an operator would use it: the vehicle
-//! WebSocket stream and the alarm subscription. The simulator, the load generator and the
-//! tests drive the server through these.
+//! WebSocket stream ([`VehicleStream`]) and the alarm subscription ([`AlarmStream`]), plus the
+//! fleet driver ([`drive`]) and the load generator ([`load`]) built on them. The tests drive
+//! the server through these too.
 
-use crate::api::ingest::encode_binary;
-use crate::detector::Sample;
+#![warn(missing_docs)]
+
+pub mod drive;
+pub mod load;
+
+use crate::alarm::Entry;
+use crate::dynamics::Sample;
+use crate::wire::{Ack, AlarmMessage, VehicleMessage, encode_binary};
 use futures_util::{SinkExt, StreamExt};
-use serde::Deserialize;
-use serde_json::Value;
 use tokio::net::TcpStream;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::http::HeaderValue;
-use tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
+use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
 use tokio_tungstenite::{MaybeTlsStream, WebSocketStream};
 
 type Ws = WebSocketStream<MaybeTlsStream<TcpStream>>;
 
-/// The server's answer to one frame.
-#[derive(Debug, Clone, Deserialize, PartialEq)]
-pub struct Ack {
-    pub last_t: Option<f64>,
-    pub accepted: usize,
-    pub rejected: Vec<Value>,
-}
+/// Read buffer of each client socket (the server's frames are small).
+const READ_BUFFER: usize = 8 * 1024;
 
 /// How a connection ended, when the server closed it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Closed {
+    /// The close code (1006 when the connection was lost without one).
     pub code: u16,
+    /// The server's reason.
     pub reason: String,
 }
 
-#[derive(Debug)]
+/// What went wrong on a client connection.
+#[derive(Debug, thiserror::Error)]
 pub enum ClientError {
+    /// The connection or the handshake failed.
+    #[error("cannot connect: {0}")]
     Connect(String),
+    /// The server closed the connection.
+    #[error("closed by the server ({}): {}", .0.code, .0.reason)]
     Closed(Closed),
+    /// The server sent something this client does not understand, or the socket failed.
+    #[error("protocol error: {0}")]
     Protocol(String),
 }
-
-impl std::fmt::Display for ClientError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            ClientError::Connect(e) => write!(f, "cannot connect: {e}"),
-            ClientError::Closed(c) => write!(f, "closed by the server ({}): {}", c.code, c.reason),
-            ClientError::Protocol(e) => write!(f, "protocol error: {e}"),
-        }
-    }
-}
-
-impl std::error::Error for ClientError {}
 
 /// `http://host:port` → `ws://host:port`.
 pub fn ws_base(http: &str) -> String {
@@ -69,20 +66,15 @@ async fn connect(url: &str, token: &str) -> Result<Ws, ClientError> {
     let auth = HeaderValue::from_str(&format!("Bearer {token}"))
         .map_err(|e| ClientError::Connect(e.to_string()))?;
     req.headers_mut().insert("authorization", auth);
-    let config = tokio_tungstenite::tungstenite::protocol::WebSocketConfig::default()
-        .read_buffer_size(crate::api::ingest::READ_BUFFER);
+    let config = WebSocketConfig::default().read_buffer_size(READ_BUFFER);
     let (ws, _) = tokio_tungstenite::connect_async_with_config(req, Some(config), false)
         .await
         .map_err(|e| ClientError::Connect(e.to_string()))?;
     Ok(ws)
 }
 
-/// Reads the next text message as JSON, answering pings; a close becomes `ClientError::Closed`.
-async fn next_json(ws: &mut Ws) -> Result<Value, ClientError> {
-    next_message(ws).await
-}
-
-/// The next text message, parsed as `T`.
+/// The next text message, parsed as `T` (pings are answered by the socket); a close becomes
+/// [`ClientError::Closed`].
 async fn next_message<T: serde::de::DeserializeOwned>(ws: &mut Ws) -> Result<T, ClientError> {
     loop {
         match ws.next().await {
@@ -92,7 +84,7 @@ async fn next_message<T: serde::de::DeserializeOwned>(ws: &mut Ws) -> Result<T, 
             Some(Ok(Message::Close(frame))) => {
                 let (code, reason) = frame
                     .map(|f| (u16::from(f.code), f.reason.to_string()))
-                    .unwrap_or((u16::from(CloseCode::Status), String::new()));
+                    .unwrap_or((1005, String::new()));
                 return Err(ClientError::Closed(Closed { code, reason }));
             }
             Some(Ok(_)) => continue,
@@ -116,6 +108,7 @@ pub struct VehicleStream {
 }
 
 impl VehicleStream {
+    /// Connects as vehicle `id` with its device token and reads the hello.
     pub async fn connect(
         server: &str,
         id: &str,
@@ -124,17 +117,16 @@ impl VehicleStream {
     ) -> Result<Self, ClientError> {
         let url = format!("{}/api/v1/vehicles/{id}/stream", ws_base(server));
         let mut ws = connect(&url, token).await?;
-        let hello = next_json(&mut ws).await?;
-        if hello["type"] != "hello" {
-            return Err(ClientError::Protocol(format!(
-                "expected hello, got {hello}"
-            )));
+        match next_message(&mut ws).await? {
+            VehicleMessage::Hello { last_t, .. } => Ok(Self {
+                ws,
+                binary,
+                resume_after: last_t,
+            }),
+            other => Err(ClientError::Protocol(format!(
+                "expected hello, got {other:?}"
+            ))),
         }
-        Ok(Self {
-            ws,
-            binary,
-            resume_after: hello["last_t"].as_f64(),
-        })
     }
 
     /// Sends one frame of samples and waits for its acknowledgement.
@@ -155,9 +147,15 @@ impl VehicleStream {
             .send(msg)
             .await
             .map_err(|e| ClientError::Protocol(e.to_string()))?;
-        next_message(&mut self.ws).await
+        match next_message(&mut self.ws).await? {
+            VehicleMessage::Ack(ack) => Ok(ack),
+            other => Err(ClientError::Protocol(format!(
+                "expected an ack, got {other:?}"
+            ))),
+        }
     }
 
+    /// Closes the stream politely.
     pub async fn close(mut self) {
         let _ = self.ws.close(None).await;
     }
@@ -171,6 +169,8 @@ pub struct AlarmStream {
 }
 
 impl AlarmStream {
+    /// Subscribes with the operator token; with `since_seq`, the events after it are
+    /// replayed first.
     pub async fn connect(
         server: &str,
         token: &str,
@@ -181,24 +181,24 @@ impl AlarmStream {
             url += &format!("?since_seq={s}");
         }
         let mut ws = connect(&url, token).await?;
-        let hello = next_json(&mut ws).await?;
-        Ok(Self {
-            ws,
-            last_seq: hello["last_seq"].as_i64().unwrap_or(0),
-        })
+        match next_message(&mut ws).await? {
+            AlarmMessage::Hello { last_seq } => Ok(Self { ws, last_seq }),
+            other => Err(ClientError::Protocol(format!(
+                "expected hello, got {other:?}"
+            ))),
+        }
     }
 
-    /// The next message: `{"type": "alarm", ...}` or `{"type": "resync", ...}`.
-    pub async fn next(&mut self) -> Result<Value, ClientError> {
-        next_json(&mut self.ws).await
+    /// The next message: an alarm event or a resync notice.
+    pub async fn next(&mut self) -> Result<AlarmMessage, ClientError> {
+        next_message(&mut self.ws).await
     }
 
     /// The next alarm event, skipping resync notices.
-    pub async fn next_alarm(&mut self) -> Result<Value, ClientError> {
+    pub async fn next_alarm(&mut self) -> Result<Entry, ClientError> {
         loop {
-            let v = self.next().await?;
-            if v["type"] == "alarm" {
-                return Ok(v);
+            if let AlarmMessage::Alarm(e) = self.next().await? {
+                return Ok(*e);
             }
         }
     }

@@ -11,9 +11,8 @@
 //! pseudo-inverse is the same thing without the factoring. With β̄ = β the closed loop is
 //! `ε⃛ + K_D ε̈ + K_P ε̇ + K_I ε = 0` on each axis.
 
-use crate::detector::unwrap_angle;
-use crate::dynamics::VehicleParams;
-use crate::trajectory::Reference;
+use crate::dynamics::{VehicleParams, unwrap_angle};
+use crate::sim::trajectory::Reference;
 use nalgebra::{Vector3, Vector4, Vector6};
 use serde::{Deserialize, Serialize};
 
@@ -86,7 +85,7 @@ impl Controller {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::trajectory::{Heading, Path, Trajectory};
+    use crate::sim::trajectory::{Heading, Path, Trajectory};
 
     #[test]
     fn computed_torque_produces_the_desired_acceleration() {

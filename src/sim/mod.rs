@@ -1,12 +1,18 @@
-//! Closed-loop simulation of one vehicle: plant (RK4), tracking controller, injected actuator
-//! faults, sensor noise, sampling jitter and dropped samples. Deterministic for a seed.
+//! The simulated fleet: closed-loop vehicles (plant by RK4, the paper's tracking controller,
+//! injected actuator faults, sensor noise, sampling jitter, dropped samples; deterministic for
+//! a seed), their reference paths and formations, and the one verdict on what a detector made
+//! of a run. No I/O: the tests, the scenarios and the fleet clients build on it.
 
-use crate::control::{Controller, Gains};
-use crate::detector::{NoiseModel, Sample};
-use crate::dynamics::{ActuatorFault, VehicleParams, measure};
-use crate::trajectory::{Reference, Trajectory};
+pub mod control;
+pub mod evaluate;
+pub mod formation;
+pub mod trajectory;
+
+use crate::dynamics::{ActuatorFault, NoiseModel, Sample, VehicleParams, measure, wrap_angle};
+use control::{Controller, Gains};
 use nalgebra::{Vector4, Vector6};
-use std::f64::consts::{PI, TAU};
+use std::f64::consts::TAU;
+use trajectory::{Reference, Trajectory};
 
 /// A small, seedable generator (SplitMix64) with normal variates by Box-Muller: fully
 /// deterministic across platforms and crate versions.
@@ -170,7 +176,7 @@ impl Iterator for Simulator {
         for (v, s) in y.iter_mut().zip(n) {
             *v += s * self.rng.normal();
         }
-        y[2] = wrap(y[2]);
+        y[2] = wrap_angle(y[2]);
         let dropped = self.cfg.drop > 0.0 && self.rng.uniform() < self.cfg.drop;
         let record = Record {
             sample: Sample {
@@ -205,16 +211,10 @@ impl Iterator for Simulator {
     }
 }
 
-/// θ wrapped to (-π, π].
-pub fn wrap(a: f64) -> f64 {
-    let w = a.rem_euclid(TAU);
-    if w > PI { w - TAU } else { w }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::trajectory::{Heading, Path};
+    use trajectory::{Heading, Path};
 
     #[test]
     fn same_seed_same_run() {

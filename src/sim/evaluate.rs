@@ -1,7 +1,9 @@
-//! Offline evaluation: a simulated run through a detector, and the verdict on what it raised.
-//! Shared by the tests, `scenario` and the studies in the notes.
+//! Offline evaluation: a simulated run through a detector, and the one verdict on what was
+//! raised ([`Verdict`]), shared by the tests, `scenario`, the studies and the fleet driver's
+//! judge of a server's alarms.
 
-use crate::detector::{AlarmEvent, AlarmKind, Detector, Step, Transition};
+use crate::alarm::AlarmKind;
+use crate::detector::{AlarmEvent, Detector, Step, Transition};
 use crate::sim::{Record, SimConfig, Simulator};
 
 /// What a detector made of one run.
@@ -118,7 +120,35 @@ pub enum Verdict {
     Missed,
 }
 
+impl Verdict {
+    /// Judges what was raised on a run (each alarm's kind and vehicle time) against the
+    /// injected fault `(actuator, onset)`, or none, allowing `within` s for the isolation.
+    /// Alarms that say nothing about the wheels (`stale`) are not counted.
+    pub fn judge(raised: &[(AlarmKind, f64)], fault: Option<(u8, f64)>, within: f64) -> Verdict {
+        let faults = raised.iter().filter(|(k, _)| k.is_fault());
+        for &(kind, t) in faults.clone() {
+            match fault {
+                Some((j, onset)) if kind == AlarmKind::Actuator(j) && t >= onset => {}
+                _ => return Verdict::FalseAlarm { kind, t },
+            }
+        }
+        match fault {
+            None => Verdict::Quiet,
+            Some((j, onset)) => match faults.clone().find(|(k, _)| *k == AlarmKind::Actuator(j)) {
+                Some(&(_, t)) if t - onset <= within => Verdict::Isolated { delay: t - onset },
+                _ => Verdict::Missed,
+            },
+        }
+    }
+
+    /// The right actuator was raised in time, or nothing was injected and nothing raised.
+    pub fn is_correct(self) -> bool {
+        matches!(self, Verdict::Quiet | Verdict::Isolated { .. })
+    }
+}
+
 impl Outcome {
+    /// The raise events, in order.
     pub fn raised(&self) -> impl Iterator<Item = &AlarmEvent> {
         self.events
             .iter()
@@ -127,26 +157,47 @@ impl Outcome {
 
     /// Judges against an injected fault `(actuator, onset)` (or none), allowing `within` s.
     pub fn verdict(&self, fault: Option<(u8, f64)>, within: f64) -> Verdict {
-        for e in self.raised() {
-            match fault {
-                Some((j, onset)) if e.kind == AlarmKind::ActuatorFault(j) && e.t >= onset => {}
-                _ => {
-                    return Verdict::FalseAlarm {
-                        kind: e.kind,
-                        t: e.t,
-                    };
-                }
+        let raised: Vec<(AlarmKind, f64)> = self.raised().map(|e| (e.kind, e.t)).collect();
+        Verdict::judge(&raised, fault, within)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn verdicts() {
+        let a3 = AlarmKind::Actuator(3);
+        assert_eq!(Verdict::judge(&[], None, 2.0), Verdict::Quiet);
+        assert_eq!(
+            Verdict::judge(&[(a3, 51.0)], Some((3, 50.0)), 2.0),
+            Verdict::Isolated { delay: 1.0 }
+        );
+        assert_eq!(
+            Verdict::judge(&[(a3, 53.0)], Some((3, 50.0)), 2.0),
+            Verdict::Missed
+        );
+        assert_eq!(Verdict::judge(&[], Some((3, 50.0)), 2.0), Verdict::Missed);
+        assert_eq!(
+            Verdict::judge(&[(a3, 49.0)], Some((3, 50.0)), 2.0),
+            Verdict::FalseAlarm { kind: a3, t: 49.0 }
+        );
+        assert_eq!(
+            Verdict::judge(
+                &[(a3, 51.0), (AlarmKind::Unisolated, 52.0)],
+                Some((3, 50.0)),
+                2.0
+            ),
+            Verdict::FalseAlarm {
+                kind: AlarmKind::Unisolated,
+                t: 52.0
             }
-        }
-        match fault {
-            None => Verdict::Quiet,
-            Some((j, onset)) => match self
-                .raised()
-                .find(|e| e.kind == AlarmKind::ActuatorFault(j))
-            {
-                Some(e) if e.t - onset <= within => Verdict::Isolated { delay: e.t - onset },
-                _ => Verdict::Missed,
-            },
-        }
+        );
+        // A stale alarm says nothing about the wheels.
+        assert_eq!(
+            Verdict::judge(&[(AlarmKind::Stale, 10.0)], None, 2.0),
+            Verdict::Quiet
+        );
     }
 }

@@ -3,48 +3,111 @@
 //! server takes them), listens on the alarm stream, and compares the faults it injected with the
 //! alarms the server raised.
 
-use crate::client::{AlarmStream, VehicleStream};
-use crate::detector::Sample;
-use crate::swarm::Member;
-use serde_json::{Value, json};
+use super::{AlarmStream, ClientError, VehicleStream};
+use crate::alarm::{Alarm, AlarmKind, Entry, EventKind};
+use crate::dynamics::{FaultProfile, Sample};
+use crate::sim::evaluate::Verdict;
+use crate::sim::formation::Member;
+use crate::wire::{Rejection, VehicleConfig};
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+
+/// Why a drive failed.
+#[derive(Debug, thiserror::Error)]
+pub enum DriveError {
+    /// The HTTP request failed.
+    #[error("cannot reach the server: {0}")]
+    Http(#[from] reqwest::Error),
+    /// The server refused a registration step.
+    #[error("{step} {vehicle}: {status} {body}")]
+    Refused {
+        /// "deleting" or "registering".
+        step: &'static str,
+        /// The vehicle.
+        vehicle: String,
+        /// HTTP status.
+        status: u16,
+        /// The problem the server sent.
+        body: String,
+    },
+    /// A registration answer without a token.
+    #[error("registering {0}: no token in the answer")]
+    NoToken(String),
+    /// A vehicle's stream failed.
+    #[error("{vehicle}: {source}")]
+    Stream {
+        /// The vehicle.
+        vehicle: String,
+        /// What failed.
+        source: ClientError,
+    },
+    /// The server refused samples it should have taken.
+    #[error("{vehicle}: the server rejected samples: {rejected:?}")]
+    Rejected {
+        /// The vehicle.
+        vehicle: String,
+        /// What it said.
+        rejected: Vec<Rejection>,
+    },
+    /// The alarm subscription failed.
+    #[error("alarm stream: {0}")]
+    Alarms(ClientError),
+    /// A streaming task panicked or was cancelled.
+    #[error("a streaming task failed: {0}")]
+    Task(#[from] tokio::task::JoinError),
+}
 
 /// How fast vehicle time runs against wall time.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Pace {
     /// Vehicle time runs this many times faster than wall time (1 = real time).
     Speed(f64),
+    /// Each frame as soon as the previous one is acknowledged.
     AsFastAsPossible,
 }
 
 /// A callback for alarm events as they arrive.
-pub type AlarmCallback = Box<dyn Fn(&Value) + Send + Sync>;
+pub type AlarmCallback = Box<dyn Fn(&Entry) + Send + Sync>;
 
-/// One injected fault against what the server raised.
+/// One vehicle's injected fault against what the server raised.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Row {
+    /// The vehicle.
     pub vehicle: String,
+    /// (actuator, onset s, magnitude N·m) of the injected fault.
     pub injected: Option<(u8, f64, f64)>,
-    /// (kind, actuator, raised_t) of every non-stale alarm raised on this vehicle.
-    pub raised: Vec<(String, Option<u8>, f64)>,
-    pub delay: Option<f64>,
-    pub ok: bool,
+    /// (kind, raised_t) of every fault alarm raised on this vehicle.
+    pub raised: Vec<(AlarmKind, f64)>,
+    /// The verdict.
+    pub verdict: Verdict,
 }
 
+impl Row {
+    /// Isolated within 2 s, or quiet with nothing injected.
+    pub fn ok(&self) -> bool {
+        self.verdict.is_correct()
+    }
+}
+
+/// What a simulated fleet made of a server.
 #[derive(Debug, Clone)]
 pub struct Report {
+    /// One row a vehicle.
     pub rows: Vec<Row>,
+    /// Samples sent.
     pub samples: u64,
+    /// Wall time of the streaming.
     pub wall: Duration,
 }
 
 impl Report {
+    /// Every vehicle's verdict is correct.
     pub fn agree(&self) -> bool {
-        self.rows.iter().all(|r| r.ok)
+        self.rows.iter().all(Row::ok)
     }
 
+    /// The rows as a Markdown table.
     pub fn table(&self) -> String {
         let mut s = String::from(
             "| vehicle | fault injected | alarms raised | delay s | verdict |\n|---|---|---|---|---|\n",
@@ -59,18 +122,15 @@ impl Report {
             } else {
                 r.raised
                     .iter()
-                    .map(|(k, a, t)| match a {
-                        Some(a) => format!("{k} {a} @ {t:.2}"),
-                        None => format!("{k} @ {t:.2}"),
-                    })
+                    .map(|(k, t)| format!("{k} @ {t:.2}"))
                     .collect::<Vec<_>>()
                     .join(", ")
             };
-            let delay = r
-                .delay
-                .map(|d| format!("{d:.2}"))
-                .unwrap_or_else(|| "-".into());
-            let verdict = if r.ok { "ok" } else { "DISAGREE" };
+            let delay = match r.verdict {
+                Verdict::Isolated { delay } => format!("{delay:.2}"),
+                _ => "-".into(),
+            };
+            let verdict = if r.ok() { "ok" } else { "DISAGREE" };
             s += &format!(
                 "| {} | {inj} | {raised} | {delay} | {verdict} |\n",
                 r.vehicle
@@ -80,51 +140,40 @@ impl Report {
     }
 }
 
-fn http_error(what: &str, e: impl std::fmt::Display) -> String {
-    format!("{what}: {e}")
-}
-
 /// Registers (or re-registers, for a fresh token) a vehicle; returns its device token.
 pub async fn register(
     http: &reqwest::Client,
     server: &str,
     admin: Option<&str>,
     id: &str,
-    config: &Value,
-) -> Result<String, String> {
+    config: &VehicleConfig,
+) -> Result<String, DriveError> {
     let url = format!("{}/api/v1/vehicles/{id}", server.trim_end_matches('/'));
     let with_auth = |r: reqwest::RequestBuilder| match admin {
         Some(t) => r.bearer_auth(t),
         None => r,
     };
-    let r = with_auth(http.delete(&url))
-        .send()
-        .await
-        .map_err(|e| http_error("cannot reach the server", e))?;
+    let refused = |step, r: reqwest::Response| async move {
+        DriveError::Refused {
+            step,
+            vehicle: id.to_string(),
+            status: r.status().as_u16(),
+            body: r.text().await.unwrap_or_default(),
+        }
+    };
+    let r = with_auth(http.delete(&url)).send().await?;
     if !(r.status().is_success() || r.status() == 404) {
-        return Err(format!(
-            "deleting {id}: {} {}",
-            r.status(),
-            r.text().await.unwrap_or_default()
-        ));
+        return Err(refused("deleting", r).await);
     }
-    let r = with_auth(http.put(&url))
-        .json(config)
-        .send()
-        .await
-        .map_err(|e| http_error("cannot reach the server", e))?;
+    let r = with_auth(http.put(&url)).json(config).send().await?;
     if r.status() != 201 {
-        return Err(format!(
-            "registering {id}: {} {}",
-            r.status(),
-            r.text().await.unwrap_or_default()
-        ));
+        return Err(refused("registering", r).await);
     }
-    let v: Value = r.json().await.map_err(|e| http_error("registering", e))?;
+    let v: serde_json::Value = r.json().await?;
     v["token"]
         .as_str()
         .map(str::to_string)
-        .ok_or_else(|| format!("registering {id}: no token in the answer"))
+        .ok_or_else(|| DriveError::NoToken(id.to_string()))
 }
 
 /// One vehicle's stream: where to, which samples, how fast.
@@ -139,7 +188,7 @@ struct Streamer {
     sent: Arc<AtomicU64>,
 }
 
-async fn stream_vehicle(v: Streamer) -> Result<(), String> {
+async fn stream_vehicle(v: Streamer) -> Result<(), DriveError> {
     let Streamer {
         server,
         id,
@@ -150,9 +199,13 @@ async fn stream_vehicle(v: Streamer) -> Result<(), String> {
         start,
         sent,
     } = v;
+    let failed = |source| DriveError::Stream {
+        vehicle: id.clone(),
+        source,
+    };
     let mut ws = VehicleStream::connect(&server, &id, &token, binary)
         .await
-        .map_err(|e| format!("{id}: {e}"))?;
+        .map_err(failed)?;
     // 10 samples (0.1 s at 100 Hz) a frame in paced mode; bigger frames when unpaced.
     let frame = if pace == Pace::AsFastAsPossible {
         100
@@ -161,17 +214,20 @@ async fn stream_vehicle(v: Streamer) -> Result<(), String> {
     };
     let t0 = samples.first().map_or(0.0, |s| s.t);
     for chunk in samples.chunks(frame) {
-        if let Pace::Speed(x) = pace {
-            let due =
-                start + Duration::from_secs_f64(((chunk[chunk.len() - 1].t - t0) / x).max(0.0));
-            tokio::time::sleep_until(due.into()).await;
+        // A log may hold a time that is not finite: send it at once (the server refuses it
+        // and says why) rather than compute a wait from it.
+        if let Pace::Speed(x) = pace
+            && let Ok(wait) =
+                Duration::try_from_secs_f64(((chunk[chunk.len() - 1].t - t0) / x).max(0.0))
+        {
+            tokio::time::sleep_until((start + wait).into()).await;
         }
-        let ack = ws.send(chunk).await.map_err(|e| format!("{id}: {e}"))?;
+        let ack = ws.send(chunk).await.map_err(failed)?;
         if !ack.rejected.is_empty() {
-            return Err(format!(
-                "{id}: the server rejected samples: {:?}",
-                ack.rejected
-            ));
+            return Err(DriveError::Rejected {
+                vehicle: id,
+                rejected: ack.rejected,
+            });
         }
         sent.fetch_add(chunk.len() as u64, Relaxed);
     }
@@ -181,19 +237,27 @@ async fn stream_vehicle(v: Streamer) -> Result<(), String> {
 
 /// One vehicle to stream: how to register it and what it sends.
 pub struct Feed {
+    /// The vehicle's id.
     pub name: String,
     /// The registration body (`PUT /vehicles/{id}`).
-    pub config: Value,
+    pub config: VehicleConfig,
+    /// Its samples, in order.
     pub samples: Vec<Sample>,
 }
 
 /// Where to stream, how fast, and who hears the alarms.
 pub struct Connection {
+    /// The server's base URL.
     pub server: String,
+    /// The operator token, unless the server is in development mode.
     pub admin_token: Option<String>,
+    /// How fast.
     pub pace: Pace,
+    /// Binary frames instead of JSON.
     pub binary: bool,
+    /// Show a progress bar.
     pub progress: bool,
+    /// Called with every alarm event of the streamed vehicles.
     pub on_alarm: Option<AlarmCallback>,
 }
 
@@ -201,18 +265,23 @@ pub struct Connection {
 #[derive(Debug, Clone)]
 pub struct Streamed {
     /// Every alarm of the streamed vehicles raised while they streamed, as the server sent it.
-    pub raised: Vec<Value>,
+    pub raised: Vec<Alarm>,
+    /// Samples sent.
     pub samples: u64,
+    /// Wall time of the streaming.
     pub wall: Duration,
 }
 
 /// Simulates each member and streams it; judges the alarms against the injected faults.
-pub async fn run(conn: Connection, members: Vec<Member>) -> Result<Report, String> {
+pub async fn run(conn: Connection, members: Vec<Member>) -> Result<Report, DriveError> {
     let feeds = members
         .iter()
         .map(|m| Feed {
             name: m.name.clone(),
-            config: json!({"friction": m.sim.plant.friction}),
+            config: VehicleConfig {
+                friction: Some(crate::detector::FrictionMode::Fixed(m.sim.plant.friction)),
+                ..VehicleConfig::default()
+            },
             samples: crate::sim::Simulator::new(m.sim.clone())
                 .filter(|r| !r.dropped)
                 .map(|r| r.sample)
@@ -230,7 +299,7 @@ pub async fn run(conn: Connection, members: Vec<Member>) -> Result<Report, Strin
 
 /// Registers each feed's vehicle (afresh), streams all of them concurrently over their
 /// WebSockets, and collects their alarms from the alarm stream until it has been quiet.
-pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, String> {
+pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, DriveError> {
     let http = reqwest::Client::new();
     let server = opts.server.trim_end_matches('/').to_string();
     let admin = opts.admin_token.as_deref();
@@ -241,8 +310,8 @@ pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, Stri
     let names: Vec<String> = feeds.iter().map(|f| f.name.clone()).collect();
     let mut alarms_ws = AlarmStream::connect(&server, admin.unwrap_or(""), None)
         .await
-        .map_err(|e| format!("alarm stream: {e}"))?;
-    let raised: Arc<Mutex<Vec<Value>>> = Arc::default();
+        .map_err(DriveError::Alarms)?;
+    let raised: Arc<Mutex<Vec<Alarm>>> = Arc::default();
     let last_event = Arc::new(Mutex::new(Instant::now()));
     let collector = {
         let raised = raised.clone();
@@ -251,19 +320,18 @@ pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, Stri
         let on_alarm = opts.on_alarm;
         tokio::spawn(async move {
             while let Ok(m) = alarms_ws.next_alarm().await {
-                let vehicle = m["alarm"]["vehicle"].as_str().unwrap_or("");
-                if !names.iter().any(|n| n == vehicle) {
+                if !names.contains(&m.alarm.vehicle) {
                     continue;
                 }
                 *last_event.lock().unwrap_or_else(|e| e.into_inner()) = Instant::now();
                 if let Some(f) = &on_alarm {
                     f(&m);
                 }
-                if m["event"] == "raised" {
+                if m.event == EventKind::Raised {
                     raised
                         .lock()
                         .unwrap_or_else(|e| e.into_inner())
-                        .push(m["alarm"].clone());
+                        .push(m.alarm);
                 }
             }
         })
@@ -308,14 +376,9 @@ pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, Stri
     };
     let mut first_error = None;
     for t in tasks {
-        match t.await {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => {
-                first_error.get_or_insert(e);
-            }
-            Err(e) => {
-                first_error.get_or_insert(e.to_string());
-            }
+        let r = t.await.map_err(DriveError::from).and_then(|r| r);
+        if let Err(e) = r {
+            first_error.get_or_insert(e);
         }
     }
     ticker.abort();
@@ -346,44 +409,31 @@ pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, Stri
     })
 }
 
-/// One vehicle's verdict: each injected fault isolated within 2 s of its onset, and no other
-/// fault alarm (stale alarms, which say nothing about the wheels, are not counted).
-fn judge(m: &Member, raised: &[Value]) -> Row {
-    let mine: Vec<(String, Option<u8>, f64)> = raised
+/// One vehicle's verdict ([`Verdict`]): its injected fault isolated within 2 s of the onset
+/// and no other fault alarm at any time; stale alarms, which say nothing about the wheels,
+/// are not counted.
+fn judge(m: &Member, raised: &[Alarm]) -> Row {
+    let mine: Vec<(AlarmKind, f64)> = raised
         .iter()
-        .filter(|a| a["vehicle"] == m.name.as_str() && a["kind"] != "stale")
-        .map(|a| {
-            (
-                a["kind"].as_str().unwrap_or("").to_string(),
-                a["actuator"].as_u64().map(|x| x as u8),
-                a["raised_t"].as_f64().unwrap_or(f64::NAN),
-            )
-        })
+        .filter(|a| a.vehicle == m.name && a.kind.is_fault())
+        .map(|a| (a.kind, a.raised_t.unwrap_or(f64::NAN)))
         .collect();
     let injected = m.sim.faults.first().map(|f| {
         let mag = match f.profile {
-            crate::dynamics::FaultProfile::Bias { magnitude } => magnitude,
+            FaultProfile::Bias { magnitude } => magnitude,
             _ => f64::NAN,
         };
         (f.actuator, f.onset + m.sim.start_time, mag)
     });
+    // A fault scheduled after the end of the run was never injected.
     let within_run = |t: f64| t <= m.sim.start_time + m.sim.duration;
-    let (ok, delay) = match injected {
-        None => (mine.is_empty(), None),
-        Some((_, onset, _)) if !within_run(onset) => (mine.is_empty(), None),
-        Some((j, onset, _)) => {
-            let hit = mine.iter().find(|(k, a, t)| {
-                k == "actuator_fault" && *a == Some(j) && *t >= onset && *t <= onset + 2.0
-            });
-            let delay = hit.map(|(_, _, t)| t - onset);
-            (hit.is_some() && mine.len() == 1, delay)
-        }
-    };
+    let fault = injected
+        .filter(|(_, onset, _)| within_run(*onset))
+        .map(|(j, onset, _)| (j, onset));
     Row {
         vehicle: m.name.clone(),
         injected,
+        verdict: Verdict::judge(&mine, fault, 2.0),
         raised: mine,
-        delay,
-        ok,
     }
 }

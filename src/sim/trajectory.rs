@@ -146,7 +146,7 @@ mod tests {
             );
             let mut dpos = (b.pos - a.pos) / (2.0 * eps);
             // θ may wrap between the two evaluations.
-            dpos.z = crate::detector::unwrap_angle(b.pos.z, a.pos.z) - a.pos.z;
+            dpos.z = crate::dynamics::unwrap_angle(b.pos.z, a.pos.z) - a.pos.z;
             dpos.z /= 2.0 * eps;
             assert!((dpos - r.vel).amax() < 1e-6, "{tr:?} vel at {t}");
             assert!(

@@ -4,8 +4,8 @@ use std::ffi::OsStr;
 use std::process::{Command, Output};
 use ugv_fdi::dynamics::ActuatorFault;
 use ugv_fdi::samplelog;
+use ugv_fdi::sim::trajectory::{Heading, Path, Trajectory};
 use ugv_fdi::sim::{SimConfig, Simulator};
-use ugv_fdi::trajectory::{Heading, Path, Trajectory};
 
 fn run<S: AsRef<OsStr>>(args: impl IntoIterator<Item = S>) -> Output {
     Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))

@@ -1,13 +1,12 @@
 //! Detection-core behaviour on simulated runs: decoupling, Table 2, sampling, false alarms,
 //! friction estimation, determinism, and the detection matrix of the defaults.
 
-use ugv_fdi::detector::{
-    AlarmKind, Detector, DetectorConfig, FrictionMode, NoiseModel, Transition,
-};
-use ugv_fdi::dynamics::{ActuatorFault, VehicleParams};
-use ugv_fdi::evaluate::{self, Verdict};
+use ugv_fdi::alarm::AlarmKind;
+use ugv_fdi::detector::{Detector, DetectorConfig, FrictionMode, Transition};
+use ugv_fdi::dynamics::{ActuatorFault, NoiseModel, VehicleParams};
 use ugv_fdi::sim::SimConfig;
-use ugv_fdi::trajectory::{Heading, Path, Trajectory};
+use ugv_fdi::sim::evaluate::{self, Verdict};
+use ugv_fdi::sim::trajectory::{Heading, Path, Trajectory};
 
 fn trajectories(speed: f64) -> Vec<Trajectory> {
     let paths = [
@@ -86,7 +85,7 @@ fn decoupling_for_every_actuator_on_three_trajectories() {
                 for k in 0..4 {
                     let x = d.estimate(k).unwrap();
                     let mut e = rec.truth - x;
-                    e[2] = ugv_fdi::detector::unwrap_angle(rec.truth[2], x[2]) - x[2];
+                    e[2] = ugv_fdi::dynamics::unwrap_angle(rec.truth[2], x[2]) - x[2];
                     let n = e.norm();
                     if k + 1 == j as usize {
                         worst_own = worst_own.max(n);
@@ -155,7 +154,7 @@ fn discretisation_stable_at_half_a_second() {
     cfg.noise = quiet();
     // A 2 Hz tracking loop with the paper's gains is itself unstable; drive the vehicle with
     // the feed-forward torques alone, so that only the detector is under test.
-    cfg.gains = ugv_fdi::control::Gains {
+    cfg.gains = ugv_fdi::sim::control::Gains {
         kp: [0.0; 3],
         ki: [0.0; 3],
         kd: [0.0; 3],
@@ -340,8 +339,8 @@ fn intermittent_fault_raises_then_clears() {
     assert_eq!(
         ev,
         vec![
-            (Transition::Raised, AlarmKind::ActuatorFault(4)),
-            (Transition::Cleared, AlarmKind::ActuatorFault(4)),
+            (Transition::Raised, AlarmKind::Actuator(4)),
+            (Transition::Cleared, AlarmKind::Actuator(4)),
         ]
     );
     let cleared = out.events[1].t;

@@ -5,11 +5,12 @@ use serde_json::{Value, json};
 use std::path::PathBuf;
 use std::time::Duration;
 use tokio::sync::oneshot;
-use ugv_fdi::detector::Sample;
+use ugv_fdi::client::AlarmStream;
 use ugv_fdi::dynamics::ActuatorFault;
+use ugv_fdi::dynamics::Sample;
 use ugv_fdi::server::{self, ServerConfig};
+use ugv_fdi::sim::trajectory::Trajectory;
 use ugv_fdi::sim::{SimConfig, Simulator};
-use ugv_fdi::trajectory::Trajectory;
 
 pub const ADMIN: &str = "admin-secret";
 
@@ -17,7 +18,7 @@ pub struct TestServer {
     pub url: String,
     pub db: PathBuf,
     stop: Option<oneshot::Sender<()>>,
-    task: Option<tokio::task::JoinHandle<Result<(), String>>>,
+    task: Option<tokio::task::JoinHandle<Result<(), server::ServerError>>>,
 }
 
 /// A fresh database path under the system temp directory.
@@ -70,6 +71,11 @@ impl TestServer {
     }
 }
 
+/// The next alarm event, as the JSON the stream carries it in (without its `type`).
+pub async fn next_json(sub: &mut AlarmStream) -> Value {
+    serde_json::to_value(sub.next_alarm().await.unwrap()).unwrap()
+}
+
 pub fn http() -> reqwest::Client {
     reqwest::Client::new()
 }
@@ -117,7 +123,7 @@ pub fn default_config() -> Value {
 pub async fn eventually<F, Fut>(what: &str, mut f: F)
 where
     F: FnMut() -> Fut,
-    Fut: std::future::Future<Output = bool>,
+    Fut: Future<Output = bool>,
 {
     for _ in 0..400 {
         if f().await {

@@ -8,21 +8,39 @@ const BUCKETS_NS: [u64; 12] = [
     250, 500, 1_000, 2_000, 5_000, 10_000, 20_000, 50_000, 100_000, 500_000, 1_000_000, 10_000_000,
 ];
 
+/// The server's counters.
 #[derive(Debug, Default)]
 pub struct Metrics {
+    /// Samples a detector accepted.
     pub samples_accepted: AtomicU64,
+    /// Samples refused (bad values, time not increasing, unparseable).
     pub samples_rejected: AtomicU64,
+    /// Alarms raised and committed.
     pub alarms_raised: AtomicU64,
+    /// Alarms cleared and committed.
     pub alarms_cleared: AtomicU64,
-    pub ingest_connections: AtomicU64,
-    pub subscriber_connections: AtomicU64,
+    /// Alarm changes that could not be committed.
+    pub alarm_changes_failed: AtomicU64,
+    /// Alarm subscribers that fell behind and were re-synced.
     pub subscribers_lagged: AtomicU64,
     buckets: [AtomicU64; BUCKETS_NS.len()],
     count: AtomicU64,
     sum_ns: AtomicU64,
 }
 
+/// Levels read at render time.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Gauges {
+    /// Registered vehicles.
+    pub vehicles: usize,
+    /// Open vehicle streams.
+    pub ingest_connections: usize,
+    /// Open alarm subscriptions.
+    pub subscriber_connections: usize,
+}
+
 impl Metrics {
+    /// Counts one sample's processing time.
     pub fn observe_sample_ns(&self, ns: u64) {
         if let Some(i) = BUCKETS_NS.iter().position(|b| ns <= *b) {
             self.buckets[i].fetch_add(1, Relaxed);
@@ -31,7 +49,8 @@ impl Metrics {
         self.sum_ns.fetch_add(ns, Relaxed);
     }
 
-    pub fn render(&self, vehicles: usize) -> String {
+    /// Prometheus text exposition.
+    pub fn render(&self, g: Gauges) -> String {
         let mut s = String::new();
         let counters = [
             (
@@ -55,6 +74,11 @@ impl Metrics {
                 &self.alarms_cleared,
             ),
             (
+                "ugv_fdi_alarm_changes_failed_total",
+                "Alarm changes that could not be committed.",
+                &self.alarm_changes_failed,
+            ),
+            (
                 "ugv_fdi_subscribers_lagged_total",
                 "Alarm subscribers that fell behind and were re-synced.",
                 &self.subscribers_lagged,
@@ -71,12 +95,12 @@ impl Metrics {
             s,
             "# HELP ugv_fdi_open_connections Open WebSocket connections.\n# TYPE ugv_fdi_open_connections gauge\n\
              ugv_fdi_open_connections{{kind=\"ingest\"}} {}\nugv_fdi_open_connections{{kind=\"alarms\"}} {}",
-            self.ingest_connections.load(Relaxed),
-            self.subscriber_connections.load(Relaxed)
+            g.ingest_connections, g.subscriber_connections
         );
         let _ = writeln!(
             s,
-            "# HELP ugv_fdi_vehicles Registered vehicles.\n# TYPE ugv_fdi_vehicles gauge\nugv_fdi_vehicles {vehicles}"
+            "# HELP ugv_fdi_vehicles Registered vehicles.\n# TYPE ugv_fdi_vehicles gauge\nugv_fdi_vehicles {}",
+            g.vehicles
         );
         let name = "ugv_fdi_sample_processing_seconds";
         let _ = writeln!(

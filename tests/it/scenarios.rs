@@ -1,8 +1,6 @@
 //! `ugv-fdi scenario`, run as a user would: the real binary, at reduced length, into a
 //! temporary directory; each summary is checked against what the paper's figure shows.
 
-mod common;
-
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -459,14 +457,16 @@ async fn logs_replay_offline_and_through_the_server_with_the_same_alarms() {
         );
     }
 
-    let server =
-        common::TestServer::start(common::config(common::temp_db("scenario-replay"))).await;
+    let server = crate::common::TestServer::start(crate::common::config(crate::common::temp_db(
+        "scenario-replay",
+    )))
+    .await;
     let mut args = args_of(replay["server"].as_str().unwrap());
     let at = args.iter().position(|a| a == "--server").unwrap();
     args[at + 1] = server.url.clone();
     let out = tokio::process::Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))
         .current_dir(&dir)
-        .env("UGV_FDI_ADMIN_TOKEN", common::ADMIN)
+        .env("UGV_FDI_ADMIN_TOKEN", crate::common::ADMIN)
         .args(&args)
         .output()
         .await
@@ -474,7 +474,7 @@ async fn logs_replay_offline_and_through_the_server_with_the_same_alarms() {
     let out = check(out);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("circle-fault: actuator_fault 3 @ "), "{text}");
-    let alarms = common::get_json(&server, "/alarms?vehicle=circle-fault").await;
+    let alarms = crate::common::get_json(&server, "/alarms?vehicle=circle-fault").await;
     let alarms = alarms["items"]
         .as_array()
         .unwrap_or_else(|| panic!("{alarms}"));

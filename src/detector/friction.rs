@@ -21,7 +21,7 @@
 //! [`Eq17`] is the paper's estimator, corrected in sign and gated against small yaw rate:
 //! `β̂ = I/θ̇ · [h(τ1 - τ2 - τ3 + τ4) - θ̈]`, kept for comparison.
 
-use crate::zoh;
+use super::zoh;
 use nalgebra::{Matrix2, SMatrix, Vector2, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
@@ -96,7 +96,7 @@ impl StateVariableFilter {
         held: &SMatrix<f64, 1, CHANNELS>,
         current: &SMatrix<f64, 1, CHANNELS>,
     ) {
-        if !crate::zoh::same_interval(dt, self.cached_dt) {
+        if !zoh::same_interval(dt, self.cached_dt) {
             let (phi, gamma) = zoh::block2(&self.m, dt);
             self.phi = phi;
             self.gamma_b = gamma.column(1) / (self.t * self.t);
@@ -171,6 +171,7 @@ impl Sums {
 }
 
 impl FrictionRls {
+    /// An estimator with nothing learned, for a vehicle of this mass and inertia.
     pub fn new(cfg: FrictionConfig, mass: f64, inertia: f64) -> Self {
         Self {
             cfg,
@@ -269,6 +270,8 @@ impl FrictionRls {
         Some((var / c.pp).sqrt())
     }
 
+    /// The estimate has learned long enough, its standard error is within the convergence
+    /// tolerance, and it has stopped moving.
     pub fn converged(&self) -> bool {
         match (self.estimate(), self.std_error(), self.previous_estimate) {
             (Some(b), Some(se), Some(prev)) => {
@@ -298,6 +301,7 @@ pub struct Eq17 {
 }
 
 impl Eq17 {
+    /// An estimator for a vehicle of this yaw inertia.
     pub fn new(inertia: f64) -> Self {
         Self {
             inertia,
@@ -328,6 +332,7 @@ impl Eq17 {
         });
     }
 
+    /// β̂, once the vehicle has turned fast enough.
     pub fn estimate(&self) -> Option<f64> {
         self.estimate
     }

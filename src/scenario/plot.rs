@@ -1,6 +1,7 @@
 //! Figures for the scenarios: panels of line, step and marker series drawn to SVG (plotters),
 //! each with the CSV table of exactly the signals it plots.
 
+use super::ScenarioError;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::io::Write;
@@ -146,13 +147,16 @@ impl Figure {
         self
     }
 
-    pub fn write_svg(&self, path: &Path) -> Result<(), String> {
+    pub fn write_svg(&self, path: &Path) -> Result<(), ScenarioError> {
         let columns = self.columns.clamp(1, self.panels.len().max(1));
         let rows = self.panels.len().div_ceil(columns).max(1);
         let (pw, ph) = self.panel_size;
         let size = (pw * columns as u32, ph * rows as u32 + TITLE_FONT * 2);
         let root = SVGBackend::new(path, size).into_drawing_area();
-        let err = |e: &dyn std::fmt::Display| format!("drawing {}: {e}", path.display());
+        let err = |e: &dyn std::fmt::Display| ScenarioError::Plot {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        };
         root.fill(&WHITE).map_err(|e| err(&e))?;
         let body = root
             .titled(
@@ -410,19 +414,19 @@ impl Table {
         self.rows.push(row);
     }
 
-    pub fn write_csv(&self, path: &Path) -> Result<(), String> {
-        let err = |e: std::io::Error| format!("writing {}: {e}", path.display());
-        let file = std::fs::File::create(path).map_err(err)?;
+    pub fn write_csv(&self, path: &Path) -> Result<(), ScenarioError> {
+        let err = ScenarioError::writing(path);
+        let file = std::fs::File::create(path).map_err(&err)?;
         let mut out = std::io::BufWriter::new(file);
         let mut header: Vec<&str> = self.label_column.iter().map(String::as_str).collect();
         header.extend(self.columns.iter().map(String::as_str));
-        writeln!(out, "{}", header.join(",")).map_err(err)?;
+        writeln!(out, "{}", header.join(",")).map_err(&err)?;
         for (k, row) in self.rows.iter().enumerate() {
             let mut line: Vec<String> = self.labels.get(k).cloned().into_iter().collect();
             line.extend(row.iter().map(|v| format_number(*v)));
-            writeln!(out, "{}", line.join(",")).map_err(err)?;
+            writeln!(out, "{}", line.join(",")).map_err(&err)?;
         }
-        out.flush().map_err(err)
+        out.flush().map_err(&err)
     }
 }
 

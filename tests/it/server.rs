@@ -1,10 +1,9 @@
 //! The fleet server end to end: real server, real SQLite file, real HTTP and WebSocket clients.
 
-mod common;
-
-use common::*;
+use crate::common::*;
 use serde_json::{Value, json};
 use std::time::Duration;
+use tokio_tungstenite::tungstenite::Message as WsMessage;
 use ugv_fdi::client::{AlarmStream, ClientError, VehicleStream};
 
 async fn alarms_of(s: &TestServer, vehicle: &str) -> Vec<Value> {
@@ -32,9 +31,8 @@ async fn stream_raise_ack_clear_and_batches_agree() {
         assert_eq!(ack.accepted, chunk.len());
         assert!(ack.rejected.is_empty());
     }
-    let raised = tokio::time::timeout(Duration::from_secs(10), sub.next_alarm())
+    let raised = tokio::time::timeout(Duration::from_secs(10), next_json(&mut sub))
         .await
-        .unwrap()
         .unwrap();
     assert_eq!(raised["event"], "raised");
     assert_eq!(raised["alarm"]["vehicle"], "ugv1");
@@ -64,15 +62,14 @@ async fn stream_raise_ack_clear_and_batches_agree() {
     let acked: Value = r.json().await.unwrap();
     assert_eq!(acked["status"], "ACTIVE_ACK");
     assert_eq!(acked["acked_by"], "operator-1");
-    let ev = sub.next_alarm().await.unwrap();
+    let ev = next_json(&mut sub).await;
     assert_eq!(ev["event"], "acked");
 
     for chunk in run[split..].chunks(50) {
         ws.send(chunk).await.unwrap();
     }
-    let cleared = tokio::time::timeout(Duration::from_secs(10), sub.next_alarm())
+    let cleared = tokio::time::timeout(Duration::from_secs(10), next_json(&mut sub))
         .await
-        .unwrap()
         .unwrap();
     assert_eq!(cleared["event"], "cleared");
     assert_eq!(cleared["alarm"]["status"], "CLEARED_ACK");
@@ -170,8 +167,8 @@ async fn restart_keeps_vehicles_and_alarms_and_replays_since_seq() {
     let mut sub = AlarmStream::connect(&s.url, ADMIN, Some(seen))
         .await
         .unwrap();
-    let a = sub.next_alarm().await.unwrap();
-    let b = sub.next_alarm().await.unwrap();
+    let a = next_json(&mut sub).await;
+    let b = next_json(&mut sub).await;
     assert_eq!(
         (a["seq"].as_i64().unwrap(), a["event"].as_str().unwrap()),
         (seen + 1, "raised")
@@ -334,16 +331,14 @@ async fn bad_input_gets_clear_errors_and_the_server_keeps_serving() {
         .unwrap();
     assert_eq!(ws.resume_after, Some(0.07));
     let ack = ws
-        .send_raw(tokio_tungstenite::tungstenite::Message::Text(
+        .send_raw(WsMessage::Text(
             json!([ok(0.05), ok(0.08)]).to_string().into(),
         ))
         .await
         .unwrap();
     assert_eq!((ack.accepted, ack.rejected.len()), (1, 1));
     let err = ws
-        .send_raw(tokio_tungstenite::tungstenite::Message::Text(
-            "{not json".into(),
-        ))
+        .send_raw(WsMessage::Text("{not json".into()))
         .await
         .unwrap_err();
     match err {
@@ -353,21 +348,16 @@ async fn bad_input_gets_clear_errors_and_the_server_keeps_serving() {
     let mut ws = VehicleStream::connect(&s.url, "ugv1", &token, true)
         .await
         .unwrap();
-    let mut nan = ugv_fdi::api::ingest::encode_binary(&[ugv_fdi::detector::Sample {
+    let mut nan = ugv_fdi::wire::encode_binary(&[ugv_fdi::dynamics::Sample {
         t: 0.09,
         y: [0.0; 4],
         tau: [0.0; 4],
     }]);
     nan[8..16].copy_from_slice(&f64::NAN.to_le_bytes());
-    let ack = ws
-        .send_raw(tokio_tungstenite::tungstenite::Message::Binary(nan.into()))
-        .await
-        .unwrap();
+    let ack = ws.send_raw(WsMessage::Binary(nan.into())).await.unwrap();
     assert_eq!((ack.accepted, ack.rejected.len()), (0, 1));
     let err = ws
-        .send_raw(tokio_tungstenite::tungstenite::Message::Binary(
-            vec![0u8; 71].into(),
-        ))
+        .send_raw(WsMessage::Binary(vec![0u8; 71].into()))
         .await
         .unwrap_err();
     assert!(
@@ -378,9 +368,7 @@ async fn bad_input_gets_clear_errors_and_the_server_keeps_serving() {
         .await
         .unwrap();
     let err = ws
-        .send_raw(tokio_tungstenite::tungstenite::Message::Text(
-            "x".repeat(100_000).into(),
-        ))
+        .send_raw(WsMessage::Text("x".repeat(100_000).into()))
         .await
         .unwrap_err();
     assert!(
@@ -602,7 +590,7 @@ async fn a_stalled_subscriber_stalls_nothing() {
     let collect = tokio::spawn(async move {
         let mut seqs = vec![];
         while seqs.len() < total {
-            let m = reader.next_alarm().await.unwrap();
+            let m = next_json(&mut reader).await;
             seqs.push(m["seq"].as_i64().unwrap());
         }
         seqs
@@ -669,9 +657,8 @@ async fn reconnect_resumes_without_loss_or_duplicates() {
         drop(ws);
         if round == 0 {
             // Long enough to go stale and raise a stale alarm.
-            let m = tokio::time::timeout(Duration::from_secs(10), sub.next_alarm())
+            let m = tokio::time::timeout(Duration::from_secs(10), next_json(&mut sub))
                 .await
-                .unwrap()
                 .unwrap();
             assert_eq!(
                 (m["event"].as_str(), m["alarm"]["kind"].as_str()),

@@ -1,10 +1,8 @@
 //! The dashboard in a real browser (Debian's headless Chromium, driven over the DevTools
 //! protocol) against a real server fed by the simulator: what a person would see.
 
-mod common;
-
+use crate::common::*;
 use base64::Engine;
-use common::*;
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader};
@@ -12,7 +10,7 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 use tokio_tungstenite::tungstenite::Message;
-use ugv_fdi::simulate::{self, Connection, Pace};
+use ugv_fdi::client::drive::{self, Connection, Pace};
 
 fn chromium() -> Option<PathBuf> {
     ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
@@ -193,7 +191,7 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it() {
             progress: false,
             on_alarm: None,
         };
-        simulate::run(conn, ugv_fdi::swarm::paper_swarm(60.0, 3)).await
+        drive::run(conn, ugv_fdi::sim::formation::paper_swarm(60.0, 3)).await
     });
 
     b.wait_for(

@@ -30,6 +30,7 @@ pub struct Decay {
 }
 
 impl Decay {
+    /// A filter or forgetting factor of time constant `tau` s.
     pub fn new(tau: f64) -> Self {
         Self {
             tau,
@@ -38,6 +39,7 @@ impl Decay {
         }
     }
 
+    /// `e^{-Δt/τ}`.
     pub fn factor(&mut self, dt: f64) -> f64 {
         if !same_interval(dt, self.dt) {
             self.dt = dt;

@@ -3,27 +3,46 @@
 //! latency from a frame's send to its acknowledgement (the server has processed every sample
 //! in it by then), and the latency from a fault's onset to its alarm on `/alarms/stream`.
 
-use crate::api::ingest::encode_binary;
-use crate::client::{AlarmStream, VehicleStream};
-use crate::detector::Sample;
-use crate::dynamics::ActuatorFault;
+use super::drive::DriveError;
+use super::{AlarmStream, VehicleStream};
+use crate::alarm::EventKind;
+use crate::detector::FrictionMode;
+use crate::dynamics::{ActuatorFault, Sample};
+use crate::sim::trajectory::Trajectory;
 use crate::sim::{SimConfig, Simulator};
-use crate::trajectory::Trajectory;
+use crate::wire::{VehicleConfig, encode_binary};
 use serde::Serialize;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use tokio_tungstenite::tungstenite::Message;
 
+/// Why a load run could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    /// A count, rate or duration that is not positive.
+    #[error("vehicles, rate, batch and duration must be positive")]
+    Options,
+    /// Registering the vehicles or subscribing failed.
+    #[error(transparent)]
+    Drive(#[from] DriveError),
+}
+
+/// What to load the server with.
 #[derive(Debug, Clone)]
 pub struct LoadOptions {
+    /// The server's base URL.
     pub server: String,
+    /// The operator token, unless the server is in development mode.
     pub admin_token: Option<String>,
+    /// Streaming vehicles.
     pub vehicles: usize,
     /// Samples per second per vehicle.
     pub rate: f64,
     /// Samples per frame.
     pub batch: usize,
+    /// Binary frames instead of JSON.
     pub binary: bool,
     /// Wall seconds of streaming.
     pub duration: f64,
@@ -31,11 +50,16 @@ pub struct LoadOptions {
     pub fault_every: usize,
 }
 
+/// A latency distribution.
 #[derive(Debug, Clone, Serialize)]
 pub struct Percentiles {
+    /// Median, ms.
     pub p50_ms: f64,
+    /// 99th percentile, ms.
     pub p99_ms: f64,
+    /// Largest, ms.
     pub max_ms: f64,
+    /// Observations.
     pub count: usize,
 }
 
@@ -55,29 +79,45 @@ impl Percentiles {
     }
 }
 
+/// What the server sustained.
 #[derive(Debug, Clone, Serialize)]
 pub struct LoadReport {
+    /// Streaming vehicles.
     pub vehicles: usize,
+    /// Samples per second per vehicle.
     pub rate_hz: f64,
+    /// Samples per frame.
     pub batch: usize,
+    /// Binary frames.
     pub binary: bool,
+    /// Wall seconds of streaming.
     pub duration_s: f64,
+    /// vehicles × rate.
     pub target_samples_per_s: f64,
+    /// Samples sent per second.
     pub sent_samples_per_s: f64,
+    /// Samples acknowledged as processed per second.
     pub processed_samples_per_s: f64,
+    /// Samples sent.
     pub samples_sent: u64,
+    /// Samples acknowledged.
     pub samples_processed: u64,
     /// Send → acknowledgement, per frame.
     pub latency: Option<Percentiles>,
     /// Fault onset (the send of the frame that carries it) → the alarm on the stream.
     pub fault_to_alarm: Option<Percentiles>,
+    /// Vehicles that carried a fault.
     pub faults_injected: usize,
+    /// Their alarms seen on the stream.
     pub alarms_received: usize,
+    /// Failed frames and connections.
     pub errors: u64,
+    /// The first failure, in words.
     pub first_error: Option<String>,
 }
 
 impl LoadReport {
+    /// The report as a Markdown table.
     pub fn table(&self) -> String {
         let lat = |p: &Option<Percentiles>| match p {
             Some(p) => format!(
@@ -177,18 +217,22 @@ impl Totals {
     }
 }
 
-pub async fn run(o: LoadOptions) -> Result<LoadReport, String> {
+/// Registers the vehicles, streams for the duration, and reports.
+pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
     let positive = |x: f64| x.is_finite() && x > 0.0;
     if o.vehicles == 0 || o.batch == 0 || !positive(o.rate) || !positive(o.duration) {
-        return Err("vehicles, rate, batch and duration must be positive".into());
+        return Err(LoadError::Options);
     }
     let http = reqwest::Client::new();
     let admin = o.admin_token.as_deref();
     let names: Vec<String> = (1..=o.vehicles).map(|k| format!("load-{k:05}")).collect();
     let mut tokens = Vec::with_capacity(o.vehicles);
+    let cfg = VehicleConfig {
+        friction: Some(FrictionMode::Fixed(1.2)),
+        ..VehicleConfig::default()
+    };
     for n in &names {
-        let cfg = serde_json::json!({"friction": 1.2});
-        tokens.push(crate::simulate::register(&http, &o.server, admin, n, &cfg).await?);
+        tokens.push(super::drive::register(&http, &o.server, admin, n, &cfg).await?);
     }
     let frames = Arc::new(frames(&o));
     let faulty: Vec<bool> = (0..o.vehicles)
@@ -199,16 +243,16 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, String> {
 
     let mut alarms = AlarmStream::connect(&o.server, admin.unwrap_or(""), None)
         .await
-        .map_err(|e| format!("alarm stream: {e}"))?;
+        .map_err(DriveError::Alarms)?;
     let collector = {
         let onsets = onsets.clone();
         let lat = alarm_latencies.clone();
         tokio::spawn(async move {
             while let Ok(m) = alarms.next_alarm().await {
-                if m["event"] != "raised" {
+                if m.event != EventKind::Raised {
                     continue;
                 }
-                let v = m["alarm"]["vehicle"].as_str().unwrap_or("").to_string();
+                let v = m.alarm.vehicle;
                 if let Some(t0) = onsets.lock().unwrap_or_else(|e| e.into_inner()).remove(&v) {
                     lat.lock()
                         .unwrap_or_else(|e| e.into_inner())
@@ -259,12 +303,8 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, String> {
                         .insert(name.clone(), sent_at);
                 }
                 let msg = match payload.as_ref() {
-                    Payload::Text(t) => {
-                        tokio_tungstenite::tungstenite::Message::Text(t.clone().into())
-                    }
-                    Payload::Binary(b) => {
-                        tokio_tungstenite::tungstenite::Message::Binary(b.clone().into())
-                    }
+                    Payload::Text(t) => Message::Text(t.clone().into()),
+                    Payload::Binary(b) => Message::Binary(b.clone().into()),
                 };
                 totals.sent.fetch_add(batch as u64, Relaxed);
                 match ws.send_raw(msg).await {

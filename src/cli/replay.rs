@@ -1,0 +1,91 @@
+//! `replay`: sample logs streamed to a server as vehicles.
+
+use super::connect::{PaceArgs, admin_token, connection};
+use super::{CliError, DetectorArgs};
+use crate::client::drive::{self, Feed};
+use crate::samplelog::Reader;
+use clap::Args;
+use std::path::PathBuf;
+
+#[derive(Args, Debug)]
+pub struct ReplayArgs {
+    /// Base URL of the server, e.g. http://127.0.0.1:8080
+    #[arg(long)]
+    pub server: String,
+    /// Sample logs (CSV or NDJSON, as `detect` reads); each streams as its own vehicle.
+    #[arg(long, required = true)]
+    pub input: Vec<PathBuf>,
+    /// Vehicle id (one input only); by default each file's name without its extension.
+    #[arg(long)]
+    pub vehicle: Option<String>,
+    /// The detector to register for each vehicle, as `detect` takes it.
+    #[command(flatten)]
+    pub detector: DetectorArgs,
+    #[command(flatten)]
+    pub pace: PaceArgs,
+    /// Send binary frames instead of JSON.
+    #[arg(long)]
+    pub binary: bool,
+}
+
+pub fn replay(a: &ReplayArgs) -> Result<(), CliError> {
+    if a.vehicle.is_some() && a.input.len() != 1 {
+        return Err(CliError::Usage(
+            "--vehicle names one vehicle: give one --input".into(),
+        ));
+    }
+    let config = a.detector.vehicle_config()?;
+    let mut feeds = Vec::new();
+    for path in &a.input {
+        let file = std::fs::File::open(path).map_err(|source| CliError::Read {
+            path: path.clone(),
+            source,
+        })?;
+        let samples = Reader::new(std::io::BufReader::new(file))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|source| CliError::Log {
+                path: path.display().to_string(),
+                source,
+            })?;
+        let name = match &a.vehicle {
+            Some(v) => v.clone(),
+            None => path
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .ok_or_else(|| CliError::Usage(format!("{}: give --vehicle", path.display())))?
+                .to_string(),
+        };
+        feeds.push(Feed {
+            name,
+            config: config.clone(),
+            samples,
+        });
+    }
+    let conn = connection(a.server.clone(), admin_token(), a.pace.pace()?, a.binary);
+    let names: Vec<String> = feeds.iter().map(|f| f.name.clone()).collect();
+    let streamed = super::runtime()?.block_on(drive::stream(conn, feeds))?;
+    println!();
+    for name in names {
+        let mine: Vec<String> = streamed
+            .raised
+            .iter()
+            .filter(|r| r.vehicle == name)
+            .map(|r| match r.raised_t {
+                Some(t) => format!("{} @ {t}", r.kind),
+                None => format!("{} @ null", r.kind),
+            })
+            .collect();
+        let list = if mine.is_empty() {
+            "-".to_string()
+        } else {
+            mine.join(", ")
+        };
+        println!("{name}: {list}");
+    }
+    println!(
+        "{} samples in {:.1} s",
+        streamed.samples,
+        streamed.wall.as_secs_f64()
+    );
+    Ok(())
+}

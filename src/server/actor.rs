@@ -1,0 +1,250 @@
+//! One vehicle's actor, for the vehicle's whole life: it owns the detector, and every change to
+//! the vehicle (samples, a new configuration, its deletion, going stale) is handled here, in
+//! the order it arrived.
+//!
+//! Back-pressure: the vehicle's bounded mailbox is the only thing a vehicle waits on. Alarm
+//! changes go to a per-vehicle outbox that drains into the alarm log whenever the log has
+//! room, so a stalled database delays the alarms (in order) but not the acks; only a vehicle
+//! whose outbox has grown past [`OUTBOX_LIMIT`] stops taking samples until it drains.
+
+use super::alarm_log::{CommitError, Request};
+use super::fleet::{ActorContext, VehicleStatus};
+use super::store::Change;
+use crate::alarm::AlarmKind;
+use crate::detector::{AlarmEvent, Detector, Transition};
+use crate::dynamics::Sample;
+use crate::wire::{Ack, Rejection, VehicleConfig};
+use std::collections::VecDeque;
+use std::sync::atomic::Ordering::Relaxed;
+use std::sync::{Arc, Mutex};
+use tokio::sync::{mpsc, oneshot};
+use tokio::time::Instant;
+
+use super::fleet::{Refused, VehicleState};
+
+/// Alarm changes a vehicle may have waiting for the alarm log before it stops taking samples.
+pub const OUTBOX_LIMIT: usize = 1024;
+
+/// What an actor is asked to do.
+#[derive(Debug)]
+pub(super) enum Message {
+    Samples {
+        samples: Vec<Sample>,
+        reply: oneshot::Sender<Result<Ack, Refused>>,
+    },
+    Reconfigure {
+        config: Box<VehicleConfig>,
+        detector: Box<Detector>,
+        reply: oneshot::Sender<()>,
+    },
+    Delete {
+        reply: oneshot::Sender<Result<(), CommitError>>,
+    },
+}
+
+pub(super) struct Actor {
+    id: String,
+    /// The detector, or why the configuration cannot build one (out of service).
+    detector: Result<Detector, String>,
+    status: Arc<Mutex<VehicleStatus>>,
+    ctx: ActorContext,
+    outbox: VecDeque<Change>,
+    last_seen: Instant,
+    stale: bool,
+}
+
+/// The change a detector event stands for.
+fn change_for(vehicle: &str, e: &AlarmEvent) -> Change {
+    match e.transition {
+        Transition::Raised => Change::Raise {
+            vehicle: vehicle.to_string(),
+            kind: e.kind,
+            t: Some(e.t),
+            residuals: Some(e.residuals),
+            thresholds: Some(e.thresholds),
+        },
+        Transition::Cleared => Change::Clear {
+            vehicle: vehicle.to_string(),
+            kind: e.kind,
+            t: Some(e.t),
+        },
+    }
+}
+
+impl Actor {
+    pub(super) fn new(
+        id: String,
+        detector: Result<Detector, String>,
+        status: Arc<Mutex<VehicleStatus>>,
+        ctx: ActorContext,
+    ) -> Self {
+        Self {
+            id,
+            detector,
+            status,
+            ctx,
+            outbox: VecDeque::new(),
+            last_seen: Instant::now(),
+            stale: false,
+        }
+    }
+
+    fn status(&self) -> std::sync::MutexGuard<'_, VehicleStatus> {
+        self.status.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    pub(super) async fn run(mut self, mut rx: mpsc::Receiver<Message>) {
+        let cancel = self.ctx.cancel.clone();
+        loop {
+            let watching = !self.stale && self.detector.is_ok();
+            let stale_at = self.last_seen + self.ctx.stale_after;
+            let alarms = self.ctx.alarms.clone();
+            tokio::select! {
+                biased;
+                _ = cancel.cancelled() => break,
+                permit = alarms.reserve(), if !self.outbox.is_empty() => match permit {
+                    Ok(p) => {
+                        if let Some(c) = self.outbox.pop_front() {
+                            p.send(Request::change(c));
+                        }
+                    }
+                    // The alarm log is gone: only at the very end of a shutdown.
+                    Err(_) => self.outbox.clear(),
+                },
+                msg = rx.recv(), if self.outbox.len() < OUTBOX_LIMIT => match msg {
+                    Some(m) => if self.handle(m).await.is_break() { return },
+                    None => break,
+                },
+                _ = tokio::time::sleep_until(stale_at), if watching => self.go_stale(),
+            }
+        }
+        // Shutdown (or the last handle dropped): finish what is queued, then hand every pending
+        // change to the alarm log, which commits them before it ends.
+        rx.close();
+        while let Some(m) = rx.recv().await {
+            if self.handle(m).await.is_break() {
+                return;
+            }
+        }
+        self.flush().await;
+    }
+
+    /// Hands every pending change to the alarm log, waiting for room.
+    async fn flush(&mut self) {
+        while let Some(c) = self.outbox.pop_front() {
+            if self.ctx.alarms.send(Request::change(c)).await.is_err() {
+                return;
+            }
+        }
+    }
+
+    async fn handle(&mut self, m: Message) -> std::ops::ControlFlow<()> {
+        match m {
+            Message::Samples { samples, reply } => {
+                let r = self.process(&samples);
+                let _ = reply.send(r);
+            }
+            Message::Reconfigure {
+                config,
+                detector,
+                reply,
+            } => {
+                let created_at = self.status().created_at.clone();
+                let mut fresh = VehicleStatus::new(&self.id, *config, created_at, Ok(&detector));
+                fresh.state = if self.stale {
+                    VehicleState::Stale
+                } else {
+                    fresh.state
+                };
+                *self.status() = fresh;
+                self.detector = Ok(*detector);
+                let _ = reply.send(());
+            }
+            Message::Delete { reply } => {
+                self.flush().await;
+                let (req, done) = Request::with_reply(Change::ClearAll {
+                    vehicle: self.id.clone(),
+                });
+                let result = match self.ctx.alarms.send(req).await {
+                    Ok(()) => done
+                        .await
+                        .unwrap_or(Err(CommitError::Unavailable))
+                        .map(|_| ()),
+                    Err(_) => Err(CommitError::Unavailable),
+                };
+                let _ = reply.send(result);
+                return std::ops::ControlFlow::Break(());
+            }
+        }
+        std::ops::ControlFlow::Continue(())
+    }
+
+    fn process(&mut self, samples: &[Sample]) -> Result<Ack, Refused> {
+        let det = match &mut self.detector {
+            Ok(d) => d,
+            Err(reason) => {
+                return Err(Refused::OutOfService {
+                    id: self.id.clone(),
+                    reason: reason.clone(),
+                });
+            }
+        };
+        let metrics = &self.ctx.metrics;
+        let mut ack = Ack::default();
+        for (index, s) in samples.iter().enumerate() {
+            let start = std::time::Instant::now();
+            let step = det.push(s);
+            metrics.observe_sample_ns(start.elapsed().as_nanos() as u64);
+            match step {
+                Ok(step) => {
+                    ack.accepted += 1;
+                    for e in step.events.iter() {
+                        self.outbox.push_back(change_for(&self.id, e));
+                    }
+                }
+                Err(e) => ack.rejected.push(Rejection {
+                    index,
+                    t: s.t.is_finite().then_some(s.t),
+                    reason: e.to_string(),
+                }),
+            }
+        }
+        metrics
+            .samples_accepted
+            .fetch_add(ack.accepted as u64, Relaxed);
+        metrics
+            .samples_rejected
+            .fetch_add(ack.rejected.len() as u64, Relaxed);
+        ack.last_t = det.last_time();
+        self.last_seen = Instant::now();
+        let recovered = self.stale && ack.accepted > 0;
+        if recovered {
+            self.stale = false;
+            self.outbox.push_back(Change::Clear {
+                vehicle: self.id.clone(),
+                kind: AlarmKind::Stale,
+                t: det.last_time(),
+            });
+        }
+        let mut s = self.status.lock().unwrap_or_else(|e| e.into_inner());
+        s.samples_processed += ack.accepted as u64;
+        s.samples_rejected += ack.rejected.len() as u64;
+        s.last_seen_at = Some(super::clock::now_rfc3339());
+        s.observe(det, self.stale);
+        drop(s);
+        Ok(ack)
+    }
+
+    fn go_stale(&mut self) {
+        self.stale = true;
+        let t = self.status().last_t;
+        self.status().state = VehicleState::Stale;
+        self.outbox.push_back(Change::Raise {
+            vehicle: self.id.clone(),
+            kind: AlarmKind::Stale,
+            t,
+            residuals: None,
+            thresholds: None,
+        });
+    }
+}

@@ -1,0 +1,178 @@
+//! The alarm log: one task that commits every alarm change to the store and only then
+//! publishes it, with its seq, on the hub the subscribers read. Being the only writer is what
+//! makes seq order equal commit order.
+//!
+//! A transaction that fails (the database is locked or unreachable) is retried with back-off
+//! until it commits: nothing a vehicle raised is dropped for a stall. A change that fails on
+//! its own is rolled back alone (a savepoint each), logged, counted and answered, and the rest
+//! of its batch commits.
+
+use super::metrics::Metrics;
+use super::store::{Change, Store, StoreError};
+use crate::alarm::Entry;
+use crate::alarm::EventKind;
+use std::sync::Arc;
+use std::sync::atomic::Ordering::Relaxed;
+use std::time::Duration;
+use tokio::sync::{broadcast, mpsc, oneshot};
+use tokio_util::sync::CancellationToken;
+
+/// The live feed of committed events.
+pub type Hub = broadcast::Sender<Arc<Entry>>;
+
+/// The alarm log's inbox: shared by every actor and the operator endpoints.
+pub type Inbox = mpsc::Sender<Request>;
+
+/// Changes committed together at most.
+const BATCH: usize = 256;
+/// Longest wait between two attempts at a failed transaction.
+const MAX_BACKOFF: Duration = Duration::from_secs(2);
+/// After shutdown begins, how long a failing database is retried before the queue is given up.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(10);
+
+/// Why a change was not committed.
+#[derive(Debug, thiserror::Error)]
+pub enum CommitError {
+    /// The change itself failed (its batch committed without it).
+    #[error("the change failed: {0}")]
+    Change(#[source] StoreError),
+    /// The database stayed unreachable through shutdown.
+    #[error("the alarm log could not reach the database before shutting down")]
+    Unavailable,
+}
+
+/// What to commit, and where to say what became of it.
+#[derive(Debug)]
+pub struct Request {
+    /// The change.
+    pub change: Change,
+    /// Answered with the events the change caused once they are committed.
+    pub reply: Option<oneshot::Sender<Result<Vec<Entry>, CommitError>>>,
+}
+
+impl Request {
+    /// A change nobody waits for.
+    pub fn change(change: Change) -> Self {
+        Self {
+            change,
+            reply: None,
+        }
+    }
+
+    /// A change and the receiver of its outcome.
+    pub fn with_reply(
+        change: Change,
+    ) -> (Self, oneshot::Receiver<Result<Vec<Entry>, CommitError>>) {
+        let (tx, rx) = oneshot::channel();
+        (
+            Self {
+                change,
+                reply: Some(tx),
+            },
+            rx,
+        )
+    }
+}
+
+/// Runs until every sender is gone and the queue is drained. Requests waiting in the queue are
+/// committed together in one transaction.
+pub async fn run(
+    store: Store,
+    mut rx: mpsc::Receiver<Request>,
+    hub: Hub,
+    metrics: Arc<Metrics>,
+    cancel: CancellationToken,
+) {
+    let mut next_seq = loop {
+        match store.last_seq().await {
+            Ok(s) => break s + 1,
+            Err(e) => {
+                tracing::error!("cannot read the alarm sequence, retrying: {e}");
+                tokio::time::sleep(MAX_BACKOFF).await;
+            }
+        }
+    };
+    let mut batch = Vec::with_capacity(BATCH);
+    while rx.recv_many(&mut batch, BATCH).await > 0 {
+        let changes: Vec<Change> = batch.iter().map(|r| r.change.clone()).collect();
+        let now = super::clock::now_rfc3339();
+        match commit_with_retry(&store, &changes, next_seq, &now, &cancel).await {
+            Some(results) => {
+                for (req, result) in batch.drain(..).zip(results) {
+                    let result = match result {
+                        Ok(entries) => {
+                            for e in &entries {
+                                next_seq = e.seq + 1;
+                                match e.event {
+                                    EventKind::Raised => {
+                                        metrics.alarms_raised.fetch_add(1, Relaxed)
+                                    }
+                                    EventKind::Cleared => {
+                                        metrics.alarms_cleared.fetch_add(1, Relaxed)
+                                    }
+                                    EventKind::Updated | EventKind::Acked => 0,
+                                };
+                                // No subscriber is not an error.
+                                let _ = hub.send(Arc::new(e.clone()));
+                            }
+                            Ok(entries)
+                        }
+                        Err(e) => {
+                            tracing::error!("alarm change {:?} failed: {e}", req.change);
+                            metrics.alarm_changes_failed.fetch_add(1, Relaxed);
+                            Err(CommitError::Change(e))
+                        }
+                    };
+                    if let Some(reply) = req.reply {
+                        let _ = reply.send(result);
+                    }
+                }
+            }
+            None => {
+                tracing::error!(
+                    "alarm log: the database stayed unreachable during shutdown; {} change(s) not committed",
+                    batch.len()
+                );
+                metrics
+                    .alarm_changes_failed
+                    .fetch_add(batch.len() as u64, Relaxed);
+                for req in batch.drain(..) {
+                    if let Some(reply) = req.reply {
+                        let _ = reply.send(Err(CommitError::Unavailable));
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Commits the batch, retrying a failed transaction with back-off. `None`: it still failed
+/// `SHUTDOWN_GRACE` after shutdown began.
+async fn commit_with_retry(
+    store: &Store,
+    changes: &[Change],
+    next_seq: i64,
+    now: &str,
+    cancel: &CancellationToken,
+) -> Option<Vec<Result<Vec<Entry>, StoreError>>> {
+    let mut backoff = Duration::from_millis(50);
+    let mut attempt = 0u32;
+    let mut deadline = None;
+    loop {
+        match store.commit(changes, next_seq, now).await {
+            Ok(results) => return Some(results),
+            Err(e) => {
+                attempt += 1;
+                tracing::warn!("alarm commit failed (attempt {attempt}), retrying: {e}");
+            }
+        }
+        if cancel.is_cancelled() {
+            let d = *deadline.get_or_insert_with(|| tokio::time::Instant::now() + SHUTDOWN_GRACE);
+            if tokio::time::Instant::now() >= d {
+                return None;
+            }
+        }
+        tokio::time::sleep(backoff).await;
+        backoff = (backoff * 2).min(MAX_BACKOFF);
+    }
+}

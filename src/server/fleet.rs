@@ -1,0 +1,339 @@
+//! The fleet: the registry of vehicles, each reached through a [`VehicleHandle`] to its actor
+//! (Alice Ryhl's "Actors with Tokio"). The registry's lock is held only to look up, insert or
+//! remove a handle, never while a sample is processed; a connection resolves its handle once.
+
+use super::actor::{self, Message};
+use super::alarm_log::{CommitError, Inbox};
+use super::metrics::Metrics;
+use crate::alarm::AlarmKind;
+use crate::detector::Detector;
+use crate::dynamics::Sample;
+use crate::wire::{Ack, VehicleConfig};
+use serde::Serialize;
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, RwLock};
+use std::time::Duration;
+use tokio::sync::{mpsc, oneshot};
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+/// What the operator sees of a vehicle's life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VehicleState {
+    /// Not armed yet: just registered, after a gap, or still estimating friction.
+    Initializing,
+    /// Armed, nothing raised.
+    Healthy,
+    /// An actuator fault is raised.
+    Fault,
+    /// A fault that cannot be isolated is raised.
+    Unisolated,
+    /// No samples for the stale interval.
+    Stale,
+    /// Its stored configuration cannot build a detector: samples are refused until an operator
+    /// registers it again.
+    OutOfService,
+}
+
+/// Live status, written by the vehicle's actor and copied by readers.
+#[derive(Debug, Clone, Serialize)]
+pub struct VehicleStatus {
+    /// The vehicle's id.
+    pub id: String,
+    /// Where it is in its life.
+    pub state: VehicleState,
+    /// Why it is out of service.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub problem: Option<String>,
+    /// The actuator of an active actuator fault.
+    pub isolated_actuator: Option<u8>,
+    /// r_j of the last sample.
+    pub residuals: [f64; 4],
+    /// δ_j in use.
+    pub thresholds: [f64; 4],
+    /// β̂.
+    pub friction_estimate: Option<f64>,
+    /// β̄.
+    pub friction_nominal: f64,
+    /// Vehicle time of the latest sample processed.
+    pub last_t: Option<f64>,
+    /// Server time of the latest batch.
+    pub last_seen_at: Option<String>,
+    /// Samples accepted since the vehicle was (re)registered.
+    pub samples_processed: u64,
+    /// Samples refused since the vehicle was (re)registered.
+    pub samples_rejected: u64,
+    /// `[x, y, θ]` of the latest sample.
+    pub position: Option<[f64; 3]>,
+    /// The registration.
+    pub config: VehicleConfig,
+    /// Server time of the first registration.
+    pub created_at: String,
+}
+
+impl VehicleStatus {
+    pub(super) fn new(
+        id: &str,
+        config: VehicleConfig,
+        created_at: String,
+        det: Result<&Detector, &str>,
+    ) -> Self {
+        let (state, problem) = match det {
+            Ok(_) => (VehicleState::Initializing, None),
+            Err(why) => (VehicleState::OutOfService, Some(why.to_string())),
+        };
+        let mut s = Self {
+            id: id.to_string(),
+            state,
+            problem,
+            isolated_actuator: None,
+            residuals: [0.0; 4],
+            thresholds: [0.0; 4],
+            friction_estimate: None,
+            friction_nominal: 0.0,
+            last_t: None,
+            last_seen_at: None,
+            samples_processed: 0,
+            samples_rejected: 0,
+            position: None,
+            config,
+            created_at,
+        };
+        if let Ok(d) = det {
+            s.observe(d, false);
+        }
+        s
+    }
+
+    /// Copies what the detector shows now.
+    pub(super) fn observe(&mut self, det: &Detector, stale: bool) {
+        self.residuals = det.residuals();
+        self.thresholds = det.thresholds();
+        self.friction_estimate = det.friction_estimate();
+        self.friction_nominal = det.friction_nominal();
+        self.last_t = det.last_time();
+        self.position = det.last_output().map(|y| [y[0], y[1], y[2]]);
+        self.isolated_actuator = det.active_alarm().and_then(AlarmKind::actuator);
+        self.state = if stale {
+            VehicleState::Stale
+        } else {
+            match det.active_alarm() {
+                Some(AlarmKind::Actuator(_)) => VehicleState::Fault,
+                Some(_) => VehicleState::Unisolated,
+                None if det.is_armed() => VehicleState::Healthy,
+                None => VehicleState::Initializing,
+            }
+        };
+    }
+}
+
+/// Why a vehicle did not take samples.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Refused {
+    /// The vehicle was deleted (or the server is shutting down).
+    #[error("vehicle {0:?} is gone")]
+    Gone(String),
+    /// Its configuration cannot build a detector.
+    #[error("vehicle {id:?} is out of service: {reason}")]
+    OutOfService {
+        /// The vehicle.
+        id: String,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// A registered vehicle: who it is, and the mailbox of its actor.
+#[derive(Debug)]
+pub struct VehicleHandle {
+    /// The vehicle's id.
+    pub id: String,
+    /// SHA-256 of its device token, hex.
+    pub token_hash: String,
+    tx: mpsc::Sender<Message>,
+    status: Arc<Mutex<VehicleStatus>>,
+}
+
+impl VehicleHandle {
+    /// Sends a batch to the actor and waits for what it made of it.
+    pub async fn process(&self, samples: Vec<Sample>) -> Result<Ack, Refused> {
+        let (reply, rx) = oneshot::channel();
+        let gone = || Refused::Gone(self.id.clone());
+        self.tx
+            .send(Message::Samples { samples, reply })
+            .await
+            .map_err(|_| gone())?;
+        rx.await.map_err(|_| gone())?
+    }
+
+    /// Replaces the vehicle's configuration and detector, in order with its samples.
+    pub async fn reconfigure(
+        &self,
+        config: VehicleConfig,
+        detector: Detector,
+    ) -> Result<(), Refused> {
+        let (reply, rx) = oneshot::channel();
+        let gone = || Refused::Gone(self.id.clone());
+        let msg = Message::Reconfigure {
+            config: Box::new(config),
+            detector: Box::new(detector),
+            reply,
+        };
+        self.tx.send(msg).await.map_err(|_| gone())?;
+        rx.await.map_err(|_| gone())
+    }
+
+    /// Ends the actor after everything queued before: it clears the vehicle's active alarms
+    /// and answers once that is committed.
+    pub async fn delete(&self) -> Result<(), DeleteError> {
+        let (reply, rx) = oneshot::channel();
+        self.tx
+            .send(Message::Delete { reply })
+            .await
+            .map_err(|_| DeleteError::Gone)?;
+        rx.await
+            .map_err(|_| DeleteError::Gone)?
+            .map_err(DeleteError::Commit)
+    }
+
+    /// A copy of the live status.
+    pub fn status(&self) -> VehicleStatus {
+        self.status
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+    }
+}
+
+/// Why a delete did not complete.
+#[derive(Debug, thiserror::Error)]
+pub enum DeleteError {
+    /// The actor had already ended.
+    #[error("the vehicle's actor had ended")]
+    Gone,
+    /// Clearing its alarms failed.
+    #[error(transparent)]
+    Commit(CommitError),
+}
+
+/// What every actor needs from the server.
+#[derive(Debug, Clone)]
+pub struct ActorContext {
+    /// The alarm log's inbox.
+    pub alarms: Inbox,
+    /// Counters.
+    pub metrics: Arc<Metrics>,
+    /// Where actors are tracked, so that shutdown waits for them.
+    pub tasks: TaskTracker,
+    /// Cancelled at shutdown.
+    pub cancel: CancellationToken,
+    /// A vehicle silent for this long is stale.
+    pub stale_after: Duration,
+    /// Capacity of each vehicle's mailbox.
+    pub queue: usize,
+}
+
+#[derive(Default)]
+struct Registry {
+    by_id: HashMap<String, Arc<VehicleHandle>>,
+    /// Device token hash → vehicle id.
+    by_token: HashMap<String, String>,
+}
+
+/// The registry of vehicles.
+pub struct Fleet {
+    registry: RwLock<Registry>,
+    ctx: ActorContext,
+}
+
+impl Fleet {
+    /// An empty fleet whose actors use `ctx`.
+    pub fn new(ctx: ActorContext) -> Self {
+        Self {
+            registry: RwLock::default(),
+            ctx,
+        }
+    }
+
+    fn read(&self) -> std::sync::RwLockReadGuard<'_, Registry> {
+        self.registry.read().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn write(&self) -> std::sync::RwLockWriteGuard<'_, Registry> {
+        self.registry.write().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// The vehicle of this id.
+    pub fn get(&self, id: &str) -> Option<Arc<VehicleHandle>> {
+        self.read().by_id.get(id).cloned()
+    }
+
+    /// The id of the vehicle whose device token has this hash.
+    pub fn owner_of(&self, token_hash: &str) -> Option<String> {
+        self.read().by_token.get(token_hash).cloned()
+    }
+
+    /// Registered vehicles.
+    pub fn len(&self) -> usize {
+        self.read().by_id.len()
+    }
+
+    /// No vehicle is registered.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Every vehicle, by id.
+    pub fn all(&self) -> Vec<Arc<VehicleHandle>> {
+        let mut v: Vec<_> = self.read().by_id.values().cloned().collect();
+        v.sort_by(|a, b| a.id.cmp(&b.id));
+        v
+    }
+
+    /// Starts the actor of a vehicle and registers its handle. `detector` is the detector its
+    /// configuration built, or why it could not: the vehicle is then out of service, visibly.
+    pub fn spawn(
+        &self,
+        id: &str,
+        config: VehicleConfig,
+        detector: Result<Detector, String>,
+        token_hash: String,
+        created_at: String,
+    ) -> Arc<VehicleHandle> {
+        let status = Arc::new(Mutex::new(VehicleStatus::new(
+            id,
+            config,
+            created_at,
+            detector.as_ref().map_err(String::as_str),
+        )));
+        let (tx, rx) = mpsc::channel(self.ctx.queue);
+        let actor = actor::Actor::new(id.to_string(), detector, status.clone(), self.ctx.clone());
+        self.ctx.tasks.spawn(actor.run(rx));
+        let handle = Arc::new(VehicleHandle {
+            id: id.to_string(),
+            token_hash: token_hash.clone(),
+            tx,
+            status,
+        });
+        let mut r = self.write();
+        if let Some(old) = r.by_id.insert(id.to_string(), handle.clone()) {
+            r.by_token.remove(&old.token_hash);
+        }
+        r.by_token.insert(token_hash, id.to_string());
+        handle
+    }
+
+    /// Unregisters a vehicle (its actor ends once told to, or when the last handle is gone).
+    pub fn remove(&self, id: &str) -> Option<Arc<VehicleHandle>> {
+        let mut r = self.write();
+        let old = r.by_id.remove(id)?;
+        r.by_token.remove(&old.token_hash);
+        Some(old)
+    }
+
+    /// Drops every handle the registry holds.
+    pub fn clear(&self) {
+        *self.write() = Registry::default();
+    }
+}

@@ -1,0 +1,168 @@
+//! The fleet server: the store, the alarm log (the one writer), one actor per vehicle, and
+//! [`run`], which serves the API on a given listener until a shutdown future resolves.
+//!
+//! Every task (actors, the alarm log, sockets) is tracked; shutdown cancels them, closes every
+//! socket with a reason, lets each actor finish its queue, and returns once the alarm log has
+//! committed everything it was handed.
+
+pub(crate) mod actor;
+pub mod alarm_log;
+pub mod clock;
+pub mod fleet;
+pub mod metrics;
+pub mod store;
+
+use crate::api::{self, ApiConfig, Inner};
+use crate::wire::VehicleConfig;
+use fleet::{ActorContext, Fleet};
+use metrics::Metrics;
+use std::future::Future;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+use store::{Store, StoreError};
+use tokio::net::TcpListener;
+use tokio::sync::{Semaphore, broadcast, mpsc};
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+/// How the server runs.
+#[derive(Debug, Clone)]
+pub struct ServerConfig {
+    /// The SQLite file.
+    pub db: PathBuf,
+    /// Limits and settings of the API.
+    pub api: ApiConfig,
+    /// A vehicle silent for this long is shown stale and raises a `stale` alarm.
+    pub stale_after: Duration,
+    /// Capacity of the live alarm hub; a subscriber further behind is re-synced from the store.
+    pub hub_capacity: usize,
+    /// Capacity of each vehicle's mailbox, in batches.
+    pub vehicle_queue: usize,
+    /// Capacity of the alarm log's inbox, in changes.
+    pub alarm_queue: usize,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            db: PathBuf::from("ugv-fdi.db"),
+            api: ApiConfig::default(),
+            stale_after: Duration::from_secs(5),
+            hub_capacity: 4096,
+            vehicle_queue: 64,
+            alarm_queue: 4096,
+        }
+    }
+}
+
+/// Why the server could not start or stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ServerError {
+    /// The database could not be opened or read.
+    #[error("database {path}: {source}")]
+    Store {
+        /// Where.
+        path: PathBuf,
+        /// What failed.
+        source: StoreError,
+    },
+    /// Serving failed.
+    #[error("serving: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// Serves until `shutdown` resolves, then shuts down gracefully.
+pub async fn run(
+    listener: TcpListener,
+    config: ServerConfig,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServerError> {
+    let db_error = |source| ServerError::Store {
+        path: config.db.clone(),
+        source,
+    };
+    let store = Store::open(&config.db).await.map_err(db_error)?;
+    let metrics = Arc::new(Metrics::default());
+    let cancel = CancellationToken::new();
+    let tasks = TaskTracker::new();
+    let (alarm_tx, alarm_rx) = mpsc::channel(config.alarm_queue);
+    let (hub, _) = broadcast::channel(config.hub_capacity);
+    tasks.spawn(alarm_log::run(
+        store.clone(),
+        alarm_rx,
+        hub.clone(),
+        metrics.clone(),
+        cancel.clone(),
+    ));
+
+    let fleet = Fleet::new(ActorContext {
+        alarms: alarm_tx.clone(),
+        metrics: metrics.clone(),
+        tasks: tasks.clone(),
+        cancel: cancel.clone(),
+        stale_after: config.stale_after,
+        queue: config.vehicle_queue,
+    });
+    for row in store.vehicles().await.map_err(db_error)? {
+        // A restarted server starts each detector afresh: the vehicle is initializing again.
+        // A configuration that no longer builds one keeps the vehicle out of service, visibly.
+        let (cfg, detector) = match serde_json::from_str::<VehicleConfig>(&row.config) {
+            Ok(cfg) => {
+                let det = cfg
+                    .detector()
+                    .map_err(|e| format!("the stored configuration is invalid: {e}"));
+                (cfg, det)
+            }
+            Err(e) => (
+                VehicleConfig::default(),
+                Err(format!("the stored configuration does not parse: {e}")),
+            ),
+        };
+        if let Err(why) = &detector {
+            tracing::error!("vehicle {} is out of service: {why}", row.id);
+        }
+        fleet.spawn(&row.id, cfg, detector, row.token_hash, row.created_at);
+    }
+
+    let max = config.api.max_connections;
+    let state = Arc::new(Inner {
+        fleet,
+        store: store.clone(),
+        alarms: alarm_tx,
+        hub,
+        metrics,
+        ingest_permits: Arc::new(Semaphore::new(max)),
+        subscriber_permits: Arc::new(Semaphore::new(max)),
+        config: config.api.clone(),
+        tasks: tasks.clone(),
+        cancel: cancel.clone(),
+        registry: tokio::sync::Mutex::new(()),
+    });
+
+    let app = api::app(state.clone());
+    let stop = cancel.clone();
+    tasks.spawn(async move {
+        tokio::select! {
+            _ = shutdown => {
+                tracing::info!("shutting down");
+                stop.cancel();
+            }
+            _ = stop.cancelled() => {}
+        }
+    });
+    let served = axum::serve(listener, app)
+        .with_graceful_shutdown(cancel.clone().cancelled_owned())
+        .await;
+    // Axum stops on its own only after an error: make sure every task hears about it.
+    cancel.cancel();
+
+    // Drain: sockets close, actors finish their queues and hand over their last changes, and
+    // the alarm log commits everything once the last sender is gone.
+    state.fleet.clear();
+    drop(state);
+    tasks.close();
+    tasks.wait().await;
+    store.close().await;
+    Ok(served?)
+}

@@ -1,0 +1,359 @@
+//! The wire protocol between vehicles, operators and the server, used by the API and the
+//! clients alike: the sample codec (JSON and 72-byte binary records), the vehicle stream's
+//! hello and acks, and the alarm stream's messages. No I/O here, only encoding.
+//!
+//! Binary frames carry records of nine little-endian f64:
+//! `t, x, y, theta, theta_dot, tau1, tau2, tau3, tau4`.
+
+#![warn(missing_docs)]
+
+use crate::alarm::Entry;
+use crate::detector::{Detector, DetectorConfig, FrictionMode};
+use crate::dynamics::{InvalidParameter, NoiseModel, Sample, VehicleParams};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+/// Vehicle physical parameters without friction (friction is its own field of the
+/// registration).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BodyParams {
+    /// m, kg
+    pub mass: Option<f64>,
+    /// I, kg·m²
+    pub inertia: Option<f64>,
+    /// R, m
+    pub wheel_radius: Option<f64>,
+    /// a, m
+    pub half_width: Option<f64>,
+    /// b, m
+    pub half_length: Option<f64>,
+}
+
+/// A vehicle's registration (`PUT /vehicles/{id}`); every field is optional and missing ones
+/// take the paper's values.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct VehicleConfig {
+    /// The body.
+    #[serde(default)]
+    pub params: Option<BodyParams>,
+    /// β̄, or `"auto"` to estimate it.
+    #[serde(default)]
+    pub friction: Option<FrictionMode>,
+    /// Detector settings.
+    #[serde(default)]
+    pub detector: Option<DetectorConfig>,
+    /// The sensor noise (overrides `detector.threshold_model.noise`).
+    #[serde(default)]
+    pub noise: Option<NoiseModel>,
+}
+
+impl VehicleConfig {
+    /// The registration that builds exactly this detector's configuration.
+    pub fn of(params: VehicleParams, friction: FrictionMode, detector: DetectorConfig) -> Self {
+        VehicleConfig {
+            params: Some(BodyParams {
+                mass: Some(params.mass),
+                inertia: Some(params.inertia),
+                wheel_radius: Some(params.wheel_radius),
+                half_width: Some(params.half_width),
+                half_length: Some(params.half_length),
+            }),
+            friction: Some(friction),
+            detector: Some(detector),
+            noise: None,
+        }
+    }
+
+    /// The detector this configuration describes, or the parameter that prevents it.
+    pub fn detector(&self) -> Result<Detector, InvalidParameter> {
+        let mut p = VehicleParams::default();
+        if let Some(b) = self.params {
+            p.mass = b.mass.unwrap_or(p.mass);
+            p.inertia = b.inertia.unwrap_or(p.inertia);
+            p.wheel_radius = b.wheel_radius.unwrap_or(p.wheel_radius);
+            p.half_width = b.half_width.unwrap_or(p.half_width);
+            p.half_length = b.half_length.unwrap_or(p.half_length);
+        }
+        let mut d = self.detector.unwrap_or_default();
+        if let Some(n) = self.noise {
+            d.threshold_model.noise = n;
+        }
+        let mode = self.friction.unwrap_or(FrictionMode::Fixed(p.friction));
+        Detector::with_friction(p, d, mode)
+    }
+}
+
+/// Bytes of one binary sample record.
+pub const RECORD_BYTES: usize = 72;
+
+/// A frame or body that holds no samples at all (a single bad sample is a [`Rejection`]).
+#[derive(Debug, thiserror::Error)]
+pub enum FrameError {
+    /// A text body that is not UTF-8.
+    #[error("the body is not UTF-8")]
+    NotUtf8,
+    /// An array that is not JSON.
+    #[error("invalid JSON: {0}")]
+    Json(serde_json::Error),
+    /// JSON that is neither a sample object nor an array.
+    #[error("expected a sample object, an array of samples, or NDJSON")]
+    NotSamples,
+    /// An NDJSON line that is not JSON.
+    #[error("invalid JSON on NDJSON line {line}: {source}")]
+    NdjsonLine {
+        /// 1-based, counting non-blank lines.
+        line: usize,
+        /// The parser's complaint.
+        source: serde_json::Error,
+    },
+    /// Nothing but whitespace.
+    #[error("the body holds no samples")]
+    Empty,
+    /// A binary frame whose length is not a whole number of records.
+    #[error("binary frames carry {RECORD_BYTES}-byte records; got {0} bytes")]
+    RecordLength(usize),
+}
+
+/// One sample the server refused, by its position in the frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Rejection {
+    /// 0-based position in the frame or body.
+    pub index: usize,
+    /// The sample's time, when it had a finite one.
+    pub t: Option<f64>,
+    /// Why, in words.
+    pub reason: String,
+}
+
+/// The answer to a frame or a batch: how many samples were accepted, which were refused and
+/// why, and the latest vehicle time processed (the resume point).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Ack {
+    /// Vehicle time of the latest sample processed, over the vehicle's whole life.
+    pub last_t: Option<f64>,
+    /// Samples accepted from this frame.
+    pub accepted: usize,
+    /// Samples refused from this frame, in order.
+    pub rejected: Vec<Rejection>,
+}
+
+/// What the server sends on a vehicle's stream.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum VehicleMessage {
+    /// First message: `last_t` is the latest sample already processed, so a client that
+    /// reconnects resumes after it (no gap, no duplicate).
+    Hello {
+        /// The vehicle's id.
+        vehicle: String,
+        /// See above.
+        last_t: Option<f64>,
+    },
+    /// The answer to one frame.
+    Ack(Ack),
+}
+
+/// What the server sends on the alarm stream.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum AlarmMessage {
+    /// First message: the last committed seq when the subscription started.
+    Hello {
+        /// See above.
+        last_seq: i64,
+    },
+    /// One committed event, in seq order: `{"type": "alarm", "seq", "event", "alarm"}`.
+    Alarm(Box<Entry>),
+    /// The subscriber fell behind: the missed events follow, replayed from the store.
+    Resync {
+        /// How many live events were skipped.
+        missed: u64,
+        /// The replay starts after this seq.
+        from_seq: i64,
+    },
+}
+
+/// Samples that parsed, with their positions in the frame, and those that did not.
+#[derive(Debug, Default)]
+pub struct Parsed {
+    /// The samples that parsed, in order.
+    pub samples: Vec<Sample>,
+    /// The position in the frame of each of `samples`.
+    pub index: Vec<usize>,
+    /// Items that are not samples.
+    pub rejected: Vec<Rejection>,
+}
+
+impl Parsed {
+    fn push(&mut self, i: usize, v: Value) {
+        let t = v.get("t").and_then(Value::as_f64);
+        match serde_json::from_value::<Sample>(v) {
+            Ok(s) => {
+                self.samples.push(s);
+                self.index.push(i);
+            }
+            Err(e) => self.rejected.push(Rejection {
+                index: i,
+                t,
+                reason: format!("invalid sample: {e}"),
+            }),
+        }
+    }
+
+    /// Merges the detector's answer (indexed within `samples`) back into frame positions.
+    pub fn finish(mut self, ack: Ack) -> Ack {
+        for mut rej in ack.rejected {
+            rej.index = self.index[rej.index];
+            self.rejected.push(rej);
+        }
+        self.rejected.sort_by_key(|r| r.index);
+        Ack {
+            rejected: self.rejected,
+            ..ack
+        }
+    }
+}
+
+/// A JSON array of samples, one sample object, or NDJSON (one object per line).
+pub fn parse_json(body: &[u8]) -> Result<Parsed, FrameError> {
+    let text = std::str::from_utf8(body).map_err(|_| FrameError::NotUtf8)?;
+    let trimmed = text.trim_start();
+    let mut p = Parsed::default();
+    if trimmed.starts_with('[') {
+        // Fast path: a well-formed batch parses straight into samples.
+        if let Ok(samples) = serde_json::from_str::<Vec<Sample>>(text) {
+            p.index = (0..samples.len()).collect();
+            p.samples = samples;
+            return Ok(p);
+        }
+        let items: Vec<Value> = serde_json::from_str(text).map_err(FrameError::Json)?;
+        for (i, v) in items.into_iter().enumerate() {
+            p.push(i, v);
+        }
+        return Ok(p);
+    }
+    if let Ok(v) = serde_json::from_str::<Value>(text) {
+        if !v.is_object() {
+            return Err(FrameError::NotSamples);
+        }
+        p.push(0, v);
+        return Ok(p);
+    }
+    for (i, line) in text.lines().filter(|l| !l.trim().is_empty()).enumerate() {
+        let v: Value = serde_json::from_str(line).map_err(|source| FrameError::NdjsonLine {
+            line: i + 1,
+            source,
+        })?;
+        p.push(i, v);
+    }
+    if p.samples.is_empty() && p.rejected.is_empty() {
+        return Err(FrameError::Empty);
+    }
+    Ok(p)
+}
+
+/// Records of nine little-endian f64.
+pub fn parse_binary(frame: &[u8]) -> Result<Parsed, FrameError> {
+    if !frame.len().is_multiple_of(RECORD_BYTES) {
+        return Err(FrameError::RecordLength(frame.len()));
+    }
+    let mut p = Parsed::default();
+    for (i, rec) in frame.chunks_exact(RECORD_BYTES).enumerate() {
+        let f = |k: usize| {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(&rec[8 * k..8 * k + 8]);
+            f64::from_le_bytes(b)
+        };
+        p.samples.push(Sample {
+            t: f(0),
+            y: [f(1), f(2), f(3), f(4)],
+            tau: [f(5), f(6), f(7), f(8)],
+        });
+        p.index.push(i);
+    }
+    Ok(p)
+}
+
+/// Encodes samples in the binary frame layout.
+pub fn encode_binary(samples: &[Sample]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(samples.len() * RECORD_BYTES);
+    for s in samples {
+        for v in [
+            s.t, s.y[0], s.y[1], s.y[2], s.y[3], s.tau[0], s.tau[1], s.tau[2], s.tau[3],
+        ] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn sample(t: f64) -> Sample {
+        Sample {
+            t,
+            y: [1.0, -2.0, 0.5, 0.1],
+            tau: [0.1, 0.2, -0.3, 0.4],
+        }
+    }
+
+    #[test]
+    fn binary_round_trip() {
+        let s = [sample(0.0), sample(0.01)];
+        let p = parse_binary(&encode_binary(&s)).unwrap();
+        assert_eq!(p.samples, s);
+        assert!(matches!(
+            parse_binary(&[0; 71]),
+            Err(FrameError::RecordLength(71))
+        ));
+    }
+
+    #[test]
+    fn json_forms_and_per_sample_rejections() {
+        let one = serde_json::to_vec(&sample(1.0)).unwrap();
+        assert_eq!(parse_json(&one).unwrap().samples, [sample(1.0)]);
+        let nd = b"{\"t\":0,\"y\":[0,0,0,0],\"tau\":[0,0,0,0]}\n\n{\"t\":1}\n";
+        let p = parse_json(nd).unwrap();
+        assert_eq!((p.samples.len(), p.rejected.len()), (1, 1));
+        assert_eq!(p.rejected[0].index, 1);
+        assert_eq!(p.rejected[0].t, Some(1.0));
+        assert!(matches!(parse_json(b"42"), Err(FrameError::NotSamples)));
+        assert!(matches!(parse_json(b"  \n"), Err(FrameError::Empty)));
+        assert!(matches!(
+            parse_json(&[0xff, 0xfe]),
+            Err(FrameError::NotUtf8)
+        ));
+    }
+
+    #[test]
+    fn detector_rejections_map_back_to_frame_positions() {
+        let body = json!([{"t": 0}, sample(1.0), sample(0.5)]).to_string();
+        let p = parse_json(body.as_bytes()).unwrap();
+        let ack = Ack {
+            last_t: Some(1.0),
+            accepted: 1,
+            rejected: vec![Rejection {
+                index: 1,
+                t: Some(0.5),
+                reason: "late".into(),
+            }],
+        };
+        let merged = p.finish(ack);
+        let idx: Vec<usize> = merged.rejected.iter().map(|r| r.index).collect();
+        assert_eq!(idx, [0, 2]);
+    }
+
+    #[test]
+    fn messages_are_tagged_by_type() {
+        let m = VehicleMessage::Ack(Ack::default());
+        assert_eq!(serde_json::to_value(&m).unwrap()["type"], "ack");
+        let h: AlarmMessage =
+            serde_json::from_value(json!({"type": "hello", "last_seq": 7})).unwrap();
+        assert_eq!(h, AlarmMessage::Hello { last_seq: 7 });
+    }
+}

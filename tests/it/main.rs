@@ -1,0 +1,11 @@
+//! Every integration test in one binary: each separate test binary links the whole crate,
+//! which is minutes of CI on two cores.
+
+mod cli;
+mod common;
+mod dashboard;
+mod design_vectors;
+mod detection;
+mod scenarios;
+mod server;
+mod swarm;
