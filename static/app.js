@@ -13,7 +13,7 @@ const state = {
   ws: null,
 };
 const HISTORY = 600;
-const STATE_COLOUR = { healthy: "#1a9850", initializing: "#4575b4", fault: "#d73027", unisolated: "#f46d43", stale: "#9ca3af" };
+const STATE_COLOUR = { healthy: "#1a9850", initializing: "#4575b4", fault: "#d73027", unisolated: "#f46d43", stale: "#9ca3af", out_of_service: "#6b21a8" };
 const LINE_COLOUR = ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd"];
 
 function banner(text) {
@@ -351,7 +351,25 @@ function connectAlarms() {
 
 // ---- start ---------------------------------------------------------------
 
+// The alarm filters offer what the server's description says the history takes: the alarm
+// domain is defined once, on the server.
+async function loadFilterChoices() {
+  const r = await fetch("/openapi.json");
+  if (!r.ok) return;
+  const spec = await r.json();
+  const params = spec.paths["/api/v1/alarms"].get.parameters;
+  for (const [name, select] of [["kind", "#f-kind"], ["status", "#f-status"]]) {
+    const p = params.find((x) => x.name === name);
+    for (const v of (p && p.schema.enum) || []) {
+      const o = document.createElement("option");
+      o.textContent = v;
+      $(select).append(o);
+    }
+  }
+}
+
 if (state.token) $("#logout").hidden = false;
+loadFilterChoices();
 reloadAlarms();
 connectAlarms();
 pollVehicles();

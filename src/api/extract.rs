@@ -133,3 +133,123 @@ impl FromRequestParts<AppState> for Device {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::server::store::tests::temp_db;
+    use crate::server::{Server, ServerConfig};
+    use axum::body::Body;
+    use axum::http::{Request, StatusCode, header};
+    use serde_json::Value;
+    use tower::ServiceExt;
+
+    const ADMIN: &str = "admin-secret";
+
+    async fn server(name: &str) -> Server {
+        let mut cfg = ServerConfig {
+            db: temp_db(name),
+            ..ServerConfig::default()
+        };
+        cfg.api.admin_token = Some(ADMIN.into());
+        Server::open(&cfg).await.unwrap()
+    }
+
+    fn request(method: &str, uri: &str, token: Option<&str>, body: &str) -> Request<Body> {
+        let mut r = Request::builder().method(method).uri(uri);
+        if let Some(t) = token {
+            r = r.header(header::AUTHORIZATION, format!("Bearer {t}"));
+        }
+        r.body(Body::from(body.to_string())).unwrap()
+    }
+
+    async fn call(s: &Server, req: Request<Body>) -> (StatusCode, Value) {
+        let r = crate::api::app(s.state()).oneshot(req).await.unwrap();
+        let status = r.status();
+        let bytes = axum::body::to_bytes(r.into_body(), 1 << 20).await.unwrap();
+        (
+            status,
+            serde_json::from_slice(&bytes).unwrap_or(Value::Null),
+        )
+    }
+
+    async fn register(s: &Server, id: &str) -> String {
+        let (status, v) = call(
+            s,
+            request("PUT", &format!("/api/v1/vehicles/{id}"), Some(ADMIN), "{}"),
+        )
+        .await;
+        assert_eq!(status, StatusCode::CREATED, "{v}");
+        v["token"].as_str().unwrap().to_string()
+    }
+
+    #[tokio::test]
+    async fn operator_takes_only_the_admin_token() {
+        let s = server("extract-operator").await;
+        let device = register(&s, "ugv1").await;
+        let list = |t| request("GET", "/api/v1/vehicles", t, "");
+        let (status, body) = call(&s, list(None)).await;
+        assert_eq!(status, StatusCode::UNAUTHORIZED);
+        assert_eq!(body["status"], 401);
+        assert_eq!(
+            call(&s, list(Some("nope"))).await.0,
+            StatusCode::UNAUTHORIZED
+        );
+        assert_eq!(call(&s, list(Some(&device))).await.0, StatusCode::FORBIDDEN);
+        let (status, body) = call(&s, list(Some(ADMIN))).await;
+        assert_eq!(status, StatusCode::OK);
+        assert_eq!(body["items"][0]["id"], "ugv1");
+        // A query token counts only on a WebSocket upgrade.
+        let q = request(
+            "GET",
+            &format!("/api/v1/vehicles?access_token={ADMIN}"),
+            None,
+            "",
+        );
+        assert_eq!(call(&s, q).await.0, StatusCode::UNAUTHORIZED);
+        s.shutdown().await;
+    }
+
+    #[tokio::test]
+    async fn device_takes_only_its_own_token() {
+        let s = server("extract-device").await;
+        let one = register(&s, "ugv1").await;
+        let two = register(&s, "ugv2").await;
+        let body = r#"[{"t": 0, "y": [0, 0, 0, 0], "tau": [0, 0, 0, 0]}]"#;
+        let post = |t| request("POST", "/api/v1/vehicles/ugv1/samples", t, body);
+        assert_eq!(call(&s, post(None)).await.0, StatusCode::UNAUTHORIZED);
+        assert_eq!(
+            call(&s, post(Some(ADMIN))).await.0,
+            StatusCode::UNAUTHORIZED
+        );
+        assert_eq!(call(&s, post(Some(&two))).await.0, StatusCode::FORBIDDEN);
+        let (status, ack) = call(&s, post(Some(&one))).await;
+        assert_eq!(status, StatusCode::OK);
+        assert_eq!(ack["accepted"], 1);
+        s.shutdown().await;
+    }
+
+    #[tokio::test]
+    async fn a_browser_token_must_come_from_the_servers_own_origin() {
+        let s = server("extract-origin").await;
+        let upgrade = |origin: &str| {
+            Request::builder()
+                .uri(format!("/api/v1/alarms/stream?access_token={ADMIN}"))
+                .header(header::HOST, "127.0.0.1:8080")
+                .header(header::ORIGIN, origin)
+                .header(header::UPGRADE, "websocket")
+                .header(header::CONNECTION, "upgrade")
+                .header(header::SEC_WEBSOCKET_VERSION, "13")
+                .header(header::SEC_WEBSOCKET_KEY, "dGhlIHNhbXBsZSBub25jZQ==")
+                .body(Body::empty())
+                .unwrap()
+        };
+        let (status, body) = call(&s, upgrade("http://evil.example")).await;
+        assert_eq!(status, StatusCode::FORBIDDEN, "{body}");
+        // The origin matches: authentication passes (oneshot cannot complete an upgrade, so
+        // the answer is the upgrade extractor's, not ours).
+        let (status, _) = call(&s, upgrade("http://127.0.0.1:8080")).await;
+        assert_ne!(status, StatusCode::FORBIDDEN);
+        assert_ne!(status, StatusCode::UNAUTHORIZED);
+        s.shutdown().await;
+    }
+}

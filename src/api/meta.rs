@@ -60,6 +60,11 @@ fn query(name: &str, kind: &str, desc: &str) -> Value {
     json!({"name": name, "in": "query", "required": false, "schema": {"type": kind}, "description": desc})
 }
 
+/// A query parameter that takes one of a closed set of names.
+fn query_enum(name: &str, names: &[&str], desc: &str) -> Value {
+    json!({"name": name, "in": "query", "required": false, "schema": {"type": "string", "enum": names}, "description": desc})
+}
+
 /// The OpenAPI 3.1 description of every endpoint.
 pub fn spec() -> Value {
     let sample = json!({
@@ -113,7 +118,7 @@ pub fn spec() -> Value {
             "/api/v1/vehicles/{id}/stream": {"get": op("Vehicle sample stream (WebSocket). Text frames: a sample or an array; binary frames: 72-byte records of 9 little-endian f64 (t, x, y, theta, theta_dot, tau1..tau4). Server sends hello {last_t} then an ack {last_t, accepted, rejected} per frame. Close codes 1007 invalid frame, 1009 too big, 1008 deleted, 1001 shutdown.", ("101", "switching protocols"), &["401", "403", "404", "503"],
                 json!({"parameters": [id_param("id", "string"), query("access_token", "string", "device token for clients that cannot set headers")]}))},
             "/api/v1/alarms": {"get": op("Alarm history, newest first, cursor pagination: {items, next_cursor}", ("200", "page"), &["400", "401", "403"],
-                json!({"parameters": [query("vehicle", "string", ""), query("status", "string", &StatusFilter::NAMES.join(" | ")), query("kind", "string", &KindName::NAMES.join(" | ")), query("since", "string", "raised at or after (RFC 3339 UTC)"), query("limit", "integer", "1..500, default 50"), query("cursor", "string", "next_cursor of the previous page")]}))},
+                json!({"parameters": [query("vehicle", "string", ""), query_enum("status", StatusFilter::NAMES, "one status, or ACTIVE / CLEARED for both of a kind"), query_enum("kind", KindName::NAMES, "every actuator of actuator_fault, or one kind"), query("since", "string", "raised at or after (RFC 3339 UTC)"), query("limit", "integer", "1..500, default 50"), query("cursor", "string", "next_cursor of the previous page")]}))},
             "/api/v1/alarms/{id}/ack": {"post": op("Acknowledge an alarm", ("200", "the alarm"), &["400", "401", "403", "404"],
                 json!({"parameters": [id_param("id", "integer")], "requestBody": body(json!({"type": "object", "required": ["by"], "properties": {"by": {"type": "string"}, "comment": {"type": "string"}}}))}))},
             "/api/v1/alarms/stream": {"get": op(&format!("Live alarm events (WebSocket): hello {{last_seq}}, then {{type: alarm, seq, event ({}), alarm}}; since_seq replays from SQLite first; {{type: resync}} after falling behind", EventKind::NAMES.join(" | ")), ("101", "switching protocols"), &["400", "401", "403", "503"],

@@ -20,7 +20,7 @@ use std::sync::{Arc, Mutex};
 use tokio::sync::{mpsc, oneshot};
 use tokio::time::Instant;
 
-use super::fleet::{Refused, VehicleState};
+use super::fleet::{ConfigProblem, Refused, VehicleState};
 
 /// Alarm changes a vehicle may have waiting for the alarm log before it stops taking samples.
 pub const OUTBOX_LIMIT: usize = 1024;
@@ -45,7 +45,7 @@ pub(super) enum Message {
 pub(super) struct Actor {
     id: String,
     /// The detector, or why the configuration cannot build one (out of service).
-    detector: Result<Detector, String>,
+    detector: Result<Detector, ConfigProblem>,
     status: Arc<Mutex<VehicleStatus>>,
     ctx: ActorContext,
     outbox: VecDeque<Change>,
@@ -74,7 +74,7 @@ fn change_for(vehicle: &str, e: &AlarmEvent) -> Change {
 impl Actor {
     pub(super) fn new(
         id: String,
-        detector: Result<Detector, String>,
+        detector: Result<Detector, ConfigProblem>,
         status: Arc<Mutex<VehicleStatus>>,
         ctx: ActorContext,
     ) -> Self {

@@ -176,3 +176,111 @@ async fn commit_with_retry(
         backoff = (backoff * 2).min(MAX_BACKOFF);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::alarm::AlarmKind;
+    use crate::server::store::tests::{raise, temp_db};
+    use sqlx::Connection;
+
+    struct Log {
+        tx: Inbox,
+        hub: broadcast::Receiver<Arc<Entry>>,
+        metrics: Arc<Metrics>,
+        task: tokio::task::JoinHandle<()>,
+    }
+
+    fn start(store: &Store) -> Log {
+        let (tx, rx) = mpsc::channel(16);
+        let (hub, sub) = broadcast::channel(64);
+        let metrics = Arc::new(Metrics::default());
+        let task = tokio::spawn(run(
+            store.clone(),
+            rx,
+            hub,
+            metrics.clone(),
+            CancellationToken::new(),
+        ));
+        Log {
+            tx,
+            hub: sub,
+            metrics,
+            task,
+        }
+    }
+
+    #[tokio::test]
+    async fn publishes_what_it_committed_in_seq_order_and_answers_failures() {
+        let path = temp_db("log-failing");
+        let store = Store::open(&path).await.unwrap();
+        sqlx::query(
+            "CREATE TRIGGER refuse BEFORE INSERT ON alarms WHEN NEW.vehicle = 'bad' \
+             BEGIN SELECT RAISE(ABORT, 'refused'); END",
+        )
+        .execute(
+            &mut sqlx::SqliteConnection::connect(&format!("sqlite://{}", path.display()))
+                .await
+                .unwrap(),
+        )
+        .await
+        .unwrap();
+        let mut log = start(&store);
+        let (bad, bad_done) = Request::with_reply(raise("bad", AlarmKind::Unisolated));
+        log.tx
+            .send(Request::change(raise("ugv1", AlarmKind::Actuator(1))))
+            .await
+            .unwrap();
+        log.tx.send(bad).await.unwrap();
+        log.tx
+            .send(Request::change(raise("ugv2", AlarmKind::Actuator(2))))
+            .await
+            .unwrap();
+        assert!(matches!(
+            bad_done.await.unwrap(),
+            Err(CommitError::Change(_))
+        ));
+        let a = log.hub.recv().await.unwrap();
+        let b = log.hub.recv().await.unwrap();
+        assert_eq!((a.seq, a.alarm.vehicle.as_str()), (1, "ugv1"));
+        assert_eq!((b.seq, b.alarm.vehicle.as_str()), (2, "ugv2"));
+        assert_eq!(log.metrics.alarm_changes_failed.load(Relaxed), 1);
+        assert_eq!(log.metrics.alarms_raised.load(Relaxed), 2);
+        // Every entry published was committed first.
+        assert_eq!(store.events_since(0, 10).await.unwrap().len(), 2);
+        drop(log.tx);
+        log.task.await.unwrap();
+    }
+
+    #[tokio::test]
+    async fn a_locked_database_delays_changes_and_loses_none() {
+        let path = temp_db("log-locked");
+        let store = Store::open(&path).await.unwrap();
+        let mut log = start(&store);
+        let mut other = sqlx::SqliteConnection::connect(&format!("sqlite://{}", path.display()))
+            .await
+            .unwrap();
+        sqlx::query("BEGIN IMMEDIATE")
+            .execute(&mut other)
+            .await
+            .unwrap();
+        for k in 0..20 {
+            log.tx
+                .send(Request::change(raise(&format!("v{k}"), AlarmKind::Stale)))
+                .await
+                .unwrap();
+        }
+        tokio::time::sleep(Duration::from_millis(600)).await;
+        assert!(
+            log.hub.try_recv().is_err(),
+            "nothing is published before it commits"
+        );
+        sqlx::query("COMMIT").execute(&mut other).await.unwrap();
+        for k in 0..20 {
+            let e = log.hub.recv().await.unwrap();
+            assert_eq!((e.seq, e.alarm.vehicle.clone()), (k + 1, format!("v{k}")));
+        }
+        drop(log.tx);
+        log.task.await.unwrap();
+    }
+}

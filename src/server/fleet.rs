@@ -7,7 +7,7 @@ use super::alarm_log::{CommitError, Inbox};
 use super::metrics::Metrics;
 use crate::alarm::AlarmKind;
 use crate::detector::Detector;
-use crate::dynamics::Sample;
+use crate::dynamics::{InvalidParameter, Sample};
 use crate::wire::{Ack, VehicleConfig};
 use serde::Serialize;
 use std::collections::HashMap;
@@ -77,7 +77,7 @@ impl VehicleStatus {
         id: &str,
         config: VehicleConfig,
         created_at: String,
-        det: Result<&Detector, &str>,
+        det: Result<&Detector, &ConfigProblem>,
     ) -> Self {
         let (state, problem) = match det {
             Ok(_) => (VehicleState::Initializing, None),
@@ -128,6 +128,17 @@ impl VehicleStatus {
     }
 }
 
+/// Why a stored vehicle cannot be put back in service after a restart.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigProblem {
+    /// The stored registration is not valid JSON of a registration.
+    #[error("the stored configuration does not parse: {0}")]
+    Unparseable(String),
+    /// It parses, but a parameter is out of range.
+    #[error("the stored configuration is invalid: {0}")]
+    Invalid(#[from] InvalidParameter),
+}
+
 /// Why a vehicle did not take samples.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum Refused {
@@ -140,7 +151,7 @@ pub enum Refused {
         /// The vehicle.
         id: String,
         /// Why.
-        reason: String,
+        reason: ConfigProblem,
     },
 }
 
@@ -297,7 +308,7 @@ impl Fleet {
         &self,
         id: &str,
         config: VehicleConfig,
-        detector: Result<Detector, String>,
+        detector: Result<Detector, ConfigProblem>,
         token_hash: String,
         created_at: String,
     ) -> Arc<VehicleHandle> {
@@ -305,7 +316,7 @@ impl Fleet {
             id,
             config,
             created_at,
-            detector.as_ref().map_err(String::as_str),
+            detector.as_ref(),
         )));
         let (tx, rx) = mpsc::channel(self.ctx.queue);
         let actor = actor::Actor::new(id.to_string(), detector, status.clone(), self.ctx.clone());

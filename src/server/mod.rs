@@ -12,9 +12,9 @@ pub mod fleet;
 pub mod metrics;
 pub mod store;
 
-use crate::api::{self, ApiConfig, Inner};
+use crate::api::{self, ApiConfig, AppState, Inner};
 use crate::wire::VehicleConfig;
-use fleet::{ActorContext, Fleet};
+use fleet::{ActorContext, ConfigProblem, Fleet};
 use metrics::Metrics;
 use std::future::Future;
 use std::path::PathBuf;
@@ -72,97 +72,134 @@ pub enum ServerError {
     Io(#[from] std::io::Error),
 }
 
+/// A server that has opened its store, restored its vehicles and started its actors and
+/// alarm log, but serves nothing yet: [`Server::serve`] does, and tests drive
+/// [`Server::state`] through [`api::app`] with `oneshot`.
+pub struct Server {
+    state: AppState,
+    store: Store,
+    tasks: TaskTracker,
+    cancel: CancellationToken,
+}
+
+impl Server {
+    /// Opens the store (applying migrations), restores every registered vehicle and starts
+    /// the alarm log.
+    pub async fn open(config: &ServerConfig) -> Result<Self, ServerError> {
+        let db_error = |source| ServerError::Store {
+            path: config.db.clone(),
+            source,
+        };
+        let store = Store::open(&config.db).await.map_err(db_error)?;
+        let metrics = Arc::new(Metrics::default());
+        let cancel = CancellationToken::new();
+        let tasks = TaskTracker::new();
+        let (alarm_tx, alarm_rx) = mpsc::channel(config.alarm_queue);
+        let (hub, _) = broadcast::channel(config.hub_capacity);
+        tasks.spawn(alarm_log::run(
+            store.clone(),
+            alarm_rx,
+            hub.clone(),
+            metrics.clone(),
+            cancel.clone(),
+        ));
+
+        let fleet = Fleet::new(ActorContext {
+            alarms: alarm_tx.clone(),
+            metrics: metrics.clone(),
+            tasks: tasks.clone(),
+            cancel: cancel.clone(),
+            stale_after: config.stale_after,
+            queue: config.vehicle_queue,
+        });
+        for row in store.vehicles().await.map_err(db_error)? {
+            // A restarted server starts each detector afresh: the vehicle is initializing
+            // again. A configuration that no longer builds one keeps the vehicle out of
+            // service, visibly.
+            let (cfg, detector) = match serde_json::from_str::<VehicleConfig>(&row.config) {
+                Ok(cfg) => {
+                    let det = cfg.detector().map_err(ConfigProblem::from);
+                    (cfg, det)
+                }
+                Err(e) => (
+                    VehicleConfig::default(),
+                    Err(ConfigProblem::Unparseable(e.to_string())),
+                ),
+            };
+            if let Err(why) = &detector {
+                tracing::error!("vehicle {} is out of service: {why}", row.id);
+            }
+            fleet.spawn(&row.id, cfg, detector, row.token_hash, row.created_at);
+        }
+
+        let max = config.api.max_connections;
+        let state = Arc::new(Inner {
+            fleet,
+            store: store.clone(),
+            alarms: alarm_tx,
+            hub,
+            metrics,
+            ingest_permits: Arc::new(Semaphore::new(max)),
+            subscriber_permits: Arc::new(Semaphore::new(max)),
+            config: config.api.clone(),
+            tasks: tasks.clone(),
+            cancel: cancel.clone(),
+            registry: tokio::sync::Mutex::new(()),
+        });
+        Ok(Self {
+            state,
+            store,
+            tasks,
+            cancel,
+        })
+    }
+
+    /// The state every handler shares.
+    pub fn state(&self) -> AppState {
+        self.state.clone()
+    }
+
+    /// Serves on `listener` until `shutdown` resolves, then shuts down.
+    pub async fn serve(
+        self,
+        listener: TcpListener,
+        shutdown: impl Future<Output = ()> + Send + 'static,
+    ) -> Result<(), ServerError> {
+        let app = api::app(self.state.clone());
+        let stop = self.cancel.clone();
+        self.tasks.spawn(async move {
+            tokio::select! {
+                _ = shutdown => {
+                    tracing::info!("shutting down");
+                    stop.cancel();
+                }
+                _ = stop.cancelled() => {}
+            }
+        });
+        let served = axum::serve(listener, app)
+            .with_graceful_shutdown(self.cancel.clone().cancelled_owned())
+            .await;
+        self.shutdown().await;
+        Ok(served?)
+    }
+
+    /// Closes every socket with a reason, lets each actor finish its queue and hand over its
+    /// last changes, and returns once the alarm log has committed everything.
+    pub async fn shutdown(self) {
+        self.cancel.cancel();
+        self.state.fleet.clear();
+        drop(self.state);
+        self.tasks.close();
+        self.tasks.wait().await;
+        self.store.close().await;
+    }
+}
+
 /// Serves until `shutdown` resolves, then shuts down gracefully.
 pub async fn run(
     listener: TcpListener,
     config: ServerConfig,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServerError> {
-    let db_error = |source| ServerError::Store {
-        path: config.db.clone(),
-        source,
-    };
-    let store = Store::open(&config.db).await.map_err(db_error)?;
-    let metrics = Arc::new(Metrics::default());
-    let cancel = CancellationToken::new();
-    let tasks = TaskTracker::new();
-    let (alarm_tx, alarm_rx) = mpsc::channel(config.alarm_queue);
-    let (hub, _) = broadcast::channel(config.hub_capacity);
-    tasks.spawn(alarm_log::run(
-        store.clone(),
-        alarm_rx,
-        hub.clone(),
-        metrics.clone(),
-        cancel.clone(),
-    ));
-
-    let fleet = Fleet::new(ActorContext {
-        alarms: alarm_tx.clone(),
-        metrics: metrics.clone(),
-        tasks: tasks.clone(),
-        cancel: cancel.clone(),
-        stale_after: config.stale_after,
-        queue: config.vehicle_queue,
-    });
-    for row in store.vehicles().await.map_err(db_error)? {
-        // A restarted server starts each detector afresh: the vehicle is initializing again.
-        // A configuration that no longer builds one keeps the vehicle out of service, visibly.
-        let (cfg, detector) = match serde_json::from_str::<VehicleConfig>(&row.config) {
-            Ok(cfg) => {
-                let det = cfg
-                    .detector()
-                    .map_err(|e| format!("the stored configuration is invalid: {e}"));
-                (cfg, det)
-            }
-            Err(e) => (
-                VehicleConfig::default(),
-                Err(format!("the stored configuration does not parse: {e}")),
-            ),
-        };
-        if let Err(why) = &detector {
-            tracing::error!("vehicle {} is out of service: {why}", row.id);
-        }
-        fleet.spawn(&row.id, cfg, detector, row.token_hash, row.created_at);
-    }
-
-    let max = config.api.max_connections;
-    let state = Arc::new(Inner {
-        fleet,
-        store: store.clone(),
-        alarms: alarm_tx,
-        hub,
-        metrics,
-        ingest_permits: Arc::new(Semaphore::new(max)),
-        subscriber_permits: Arc::new(Semaphore::new(max)),
-        config: config.api.clone(),
-        tasks: tasks.clone(),
-        cancel: cancel.clone(),
-        registry: tokio::sync::Mutex::new(()),
-    });
-
-    let app = api::app(state.clone());
-    let stop = cancel.clone();
-    tasks.spawn(async move {
-        tokio::select! {
-            _ = shutdown => {
-                tracing::info!("shutting down");
-                stop.cancel();
-            }
-            _ = stop.cancelled() => {}
-        }
-    });
-    let served = axum::serve(listener, app)
-        .with_graceful_shutdown(cancel.clone().cancelled_owned())
-        .await;
-    // Axum stops on its own only after an error: make sure every task hears about it.
-    cancel.cancel();
-
-    // Drain: sockets close, actors finish their queues and hand over their last changes, and
-    // the alarm log commits everything once the last sender is gone.
-    state.fleet.clear();
-    drop(state);
-    tasks.close();
-    tasks.wait().await;
-    store.close().await;
-    Ok(served?)
+    Server::open(&config).await?.serve(listener, shutdown).await
 }

@@ -527,3 +527,238 @@ async fn apply(
     }
     Ok(entries)
 }
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// A fresh database file of its own for one test.
+    pub(crate) fn temp_db(name: &str) -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("ugv-fdi-unit-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir.join("store.db")
+    }
+
+    pub(crate) fn raise(vehicle: &str, kind: AlarmKind) -> Change {
+        Change::Raise {
+            vehicle: vehicle.into(),
+            kind,
+            t: Some(1.5),
+            residuals: Some([0.1, 0.2, 0.01, 0.3]),
+            thresholds: Some([0.05; 4]),
+        }
+    }
+
+    /// Commits one batch from the next free seq, expecting the transaction to succeed.
+    async fn commit(store: &Store, changes: &[Change]) -> Vec<Result<Vec<Entry>, StoreError>> {
+        let next = store.last_seq().await.unwrap() + 1;
+        store
+            .commit(changes, next, "2026-12-13T08:00:00.000Z")
+            .await
+            .unwrap()
+    }
+
+    fn events(r: &[Result<Vec<Entry>, StoreError>]) -> Vec<(i64, EventKind)> {
+        r.iter()
+            .flat_map(|e| e.as_ref().unwrap().iter().map(|e| (e.seq, e.event)))
+            .collect()
+    }
+
+    #[tokio::test]
+    async fn migrations_apply_once_and_reopen() {
+        let path = temp_db("migrations");
+        let s = Store::open(&path).await.unwrap();
+        assert_eq!(s.last_seq().await.unwrap(), 0);
+        assert!(s.vehicles().await.unwrap().is_empty());
+        s.close().await;
+        let s = Store::open(&path).await.unwrap();
+        let n: i64 = sqlx::query("SELECT COUNT(*) AS n FROM _sqlx_migrations")
+            .fetch_one(&s.pool)
+            .await
+            .unwrap()
+            .get("n");
+        assert_eq!(n, 1);
+    }
+
+    #[tokio::test]
+    async fn one_active_alarm_per_vehicle_kind_and_actuator() {
+        let s = Store::open(&temp_db("one-active")).await.unwrap();
+        let a3 = AlarmKind::Actuator(3);
+        let r = commit(
+            &s,
+            &[
+                raise("ugv1", a3),
+                raise("ugv1", a3),
+                raise("ugv1", AlarmKind::Actuator(2)),
+                raise("ugv2", a3),
+            ],
+        )
+        .await;
+        assert_eq!(
+            events(&r),
+            [
+                (1, EventKind::Raised),
+                (2, EventKind::Updated),
+                (3, EventKind::Raised),
+                (4, EventKind::Raised)
+            ]
+        );
+        let active = s
+            .alarms(&AlarmQuery {
+                vehicle: Some("ugv1".into()),
+                status: Some(StatusFilter::Active),
+                limit: 10,
+                ..AlarmQuery::default()
+            })
+            .await
+            .unwrap();
+        assert_eq!(active.len(), 2);
+        // The index refuses a second active row even from outside the alarm log.
+        let dup = sqlx::query(
+            "INSERT INTO alarms (seq, vehicle, kind, actuator, status, active, raised_at) \
+             VALUES (99, 'ugv1', 'actuator_fault', 3, 'ACTIVE_UNACK', 1, 'x')",
+        )
+        .execute(&s.pool)
+        .await;
+        assert!(dup.is_err());
+        // Cleared, the kind may be raised again: a new alarm.
+        let clear = Change::Clear {
+            vehicle: "ugv1".into(),
+            kind: a3,
+            t: Some(9.0),
+        };
+        let r = commit(&s, &[clear.clone(), clear, raise("ugv1", a3)]).await;
+        assert_eq!(
+            events(&r),
+            [(5, EventKind::Cleared), (6, EventKind::Raised)]
+        );
+        assert!(
+            r[1].as_ref().unwrap().is_empty(),
+            "clearing nothing is no event"
+        );
+    }
+
+    #[tokio::test]
+    async fn events_replay_by_seq_in_order() {
+        let s = Store::open(&temp_db("replay")).await.unwrap();
+        for k in 0..30 {
+            commit(&s, &[raise(&format!("v{k}"), AlarmKind::Unisolated)]).await;
+        }
+        let all = s.events_since(0, 1000).await.unwrap();
+        let seqs: Vec<i64> = all.iter().map(|e| e.seq).collect();
+        assert_eq!(seqs, (1..=30).collect::<Vec<_>>());
+        let page = s.events_since(10, 5).await.unwrap();
+        let seqs: Vec<i64> = page.iter().map(|e| e.seq).collect();
+        assert_eq!(seqs, [11, 12, 13, 14, 15]);
+        assert_eq!(page[0].alarm.vehicle, "v10");
+        assert_eq!(page[0].alarm.kind, AlarmKind::Unisolated);
+    }
+
+    #[tokio::test]
+    async fn acks_change_the_status_and_keep_the_first_time() {
+        let s = Store::open(&temp_db("acks")).await.unwrap();
+        let r = commit(&s, &[raise("ugv1", AlarmKind::Actuator(1))]).await;
+        let id = r[0].as_ref().unwrap()[0].alarm.id;
+        let ack = |by: &str| Change::Ack {
+            id,
+            by: by.into(),
+            comment: Some("checked".into()),
+        };
+        let r = commit(&s, &[ack("ana")]).await;
+        let a = &r[0].as_ref().unwrap()[0].alarm;
+        assert_eq!(a.status, AlarmStatus::ActiveAck);
+        assert_eq!(a.acked_by.as_deref(), Some("ana"));
+        let first = a.acked_at.clone();
+        let r = commit(
+            &s,
+            &[
+                Change::Clear {
+                    vehicle: "ugv1".into(),
+                    kind: AlarmKind::Actuator(1),
+                    t: Some(3.0),
+                },
+                Change::Ack {
+                    id: 999,
+                    by: "ana".into(),
+                    comment: None,
+                },
+            ],
+        )
+        .await;
+        assert_eq!(
+            r[0].as_ref().unwrap()[0].alarm.status,
+            AlarmStatus::ClearedAck
+        );
+        assert!(
+            r[1].as_ref().unwrap().is_empty(),
+            "an unknown id is no event"
+        );
+        assert_eq!(s.alarm(id).await.unwrap().unwrap().acked_at, first);
+    }
+
+    #[tokio::test]
+    async fn a_failing_change_does_not_drop_its_batch() {
+        let s = Store::open(&temp_db("failing")).await.unwrap();
+        sqlx::query(
+            "CREATE TRIGGER refuse BEFORE INSERT ON alarms WHEN NEW.vehicle = 'bad' \
+             BEGIN SELECT RAISE(ABORT, 'refused'); END",
+        )
+        .execute(&s.pool)
+        .await
+        .unwrap();
+        let r = commit(
+            &s,
+            &[
+                raise("ugv1", AlarmKind::Actuator(1)),
+                raise("bad", AlarmKind::Actuator(1)),
+                raise("ugv2", AlarmKind::Actuator(2)),
+            ],
+        )
+        .await;
+        assert!(r[1].is_err());
+        let seqs: Vec<i64> = [&r[0], &r[2]]
+            .iter()
+            .map(|e| e.as_ref().unwrap()[0].seq)
+            .collect();
+        assert_eq!(seqs, [1, 2], "no gap where the failed change was");
+        let logged = s.events_since(0, 10).await.unwrap();
+        let who: Vec<&str> = logged.iter().map(|e| e.alarm.vehicle.as_str()).collect();
+        assert_eq!(who, ["ugv1", "ugv2"]);
+    }
+
+    #[tokio::test]
+    async fn clear_all_clears_every_active_alarm_of_a_vehicle() {
+        let s = Store::open(&temp_db("clear-all")).await.unwrap();
+        commit(
+            &s,
+            &[
+                raise("ugv1", AlarmKind::Actuator(4)),
+                raise("ugv1", AlarmKind::Stale),
+                raise("ugv2", AlarmKind::Stale),
+            ],
+        )
+        .await;
+        let r = commit(
+            &s,
+            &[Change::ClearAll {
+                vehicle: "ugv1".into(),
+            }],
+        )
+        .await;
+        assert_eq!(
+            events(&r),
+            [(4, EventKind::Cleared), (5, EventKind::Cleared)]
+        );
+        let active = s
+            .alarms(&AlarmQuery {
+                status: Some(StatusFilter::Active),
+                limit: 10,
+                ..AlarmQuery::default()
+            })
+            .await
+            .unwrap();
+        let who: Vec<&str> = active.iter().map(|a| a.vehicle.as_str()).collect();
+        assert_eq!(who, ["ugv2"]);
+    }
+}

@@ -204,6 +204,13 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it() {
         "document.querySelectorAll('#map circle[data-vehicle]').length === 5",
     )
     .await;
+    b.wait_for(
+        "the alarm filters, from the server's description",
+        "[...document.querySelectorAll('#f-kind option')].map(o => o.textContent).join() === \
+         'any kind,actuator_fault,unisolated_fault,stale' && \
+         document.querySelectorAll('#f-status option').length === 7",
+    )
+    .await;
     let sel = "#alarms li[data-vehicle='ugv2'][data-kind='actuator_fault'][data-actuator='2']";
     b.wait_for(
         "ugv2's fault alarm, live",
