@@ -36,7 +36,7 @@ pub fn calibrate(a: &CalibrateArgs) -> Result<(), CliError> {
         );
     }
     // A floor at a tenth of the model's thresholds keeps a noise-free log from giving zero.
-    let model = det.thresholds();
+    let model = det.static_thresholds();
     let thresholds: Vec<f64> = (0..4)
         .map(|j| (a.margin * r.max_armed[j]).max(0.1 * model[j]))
         .collect();

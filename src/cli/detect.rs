@@ -2,7 +2,7 @@
 //! a log and its summary are shared with `calibrate`.
 
 use super::{CliError, DetectorArgs};
-use crate::detector::{AlarmEvent, Detector, Transition};
+use crate::detector::{AlarmEvent, Detector, Excitation, Restart, SampleError, Transition};
 use crate::samplelog::{LogError, Reader};
 use clap::Args;
 use std::io::{BufRead, BufReader, Write};
@@ -38,10 +38,13 @@ pub(super) struct Replay {
     pub armed_samples: u64,
     pub max_armed: [f64; 4],
     pub events: Vec<AlarmEvent>,
+    /// Implausible samples skipped (the server refuses them one by one the same way).
+    skipped: u64,
 }
 
 /// Feeds every sample of the log to `det`, calling `on_event` for each alarm event. The first
-/// malformed or refused sample stops the replay with an error naming its line.
+/// malformed sample, or one that is not finite or goes back in time, stops the replay with an
+/// error naming its line; an implausible one (a glitch) is skipped with a warning naming it.
 pub(super) fn replay(
     path: &Path,
     det: &mut Detector,
@@ -55,11 +58,33 @@ pub(super) fn replay(
             path: name.clone(),
             source,
         })?;
-        let step = det.push(&s).map_err(|source| CliError::Sample {
-            path: name.clone(),
-            line: reader.line(),
-            source,
-        })?;
+        let step = match det.push(&s) {
+            Ok(step) => step,
+            Err(e @ SampleError::Implausible(_)) => {
+                eprintln!("warning: {name}: line {}: skipped: {e}", reader.line());
+                r.skipped += 1;
+                continue;
+            }
+            Err(source) => {
+                return Err(CliError::Sample {
+                    path: name,
+                    line: reader.line(),
+                    source,
+                });
+            }
+        };
+        match step.restart {
+            Some(Restart::Healed) => eprintln!(
+                "warning: {name}: line {}: detector_reset: the state was not finite; the bank restarted unarmed",
+                reader.line()
+            ),
+            Some(Restart::ClockReset) => eprintln!(
+                "note: {name}: line {}: the clock jumped to t = {}; the bank restarted unarmed",
+                reader.line(),
+                s.t
+            ),
+            _ => {}
+        }
         r.samples += 1;
         r.first_t.get_or_insert(s.t);
         r.last_t = s.t;
@@ -95,9 +120,18 @@ pub(super) fn summary(r: &Replay, det: &Detector) -> String {
         Some(t) => s += &format!("armed at t = {t:.2} s; "),
         None => s += "never armed (residuals did not settle); ",
     }
-    s += &format!("β̄ = {:.4}", det.friction_nominal());
-    if let Some(b) = det.friction_estimate() {
-        s += &format!(", β̂ = {b:.4}");
+    let f = det.friction_status();
+    let source = serde_json::to_value(f.source).unwrap_or_default();
+    s += &format!(
+        "β̄ = {:.4} ({}, ±{:.1} %)",
+        f.nominal,
+        source.as_str().unwrap_or(""),
+        100.0 * f.uncertainty
+    );
+    match (f.estimate, f.excitation) {
+        (Some(b), _) => s += &format!(", β̂ = {b:.4}"),
+        (None, Excitation::Insufficient) => s += ", β̂ not supported (too little excitation)",
+        (None, _) => {}
     }
     s += &format!("; thresholds {:.4?}\n", det.thresholds());
     let raised = r
@@ -105,6 +139,9 @@ pub(super) fn summary(r: &Replay, det: &Detector) -> String {
         .iter()
         .filter(|e| e.transition == Transition::Raised)
         .count();
+    if r.skipped > 0 {
+        s += &format!("{} implausible sample(s) skipped\n", r.skipped);
+    }
     s += &format!("{raised} alarm(s) raised\n");
     for e in &r.events {
         s += &format!("  t = {:9.3} s  {:?}  {}\n", e.t, e.transition, e.kind);

@@ -85,6 +85,17 @@ impl ObserverBank {
         u_acc
     }
 
+    /// Φ(Δt), Γ(Δt) in block form (cached: free for the Δt just propagated).
+    pub fn discretization(&mut self, dt: f64) -> &super::discretize::BlockZoh {
+        self.disc.get(dt)
+    }
+
+    /// `‖z_j[4..5]‖`: observer j's velocity estimate up to its H_j y part, whose norm is at
+    /// most `c |θ̇|` (see `thresholds::yaw_coupling`).
+    pub fn velocity_norm(&self, j: usize) -> f64 {
+        self.z[(3, j)].hypot(self.z[(4, j)])
+    }
+
     /// x̂_j = z_j - H_j y.
     pub fn estimate(&self, j: usize, y: &Vector4<f64>) -> Vector6<f64> {
         self.z.column(j) - self.design.h_column(j, y[2]) * y[3]

@@ -5,6 +5,7 @@
 use super::decision::Holds;
 use super::design::ObserverPoles;
 use super::friction::FrictionConfig;
+use super::gates::SampleLimits;
 use super::thresholds::ThresholdModel;
 use crate::dynamics::InvalidParameter;
 use serde::{Deserialize, Serialize};
@@ -91,6 +92,8 @@ pub struct DetectorConfig {
     pub friction_estimator: FrictionConfig,
     /// Time constant with which β̄ follows β̂ in auto mode while healthy, s.
     pub friction_adapt_time: f64,
+    /// Physical bounds a sample must meet before it reaches the bank.
+    pub limits: SampleLimits,
 }
 
 impl Default for DetectorConfig {
@@ -107,6 +110,7 @@ impl Default for DetectorConfig {
             max_warmup: 30.0,
             friction_estimator: FrictionConfig::default(),
             friction_adapt_time: 20.0,
+            limits: SampleLimits::default(),
         }
     }
 }
@@ -147,10 +151,23 @@ impl DetectorConfig {
             ("friction_estimator.filter_time", f.filter_time),
             ("friction_estimator.forgetting_time", f.forgetting_time),
             ("friction_estimator.convergence", f.convergence),
+            ("limits.speed_margin", self.limits.speed_margin),
+            ("limits.max_yaw_rate", self.limits.max_yaw_rate),
+            ("limits.max_torque", self.limits.max_torque),
         ] {
             InvalidParameter::positive(name, v)?;
         }
-        Ok(())
+        InvalidParameter::non_negative("limits.position_slack", self.limits.position_slack)?;
+        // The scheduled thresholds' bound needs the envelope to decay slower than the slowest
+        // position pole and the residual filter (see `thresholds`).
+        let decay = self.threshold_model.envelope_decay;
+        let slowest = -self.poles.position[0].max(self.poles.position[1]);
+        InvalidParameter::check(
+            "threshold_model.envelope_decay",
+            decay,
+            decay * slowest > 1.0 && decay > self.residual_filter,
+            "longer than the slowest position pole's time constant and the residual filter",
+        )
     }
 }
 

@@ -56,6 +56,22 @@ impl Default for FrictionConfig {
 
 const CHANNELS: usize = 6;
 
+/// Relative standard error up to which the data supports an estimate.
+pub const SUPPORTED_ERROR: f64 = 0.25;
+
+/// How much the motion so far tells about β.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Excitation {
+    /// Nothing has been learned yet.
+    None,
+    /// An estimate exists, but its standard error is too large for it to mean anything (slow
+    /// or straight motion): it is reported as such and not used.
+    Insufficient,
+    /// The estimate is supported by the data.
+    Sufficient,
+}
+
 /// Six channels (x, y, θ̇, u_x, u_y, u_θ) through `F(s) = 1/(T s + 1)²`, as states
 /// `[F q, sF q]`, discretised exactly with the input held over each interval.
 #[derive(Debug, Clone)]
@@ -244,7 +260,7 @@ impl FrictionRls {
         self.newer.time += dt;
         self.block_age += dt;
         if self.block_age >= self.cfg.commit_delay {
-            self.previous_estimate = self.estimate();
+            self.previous_estimate = self.solution();
             let older = std::mem::replace(&mut self.older, self.newer);
             self.committed.add(&older);
             self.learned_for += older.time;
@@ -253,15 +269,21 @@ impl FrictionRls {
         }
     }
 
-    /// β̂, once any excitation has been seen.
-    pub fn estimate(&self) -> Option<f64> {
+    /// The unconstrained least-squares solution.
+    fn solution(&self) -> Option<f64> {
         let c = &self.committed;
         (c.pp > 1e-9).then(|| c.py / c.pp)
     }
 
-    /// The standard error of β̂.
+    /// β̂, once any excitation has been seen: the least-squares estimate under β ≥ 0 (for
+    /// one parameter, the unconstrained one clamped at 0).
+    pub fn estimate(&self) -> Option<f64> {
+        self.solution().map(|b| b.max(0.0))
+    }
+
+    /// The standard error of the unconstrained estimate.
     pub fn std_error(&self) -> Option<f64> {
-        let beta = self.estimate()?;
+        let beta = self.solution()?;
         let c = &self.committed;
         let rss = (c.yy - beta * c.py).max(0.0);
         let var = rss / (c.n - 1.0).max(1.0);
@@ -270,10 +292,22 @@ impl FrictionRls {
         Some((var / c.pp).sqrt())
     }
 
+    /// Whether the data can support the estimate: its standard error is within
+    /// [`SUPPORTED_ERROR`] of it (of 1 for estimates below 1: the noise floor is absolute).
+    pub fn excitation(&self) -> Excitation {
+        match (self.solution(), self.std_error()) {
+            (Some(b), Some(se)) if se <= SUPPORTED_ERROR * b.abs().max(1.0) && b > -2.0 * se => {
+                Excitation::Sufficient
+            }
+            (Some(_), _) => Excitation::Insufficient,
+            _ => Excitation::None,
+        }
+    }
+
     /// The estimate has learned long enough, its standard error is within the convergence
     /// tolerance, and it has stopped moving.
     pub fn converged(&self) -> bool {
-        match (self.estimate(), self.std_error(), self.previous_estimate) {
+        match (self.solution(), self.std_error(), self.previous_estimate) {
             (Some(b), Some(se), Some(prev)) => {
                 let tol = self.cfg.convergence * b.max(1.0);
                 self.learned_for >= self.cfg.min_time

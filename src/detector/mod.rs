@@ -19,12 +19,15 @@ pub mod decision;
 pub mod design;
 pub mod discretize;
 pub mod friction;
-mod thresholds;
+mod gates;
+pub mod thresholds;
 pub mod zoh;
 
 pub use config::{DetectorConfig, FrictionMode, InvalidFriction};
 pub use decision::{AlarmEvent, Events, Holds, Isolation, Transition};
 pub use design::{Design, ObserverPoles, Polytope};
+pub use friction::Excitation;
+pub use gates::{Implausible, SampleLimits};
 pub use thresholds::ThresholdModel;
 
 use crate::alarm::AlarmKind;
@@ -34,7 +37,12 @@ use decision::{AlarmLogic, classify};
 use friction::FrictionRls;
 use nalgebra::Vector4;
 use serde::{Deserialize, Serialize};
+use thresholds::{MismatchBound, Schedule, mismatch_rate, yaw_coupling};
 use zoh::Decay;
+
+/// A forward clock jump longer than this, s, is counted as a clock reset rather than a gap
+/// (both restart the bank).
+pub const CLOCK_JUMP: f64 = 3600.0;
 
 /// Where the detector is in its life cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -51,14 +59,32 @@ pub enum DetectorState {
 }
 
 /// Why a sample was refused. A refused sample changes nothing.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum SampleError {
     /// A NaN or an infinity.
     #[error("sample contains a NaN or infinite number")]
     NotFinite,
-    /// The sample's time is not after the last accepted one.
+    /// The sample's time is not after the last accepted one (and not so far back that it is a
+    /// clock reset).
     #[error("sample time is not after the previous sample's")]
     TimeNotIncreasing,
+    /// Finite, but not believable.
+    #[error("implausible sample: {0}")]
+    Implausible(#[from] Implausible),
+}
+
+/// Why the bank started afresh (unarmed) on a sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Restart {
+    /// The first sample.
+    Start,
+    /// More than `gap_limit` since the previous accepted sample.
+    Gap,
+    /// The clock went back by more than `gap_limit`, or forward by more than [`CLOCK_JUMP`].
+    ClockReset,
+    /// The state became non-finite (`detector_reset`): the bank never stays poisoned.
+    Healed,
 }
 
 /// What one sample produced.
@@ -73,6 +99,40 @@ pub struct Step {
     pub armed: bool,
     /// The alarm transitions this sample caused.
     pub events: Events,
+    /// The bank started afresh on this sample, and why.
+    pub restart: Option<Restart>,
+}
+
+/// Where β̄ comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FrictionSource {
+    /// Configured: `friction` is a number.
+    Fixed,
+    /// `auto`, not armed yet: estimating, until the estimate converges or `max_warmup` passes.
+    Estimating,
+    /// `auto` armed on the configured β̄ as a prior: the estimate had not converged by
+    /// `max_warmup` (slow or straight motion). It keeps estimating.
+    Prior,
+    /// `auto` on its converged estimate.
+    Estimated,
+}
+
+/// What the detector knows of friction now.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FrictionStatus {
+    /// Where β̄ comes from.
+    pub source: FrictionSource,
+    /// β̄, the friction the observers use.
+    pub nominal: f64,
+    /// The relative friction error the thresholds tolerate.
+    pub uncertainty: f64,
+    /// β̂ (≥ 0), when the data supports it.
+    pub estimate: Option<f64>,
+    /// Its standard error.
+    pub std_error: Option<f64>,
+    /// Whether the motion so far supports an estimate.
+    pub excitation: Excitation,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -88,10 +148,15 @@ pub struct Detector {
     params: VehicleParams,
     config: DetectorConfig,
     mode: FrictionMode,
+    source: FrictionSource,
     thresholds: [f64; 4],
+    schedule: Schedule,
+    bound: MismatchBound,
+    /// After β̄ moves, the thresholds fall no faster than the observers' old bias decays.
+    floor: f64,
+    floor_decay: Decay,
     bank: ObserverBank,
     friction: FrictionRls,
-    friction_armed: bool,
     /// β̄ follows β̂ through this first-order filter; the design follows it in steps.
     friction_target: f64,
     logic: AlarmLogic,
@@ -104,6 +169,9 @@ pub struct Detector {
     settled_since: Option<f64>,
     armed: bool,
     samples: u64,
+    resets: u64,
+    /// The mismatch rate at the configured envelope's bound (`max_speed`, `max_yaw_rate`).
+    max_rate: f64,
 }
 
 impl Detector {
@@ -113,7 +181,7 @@ impl Detector {
     }
 
     /// Builds a detector that knows friction as `mode` says; with [`FrictionMode::Auto`],
-    /// `params.friction` is the starting guess.
+    /// `params.friction` is the starting guess and the prior.
     pub fn with_friction(
         mut params: VehicleParams,
         config: DetectorConfig,
@@ -125,14 +193,26 @@ impl Detector {
         params.validate()?;
         config.validate()?;
         let design = Design::new(params, params.friction, config.poles);
+        let m = &config.threshold_model;
+        let cap = m.max_mismatch_rate(&params);
         let mut det = Self {
             params,
             config,
             mode,
+            source: match mode {
+                FrictionMode::Fixed(_) => FrictionSource::Fixed,
+                FrictionMode::Auto => FrictionSource::Estimating,
+            },
             thresholds: [0.0; 4],
+            schedule: Schedule {
+                noise: 0.0,
+                slope: 0.0,
+            },
+            bound: MismatchBound::new(m.envelope_decay),
+            floor: 0.0,
+            floor_decay: Decay::new(2.0 * config.poles.slowest_time_constant()),
             bank: ObserverBank::new(design),
             friction: FrictionRls::new(config.friction_estimator, params.mass, params.inertia),
-            friction_armed: mode != FrictionMode::Auto,
             friction_target: params.friction,
             logic: AlarmLogic::new(config.holds),
             prev: None,
@@ -144,26 +224,69 @@ impl Detector {
             settled_since: None,
             armed: false,
             samples: 0,
+            resets: 0,
+            max_rate: cap,
         };
-        det.update_thresholds();
+        det.update_schedule();
+        det.refresh_thresholds();
         Ok(det)
     }
 
-    /// Thresholds from the configuration, or derived for the current β̄ (see [`ThresholdModel`]);
-    /// in auto mode with the tolerance of a converged estimate.
-    fn update_thresholds(&mut self) {
+    /// The relative friction error the thresholds tolerate now.
+    fn uncertainty(&self) -> f64 {
         let m = &self.config.threshold_model;
         let beta_bar = self.bank.design().beta_bar.max(1e-3);
-        let uncertainty = match (self.mode, self.friction.std_error()) {
+        match self.source {
+            FrictionSource::Fixed => m.friction_uncertainty,
+            FrictionSource::Estimating | FrictionSource::Prior => m.friction_prior_uncertainty,
             // Three standard errors of the estimate, but never below the configured tolerance.
-            (FrictionMode::Auto, Some(se)) if self.friction_armed => {
-                m.auto_friction_uncertainty.max(3.0 * se / beta_bar)
-            }
-            _ => m.friction_uncertainty,
+            FrictionSource::Estimated => match self.friction.std_error() {
+                Some(se) => m.auto_friction_uncertainty.max(3.0 * se / beta_bar),
+                None => m.friction_prior_uncertainty,
+            },
+        }
+    }
+
+    /// The parts of the scheduled threshold that change with the design or with what is known
+    /// of friction (see [`thresholds`]).
+    fn update_schedule(&mut self) {
+        let m = &self.config.threshold_model;
+        let dbeta = self.uncertainty() * self.bank.design().beta_bar.max(1e-3);
+        self.schedule = Schedule {
+            noise: m.noise_term(self.config.residual_filter),
+            slope: m.margin * dbeta,
         };
-        self.thresholds = self.config.thresholds.unwrap_or_else(|| {
-            m.thresholds(self.bank.design(), self.config.residual_filter, uncertainty)
-        });
+    }
+
+    /// δ from the held bias bound and the floor.
+    fn refresh_thresholds(&mut self) {
+        self.thresholds = self
+            .config
+            .thresholds
+            .unwrap_or([self.schedule.at(self.bound.value()).max(self.floor); 4]);
+    }
+
+    /// Advances the bias bound over an interval of `dt` with the residual filter's gain
+    /// `alpha` and this sample's mismatch rate (capped at the configured envelope's bound),
+    /// and sets δ.
+    fn update_thresholds(&mut self, dt: f64, alpha: f64, rate: f64) {
+        let zoh = self.bank.discretization(dt);
+        self.bound
+            .update(&zoh.pos, alpha, dt, rate.min(self.max_rate));
+        self.floor *= self.floor_decay.factor(dt);
+        self.refresh_thresholds();
+    }
+
+    /// The thresholds of the paper's single-δ design: the worst case over the configured
+    /// envelope (`max_speed`, `max_yaw_rate`), for the current β̄ and friction knowledge.
+    pub fn static_thresholds(&self) -> [f64; 4] {
+        self.config.thresholds.unwrap_or_else(|| {
+            self.config.threshold_model.thresholds(
+                self.bank.design(),
+                self.config.residual_filter,
+                self.uncertainty(),
+            )
+        })
     }
 
     /// The vehicle's parameters, with the friction the observers use now.
@@ -181,7 +304,7 @@ impl Detector {
         self.mode
     }
 
-    /// The thresholds δ_j in use.
+    /// The thresholds δ_j of the last sample.
     pub fn thresholds(&self) -> [f64; 4] {
         self.thresholds
     }
@@ -196,9 +319,12 @@ impl Detector {
         self.bank.design().beta_bar
     }
 
-    /// The least-squares estimate β̂, once there has been excitation.
+    /// The least-squares estimate β̂ (≥ 0), once the data supports one.
     pub fn friction_estimate(&self) -> Option<f64> {
-        self.friction.estimate()
+        match self.friction.excitation() {
+            Excitation::Sufficient => self.friction.estimate(),
+            Excitation::None | Excitation::Insufficient => None,
+        }
     }
 
     /// The standard error of β̂.
@@ -211,6 +337,18 @@ impl Detector {
         self.friction.converged()
     }
 
+    /// What the detector knows of friction now, and where it comes from.
+    pub fn friction_status(&self) -> FrictionStatus {
+        FrictionStatus {
+            source: self.source,
+            nominal: self.friction_nominal(),
+            uncertainty: self.uncertainty(),
+            estimate: self.friction_estimate(),
+            std_error: self.friction.std_error(),
+            excitation: self.friction.excitation(),
+        }
+    }
+
     /// Whether alarms can be raised.
     pub fn is_armed(&self) -> bool {
         self.armed
@@ -219,6 +357,11 @@ impl Detector {
     /// Samples accepted since the detector was built.
     pub fn samples(&self) -> u64 {
         self.samples
+    }
+
+    /// Times the bank restarted because its state became non-finite.
+    pub fn resets(&self) -> u64 {
+        self.resets
     }
 
     /// The last accepted measurement `[x, y, θ, θ̇]` (θ unwrapped).
@@ -251,29 +394,57 @@ impl Detector {
         self.prev.map(|p| self.bank.estimate(j, &p.y))
     }
 
-    /// Feeds one sample. A refused sample leaves the detector exactly as it was.
-    pub fn push(&mut self, s: &Sample) -> Result<Step, SampleError> {
+    /// What the bank does with this sample: refuse it, restart on it, or step to it.
+    fn admit(&self, s: &Sample) -> Result<Admit, SampleError> {
         if !s.is_finite() {
             return Err(SampleError::NotFinite);
         }
-        if let Some(p) = self.prev
-            && s.t <= p.t
-        {
-            return Err(SampleError::TimeNotIncreasing);
+        self.config.limits.check(s)?;
+        let Some(p) = self.prev else {
+            return Ok(Admit::Restart(Restart::Start));
+        };
+        let dt = s.t - p.t;
+        let gap = self.config.gap_limit;
+        if dt <= 0.0 {
+            // A small step back is a reordered sample; a large one, a clock that was reset.
+            return if -dt > gap {
+                Ok(Admit::Restart(Restart::ClockReset))
+            } else {
+                Err(SampleError::TimeNotIncreasing)
+            };
         }
+        if dt > CLOCK_JUMP {
+            return Ok(Admit::Restart(Restart::ClockReset));
+        }
+        if dt > gap {
+            // After a gap (including a run of refused samples) the previous position says
+            // nothing about this one: it may have been the glitch.
+            return Ok(Admit::Restart(Restart::Gap));
+        }
+        let max_speed = self.config.threshold_model.max_speed;
+        self.config
+            .limits
+            .check_jump([p.y[0], p.y[1]], [s.y[0], s.y[1]], dt, max_speed)?;
+        Ok(Admit::Step(p, dt))
+    }
+
+    /// Feeds one sample. A refused sample leaves the detector exactly as it was.
+    pub fn push(&mut self, s: &Sample) -> Result<Step, SampleError> {
+        let admit = self.admit(s)?;
         let mut y = Vector4::from(s.y);
         let tau = Vector4::from(s.tau);
         self.samples += 1;
-
-        let Some(prev) = self.prev.filter(|p| s.t - p.t <= self.config.gap_limit) else {
-            if let Some(p) = self.prev {
-                y[2] = unwrap_angle(y[2], p.y[2]);
+        let (prev, dt) = match admit {
+            Admit::Restart(why) => {
+                if let (Some(p), Restart::Gap) = (self.prev, why) {
+                    y[2] = unwrap_angle(y[2], p.y[2]);
+                }
+                self.restart(s.t, &y, &tau);
+                return Ok(self.step([false; 4], Events::default(), Some(why)));
             }
-            self.restart(s.t, &y, &tau);
-            return Ok(self.step([false; 4], Events::default()));
+            Admit::Step(p, dt) => (p, dt),
         };
         y[2] = unwrap_angle(y[2], prev.y[2]);
-        let dt = s.t - prev.t;
 
         // Inputs held over the interval at their mid-point values: τ was constant over it, and
         // the mid-point of y and θ is second-order accurate for the rest.
@@ -287,6 +458,25 @@ impl Detector {
             *f += (e - *f) * alpha;
         }
         self.residuals = std::array::from_fn(|j| self.filtered[j].norm());
+        if !self.residuals.iter().all(|r| r.is_finite()) {
+            // Whatever got through the gates, the bank never stays poisoned.
+            self.resets += 1;
+            self.friction = FrictionRls::new(
+                self.config.friction_estimator,
+                self.params.mass,
+                self.params.inertia,
+            );
+            self.restart(s.t, &y, &tau);
+            return Ok(self.step([false; 4], Events::default(), Some(Restart::Healed)));
+        }
+
+        // The motion envelope: the speed of the observer that agrees best with the data, and
+        // the measured yaw rate.
+        let best = (0..4)
+            .min_by(|&a, &b| self.residuals[a].total_cmp(&self.residuals[b]))
+            .unwrap_or(0);
+        let speed = self.bank.velocity_norm(best) + yaw_coupling(&self.params) * y[3].abs();
+        self.update_thresholds(dt, alpha, mismatch_rate(&self.params, speed, y[3]));
         let signature = std::array::from_fn(|j| self.residuals[j] > self.thresholds[j]);
 
         let healthy = self.logic.active().is_none() && (!self.armed || !signature.contains(&true));
@@ -303,20 +493,25 @@ impl Detector {
         } else {
             self.try_arm(s.t);
         }
-        Ok(self.step(signature, events))
+        Ok(self.step(signature, events, None))
     }
 
-    fn step(&self, signature: [bool; 4], events: Events) -> Step {
+    fn step(&self, signature: [bool; 4], events: Events, restart: Option<Restart>) -> Step {
         Step {
             residuals: self.residuals,
             signature,
             armed: self.armed,
             events,
+            restart,
         }
     }
 
     fn restart(&mut self, t: f64, y: &Vector4<f64>, tau: &Vector4<f64>) {
         self.bank.reset(y);
+        let rate = mismatch_rate(&self.params, yaw_coupling(&self.params) * y[3].abs(), y[3]);
+        let block = self.bank.design().position_block();
+        self.bound.reset(rate.min(self.max_rate), &block);
+        self.refresh_thresholds();
         let u = self.params.accel_matrix(y[2]) * tau;
         self.friction.reset(y, &u);
         self.filtered = [Vector4::zeros(); 4];
@@ -333,15 +528,22 @@ impl Detector {
     }
 
     fn try_arm(&mut self, t: f64) {
-        if !self.friction_armed {
-            if !self.friction.converged() {
+        let since = t - self.warmup_since;
+        if self.source == FrictionSource::Estimating {
+            if self.friction.converged() {
+                self.source = FrictionSource::Estimated;
+                if let Some(b) = self.friction.estimate() {
+                    self.set_nominal_friction(b);
+                }
+                self.settled_since = None;
+            } else if since >= self.config.max_warmup {
+                // No estimate by now (slow or straight motion): watch on the prior rather than
+                // not at all, with thresholds for its uncertainty at the motion seen.
+                self.source = FrictionSource::Prior;
+                self.update_schedule();
+            } else {
                 return;
             }
-            self.friction_armed = true;
-            if let Some(b) = self.friction.estimate() {
-                self.set_nominal_friction(b);
-            }
-            self.settled_since = None;
         }
         let settled =
             (0..4).all(|j| self.residuals[j] < self.config.settle_fraction * self.thresholds[j]);
@@ -351,7 +553,6 @@ impl Detector {
             None
         };
         let min_warmup = 5.0 * self.config.poles.slowest_time_constant();
-        let since = t - self.warmup_since;
         let settled_long = self
             .settled_since
             .is_some_and(|s0| t - s0 >= self.config.settle_time);
@@ -361,6 +562,19 @@ impl Detector {
     }
 
     fn adapt_friction(&mut self, dt: f64) {
+        if self.source == FrictionSource::Prior {
+            // The estimate converged while watching on the prior: move to it. The observers'
+            // bias from the prior decays through their own dynamics, so the thresholds come
+            // down no faster than that (the floor).
+            if self.friction.converged()
+                && let Some(b) = self.friction.estimate()
+            {
+                self.floor = self.thresholds[0];
+                self.source = FrictionSource::Estimated;
+                self.set_nominal_friction(b);
+            }
+            return;
+        }
         let Some(b) = self.friction.estimate().filter(|b| *b >= 0.0) else {
             return;
         };
@@ -379,8 +593,14 @@ impl Detector {
         self.friction_target = beta_bar;
         self.bank
             .set_design(Design::new(self.params, beta_bar, self.config.poles));
-        self.update_thresholds();
+        self.update_schedule();
     }
+}
+
+/// What [`Detector::admit`] decided.
+enum Admit {
+    Restart(Restart),
+    Step(Previous, f64),
 }
 
 #[cfg(test)]
@@ -404,5 +624,68 @@ mod tests {
         assert_eq!(d.push(&bad), Err(SampleError::NotFinite));
         assert_eq!(d.samples(), 2);
         assert_eq!(d.last_time(), Some(0.01));
+    }
+
+    fn at(t: f64) -> Sample {
+        Sample {
+            t,
+            y: [0.0; 4],
+            tau: [0.0; 4],
+        }
+    }
+
+    #[test]
+    fn clocks_that_jump_restart_and_small_steps_back_are_refused() {
+        let mut d = Detector::new(VehicleParams::default(), DetectorConfig::default()).unwrap();
+        assert_eq!(d.push(&at(100.0)).unwrap().restart, Some(Restart::Start));
+        assert_eq!(d.push(&at(100.01)).unwrap().restart, None);
+        assert_eq!(d.push(&at(99.5)), Err(SampleError::TimeNotIncreasing));
+        // Back by more than gap_limit: the robot's clock restarted.
+        assert_eq!(d.push(&at(0.0)).unwrap().restart, Some(Restart::ClockReset));
+        assert_eq!(d.push(&at(2.0)).unwrap().restart, Some(Restart::Gap));
+        assert_eq!(
+            d.push(&at(2.0 + 2.0 * CLOCK_JUMP)).unwrap().restart,
+            Some(Restart::ClockReset)
+        );
+    }
+
+    #[test]
+    fn a_jump_is_refused_within_the_gap_limit_and_restarts_after_it() {
+        let mut d = Detector::new(VehicleParams::default(), DetectorConfig::default()).unwrap();
+        d.push(&at(0.0)).unwrap();
+        let mut far = at(0.01);
+        far.y[0] = 50.0;
+        assert!(matches!(
+            d.push(&far),
+            Err(SampleError::Implausible(Implausible::Jump { .. }))
+        ));
+        assert_eq!(d.last_time(), Some(0.0));
+        // Still there after the gap limit: the reference was the glitch, or the vehicle was
+        // moved. Start over from here.
+        far.t = 1.5;
+        assert_eq!(d.push(&far).unwrap().restart, Some(Restart::Gap));
+    }
+
+    #[test]
+    fn a_poisoned_state_heals() {
+        // Limits wide open, so that a torque of 1e300 reaches the bank and overflows it.
+        let mut config = DetectorConfig::default();
+        config.limits.max_torque = f64::MAX;
+        let mut d = Detector::new(VehicleParams::default(), config).unwrap();
+        for k in 0..100 {
+            d.push(&at(k as f64 * 0.01)).unwrap();
+        }
+        let mut s = at(1.0);
+        s.tau = [1e300; 4];
+        d.push(&s).unwrap();
+        let step = d.push(&at(1.01)).unwrap();
+        assert_eq!(step.restart, Some(Restart::Healed));
+        assert_eq!(d.resets(), 1);
+        assert!(!step.armed);
+        for k in 2..400 {
+            let step = d.push(&at(1.0 + k as f64 * 0.01)).unwrap();
+            assert!(step.residuals.iter().all(|r| r.is_finite()));
+        }
+        assert!(d.is_armed(), "re-armed after healing");
     }
 }

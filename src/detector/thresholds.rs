@@ -1,4 +1,5 @@
-//! Default thresholds δ_j, derived from the sensor noise and the friction uncertainty.
+//! Thresholds δ_j, derived from the sensor noise and the friction uncertainty, and scheduled on
+//! the motion the vehicle actually makes.
 //!
 //! With the exact-cancellation design, the output error of observer j in a fault-free run is
 //!
@@ -8,20 +9,60 @@
 //!                 + position response of ė = N e + P_j ΔA x  (friction mismatch, ΔA = A(β) - Ā(β̄))
 //! ```
 //!
-//! The mismatch drives only the velocity rows, with magnitude at most
-//! `a = Δβ (v_max/m + ‖P_j[4..5, 6]‖ θ̇_max / I)`, `‖P_j[4..5, 6]‖ = 1/(√2 m R h)`, and the DC gain
-//! of a position block `[[-l1, 1], [-l2, -β̄/m]]` from that row to the position is `1/(p1 p2)`.
-//! The θ̇ component of e_j decays to zero (the sixth observer state has no input). So
+//! The mismatch drives only the velocity rows, with the input
+//! `u(t) = -Δβ (v(t)/m + P_j[4..5, 6] θ̇(t)/I)`, `‖P_j[4..5, 6]‖ = c = 1/(√2 m R h)`, so
+//! `‖u(t)‖ ≤ Δβ a(t)` with the *mismatch rate* `a = ‖v‖/m + c |θ̇|/I` (1/s). Each position
+//! coordinate answers through `G(s) = 1/((s + λ1)(s + λ2))` (λ = -p > 0, the block
+//! `[[-l1, 1], [-l2, -β̄/m]]`), then through the residual filter `1/(τ_r s + 1)`. Both impulse
+//! responses are non-negative (real poles), so the bias obeys `‖e(t)‖ ≤ Δβ ∫ g(t-s) a(s) ds`.
+//!
+//! **The static threshold** (the paper's single δ_th) bounds `a` by the configured envelope:
+//! `a ≤ a_max = max_speed/m + c max_yaw_rate/I`, and `∫g = 1/(λ1 λ2)`:
 //!
 //! ```text
-//! δ = n_σ · √(σ_x'² + σ_y'² + σ_θ'²) + margin · a / (p1 p2)
+//! δ_static = n_σ σ' + margin · Δβ a_max / (λ1 λ2)
 //! σ' = σ · √(α / (2 - α)),  α = 1 - e^{-Δt/τ_r}  (white noise through the residual filter)
 //! ```
+//!
+//! **The scheduled threshold** bounds the bias by the motion actually seen. Since `g ≥ 0`, the
+//! tightest bound that any function of the motion can give is the motion itself filtered
+//! through the observer's own position dynamics, `B(t) = (g ∗ a)(t)`:
+//!
+//! ```text
+//! ‖e(t)‖ ≤ Δβ B(t),   B = a → [[-l1, 1], [-l2, -β̄/m]] (velocity row in, position out)
+//!                          → residual filter
+//! δ(t) = n_σ σ' + margin · Δβ · H(t),   H(t) = max(B(t), H(t⁻) e^{-Δt/T})
+//! ```
+//!
+//! `B` is computed exactly as the residual is: the position block advanced with the same Φ, Γ
+//! the bank uses for the interval (the mismatch rate held over it at the larger of its two
+//! end values, which bounds it when it is monotone within the interval), then the same
+//! first-order filter. Every weight
+//! of both steps is non-negative, so the discrete bias obeys the bound sample by sample.
+//!
+//! It is causal and safe: at every instant the threshold is at least `margin` times the
+//! largest bias the motion seen can have caused, so the bias cannot reach it, however the
+//! vehicle accelerates; the threshold crosses any level before the bias does. `H` holds the
+//! peak and decays with time constant `T = envelope_decay`, so that the threshold falls more
+//! slowly than the bias can after the vehicle slows down. `a(t)` uses the measured yaw rate
+//! and the speed of the observer whose residual is smallest (its velocity follows the
+//! commanded torques at once; `‖v̂‖ ≤ ‖z_v‖ + c|θ̇|` avoids a sine and cosine). At rest the
+//! mismatch term vanishes and the threshold is the noise term alone; in steady motion at the
+//! envelope's bound, `B` tends to `a_max/(λ1 λ2)` and δ to the static threshold.
+//!
+//! A peak-hold of `a` itself (`E(t) = max(a, E e^{-Δt/T})`, bias ≤ `Δβ E K`,
+//! `K = 1/((λ1 - 1/T)(λ2 - 1/T))`) is also a bound, but never a tighter one (`K E ≥ B`), and a
+//! brief yaw-rate pulse (a fault's own first half-second) would hold it up for seconds.
+//!
+//! `Δβ` depends on what the detector knows of friction: `friction_uncertainty · β̄` with a
+//! fixed β̄, `friction_prior_uncertainty · β̄` while `auto` runs on its prior, and
+//! `max(auto_friction_uncertainty, 3 σ_β̂/β̄) · β̄` once it has converged.
 //!
 //! `calibrate` replaces these with thresholds measured on fault-free data.
 
 use super::design::Design;
-use crate::dynamics::{InvalidParameter, NoiseModel};
+use super::zoh::Decay;
+use crate::dynamics::{InvalidParameter, NoiseModel, VehicleParams};
 use serde::{Deserialize, Serialize};
 
 /// What the default thresholds are derived from.
@@ -34,10 +75,16 @@ pub struct ThresholdModel {
     pub friction_uncertainty: f64,
     /// The same once the auto-friction estimator has converged.
     pub auto_friction_uncertainty: f64,
-    /// The operating envelope: largest speed, m/s.
+    /// The same while `auto` runs on the configured β̄ as a prior (its estimate has not
+    /// converged by `max_warmup`).
+    pub friction_prior_uncertainty: f64,
+    /// The operating envelope's bound: largest speed, m/s. The thresholds follow the motion
+    /// seen, up to this.
     pub max_speed: f64,
-    /// The operating envelope: largest yaw rate, rad/s.
+    /// The operating envelope's bound: largest yaw rate, rad/s.
     pub max_yaw_rate: f64,
+    /// Time constant T with which the held bias bound decays after the vehicle slows, s.
+    pub envelope_decay: f64,
     /// Nominal sample rate, Hz (for the noise reduction of the residual filter).
     pub sample_rate: f64,
     /// Multiples of the filtered noise's standard deviation.
@@ -52,13 +99,30 @@ impl Default for ThresholdModel {
             noise: NoiseModel::default(),
             friction_uncertainty: 0.1,
             auto_friction_uncertainty: 0.01,
+            friction_prior_uncertainty: 0.5,
             max_speed: 1.0,
             max_yaw_rate: 1.0,
+            envelope_decay: 2.0,
             sample_rate: 100.0,
             n_sigma: 5.0,
             margin: 1.5,
         }
     }
+}
+
+/// A floor that keeps a noise-free, friction-exact configuration from alarming on rounding.
+const FLOOR: f64 = 1e-4;
+
+/// `c = ‖P_j[4..5, 6]‖ = 1/(√2 m R h)`: how strongly the yaw rate's friction reaches the
+/// velocity rows of every observer.
+pub fn yaw_coupling(p: &VehicleParams) -> f64 {
+    1.0 / (std::f64::consts::SQRT_2 * p.mass * p.wheel_radius * p.h())
+}
+
+/// The mismatch rate `a = ‖v‖/m + c |θ̇|/I` (1/s): the friction-mismatch acceleration per unit
+/// of friction error at this motion.
+pub fn mismatch_rate(p: &VehicleParams, speed: f64, yaw_rate: f64) -> f64 {
+    speed / p.mass + yaw_coupling(p) * yaw_rate.abs() / p.inertia
 }
 
 impl ThresholdModel {
@@ -78,6 +142,10 @@ impl ThresholdModel {
                 "threshold_model.auto_friction_uncertainty",
                 self.auto_friction_uncertainty,
             ),
+            (
+                "threshold_model.friction_prior_uncertainty",
+                self.friction_prior_uncertainty,
+            ),
             ("threshold_model.max_speed", self.max_speed),
             ("threshold_model.max_yaw_rate", self.max_yaw_rate),
             ("threshold_model.n_sigma", self.n_sigma),
@@ -85,29 +153,191 @@ impl ThresholdModel {
         ] {
             InvalidParameter::non_negative(name, v)?;
         }
+        InvalidParameter::positive("threshold_model.envelope_decay", self.envelope_decay)?;
         InvalidParameter::positive("threshold_model.sample_rate", self.sample_rate)
     }
 
-    /// δ_j for a design (the same for all four observers, which are symmetric), tolerating a
-    /// relative friction error `friction_uncertainty`.
+    /// `n_σ σ'`: the filtered sensor noise the threshold must clear.
+    pub fn noise_term(&self, residual_filter: f64) -> f64 {
+        let dt = 1.0 / self.sample_rate;
+        let alpha = Decay::new(residual_filter).gain(dt);
+        let k = (alpha / (2.0 - alpha)).sqrt();
+        let n = &self.noise;
+        self.n_sigma * k * (n.x * n.x + n.y * n.y + n.theta * n.theta).sqrt()
+    }
+
+    /// `a_max`: the mismatch rate at the envelope's bound.
+    pub fn max_mismatch_rate(&self, p: &VehicleParams) -> f64 {
+        mismatch_rate(p, self.max_speed, self.max_yaw_rate)
+    }
+
+    /// The static thresholds (the same for all four observers, which are symmetric),
+    /// tolerating a relative friction error `friction_uncertainty` anywhere in the envelope.
     pub fn thresholds(
         &self,
         design: &Design,
         residual_filter: f64,
         friction_uncertainty: f64,
     ) -> [f64; 4] {
-        let dt = 1.0 / self.sample_rate;
-        let alpha = super::zoh::Decay::new(residual_filter).gain(dt);
-        let k = (alpha / (2.0 - alpha)).sqrt();
-        let n = &self.noise;
-        let noise = self.n_sigma * k * (n.x * n.x + n.y * n.y + n.theta * n.theta).sqrt();
-        let p = &design.params;
         let dbeta = friction_uncertainty * design.beta_bar;
-        let col = 1.0 / (std::f64::consts::SQRT_2 * p.mass * p.wheel_radius * p.h());
-        let accel = dbeta * (self.max_speed / p.mass + col * self.max_yaw_rate / p.inertia);
         let [p1, p2] = design.poles.position;
-        let delta = noise + self.margin * accel / (p1 * p2);
-        // A floor keeps a noise-free, friction-exact configuration from alarming on rounding.
-        [delta.max(1e-4); 4]
+        let bias = dbeta * self.max_mismatch_rate(&design.params) / (p1 * p2);
+        [(self.noise_term(residual_filter) + self.margin * bias).max(FLOOR); 4]
+    }
+}
+
+/// The scheduled threshold's parts that change only with the design or the friction
+/// knowledge: `δ(t) = noise + slope · H(t)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Schedule {
+    /// `n_σ σ'`.
+    pub noise: f64,
+    /// `margin · Δβ`.
+    pub slope: f64,
+}
+
+impl Schedule {
+    /// δ for the held bound `h`.
+    pub fn at(&self, h: f64) -> f64 {
+        (self.noise + self.slope * h).max(FLOOR)
+    }
+}
+
+/// `H(t)`: the bias bound per unit of friction error, `B = g ∗ a`, held at its peak and
+/// decaying with time constant T.
+#[derive(Debug, Clone, Copy)]
+pub struct MismatchBound {
+    /// (position, velocity) of the bound's position block.
+    state: [f64; 2],
+    /// B, after the residual filter.
+    filtered: f64,
+    /// The mismatch rate at the previous sample.
+    last_rate: f64,
+    held: f64,
+    hold: Decay,
+}
+
+impl MismatchBound {
+    /// A bound at rest.
+    pub fn new(hold_time: f64) -> Self {
+        Self {
+            state: [0.0; 2],
+            filtered: 0.0,
+            last_rate: 0.0,
+            held: 0.0,
+            hold: Decay::new(hold_time),
+        }
+    }
+
+    /// Advances over an interval with the bank's position-block discretisation `(Φ, Γ)`, the
+    /// residual filter's gain `alpha` and the mismatch rate `rate` at the interval's end.
+    pub fn update(
+        &mut self,
+        pos: &(nalgebra::Matrix2<f64>, nalgebra::Matrix2<f64>),
+        alpha: f64,
+        dt: f64,
+        rate: f64,
+    ) -> f64 {
+        let (phi, gamma) = pos;
+        let input = rate.max(self.last_rate);
+        self.last_rate = rate;
+        let [p, v] = self.state;
+        self.state = [
+            phi[(0, 0)] * p + phi[(0, 1)] * v + gamma[(0, 1)] * input,
+            phi[(1, 0)] * p + phi[(1, 1)] * v + gamma[(1, 1)] * input,
+        ];
+        self.filtered += (self.state[0] - self.filtered) * alpha;
+        self.held = self.filtered.max(self.held * self.hold.factor(dt));
+        self.held
+    }
+
+    /// Starts over with the bias of steady motion at `rate` through the position `block`
+    /// (after a restart nothing is known of the motion before; its transient is the settling
+    /// the arming waits for).
+    pub fn reset(&mut self, rate: f64, block: &nalgebra::Matrix2<f64>) {
+        let steady = block
+            .try_inverse()
+            .map(|inv| -(inv * nalgebra::Vector2::new(0.0, rate)))
+            .unwrap_or_default();
+        let b = steady[0];
+        self.state = [b, steady[1]];
+        self.filtered = b;
+        self.last_rate = rate;
+        self.held = self.held.max(b);
+    }
+
+    /// H now.
+    pub fn value(&self) -> f64 {
+        self.held
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::detector::design::ObserverPoles;
+
+    /// The bound of the module doc against the exact bias: the error dynamics of observer 1
+    /// driven by a mismatch input of norm a(t) that steps, ramps, turns and stops, sampled
+    /// at 100 Hz and 10 Hz. The bias never exceeds B, and B follows it within the margin.
+    #[test]
+    fn the_bound_holds_the_bias_at_every_sample() {
+        let d = Design::new(VehicleParams::default(), 1.2, ObserverPoles::default());
+        let block = d.position_block();
+        for dt in [0.01, 0.1] {
+            let (phi, gamma) = crate::detector::zoh::block2(&block, dt);
+            let alpha = Decay::new(0.1).gain(dt);
+            let mut bound = MismatchBound::new(2.0);
+            // The true bias: the same block, driven by a(t) held over each interval (exactly
+            // what the bank integrates), then the residual filter.
+            let (mut x, mut f) = ([0.0f64; 2], 0.0f64);
+            let mut worst = 0.0f64;
+            let a_of = |t: f64| match t {
+                t if t < 5.0 => 3.0,
+                t if t < 15.0 => 3.0 + (t - 5.0),
+                t if t < 16.0 => 13.0 * (16.0 - t),
+                t if t < 17.0 => 8.0,
+                _ => 0.0,
+            };
+            let steps = (25.0 / dt) as usize;
+            for k in 1..=steps {
+                let t = k as f64 * dt;
+                // The true input is monotone within each interval, so between its end values:
+                // stress the bound with the larger.
+                let a_true = a_of(t - dt).max(a_of(t));
+                x = [
+                    phi[(0, 0)] * x[0] + phi[(0, 1)] * x[1] + gamma[(0, 1)] * a_true,
+                    phi[(1, 0)] * x[0] + phi[(1, 1)] * x[1] + gamma[(1, 1)] * a_true,
+                ];
+                f += (x[0] - f) * alpha;
+                let h = bound.update(&(phi, gamma), alpha, dt, a_of(t));
+                assert!(
+                    f <= h + 1e-12,
+                    "Δt = {dt}, t = {t}: bias {f} above the bound {h}"
+                );
+                worst = worst.max(f / h.max(1e-9));
+            }
+            assert!(worst > 0.9, "the bound is tight in steady motion ({worst})");
+        }
+    }
+
+    #[test]
+    fn steady_motion_at_the_bound_gives_the_static_threshold() {
+        let d = Design::new(VehicleParams::default(), 1.2, ObserverPoles::default());
+        let m = ThresholdModel::default();
+        let (phi, gamma) = crate::detector::zoh::block2(&d.position_block(), 0.01);
+        let alpha = Decay::new(0.1).gain(0.01);
+        let mut b = MismatchBound::new(m.envelope_decay);
+        let a = m.max_mismatch_rate(&d.params);
+        for _ in 0..5000 {
+            b.update(&(phi, gamma), alpha, 0.01, a);
+        }
+        let s = Schedule {
+            noise: m.noise_term(0.1),
+            slope: m.margin * m.friction_uncertainty * d.beta_bar,
+        };
+        let [p1, p2] = d.poles.position;
+        assert!((b.value() - a / (p1 * p2)).abs() < 1e-9 * a);
+        assert!((s.at(b.value()) - m.thresholds(&d, 0.1, m.friction_uncertainty)[0]).abs() < 1e-9);
     }
 }

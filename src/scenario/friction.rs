@@ -130,7 +130,7 @@ fn residual_study(
     nominal: fn(f64) -> f64,
 ) -> Result<Value, ScenarioError> {
     let reference = detector(FrictionMode::Fixed(1.2), DetectorConfig::default())?;
-    let shared = reference.thresholds();
+    let shared = reference.static_thresholds();
     let config = DetectorConfig {
         thresholds: Some(shared),
         ..DetectorConfig::default()

@@ -147,7 +147,7 @@ fn detectors(case: &Case) -> Result<Vec<Detector>, InvalidParameter> {
         FrictionMode::Fixed(case.friction),
     )?;
     let shared = DetectorConfig {
-        thresholds: Some(known.thresholds()),
+        thresholds: Some(known.static_thresholds()),
         ..DetectorConfig::default()
     };
     Kind::all()

@@ -11,7 +11,7 @@ use super::alarm_log::{CommitError, Request};
 use super::fleet::{ActorContext, VehicleStatus};
 use super::store::Change;
 use crate::alarm::AlarmKind;
-use crate::detector::{AlarmEvent, Detector, Transition};
+use crate::detector::{AlarmEvent, Detector, Restart, Transition};
 use crate::dynamics::Sample;
 use crate::wire::{Ack, Rejection, VehicleConfig};
 use std::collections::VecDeque;
@@ -198,6 +198,25 @@ impl Actor {
             match step {
                 Ok(step) => {
                     ack.accepted += 1;
+                    match step.restart {
+                        Some(Restart::Healed) => {
+                            metrics.detector_resets.fetch_add(1, Relaxed);
+                            tracing::warn!(
+                                "vehicle {}: detector_reset at t = {}: its state was not finite; the bank restarted unarmed",
+                                self.id,
+                                s.t
+                            );
+                        }
+                        Some(Restart::ClockReset) => {
+                            metrics.clock_resets.fetch_add(1, Relaxed);
+                            tracing::info!(
+                                "vehicle {}: its clock jumped to t = {}; the bank restarted unarmed",
+                                self.id,
+                                s.t
+                            );
+                        }
+                        _ => {}
+                    }
                     for e in step.events.iter() {
                         self.outbox.push_back(change_for(&self.id, e));
                     }

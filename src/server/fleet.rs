@@ -6,7 +6,7 @@ use super::actor::{self, Message};
 use super::alarm_log::{CommitError, Inbox};
 use super::metrics::Metrics;
 use crate::alarm::AlarmKind;
-use crate::detector::Detector;
+use crate::detector::{Detector, FrictionStatus};
 use crate::dynamics::{InvalidParameter, Sample};
 use crate::wire::{Ack, VehicleConfig};
 use serde::Serialize;
@@ -52,10 +52,16 @@ pub struct VehicleStatus {
     pub residuals: [f64; 4],
     /// δ_j in use.
     pub thresholds: [f64; 4],
-    /// β̂.
+    /// β̂ (≥ 0), when the data supports one.
     pub friction_estimate: Option<f64>,
     /// β̄.
     pub friction_nominal: f64,
+    /// What the detector knows of friction: where β̄ comes from (fixed, estimating, prior,
+    /// estimated), the uncertainty its thresholds tolerate, and whether the motion supports
+    /// an estimate.
+    pub friction: Option<FrictionStatus>,
+    /// Times the detector's state became non-finite and the bank restarted (`detector_reset`).
+    pub detector_resets: u64,
     /// Vehicle time of the latest sample processed.
     pub last_t: Option<f64>,
     /// Server time of the latest batch.
@@ -92,6 +98,8 @@ impl VehicleStatus {
             thresholds: [0.0; 4],
             friction_estimate: None,
             friction_nominal: 0.0,
+            friction: None,
+            detector_resets: 0,
             last_t: None,
             last_seen_at: None,
             samples_processed: 0,
@@ -112,6 +120,8 @@ impl VehicleStatus {
         self.thresholds = det.thresholds();
         self.friction_estimate = det.friction_estimate();
         self.friction_nominal = det.friction_nominal();
+        self.friction = Some(det.friction_status());
+        self.detector_resets = det.resets();
         self.last_t = det.last_time();
         self.position = det.last_output().map(|y| [y[0], y[1], y[2]]);
         self.isolated_actuator = det.active_alarm().and_then(AlarmKind::actuator);

@@ -23,6 +23,10 @@ pub struct Metrics {
     pub alarm_changes_failed: AtomicU64,
     /// Alarm subscribers that fell behind and were re-synced.
     pub subscribers_lagged: AtomicU64,
+    /// Detectors whose state became non-finite and restarted.
+    pub detector_resets: AtomicU64,
+    /// Vehicle clocks that jumped back (or far forward): their banks restarted.
+    pub clock_resets: AtomicU64,
     buckets: [AtomicU64; BUCKETS_NS.len()],
     count: AtomicU64,
     sum_ns: AtomicU64,
@@ -77,6 +81,16 @@ impl Metrics {
                 "ugv_fdi_alarm_changes_failed_total",
                 "Alarm changes that could not be committed.",
                 &self.alarm_changes_failed,
+            ),
+            (
+                "ugv_fdi_detector_resets_total",
+                "Detectors whose state became non-finite and restarted unarmed.",
+                &self.detector_resets,
+            ),
+            (
+                "ugv_fdi_clock_resets_total",
+                "Vehicle clocks that jumped back by more than the gap limit (or forward by more than an hour).",
+                &self.clock_resets,
             ),
             (
                 "ugv_fdi_subscribers_lagged_total",

@@ -16,6 +16,14 @@ pub enum Path {
     /// Lemniscate of Gerono `x = A sin ωt, y = (A/2) sin 2ωt`; `speed` is the largest speed
     /// (reached at the crossing).
     FigureEight { size: f64, speed: f64 },
+    /// At rest at the origin until `start` s, then along `direction` (rad) at `accel` m/s²
+    /// until `top_speed`, then at that speed.
+    Accelerate {
+        start: f64,
+        accel: f64,
+        top_speed: f64,
+        direction: f64,
+    },
 }
 
 /// How the reference heading is chosen.
@@ -26,6 +34,14 @@ pub enum Heading {
     Fixed(f64),
     /// θ_d is the direction of travel.
     AlongPath,
+    /// θ_d holds `from` until `start` s, then the yaw rate ramps up linearly over `ramp` s to
+    /// `rate` rad/s and stays there (a robot that turns while it drives).
+    SpinUp {
+        from: f64,
+        start: f64,
+        ramp: f64,
+        rate: f64,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -68,6 +84,22 @@ impl Path {
                     Vector2::zeros(),
                 ]
             }
+            Path::Accelerate {
+                start,
+                accel,
+                top_speed,
+                direction,
+            } => {
+                let d = Vector2::new(direction.cos(), direction.sin());
+                let t = (t - start).max(0.0);
+                let t1 = top_speed / accel;
+                let (s, v, a) = if t < t1 {
+                    (0.5 * accel * t * t, accel * t, accel)
+                } else {
+                    (0.5 * accel * t1 * t1 + top_speed * (t - t1), top_speed, 0.0)
+                };
+                [d * s, d * v, d * a, Vector2::zeros()]
+            }
             Path::FigureEight { size: a, speed } => {
                 let w = speed / (a * std::f64::consts::SQRT_2);
                 let (s1, c1) = (w * t).sin_cos();
@@ -107,6 +139,23 @@ impl Trajectory {
         let [p, v, a, j] = self.path.kinematics(t);
         let (th, thd, thdd) = match (self.heading, self.path) {
             (Heading::Fixed(h), _) => (h, 0.0, 0.0),
+            (
+                Heading::SpinUp {
+                    from,
+                    start,
+                    ramp,
+                    rate,
+                },
+                _,
+            ) => {
+                let s = (t - start).max(0.0);
+                let k = rate / ramp.max(1e-9);
+                if s < ramp {
+                    (from + 0.5 * k * s * s, k * s, if s > 0.0 { k } else { 0.0 })
+                } else {
+                    (from + 0.5 * rate * ramp + rate * (s - ramp), rate, 0.0)
+                }
+            }
             (Heading::AlongPath, Path::Circle { radius, speed }) => {
                 let w = speed / radius;
                 (w * t + FRAC_PI_2, w, 0.0)

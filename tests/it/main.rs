@@ -10,3 +10,4 @@ mod detection;
 mod scenarios;
 mod server;
 mod swarm;
+mod watching;
