@@ -96,8 +96,8 @@ pub(super) fn replay(
             }
         }
         for e in step.events.iter() {
-            on_event(e)?;
-            r.events.push(*e);
+            on_event(&e)?;
+            r.events.push(e);
         }
     }
     if r.samples == 0 {

@@ -57,29 +57,35 @@ impl ObserverBank {
     /// accelerations the torques alone command (the friction estimator's input).
     pub fn propagate(&mut self, dt: f64, tau: &Vector4<f64>, y: &Vector4<f64>) -> Vector3<f64> {
         let d = &self.design;
-        let theta_dot = y[3];
+        let w = y[3];
         let (r1, r2) = d.params.rho(y[2]);
         let u_acc = d.params.accel_matrix_rho(r1, r2) * tau;
-        let b_tau = Vector6::new(0.0, 0.0, 0.0, u_acc[0], u_acc[1], u_acc[2]);
-        // The part of K_j y that is the same for every j.
-        let k_common = Vector6::new(
+        let (bx, by, bth) = (u_acc[0], u_acc[1], u_acc[2]);
+        // The part of K_j y that is the same for every j (rows 1-5; row 6 is below).
+        let kc = [
             d.l1 * y[0],
             d.l1 * y[1],
             -d.poles.heading * y[2] + y[3],
             d.l2 * y[0],
             d.l2 * y[1],
-            -d.poles.yaw_rate * y[3],
-        );
+        ];
+        // β̄/m: N's velocity entries are -β̄/m.
+        let dm = -d.n[(3, 3)];
         let mut u = Matrix6x4::zeros();
-        for j in 0..4 {
+        for (j, col) in u.as_mut_slice().chunks_exact_mut(6).enumerate() {
+            // H_j[:,4] = [0, 0, 0, h3, h4, -1]. Written out, `G_j τ + L_j y` is:
+            //   rows 1-3: K y - N H_j[:,4] θ̇ (N's columns 4-6 meet rows 1, 2 and 4-6 only);
+            //   rows 4-5: Bτ + H_j (Bτ)₆ + K y + (β̄/m H_j + Ã_j's varying entries) θ̇;
+            //   row 6:    (Bτ)₆ - (Bτ)₆ + (-p θ̇ + p θ̇) = 0: the sixth state has no input.
             let hc = d.h_column_rho(j, r1, r2);
-            let [v0, v1] = d.varying_entries_rho(j, r1, r2, theta_dot);
-            // N H_j[:,4]: H_j[:,4] = [0, 0, 0, a, b, -1] meets only columns 4-6 of N.
-            let n_hc = d.n.column(3) * hc[3] + d.n.column(4) * hc[4] - d.n.column(5);
-            let mut col = b_tau + hc * b_tau[5] + k_common - n_hc * theta_dot;
-            col[3] += v0 * theta_dot;
-            col[4] += v1 * theta_dot;
-            u.set_column(j, &col);
+            let (h3, h4) = (hc[3], hc[4]);
+            let [v0, v1] = d.varying_entries_rho(j, r1, r2, w);
+            col[0] = kc[0] - h3 * w;
+            col[1] = kc[1] - h4 * w;
+            col[2] = kc[2];
+            col[3] = bx + h3 * bth + kc[3] + (dm * h3 + v0) * w;
+            col[4] = by + h4 * bth + kc[4] + (dm * h4 + v1) * w;
+            col[5] = 0.0;
         }
         self.disc.get(dt).apply(&mut self.z, &u);
         u_acc
@@ -93,7 +99,8 @@ impl ObserverBank {
     /// `‖z_j[4..5]‖`: observer j's velocity estimate up to its H_j y part, whose norm is at
     /// most `c |θ̇|` (see `thresholds::yaw_coupling`).
     pub fn velocity_norm(&self, j: usize) -> f64 {
-        self.z[(3, j)].hypot(self.z[(4, j)])
+        let (vx, vy) = (self.z[(3, j)], self.z[(4, j)]);
+        (vx * vx + vy * vy).sqrt()
     }
 
     /// x̂_j = z_j - H_j y.

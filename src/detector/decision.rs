@@ -84,28 +84,58 @@ pub struct AlarmEvent {
 }
 
 /// Up to two events per sample (a kind change clears the old alarm and raises the new one),
-/// held inline so that producing them never allocates.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+/// held inline so that producing them never allocates. Both come from the same sample, so the
+/// time, residuals and thresholds are stored once.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Events {
-    buf: [Option<AlarmEvent>; 2],
+    len: u8,
+    which: [(Transition, AlarmKind); 2],
+    t: f64,
+    residuals: [f64; 4],
+    thresholds: [f64; 4],
 }
 
 impl Events {
+    /// No event.
+    pub fn none() -> Self {
+        Self::at(0.0, [0.0; 4], [0.0; 4])
+    }
+
+    /// No event at the sample of time `t`, residuals and thresholds.
+    fn at(t: f64, residuals: [f64; 4], thresholds: [f64; 4]) -> Self {
+        Self {
+            len: 0,
+            which: [(Transition::Raised, AlarmKind::Unisolated); 2],
+            t,
+            residuals,
+            thresholds,
+        }
+    }
+
     /// Adds an event (a third one in one sample is impossible by construction).
-    pub fn push(&mut self, e: AlarmEvent) {
-        if let Some(slot) = self.buf.iter_mut().find(|s| s.is_none()) {
-            *slot = Some(e);
+    fn push(&mut self, transition: Transition, kind: AlarmKind) {
+        if let Some(slot) = self.which.get_mut(usize::from(self.len)) {
+            *slot = (transition, kind);
+            self.len += 1;
         }
     }
 
     /// The events, in order.
-    pub fn iter(&self) -> impl Iterator<Item = &AlarmEvent> {
-        self.buf.iter().flatten()
+    pub fn iter(&self) -> impl Iterator<Item = AlarmEvent> + '_ {
+        self.which[..usize::from(self.len)]
+            .iter()
+            .map(|&(transition, kind)| AlarmEvent {
+                transition,
+                kind,
+                t: self.t,
+                residuals: self.residuals,
+                thresholds: self.thresholds,
+            })
     }
 
     /// No event.
     pub fn is_empty(&self) -> bool {
-        self.buf[0].is_none()
+        self.len == 0
     }
 }
 
@@ -190,14 +220,7 @@ impl AlarmLogic {
         residuals: [f64; 4],
         thresholds: [f64; 4],
     ) -> Events {
-        let mut events = Events::default();
-        let event = |transition, kind| AlarmEvent {
-            transition,
-            kind,
-            t,
-            residuals,
-            thresholds,
-        };
+        let mut events = Events::at(t, residuals, thresholds);
         let grace = self.holds.grace;
         let extend = |run, what| extend(run, what, t, grace);
         let expire = |run: Option<Run<AlarmKind>>| run.filter(|r| t - r.last <= grace);
@@ -211,9 +234,9 @@ impl AlarmLogic {
                     && t - run.since >= self.holds.raise_hold
                 {
                     if let Some(old) = self.active.take() {
-                        events.push(event(Transition::Cleared, old));
+                        events.push(Transition::Cleared, old);
                     }
-                    events.push(event(Transition::Raised, kind));
+                    events.push(Transition::Raised, kind);
                     self.active = Some(kind);
                     self.candidate = None;
                 }
@@ -225,7 +248,7 @@ impl AlarmLogic {
             if let (Some(kind), Some(run)) = (self.active, self.healthy)
                 && t - run.since >= self.holds.clear_hold
             {
-                events.push(event(Transition::Cleared, kind));
+                events.push(Transition::Cleared, kind);
                 self.active = None;
                 self.healthy = None;
             }
@@ -258,7 +281,7 @@ mod tests {
         let mut out = vec![];
         let mut t = from;
         while t < to - 1e-9 {
-            out.extend(logic.update(t, iso, [0.0; 4], [1.0; 4]).iter().copied());
+            out.extend(logic.update(t, iso, [0.0; 4], [1.0; 4]).iter());
             t += 0.01;
         }
         out

@@ -44,17 +44,26 @@ impl BlockZoh {
     /// `Z⁺ = Φ Z + Γ U` using only the non-zero entries (10 of each 36).
     pub fn apply(&self, z: &mut Matrix6x4<f64>, u: &Matrix6x4<f64>) {
         let (phi, gam) = &self.pos;
-        for j in 0..4 {
+        let (p00, p01, p10, p11) = (phi[(0, 0)], phi[(0, 1)], phi[(1, 0)], phi[(1, 1)]);
+        let (g00, g01, g10, g11) = (gam[(0, 0)], gam[(0, 1)], gam[(1, 0)], gam[(1, 1)]);
+        let (fh, gh) = self.heading;
+        let (fr, gr) = self.yaw_rate;
+        // Column-major: observer j's state is z[6j..6j + 6]. Fixed-size chunks let the
+        // compiler drop every bounds check.
+        for (zc, uc) in z
+            .as_mut_slice()
+            .chunks_exact_mut(6)
+            .zip(u.as_slice().chunks_exact(6))
+        {
+            let zc: &mut [f64; 6] = zc.try_into().expect("6 rows");
+            let uc: &[f64; 6] = uc.try_into().expect("6 rows");
             for (p, v) in BLOCKS {
-                let (zp, zv, up, uv) = (z[(p, j)], z[(v, j)], u[(p, j)], u[(v, j)]);
-                z[(p, j)] =
-                    phi[(0, 0)] * zp + phi[(0, 1)] * zv + gam[(0, 0)] * up + gam[(0, 1)] * uv;
-                z[(v, j)] =
-                    phi[(1, 0)] * zp + phi[(1, 1)] * zv + gam[(1, 0)] * up + gam[(1, 1)] * uv;
+                let (zp, zv) = (zc[p], zc[v]);
+                zc[p] = p00 * zp + p01 * zv + g00 * uc[p] + g01 * uc[v];
+                zc[v] = p10 * zp + p11 * zv + g10 * uc[p] + g11 * uc[v];
             }
-            for (s, (f, g)) in SCALARS.into_iter().zip([self.heading, self.yaw_rate]) {
-                z[(s, j)] = f * z[(s, j)] + g * u[(s, j)];
-            }
+            zc[SCALARS[0]] = fh * zc[SCALARS[0]] + gh * uc[SCALARS[0]];
+            zc[SCALARS[1]] = fr * zc[SCALARS[1]] + gr * uc[SCALARS[1]];
         }
     }
 

@@ -91,11 +91,14 @@ impl SampleLimits {
         dt: f64,
         max_speed: f64,
     ) -> Result<(), Implausible> {
-        let distance = (to[0] - from[0]).hypot(to[1] - from[1]);
+        // The coordinates are within POSITION_BOUND: the squares cannot overflow. Squared, so
+        // that the common case takes no square root.
+        let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
         let limit = self.speed_margin * max_speed.max(1.0) * dt + self.position_slack;
-        if distance > limit {
+        let d2 = dx * dx + dy * dy;
+        if d2 > limit * limit {
             return Err(Implausible::Jump {
-                distance,
+                distance: d2.sqrt(),
                 dt,
                 limit,
             });

@@ -37,7 +37,7 @@ use decision::{AlarmLogic, classify};
 use friction::FrictionRls;
 use nalgebra::Vector4;
 use serde::{Deserialize, Serialize};
-use thresholds::{MismatchBound, Schedule, mismatch_rate, yaw_coupling};
+use thresholds::{MismatchBound, MotionRate, Schedule};
 use zoh::Decay;
 
 /// A forward clock jump longer than this, s, is counted as a clock reset rather than a gap
@@ -172,6 +172,7 @@ pub struct Detector {
     resets: u64,
     /// The mismatch rate at the configured envelope's bound (`max_speed`, `max_yaw_rate`).
     max_rate: f64,
+    motion: MotionRate,
 }
 
 impl Detector {
@@ -226,6 +227,7 @@ impl Detector {
             samples: 0,
             resets: 0,
             max_rate: cap,
+            motion: MotionRate::new(&params),
         };
         det.update_schedule();
         det.refresh_thresholds();
@@ -260,10 +262,10 @@ impl Detector {
 
     /// δ from the held bias bound and the floor.
     fn refresh_thresholds(&mut self) {
-        self.thresholds = self
-            .config
-            .thresholds
-            .unwrap_or([self.schedule.at(self.bound.value()).max(self.floor); 4]);
+        self.thresholds = match self.config.thresholds {
+            Some(th) => th,
+            None => [self.schedule.at(self.bound.value()).max(self.floor); 4],
+        };
     }
 
     /// Advances the bias bound over an interval of `dt` with the residual filter's gain
@@ -273,7 +275,9 @@ impl Detector {
         let zoh = self.bank.discretization(dt);
         self.bound
             .update(&zoh.pos, alpha, dt, rate.min(self.max_rate));
-        self.floor *= self.floor_decay.factor(dt);
+        if self.floor > 0.0 {
+            self.floor *= self.floor_decay.factor(dt);
+        }
         self.refresh_thresholds();
     }
 
@@ -440,7 +444,7 @@ impl Detector {
                     y[2] = unwrap_angle(y[2], p.y[2]);
                 }
                 self.restart(s.t, &y, &tau);
-                return Ok(self.step([false; 4], Events::default(), Some(why)));
+                return Ok(self.step([false; 4], Events::none(), Some(why)));
             }
             Admit::Step(p, dt) => (p, dt),
         };
@@ -467,22 +471,21 @@ impl Detector {
                 self.params.inertia,
             );
             self.restart(s.t, &y, &tau);
-            return Ok(self.step([false; 4], Events::default(), Some(Restart::Healed)));
+            return Ok(self.step([false; 4], Events::none(), Some(Restart::Healed)));
         }
 
         // The motion envelope: the speed of the observer that agrees best with the data, and
         // the measured yaw rate.
-        let best = (0..4)
-            .min_by(|&a, &b| self.residuals[a].total_cmp(&self.residuals[b]))
-            .unwrap_or(0);
-        let speed = self.bank.velocity_norm(best) + yaw_coupling(&self.params) * y[3].abs();
-        self.update_thresholds(dt, alpha, mismatch_rate(&self.params, speed, y[3]));
+        let r = &self.residuals;
+        let best = (1..4).fold(0, |b, j| if r[j] < r[b] { j } else { b });
+        let rate = self.motion.of_observer(self.bank.velocity_norm(best), y[3]);
+        self.update_thresholds(dt, alpha, rate);
         let signature = std::array::from_fn(|j| self.residuals[j] > self.thresholds[j]);
 
         let healthy = self.logic.active().is_none() && (!self.armed || !signature.contains(&true));
         self.friction.update(dt, &mid, &y, &u, healthy);
 
-        let mut events = Events::default();
+        let mut events = Events::none();
         if self.armed {
             events = self
                 .logic
@@ -508,7 +511,7 @@ impl Detector {
 
     fn restart(&mut self, t: f64, y: &Vector4<f64>, tau: &Vector4<f64>) {
         self.bank.reset(y);
-        let rate = mismatch_rate(&self.params, yaw_coupling(&self.params) * y[3].abs(), y[3]);
+        let rate = self.motion.of_observer(0.0, y[3]);
         let block = self.bank.design().position_block();
         self.bound.reset(rate.min(self.max_rate), &block);
         self.refresh_thresholds();

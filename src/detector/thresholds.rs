@@ -122,7 +122,40 @@ pub fn yaw_coupling(p: &VehicleParams) -> f64 {
 /// The mismatch rate `a = ‖v‖/m + c |θ̇|/I` (1/s): the friction-mismatch acceleration per unit
 /// of friction error at this motion.
 pub fn mismatch_rate(p: &VehicleParams, speed: f64, yaw_rate: f64) -> f64 {
-    speed / p.mass + yaw_coupling(p) * yaw_rate.abs() / p.inertia
+    MotionRate::new(p).of(speed, yaw_rate)
+}
+
+/// [`mismatch_rate`] with its constants computed once, for the per-sample path.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotionRate {
+    /// 1/m
+    inv_mass: f64,
+    /// c
+    coupling: f64,
+    /// c/I
+    coupling_over_inertia: f64,
+}
+
+impl MotionRate {
+    /// The constants of a vehicle.
+    pub fn new(p: &VehicleParams) -> Self {
+        let c = yaw_coupling(p);
+        Self {
+            inv_mass: 1.0 / p.mass,
+            coupling: c,
+            coupling_over_inertia: c / p.inertia,
+        }
+    }
+
+    /// `a` for a speed and a yaw rate.
+    pub fn of(&self, speed: f64, yaw_rate: f64) -> f64 {
+        speed * self.inv_mass + self.coupling_over_inertia * yaw_rate.abs()
+    }
+
+    /// `a` for observer j's `‖z_v‖` and the measured yaw rate: `‖v̂‖ ≤ ‖z_v‖ + c |θ̇|`.
+    pub fn of_observer(&self, z_speed: f64, yaw_rate: f64) -> f64 {
+        self.of(z_speed + self.coupling * yaw_rate.abs(), yaw_rate)
+    }
 }
 
 impl ThresholdModel {

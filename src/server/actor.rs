@@ -218,7 +218,7 @@ impl Actor {
                         _ => {}
                     }
                     for e in step.events.iter() {
-                        self.outbox.push_back(change_for(&self.id, e));
+                        self.outbox.push_back(change_for(&self.id, &e));
                     }
                 }
                 Err(e) => ack.rejected.push(Rejection {

@@ -52,7 +52,7 @@ impl Tally {
                 }
             }
         }
-        out.events.extend(step.events.iter().copied());
+        out.events.extend(step.events.iter());
         step
     }
 

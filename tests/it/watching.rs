@@ -203,7 +203,7 @@ fn faulted_run_through(
     let (mut events, mut refused) = (vec![], vec![]);
     for (i, rec) in Simulator::new(cfg).enumerate() {
         match det.push(&edit(i, rec.sample)) {
-            Ok(step) => events.extend(step.events.iter().copied()),
+            Ok(step) => events.extend(step.events.iter()),
             Err(e) => refused.push(e),
         }
     }
@@ -279,7 +279,7 @@ fn a_glitch_and_a_clock_reset_in_the_middle() {
             s.t -= 20.0;
         }
         if let Ok(step) = det.push(&s) {
-            events.extend(step.events.iter().copied());
+            events.extend(step.events.iter());
             restarts.extend(step.restart.map(|r| (s.t, r)));
         }
     }
