@@ -2,7 +2,7 @@
 //! 1 m/s with heading along the path, actuator 3 failing with a 0.3 N·m bias at 50 s.
 //! `cargo run --release --example make_log -- [FAULT_ACTUATOR|none] [SEED] > run.csv`
 
-use ugv_fdi::dynamics::ActuatorFault;
+use ugv_fdi::dynamics::{ActuatorFault, TorqueMeaning};
 use ugv_fdi::samplelog;
 use ugv_fdi::sim::trajectory::Trajectory;
 use ugv_fdi::sim::{SimConfig, Simulator};
@@ -18,5 +18,10 @@ fn main() {
         cfg.faults.push(ActuatorFault::bias(j, 50.0, 0.3));
     }
     let stdout = std::io::stdout();
-    samplelog::write_csv(stdout.lock(), Simulator::new(cfg).map(|r| r.sample)).unwrap();
+    samplelog::write_csv(
+        stdout.lock(),
+        Simulator::new(cfg).map(|r| r.sample),
+        TorqueMeaning::Point,
+    )
+    .unwrap();
 }

@@ -1,7 +1,8 @@
-//! A fixed workload for profilers (callgrind, perf): 200,000 samples of a figure-eight through
-//! one detector. `cargo build --release --example push_profile`
+//! A fixed workload for profilers (callgrind, perf): a figure-eight through one detector, as
+//! the detector benchmark runs it. `push_profile [JITTER] [PASSES] [fixed|auto]`:
+//! `valgrind --tool=callgrind --toggle-collect='*Detector*push*' target/release/examples/push_profile`
 use std::hint::black_box;
-use ugv_fdi::detector::{Detector, DetectorConfig};
+use ugv_fdi::detector::{Detector, DetectorConfig, FrictionMode};
 use ugv_fdi::dynamics::VehicleParams;
 use ugv_fdi::sim::trajectory::{Heading, Path, Trajectory};
 use ugv_fdi::sim::{SimConfig, Simulator};
@@ -18,10 +19,15 @@ fn main() {
         },
         Heading::AlongPath,
     ));
-    cfg.duration = 2000.0;
+    cfg.duration = 600.0;
     cfg.jitter = jitter;
     let samples: Vec<_> = Simulator::new(cfg).map(|r| r.sample).collect();
-    let mut det = Detector::new(VehicleParams::default(), DetectorConfig::default()).unwrap();
+    let mode = match std::env::args().nth(3).as_deref() {
+        Some("auto") => FrictionMode::Auto,
+        _ => FrictionMode::Fixed(1.2),
+    };
+    let mut det =
+        Detector::with_friction(VehicleParams::default(), DetectorConfig::default(), mode).unwrap();
     let mut raised = 0;
     let passes: usize = std::env::args()
         .nth(2)

@@ -45,6 +45,20 @@ impl Sample {
     }
 }
 
+/// What a sample's torques are, when the robot controls faster than it streams.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[cfg_attr(feature = "tools", derive(clap::ValueEnum))]
+pub enum TorqueMeaning {
+    /// The command issued at the sample's time, held until the next sample (a robot that
+    /// streams at its control rate).
+    #[default]
+    Point,
+    /// The mean of the commands applied over the interval the sample closes, since the
+    /// previous sample (a robot that controls at 100 Hz and streams at 10-50 Hz).
+    IntervalMean,
+}
+
 /// Standard deviations of the sensor noise on y = [x, y, θ, θ̇].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -191,7 +205,11 @@ impl VehicleParams {
 
     /// (ρ1, ρ2) of eq. 5.
     pub fn rho(&self, theta: f64) -> (f64, f64) {
-        let (s, c) = theta.sin_cos();
+        self.rho_sin_cos(theta.sin_cos())
+    }
+
+    /// (ρ1, ρ2) of eq. 5 from (sin θ, cos θ).
+    pub fn rho_sin_cos(&self, (s, c): (f64, f64)) -> (f64, f64) {
         let k = 2.0 * self.mass * self.wheel_radius;
         ((c + s) / k, (c - s) / k)
     }
@@ -351,7 +369,7 @@ impl ActuatorFault {
 /// The representative of `angle` closest to `reference` (yaw arrives wrapped; the observers
 /// need it continuous).
 pub fn unwrap_angle(angle: f64, reference: f64) -> f64 {
-    angle - TAU * ((angle - reference + PI) / TAU).floor()
+    angle - TAU * ((angle - reference + PI) * (1.0 / TAU)).floor()
 }
 
 /// θ wrapped to (-π, π].

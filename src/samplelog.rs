@@ -1,11 +1,26 @@
 //! Sample logs: CSV with the header `t,x,y,theta,theta_dot,tau1,tau2,tau3,tau4`, or NDJSON with
 //! lines `{"t": .., "y": [x, y, theta, theta_dot], "tau": [4]}`, told apart by content.
+//!
+//! A log whose torques are the mean command over the interval each sample closes (a robot
+//! that controls faster than it logs) says so: the CSV columns are `tau1_mean..tau4_mean`, the
+//! NDJSON key is `tau_mean`. [`Reader::torque`] reports which.
 
-use crate::dynamics::Sample;
+use crate::dynamics::{Sample, TorqueMeaning};
+use serde::Deserialize;
 use std::io::{BufRead, Write};
 
-/// The header line of a CSV log.
+/// The header line of a CSV log of point torques.
 pub const CSV_HEADER: &str = "t,x,y,theta,theta_dot,tau1,tau2,tau3,tau4";
+/// The header line of a CSV log of interval-mean torques.
+pub const CSV_HEADER_MEAN: &str = "t,x,y,theta,theta_dot,tau1_mean,tau2_mean,tau3_mean,tau4_mean";
+
+/// The CSV header for torques of this meaning.
+pub fn csv_header(torque: TorqueMeaning) -> &'static str {
+    match torque {
+        TorqueMeaning::Point => CSV_HEADER,
+        TorqueMeaning::IntervalMean => CSV_HEADER_MEAN,
+    }
+}
 
 /// Why a log cannot be read.
 #[derive(Debug, thiserror::Error)]
@@ -46,6 +61,24 @@ pub enum LineProblem {
     /// An NDJSON line that is not a sample object.
     #[error("invalid sample: {0}")]
     Json(serde_json::Error),
+    /// An NDJSON sample with both or neither of `tau` and `tau_mean`.
+    #[error(
+        "a sample carries exactly one of `tau` (point torques) and `tau_mean` (interval means)"
+    )]
+    TorqueForm,
+    /// An NDJSON log that changes from one torque form to the other.
+    #[error("the log's earlier samples carry {0:?} torques; one log keeps one form")]
+    MixedTorque(TorqueMeaning),
+}
+
+/// One NDJSON line: `tau` or `tau_mean`.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Line {
+    t: f64,
+    y: [f64; 4],
+    tau: Option<[f64; 4]>,
+    tau_mean: Option<[f64; 4]>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -59,6 +92,7 @@ pub struct Reader<R> {
     input: R,
     line: usize,
     format: Option<Format>,
+    torque: Option<TorqueMeaning>,
     buf: String,
 }
 
@@ -69,6 +103,7 @@ impl<R: BufRead> Reader<R> {
             input,
             line: 0,
             format: None,
+            torque: None,
             buf: String::new(),
         }
     }
@@ -78,6 +113,32 @@ impl<R: BufRead> Reader<R> {
         self.line
     }
 
+    /// What the log's torques are, once its header (CSV) or first sample (NDJSON) is read.
+    pub fn torque(&self) -> Option<TorqueMeaning> {
+        self.torque
+    }
+}
+
+/// One NDJSON sample; `torque` is the log's torque form so far, and becomes this line's.
+fn parse_ndjson(text: &str, torque: &mut Option<TorqueMeaning>) -> Result<Sample, LineProblem> {
+    let l: Line = serde_json::from_str(text).map_err(LineProblem::Json)?;
+    let (tau, meaning) = match (l.tau, l.tau_mean) {
+        (Some(t), None) => (t, TorqueMeaning::Point),
+        (None, Some(t)) => (t, TorqueMeaning::IntervalMean),
+        _ => return Err(LineProblem::TorqueForm),
+    };
+    match *torque {
+        Some(known) if known != meaning => return Err(LineProblem::MixedTorque(known)),
+        _ => *torque = Some(meaning),
+    }
+    Ok(Sample {
+        t: l.t,
+        y: l.y,
+        tau,
+    })
+}
+
+impl<R: BufRead> Reader<R> {
     fn error(&self, problem: LineProblem) -> LogError {
         LogError::Line {
             line: self.line,
@@ -105,7 +166,11 @@ impl<R: BufRead> Iterator for Reader<R> {
                 None if text.starts_with('{') => self.format = Some(Format::Ndjson),
                 None => {
                     let header: Vec<&str> = text.split(',').map(str::trim).collect();
-                    if header.join(",") != CSV_HEADER {
+                    let header = header.join(",");
+                    self.torque = [TorqueMeaning::Point, TorqueMeaning::IntervalMean]
+                        .into_iter()
+                        .find(|m| header == csv_header(*m));
+                    if self.torque.is_none() {
                         return Some(Err(self.error(LineProblem::Header)));
                     }
                     self.format = Some(Format::Csv);
@@ -113,21 +178,21 @@ impl<R: BufRead> Iterator for Reader<R> {
                 }
                 Some(_) => {}
             }
-            return Some(match self.format {
-                Some(Format::Ndjson) => serde_json::from_str::<Sample>(text)
-                    .map_err(|e| self.error(LineProblem::Json(e))),
-                _ => parse_csv_row(text).map_err(|p| self.error(p)),
-            });
+            let row = match self.format {
+                Some(Format::Ndjson) => parse_ndjson(text, &mut self.torque),
+                _ => parse_csv_row(text, csv_header(self.torque.unwrap_or_default())),
+            };
+            return Some(row.map_err(|p| self.error(p)));
         }
     }
 }
 
-fn parse_csv_row(text: &str) -> Result<Sample, LineProblem> {
+fn parse_csv_row(text: &str, header: &'static str) -> Result<Sample, LineProblem> {
     let mut v = [0.0; 9];
     let mut n = 0;
     for (f, name) in text
         .split(',')
-        .zip(CSV_HEADER.split(',').chain(std::iter::repeat("")))
+        .zip(header.split(',').chain(std::iter::repeat("")))
     {
         if n < 9 {
             let f = f.trim();
@@ -148,12 +213,13 @@ fn parse_csv_row(text: &str) -> Result<Sample, LineProblem> {
     })
 }
 
-/// Writes samples in the CSV form `detect` reads.
+/// Writes samples in the CSV form `detect` reads, with the header of their torques' meaning.
 pub fn write_csv<W: Write>(
     mut out: W,
     samples: impl IntoIterator<Item = Sample>,
+    torque: TorqueMeaning,
 ) -> std::io::Result<()> {
-    writeln!(out, "{CSV_HEADER}")?;
+    writeln!(out, "{}", csv_header(torque))?;
     for s in samples {
         writeln!(
             out,
@@ -180,7 +246,7 @@ mod tests {
             tau: [0.1, 0.2, 0.3, 0.4],
         };
         let mut csv = Vec::new();
-        write_csv(&mut csv, [s]).unwrap();
+        write_csv(&mut csv, [s], TorqueMeaning::Point).unwrap();
         let a = read(std::str::from_utf8(&csv).unwrap());
         let nd = format!("{}\n", serde_json::to_string(&s).unwrap());
         let b = read(&nd);
@@ -204,5 +270,40 @@ mod tests {
         assert!(matches!(r[0], Err(LogError::Line { line: 1, .. })));
         let r = read("time,x\n");
         assert!(matches!(r[0], Err(LogError::Line { line: 1, .. })));
+    }
+
+    #[test]
+    fn a_log_says_what_its_torques_are() {
+        let mut csv = Vec::new();
+        let s = Sample {
+            t: 0.1,
+            y: [0.0; 4],
+            tau: [0.5, 0.0, 0.0, 0.0],
+        };
+        write_csv(&mut csv, [s], TorqueMeaning::IntervalMean).unwrap();
+        let mut r = Reader::new(csv.as_slice());
+        assert_eq!(r.next().unwrap().unwrap(), s);
+        assert_eq!(r.torque(), Some(TorqueMeaning::IntervalMean));
+        let nd = "{\"t\": 0, \"y\": [0, 0, 0, 0], \"tau_mean\": [1, 0, 0, 0]}\n\
+                  {\"t\": 1, \"y\": [0, 0, 0, 0], \"tau\": [1, 0, 0, 0]}\n";
+        let mut r = Reader::new(nd.as_bytes());
+        assert!(r.next().unwrap().is_ok());
+        assert_eq!(r.torque(), Some(TorqueMeaning::IntervalMean));
+        assert!(matches!(
+            r.next(),
+            Some(Err(LogError::Line {
+                line: 2,
+                problem: LineProblem::MixedTorque(TorqueMeaning::IntervalMean)
+            }))
+        ));
+        let both =
+            "{\"t\": 0, \"y\": [0, 0, 0, 0], \"tau\": [0, 0, 0, 0], \"tau_mean\": [0, 0, 0, 0]}\n";
+        assert!(matches!(
+            read(both)[0],
+            Err(LogError::Line {
+                problem: LineProblem::TorqueForm,
+                ..
+            })
+        ));
     }
 }

@@ -9,7 +9,7 @@
 
 use crate::alarm::Entry;
 use crate::detector::{Detector, DetectorConfig, FrictionMode};
-use crate::dynamics::{InvalidParameter, NoiseModel, Sample, VehicleParams};
+use crate::dynamics::{InvalidParameter, NoiseModel, Sample, TorqueMeaning, VehicleParams};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
@@ -47,6 +47,11 @@ pub struct VehicleConfig {
     /// The sensor noise (overrides `detector.threshold_model.noise`).
     #[serde(default)]
     pub noise: Option<NoiseModel>,
+    /// What the samples' torques are: `point` (the command at the sample's time, the
+    /// default) or `interval_mean` (the mean command over the interval the sample closes, for
+    /// robots that control faster than they stream). Overrides `detector.torque`.
+    #[serde(default)]
+    pub torque: Option<TorqueMeaning>,
 }
 
 impl VehicleConfig {
@@ -63,6 +68,7 @@ impl VehicleConfig {
             friction: Some(friction),
             detector: Some(detector),
             noise: None,
+            torque: None,
         }
     }
 
@@ -79,6 +85,9 @@ impl VehicleConfig {
         let mut d = self.detector.unwrap_or_default();
         if let Some(n) = self.noise {
             d.threshold_model.noise = n;
+        }
+        if let Some(t) = self.torque {
+            d.torque = t;
         }
         let mode = self.friction.unwrap_or(FrictionMode::Fixed(p.friction));
         Detector::with_friction(p, d, mode)

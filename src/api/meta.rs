@@ -72,7 +72,7 @@ pub fn spec() -> Value {
         "properties": {
             "t": {"type": "number", "description": "vehicle time, s"},
             "y": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4, "description": "[x m, y m, theta rad, theta_dot rad/s]"},
-            "tau": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4, "description": "commanded wheel torques, N·m"}
+            "tau": {"type": "array", "items": {"type": "number"}, "minItems": 4, "maxItems": 4, "description": "commanded wheel torques, N·m: the command at t, or the mean over the interval since the previous sample when the vehicle is registered with torque = interval_mean"}
         }
     });
     let body = |schema: Value| json!({"required": true, "content": {"application/json": {"schema": schema}}});
@@ -89,7 +89,8 @@ pub fn spec() -> Value {
                     "params": {"type": "object", "properties": {"mass": {"type": "number"}, "inertia": {"type": "number"}, "wheel_radius": {"type": "number"}, "half_width": {"type": "number"}, "half_length": {"type": "number"}}},
                     "friction": {"oneOf": [{"type": "number"}, {"const": "auto"}]},
                     "detector": {"type": "object", "description": "DetectorConfig: poles, thresholds, threshold_model, holds, residual_filter, gap_limit, ..."},
-                    "noise": {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "theta": {"type": "number"}, "theta_dot": {"type": "number"}}}
+                    "noise": {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "theta": {"type": "number"}, "theta_dot": {"type": "number"}}},
+                    "torque": {"enum": ["point", "interval_mean"], "description": "what the samples' tau are: the command at each sample's time (point, the default), or the mean command over the interval the sample closes (interval_mean: for robots that control faster than they stream, e.g. 100 Hz control, 10-50 Hz telemetry). Applies to JSON and binary samples alike."}
                 }},
                 "Alarm": {"type": "object", "properties": {
                     "id": {"type": "integer"}, "seq": {"type": "integer"}, "vehicle": {"type": "string"},

@@ -24,8 +24,7 @@ pub fn calibrate(a: &CalibrateArgs) -> Result<(), CliError> {
             a.margin
         )));
     }
-    let mut det = a.detector.build()?;
-    let r = replay(&a.input, &mut det, |_| Ok(()))?;
+    let (r, det) = replay(&a.input, &a.detector, |_| Ok(()))?;
     if r.armed_samples == 0 {
         return Err(CliError::NeverArmed);
     }

@@ -45,15 +45,19 @@ pub(super) struct Replay {
 /// Feeds every sample of the log to `det`, calling `on_event` for each alarm event. The first
 /// malformed sample, or one that is not finite or goes back in time, stops the replay with an
 /// error naming its line; an implausible one (a glitch) is skipped with a warning naming it.
+/// The detector is built once the log has said what its torques are.
 pub(super) fn replay(
     path: &Path,
-    det: &mut Detector,
+    args: &DetectorArgs,
     mut on_event: impl FnMut(&AlarmEvent) -> Result<(), CliError>,
-) -> Result<Replay, CliError> {
+) -> Result<(Replay, Detector), CliError> {
     let name = path.display().to_string();
     let mut reader = Reader::new(open(path)?);
     let mut r = Replay::default();
-    while let Some(item) = reader.next() {
+    let first = reader.next();
+    let mut det = args.build(reader.torque().unwrap_or_default())?;
+    let mut pending = first;
+    while let Some(item) = pending.take().or_else(|| reader.next()) {
         let s = item.map_err(|source| CliError::Log {
             path: name.clone(),
             source,
@@ -106,7 +110,7 @@ pub(super) fn replay(
             source: LogError::Empty,
         });
     }
-    Ok(r)
+    Ok((r, det))
 }
 
 /// What a replay did, for stderr.
@@ -150,10 +154,9 @@ pub(super) fn summary(r: &Replay, det: &Detector) -> String {
 }
 
 pub fn detect(a: &DetectArgs) -> Result<(), CliError> {
-    let mut det = a.detector.build()?;
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
-    let r = replay(&a.input, &mut det, |e| {
+    let (r, det) = replay(&a.input, &a.detector, |e| {
         serde_json::to_writer(&mut out, e).map_err(std::io::Error::from)?;
         Ok(writeln!(out)?)
     })?;

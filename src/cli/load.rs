@@ -10,7 +10,8 @@ pub struct LoadArgs {
     pub server: String,
     #[arg(long, default_value_t = 100)]
     pub vehicles: usize,
-    /// Samples per second per vehicle.
+    /// Samples per second per vehicle. Each vehicle controls at about 100 Hz (a whole multiple
+    /// of this rate) and streams at this rate, with interval-mean torques below 100 Hz.
     #[arg(long, default_value_t = 100.0)]
     pub rate: f64,
     /// Samples per frame.

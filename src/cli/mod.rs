@@ -15,7 +15,7 @@ mod simulate;
 use crate::client::drive::DriveError;
 use crate::client::load::LoadError;
 use crate::detector::{Detector, DetectorConfig, FrictionMode, SampleError};
-use crate::dynamics::{InvalidParameter, VehicleParams};
+use crate::dynamics::{InvalidParameter, TorqueMeaning, VehicleParams};
 use crate::samplelog::LogError;
 use crate::scenario::ScenarioError;
 use crate::server::ServerError;
@@ -146,6 +146,10 @@ pub struct DetectorArgs {
     /// JSON file with `{"thresholds": [4 numbers]}` (the output of `calibrate`).
     #[arg(long)]
     pub thresholds: Option<PathBuf>,
+    /// What the log's torques are: the command at each sample (`point`), or the mean over the
+    /// interval each sample closes (`interval-mean`). By default, what the log's header says.
+    #[arg(long, value_enum)]
+    pub torque: Option<TorqueMeaning>,
 }
 
 #[derive(serde::Deserialize)]
@@ -176,8 +180,9 @@ impl DetectorArgs {
         Ok(p)
     }
 
-    /// The registration a server needs to build the same detector (`replay`).
-    pub fn vehicle_config(&self) -> Result<VehicleConfig, CliError> {
+    /// The registration a server needs to build the same detector (`replay`), for a log
+    /// whose torques are `log_torque` unless `--torque` says otherwise.
+    pub fn vehicle_config(&self, log_torque: TorqueMeaning) -> Result<VehicleConfig, CliError> {
         let params = self.params()?;
         let mut config: DetectorConfig = match &self.config {
             Some(path) => read_json(path)?,
@@ -189,12 +194,14 @@ impl DetectorArgs {
         let friction = self
             .friction
             .unwrap_or(FrictionMode::Fixed(params.friction));
+        config.torque = self.torque.unwrap_or(log_torque);
         Ok(VehicleConfig::of(params, friction, config))
     }
 
-    /// The detector these options describe: the same one `replay` registers.
-    pub fn build(&self) -> Result<Detector, CliError> {
-        Ok(self.vehicle_config()?.detector()?)
+    /// The detector these options describe for a log of `log_torque`: the same one `replay`
+    /// registers.
+    pub fn build(&self, log_torque: TorqueMeaning) -> Result<Detector, CliError> {
+        Ok(self.vehicle_config(log_torque)?.detector()?)
     }
 }
 

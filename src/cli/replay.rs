@@ -34,19 +34,24 @@ pub fn replay(a: &ReplayArgs) -> Result<(), CliError> {
             "--vehicle names one vehicle: give one --input".into(),
         ));
     }
-    let config = a.detector.vehicle_config()?;
     let mut feeds = Vec::new();
     for path in &a.input {
         let file = std::fs::File::open(path).map_err(|source| CliError::Read {
             path: path.clone(),
             source,
         })?;
-        let samples = Reader::new(std::io::BufReader::new(file))
+        let mut reader = Reader::new(std::io::BufReader::new(file));
+        let samples = reader
+            .by_ref()
             .collect::<Result<Vec<_>, _>>()
             .map_err(|source| CliError::Log {
                 path: path.display().to_string(),
                 source,
             })?;
+        // Each vehicle is registered with what its own log's torques are.
+        let config = a
+            .detector
+            .vehicle_config(reader.torque().unwrap_or_default())?;
         let name = match &a.vehicle {
             Some(v) => v.clone(),
             None => path
@@ -57,7 +62,7 @@ pub fn replay(a: &ReplayArgs) -> Result<(), CliError> {
         };
         feeds.push(Feed {
             name,
-            config: config.clone(),
+            config,
             samples,
         });
     }

@@ -23,6 +23,10 @@ pub struct SimulateArgs {
     /// Simulated duration, s.
     #[arg(long, default_value_t = 80.0)]
     pub duration: f64,
+    /// How often each vehicle streams a sample, Hz. The vehicles control at about 100 Hz (a
+    /// whole multiple of this rate); below it they send interval-mean torques.
+    #[arg(long, default_value_t = 100.0)]
+    pub rate: f64,
     #[command(flatten)]
     pub pace: PaceArgs,
     /// Binary frames instead of JSON.
@@ -39,13 +43,16 @@ pub fn simulate(a: &SimulateArgs) -> Result<(), CliError> {
     if !(a.duration.is_finite() && a.duration > 0.0) {
         return Err(CliError::Usage("--duration must be positive".into()));
     }
+    if !(a.rate.is_finite() && a.rate > 0.0 && a.rate <= 1000.0) {
+        return Err(CliError::Usage("--rate must be in (0, 1000] Hz".into()));
+    }
     if let Some(f) = a.fault.iter().find(|f| f.vehicle > a.vehicles) {
         return Err(CliError::Usage(format!(
             "--fault names vehicle {} of {}",
             f.vehicle, a.vehicles
         )));
     }
-    let members = formation::formation(
+    let mut members = formation::formation(
         a.vehicles,
         a.formation,
         a.trajectory,
@@ -53,6 +60,9 @@ pub fn simulate(a: &SimulateArgs) -> Result<(), CliError> {
         a.duration,
         a.seed,
     );
+    for m in &mut members {
+        m.sim.stream_at(a.rate);
+    }
     let conn = connection(a.server.clone(), admin_token(), a.pace.pace()?, a.binary);
     let report = super::runtime()?.block_on(drive::run(conn, members))?;
     finish(&report)

@@ -280,6 +280,8 @@ pub async fn run(conn: Connection, members: Vec<Member>) -> Result<Report, Drive
             name: m.name.clone(),
             config: VehicleConfig {
                 friction: Some(crate::detector::FrictionMode::Fixed(m.sim.plant.friction)),
+                // Below their control rate the simulated vehicles send interval means.
+                torque: Some(m.sim.torque_meaning()),
                 ..VehicleConfig::default()
             },
             samples: crate::sim::Simulator::new(m.sim.clone())

@@ -178,10 +178,17 @@ fn encode(samples: &[Sample], binary: bool) -> Payload {
     }
 }
 
-fn frames(o: &LoadOptions) -> Frames {
+/// What every load vehicle simulates: a turning circle, controlled at about 100 Hz and
+/// streamed at the load's rate (interval-mean torques below the control rate).
+fn sim_config(o: &LoadOptions) -> SimConfig {
     let mut cfg = SimConfig::new(Trajectory::turning_circle(2.0, 1.0));
-    cfg.rate = o.rate;
+    cfg.stream_at(o.rate);
     cfg.duration = o.duration;
+    cfg
+}
+
+fn frames(o: &LoadOptions) -> Frames {
+    let mut cfg = sim_config(o);
     let clean: Vec<Sample> = Simulator::new(cfg.clone()).map(|r| r.sample).collect();
     let onset = o.duration / 2.0;
     cfg.faults.push(ActuatorFault::bias(2, onset, 0.5));
@@ -229,6 +236,7 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
     let mut tokens = Vec::with_capacity(o.vehicles);
     let cfg = VehicleConfig {
         friction: Some(FrictionMode::Fixed(1.2)),
+        torque: Some(sim_config(&o).torque_meaning()),
         ..VehicleConfig::default()
     };
     for n in &names {

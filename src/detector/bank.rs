@@ -1,34 +1,158 @@
 //! The bank of four unknown-input observers, advanced sample by sample.
 //!
 //! The four states are stored as the columns of one 6×4 matrix Z, so that one product with the
-//! shared Φ(Δt) advances them all: `Z⁺ = Φ Z + Γ U`, where column j of U is
-//! `u_j = G_j τ + L_j y` (eq. 11) evaluated without forming G_j or L_j:
+//! shared Φ(Δt) advances them all. Column j of the input U is `u_j = G_j τ + L_j y` (eq. 11),
+//! evaluated without forming G_j or L_j:
 //!
 //! ```text
 //! G_j τ = P_j B τ = Bτ + H_j[:,4] (Bτ)₆           (P_j - I = H_j C)
 //! L_j y = K_j y - N H_j y = K_j y - N H_j[:,4] θ̇
 //! ```
+//!
+//! Over an interval the input is taken linear between its values at the two samples that
+//! bound it (a first-order hold, see [`super::discretize`]): `Z⁺ = Φ Z + Γ U₀ + Γ₁ (U₁ - U₀)`.
+//! Each sample's `L_j y` and `H_j[:,4]` are computed once (one sine and cosine) and serve as
+//! the end of one interval and the start of the next; `G_j τ` is evaluated at both ends with
+//! the interval's torques.
+//!
+//! The four observers are lanes: every state row is stored as `[f64; 4]` across them, so each
+//! row's update is one loop over the observers that the compiler turns into vector
+//! arithmetic.
 
 use super::design::Design;
-use super::discretize::Discretizer;
-use nalgebra::{Matrix6x4, Vector3, Vector4, Vector6};
+use super::discretize::{BlockZoh, Discretizer};
+use nalgebra::{Vector3, Vector4, Vector6};
+
+/// One value per observer.
+type Lanes = [f64; 4];
+
+/// What the bank keeps of one sample: the part of U that does not depend on the torques,
+/// and what `G_j τ` needs there.
+#[derive(Debug, Clone, Copy)]
+struct Endpoint {
+    y: Vector4<f64>,
+    /// `L_j y`, rows 1-5 across the observers (row 6 is zero: the sixth state has no input).
+    ly: [Lanes; 5],
+    /// `H_j[4, 4]` and `H_j[5, 4]` across the observers.
+    h: [Lanes; 2],
+    /// (ρ1, ρ2) of eq. 5 at this sample's θ.
+    rho: (f64, f64),
+}
+
+/// The torques as B_v sees them: `B_v τ = [ρ2 S₁₃ + ρ1 S₂₄, ρ1 S₁₃ - ρ2 S₂₄, h D]` with
+/// `S₁₃ = τ1 + τ3`, `S₂₄ = τ2 + τ4` and `D = τ1 - τ2 - τ3 + τ4` (eq. 4), shared by both ends of
+/// an interval.
+#[derive(Debug, Clone, Copy)]
+struct TorqueSums {
+    s13: f64,
+    s24: f64,
+    yaw: f64,
+}
+
+impl TorqueSums {
+    fn new(tau: &Vector4<f64>, h: f64) -> Self {
+        Self {
+            s13: tau[0] + tau[2],
+            s24: tau[1] + tau[3],
+            yaw: h * (tau[0] - tau[1] - tau[2] + tau[3]),
+        }
+    }
+
+    /// `B_v(θ) τ` for the (ρ1, ρ2) of θ.
+    fn accel(&self, (r1, r2): (f64, f64)) -> Vector3<f64> {
+        Vector3::new(
+            r2 * self.s13 + r1 * self.s24,
+            r1 * self.s13 - r2 * self.s24,
+            self.yaw,
+        )
+    }
+}
+
+impl Endpoint {
+    fn new(d: &Design, y: &Vector4<f64>) -> Self {
+        let mut e = Self {
+            y: *y,
+            ly: [[0.0; 4]; 5],
+            h: [[0.0; 4]; 2],
+            rho: (0.0, 0.0),
+        };
+        e.set(d, y, y[2].sin_cos());
+        e
+    }
+
+    /// This endpoint for the measurement `y`, in place, with (sin θ, cos θ) given.
+    fn set(&mut self, d: &Design, y: &Vector4<f64>, sin_cos: (f64, f64)) {
+        let w = y[3];
+        let (r1, r2) = d.params.rho_sin_cos(sin_cos);
+        let (inv_h, k) = d.inverse_h_and_yaw_friction();
+        // β̄/m: N's velocity entries are -β̄/m.
+        let dm = -d.n[(3, 3)];
+        let heading = -d.poles.heading * y[2] + y[3];
+        // Across the observers: b_j's velocity rows, their θ-derivatives (dρ1/dθ = ρ2,
+        // dρ2/dθ = -ρ1) and the sign of B's yaw row (`Design::h_column_rho`,
+        // `varying_entries_rho`).
+        let b4 = [r2, r1, r2, r1];
+        let b5 = [r1, -r2, r1, -r2];
+        let db4 = [-r1, r2, -r1, r2];
+        let db5 = [r2, r1, r2, r1];
+        let sign = crate::dynamics::YAW_SIGN;
+        for j in 0..4 {
+            // H_j[:,4] = [0, 0, 0, h3, h4, -1]. Written out, `L_j y` is K y - N H_j[:,4] θ̇
+            // (N's columns 4-6 meet rows 1, 2 and 4-6 only) plus Ã_j's varying entries times
+            // θ̇ in rows 4-5; in row 6, -p θ̇ + p θ̇ = 0.
+            let s = sign[j] * inv_h;
+            let (h3, h4) = (-b4[j] * s, -b5[j] * s);
+            let v0 = (-db4[j] * w + b4[j] * k) * s;
+            let v1 = (-db5[j] * w + b5[j] * k) * s;
+            self.ly[0][j] = d.l1 * y[0] - h3 * w;
+            self.ly[1][j] = d.l1 * y[1] - h4 * w;
+            self.ly[2][j] = heading;
+            self.ly[3][j] = d.l2 * y[0] + (dm * h3 + v0) * w;
+            self.ly[4][j] = d.l2 * y[1] + (dm * h4 + v1) * w;
+            self.h[0][j] = h3;
+            self.h[1][j] = h4;
+        }
+        self.y = *y;
+        self.rho = (r1, r2);
+    }
+
+    /// Rows 4-5 of U across the observers for the torques' accelerations `bt = B_v τ`:
+    /// `L_j y` plus `G_j τ`, which adds `(Bτ)₄₅ + H_j[4..5, 4] (Bτ)₆` (its row 6,
+    /// `(Bτ)₆ - (Bτ)₆`, is zero; rows 1-3 have none).
+    fn velocity_input(&self, bt: &Vector3<f64>) -> [Lanes; 2] {
+        let mut u = [self.ly[3], self.ly[4]];
+        for (row, (h, b)) in u.iter_mut().zip([(self.h[0], bt[0]), (self.h[1], bt[1])]) {
+            for (u, h) in row.iter_mut().zip(h) {
+                *u += b + h * bt[2];
+            }
+        }
+        u
+    }
+}
 
 /// The four observers' states and the design and discretisation they share.
 #[derive(Debug, Clone)]
 pub struct ObserverBank {
     design: Design,
     disc: Discretizer,
-    z: Matrix6x4<f64>,
+    /// `z[row][j]`: the six states of the four observers, row by row.
+    z: [Lanes; 6],
+    /// The last two samples' endpoints, written in place: `ends[last]` is the latest.
+    ends: [Endpoint; 2],
+    last: usize,
 }
 
 impl ObserverBank {
     /// A bank at rest (call [`Self::reset`] with the first measurement).
     pub fn new(design: Design) -> Self {
         let disc = Discretizer::new(&design);
+        let end = Endpoint::new(&design, &Vector4::zeros());
         Self {
             design,
             disc,
-            z: Matrix6x4::zeros(),
+            z: [[0.0; 4]; 6],
+            ends: [end; 2],
+            last: 0,
         }
     }
 
@@ -40,6 +164,8 @@ impl ObserverBank {
     /// Replaces the design (a new β̄); the observer states carry over.
     pub fn set_design(&mut self, design: Design) {
         self.disc = Discretizer::new(&design);
+        let y = self.ends[self.last].y;
+        self.ends[self.last].set(&design, &y, y[2].sin_cos());
         self.design = design;
     }
 
@@ -48,73 +174,108 @@ impl ObserverBank {
         let x0 = Vector6::new(y[0], y[1], y[2], 0.0, 0.0, y[3]);
         for j in 0..4 {
             let z = x0 + self.design.h_column(j, y[2]) * y[3];
-            self.z.set_column(j, &z);
+            for (row, v) in self.z.iter_mut().zip(z.iter()) {
+                row[j] = *v;
+            }
         }
+        self.ends[self.last].set(&self.design, y, y[2].sin_cos());
     }
 
-    /// Advances all four observers over an interval of length `dt` with τ and y held at the given
-    /// values, and the varying matrices evaluated at (θ, θ̇) = (y₃, y₄). Returns B_v(θ) τ, the
-    /// accelerations the torques alone command (the friction estimator's input).
+    /// Observer j's state z_j.
+    pub fn state(&self, j: usize) -> Vector6<f64> {
+        Vector6::from_fn(|r, _| self.z[r][j])
+    }
+
+    /// Advances all four observers over the interval of length `dt` from the previous sample
+    /// to the measurement `y`, with the torques `tau` over it and the input linear between
+    /// the two samples. Returns the mean of `B_v(θ) τ` at the two ends: the accelerations the
+    /// torques alone command (the friction estimator's input).
     pub fn propagate(&mut self, dt: f64, tau: &Vector4<f64>, y: &Vector4<f64>) -> Vector3<f64> {
-        let d = &self.design;
-        let w = y[3];
-        let (r1, r2) = d.params.rho(y[2]);
-        let u_acc = d.params.accel_matrix_rho(r1, r2) * tau;
-        let (bx, by, bth) = (u_acc[0], u_acc[1], u_acc[2]);
-        // The part of K_j y that is the same for every j (rows 1-5; row 6 is below).
-        let kc = [
-            d.l1 * y[0],
-            d.l1 * y[1],
-            -d.poles.heading * y[2] + y[3],
-            d.l2 * y[0],
-            d.l2 * y[1],
-        ];
-        // β̄/m: N's velocity entries are -β̄/m.
-        let dm = -d.n[(3, 3)];
-        let mut u = Matrix6x4::zeros();
-        for (j, col) in u.as_mut_slice().chunks_exact_mut(6).enumerate() {
-            // H_j[:,4] = [0, 0, 0, h3, h4, -1]. Written out, `G_j τ + L_j y` is:
-            //   rows 1-3: K y - N H_j[:,4] θ̇ (N's columns 4-6 meet rows 1, 2 and 4-6 only);
-            //   rows 4-5: Bτ + H_j (Bτ)₆ + K y + (β̄/m H_j + Ã_j's varying entries) θ̇;
-            //   row 6:    (Bτ)₆ - (Bτ)₆ + (-p θ̇ + p θ̇) = 0: the sixth state has no input.
-            let hc = d.h_column_rho(j, r1, r2);
-            let (h3, h4) = (hc[3], hc[4]);
-            let [v0, v1] = d.varying_entries_rho(j, r1, r2, w);
-            col[0] = kc[0] - h3 * w;
-            col[1] = kc[1] - h4 * w;
-            col[2] = kc[2];
-            col[3] = bx + h3 * bth + kc[3] + (dm * h3 + v0) * w;
-            col[4] = by + h4 * bth + kc[4] + (dm * h4 + v1) * w;
-            col[5] = 0.0;
+        let (start, next) = (self.last, 1 - self.last);
+        self.ends[next].set(&self.design, y, y[2].sin_cos());
+        self.last = next;
+        let [e0, e1] = [&self.ends[start], &self.ends[next]];
+        let sums = TorqueSums::new(tau, self.design.yaw_gain());
+        let (b0, b1) = (sums.accel(e0.rho), sums.accel(e1.rho));
+        let [a3, a4] = e0.velocity_input(&b0);
+        let [c3, c4] = e1.velocity_input(&b1);
+        let f = self.disc.get(dt);
+        // `BlockZoh::apply` written out for this input, as Φ z + (Γ - Γ₁) u₀ + Γ₁ u₁, row by
+        // row across the observers; row 6 has no input.
+        let (phi, _) = &f.pos;
+        let (s, r) = (&f.pos_start, &f.pos_ramp);
+        let (p00, p01, p10, p11) = (phi[(0, 0)], phi[(0, 1)], phi[(1, 0)], phi[(1, 1)]);
+        let (s00, s01, s10, s11) = (s[(0, 0)], s[(0, 1)], s[(1, 0)], s[(1, 1)]);
+        let (r00, r01, r10, r11) = (r[(0, 0)], r[(0, 1)], r[(1, 0)], r[(1, 1)]);
+        let (fh, gh, rh) = f.heading;
+        let (fr, _, _) = f.yaw_rate;
+        // The heading row's input is the same for every observer.
+        let heading = (gh - rh) * e0.ly[2][0] + rh * e1.ly[2][0];
+        let z = &mut self.z;
+        for ((p, v), (av, cv)) in [(0, 3), (1, 4)].into_iter().zip([(a3, c3), (a4, c4)]) {
+            let (ap, cp) = (e0.ly[p], e1.ly[p]);
+            for j in 0..4 {
+                let (zp, zv) = (z[p][j], z[v][j]);
+                z[p][j] =
+                    p00 * zp + p01 * zv + s00 * ap[j] + s01 * av[j] + r00 * cp[j] + r01 * cv[j];
+                z[v][j] =
+                    p10 * zp + p11 * zv + s10 * ap[j] + s11 * av[j] + r10 * cp[j] + r11 * cv[j];
+            }
         }
-        self.disc.get(dt).apply(&mut self.z, &u);
-        u_acc
+        for v in &mut z[2] {
+            *v = fh * *v + heading;
+        }
+        for v in &mut z[5] {
+            *v *= fr;
+        }
+        (b0 + b1) * 0.5
     }
 
     /// Φ(Δt), Γ(Δt) in block form (cached: free for the Δt just propagated).
-    pub fn discretization(&mut self, dt: f64) -> &super::discretize::BlockZoh {
+    pub fn discretization(&mut self, dt: f64) -> &BlockZoh {
         self.disc.get(dt)
     }
 
     /// `‖z_j[4..5]‖`: observer j's velocity estimate up to its H_j y part, whose norm is at
     /// most `c |θ̇|` (see `thresholds::yaw_coupling`).
     pub fn velocity_norm(&self, j: usize) -> f64 {
-        let (vx, vy) = (self.z[(3, j)], self.z[(4, j)]);
+        let (vx, vy) = (self.z[3][j], self.z[4][j]);
         (vx * vx + vy * vy).sqrt()
     }
 
     /// x̂_j = z_j - H_j y.
     pub fn estimate(&self, j: usize, y: &Vector4<f64>) -> Vector6<f64> {
-        self.z.column(j) - self.design.h_column(j, y[2]) * y[3]
+        self.state(j) - self.design.h_column(j, y[2]) * y[3]
     }
 
     /// The four output errors `y - C x̂_j` (eq. 11; γ_j is the norm of each).
     pub fn output_errors(&self, y: &Vector4<f64>) -> [Vector4<f64>; 4] {
         // C H_j y = [0, 0, 0, -θ̇] for every j, so C x̂_j = C z_j + [0, 0, 0, θ̇].
+        let z = &self.z;
         std::array::from_fn(|j| {
-            let z = self.z.column(j);
-            Vector4::new(y[0] - z[0], y[1] - z[1], y[2] - z[2], -z[5])
+            Vector4::new(y[0] - z[0][j], y[1] - z[1][j], y[2] - z[2][j], -z[5][j])
         })
+    }
+
+    /// Filters the output errors at `y` through `filtered += α (e - filtered)`, component by
+    /// component across the observers (`filtered[c][j]`), and returns the four norms r_j.
+    pub fn filter_residuals(
+        &self,
+        y: &Vector4<f64>,
+        filtered: &mut [Lanes; 4],
+        alpha: f64,
+    ) -> Lanes {
+        let z = &self.z;
+        // C H_j y = [0, 0, 0, -θ̇]: the errors are y - z for x, y, θ and -z₆ for θ̇.
+        let rows = [(0, y[0]), (1, y[1]), (2, y[2]), (5, 0.0)];
+        let mut norm2 = [0.0; 4];
+        for (f, (r, v)) in filtered.iter_mut().zip(rows) {
+            for j in 0..4 {
+                f[j] += (v - z[r][j] - f[j]) * alpha;
+                norm2[j] += f[j] * f[j];
+            }
+        }
+        norm2.map(f64::sqrt)
     }
 }
 
@@ -131,18 +292,43 @@ mod tests {
         let tau = Vector4::new(0.3, -0.2, 0.15, 0.4);
         let y = Vector4::new(1.5, -0.7, 0.9, 0.6);
         let mut bank = ObserverBank::new(d.clone());
-        bank.z = Matrix6x4::zeros();
+        // Both ends at the same measurement: the input is constant over the interval.
+        bank.reset(&y);
+        bank.z = [[0.0; 4]; 6];
         let dt = 0.02;
         bank.propagate(dt, &tau, &y);
-        let (_, gamma) = super::super::discretize::block_diagonal(&d.n, dt);
+        let (_, gamma, _) = super::super::discretize::block_diagonal(&d.n, dt);
         for j in 0..4 {
             let m = d.observer(j, y[2], y[3]);
             let want = gamma * (m.g * tau + m.l * y);
-            assert!(
-                (bank.z.column(j) - want).amax() < 1e-12,
-                "observer {}",
-                j + 1
-            );
+            assert!((bank.state(j) - want).amax() < 1e-12, "observer {}", j + 1);
+        }
+    }
+
+    #[test]
+    fn the_input_is_linear_between_its_two_ends() {
+        // Two different samples: the bank's step equals Φ z + Γ u₀ + Γ₁ (u₁ - u₀) with u at
+        // each end from the full matrices.
+        let d = Design::new(VehicleParams::default(), 0.9, ObserverPoles::default());
+        let tau = Vector4::new(0.3, -0.2, 0.15, 0.4);
+        let (y0, y1) = (
+            Vector4::new(1.5, -0.7, 0.9, 0.6),
+            Vector4::new(1.58, -0.66, 0.96, 0.64),
+        );
+        let mut bank = ObserverBank::new(d.clone());
+        bank.reset(&y0);
+        let z0 = bank.clone();
+        let dt = 0.1;
+        bank.propagate(dt, &tau, &y1);
+        let (phi, gamma, ramp) = super::super::discretize::block_diagonal(&d.n, dt);
+        for j in 0..4 {
+            let u = |y: &Vector4<f64>| {
+                let m = d.observer(j, y[2], y[3]);
+                m.g * tau + m.l * y
+            };
+            let (u0, u1) = (u(&y0), u(&y1));
+            let want = phi * z0.state(j) + gamma * u0 + ramp * (u1 - u0);
+            assert!((bank.state(j) - want).amax() < 1e-12, "observer {}", j + 1);
         }
     }
 }

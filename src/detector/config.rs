@@ -7,7 +7,7 @@ use super::design::ObserverPoles;
 use super::friction::FrictionConfig;
 use super::gates::SampleLimits;
 use super::thresholds::ThresholdModel;
-use crate::dynamics::InvalidParameter;
+use crate::dynamics::{InvalidParameter, TorqueMeaning};
 use serde::{Deserialize, Serialize};
 
 /// How the detector knows the friction coefficient.
@@ -94,6 +94,10 @@ pub struct DetectorConfig {
     pub friction_adapt_time: f64,
     /// Physical bounds a sample must meet before it reaches the bank.
     pub limits: SampleLimits,
+    /// What a sample's torques are: the command at its time (`point`), or the mean of the
+    /// commands over the interval it closes (`interval_mean`, for robots that control faster
+    /// than they stream).
+    pub torque: TorqueMeaning,
 }
 
 impl Default for DetectorConfig {
@@ -111,6 +115,7 @@ impl Default for DetectorConfig {
             friction_estimator: FrictionConfig::default(),
             friction_adapt_time: 20.0,
             limits: SampleLimits::default(),
+            torque: TorqueMeaning::Point,
         }
     }
 }

@@ -169,10 +169,20 @@ struct Run<T> {
     last: f64,
 }
 
-/// Continues `run` if it is the same pattern and was seen within `grace`, else starts a new one.
-fn extend<T: PartialEq>(run: Option<Run<T>>, what: T, t: f64, grace: f64) -> Option<Run<T>> {
+/// Continues `run` if it is the same pattern and was seen at the previous sample (`prev`) or
+/// within `grace`, else starts a new one. Consecutive samples never interrupt a run, however
+/// far apart the vehicle streams them: the holds are in seconds, not samples.
+fn extend<T: PartialEq>(
+    run: Option<Run<T>>,
+    what: T,
+    t: f64,
+    prev: f64,
+    grace: f64,
+) -> Option<Run<T>> {
     match run {
-        Some(r) if r.what == what && t - r.last <= grace => Some(Run { last: t, ..r }),
+        Some(r) if r.what == what && (r.last >= prev || t - r.last <= grace) => {
+            Some(Run { last: t, ..r })
+        }
         _ => Some(Run {
             what,
             since: t,
@@ -188,6 +198,8 @@ pub struct AlarmLogic {
     active: Option<AlarmKind>,
     candidate: Option<Run<AlarmKind>>,
     healthy: Option<Run<()>>,
+    /// Time of the previous update.
+    prev: f64,
 }
 
 impl AlarmLogic {
@@ -198,6 +210,7 @@ impl AlarmLogic {
             active: None,
             candidate: None,
             healthy: None,
+            prev: f64::NEG_INFINITY,
         }
     }
 
@@ -222,7 +235,9 @@ impl AlarmLogic {
     ) -> Events {
         let mut events = Events::at(t, residuals, thresholds);
         let grace = self.holds.grace;
-        let extend = |run, what| extend(run, what, t, grace);
+        let prev = self.prev;
+        self.prev = t;
+        let extend = |run, what| extend(run, what, t, prev, grace);
         let expire = |run: Option<Run<AlarmKind>>| run.filter(|r| t - r.last <= grace);
 
         let target = alarm_for(isolation);
@@ -244,7 +259,7 @@ impl AlarmLogic {
             None => self.candidate = expire(self.candidate),
         }
         if isolation == Isolation::Healthy {
-            self.healthy = self::extend(self.healthy, (), t, grace);
+            self.healthy = self::extend(self.healthy, (), t, prev, grace);
             if let (Some(kind), Some(run)) = (self.active, self.healthy)
                 && t - run.since >= self.holds.clear_hold
             {

@@ -106,7 +106,8 @@ pub struct Design {
     pub l2: f64,
     /// The constant N shared by all four observers.
     pub n: Matrix6<f64>,
-    /// 1/h and β̄/I, precomputed for the per-sample path.
+    /// h, 1/h and β̄/I, precomputed for the per-sample path.
+    h: f64,
     inv_h: f64,
     beta_over_inertia: f64,
 }
@@ -134,6 +135,7 @@ impl Design {
             l1,
             l2,
             n,
+            h: params.h(),
             inv_h: 1.0 / params.h(),
             beta_over_inertia: beta_bar / params.inertia,
         }
@@ -176,6 +178,16 @@ impl Design {
     pub fn varying_entries(&self, j: usize, theta: f64, theta_dot: f64) -> [f64; 2] {
         let (r1, r2) = self.params.rho(theta);
         self.varying_entries_rho(j, r1, r2, theta_dot)
+    }
+
+    /// h of eq. 6, for the bank's per-sample path.
+    pub(super) fn yaw_gain(&self) -> f64 {
+        self.h
+    }
+
+    /// `(1/h, β̄/I)`, for the bank's per-sample path.
+    pub(super) fn inverse_h_and_yaw_friction(&self) -> (f64, f64) {
+        (self.inv_h, self.beta_over_inertia)
     }
 
     /// [`Self::varying_entries`] from (ρ1, ρ2).

@@ -1,13 +1,20 @@
-//! Exact zero-order-hold discretisation of the observer bank for irregular sample intervals.
+//! Exact discretisation of the observer bank for irregular sample intervals, with the input
+//! linear between samples (first-order hold: y, θ and θ̇ interpolate between the two samples
+//! that bound an interval, and so does `u = G τ + L y`):
 //!
 //! ```text
-//! z⁺ = Φ(Δt) z + Γ(Δt) u,   Φ = e^{NΔt},   Γ = ∫₀^Δt e^{Ns} ds
-//! [Φ Γ; 0 I] = exp([N I; 0 0] Δt)                     (augmented form, the reference)
+//! u(s) = u₀ + (u₁ - u₀) s/Δt
+//! z⁺ = Φ z + Γ u₀ + Γ₁ (u₁ - u₀)
+//! Φ = e^{NΔt},  Γ = ∫₀^Δt e^{N(Δt-s)} ds = N⁻¹(Φ - I),
+//! Γ₁ = (1/Δt) ∫₀^Δt e^{N(Δt-s)} s ds = N⁻¹(Γ - Δt I)/Δt
+//! [Φ Γ Γ₁Δt; 0 I I; 0 0 I] = exp([N I 0; 0 0 I; 0 0 0] Δt)   (augmented form, the reference)
 //! ```
 //!
 //! N is block diagonal by design ([`Design`]), so Φ and Γ are assembled from closed-form 2×2 and
 //! scalar exponentials ([`super::zoh`]): exact and stable for every Δt, with no series to
-//! truncate. The last Δt is cached, which makes regularly sampled streams free.
+//! truncate. `Γ - Δt I ≈ N Δt²/2` loses about `2ε/(‖N‖ Δt)` of relative precision to
+//! cancellation: 10⁻¹⁴ at 100 Hz. The last Δt is cached, which makes regularly sampled streams
+//! free.
 
 use super::design::Design;
 use super::zoh;
@@ -23,10 +30,23 @@ const SCALARS: [usize; 2] = [2, 5];
 pub struct BlockZoh {
     /// (Φ, Γ) of each (position, velocity) block.
     pub pos: (Matrix2<f64>, Matrix2<f64>),
-    /// (Φ, Γ) of the heading state.
-    pub heading: (f64, f64),
-    /// (Φ, Γ) of the sixth (yaw-rate) state.
-    pub yaw_rate: (f64, f64),
+    /// Γ₁ of each (position, velocity) block.
+    pub pos_ramp: Matrix2<f64>,
+    /// Γ - Γ₁ of each (position, velocity) block: `z⁺ = Φ z + (Γ - Γ₁) u₀ + Γ₁ u₁`.
+    pub pos_start: Matrix2<f64>,
+    /// (Φ, Γ, Γ₁) of the heading state.
+    pub heading: (f64, f64, f64),
+    /// (Φ, Γ, Γ₁) of the sixth (yaw-rate) state.
+    pub yaw_rate: (f64, f64, f64),
+}
+
+/// Γ₁ of a scalar `m` with its Γ (see the module doc).
+fn ramp_scalar(m: f64, gamma: f64, dt: f64) -> f64 {
+    if m == 0.0 {
+        dt / 2.0
+    } else {
+        (gamma - dt) / (m * dt)
+    }
 }
 
 impl BlockZoh {
@@ -34,56 +54,87 @@ impl BlockZoh {
     pub fn new(n: &Matrix6<f64>, dt: f64) -> Self {
         let (p, v) = BLOCKS[0];
         let m = Matrix2::new(n[(p, p)], n[(p, v)], n[(v, p)], n[(v, v)]);
+        Self::with_inverse(n, &m, m.try_inverse(), dt)
+    }
+
+    /// [`Self::new`] with the position block `m` and its inverse already at hand.
+    fn with_inverse(
+        n: &Matrix6<f64>,
+        m: &Matrix2<f64>,
+        inverse: Option<Matrix2<f64>>,
+        dt: f64,
+    ) -> Self {
+        let pos = zoh::block2(m, dt);
+        let pos_ramp = match inverse {
+            Some(inv) if dt > 0.0 => inv * (pos.1 - Matrix2::identity() * dt) / dt,
+            _ => Matrix2::identity() * (dt / 2.0),
+        };
+        let scalar = |k: usize| {
+            let m = n[(k, k)];
+            let (f, g) = zoh::scalar(m, dt);
+            (f, g, ramp_scalar(m, g, dt))
+        };
         Self {
-            pos: zoh::block2(&m, dt),
-            heading: zoh::scalar(n[(SCALARS[0], SCALARS[0])], dt),
-            yaw_rate: zoh::scalar(n[(SCALARS[1], SCALARS[1])], dt),
+            pos,
+            pos_ramp,
+            pos_start: pos.1 - pos_ramp,
+            heading: scalar(SCALARS[0]),
+            yaw_rate: scalar(SCALARS[1]),
         }
     }
 
-    /// `Z⁺ = Φ Z + Γ U` using only the non-zero entries (10 of each 36).
-    pub fn apply(&self, z: &mut Matrix6x4<f64>, u: &Matrix6x4<f64>) {
+    /// `Z⁺ = Φ Z + Γ U₀ + Γ₁ (U₁ - U₀)` using only the non-zero entries.
+    pub fn apply(&self, z: &mut Matrix6x4<f64>, u0: &Matrix6x4<f64>, u1: &Matrix6x4<f64>) {
         let (phi, gam) = &self.pos;
+        let r = &self.pos_ramp;
         let (p00, p01, p10, p11) = (phi[(0, 0)], phi[(0, 1)], phi[(1, 0)], phi[(1, 1)]);
         let (g00, g01, g10, g11) = (gam[(0, 0)], gam[(0, 1)], gam[(1, 0)], gam[(1, 1)]);
-        let (fh, gh) = self.heading;
-        let (fr, gr) = self.yaw_rate;
+        let (r00, r01, r10, r11) = (r[(0, 0)], r[(0, 1)], r[(1, 0)], r[(1, 1)]);
+        let (fh, gh, rh) = self.heading;
+        let (fr, gr, rr) = self.yaw_rate;
         // Column-major: observer j's state is z[6j..6j + 6]. Fixed-size chunks let the
         // compiler drop every bounds check.
-        for (zc, uc) in z
+        for ((zc, a), b) in z
             .as_mut_slice()
             .chunks_exact_mut(6)
-            .zip(u.as_slice().chunks_exact(6))
+            .zip(u0.as_slice().chunks_exact(6))
+            .zip(u1.as_slice().chunks_exact(6))
         {
             let zc: &mut [f64; 6] = zc.try_into().expect("6 rows");
-            let uc: &[f64; 6] = uc.try_into().expect("6 rows");
+            let a: &[f64; 6] = a.try_into().expect("6 rows");
+            let b: &[f64; 6] = b.try_into().expect("6 rows");
             for (p, v) in BLOCKS {
                 let (zp, zv) = (zc[p], zc[v]);
-                zc[p] = p00 * zp + p01 * zv + g00 * uc[p] + g01 * uc[v];
-                zc[v] = p10 * zp + p11 * zv + g10 * uc[p] + g11 * uc[v];
+                let (dp, dv) = (b[p] - a[p], b[v] - a[v]);
+                zc[p] = p00 * zp + p01 * zv + g00 * a[p] + g01 * a[v] + r00 * dp + r01 * dv;
+                zc[v] = p10 * zp + p11 * zv + g10 * a[p] + g11 * a[v] + r10 * dp + r11 * dv;
             }
-            zc[SCALARS[0]] = fh * zc[SCALARS[0]] + gh * uc[SCALARS[0]];
-            zc[SCALARS[1]] = fr * zc[SCALARS[1]] + gr * uc[SCALARS[1]];
+            let (h, y) = (SCALARS[0], SCALARS[1]);
+            zc[h] = fh * zc[h] + gh * a[h] + rh * (b[h] - a[h]);
+            zc[y] = fr * zc[y] + gr * a[y] + rr * (b[y] - a[y]);
         }
     }
 
-    /// The full 6×6 (Φ, Γ).
-    pub fn matrices(&self) -> (Matrix6<f64>, Matrix6<f64>) {
+    /// The full 6×6 (Φ, Γ, Γ₁).
+    pub fn matrices(&self) -> (Matrix6<f64>, Matrix6<f64>, Matrix6<f64>) {
         let mut phi = Matrix6::zeros();
         let mut gamma = Matrix6::zeros();
+        let mut ramp = Matrix6::zeros();
         for (p, v) in BLOCKS {
             for (r, rr) in [(0, p), (1, v)] {
                 for (c, cc) in [(0, p), (1, v)] {
                     phi[(rr, cc)] = self.pos.0[(r, c)];
                     gamma[(rr, cc)] = self.pos.1[(r, c)];
+                    ramp[(rr, cc)] = self.pos_ramp[(r, c)];
                 }
             }
         }
-        for (s, (f, g)) in SCALARS.into_iter().zip([self.heading, self.yaw_rate]) {
+        for (s, (f, g, l)) in SCALARS.into_iter().zip([self.heading, self.yaw_rate]) {
             phi[(s, s)] = f;
             gamma[(s, s)] = g;
+            ramp[(s, s)] = l;
         }
-        (phi, gamma)
+        (phi, gamma, ramp)
     }
 }
 
@@ -91,6 +142,8 @@ impl BlockZoh {
 #[derive(Debug, Clone)]
 pub struct Discretizer {
     n: Matrix6<f64>,
+    block: Matrix2<f64>,
+    inverse: Option<Matrix2<f64>>,
     cached_dt: f64,
     zoh: BlockZoh,
 }
@@ -98,8 +151,11 @@ pub struct Discretizer {
 impl Discretizer {
     /// A cache for the design's N.
     pub fn new(design: &Design) -> Self {
+        let block = design.position_block();
         Self {
             n: design.n,
+            block,
+            inverse: block.try_inverse(),
             cached_dt: f64::NAN,
             zoh: BlockZoh::new(&design.n, 0.0),
         }
@@ -108,28 +164,32 @@ impl Discretizer {
     /// (Φ(Δt), Γ(Δt)) for the design's N, in block form.
     pub fn get(&mut self, dt: f64) -> &BlockZoh {
         if !zoh::same_interval(dt, self.cached_dt) {
-            self.zoh = BlockZoh::new(&self.n, dt);
+            self.zoh = BlockZoh::with_inverse(&self.n, &self.block, self.inverse, dt);
             self.cached_dt = dt;
         }
         &self.zoh
     }
 }
 
-/// Φ and Γ of a matrix with the bank's block structure, in closed form, as full matrices.
-pub fn block_diagonal(n: &Matrix6<f64>, dt: f64) -> (Matrix6<f64>, Matrix6<f64>) {
+/// Φ, Γ and Γ₁ of a matrix with the bank's block structure, in closed form, as full matrices.
+pub fn block_diagonal(n: &Matrix6<f64>, dt: f64) -> (Matrix6<f64>, Matrix6<f64>, Matrix6<f64>) {
     BlockZoh::new(n, dt).matrices()
 }
 
-/// The general augmented-matrix exponential, for any 6×6 N (the reference implementation).
-pub fn augmented(n: &Matrix6<f64>, dt: f64) -> (Matrix6<f64>, Matrix6<f64>) {
-    let mut aug = SMatrix::<f64, 12, 12>::zeros();
+/// The general augmented-matrix exponential, for any 6×6 N (the reference implementation):
+/// Φ, Γ and Γ₁ of the first-order hold.
+pub fn augmented(n: &Matrix6<f64>, dt: f64) -> (Matrix6<f64>, Matrix6<f64>, Matrix6<f64>) {
+    let mut aug = SMatrix::<f64, 18, 18>::zeros();
     aug.fixed_view_mut::<6, 6>(0, 0).copy_from(n);
     aug.fixed_view_mut::<6, 6>(0, 6)
+        .copy_from(&Matrix6::identity());
+    aug.fixed_view_mut::<6, 6>(6, 12)
         .copy_from(&Matrix6::identity());
     let e = (aug * dt).exp();
     (
         e.fixed_view::<6, 6>(0, 0).into_owned(),
         e.fixed_view::<6, 6>(0, 6).into_owned(),
+        e.fixed_view::<6, 6>(0, 12).into_owned() / dt,
     )
 }
 
@@ -143,11 +203,12 @@ mod tests {
     fn closed_form_equals_augmented_exponential() {
         for beta in [0.0, 1.2, 3.0] {
             let d = Design::new(VehicleParams::default(), beta, ObserverPoles::default());
-            for dt in [0.001, 0.01, 0.0123, 0.5, 3.0] {
-                let (p, g) = block_diagonal(&d.n, dt);
-                let (pr, gr) = augmented(&d.n, dt);
+            for dt in [0.001, 0.01, 0.0123, 0.05, 0.1, 0.5, 3.0] {
+                let (p, g, r) = block_diagonal(&d.n, dt);
+                let (pr, gr, rr) = augmented(&d.n, dt);
                 assert!((p - pr).amax() < 1e-10, "Φ at Δt={dt}");
                 assert!((g - gr).amax() < 1e-10, "Γ at Δt={dt}");
+                assert!((r - rr).amax() < 1e-10, "Γ₁ at Δt={dt}");
             }
         }
     }
@@ -156,19 +217,20 @@ mod tests {
     fn block_apply_equals_matrix_products() {
         let d = Design::new(VehicleParams::default(), 1.2, ObserverPoles::default());
         let b = BlockZoh::new(&d.n, 0.013);
-        let (phi, gamma) = b.matrices();
+        let (phi, gamma, ramp) = b.matrices();
         let z0 = Matrix6x4::from_fn(|r, c| (r * 4 + c) as f64 * 0.1 - 1.0);
-        let u = Matrix6x4::from_fn(|r, c| ((r + 2 * c) % 5) as f64 - 2.0);
+        let u0 = Matrix6x4::from_fn(|r, c| ((r + 2 * c) % 5) as f64 - 2.0);
+        let u1 = Matrix6x4::from_fn(|r, c| ((3 * r + c) % 7) as f64 - 3.0);
         let mut z = z0;
-        b.apply(&mut z, &u);
-        assert!((z - (phi * z0 + gamma * u)).amax() < 1e-14);
+        b.apply(&mut z, &u0, &u1);
+        assert!((z - (phi * z0 + gamma * u0 + ramp * (u1 - u0))).amax() < 1e-14);
     }
 
     #[test]
     fn stable_at_half_a_second() {
         // Forward Euler with these poles diverges at Δt = 0.5 s (|1 - 8·0.5| = 3 > 1); ZOH does not.
         let d = Design::new(VehicleParams::default(), 1.2, ObserverPoles::default());
-        let (p, _) = block_diagonal(&d.n, 0.5);
+        let (p, _, _) = block_diagonal(&d.n, 0.5);
         let rho = p
             .complex_eigenvalues()
             .iter()

@@ -22,7 +22,7 @@
 //! `β̂ = I/θ̇ · [h(τ1 - τ2 - τ3 + τ4) - θ̈]`, kept for comparison.
 
 use super::zoh;
-use nalgebra::{Matrix2, SMatrix, Vector2, Vector3, Vector4};
+use nalgebra::{Matrix2, Vector2, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
 /// Settings of the least-squares friction estimator.
@@ -77,64 +77,72 @@ pub enum Excitation {
 #[derive(Debug, Clone)]
 struct StateVariableFilter {
     t: f64,
+    /// 1/T², for the per-sample path.
+    inv_t2: f64,
     m: Matrix2<f64>,
     cached_dt: f64,
     phi: Matrix2<f64>,
     gamma_b: Vector2<f64>,
-    w: SMatrix<f64, 2, CHANNELS>,
-    current: SMatrix<f64, 1, CHANNELS>,
+    /// `[F q, sF q]` of each channel.
+    w: [[f64; CHANNELS]; 2],
+    current: Channels,
 }
+
+/// One value per channel: x, y, θ̇, u_x, u_y, u_θ.
+type Channels = [f64; CHANNELS];
 
 impl StateVariableFilter {
     fn new(t: f64) -> Self {
         Self {
             t,
+            inv_t2: 1.0 / (t * t),
             m: Matrix2::new(0.0, 1.0, -1.0 / (t * t), -2.0 / t),
             cached_dt: f64::NAN,
             phi: Matrix2::identity(),
             gamma_b: Vector2::zeros(),
-            w: SMatrix::zeros(),
-            current: SMatrix::zeros(),
+            w: [[0.0; CHANNELS]; 2],
+            current: [0.0; CHANNELS],
         }
     }
 
-    fn reset(&mut self, q: &SMatrix<f64, 1, CHANNELS>) {
-        self.w.fill(0.0);
-        self.w.set_row(0, q);
+    fn reset(&mut self, q: &Channels) {
+        self.w = [*q, [0.0; CHANNELS]];
         self.current = *q;
     }
 
     /// Advances over `dt` with `held` as the input over the interval; `current` is the input's
     /// value at the end of it.
-    fn step(
-        &mut self,
-        dt: f64,
-        held: &SMatrix<f64, 1, CHANNELS>,
-        current: &SMatrix<f64, 1, CHANNELS>,
-    ) {
+    fn step(&mut self, dt: f64, held: &Channels, current: &Channels) {
         if !zoh::same_interval(dt, self.cached_dt) {
             let (phi, gamma) = zoh::block2(&self.m, dt);
             self.phi = phi;
             self.gamma_b = gamma.column(1) / (self.t * self.t);
             self.cached_dt = dt;
         }
-        self.w = self.phi * self.w + self.gamma_b * held;
+        let (p, g) = (&self.phi, &self.gamma_b);
+        let (p00, p01, p10, p11) = (p[(0, 0)], p[(0, 1)], p[(1, 0)], p[(1, 1)]);
+        let [w0, w1] = &mut self.w;
+        for c in 0..CHANNELS {
+            let (v, r) = (w0[c], w1[c]);
+            w0[c] = p00 * v + p01 * r + g[0] * held[c];
+            w1[c] = p10 * v + p11 * r + g[1] * held[c];
+        }
         self.current = *current;
     }
 
     fn value(&self, c: usize) -> f64 {
-        self.w[(0, c)]
+        self.w[0][c]
     }
 
     fn rate(&self, c: usize) -> f64 {
-        self.w[(1, c)]
+        self.w[1][c]
     }
 
     /// s²F q = (q - F q - 2T sF q)/T² at the end of the interval. It takes the input's value
     /// there, not the held one: with the held value a ramp would read an acceleration of
     /// -q̇Δt/(2T²), a bias of the order of the friction term itself.
     fn accel(&self, c: usize) -> f64 {
-        (self.current[c] - self.w[(0, c)] - 2.0 * self.t * self.w[(1, c)]) / (self.t * self.t)
+        (self.current[c] - self.w[0][c] - 2.0 * self.t * self.w[1][c]) * self.inv_t2
     }
 }
 
@@ -142,8 +150,9 @@ impl StateVariableFilter {
 #[derive(Debug, Clone)]
 pub struct FrictionRls {
     cfg: FrictionConfig,
-    mass: f64,
-    inertia: f64,
+    /// 1/m and 1/I, for the per-sample path.
+    inv_mass: f64,
+    inv_inertia: f64,
     filter: StateVariableFilter,
     since_reset: f64,
     learned_for: f64,
@@ -191,8 +200,8 @@ impl FrictionRls {
     pub fn new(cfg: FrictionConfig, mass: f64, inertia: f64) -> Self {
         Self {
             cfg,
-            mass,
-            inertia,
+            inv_mass: 1.0 / mass,
+            inv_inertia: 1.0 / inertia,
             filter: StateVariableFilter::new(cfg.filter_time),
             since_reset: 0.0,
             learned_for: 0.0,
@@ -205,8 +214,8 @@ impl FrictionRls {
         }
     }
 
-    fn inputs(y: &Vector4<f64>, u: &Vector3<f64>) -> SMatrix<f64, 1, CHANNELS> {
-        SMatrix::<f64, 1, CHANNELS>::from_row_slice(&[y[0], y[1], y[3], u[0], u[1], u[2]])
+    fn inputs(y: &Vector4<f64>, u: &Vector3<f64>) -> Channels {
+        [y[0], y[1], y[3], u[0], u[1], u[2]]
     }
 
     /// Restarts the filters from one measurement (after a start or a gap); what has been
@@ -243,9 +252,9 @@ impl FrictionRls {
         }
         let f = &self.filter;
         let rows = [
-            (f.value(3) - f.accel(0), f.rate(0) / self.mass),
-            (f.value(4) - f.accel(1), f.rate(1) / self.mass),
-            (f.value(5) - f.rate(2), f.value(2) / self.inertia),
+            (f.value(3) - f.accel(0), f.rate(0) * self.inv_mass),
+            (f.value(4) - f.accel(1), f.rate(1) * self.inv_mass),
+            (f.value(5) - f.rate(2), f.value(2) * self.inv_inertia),
         ];
         let lambda = self.forgetting.factor(dt);
         for s in [&mut self.committed, &mut self.older, &mut self.newer] {

@@ -66,6 +66,16 @@ pub enum Implausible {
 impl SampleLimits {
     /// The bounds any sample must meet on its own.
     pub fn check(&self, s: &Sample) -> Result<(), Implausible> {
+        // One test for the common case; which bound failed is looked for only after.
+        let t = self.max_torque;
+        let plausible = s.y[0].abs() <= POSITION_BOUND
+            && s.y[1].abs() <= POSITION_BOUND
+            && s.y[3].abs() <= self.max_yaw_rate
+            && (s.tau[0].abs() <= t) & (s.tau[1].abs() <= t)
+            && (s.tau[2].abs() <= t) & (s.tau[3].abs() <= t);
+        if plausible {
+            return Ok(());
+        }
         for v in [s.y[0], s.y[1]] {
             if v.abs() > POSITION_BOUND {
                 return Err(Implausible::Position(v));

@@ -31,13 +31,13 @@ pub use gates::{Implausible, SampleLimits};
 pub use thresholds::ThresholdModel;
 
 use crate::alarm::AlarmKind;
-use crate::dynamics::{InvalidParameter, Sample, VehicleParams, unwrap_angle};
+use crate::dynamics::{InvalidParameter, Sample, TorqueMeaning, VehicleParams, unwrap_angle};
 use bank::ObserverBank;
 use decision::{AlarmLogic, classify};
 use friction::FrictionRls;
-use nalgebra::Vector4;
+use nalgebra::{Vector3, Vector4};
 use serde::{Deserialize, Serialize};
-use thresholds::{MismatchBound, MotionRate, Schedule};
+use thresholds::{MismatchBound, MotionRate, Schedule, inter_sample_factor};
 use zoh::Decay;
 
 /// A forward clock jump longer than this, s, is counted as a clock reset rather than a gap
@@ -152,6 +152,10 @@ pub struct Detector {
     thresholds: [f64; 4],
     schedule: Schedule,
     bound: MismatchBound,
+    /// The bias bound of what the bank cannot see between samples (see [`thresholds`]).
+    inter: MismatchBound,
+    /// `B_v τ` of the previous interval, for the torques' change.
+    last_accel: Option<Vector3<f64>>,
     /// After β̄ moves, the thresholds fall no faster than the observers' old bias decays.
     floor: f64,
     floor_decay: Decay,
@@ -161,7 +165,8 @@ pub struct Detector {
     friction_target: f64,
     logic: AlarmLogic,
     prev: Option<Previous>,
-    filtered: [Vector4<f64>; 4],
+    /// The filtered output errors, component by component across the observers.
+    filtered: [[f64; 4]; 4],
     residual_decay: Decay,
     adapt_decay: Decay,
     residuals: [f64; 4],
@@ -173,6 +178,12 @@ pub struct Detector {
     /// The mismatch rate at the configured envelope's bound (`max_speed`, `max_yaw_rate`).
     max_rate: f64,
     motion: MotionRate,
+    /// The residual filter's gain the noise term was computed for.
+    noise_alpha: f64,
+    /// ‖N‖ of the position block (the inter-sample term's scale).
+    block_norm: f64,
+    /// `1 / threshold_model.control_rate`, s.
+    control_period: f64,
 }
 
 impl Detector {
@@ -208,8 +219,11 @@ impl Detector {
             schedule: Schedule {
                 noise: 0.0,
                 slope: 0.0,
+                margin: 0.0,
             },
             bound: MismatchBound::new(m.envelope_decay),
+            inter: MismatchBound::new(m.envelope_decay),
+            last_accel: None,
             floor: 0.0,
             floor_decay: Decay::new(2.0 * config.poles.slowest_time_constant()),
             bank: ObserverBank::new(design),
@@ -217,7 +231,7 @@ impl Detector {
             friction_target: params.friction,
             logic: AlarmLogic::new(config.holds),
             prev: None,
-            filtered: [Vector4::zeros(); 4],
+            filtered: [[0.0; 4]; 4],
             residual_decay: Decay::new(config.residual_filter),
             adapt_decay: Decay::new(config.friction_adapt_time),
             residuals: [0.0; 4],
@@ -228,7 +242,11 @@ impl Detector {
             resets: 0,
             max_rate: cap,
             motion: MotionRate::new(&params),
+            noise_alpha: f64::NAN,
+            block_norm: 0.0,
+            control_period: 1.0 / config.threshold_model.control_rate,
         };
+        det.block_norm = det.bank.design().position_block().norm();
         det.update_schedule();
         det.refresh_thresholds();
         Ok(det)
@@ -254,9 +272,15 @@ impl Detector {
     fn update_schedule(&mut self) {
         let m = &self.config.threshold_model;
         let dbeta = self.uncertainty() * self.bank.design().beta_bar.max(1e-3);
+        let noise = if self.noise_alpha.is_nan() {
+            m.noise_term(self.config.residual_filter)
+        } else {
+            m.noise_term_at(self.noise_alpha)
+        };
         self.schedule = Schedule {
-            noise: m.noise_term(self.config.residual_filter),
+            noise,
             slope: m.margin * dbeta,
+            margin: m.margin,
         };
     }
 
@@ -264,19 +288,42 @@ impl Detector {
     fn refresh_thresholds(&mut self) {
         self.thresholds = match self.config.thresholds {
             Some(th) => th,
-            None => [self.schedule.at(self.bound.value()).max(self.floor); 4],
+            None => {
+                [self.schedule
+                    .at(self.bound.value(), self.inter.value())
+                    .max(self.floor); 4]
+            }
         };
     }
 
-    /// Advances the bias bound over an interval of `dt` with the residual filter's gain
-    /// `alpha` and this sample's mismatch rate (capped at the configured envelope's bound),
-    /// and sets δ.
-    fn update_thresholds(&mut self, dt: f64, alpha: f64, rate: f64) {
+    /// Advances the bias bounds over an interval of `dt` with the residual filter's gain
+    /// `alpha`, this sample's mismatch rate (capped at the configured envelope's bound) and
+    /// the accelerations its torques command, and sets δ.
+    fn update_thresholds(&mut self, dt: f64, alpha: f64, rate: f64, accel: &Vector3<f64>) {
+        if alpha != self.noise_alpha {
+            // The noise the residual filter passes depends on the interval, not on a
+            // nominal rate: fewer samples per filter time constant, more noise.
+            self.noise_alpha = alpha;
+            self.schedule.noise = self.config.threshold_model.noise_term_at(alpha);
+        }
+        let kappa =
+            inter_sample_factor(self.config.torque, dt, self.control_period, self.block_norm);
+        // The torques' change since the previous interval, as the velocity rows feel it.
+        let change = match self.last_accel.replace(*accel) {
+            Some(prev) if kappa > 0.0 => {
+                let d = accel - prev;
+                (d[0] * d[0] + d[1] * d[1]).sqrt() + self.motion.coupling() * d[2].abs()
+            }
+            _ => 0.0,
+        };
         let zoh = self.bank.discretization(dt);
         self.bound
             .update(&zoh.pos, alpha, dt, rate.min(self.max_rate));
+        if kappa > 0.0 || self.inter.value() > 0.0 {
+            self.inter.update(&zoh.pos, alpha, dt, kappa * change);
+        }
         if self.floor > 0.0 {
-            self.floor *= self.floor_decay.factor(dt);
+            self.floor = thresholds::flush(self.floor * self.floor_decay.factor(dt));
         }
         self.refresh_thresholds();
     }
@@ -453,15 +500,17 @@ impl Detector {
         // Inputs held over the interval at their mid-point values: τ was constant over it, and
         // the mid-point of y and θ is second-order accurate for the rest.
         let mid = (prev.y + y) * 0.5;
-        let u = self.bank.propagate(dt, &prev.tau, &mid);
+        // The torques over the interval: the previous sample's command held, or the mean this
+        // sample reports for the interval it closes.
+        let tau_interval = match self.config.torque {
+            TorqueMeaning::Point => prev.tau,
+            TorqueMeaning::IntervalMean => tau,
+        };
+        let u = self.bank.propagate(dt, &tau_interval, &y);
         self.prev = Some(Previous { t: s.t, y, tau });
 
-        let errors = self.bank.output_errors(&y);
         let alpha = self.residual_decay.gain(dt);
-        for (f, e) in self.filtered.iter_mut().zip(errors) {
-            *f += (e - *f) * alpha;
-        }
-        self.residuals = std::array::from_fn(|j| self.filtered[j].norm());
+        self.residuals = self.bank.filter_residuals(&y, &mut self.filtered, alpha);
         if !self.residuals.iter().all(|r| r.is_finite()) {
             // Whatever got through the gates, the bank never stays poisoned.
             self.resets += 1;
@@ -479,7 +528,7 @@ impl Detector {
         let r = &self.residuals;
         let best = (1..4).fold(0, |b, j| if r[j] < r[b] { j } else { b });
         let rate = self.motion.of_observer(self.bank.velocity_norm(best), y[3]);
-        self.update_thresholds(dt, alpha, rate);
+        self.update_thresholds(dt, alpha, rate, &u);
         let signature = std::array::from_fn(|j| self.residuals[j] > self.thresholds[j]);
 
         let healthy = self.logic.active().is_none() && (!self.armed || !signature.contains(&true));
@@ -514,10 +563,11 @@ impl Detector {
         let rate = self.motion.of_observer(0.0, y[3]);
         let block = self.bank.design().position_block();
         self.bound.reset(rate.min(self.max_rate), &block);
+        self.last_accel = None;
         self.refresh_thresholds();
         let u = self.params.accel_matrix(y[2]) * tau;
         self.friction.reset(y, &u);
-        self.filtered = [Vector4::zeros(); 4];
+        self.filtered = [[0.0; 4]; 4];
         self.residuals = [0.0; 4];
         self.logic.interrupt();
         self.armed = false;
@@ -596,6 +646,7 @@ impl Detector {
         self.friction_target = beta_bar;
         self.bank
             .set_design(Design::new(self.params, beta_bar, self.config.poles));
+        self.block_norm = self.bank.design().position_block().norm();
         self.update_schedule();
     }
 }

@@ -54,6 +54,32 @@
 //! `K = 1/((λ1 - 1/T)(λ2 - 1/T))`) is also a bound, but never a tighter one (`K E ≥ B`), and a
 //! brief yaw-rate pulse (a fault's own first half-second) would hold it up for seconds.
 //!
+//! **Between samples.** When the robot controls faster than it streams, the bank does not see
+//! the torques inside an interval. For commands that move by `Δτ` over an interval (estimated
+//! from consecutive samples, `Δτ_k = τ_k - τ_{k-1}`), linearly within it, the error the bank
+//! makes over the interval is, with `Γ₁` the first-order-hold matrix of `discretize`,
+//!
+//! ```text
+//! point torques (τ_{k-1} held):   ∫ e^{N(Δt-s)} G Δτ s/Δt ds = Γ₁ G Δτ ≈ (Δt/2) G Δτ
+//! interval means (τ̄ held):        ∫ e^{N(Δt-s)} G Δτ (s/Δt - ½) ds = (Γ₁ - Γ/2) G Δτ
+//!                                                               ≈ -(N Δt²/12) G Δτ
+//! ```
+//!
+//! Divided by `Γ ≈ Δt`, each is a disturbance held over the interval on the velocity rows, of
+//! norm `D = κ ‖G Δτ‖` with `κ = ½` (point) or `κ = ‖N‖Δt/6` (interval mean, twice the
+//! first-order value). `‖G Δτ‖ ≤ ‖(B_v Δτ)_xy‖ + c |(B_v Δτ)_θ|`. It enters exactly like the
+//! mismatch: `B_d = g ∗ D`, held the same way, and
+//!
+//! ```text
+//! δ(t) = n_σ σ' + margin · (Δβ H_a(t) + H_d(t))
+//! ```
+//!
+//! Both grow with Δt (D ∝ Δt for point torques, ∝ Δt² for interval means, since Δτ ∝ Δt).
+//! Samples at the control rate carry no such error (the command is constant over the
+//! interval): the term scales with the share of the interval that lies past the first
+//! control period, `1 - T_c/Δt`, and is zero for intervals under 1.5 `T_c`, which hold one
+//! command however their stamps jitter.
+//!
 //! `Δβ` depends on what the detector knows of friction: `friction_uncertainty · β̄` with a
 //! fixed β̄, `friction_prior_uncertainty · β̄` while `auto` runs on its prior, and
 //! `max(auto_friction_uncertainty, 3 σ_β̂/β̄) · β̄` once it has converged.
@@ -85,8 +111,12 @@ pub struct ThresholdModel {
     pub max_yaw_rate: f64,
     /// Time constant T with which the held bias bound decays after the vehicle slows, s.
     pub envelope_decay: f64,
-    /// Nominal sample rate, Hz (for the noise reduction of the residual filter).
+    /// Nominal sample rate, Hz (for the static thresholds' noise term; the scheduled ones use
+    /// the actual interval).
     pub sample_rate: f64,
+    /// The rate the vehicle's wheel controllers run at, Hz: samples at this rate carry no
+    /// inter-sample error.
+    pub control_rate: f64,
     /// Multiples of the filtered noise's standard deviation.
     pub n_sigma: f64,
     /// Safety factor on the friction-mismatch bias.
@@ -104,6 +134,7 @@ impl Default for ThresholdModel {
             max_yaw_rate: 1.0,
             envelope_decay: 2.0,
             sample_rate: 100.0,
+            control_rate: 100.0,
             n_sigma: 5.0,
             margin: 1.5,
         }
@@ -112,6 +143,16 @@ impl Default for ThresholdModel {
 
 /// A floor that keeps a noise-free, friction-exact configuration from alarming on rounding.
 const FLOOR: f64 = 1e-4;
+
+/// Below this a decaying bound is zero. A value that decays geometrically would otherwise
+/// reach the subnormal range (a parked vehicle, an interval that fed the inter-sample bound
+/// once), where every operation on it takes a hundred times longer.
+pub(super) const NEGLIGIBLE: f64 = 1e-100;
+
+/// `x`, or 0 when it is negligible.
+pub(super) fn flush(x: f64) -> f64 {
+    if x.abs() < NEGLIGIBLE { 0.0 } else { x }
+}
 
 /// `c = ‖P_j[4..5, 6]‖ = 1/(√2 m R h)`: how strongly the yaw rate's friction reaches the
 /// velocity rows of every observer.
@@ -152,6 +193,11 @@ impl MotionRate {
         speed * self.inv_mass + self.coupling_over_inertia * yaw_rate.abs()
     }
 
+    /// `c`.
+    pub fn coupling(&self) -> f64 {
+        self.coupling
+    }
+
     /// `a` for observer j's `‖z_v‖` and the measured yaw rate: `‖v̂‖ ≤ ‖z_v‖ + c |θ̇|`.
     pub fn of_observer(&self, z_speed: f64, yaw_rate: f64) -> f64 {
         self.of(z_speed + self.coupling * yaw_rate.abs(), yaw_rate)
@@ -187,13 +233,20 @@ impl ThresholdModel {
             InvalidParameter::non_negative(name, v)?;
         }
         InvalidParameter::positive("threshold_model.envelope_decay", self.envelope_decay)?;
+        InvalidParameter::positive("threshold_model.control_rate", self.control_rate)?;
         InvalidParameter::positive("threshold_model.sample_rate", self.sample_rate)
     }
 
-    /// `n_σ σ'`: the filtered sensor noise the threshold must clear.
+    /// `n_σ σ'` at the nominal sample rate: the filtered sensor noise the threshold must
+    /// clear.
     pub fn noise_term(&self, residual_filter: f64) -> f64 {
-        let dt = 1.0 / self.sample_rate;
-        let alpha = Decay::new(residual_filter).gain(dt);
+        let alpha = Decay::new(residual_filter).gain(1.0 / self.sample_rate);
+        self.noise_term_at(alpha)
+    }
+
+    /// `n_σ σ'` for the residual filter's gain `alpha` of the actual interval: the fewer
+    /// samples the filter averages, the more noise it passes.
+    pub fn noise_term_at(&self, alpha: f64) -> f64 {
         let k = (alpha / (2.0 - alpha)).sqrt();
         let n = &self.noise;
         self.n_sigma * k * (n.x * n.x + n.y * n.y + n.theta * n.theta).sqrt()
@@ -219,20 +272,42 @@ impl ThresholdModel {
     }
 }
 
-/// The scheduled threshold's parts that change only with the design or the friction
-/// knowledge: `δ(t) = noise + slope · H(t)`.
+/// The scheduled threshold's parts that change only with the design, the friction
+/// knowledge or the interval: `δ(t) = noise + slope · H_a(t) + margin · H_d(t)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Schedule {
     /// `n_σ σ'`.
     pub noise: f64,
     /// `margin · Δβ`.
     pub slope: f64,
+    /// `margin`, on the inter-sample bound.
+    pub margin: f64,
 }
 
 impl Schedule {
-    /// δ for the held bound `h`.
-    pub fn at(&self, h: f64) -> f64 {
-        (self.noise + self.slope * h).max(FLOOR)
+    /// δ for the held mismatch bound `h_a` and inter-sample bound `h_d`.
+    pub fn at(&self, h_a: f64, h_d: f64) -> f64 {
+        (self.noise + self.slope * h_a + self.margin * h_d).max(FLOOR)
+    }
+}
+
+/// `κ` of the inter-sample term (see the module doc): the disturbance per unit of `‖G Δτ‖`
+/// over an interval of `dt`, for samples with `torque` and a controller period `control`.
+pub fn inter_sample_factor(
+    torque: crate::dynamics::TorqueMeaning,
+    dt: f64,
+    control: f64,
+    n_norm: f64,
+) -> f64 {
+    // One command per interval, with jittered stamps: nothing unseen. Compared before
+    // dividing, since at the control rate, the common case, there is nothing to do.
+    if dt < 1.5 * control {
+        return 0.0;
+    }
+    let past = 1.0 - control / dt;
+    past * match torque {
+        crate::dynamics::TorqueMeaning::Point => 0.5,
+        crate::dynamics::TorqueMeaning::IntervalMean => n_norm * dt / 6.0,
     }
 }
 
@@ -276,11 +351,11 @@ impl MismatchBound {
         self.last_rate = rate;
         let [p, v] = self.state;
         self.state = [
-            phi[(0, 0)] * p + phi[(0, 1)] * v + gamma[(0, 1)] * input,
-            phi[(1, 0)] * p + phi[(1, 1)] * v + gamma[(1, 1)] * input,
+            flush(phi[(0, 0)] * p + phi[(0, 1)] * v + gamma[(0, 1)] * input),
+            flush(phi[(1, 0)] * p + phi[(1, 1)] * v + gamma[(1, 1)] * input),
         ];
-        self.filtered += (self.state[0] - self.filtered) * alpha;
-        self.held = self.filtered.max(self.held * self.hold.factor(dt));
+        self.filtered = flush(self.filtered + (self.state[0] - self.filtered) * alpha);
+        self.held = flush(self.filtered.max(self.held * self.hold.factor(dt)));
         self.held
     }
 
@@ -355,6 +430,27 @@ mod tests {
     }
 
     #[test]
+    fn the_inter_sample_term_vanishes_at_the_control_rate_and_grows_with_the_interval() {
+        use crate::dynamics::TorqueMeaning::{IntervalMean, Point};
+        assert_eq!(inter_sample_factor(Point, 0.01, 0.01, 8.0), 0.0);
+        assert_eq!(inter_sample_factor(Point, 0.012, 0.01, 8.0), 0.0);
+        assert_eq!(inter_sample_factor(Point, 0.1, 0.01, 8.0), 0.9 * 0.5);
+        let mean = |dt| inter_sample_factor(IntervalMean, dt, 0.01, 8.0);
+        assert!(mean(0.02) < mean(0.05) && mean(0.05) < mean(0.1));
+        assert!(mean(0.1) < inter_sample_factor(Point, 0.1, 0.01, 8.0));
+        // The first-order error of the interval mean, (Γ₁ - Γ/2)/Δt ≈ -NΔt/12, is within κ.
+        let d = Design::new(VehicleParams::default(), 1.2, ObserverPoles::default());
+        let dt = 0.1;
+        let (_, gamma) = crate::detector::zoh::block2(&d.position_block(), dt);
+        let ramp = d.position_block().try_inverse().unwrap()
+            * (gamma - nalgebra::Matrix2::identity() * dt)
+            / dt;
+        let err = (ramp - gamma / 2.0).column(1).norm() / dt;
+        let n_norm = d.position_block().norm();
+        assert!(err <= n_norm * dt / 6.0, "{err}");
+    }
+
+    #[test]
     fn steady_motion_at_the_bound_gives_the_static_threshold() {
         let d = Design::new(VehicleParams::default(), 1.2, ObserverPoles::default());
         let m = ThresholdModel::default();
@@ -368,9 +464,12 @@ mod tests {
         let s = Schedule {
             noise: m.noise_term(0.1),
             slope: m.margin * m.friction_uncertainty * d.beta_bar,
+            margin: m.margin,
         };
         let [p1, p2] = d.poles.position;
         assert!((b.value() - a / (p1 * p2)).abs() < 1e-9 * a);
-        assert!((s.at(b.value()) - m.thresholds(&d, 0.1, m.friction_uncertainty)[0]).abs() < 1e-9);
+        assert!(
+            (s.at(b.value(), 0.0) - m.thresholds(&d, 0.1, m.friction_uncertainty)[0]).abs() < 1e-9
+        );
     }
 }

@@ -213,7 +213,8 @@ impl Context {
         let path = self.out.join(&file);
         let err = ScenarioError::writing(&path);
         let w = std::io::BufWriter::new(std::fs::File::create(&path).map_err(&err)?);
-        crate::samplelog::write_csv(w, samples.iter().copied()).map_err(&err)?;
+        crate::samplelog::write_csv(w, samples.iter().copied(), detector.config().torque)
+            .map_err(&err)?;
         self.record(file.clone());
         let mut args = format!("--input {file} --friction {}", friction_arg(detector));
         if let Some(thresholds) = detector.config().thresholds {

@@ -8,7 +8,9 @@ pub mod evaluate;
 pub mod formation;
 pub mod trajectory;
 
-use crate::dynamics::{ActuatorFault, NoiseModel, Sample, VehicleParams, measure, wrap_angle};
+use crate::dynamics::{
+    ActuatorFault, NoiseModel, Sample, TorqueMeaning, VehicleParams, measure, wrap_angle,
+};
 use control::{Controller, Gains};
 use nalgebra::{Vector4, Vector6};
 use std::f64::consts::TAU;
@@ -67,8 +69,17 @@ pub struct SimConfig {
     pub gains: Gains,
     pub trajectory: Trajectory,
     pub faults: Vec<ActuatorFault>,
-    /// Nominal sample rate, Hz.
+    /// Nominal sample rate: how often the vehicle reports, Hz.
     pub rate: f64,
+    /// How often the controller runs, Hz (a whole multiple of `rate`; `None`: at `rate`).
+    pub control_rate: Option<f64>,
+    /// What the samples' torques are (`None`: the interval mean when the controller runs
+    /// faster than the vehicle reports, else the point command).
+    pub torque: Option<TorqueMeaning>,
+    /// Standard deviations of the noise on the state `[x, y, θ, ẋ, ẏ, θ̇]` the controller
+    /// acts on (zero: it sees the true state). A real controller reacts to its sensors, so its
+    /// commands jitter from one control period to the next.
+    pub control_noise: [f64; 6],
     pub duration: f64,
     pub noise: NoiseModel,
     /// Each interval is `(1 + jitter·U(-1, 1)) / rate`.
@@ -82,7 +93,34 @@ pub struct SimConfig {
     pub start_time: f64,
 }
 
+/// The control rate a simulated vehicle aims for, Hz.
+pub const CONTROL_RATE: f64 = 100.0;
+
 impl SimConfig {
+    /// Streams at `rate` Hz from a controller at the whole multiple of it nearest to
+    /// [`CONTROL_RATE`] (at `rate` itself above that): below it, the samples carry
+    /// interval-mean torques.
+    pub fn stream_at(&mut self, rate: f64) {
+        self.rate = rate;
+        let n = (CONTROL_RATE / rate).round().max(1.0);
+        self.control_rate = Some(rate * n);
+    }
+
+    /// Control periods per sample.
+    pub fn decimation(&self) -> usize {
+        self.control_rate
+            .map_or(1, |c| (c / self.rate).round().max(1.0) as usize)
+    }
+
+    /// What the samples' torques are.
+    pub fn torque_meaning(&self) -> TorqueMeaning {
+        self.torque.unwrap_or(if self.decimation() > 1 {
+            TorqueMeaning::IntervalMean
+        } else {
+            TorqueMeaning::Point
+        })
+    }
+
     pub fn new(trajectory: Trajectory) -> Self {
         Self {
             plant: VehicleParams::default(),
@@ -91,6 +129,9 @@ impl SimConfig {
             trajectory,
             faults: Vec::new(),
             rate: 100.0,
+            control_rate: None,
+            torque: None,
+            control_noise: [0.0; 6],
             duration: 60.0,
             noise: NoiseModel::default(),
             jitter: 0.0,
@@ -125,6 +166,8 @@ pub struct Simulator {
     t: f64,
     steps: u64,
     last_control: f64,
+    /// The mean command over the interval the next sample closes.
+    interval_mean: Option<Vector4<f64>>,
 }
 
 impl Simulator {
@@ -142,12 +185,28 @@ impl Simulator {
             t: 0.0,
             steps: 0,
             last_control: 0.0,
+            interval_mean: None,
             cfg,
         }
     }
 
     pub fn config(&self) -> &SimConfig {
         &self.cfg
+    }
+
+    /// The controller's command for the state it sees at `t`.
+    fn command(&mut self, t: f64, reference: &Reference) -> Vector4<f64> {
+        let mut seen = self.x;
+        if self.cfg.control_noise.iter().any(|s| *s > 0.0) {
+            for (v, s) in seen.iter_mut().zip(self.cfg.control_noise) {
+                *v += s * self.rng.normal();
+            }
+        }
+        let tau = self
+            .controller
+            .torque(&seen, reference, t - self.last_control);
+        self.last_control = t;
+        tau
     }
 
     fn fault_torque(&self, t: f64, tau: &Vector4<f64>) -> Vector4<f64> {
@@ -167,10 +226,7 @@ impl Iterator for Simulator {
         }
         let t = self.t;
         let reference = self.cfg.trajectory.reference(t);
-        let tau = self
-            .controller
-            .torque(&self.x, &reference, t - self.last_control);
-        self.last_control = t;
+        let tau = self.command(t, &reference);
         let n = self.cfg.noise.sigma();
         let mut y = measure(&self.x);
         for (v, s) in y.iter_mut().zip(n) {
@@ -178,11 +234,16 @@ impl Iterator for Simulator {
         }
         y[2] = wrap_angle(y[2]);
         let dropped = self.cfg.drop > 0.0 && self.rng.uniform() < self.cfg.drop;
+        let reported = match self.cfg.torque_meaning() {
+            TorqueMeaning::Point => tau,
+            // The first sample closes no interval: it reports its own command.
+            TorqueMeaning::IntervalMean => self.interval_mean.unwrap_or(tau),
+        };
         let record = Record {
             sample: Sample {
                 t: self.cfg.start_time + t,
                 y: y.into(),
-                tau: tau.into(),
+                tau: reported.into(),
             },
             truth: self.x,
             reference,
@@ -190,22 +251,35 @@ impl Iterator for Simulator {
             dropped,
         };
 
-        let period = 1.0 / self.cfg.rate;
-        let jitter = self.cfg.jitter * (2.0 * self.rng.uniform() - 1.0);
-        let interval = period * (1.0 + jitter);
-        let steps = (interval / self.cfg.max_substep).ceil().max(1.0) as usize;
-        let h = interval / steps as f64;
-        for k in 0..steps {
-            let ts = t + k as f64 * h;
-            let actual = tau + self.fault_torque(ts, &tau);
-            self.x = self.cfg.plant.rk4_step(&self.x, &actual, h);
+        // Up to the next sample: the controller runs `n` times, each command held over its
+        // control period.
+        let n = self.cfg.decimation();
+        let period = 1.0 / self.cfg.control_rate.unwrap_or(self.cfg.rate);
+        let (mut tc, mut command, mut sum) = (t, tau, Vector4::zeros());
+        for i in 0..n {
+            if i > 0 {
+                let r = self.cfg.trajectory.reference(tc);
+                command = self.command(tc, &r);
+            }
+            let jitter = self.cfg.jitter * (2.0 * self.rng.uniform() - 1.0);
+            let interval = period * (1.0 + jitter);
+            let steps = (interval / self.cfg.max_substep).ceil().max(1.0) as usize;
+            let h = interval / steps as f64;
+            for k in 0..steps {
+                let ts = tc + k as f64 * h;
+                let actual = command + self.fault_torque(ts, &command);
+                self.x = self.cfg.plant.rk4_step(&self.x, &actual, h);
+            }
+            sum += command * interval;
+            tc += interval;
         }
+        self.interval_mean = Some(sum / (tc - t));
         self.steps += 1;
         // Regular sampling keeps an exact clock (k / rate) instead of accumulating rounding.
         self.t = if self.cfg.jitter == 0.0 {
-            self.steps as f64 * period
+            self.steps as f64 * period * n as f64
         } else {
-            t + interval
+            tc
         };
         Some(record)
     }

@@ -52,7 +52,8 @@ fn write_log(path: &std::path::Path, fault: Option<(u8, f64)>, ndjson: bool) {
             .collect();
         std::fs::write(path, text).unwrap();
     } else {
-        samplelog::write_csv(std::fs::File::create(path).unwrap(), samples).unwrap();
+        let file = std::fs::File::create(path).unwrap();
+        samplelog::write_csv(file, samples, ugv_fdi::dynamics::TorqueMeaning::Point).unwrap();
     }
 }
 

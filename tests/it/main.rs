@@ -7,6 +7,7 @@ mod common;
 mod dashboard;
 mod design_vectors;
 mod detection;
+mod low_rate;
 mod scenarios;
 mod server;
 mod swarm;

@@ -74,3 +74,37 @@ async fn load_generator_counts_add_up() {
     }
     s.stop().await;
 }
+
+/// The load generator's vehicles control at 100 Hz and stream at 10 and 20 Hz (interval-mean
+/// torques): every injected fault comes back as an alarm.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn load_at_10_and_20_hz_raises_every_fault() {
+    let s = TestServer::start(config(temp_db("load-low-rate"))).await;
+    let run = |rate: f64, prefix: &'static str| {
+        let url = s.url.clone();
+        async move {
+            let r = ugv_fdi::client::load::run(ugv_fdi::client::load::LoadOptions {
+                server: url,
+                admin_token: Some(ADMIN.into()),
+                vehicles: 4,
+                rate,
+                batch: 2,
+                binary: prefix == "b",
+                duration: 10.0,
+                fault_every: 1,
+            })
+            .await
+            .unwrap();
+            (rate, r)
+        }
+    };
+    // The two runs register the same vehicle names: one after the other.
+    for (rate, kind) in [(10.0, "b"), (20.0, "j")] {
+        let (rate, r) = run(rate, kind).await;
+        assert_eq!(r.errors, 0, "{rate} Hz: {:?}", r.first_error);
+        assert_eq!(r.samples_processed, r.samples_sent, "{rate} Hz");
+        assert_eq!(r.faults_injected, 4, "{rate} Hz");
+        assert_eq!(r.alarms_received, 4, "{rate} Hz: {}", r.table());
+    }
+    s.stop().await;
+}
