@@ -136,7 +136,7 @@ impl FromRequestParts<AppState> for Device {
 
 #[cfg(test)]
 mod tests {
-    use crate::server::store::tests::temp_db;
+    use crate::server::store::scratch::ScratchDatabase;
     use crate::server::{Server, ServerConfig};
     use axum::body::Body;
     use axum::http::{Request, StatusCode, header};
@@ -145,13 +145,15 @@ mod tests {
 
     const ADMIN: &str = "admin-secret";
 
-    async fn server(name: &str) -> Server {
+    /// A server on a SQLite scratch database, which lives as long as the server is used.
+    async fn server(name: &str) -> (Server, ScratchDatabase) {
+        let db = ScratchDatabase::sqlite(name);
         let mut cfg = ServerConfig {
-            db: temp_db(name),
+            db: db.database().clone(),
             ..ServerConfig::default()
         };
         cfg.api.admin_token = Some(ADMIN.into());
-        Server::open(&cfg).await.unwrap()
+        (Server::open(&cfg).await.unwrap(), db)
     }
 
     fn request(method: &str, uri: &str, token: Option<&str>, body: &str) -> Request<Body> {
@@ -184,7 +186,7 @@ mod tests {
 
     #[tokio::test]
     async fn operator_takes_only_the_admin_token() {
-        let s = server("extract-operator").await;
+        let (s, _db) = server("extract-operator").await;
         let device = register(&s, "ugv1").await;
         let list = |t| request("GET", "/api/v1/vehicles", t, "");
         let (status, body) = call(&s, list(None)).await;
@@ -211,7 +213,7 @@ mod tests {
 
     #[tokio::test]
     async fn device_takes_only_its_own_token() {
-        let s = server("extract-device").await;
+        let (s, _db) = server("extract-device").await;
         let one = register(&s, "ugv1").await;
         let two = register(&s, "ugv2").await;
         let body = r#"[{"t": 0, "y": [0, 0, 0, 0], "tau": [0, 0, 0, 0]}]"#;
@@ -230,7 +232,7 @@ mod tests {
 
     #[tokio::test]
     async fn a_browser_token_must_come_from_the_servers_own_origin() {
-        let s = server("extract-origin").await;
+        let (s, _db) = server("extract-origin").await;
         let upgrade = |origin: &str| {
             Request::builder()
                 .uri(format!("/api/v1/alarms/stream?access_token={ADMIN}"))

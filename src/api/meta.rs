@@ -5,12 +5,46 @@ use crate::alarm::{AlarmStatus, EventKind, KindName, StatusFilter};
 use crate::server::metrics::Gauges;
 use axum::Json;
 use axum::extract::State;
-use axum::http::header;
+use axum::http::{StatusCode, header};
 use axum::response::IntoResponse;
 use serde_json::{Value, json};
+use std::time::{Duration, Instant};
 
-pub async fn healthz(State(state): State<AppState>) -> Json<Value> {
-    Json(json!({"status": "ok", "vehicles": state.fleet.len()}))
+/// A database that does not answer within this is reported unreachable.
+const PING_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// 200 while the database answers, 503 when it does not. Detection goes on without it (alarm
+/// changes wait in the alarm log's queue and are retried), but nothing new is durable.
+pub async fn healthz(State(state): State<AppState>) -> impl IntoResponse {
+    let started = Instant::now();
+    let ping = tokio::time::timeout(PING_TIMEOUT, state.store.ping()).await;
+    let (reachable, error) = match ping {
+        Ok(Ok(())) => (true, None),
+        Ok(Err(e)) => {
+            tracing::warn!("health check: the database did not answer: {e}");
+            (false, Some("the database returned an error"))
+        }
+        Err(_) => (false, Some("the database did not answer in time")),
+    };
+    let mut database = json!({
+        "backend": state.store.pool_status().backend.as_str(),
+        "reachable": reachable,
+        "latency_ms": started.elapsed().as_secs_f64() * 1e3,
+    });
+    if let Some(e) = error {
+        database["error"] = json!(e);
+    }
+    let status = if reachable {
+        StatusCode::OK
+    } else {
+        StatusCode::SERVICE_UNAVAILABLE
+    };
+    let body = json!({
+        "status": if reachable { "ok" } else { "degraded" },
+        "vehicles": state.fleet.len(),
+        "database": database,
+    });
+    (status, Json(body))
 }
 
 /// Prometheus text. Readable without a token: it names no vehicle and no secret.
@@ -21,6 +55,7 @@ pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
             vehicles: state.fleet.len(),
             ingest_connections: state.in_use(&state.ingest_permits),
             subscriber_connections: state.in_use(&state.subscriber_permits),
+            pool: state.store.pool_status(),
         }),
     )
 }
@@ -124,7 +159,7 @@ pub fn spec() -> Value {
                 json!({"parameters": [id_param("id", "integer")], "requestBody": body(json!({"type": "object", "required": ["by"], "properties": {"by": {"type": "string"}, "comment": {"type": "string"}}}))}))},
             "/api/v1/alarms/stream": {"get": op(&format!("Live alarm events (WebSocket): hello {{last_seq}}, then {{type: alarm, seq, event ({}), alarm}}; since_seq replays from SQLite first; {{type: resync}} after falling behind", EventKind::NAMES.join(" | ")), ("101", "switching protocols"), &["400", "401", "403", "503"],
                 json!({"parameters": [query("since_seq", "integer", "replay events after this seq"), query("access_token", "string", "operator token for browsers (same origin only)")]}))},
-            "/healthz": {"get": op("Liveness", ("200", "{status: ok}"), &[], json!({"security": []}))},
+            "/healthz": {"get": op("Health: the server and its database", ("200", "{status: ok, vehicles, database: {backend, reachable, latency_ms}}; 503 with status degraded when the database does not answer"), &[], json!({"security": []}))},
             "/metrics": {"get": op("Prometheus metrics", ("200", "text/plain"), &[], json!({"security": []}))},
             "/openapi.json": {"get": op("This document", ("200", "OpenAPI JSON"), &[], json!({"security": []}))}
         }

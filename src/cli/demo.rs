@@ -3,19 +3,19 @@
 use super::CliError;
 use super::connect::{PaceArgs, admin_token, connection, finish};
 use crate::client::drive;
+use crate::server::store::Database;
 use crate::sim::formation;
 use clap::Args;
 use std::net::SocketAddr;
-use std::path::PathBuf;
 
 #[derive(Args, Debug)]
 pub struct DemoArgs {
     /// Where the demo server listens.
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub bind: SocketAddr,
-    /// SQLite file of the demo server.
+    /// The demo server's database: a SQLite file, or postgres://USER@HOST:PORT/DB.
     #[arg(long, default_value = "ugv-fdi-demo.db")]
-    pub db: PathBuf,
+    pub db: Database,
     /// Simulated duration, s.
     #[arg(long, default_value_t = 80.0)]
     pub duration: f64,
@@ -50,7 +50,7 @@ pub fn demo(a: &DemoArgs) -> Result<(), CliError> {
             let _ = stop_rx.await;
         }));
         let url = format!("http://{addr}");
-        println!("ugv-fdi demo: server at {url} (database {})", a.db.display());
+        println!("ugv-fdi demo: server at {url} (database {})", a.db);
         println!("Dashboard: {url}/");
         println!(
             "Paper swarm scenario: 5 UGVs in a triangle formation on a circle; actuator 2 of ugv2 and actuator 3 of ugv5 fail at 50 s.\n"

@@ -7,6 +7,7 @@ mod demo;
 mod design;
 mod detect;
 mod load;
+mod migrate;
 mod replay;
 mod scenario;
 pub mod serve;
@@ -42,9 +43,12 @@ pub enum Command {
     Calibrate(calibrate::CalibrateArgs),
     /// Print the observer matrices at one operating point and the polytope stability check.
     Design(design::DesignArgs),
-    /// Run the fleet server: streaming ingestion, per-vehicle detectors, alarms in SQLite,
-    /// REST and WebSocket API.
+    /// Run the fleet server: streaming ingestion, per-vehicle detectors, alarms in SQLite or
+    /// PostgreSQL, REST and WebSocket API.
     Serve(serve::ServeArgs),
+    /// Show the database's migrations (applied, pending, changed) and, with --apply, apply
+    /// the pending ones.
+    Migrate(migrate::MigrateArgs),
     /// Start a server and run the paper's swarm scenario against it (five UGVs, two faults):
     /// the dashboard URL, each alarm as it arrives, and the final table.
     Demo(demo::DemoArgs),
@@ -110,6 +114,17 @@ pub enum CliError {
     /// The server failed.
     #[error(transparent)]
     Server(#[from] ServerError),
+    /// The database could not be read or migrated.
+    #[error("database {database}: {source}")]
+    Store {
+        /// Which (its password hidden).
+        database: crate::server::store::Database,
+        /// What failed.
+        source: crate::server::store::StoreError,
+    },
+    /// The database's migrations are not all this build's: it refuses to touch them.
+    #[error("the database's migrations do not match this build's")]
+    MigrationMismatch,
     /// Driving a server failed.
     #[error(transparent)]
     Drive(#[from] DriveError),
@@ -222,5 +237,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Scenario(a) => scenario::scenario(&a),
         Command::Replay(a) => replay::replay(&a),
         Command::Serve(a) => serve::serve(&a),
+        Command::Migrate(a) => migrate::migrate(&a),
     }
 }

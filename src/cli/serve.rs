@@ -1,10 +1,10 @@
 //! `serve`: run the fleet server until SIGINT or SIGTERM.
 
 use super::CliError;
+use crate::server::store::{DEFAULT_POOL_SIZE, Database};
 use crate::server::{self, ServerConfig};
 use clap::Args;
 use std::net::SocketAddr;
-use std::path::PathBuf;
 use std::time::Duration;
 
 #[derive(Args, Debug)]
@@ -12,9 +12,23 @@ pub struct ServeArgs {
     /// Address to listen on.
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub bind: SocketAddr,
-    /// SQLite database file (created if missing).
-    #[arg(long, default_value = "ugv-fdi.db")]
-    pub db: PathBuf,
+    /// The database: a SQLite file (created if missing), sqlite://PATH, or
+    /// postgres://USER[:PASSWORD]@HOST:PORT/DB.
+    #[arg(
+        long,
+        env = "UGV_FDI_DB",
+        hide_env_values = true,
+        default_value = "ugv-fdi.db"
+    )]
+    pub db: Database,
+    /// Connections in the database pool (PostgreSQL's max_connections must cover every
+    /// server's pool).
+    #[arg(long, default_value_t = DEFAULT_POOL_SIZE, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub db_pool: u32,
+    /// Refuse to start while migrations are pending, instead of applying them (apply them
+    /// with `ugv-fdi migrate --apply`).
+    #[arg(long)]
+    pub no_migrate: bool,
     /// Operator token; without one (and without UGV_FDI_ADMIN_TOKEN) the server runs in
     /// development mode: operator endpoints open, loopback only.
     #[arg(long, env = "UGV_FDI_ADMIN_TOKEN", hide_env_values = true)]
@@ -70,6 +84,8 @@ pub fn config(a: &ServeArgs) -> Result<ServerConfig, CliError> {
     }
     let mut c = ServerConfig {
         db: a.db.clone(),
+        db_pool: a.db_pool,
+        migrate: !a.no_migrate,
         stale_after: Duration::from_secs_f64(a.stale_after),
         ..ServerConfig::default()
     };
@@ -89,11 +105,7 @@ pub fn serve(a: &ServeArgs) -> Result<(), CliError> {
                 "development mode: no admin token, operator endpoints are open (loopback only)"
             );
         }
-        tracing::info!(
-            "listening on http://{} (database {})",
-            a.bind,
-            cfg.db.display()
-        );
+        tracing::info!("listening on http://{} (database {})", a.bind, cfg.db);
         Ok(server::run(listener, cfg, signal()).await?)
     })
 }

@@ -1,6 +1,6 @@
 //! The alarm log: one task that commits every alarm change to the store and only then
-//! publishes it, with its seq, on the hub the subscribers read. Being the only writer is what
-//! makes seq order equal commit order.
+//! publishes it, with its seq, on the hub the subscribers read. The store numbers events in
+//! commit order; being this server's only writer makes the hub's order the same.
 //!
 //! A transaction that fails (the database is locked or unreachable) is retried with back-off
 //! until it commits: nothing a vehicle raised is dropped for a stall. A change that fails on
@@ -83,26 +83,16 @@ pub async fn run(
     metrics: Arc<Metrics>,
     cancel: CancellationToken,
 ) {
-    let mut next_seq = loop {
-        match store.last_seq().await {
-            Ok(s) => break s + 1,
-            Err(e) => {
-                tracing::error!("cannot read the alarm sequence, retrying: {e}");
-                tokio::time::sleep(MAX_BACKOFF).await;
-            }
-        }
-    };
     let mut batch = Vec::with_capacity(BATCH);
     while rx.recv_many(&mut batch, BATCH).await > 0 {
         let changes: Vec<Change> = batch.iter().map(|r| r.change.clone()).collect();
         let now = super::clock::now_rfc3339();
-        match commit_with_retry(&store, &changes, next_seq, &now, &cancel).await {
+        match commit_with_retry(&store, &changes, &now, &cancel).await {
             Some(results) => {
                 for (req, result) in batch.drain(..).zip(results) {
                     let result = match result {
                         Ok(entries) => {
                             for e in &entries {
-                                next_seq = e.seq + 1;
                                 match e.event {
                                     EventKind::Raised => {
                                         metrics.alarms_raised.fetch_add(1, Relaxed)
@@ -151,7 +141,6 @@ pub async fn run(
 async fn commit_with_retry(
     store: &Store,
     changes: &[Change],
-    next_seq: i64,
     now: &str,
     cancel: &CancellationToken,
 ) -> Option<Vec<Result<Vec<Entry>, StoreError>>> {
@@ -159,7 +148,7 @@ async fn commit_with_retry(
     let mut attempt = 0u32;
     let mut deadline = None;
     loop {
-        match store.commit(changes, next_seq, now).await {
+        match store.commit(changes, now).await {
             Ok(results) => return Some(results),
             Err(e) => {
                 attempt += 1;
@@ -181,8 +170,10 @@ async fn commit_with_retry(
 mod tests {
     use super::*;
     use crate::alarm::AlarmKind;
-    use crate::server::store::tests::{raise, temp_db};
-    use sqlx::Connection;
+    use crate::on_both_backends;
+    use crate::server::store::Database;
+    use crate::server::store::scratch::{WriteLock, execute};
+    use crate::server::store::tests::raise;
 
     struct Log {
         tx: Inbox,
@@ -210,21 +201,26 @@ mod tests {
         }
     }
 
-    #[tokio::test]
-    async fn publishes_what_it_committed_in_seq_order_and_answers_failures() {
-        let path = temp_db("log-failing");
-        let store = Store::open(&path).await.unwrap();
-        sqlx::query(
-            "CREATE TRIGGER refuse BEFORE INSERT ON alarms WHEN NEW.vehicle = 'bad' \
-             BEGIN SELECT RAISE(ABORT, 'refused'); END",
-        )
-        .execute(
-            &mut sqlx::SqliteConnection::connect(&format!("sqlite://{}", path.display()))
-                .await
-                .unwrap(),
-        )
-        .await
-        .unwrap();
+    on_both_backends!(
+        publishes_what_it_committed_in_seq_order_and_answers_failures,
+        a_locked_database_delays_changes_and_loses_none,
+    );
+
+    async fn publishes_what_it_committed_in_seq_order_and_answers_failures(db: Database) {
+        let store = Store::open(&db, 4).await.unwrap();
+        let refuse = match db {
+            Database::Sqlite(_) => {
+                "CREATE TRIGGER refuse BEFORE INSERT ON alarms WHEN NEW.vehicle = 'bad' \
+                 BEGIN SELECT RAISE(ABORT, 'refused'); END"
+            }
+            Database::Postgres(_) => {
+                "CREATE FUNCTION refuse() RETURNS trigger LANGUAGE plpgsql AS $$ \
+                 BEGIN IF NEW.vehicle = 'bad' THEN RAISE EXCEPTION 'refused'; END IF; \
+                 RETURN NEW; END $$; \
+                 CREATE TRIGGER refuse BEFORE INSERT ON alarms FOR EACH ROW EXECUTE FUNCTION refuse();"
+            }
+        };
+        execute(&db, refuse).await.unwrap();
         let mut log = start(&store);
         let (bad, bad_done) = Request::with_reply(raise("bad", AlarmKind::Unisolated));
         log.tx
@@ -252,19 +248,12 @@ mod tests {
         log.task.await.unwrap();
     }
 
-    #[tokio::test]
-    async fn a_locked_database_delays_changes_and_loses_none() {
-        let path = temp_db("log-locked");
-        let store = Store::open(&path).await.unwrap();
+    async fn a_locked_database_delays_changes_and_loses_none(db: Database) {
+        let store = Store::open(&db, 4).await.unwrap();
         let mut log = start(&store);
-        let mut other = sqlx::SqliteConnection::connect(&format!("sqlite://{}", path.display()))
-            .await
-            .unwrap();
-        sqlx::query("BEGIN IMMEDIATE")
-            .execute(&mut other)
-            .await
-            .unwrap();
-        for k in 0..20 {
+        let lock = WriteLock::take(&db).await.unwrap();
+        // Fewer than the inbox holds: the log takes the first and stalls on the lock.
+        for k in 0..12 {
             log.tx
                 .send(Request::change(raise(&format!("v{k}"), AlarmKind::Stale)))
                 .await
@@ -275,8 +264,8 @@ mod tests {
             log.hub.try_recv().is_err(),
             "nothing is published before it commits"
         );
-        sqlx::query("COMMIT").execute(&mut other).await.unwrap();
-        for k in 0..20 {
+        lock.release().await.unwrap();
+        for k in 0..12 {
             let e = log.hub.recv().await.unwrap();
             assert_eq!((e.seq, e.alarm.vehicle.clone()), (k + 1, format!("v{k}")));
         }

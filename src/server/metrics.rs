@@ -1,15 +1,85 @@
-//! Counters and the per-sample processing-time histogram, rendered as Prometheus text.
+//! Counters, levels and histograms (per-sample processing time, database connection waits),
+//! rendered as Prometheus text.
 
+use super::store::PoolStatus;
 use std::fmt::Write;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
-/// Upper bounds of the histogram buckets, ns.
-const BUCKETS_NS: [u64; 12] = [
+/// Bucket bounds of the per-sample processing time, ns.
+const SAMPLE_BUCKETS_NS: [u64; 12] = [
     250, 500, 1_000, 2_000, 5_000, 10_000, 20_000, 50_000, 100_000, 500_000, 1_000_000, 10_000_000,
 ];
 
+/// Bucket bounds of the wait for a database connection, ns.
+pub const ACQUIRE_BUCKETS_NS: [u64; 12] = [
+    10_000,
+    50_000,
+    100_000,
+    500_000,
+    1_000_000,
+    5_000_000,
+    10_000_000,
+    50_000_000,
+    100_000_000,
+    500_000_000,
+    1_000_000_000,
+    10_000_000_000,
+];
+
+/// A histogram of durations with fixed bucket bounds, in nanoseconds.
+#[derive(Debug)]
+pub struct Histogram {
+    bounds: &'static [u64],
+    buckets: Vec<AtomicU64>,
+    count: AtomicU64,
+    sum_ns: AtomicU64,
+}
+
+impl Histogram {
+    /// An empty histogram over `bounds` (increasing, ns).
+    pub fn new(bounds: &'static [u64]) -> Self {
+        Self {
+            bounds,
+            buckets: bounds.iter().map(|_| AtomicU64::new(0)).collect(),
+            count: AtomicU64::new(0),
+            sum_ns: AtomicU64::new(0),
+        }
+    }
+
+    /// Counts one duration.
+    pub fn observe_ns(&self, ns: u64) {
+        if let Some(i) = self.bounds.iter().position(|b| ns <= *b) {
+            self.buckets[i].fetch_add(1, Relaxed);
+        }
+        self.count.fetch_add(1, Relaxed);
+        self.sum_ns.fetch_add(ns, Relaxed);
+    }
+
+    /// Appends the histogram, in seconds, as `name` with `labels` (`k="v"` pairs, or empty).
+    fn render(&self, s: &mut String, name: &str, help: &str, labels: &str) {
+        let _ = writeln!(s, "# HELP {name} {help}\n# TYPE {name} histogram");
+        let sep = if labels.is_empty() { "" } else { "," };
+        let braced = if labels.is_empty() {
+            String::new()
+        } else {
+            format!("{{{labels}}}")
+        };
+        let mut cumulative = 0;
+        for (b, n) in self.bounds.iter().zip(&self.buckets) {
+            cumulative += n.load(Relaxed);
+            let le = *b as f64 * 1e-9;
+            let _ = writeln!(s, "{name}_bucket{{{labels}{sep}le=\"{le}\"}} {cumulative}");
+        }
+        let count = self.count.load(Relaxed);
+        let sum = self.sum_ns.load(Relaxed) as f64 * 1e-9;
+        let _ = writeln!(s, "{name}_bucket{{{labels}{sep}le=\"+Inf\"}} {count}");
+        let _ = writeln!(s, "{name}_sum{braced} {sum}");
+        let _ = writeln!(s, "{name}_count{braced} {count}");
+    }
+}
+
 /// The server's counters.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Metrics {
     /// Samples a detector accepted.
     pub samples_accepted: AtomicU64,
@@ -27,30 +97,43 @@ pub struct Metrics {
     pub detector_resets: AtomicU64,
     /// Vehicle clocks that jumped back (or far forward): their banks restarted.
     pub clock_resets: AtomicU64,
-    buckets: [AtomicU64; BUCKETS_NS.len()],
-    count: AtomicU64,
-    sum_ns: AtomicU64,
+    sample_time: Histogram,
+}
+
+impl Default for Metrics {
+    fn default() -> Self {
+        let zero = || AtomicU64::new(0);
+        Self {
+            samples_accepted: zero(),
+            samples_rejected: zero(),
+            alarms_raised: zero(),
+            alarms_cleared: zero(),
+            alarm_changes_failed: zero(),
+            subscribers_lagged: zero(),
+            detector_resets: zero(),
+            clock_resets: zero(),
+            sample_time: Histogram::new(&SAMPLE_BUCKETS_NS),
+        }
+    }
 }
 
 /// Levels read at render time.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Gauges {
+#[derive(Debug, Clone, Copy)]
+pub struct Gauges<'a> {
     /// Registered vehicles.
     pub vehicles: usize,
     /// Open vehicle streams.
     pub ingest_connections: usize,
     /// Open alarm subscriptions.
     pub subscriber_connections: usize,
+    /// The database's connection pool.
+    pub pool: PoolStatus<'a>,
 }
 
 impl Metrics {
     /// Counts one sample's processing time.
     pub fn observe_sample_ns(&self, ns: u64) {
-        if let Some(i) = BUCKETS_NS.iter().position(|b| ns <= *b) {
-            self.buckets[i].fetch_add(1, Relaxed);
-        }
-        self.count.fetch_add(1, Relaxed);
-        self.sum_ns.fetch_add(ns, Relaxed);
+        self.sample_time.observe_ns(ns);
     }
 
     /// Prometheus text exposition.
@@ -116,24 +199,42 @@ impl Metrics {
             "# HELP ugv_fdi_vehicles Registered vehicles.\n# TYPE ugv_fdi_vehicles gauge\nugv_fdi_vehicles {}",
             g.vehicles
         );
-        let name = "ugv_fdi_sample_processing_seconds";
-        let _ = writeln!(
-            s,
-            "# HELP {name} Time to process one sample in its vehicle's detector.\n# TYPE {name} histogram"
+        self.sample_time.render(
+            &mut s,
+            "ugv_fdi_sample_processing_seconds",
+            "Time to process one sample in its vehicle's detector.",
+            "",
         );
-        let mut cumulative = 0;
-        for (b, n) in BUCKETS_NS.iter().zip(&self.buckets) {
-            cumulative += n.load(Relaxed);
+        let p = g.pool;
+        let labels = format!("backend=\"{}\"", p.backend);
+        for (name, help, v) in [
+            (
+                "ugv_fdi_db_pool_connections",
+                "Connections the database pool holds.",
+                p.size,
+            ),
+            (
+                "ugv_fdi_db_pool_idle",
+                "Idle connections in the database pool.",
+                p.idle,
+            ),
+            (
+                "ugv_fdi_db_pool_max",
+                "The database pool's limit (--db-pool).",
+                p.max,
+            ),
+        ] {
             let _ = writeln!(
                 s,
-                "{name}_bucket{{le=\"{}\"}} {cumulative}",
-                *b as f64 * 1e-9
+                "# HELP {name} {help}\n# TYPE {name} gauge\n{name}{{{labels}}} {v}"
             );
         }
-        let count = self.count.load(Relaxed);
-        let _ = writeln!(s, "{name}_bucket{{le=\"+Inf\"}} {count}");
-        let _ = writeln!(s, "{name}_sum {}", self.sum_ns.load(Relaxed) as f64 * 1e-9);
-        let _ = writeln!(s, "{name}_count {count}");
+        p.acquire_wait.render(
+            &mut s,
+            "ugv_fdi_db_acquire_wait_seconds",
+            "Time a query waited for a connection from the database pool.",
+            &labels,
+        );
         s
     }
 }

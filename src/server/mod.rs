@@ -17,10 +17,9 @@ use crate::wire::VehicleConfig;
 use fleet::{ActorContext, ConfigProblem, Fleet};
 use metrics::Metrics;
 use std::future::Future;
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
-use store::{Store, StoreError};
+use store::{Database, Store, StoreError};
 use tokio::net::TcpListener;
 use tokio::sync::{Semaphore, broadcast, mpsc};
 use tokio_util::sync::CancellationToken;
@@ -29,8 +28,12 @@ use tokio_util::task::TaskTracker;
 /// How the server runs.
 #[derive(Debug, Clone)]
 pub struct ServerConfig {
-    /// The SQLite file.
-    pub db: PathBuf,
+    /// Where the alarm history and the vehicles are kept.
+    pub db: Database,
+    /// Connections in the database pool.
+    pub db_pool: u32,
+    /// Apply pending migrations at start (otherwise refuse to start until they are applied).
+    pub migrate: bool,
     /// Limits and settings of the API.
     pub api: ApiConfig,
     /// A vehicle silent for this long is shown stale and raises a `stale` alarm.
@@ -46,7 +49,9 @@ pub struct ServerConfig {
 impl Default for ServerConfig {
     fn default() -> Self {
         Self {
-            db: PathBuf::from("ugv-fdi.db"),
+            db: Database::Sqlite("ugv-fdi.db".into()),
+            db_pool: store::DEFAULT_POOL_SIZE,
+            migrate: true,
             api: ApiConfig::default(),
             stale_after: Duration::from_secs(5),
             hub_capacity: 4096,
@@ -60,10 +65,10 @@ impl Default for ServerConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum ServerError {
     /// The database could not be opened or read.
-    #[error("database {path}: {source}")]
+    #[error("database {database}: {source}")]
     Store {
-        /// Where.
-        path: PathBuf,
+        /// Which (its password hidden).
+        database: Database,
         /// What failed.
         source: StoreError,
     },
@@ -87,10 +92,15 @@ impl Server {
     /// the alarm log.
     pub async fn open(config: &ServerConfig) -> Result<Self, ServerError> {
         let db_error = |source| ServerError::Store {
-            path: config.db.clone(),
+            database: config.db.clone(),
             source,
         };
-        let store = Store::open(&config.db).await.map_err(db_error)?;
+        let store = if config.migrate {
+            Store::open(&config.db, config.db_pool).await
+        } else {
+            Store::open_migrated(&config.db, config.db_pool).await
+        }
+        .map_err(db_error)?;
         let metrics = Arc::new(Metrics::default());
         let cancel = CancellationToken::new();
         let tasks = TaskTracker::new();

@@ -4,26 +4,28 @@
 
 use crate::common::*;
 use serde_json::{Value, json};
-use sqlx::Connection;
 use std::time::{Duration, Instant};
 use tokio_tungstenite::tungstenite::Message as WsMessage;
 use tokio_tungstenite::tungstenite::protocol::frame::Frame;
 use tokio_tungstenite::tungstenite::protocol::frame::coding::{Data, OpCode};
 use ugv_fdi::client::{ClientError, VehicleStream};
+use ugv_fdi::server::store::Database;
+use ugv_fdi::server::store::scratch::{WriteLock, execute};
 
-async fn sqlite(s: &TestServer) -> sqlx::SqliteConnection {
-    sqlx::SqliteConnection::connect(&format!("sqlite://{}", s.db.display()))
-        .await
-        .unwrap()
-}
+ugv_fdi::on_both_backends!(
+    a_stalled_database_stalls_no_vehicle,
+    a_delete_is_ordered_after_the_batch_in_flight,
+    a_broken_stored_configuration_keeps_the_vehicle_out_of_service,
+    replay_of_an_infinite_time_fails_with_a_reason,
+    socket_errors_close_with_the_code_of_their_type,
+);
 
 /// Four vehicles stream through a fault and its clearing while another connection holds the
-/// database's write lock for 5 s. Acks keep flowing; nothing is committed until the lock
+/// lock every alarm commit needs for 5 s. Acks keep flowing; nothing is committed until the lock
 /// goes, and then every alarm is, in order. The alarm log's inbox holds one change, so a
 /// vehicle that waited on it would stall at its second alarm.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_stalled_database_stalls_no_vehicle() {
-    let mut cfg = config(temp_db("stalled"));
+async fn a_stalled_database_stalls_no_vehicle(db: Database) {
+    let mut cfg = config(&db);
     cfg.alarm_queue = 1;
     let s = TestServer::start(cfg).await;
     let names = ["v1", "v2", "v3", "v4"];
@@ -31,11 +33,7 @@ async fn a_stalled_database_stalls_no_vehicle() {
     for n in names {
         tokens.push(register(&s, n, default_config()).await);
     }
-    let mut lock = sqlite(&s).await;
-    sqlx::query("BEGIN IMMEDIATE")
-        .execute(&mut lock)
-        .await
-        .unwrap();
+    let lock = WriteLock::take(&db).await.unwrap();
     let locked = Instant::now();
 
     let mut tasks = vec![];
@@ -73,7 +71,7 @@ async fn a_stalled_database_stalls_no_vehicle() {
         "nothing can be committed while the lock is held"
     );
     tokio::time::sleep(Duration::from_secs(5).saturating_sub(locked.elapsed())).await;
-    sqlx::query("COMMIT").execute(&mut lock).await.unwrap();
+    lock.release().await.unwrap();
 
     eventually("every alarm to be committed", || async {
         let items = get_json(&s, "/alarms").await["items"].clone();
@@ -107,9 +105,8 @@ async fn a_stalled_database_stalls_no_vehicle() {
 
 /// A delete sent while a frame that raises an alarm is in flight: the actor handles the frame
 /// first and the delete second, so no alarm of the deleted vehicle stays active.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_delete_is_ordered_after_the_batch_in_flight() {
-    let s = TestServer::start(config(temp_db("delete-race"))).await;
+async fn a_delete_is_ordered_after_the_batch_in_flight(db: Database) {
+    let s = TestServer::start(config(&db)).await;
     let run = faulted_run(3, 20.0);
     let before = run.iter().position(|x| x.t >= 15.0).unwrap();
     for round in 0..5 {
@@ -143,25 +140,20 @@ async fn a_delete_is_ordered_after_the_batch_in_flight() {
 
 /// A stored configuration that no longer builds a detector keeps the vehicle out of service,
 /// visibly and with the reason, until an operator registers it again.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_broken_stored_configuration_keeps_the_vehicle_out_of_service() {
-    let db = temp_db("out-of-service");
-    let s = TestServer::start(config(db.clone())).await;
+async fn a_broken_stored_configuration_keeps_the_vehicle_out_of_service(db: Database) {
+    let s = TestServer::start(config(&db)).await;
     let t1 = register(&s, "ugv1", default_config()).await;
     register(&s, "ugv2", default_config()).await;
-    let mut c = sqlite(&s).await;
     s.stop().await;
-    sqlx::query("UPDATE vehicles SET config = '{\"friction\": \"lots\"}' WHERE id = 'ugv1'")
-        .execute(&mut c)
-        .await
-        .unwrap();
-    sqlx::query("UPDATE vehicles SET config = '{\"params\": {\"mass\": -1}}' WHERE id = 'ugv2'")
-        .execute(&mut c)
-        .await
-        .unwrap();
-    drop(c);
+    execute(
+        &db,
+        "UPDATE vehicles SET config = '{\"friction\": \"lots\"}' WHERE id = 'ugv1'; \
+         UPDATE vehicles SET config = '{\"params\": {\"mass\": -1}}' WHERE id = 'ugv2'",
+    )
+    .await
+    .unwrap();
 
-    let s = TestServer::start(config(db)).await;
+    let s = TestServer::start(config(&db)).await;
     let v1 = get_json(&s, "/vehicles/ugv1").await;
     assert_eq!(v1["state"], "out_of_service");
     assert!(
@@ -205,10 +197,13 @@ async fn a_broken_stored_configuration_keeps_the_vehicle_out_of_service() {
 }
 
 /// `replay` of a log whose time is infinite ends with the server's reason, not a panic.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn replay_of_an_infinite_time_fails_with_a_reason() {
-    let s = TestServer::start(config(temp_db("replay-inf"))).await;
-    let dir = std::env::temp_dir().join(format!("ugv-fdi-inf-{}", std::process::id()));
+async fn replay_of_an_infinite_time_fails_with_a_reason(db: Database) {
+    let s = TestServer::start(config(&db)).await;
+    let dir = std::env::temp_dir().join(format!(
+        "ugv-fdi-inf-{}-{}",
+        std::process::id(),
+        db.backend()
+    ));
     std::fs::create_dir_all(&dir).unwrap();
     let log = dir.join("inf.csv");
     std::fs::write(
@@ -244,9 +239,8 @@ async fn closed_with(ws: &mut VehicleStream, m: WsMessage) -> u16 {
 
 /// The close code follows the error's type: a text frame that is not UTF-8 is 1007 (RFC
 /// 6455), a control frame over 125 bytes is a protocol error, 1002.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn socket_errors_close_with_the_code_of_their_type() {
-    let s = TestServer::start(config(temp_db("close-codes"))).await;
+async fn socket_errors_close_with_the_code_of_their_type(db: Database) {
+    let s = TestServer::start(config(&db)).await;
     let token = register(&s, "ugv1", default_config()).await;
     let connect = || VehicleStream::connect(&s.url, "ugv1", &token, false);
     let bad_utf8 = Frame::message(vec![b'[', 0xff, 0xfe, b']'], OpCode::Data(Data::Text), true);

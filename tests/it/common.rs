@@ -1,13 +1,15 @@
-//! A real server on an ephemeral port with a temporary SQLite file, and helpers around it.
+//! A real server on an ephemeral port with a scratch database (SQLite or PostgreSQL), and
+//! helpers around it. Server tests are written once as `async fn NAME(db: Database)` and run
+//! on both backends by `ugv_fdi::on_both_backends!`.
 #![allow(dead_code)]
 
 use serde_json::{Value, json};
-use std::path::PathBuf;
 use std::time::Duration;
 use tokio::sync::oneshot;
 use ugv_fdi::client::AlarmStream;
 use ugv_fdi::dynamics::ActuatorFault;
 use ugv_fdi::dynamics::Sample;
+use ugv_fdi::server::store::Database;
 use ugv_fdi::server::{self, ServerConfig};
 use ugv_fdi::sim::trajectory::Trajectory;
 use ugv_fdi::sim::{SimConfig, Simulator};
@@ -16,22 +18,14 @@ pub const ADMIN: &str = "admin-secret";
 
 pub struct TestServer {
     pub url: String,
-    pub db: PathBuf,
+    pub db: Database,
     stop: Option<oneshot::Sender<()>>,
     task: Option<tokio::task::JoinHandle<Result<(), server::ServerError>>>,
 }
 
-/// A fresh database path under the system temp directory.
-pub fn temp_db(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("ugv-fdi-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join("test.db")
-}
-
-pub fn config(db: PathBuf) -> ServerConfig {
+pub fn config(db: &Database) -> ServerConfig {
     let mut c = ServerConfig {
-        db,
+        db: db.clone(),
         stale_after: Duration::from_secs(30),
         ..ServerConfig::default()
     };

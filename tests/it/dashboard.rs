@@ -11,6 +11,9 @@ use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 use tokio_tungstenite::tungstenite::Message;
 use ugv_fdi::client::drive::{self, Connection, Pace};
+use ugv_fdi::server::store::Database;
+
+ugv_fdi::on_both_backends!(dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it,);
 
 fn chromium() -> Option<PathBuf> {
     ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
@@ -29,7 +32,11 @@ struct Browser {
 
 impl Browser {
     async fn launch(exe: &PathBuf, url: &str) -> Self {
-        let profile = std::env::temp_dir().join(format!("ugv-fdi-chromium-{}", std::process::id()));
+        // A profile of its own per browser: tests on both backends run in parallel.
+        static BROWSERS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+        let n = BROWSERS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let profile =
+            std::env::temp_dir().join(format!("ugv-fdi-chromium-{}-{n}", std::process::id()));
         let _ = std::fs::remove_dir_all(&profile);
         let mut child = Command::new(exe)
             .args([
@@ -151,8 +158,7 @@ impl Drop for Browser {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it() {
+async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it(db: Database) {
     let Some(exe) = chromium() else {
         if std::env::var("CI").as_deref() == Ok("true") {
             panic!("Chromium is required in CI (.ci/run installs Debian's chromium)");
@@ -162,7 +168,7 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it() {
         );
         return;
     };
-    let s = TestServer::start(config(temp_db("dashboard"))).await;
+    let s = TestServer::start(config(&db)).await;
     let mut b = Browser::launch(&exe, &format!("{}/", s.url)).await;
 
     // The page asks for the operator token once.

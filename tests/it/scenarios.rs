@@ -4,6 +4,9 @@
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use ugv_fdi::server::store::Database;
+
+ugv_fdi::on_both_backends!(logs_replay_offline_and_through_the_server_with_the_same_alarms,);
 
 fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))
@@ -429,9 +432,14 @@ fn summary_raised(alarms: &Value) -> Vec<(String, Option<u64>, f64)> {
         .collect()
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn logs_replay_offline_and_through_the_server_with_the_same_alarms() {
-    let (dir, s) = scenario("circle-fault", "replay", &["--duration", "60", "--log"]);
+async fn logs_replay_offline_and_through_the_server_with_the_same_alarms(db: Database) {
+    // Each backend's run has directories of its own: the two run in parallel.
+    let tag = |name: &str| format!("{name}-{}", db.backend());
+    let (dir, s) = scenario(
+        "circle-fault",
+        &tag("replay"),
+        &["--duration", "60", "--log"],
+    );
     let replay = &s["results"]["replay"];
     assert_eq!(replay["log"], "log/circle-fault.csv");
     let offline = summary_raised(&s["results"]["alarms_raised"]);
@@ -443,7 +451,7 @@ async fn logs_replay_offline_and_through_the_server_with_the_same_alarms() {
     // A scenario with thresholds of its own writes them beside the log.
     let (free_dir, free) = scenario(
         "friction-free",
-        "replay-free",
+        &tag("replay-free"),
         &["--duration", "40", "--log"],
     );
     for run in free["results"]["runs"].as_array().unwrap() {
@@ -457,10 +465,7 @@ async fn logs_replay_offline_and_through_the_server_with_the_same_alarms() {
         );
     }
 
-    let server = crate::common::TestServer::start(crate::common::config(crate::common::temp_db(
-        "scenario-replay",
-    )))
-    .await;
+    let server = crate::common::TestServer::start(crate::common::config(&db)).await;
     let mut args = args_of(replay["server"].as_str().unwrap());
     let at = args.iter().position(|a| a == "--server").unwrap();
     args[at + 1] = server.url.clone();

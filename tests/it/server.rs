@@ -5,6 +5,17 @@ use serde_json::{Value, json};
 use std::time::Duration;
 use tokio_tungstenite::tungstenite::Message as WsMessage;
 use ugv_fdi::client::{AlarmStream, ClientError, VehicleStream};
+use ugv_fdi::server::store::Database;
+
+ugv_fdi::on_both_backends!(
+    stream_raise_ack_clear_and_batches_agree,
+    restart_keeps_vehicles_and_alarms_and_replays_since_seq,
+    bad_input_gets_clear_errors_and_the_server_keeps_serving,
+    device_tokens_are_scoped_to_their_vehicle,
+    a_stalled_subscriber_stalls_nothing,
+    reconnect_resumes_without_loss_or_duplicates,
+    alarm_history_pages_with_a_cursor,
+);
 
 async fn alarms_of(s: &TestServer, vehicle: &str) -> Vec<Value> {
     let v = get_json(s, &format!("/alarms?vehicle={vehicle}")).await;
@@ -13,9 +24,8 @@ async fn alarms_of(s: &TestServer, vehicle: &str) -> Vec<Value> {
 
 /// Register, stream a faulted run over the WebSocket, see the alarm live and in history,
 /// acknowledge it, see it clear; the same run posted as batches gives the same alarms.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn stream_raise_ack_clear_and_batches_agree() {
-    let s = TestServer::start(config(temp_db("stream"))).await;
+async fn stream_raise_ack_clear_and_batches_agree(db: Database) {
+    let s = TestServer::start(config(&db)).await;
     let token = register(&s, "ugv1", default_config()).await;
     let mut sub = AlarmStream::connect(&s.url, ADMIN, None).await.unwrap();
     let run = faulted_run(1, 35.0);
@@ -117,10 +127,8 @@ async fn stream_raise_ack_clear_and_batches_agree() {
 
 /// Vehicles and alarms survive a restart; a subscriber with since_seq gets exactly what it
 /// missed.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn restart_keeps_vehicles_and_alarms_and_replays_since_seq() {
-    let db = temp_db("restart");
-    let s = TestServer::start(config(db.clone())).await;
+async fn restart_keeps_vehicles_and_alarms_and_replays_since_seq(db: Database) {
+    let s = TestServer::start(config(&db)).await;
     let t1 = register(&s, "ugv1", default_config()).await;
     let t2 = register(&s, "ugv2", json!({"friction": "auto"})).await;
     let run = faulted_run(2, 35.0);
@@ -134,7 +142,7 @@ async fn restart_keeps_vehicles_and_alarms_and_replays_since_seq() {
     // Stop at once: the alarms still queued must be in SQLite when stop() returns.
     s.stop().await;
 
-    let s = TestServer::start(config(db.clone())).await;
+    let s = TestServer::start(config(&db)).await;
     let before = alarms_of(&s, "ugv1").await;
     assert_eq!(before.len(), 1, "{before:?}");
     assert_eq!(before[0]["status"], "CLEARED_UNACK");
@@ -210,9 +218,8 @@ async fn status_of(r: reqwest::Response) -> (u16, Value) {
     (code, body)
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn bad_input_gets_clear_errors_and_the_server_keeps_serving() {
-    let mut cfg = config(temp_db("bad"));
+async fn bad_input_gets_clear_errors_and_the_server_keeps_serving(db: Database) {
+    let mut cfg = config(&db);
     cfg.api.max_body_bytes = 64 * 1024;
     cfg.api.max_frame_bytes = 64 * 1024;
     let s = TestServer::start(cfg).await;
@@ -417,9 +424,8 @@ async fn bad_input_gets_clear_errors_and_the_server_keeps_serving() {
     s.stop().await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn device_tokens_are_scoped_to_their_vehicle() {
-    let s = TestServer::start(config(temp_db("tokens"))).await;
+async fn device_tokens_are_scoped_to_their_vehicle(db: Database) {
+    let s = TestServer::start(config(&db)).await;
     let t1 = register(&s, "ugv1", default_config()).await;
     let t2 = register(&s, "ugv2", default_config()).await;
     assert_ne!(t1, t2);
@@ -549,9 +555,8 @@ async fn open_subscribers(s: &TestServer) -> u64 {
 /// A subscriber that never reads neither stalls ingestion nor the other subscribers; one that
 /// falls behind the hub is re-synced and misses nothing; one whose socket stops taking data is
 /// closed after the send timeout.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_stalled_subscriber_stalls_nothing() {
-    let mut cfg = config(temp_db("stall"));
+async fn a_stalled_subscriber_stalls_nothing(db: Database) {
+    let mut cfg = config(&db);
     cfg.hub_capacity = 2;
     cfg.api.send_timeout = Duration::from_millis(500);
     let s = TestServer::start(cfg).await;
@@ -631,9 +636,8 @@ async fn a_stalled_subscriber_stalls_nothing() {
 
 /// A client that drops mid-run and reconnects resumes after the server's last processed sample:
 /// nothing lost, nothing duplicated.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn reconnect_resumes_without_loss_or_duplicates() {
-    let mut cfg = config(temp_db("resume"));
+async fn reconnect_resumes_without_loss_or_duplicates(db: Database) {
+    let mut cfg = config(&db);
     cfg.stale_after = Duration::from_millis(400);
     let s = TestServer::start(cfg).await;
     let token = register(&s, "ugv1", default_config()).await;
@@ -678,9 +682,8 @@ async fn reconnect_resumes_without_loss_or_duplicates() {
     s.stop().await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn alarm_history_pages_with_a_cursor() {
-    let s = TestServer::start(config(temp_db("pages"))).await;
+async fn alarm_history_pages_with_a_cursor(db: Database) {
+    let s = TestServer::start(config(&db)).await;
     let run = faulted_run(6, 30.0);
     for k in 0..3 {
         let token = register(&s, &format!("v{k}"), default_config()).await;

@@ -4,11 +4,17 @@
 use crate::common::*;
 use serde_json::Value;
 use ugv_fdi::client::drive::{self, Connection, Pace};
+use ugv_fdi::server::store::Database;
 use ugv_fdi::sim::formation;
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn paper_swarm_raises_exactly_the_two_faults() {
-    let s = TestServer::start(config(temp_db("swarm"))).await;
+ugv_fdi::on_both_backends!(
+    paper_swarm_raises_exactly_the_two_faults,
+    load_generator_counts_add_up,
+    load_at_10_and_20_hz_raises_every_fault,
+);
+
+async fn paper_swarm_raises_exactly_the_two_faults(db: Database) {
+    let s = TestServer::start(config(&db)).await;
     for binary in [false, true] {
         let conn = Connection {
             server: s.url.clone(),
@@ -49,9 +55,8 @@ async fn paper_swarm_raises_exactly_the_two_faults() {
 
 /// The load generator against a real server: everything sent is processed, every injected
 /// fault comes back as an alarm. (Its speed figures are measured, not asserted.)
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn load_generator_counts_add_up() {
-    let s = TestServer::start(config(temp_db("load"))).await;
+async fn load_generator_counts_add_up(db: Database) {
+    let s = TestServer::start(config(&db)).await;
     for binary in [false, true] {
         let r = ugv_fdi::client::load::run(ugv_fdi::client::load::LoadOptions {
             server: s.url.clone(),
@@ -77,9 +82,8 @@ async fn load_generator_counts_add_up() {
 
 /// The load generator's vehicles control at 100 Hz and stream at 10 and 20 Hz (interval-mean
 /// torques): every injected fault comes back as an alarm.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn load_at_10_and_20_hz_raises_every_fault() {
-    let s = TestServer::start(config(temp_db("load-low-rate"))).await;
+async fn load_at_10_and_20_hz_raises_every_fault(db: Database) {
+    let s = TestServer::start(config(&db)).await;
     let run = |rate: f64, prefix: &'static str| {
         let url = s.url.clone();
         async move {

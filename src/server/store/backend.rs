@@ -1,0 +1,477 @@
+//! The store's operations, written once and instantiated for each backend: the same SQL text
+//! (`$N` placeholders, which SQLite takes too) and the same code, over concrete sqlx types.
+//! The differences are parameters: how a write transaction begins and takes the seq counter
+//! (SQLite: `BEGIN IMMEDIATE` takes the database's write lock; PostgreSQL: the counter row
+//! `FOR UPDATE`), and how a raise is written (PostgreSQL: one upsert on the partial unique
+//! index).
+//!
+//! Invariant: a committing transaction holds the seq counter from its first statement to its
+//! commit, so committers are serialized, seq order is commit order, and every statement after
+//! the lock sees everything committed before it.
+
+macro_rules! backend {
+    (
+        $module:ident, $db:ty,
+        begin: $begin:literal,
+        lock_seq: $lock_seq:literal,
+        upsert: $upsert:literal
+    ) => {
+        pub(super) mod $module {
+            use super::super::{
+                AlarmQuery, Change, StoreError, VehicleRow, alarm_columns, decode_alarm,
+                decode_entry, json4,
+            };
+            use crate::alarm::{Alarm, AlarmKind, AlarmStatus, Entry, EventKind, StatusFilter};
+            use sqlx::{Connection, QueryBuilder, Row};
+
+            type Conn = <$db as sqlx::Database>::Connection;
+            type Tx<'a> = sqlx::Transaction<'a, $db>;
+
+            const ALARM_BY_ID: &str =
+                concat!("SELECT ", alarm_columns!(), " FROM alarms WHERE id = $1");
+
+            fn alarm(r: &<$db as sqlx::Database>::Row) -> Result<Alarm, StoreError> {
+                decode_alarm(
+                    r.try_get("id")?,
+                    r.try_get("seq")?,
+                    r.try_get("vehicle")?,
+                    r.try_get("kind")?,
+                    r.try_get("actuator")?,
+                    r.try_get("status")?,
+                    (r.try_get("raised_t")?, r.try_get("raised_at")?),
+                    (r.try_get("cleared_t")?, r.try_get("cleared_at")?),
+                    (
+                        r.try_get("acked_at")?,
+                        r.try_get("acked_by")?,
+                        r.try_get("comment")?,
+                    ),
+                    (r.try_get("residuals")?, r.try_get("thresholds")?),
+                )
+            }
+
+            pub(crate) async fn vehicles(c: &mut Conn) -> Result<Vec<VehicleRow>, StoreError> {
+                let rows = sqlx::query(
+                    "SELECT id, config, token_hash, created_at FROM vehicles ORDER BY id",
+                )
+                .fetch_all(&mut *c)
+                .await?;
+                rows.iter()
+                    .map(|r| {
+                        Ok(VehicleRow {
+                            id: r.try_get("id")?,
+                            config: r.try_get("config")?,
+                            token_hash: r.try_get("token_hash")?,
+                            created_at: r.try_get("created_at")?,
+                        })
+                    })
+                    .collect()
+            }
+
+            pub(crate) async fn insert_vehicle(
+                c: &mut Conn,
+                v: &VehicleRow,
+            ) -> Result<(), StoreError> {
+                sqlx::query(
+                    "INSERT INTO vehicles (id, config, token_hash, created_at, updated_at) \
+                     VALUES ($1, $2, $3, $4, $4)",
+                )
+                .bind(&v.id)
+                .bind(&v.config)
+                .bind(&v.token_hash)
+                .bind(&v.created_at)
+                .execute(&mut *c)
+                .await?;
+                Ok(())
+            }
+
+            pub(crate) async fn update_vehicle(
+                c: &mut Conn,
+                id: &str,
+                config: &str,
+                at: &str,
+            ) -> Result<bool, StoreError> {
+                let r =
+                    sqlx::query("UPDATE vehicles SET config = $1, updated_at = $2 WHERE id = $3")
+                        .bind(config)
+                        .bind(at)
+                        .bind(id)
+                        .execute(&mut *c)
+                        .await?;
+                Ok(r.rows_affected() > 0)
+            }
+
+            pub(crate) async fn delete_vehicle(c: &mut Conn, id: &str) -> Result<bool, StoreError> {
+                let r = sqlx::query("DELETE FROM vehicles WHERE id = $1")
+                    .bind(id)
+                    .execute(&mut *c)
+                    .await?;
+                Ok(r.rows_affected() > 0)
+            }
+
+            pub(crate) async fn last_seq(c: &mut Conn) -> Result<i64, StoreError> {
+                let r = sqlx::query("SELECT last FROM alarm_seq WHERE id = 1")
+                    .fetch_one(&mut *c)
+                    .await?;
+                Ok(r.try_get("last")?)
+            }
+
+            pub(crate) async fn ping(c: &mut Conn) -> Result<(), StoreError> {
+                sqlx::query("SELECT 1").execute(&mut *c).await?;
+                Ok(())
+            }
+
+            pub(crate) async fn commit(
+                c: &mut Conn,
+                changes: &[Change],
+                now: &str,
+            ) -> Result<Vec<Result<Vec<Entry>, StoreError>>, StoreError> {
+                let mut tx = c.begin_with($begin).await?;
+                let last: i64 = sqlx::query($lock_seq)
+                    .fetch_one(&mut *tx)
+                    .await?
+                    .try_get("last")?;
+                let mut seq = Seq { next: last + 1 };
+                let mut out = Vec::with_capacity(changes.len());
+                for change in changes {
+                    sqlx::query("SAVEPOINT change").execute(&mut *tx).await?;
+                    let mark = seq.next;
+                    match apply(&mut tx, change, &mut seq, now).await {
+                        Ok(entries) => {
+                            sqlx::query("RELEASE SAVEPOINT change")
+                                .execute(&mut *tx)
+                                .await?;
+                            out.push(Ok(entries));
+                        }
+                        Err(e) => {
+                            // Its events were rolled back with it: their seqs are free again.
+                            seq.next = mark;
+                            sqlx::query("ROLLBACK TO SAVEPOINT change")
+                                .execute(&mut *tx)
+                                .await?;
+                            sqlx::query("RELEASE SAVEPOINT change")
+                                .execute(&mut *tx)
+                                .await?;
+                            out.push(Err(e));
+                        }
+                    }
+                }
+                if seq.next != last + 1 {
+                    sqlx::query("UPDATE alarm_seq SET last = $1 WHERE id = 1")
+                        .bind(seq.next - 1)
+                        .execute(&mut *tx)
+                        .await?;
+                }
+                tx.commit().await?;
+                Ok(out)
+            }
+
+            pub(crate) async fn alarm_by_id(
+                c: &mut Conn,
+                id: i64,
+            ) -> Result<Option<Alarm>, StoreError> {
+                let row = sqlx::query(ALARM_BY_ID)
+                    .bind(id)
+                    .fetch_optional(&mut *c)
+                    .await?;
+                row.as_ref().map(alarm).transpose()
+            }
+
+            pub(crate) async fn alarms(
+                c: &mut Conn,
+                q: &AlarmQuery,
+            ) -> Result<Vec<Alarm>, StoreError> {
+                let mut b: QueryBuilder<$db> = QueryBuilder::new(concat!(
+                    "SELECT ",
+                    alarm_columns!(),
+                    " FROM alarms WHERE 1 = 1"
+                ));
+                if let Some(v) = &q.vehicle {
+                    b.push(" AND vehicle = ").push_bind(v.clone());
+                }
+                match q.status {
+                    Some(StatusFilter::Active) => {
+                        b.push(" AND active = 1");
+                    }
+                    Some(StatusFilter::Cleared) => {
+                        b.push(" AND active = 0");
+                    }
+                    Some(StatusFilter::Is(s)) => {
+                        b.push(" AND status = ").push_bind(s.as_str());
+                    }
+                    None => {}
+                }
+                if let Some(k) = q.kind {
+                    b.push(" AND kind = ").push_bind(k.as_str());
+                }
+                if let Some(s) = &q.since {
+                    b.push(" AND raised_at >= ").push_bind(s.clone());
+                }
+                if let Some(id) = q.before_id {
+                    b.push(" AND id < ").push_bind(id);
+                }
+                b.push(" ORDER BY id DESC LIMIT ").push_bind(q.limit);
+                let rows = b.build().fetch_all(&mut *c).await?;
+                rows.iter().map(alarm).collect()
+            }
+
+            pub(crate) async fn events_since(
+                c: &mut Conn,
+                seq: i64,
+                limit: i64,
+            ) -> Result<Vec<Entry>, StoreError> {
+                let rows = sqlx::query(
+                    "SELECT seq, event, alarm FROM alarm_events WHERE seq > $1 \
+                     ORDER BY seq LIMIT $2",
+                )
+                .bind(seq)
+                .bind(limit)
+                .fetch_all(&mut *c)
+                .await?;
+                rows.iter()
+                    .map(|r| {
+                        decode_entry(r.try_get("seq")?, r.try_get("event")?, r.try_get("alarm")?)
+                    })
+                    .collect()
+            }
+
+            /// The seqs of the transaction's events, counted locally from the locked counter.
+            struct Seq {
+                next: i64,
+            }
+
+            impl Seq {
+                fn take(&mut self) -> i64 {
+                    self.next += 1;
+                    self.next - 1
+                }
+            }
+
+            /// The active alarms of a vehicle, of one kind or of every kind: (id, status).
+            async fn active(
+                tx: &mut Tx<'_>,
+                vehicle: &str,
+                kind: Option<AlarmKind>,
+            ) -> Result<Vec<(i64, String)>, StoreError> {
+                let mut b: QueryBuilder<$db> = QueryBuilder::new(
+                    "SELECT id, status FROM alarms WHERE active = 1 AND vehicle = ",
+                );
+                b.push_bind(vehicle.to_string());
+                if let Some(k) = kind {
+                    b.push(" AND kind = ").push_bind(k.name().as_str());
+                    b.push(" AND COALESCE(actuator, 0) = ")
+                        .push_bind(i64::from(k.actuator().unwrap_or(0)));
+                }
+                b.push(" ORDER BY id");
+                let rows = b.build().fetch_all(&mut **tx).await?;
+                rows.iter()
+                    .map(|r| Ok((r.try_get("id")?, r.try_get("status")?)))
+                    .collect()
+            }
+
+            async fn clear(
+                tx: &mut Tx<'_>,
+                id: i64,
+                status: &str,
+                t: Option<f64>,
+                seq: i64,
+                now: &str,
+            ) -> Result<(), StoreError> {
+                let status: AlarmStatus =
+                    status
+                        .parse()
+                        .map_err(|e: crate::alarm::UnknownName| StoreError::Corrupt {
+                            table: "alarms",
+                            id: id.to_string(),
+                            reason: e.to_string(),
+                        })?;
+                sqlx::query(
+                    "UPDATE alarms SET seq = $1, active = 0, status = $2, cleared_t = $3, \
+                     cleared_at = $4 WHERE id = $5",
+                )
+                .bind(seq)
+                .bind(status.cleared().as_str())
+                .bind(t)
+                .bind(now)
+                .bind(id)
+                .execute(&mut **tx)
+                .await?;
+                Ok(())
+            }
+
+            /// Raises an alarm, or refreshes the active one of its kind: (id, event).
+            #[allow(clippy::too_many_arguments)]
+            async fn raise(
+                tx: &mut Tx<'_>,
+                vehicle: &str,
+                kind: AlarmKind,
+                t: Option<f64>,
+                residuals: Option<[f64; 4]>,
+                thresholds: Option<[f64; 4]>,
+                seq: i64,
+                now: &str,
+            ) -> Result<(i64, EventKind), StoreError> {
+                if $upsert {
+                    // The conflict target repeats the partial unique index, WHERE included;
+                    // xmax is 0 on a row this statement inserted.
+                    let r = sqlx::query(
+                        "INSERT INTO alarms (seq, vehicle, kind, actuator, status, active, \
+                         raised_t, raised_at, residuals, thresholds) \
+                         VALUES ($1, $2, $3, $4, $5, 1, $6, $7, $8, $9) \
+                         ON CONFLICT (vehicle, kind, (COALESCE(actuator, 0))) WHERE active = 1 \
+                         DO UPDATE SET seq = EXCLUDED.seq, residuals = EXCLUDED.residuals, \
+                         thresholds = EXCLUDED.thresholds \
+                         RETURNING id, (xmax = 0) AS inserted",
+                    )
+                    .bind(seq)
+                    .bind(vehicle)
+                    .bind(kind.name().as_str())
+                    .bind(kind.actuator().map(i64::from))
+                    .bind(AlarmStatus::ActiveUnack.as_str())
+                    .bind(t)
+                    .bind(now)
+                    .bind(json4(residuals))
+                    .bind(json4(thresholds))
+                    .fetch_one(&mut **tx)
+                    .await?;
+                    let inserted: bool = r.try_get("inserted")?;
+                    let event = if inserted {
+                        EventKind::Raised
+                    } else {
+                        EventKind::Updated
+                    };
+                    return Ok((r.try_get("id")?, event));
+                }
+                // A repeat of an active alarm refreshes it instead of piling up duplicates.
+                if let Some(&(id, _)) = active(tx, vehicle, Some(kind)).await?.first() {
+                    sqlx::query(
+                        "UPDATE alarms SET seq = $1, residuals = $2, thresholds = $3 WHERE id = $4",
+                    )
+                    .bind(seq)
+                    .bind(json4(residuals))
+                    .bind(json4(thresholds))
+                    .bind(id)
+                    .execute(&mut **tx)
+                    .await?;
+                    return Ok((id, EventKind::Updated));
+                }
+                let r = sqlx::query(
+                    "INSERT INTO alarms (seq, vehicle, kind, actuator, status, active, raised_t, \
+                     raised_at, residuals, thresholds) \
+                     VALUES ($1, $2, $3, $4, $5, 1, $6, $7, $8, $9) RETURNING id",
+                )
+                .bind(seq)
+                .bind(vehicle)
+                .bind(kind.name().as_str())
+                .bind(kind.actuator().map(i64::from))
+                .bind(AlarmStatus::ActiveUnack.as_str())
+                .bind(t)
+                .bind(now)
+                .bind(json4(residuals))
+                .bind(json4(thresholds))
+                .fetch_one(&mut **tx)
+                .await?;
+                Ok((r.try_get("id")?, EventKind::Raised))
+            }
+
+            /// Applies one change; returns the events it caused, each with its seq.
+            async fn apply(
+                tx: &mut Tx<'_>,
+                change: &Change,
+                seq: &mut Seq,
+                now: &str,
+            ) -> Result<Vec<Entry>, StoreError> {
+                let mut touched: Vec<(i64, EventKind, i64)> = Vec::new();
+                match change {
+                    Change::Raise {
+                        vehicle,
+                        kind,
+                        t,
+                        residuals,
+                        thresholds,
+                    } => {
+                        let s = seq.take();
+                        let (id, event) =
+                            raise(tx, vehicle, *kind, *t, *residuals, *thresholds, s, now).await?;
+                        touched.push((id, event, s));
+                    }
+                    Change::Clear { vehicle, kind, t } => {
+                        if let Some((id, status)) = active(tx, vehicle, Some(*kind)).await?.first() {
+                            let s = seq.take();
+                            clear(tx, *id, status, *t, s, now).await?;
+                            touched.push((*id, EventKind::Cleared, s));
+                        }
+                    }
+                    Change::ClearAll { vehicle } => {
+                        for (id, status) in active(tx, vehicle, None).await? {
+                            let s = seq.take();
+                            clear(tx, id, &status, None, s, now).await?;
+                            touched.push((id, EventKind::Cleared, s));
+                        }
+                    }
+                    Change::Ack { id, by, comment } => {
+                        let s = seq.next;
+                        let r = sqlx::query(
+                            "UPDATE alarms SET seq = $1, acked_at = COALESCE(acked_at, $2), \
+                             acked_by = $3, comment = COALESCE($4, comment), \
+                             status = CASE active WHEN 1 THEN 'ACTIVE_ACK' ELSE 'CLEARED_ACK' END \
+                             WHERE id = $5",
+                        )
+                        .bind(s)
+                        .bind(now)
+                        .bind(by)
+                        .bind(comment)
+                        .bind(id)
+                        .execute(&mut **tx)
+                        .await?;
+                        if r.rows_affected() > 0 {
+                            touched.push((*id, EventKind::Acked, seq.take()));
+                        }
+                    }
+                }
+                let mut entries = Vec::with_capacity(touched.len());
+                for (id, event, s) in touched {
+                    let row = sqlx::query(ALARM_BY_ID)
+                        .bind(id)
+                        .fetch_one(&mut **tx)
+                        .await?;
+                    let alarm = alarm(&row)?;
+                    let snapshot =
+                        serde_json::to_string(&alarm).map_err(|e| StoreError::Corrupt {
+                            table: "alarm_events",
+                            id: s.to_string(),
+                            reason: e.to_string(),
+                        })?;
+                    sqlx::query(
+                        "INSERT INTO alarm_events (seq, alarm_id, event, alarm) \
+                         VALUES ($1, $2, $3, $4)",
+                    )
+                    .bind(s)
+                    .bind(id)
+                    .bind(event.as_str())
+                    .bind(snapshot)
+                    .execute(&mut **tx)
+                    .await?;
+                    entries.push(Entry {
+                        seq: s,
+                        event,
+                        alarm,
+                    });
+                }
+                Ok(entries)
+            }
+        }
+    };
+}
+
+backend!(
+    sqlite, sqlx::Sqlite,
+    begin: "BEGIN IMMEDIATE",
+    lock_seq: "SELECT last FROM alarm_seq WHERE id = 1",
+    upsert: false
+);
+backend!(
+    postgres, sqlx::Postgres,
+    begin: "BEGIN",
+    lock_seq: "SELECT last FROM alarm_seq WHERE id = 1 FOR UPDATE",
+    upsert: true
+);

@@ -1,0 +1,161 @@
+//! The embedded migrations of each backend, and what a database has applied of them: what
+//! `ugv-fdi migrate` shows before anything changes.
+
+use super::{Database, Pool, Store, StoreError};
+use sqlx::Row;
+use sqlx::migrate::{Migration, Migrator};
+
+static SQLITE: Migrator = sqlx::migrate!("./migrations/sqlite");
+static POSTGRES: Migrator = sqlx::migrate!("./migrations/postgres");
+
+/// Where a database stands with one migration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MigrationState {
+    /// Applied, and the same text as this build's.
+    Applied,
+    /// Not applied yet: it would run at the next start (or `migrate --apply`).
+    Pending,
+    /// Applied, but its text differs from this build's: the server refuses to start.
+    Changed,
+    /// Applied by a newer build (this build does not know it): the server refuses to start.
+    Unknown,
+    /// Started and failed: the schema needs a person.
+    Failed,
+}
+
+impl MigrationState {
+    /// How `migrate` prints it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            MigrationState::Applied => "applied",
+            MigrationState::Pending => "pending",
+            MigrationState::Changed => "changed since applied",
+            MigrationState::Unknown => "applied by a newer build",
+            MigrationState::Failed => "failed",
+        }
+    }
+}
+
+/// One migration and where the database stands with it.
+#[derive(Debug, Clone)]
+pub struct MigrationStatus {
+    /// Its version (the file's number).
+    pub version: i64,
+    /// Its description (the file's name).
+    pub description: String,
+    /// Where the database stands.
+    pub state: MigrationState,
+    /// Its SQL, as this build would run it (empty for [`MigrationState::Unknown`]).
+    pub sql: String,
+}
+
+fn migrator_of(db: &Database) -> &'static Migrator {
+    match db {
+        Database::Sqlite(_) => &SQLITE,
+        Database::Postgres(_) => &POSTGRES,
+    }
+}
+
+fn status(m: &Migration, state: MigrationState) -> MigrationStatus {
+    MigrationStatus {
+        version: m.version,
+        description: m.description.to_string(),
+        state,
+        sql: m.sql.as_str().to_string(),
+    }
+}
+
+/// Every migration of this build for `db`'s backend, as pending: what a new database gets.
+pub fn planned_migrations(db: &Database) -> Vec<MigrationStatus> {
+    migrator_of(db)
+        .iter()
+        .map(|m| status(m, MigrationState::Pending))
+        .collect()
+}
+
+impl Store {
+    fn migrator(&self) -> &'static Migrator {
+        match self.pool {
+            Pool::Sqlite(_) => &SQLITE,
+            Pool::Postgres(_) => &POSTGRES,
+        }
+    }
+
+    /// Applies every pending migration (each in its own transaction, under sqlx's lock).
+    pub async fn migrate(&self) -> Result<(), StoreError> {
+        match &self.pool {
+            Pool::Sqlite(p) => SQLITE.run(p).await?,
+            Pool::Postgres(p) => POSTGRES.run(p).await?,
+        }
+        Ok(())
+    }
+
+    /// Every migration of this build and of the database, by version; reads only.
+    pub async fn migrations(&self) -> Result<Vec<MigrationStatus>, StoreError> {
+        let applied = self.applied().await?;
+        let mut out: Vec<MigrationStatus> = self
+            .migrator()
+            .iter()
+            .map(|m| {
+                let state = match applied.iter().find(|a| a.0 == m.version) {
+                    None => MigrationState::Pending,
+                    Some((_, _, false)) => MigrationState::Failed,
+                    Some((_, sum, true)) if sum.as_slice() != &*m.checksum => {
+                        MigrationState::Changed
+                    }
+                    Some(_) => MigrationState::Applied,
+                };
+                status(m, state)
+            })
+            .collect();
+        for (version, _, _) in &applied {
+            if !self.migrator().version_exists(*version) {
+                out.push(MigrationStatus {
+                    version: *version,
+                    description: String::new(),
+                    state: MigrationState::Unknown,
+                    sql: String::new(),
+                });
+            }
+        }
+        out.sort_by_key(|m| m.version);
+        Ok(out)
+    }
+
+    /// (version, checksum, success) of every applied migration; none when sqlx's table does
+    /// not exist yet (reading must not create it).
+    async fn applied(&self) -> Result<Vec<(i64, Vec<u8>, bool)>, StoreError> {
+        const PRESENT_SQLITE: &str = "SELECT COUNT(*) > 0 AS present FROM sqlite_master \
+                                      WHERE type = 'table' AND name = '_sqlx_migrations'";
+        const PRESENT_POSTGRES: &str =
+            "SELECT to_regclass('_sqlx_migrations') IS NOT NULL AS present";
+        const APPLIED: &str =
+            "SELECT version, checksum, success FROM _sqlx_migrations ORDER BY version";
+        macro_rules! read {
+            ($pool:expr, $present:expr) => {{
+                let mut c = self.acquire($pool).await?;
+                let present: bool = sqlx::query($present)
+                    .fetch_one(&mut *c)
+                    .await?
+                    .try_get("present")?;
+                if !present {
+                    return Ok(Vec::new());
+                }
+                let rows = sqlx::query(APPLIED).fetch_all(&mut *c).await?;
+                rows.iter()
+                    .map(|r| {
+                        Ok((
+                            r.try_get("version")?,
+                            r.try_get("checksum")?,
+                            r.try_get("success")?,
+                        ))
+                    })
+                    .collect()
+            }};
+        }
+        match &self.pool {
+            Pool::Sqlite(p) => read!(p, PRESENT_SQLITE),
+            Pool::Postgres(p) => read!(p, PRESENT_POSTGRES),
+        }
+    }
+}

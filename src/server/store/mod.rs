@@ -1,0 +1,431 @@
+//! Storage of vehicles (configuration and hashed device tokens) and alarms with their event
+//! log, on SQLite (the embedded default) or PostgreSQL. One [`Store`] dispatches to two
+//! instantiations of the same code ([`backend`]); the migrations of each backend are embedded
+//! and applied at open. Queries are built at run time, so a fresh clone builds without
+//! DATABASE_URL.
+//!
+//! SQLite: WAL journal, `synchronous = NORMAL` (each commit survives a process crash).
+//! PostgreSQL: the server's durability (`synchronous_commit`); the seq counter row orders
+//! committing writers, so several servers may share one database.
+
+mod backend;
+mod database;
+mod migrations;
+pub mod scratch;
+
+pub use database::{Backend, Database, InvalidDatabase};
+pub use migrations::{MigrationState, MigrationStatus, planned_migrations};
+
+use super::metrics::{ACQUIRE_BUCKETS_NS, Histogram};
+use crate::alarm::{Alarm, AlarmKind, AlarmStatus, Entry, InvalidKind, KindName, StatusFilter};
+use sqlx::pool::PoolConnection;
+use sqlx::postgres::{PgConnectOptions, PgPoolOptions};
+use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::{PgPool, SqlitePool};
+use std::str::FromStr;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Connections in the pool unless `--db-pool` says otherwise.
+pub const DEFAULT_POOL_SIZE: u32 = 8;
+/// A query waits at most this long for a connection.
+const ACQUIRE_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Why the store could not do what it was asked.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// The database answered with an error, or could not be reached.
+    #[error("database: {0}")]
+    Database(#[from] sqlx::Error),
+    /// A migration failed.
+    #[error("migration: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    /// The database's schema is not the one this build expects, and migrating was not allowed.
+    #[error("{pending} migration(s) to apply: run `ugv-fdi migrate --db URL` to see them")]
+    NotMigrated {
+        /// How many.
+        pending: usize,
+    },
+    /// A row that does not decode (written by another program, or corrupted).
+    #[error("row {table}/{id}: {reason}")]
+    Corrupt {
+        /// The table.
+        table: &'static str,
+        /// The row's key.
+        id: String,
+        /// What does not decode.
+        reason: String,
+    },
+}
+
+impl From<InvalidKind> for StoreError {
+    fn from(e: InvalidKind) -> Self {
+        StoreError::Corrupt {
+            table: "alarms",
+            id: String::new(),
+            reason: e.to_string(),
+        }
+    }
+}
+
+/// A registered vehicle as stored.
+#[derive(Debug, Clone)]
+pub struct VehicleRow {
+    /// Its id.
+    pub id: String,
+    /// The registration body, as JSON text.
+    pub config: String,
+    /// SHA-256 of the device token, hex.
+    pub token_hash: String,
+    /// Server time of the first registration.
+    pub created_at: String,
+}
+
+/// An alarm change for the alarm log to commit.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Change {
+    /// Raise an alarm, or refresh it if it is active.
+    Raise {
+        /// The vehicle's id.
+        vehicle: String,
+        /// What it is about.
+        kind: AlarmKind,
+        /// Vehicle time of the raise.
+        t: Option<f64>,
+        /// The residuals at the raise.
+        residuals: Option<[f64; 4]>,
+        /// The thresholds at the raise.
+        thresholds: Option<[f64; 4]>,
+    },
+    /// Clear the active alarm of a kind, if there is one.
+    Clear {
+        /// The vehicle's id.
+        vehicle: String,
+        /// What it is about.
+        kind: AlarmKind,
+        /// Vehicle time of the clear.
+        t: Option<f64>,
+    },
+    /// Clear every active alarm of a vehicle (it was deleted; there is no vehicle time).
+    ClearAll {
+        /// The vehicle's id.
+        vehicle: String,
+    },
+    /// An operator's acknowledgement.
+    Ack {
+        /// The alarm's id.
+        id: i64,
+        /// Who.
+        by: String,
+        /// Why, or what was done.
+        comment: Option<String>,
+    },
+}
+
+/// Filters of `GET /alarms`.
+#[derive(Debug, Clone, Default)]
+pub struct AlarmQuery {
+    /// One vehicle.
+    pub vehicle: Option<String>,
+    /// One status, or every active or every cleared alarm.
+    pub status: Option<StatusFilter>,
+    /// One kind (every actuator of `actuator_fault`).
+    pub kind: Option<KindName>,
+    /// Raised at or after this server time (RFC 3339).
+    pub since: Option<String>,
+    /// Only alarms with an id below this (the cursor).
+    pub before_id: Option<i64>,
+    /// At most this many, newest first.
+    pub limit: i64,
+}
+
+/// The connection pool, as `/metrics` shows it.
+#[derive(Debug, Clone, Copy)]
+pub struct PoolStatus<'a> {
+    /// `sqlite` or `postgres`.
+    pub backend: Backend,
+    /// Connections open.
+    pub size: u64,
+    /// Of which idle.
+    pub idle: u64,
+    /// The limit.
+    pub max: u64,
+    /// How long queries waited for a connection.
+    pub acquire_wait: &'a Histogram,
+}
+
+macro_rules! alarm_columns {
+    () => {
+        "id, seq, vehicle, kind, actuator, status, raised_t, raised_at, cleared_t, cleared_at, \
+         acked_at, acked_by, comment, residuals, thresholds"
+    };
+}
+use alarm_columns;
+
+/// Server times of a raise or a clear: (vehicle time, server time).
+type Times<T> = (Option<f64>, T);
+
+/// An alarm from its columns, as both backends read them.
+#[allow(clippy::too_many_arguments)]
+fn decode_alarm(
+    id: i64,
+    seq: i64,
+    vehicle: String,
+    kind: String,
+    actuator: Option<i64>,
+    status: String,
+    (raised_t, raised_at): Times<String>,
+    (cleared_t, cleared_at): Times<Option<String>>,
+    (acked_at, acked_by, comment): (Option<String>, Option<String>, Option<String>),
+    (residuals, thresholds): (Option<String>, Option<String>),
+) -> Result<Alarm, StoreError> {
+    let corrupt = |reason: String| StoreError::Corrupt {
+        table: "alarms",
+        id: id.to_string(),
+        reason,
+    };
+    // A non-finite residual is stored as null and read back as no residuals.
+    let four = |text: Option<String>| text.and_then(|t| serde_json::from_str(&t).ok());
+    let kind_name = KindName::from_str(&kind).map_err(|e| corrupt(e.to_string()))?;
+    let kind = AlarmKind::from_parts(kind_name, actuator).map_err(|e| corrupt(e.to_string()))?;
+    Ok(Alarm {
+        id,
+        seq,
+        vehicle,
+        kind,
+        status: AlarmStatus::from_str(&status).map_err(|e| corrupt(e.to_string()))?,
+        raised_t,
+        raised_at,
+        cleared_t,
+        cleared_at,
+        acked_at,
+        acked_by,
+        comment,
+        residuals: four(residuals),
+        thresholds: four(thresholds),
+    })
+}
+
+/// An event-log entry from its columns.
+fn decode_entry(seq: i64, event: String, alarm: String) -> Result<Entry, StoreError> {
+    let corrupt = |reason: String| StoreError::Corrupt {
+        table: "alarm_events",
+        id: seq.to_string(),
+        reason,
+    };
+    Ok(Entry {
+        seq,
+        event: event
+            .parse()
+            .map_err(|e: crate::alarm::UnknownName| corrupt(e.to_string()))?,
+        alarm: serde_json::from_str(&alarm).map_err(|e| corrupt(e.to_string()))?,
+    })
+}
+
+/// JSON text of four numbers (a non-finite one is written as null).
+fn json4(v: Option<[f64; 4]>) -> Option<String> {
+    v.and_then(|a| serde_json::to_string(&a).ok())
+}
+
+/// The alarm history and the registered vehicles.
+#[derive(Debug, Clone)]
+pub struct Store {
+    pool: Pool,
+    acquire_wait: Arc<Histogram>,
+}
+
+#[derive(Debug, Clone)]
+enum Pool {
+    Sqlite(SqlitePool),
+    Postgres(PgPool),
+}
+
+/// Runs one backend operation on a connection from the pool, timing the wait for it.
+macro_rules! on_backend {
+    ($store:expr, $op:ident ( $($arg:expr),* )) => {{
+        let store = $store;
+        match &store.pool {
+            Pool::Sqlite(p) => {
+                let mut c = store.acquire(p).await?;
+                backend::sqlite::$op(&mut c, $($arg),*).await
+            }
+            Pool::Postgres(p) => {
+                let mut c = store.acquire(p).await?;
+                backend::postgres::$op(&mut c, $($arg),*).await
+            }
+        }
+    }};
+}
+
+impl Store {
+    /// Connects to the database (creating a missing SQLite file) without touching its schema.
+    pub async fn connect(db: &Database, pool_size: u32) -> Result<Self, StoreError> {
+        let pool_size = pool_size.max(1);
+        let pool = match db {
+            Database::Sqlite(path) => {
+                let opts = SqliteConnectOptions::new()
+                    .filename(path)
+                    .create_if_missing(true)
+                    .journal_mode(SqliteJournalMode::Wal)
+                    .synchronous(SqliteSynchronous::Normal)
+                    .busy_timeout(Duration::from_secs(5))
+                    .foreign_keys(true);
+                Pool::Sqlite(
+                    SqlitePoolOptions::new()
+                        .max_connections(pool_size)
+                        .acquire_timeout(ACQUIRE_TIMEOUT)
+                        .connect_with(opts)
+                        .await?,
+                )
+            }
+            Database::Postgres(url) => {
+                let opts = PgConnectOptions::from_str(url)?.application_name("ugv-fdi");
+                Pool::Postgres(
+                    PgPoolOptions::new()
+                        .max_connections(pool_size)
+                        .acquire_timeout(ACQUIRE_TIMEOUT)
+                        .connect_with(opts)
+                        .await?,
+                )
+            }
+        };
+        Ok(Self {
+            pool,
+            acquire_wait: Arc::new(Histogram::new(&ACQUIRE_BUCKETS_NS)),
+        })
+    }
+
+    /// Connects and applies every pending migration.
+    pub async fn open(db: &Database, pool_size: u32) -> Result<Self, StoreError> {
+        let store = Self::connect(db, pool_size).await?;
+        store.migrate().await?;
+        Ok(store)
+    }
+
+    /// Connects and refuses a database with migrations still to apply (an operator who
+    /// migrates by hand, with `ugv-fdi migrate --apply`).
+    pub async fn open_migrated(db: &Database, pool_size: u32) -> Result<Self, StoreError> {
+        let store = Self::connect(db, pool_size).await?;
+        let pending = store
+            .migrations()
+            .await?
+            .iter()
+            .filter(|m| m.state != MigrationState::Applied)
+            .count();
+        if pending > 0 {
+            return Err(StoreError::NotMigrated { pending });
+        }
+        Ok(store)
+    }
+
+    /// Closes every connection.
+    pub async fn close(&self) {
+        match &self.pool {
+            Pool::Sqlite(p) => p.close().await,
+            Pool::Postgres(p) => p.close().await,
+        }
+    }
+
+    async fn acquire<DB: sqlx::Database>(
+        &self,
+        pool: &sqlx::Pool<DB>,
+    ) -> Result<PoolConnection<DB>, StoreError> {
+        let start = Instant::now();
+        let c = pool.acquire().await;
+        let waited = u64::try_from(start.elapsed().as_nanos()).unwrap_or(u64::MAX);
+        self.acquire_wait.observe_ns(waited);
+        Ok(c?)
+    }
+
+    /// The pool's levels and waits.
+    pub fn pool_status(&self) -> PoolStatus<'_> {
+        let (backend, size, idle, max) = match &self.pool {
+            Pool::Sqlite(p) => (
+                Backend::Sqlite,
+                p.size(),
+                p.num_idle(),
+                p.options().get_max_connections(),
+            ),
+            Pool::Postgres(p) => (
+                Backend::Postgres,
+                p.size(),
+                p.num_idle(),
+                p.options().get_max_connections(),
+            ),
+        };
+        PoolStatus {
+            backend,
+            size: u64::from(size),
+            idle: idle as u64,
+            max: u64::from(max),
+            acquire_wait: &self.acquire_wait,
+        }
+    }
+
+    /// Whether the database answers a trivial query.
+    pub async fn ping(&self) -> Result<(), StoreError> {
+        on_backend!(self, ping())
+    }
+
+    /// Every registered vehicle, by id.
+    pub async fn vehicles(&self) -> Result<Vec<VehicleRow>, StoreError> {
+        on_backend!(self, vehicles())
+    }
+
+    /// Registers a vehicle.
+    pub async fn insert_vehicle(&self, v: &VehicleRow) -> Result<(), StoreError> {
+        on_backend!(self, insert_vehicle(v))
+    }
+
+    /// Replaces a vehicle's configuration; false when there is no such vehicle.
+    pub async fn update_vehicle(
+        &self,
+        id: &str,
+        config: &str,
+        at: &str,
+    ) -> Result<bool, StoreError> {
+        on_backend!(self, update_vehicle(id, config, at))
+    }
+
+    /// Forgets a vehicle (its alarm history stays); false when there is no such vehicle.
+    pub async fn delete_vehicle(&self, id: &str) -> Result<bool, StoreError> {
+        on_backend!(self, delete_vehicle(id))
+    }
+
+    /// The last committed alarm event's seq (0 when there is none).
+    pub async fn last_seq(&self) -> Result<i64, StoreError> {
+        on_backend!(self, last_seq())
+    }
+
+    /// Commits a batch of changes in one transaction; its events take the next seqs. Each
+    /// change runs under its own savepoint: one that fails is rolled back alone (its seqs are
+    /// reused) and reported in its place, and the others commit. A change that changes
+    /// nothing (clearing an alarm that is not active, acknowledging an unknown id) gives no
+    /// entry. `Err` means the transaction itself failed (the database is unreachable or
+    /// locked): nothing was committed and the whole batch may be retried.
+    pub async fn commit(
+        &self,
+        changes: &[Change],
+        now: &str,
+    ) -> Result<Vec<Result<Vec<Entry>, StoreError>>, StoreError> {
+        on_backend!(self, commit(changes, now))
+    }
+
+    /// One alarm by id.
+    pub async fn alarm(&self, id: i64) -> Result<Option<Alarm>, StoreError> {
+        on_backend!(self, alarm_by_id(id))
+    }
+
+    /// The history, newest first.
+    pub async fn alarms(&self, q: &AlarmQuery) -> Result<Vec<Alarm>, StoreError> {
+        on_backend!(self, alarms(q))
+    }
+
+    /// Committed events after `seq`, oldest first.
+    pub async fn events_since(&self, seq: i64, limit: i64) -> Result<Vec<Entry>, StoreError> {
+        on_backend!(self, events_since(seq, limit))
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests;

@@ -1,0 +1,438 @@
+//! Every store test runs on both backends, each on a scratch database of its own.
+
+use super::scratch::execute;
+use super::*;
+use crate::alarm::EventKind;
+use crate::on_both_backends;
+
+pub(crate) fn raise(vehicle: &str, kind: AlarmKind) -> Change {
+    Change::Raise {
+        vehicle: vehicle.into(),
+        kind,
+        t: Some(1.5),
+        residuals: Some([0.1, 0.2, 0.01, 0.3]),
+        thresholds: Some([0.05; 4]),
+    }
+}
+
+/// Commits one batch, expecting the transaction to succeed.
+async fn commit(store: &Store, changes: &[Change]) -> Vec<Result<Vec<Entry>, StoreError>> {
+    store
+        .commit(changes, "2026-12-13T08:00:00.000Z")
+        .await
+        .unwrap()
+}
+
+fn events(r: &[Result<Vec<Entry>, StoreError>]) -> Vec<(i64, EventKind)> {
+    r.iter()
+        .flat_map(|e| e.as_ref().unwrap().iter().map(|e| (e.seq, e.event)))
+        .collect()
+}
+
+on_both_backends!(
+    migrations_are_listed_applied_once_and_checked,
+    one_active_alarm_per_vehicle_kind_and_actuator,
+    events_replay_by_seq_in_order,
+    acks_change_the_status_and_keep_the_first_time,
+    a_failing_change_does_not_drop_its_batch,
+    clear_all_clears_every_active_alarm_of_a_vehicle,
+    vehicles_are_inserted_updated_and_deleted,
+    filters_and_cursor_select_the_history,
+    concurrent_writers_never_show_a_reader_a_gap,
+);
+
+async fn migrations_are_listed_applied_once_and_checked(db: Database) {
+    let s = Store::open(&db, 4).await.unwrap();
+    let all = s.migrations().await.unwrap();
+    assert!(!all.is_empty());
+    assert!(
+        all.iter().all(|m| m.state == MigrationState::Applied),
+        "{all:?}"
+    );
+    // Applying again changes nothing.
+    s.migrate().await.unwrap();
+    assert_eq!(s.migrations().await.unwrap().len(), all.len());
+    assert_eq!(s.last_seq().await.unwrap(), 0);
+    // A migration edited after it was applied is reported, not silently re-run.
+    execute(
+        &db,
+        match db {
+            Database::Sqlite(_) => "UPDATE _sqlx_migrations SET checksum = X'00' WHERE version = 1",
+            Database::Postgres(_) => {
+                "UPDATE _sqlx_migrations SET checksum = decode('00', 'hex') WHERE version = 1"
+            }
+        },
+    )
+    .await
+    .unwrap();
+    let changed = s.migrations().await.unwrap();
+    assert_eq!(changed[0].state, MigrationState::Changed, "{changed:?}");
+}
+
+async fn one_active_alarm_per_vehicle_kind_and_actuator(db: Database) {
+    let s = Store::open(&db, 4).await.unwrap();
+    let a3 = AlarmKind::Actuator(3);
+    let r = commit(
+        &s,
+        &[
+            raise("ugv1", a3),
+            raise("ugv1", a3),
+            raise("ugv1", AlarmKind::Actuator(2)),
+            raise("ugv2", a3),
+        ],
+    )
+    .await;
+    assert_eq!(
+        events(&r),
+        [
+            (1, EventKind::Raised),
+            (2, EventKind::Updated),
+            (3, EventKind::Raised),
+            (4, EventKind::Raised)
+        ]
+    );
+    let active = s
+        .alarms(&AlarmQuery {
+            vehicle: Some("ugv1".into()),
+            status: Some(StatusFilter::Active),
+            limit: 10,
+            ..AlarmQuery::default()
+        })
+        .await
+        .unwrap();
+    assert_eq!(active.len(), 2);
+    // The index refuses a second active row even from outside the alarm log.
+    let dup = execute(
+        &db,
+        "INSERT INTO alarms (seq, vehicle, kind, actuator, status, active, raised_at) \
+             VALUES (99, 'ugv1', 'actuator_fault', 3, 'ACTIVE_UNACK', 1, 'x')",
+    )
+    .await;
+    assert!(dup.is_err());
+    // Cleared, the kind may be raised again: a new alarm.
+    let clear = Change::Clear {
+        vehicle: "ugv1".into(),
+        kind: a3,
+        t: Some(9.0),
+    };
+    let r = commit(&s, &[clear.clone(), clear, raise("ugv1", a3)]).await;
+    assert_eq!(
+        events(&r),
+        [(5, EventKind::Cleared), (6, EventKind::Raised)]
+    );
+    assert!(
+        r[1].as_ref().unwrap().is_empty(),
+        "clearing nothing is no event"
+    );
+    let new = &r[2].as_ref().unwrap()[0].alarm;
+    assert_ne!(new.id, active.iter().find(|a| a.kind == a3).unwrap().id);
+}
+
+async fn events_replay_by_seq_in_order(db: Database) {
+    let s = Store::open(&db, 4).await.unwrap();
+    for k in 0..30 {
+        commit(&s, &[raise(&format!("v{k}"), AlarmKind::Unisolated)]).await;
+    }
+    let all = s.events_since(0, 1000).await.unwrap();
+    let seqs: Vec<i64> = all.iter().map(|e| e.seq).collect();
+    assert_eq!(seqs, (1..=30).collect::<Vec<_>>());
+    assert_eq!(s.last_seq().await.unwrap(), 30);
+    let page = s.events_since(10, 5).await.unwrap();
+    let seqs: Vec<i64> = page.iter().map(|e| e.seq).collect();
+    assert_eq!(seqs, [11, 12, 13, 14, 15]);
+    assert_eq!(page[0].alarm.vehicle, "v10");
+    assert_eq!(page[0].alarm.kind, AlarmKind::Unisolated);
+    assert_eq!(page[0].alarm.residuals, Some([0.1, 0.2, 0.01, 0.3]));
+}
+
+async fn acks_change_the_status_and_keep_the_first_time(db: Database) {
+    let s = Store::open(&db, 4).await.unwrap();
+    let r = commit(&s, &[raise("ugv1", AlarmKind::Actuator(1))]).await;
+    let id = r[0].as_ref().unwrap()[0].alarm.id;
+    let ack = |by: &str| Change::Ack {
+        id,
+        by: by.into(),
+        comment: Some("checked".into()),
+    };
+    let r = commit(&s, &[ack("ana")]).await;
+    let a = &r[0].as_ref().unwrap()[0].alarm;
+    assert_eq!(a.status, AlarmStatus::ActiveAck);
+    assert_eq!(a.acked_by.as_deref(), Some("ana"));
+    let first = a.acked_at.clone();
+    let r = commit(
+        &s,
+        &[
+            Change::Clear {
+                vehicle: "ugv1".into(),
+                kind: AlarmKind::Actuator(1),
+                t: Some(3.0),
+            },
+            Change::Ack {
+                id: 999,
+                by: "ana".into(),
+                comment: None,
+            },
+        ],
+    )
+    .await;
+    assert_eq!(
+        r[0].as_ref().unwrap()[0].alarm.status,
+        AlarmStatus::ClearedAck
+    );
+    assert!(
+        r[1].as_ref().unwrap().is_empty(),
+        "an unknown id is no event"
+    );
+    let stored = s.alarm(id).await.unwrap().unwrap();
+    assert_eq!(stored.acked_at, first);
+    assert_eq!(stored.comment.as_deref(), Some("checked"));
+    assert_eq!(stored.cleared_t, Some(3.0));
+    assert_eq!(s.last_seq().await.unwrap(), 3, "the unknown id took no seq");
+}
+
+async fn a_failing_change_does_not_drop_its_batch(db: Database) {
+    let s = Store::open(&db, 4).await.unwrap();
+    execute(&db, match db {
+        Database::Sqlite(_) => {
+            "CREATE TRIGGER refuse BEFORE INSERT ON alarms WHEN NEW.vehicle = 'bad' \
+             BEGIN SELECT RAISE(ABORT, 'refused'); END"
+        }
+        Database::Postgres(_) => {
+            "CREATE FUNCTION refuse() RETURNS trigger LANGUAGE plpgsql AS $$ \
+             BEGIN IF NEW.vehicle = 'bad' THEN RAISE EXCEPTION 'refused'; END IF; RETURN NEW; END $$; \
+             CREATE TRIGGER refuse BEFORE INSERT ON alarms FOR EACH ROW EXECUTE FUNCTION refuse();"
+        }
+    })
+    .await
+    .unwrap();
+    let r = commit(
+        &s,
+        &[
+            raise("ugv1", AlarmKind::Actuator(1)),
+            raise("bad", AlarmKind::Actuator(1)),
+            raise("ugv2", AlarmKind::Actuator(2)),
+        ],
+    )
+    .await;
+    assert!(r[1].is_err());
+    let seqs: Vec<i64> = [&r[0], &r[2]]
+        .iter()
+        .map(|e| e.as_ref().unwrap()[0].seq)
+        .collect();
+    assert_eq!(seqs, [1, 2], "no gap where the failed change was");
+    let logged = s.events_since(0, 10).await.unwrap();
+    let who: Vec<&str> = logged.iter().map(|e| e.alarm.vehicle.as_str()).collect();
+    assert_eq!(who, ["ugv1", "ugv2"]);
+    assert_eq!(s.last_seq().await.unwrap(), 2);
+}
+
+async fn clear_all_clears_every_active_alarm_of_a_vehicle(db: Database) {
+    let s = Store::open(&db, 4).await.unwrap();
+    commit(
+        &s,
+        &[
+            raise("ugv1", AlarmKind::Actuator(4)),
+            raise("ugv1", AlarmKind::Stale),
+            raise("ugv2", AlarmKind::Stale),
+        ],
+    )
+    .await;
+    let r = commit(
+        &s,
+        &[Change::ClearAll {
+            vehicle: "ugv1".into(),
+        }],
+    )
+    .await;
+    assert_eq!(
+        events(&r),
+        [(4, EventKind::Cleared), (5, EventKind::Cleared)]
+    );
+    let active = s
+        .alarms(&AlarmQuery {
+            status: Some(StatusFilter::Active),
+            limit: 10,
+            ..AlarmQuery::default()
+        })
+        .await
+        .unwrap();
+    let who: Vec<&str> = active.iter().map(|a| a.vehicle.as_str()).collect();
+    assert_eq!(who, ["ugv2"]);
+}
+
+async fn vehicles_are_inserted_updated_and_deleted(db: Database) {
+    let s = Store::open(&db, 4).await.unwrap();
+    let row = |id: &str| VehicleRow {
+        id: id.into(),
+        config: r#"{"friction":1.2}"#.into(),
+        token_hash: "ab".repeat(32),
+        created_at: "2026-12-13T08:00:00.000Z".into(),
+    };
+    s.insert_vehicle(&row("ugv2")).await.unwrap();
+    s.insert_vehicle(&row("ugv1")).await.unwrap();
+    assert!(
+        s.insert_vehicle(&row("ugv1")).await.is_err(),
+        "ids are unique"
+    );
+    assert!(
+        s.update_vehicle("ugv1", r#"{"friction":0.8}"#, "later")
+            .await
+            .unwrap()
+    );
+    assert!(!s.update_vehicle("nobody", "{}", "later").await.unwrap());
+    let all = s.vehicles().await.unwrap();
+    let ids: Vec<&str> = all.iter().map(|v| v.id.as_str()).collect();
+    assert_eq!(ids, ["ugv1", "ugv2"]);
+    assert_eq!(all[0].config, r#"{"friction":0.8}"#);
+    assert_eq!(all[0].created_at, "2026-12-13T08:00:00.000Z");
+    assert!(s.delete_vehicle("ugv2").await.unwrap());
+    assert!(!s.delete_vehicle("ugv2").await.unwrap());
+    assert_eq!(s.vehicles().await.unwrap().len(), 1);
+}
+
+async fn filters_and_cursor_select_the_history(db: Database) {
+    let s = Store::open(&db, 4).await.unwrap();
+    let mut changes = Vec::new();
+    for k in 0..6 {
+        changes.push(raise(
+            &format!("v{}", k / 4),
+            AlarmKind::Actuator(k % 4 + 1),
+        ));
+    }
+    changes.push(raise("v0", AlarmKind::Stale));
+    commit(&s, &changes).await;
+    commit(
+        &s,
+        &[Change::Clear {
+            vehicle: "v0".into(),
+            kind: AlarmKind::Stale,
+            t: None,
+        }],
+    )
+    .await;
+    let q = |f: fn(&mut AlarmQuery)| {
+        let mut q = AlarmQuery {
+            limit: 100,
+            ..AlarmQuery::default()
+        };
+        f(&mut q);
+        q
+    };
+    let ids = |v: Vec<Alarm>| v.into_iter().map(|a| a.id).collect::<Vec<_>>();
+    let all = ids(s.alarms(&q(|_| {})).await.unwrap());
+    assert_eq!(all.len(), 7);
+    assert!(all.windows(2).all(|w| w[0] > w[1]), "newest first");
+    let v0 = s
+        .alarms(&q(|q| q.vehicle = Some("v0".into())))
+        .await
+        .unwrap();
+    assert_eq!(v0.len(), 5);
+    let stale = s
+        .alarms(&q(|q| q.kind = Some(KindName::Stale)))
+        .await
+        .unwrap();
+    assert_eq!(stale.len(), 1);
+    assert_eq!(stale[0].status, AlarmStatus::ClearedUnack);
+    let cleared = s
+        .alarms(&q(|q| q.status = Some(StatusFilter::Cleared)))
+        .await
+        .unwrap();
+    assert_eq!(ids(cleared), ids(stale));
+    let unack = s
+        .alarms(&q(|q| {
+            q.status = Some(StatusFilter::Is(AlarmStatus::ActiveUnack))
+        }))
+        .await
+        .unwrap();
+    assert_eq!(unack.len(), 6);
+    let none = s
+        .alarms(&q(|q| q.since = Some("2027-01-01T00:00:00Z".into())))
+        .await
+        .unwrap();
+    assert!(none.is_empty());
+    // Pages of three, by cursor, cover the history once.
+    let mut seen = Vec::new();
+    let mut cursor = None;
+    loop {
+        let page = s
+            .alarms(&AlarmQuery {
+                before_id: cursor,
+                limit: 3,
+                ..AlarmQuery::default()
+            })
+            .await
+            .unwrap();
+        let Some(last) = page.last() else { break };
+        cursor = Some(last.id);
+        seen.extend(ids(page));
+    }
+    assert_eq!(seen, all);
+}
+
+/// Several stores (as several servers would) commit at once while a reader follows the log:
+/// the reader must see every seq, in order, never one before an earlier one has committed.
+async fn concurrent_writers_never_show_a_reader_a_gap(db: Database) {
+    let s = Store::open(&db, 4).await.unwrap();
+    const WRITERS: usize = 4;
+    const BATCHES: usize = 40;
+    const PER_BATCH: usize = 3;
+    let total = (WRITERS * BATCHES * PER_BATCH) as i64;
+    let mut writers = Vec::new();
+    for w in 0..WRITERS {
+        // Each writer on its own pool: its own connections, like another node.
+        let store = Store::open(&db, 2).await.unwrap();
+        writers.push(tokio::spawn(async move {
+            for b in 0..BATCHES {
+                let changes: Vec<Change> = (0..PER_BATCH)
+                    .map(|k| raise(&format!("w{w}-b{b}-{k}"), AlarmKind::Actuator(1)))
+                    .collect();
+                let r = store.commit(&changes, "2026-12-13T08:00:00.000Z").await;
+                for change in r.unwrap() {
+                    change.unwrap();
+                }
+                tokio::task::yield_now().await;
+            }
+            store.close().await;
+        }));
+    }
+    let mut last = 0;
+    let mut order = Vec::new();
+    while last < total {
+        let done = writers.iter().all(|w| w.is_finished());
+        let page = s.events_since(last, 50).await.unwrap();
+        assert!(
+            !(page.is_empty() && done),
+            "every writer is done, but the log stops at seq {last} of {total}"
+        );
+        if page.is_empty() {
+            tokio::task::yield_now().await;
+        }
+        for e in page {
+            assert_eq!(
+                e.seq,
+                last + 1,
+                "a reader after seq {last} saw seq {}",
+                e.seq
+            );
+            assert_eq!(e.alarm.seq, e.seq);
+            last = e.seq;
+            order.push(e.alarm.vehicle);
+        }
+    }
+    for w in writers {
+        w.await.unwrap();
+    }
+    assert_eq!(s.last_seq().await.unwrap(), total);
+    // Each writer's own batches appear in the order it committed them.
+    for w in 0..WRITERS {
+        let mine: Vec<&String> = order
+            .iter()
+            .filter(|v| v.starts_with(&format!("w{w}-")))
+            .collect();
+        let expected: Vec<String> = (0..BATCHES)
+            .flat_map(|b| (0..PER_BATCH).map(move |k| format!("w{w}-b{b}-{k}")))
+            .collect();
+        assert_eq!(mine.len(), expected.len());
+        assert!(mine.iter().zip(&expected).all(|(a, b)| *a == b));
+    }
+}
