@@ -286,9 +286,8 @@ fn report(rows: &[Row]) {
         format!("{:.1}", r.3.as_secs_f64())
     });
     for (k, (name, query)) in QUERIES.iter().enumerate() {
-        line(
-            &format!("GET `{query}` ({name}), p50 / p99 ms"),
-            &|r| format!("{} / {}", ms(r.4[k].0), ms(r.4[k].1)),
-        );
+        line(&format!("GET `{query}` ({name}), p50 / p99 ms"), &|r| {
+            format!("{} / {}", ms(r.4[k].0), ms(r.4[k].1))
+        });
     }
 }

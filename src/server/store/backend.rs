@@ -120,10 +120,28 @@ macro_rules! backend {
                 Ok(())
             }
 
+            /// Commits the changes in one transaction. The batch is tried whole first; if a
+            /// change fails, it is tried again with a savepoint per change, so that the failing
+            /// change is rolled back alone (and takes no seq) and the rest commit.
             pub(crate) async fn commit(
                 c: &mut Conn,
                 changes: &[Change],
                 now: &str,
+            ) -> Result<Vec<Result<Vec<Entry>, StoreError>>, StoreError> {
+                match commit_batch(c, changes, now, false).await {
+                    Ok(out) => Ok(out),
+                    Err(_) => commit_batch(c, changes, now, true).await,
+                }
+            }
+
+            /// One transaction: the seq counter locked first, each change applied (under a
+            /// savepoint when `isolate`; otherwise the first failure fails the batch), the
+            /// counter advanced, then the commit.
+            async fn commit_batch(
+                c: &mut Conn,
+                changes: &[Change],
+                now: &str,
+                isolate: bool,
             ) -> Result<Vec<Result<Vec<Entry>, StoreError>>, StoreError> {
                 let mut tx = c.begin_with($begin).await?;
                 let last: i64 = sqlx::query($lock_seq)
@@ -133,6 +151,10 @@ macro_rules! backend {
                 let mut seq = Seq { next: last + 1 };
                 let mut out = Vec::with_capacity(changes.len());
                 for change in changes {
+                    if !isolate {
+                        out.push(Ok(apply(&mut tx, change, &mut seq, now).await?));
+                        continue;
+                    }
                     sqlx::query("SAVEPOINT change").execute(&mut *tx).await?;
                     let mark = seq.next;
                     match apply(&mut tx, change, &mut seq, now).await {
@@ -268,6 +290,8 @@ macro_rules! backend {
                     .collect()
             }
 
+            const RETURNING_ALARM: &str = concat!(" RETURNING ", alarm_columns!());
+
             async fn clear(
                 tx: &mut Tx<'_>,
                 id: i64,
@@ -275,7 +299,7 @@ macro_rules! backend {
                 t: Option<f64>,
                 seq: i64,
                 now: &str,
-            ) -> Result<(), StoreError> {
+            ) -> Result<Alarm, StoreError> {
                 let status: AlarmStatus =
                     status
                         .parse()
@@ -284,21 +308,26 @@ macro_rules! backend {
                             id: id.to_string(),
                             reason: e.to_string(),
                         })?;
-                sqlx::query(
-                    "UPDATE alarms SET seq = $1, active = 0, status = $2, cleared_t = $3, \
-                     cleared_at = $4 WHERE id = $5",
-                )
+                let row = sqlx::query(sqlx::AssertSqlSafe(
+                    [
+                        "UPDATE alarms SET seq = $1, active = 0, status = $2, cleared_t = $3, \
+                         cleared_at = $4 WHERE id = $5",
+                        RETURNING_ALARM,
+                    ]
+                    .concat(),
+                ))
                 .bind(seq)
                 .bind(status.cleared().as_str())
                 .bind(t)
                 .bind(now)
                 .bind(id)
-                .execute(&mut **tx)
+                .fetch_one(&mut **tx)
                 .await?;
-                Ok(())
+                alarm(&row)
             }
 
-            /// Raises an alarm, or refreshes the active one of its kind: (id, event).
+            /// Raises an alarm, or refreshes the active one of its kind: the alarm as it now
+            /// is, and the event.
             #[allow(clippy::too_many_arguments)]
             async fn raise(
                 tx: &mut Tx<'_>,
@@ -309,19 +338,25 @@ macro_rules! backend {
                 thresholds: Option<[f64; 4]>,
                 seq: i64,
                 now: &str,
-            ) -> Result<(i64, EventKind), StoreError> {
+            ) -> Result<(Alarm, EventKind), StoreError> {
+                const INSERT: &str = "INSERT INTO alarms (seq, vehicle, kind, actuator, status, \
+                     active, raised_t, raised_at, residuals, thresholds) \
+                     VALUES ($1, $2, $3, $4, $5, 1, $6, $7, $8, $9)";
                 if $upsert {
                     // The conflict target repeats the partial unique index, WHERE included;
                     // xmax is 0 on a row this statement inserted.
-                    let r = sqlx::query(
-                        "INSERT INTO alarms (seq, vehicle, kind, actuator, status, active, \
-                         raised_t, raised_at, residuals, thresholds) \
-                         VALUES ($1, $2, $3, $4, $5, 1, $6, $7, $8, $9) \
-                         ON CONFLICT (vehicle, kind, (COALESCE(actuator, 0))) WHERE active = 1 \
-                         DO UPDATE SET seq = EXCLUDED.seq, residuals = EXCLUDED.residuals, \
-                         thresholds = EXCLUDED.thresholds \
-                         RETURNING id, (xmax = 0) AS inserted",
-                    )
+                    let row = sqlx::query(sqlx::AssertSqlSafe(
+                        [
+                            INSERT,
+                            " ON CONFLICT (vehicle, kind, (COALESCE(actuator, 0))) \
+                             WHERE active = 1 \
+                             DO UPDATE SET seq = EXCLUDED.seq, residuals = EXCLUDED.residuals, \
+                             thresholds = EXCLUDED.thresholds",
+                            RETURNING_ALARM,
+                            ", (xmax = 0) AS inserted",
+                        ]
+                        .concat(),
+                    ))
                     .bind(seq)
                     .bind(vehicle)
                     .bind(kind.name().as_str())
@@ -333,44 +368,44 @@ macro_rules! backend {
                     .bind(json4(thresholds))
                     .fetch_one(&mut **tx)
                     .await?;
-                    let inserted: bool = r.try_get("inserted")?;
-                    let event = if inserted {
+                    let event = if row.try_get::<bool, _>("inserted")? {
                         EventKind::Raised
                     } else {
                         EventKind::Updated
                     };
-                    return Ok((r.try_get("id")?, event));
+                    return Ok((alarm(&row)?, event));
                 }
                 // A repeat of an active alarm refreshes it instead of piling up duplicates.
                 if let Some(&(id, _)) = active(tx, vehicle, Some(kind)).await?.first() {
-                    sqlx::query(
-                        "UPDATE alarms SET seq = $1, residuals = $2, thresholds = $3 WHERE id = $4",
-                    )
+                    let row = sqlx::query(sqlx::AssertSqlSafe(
+                        [
+                            "UPDATE alarms SET seq = $1, residuals = $2, thresholds = $3 \
+                             WHERE id = $4",
+                            RETURNING_ALARM,
+                        ]
+                        .concat(),
+                    ))
                     .bind(seq)
                     .bind(json4(residuals))
                     .bind(json4(thresholds))
                     .bind(id)
-                    .execute(&mut **tx)
+                    .fetch_one(&mut **tx)
                     .await?;
-                    return Ok((id, EventKind::Updated));
+                    return Ok((alarm(&row)?, EventKind::Updated));
                 }
-                let r = sqlx::query(
-                    "INSERT INTO alarms (seq, vehicle, kind, actuator, status, active, raised_t, \
-                     raised_at, residuals, thresholds) \
-                     VALUES ($1, $2, $3, $4, $5, 1, $6, $7, $8, $9) RETURNING id",
-                )
-                .bind(seq)
-                .bind(vehicle)
-                .bind(kind.name().as_str())
-                .bind(kind.actuator().map(i64::from))
-                .bind(AlarmStatus::ActiveUnack.as_str())
-                .bind(t)
-                .bind(now)
-                .bind(json4(residuals))
-                .bind(json4(thresholds))
-                .fetch_one(&mut **tx)
-                .await?;
-                Ok((r.try_get("id")?, EventKind::Raised))
+                let row = sqlx::query(sqlx::AssertSqlSafe([INSERT, RETURNING_ALARM].concat()))
+                    .bind(seq)
+                    .bind(vehicle)
+                    .bind(kind.name().as_str())
+                    .bind(kind.actuator().map(i64::from))
+                    .bind(AlarmStatus::ActiveUnack.as_str())
+                    .bind(t)
+                    .bind(now)
+                    .bind(json4(residuals))
+                    .bind(json4(thresholds))
+                    .fetch_one(&mut **tx)
+                    .await?;
+                Ok((alarm(&row)?, EventKind::Raised))
             }
 
             /// Applies one change; returns the events it caused, each with its seq.
@@ -380,7 +415,7 @@ macro_rules! backend {
                 seq: &mut Seq,
                 now: &str,
             ) -> Result<Vec<Entry>, StoreError> {
-                let mut touched: Vec<(i64, EventKind, i64)> = Vec::new();
+                let mut entries = Vec::new();
                 match change {
                     Change::Raise {
                         vehicle,
@@ -390,72 +425,78 @@ macro_rules! backend {
                         thresholds,
                     } => {
                         let s = seq.take();
-                        let (id, event) =
+                        let (alarm, event) =
                             raise(tx, vehicle, *kind, *t, *residuals, *thresholds, s, now).await?;
-                        touched.push((id, event, s));
+                        entries.push(Entry { seq: s, event, alarm });
                     }
                     Change::Clear { vehicle, kind, t } => {
                         if let Some((id, status)) = active(tx, vehicle, Some(*kind)).await?.first() {
                             let s = seq.take();
-                            clear(tx, *id, status, *t, s, now).await?;
-                            touched.push((*id, EventKind::Cleared, s));
+                            let alarm = clear(tx, *id, status, *t, s, now).await?;
+                            entries.push(Entry {
+                                seq: s,
+                                event: EventKind::Cleared,
+                                alarm,
+                            });
                         }
                     }
                     Change::ClearAll { vehicle } => {
                         for (id, status) in active(tx, vehicle, None).await? {
                             let s = seq.take();
-                            clear(tx, id, &status, None, s, now).await?;
-                            touched.push((id, EventKind::Cleared, s));
+                            let alarm = clear(tx, id, &status, None, s, now).await?;
+                            entries.push(Entry {
+                                seq: s,
+                                event: EventKind::Cleared,
+                                alarm,
+                            });
                         }
                     }
                     Change::Ack { id, by, comment } => {
                         let s = seq.next;
-                        let r = sqlx::query(
-                            "UPDATE alarms SET seq = $1, acked_at = COALESCE(acked_at, $2), \
-                             acked_by = $3, comment = COALESCE($4, comment), \
-                             status = CASE active WHEN 1 THEN 'ACTIVE_ACK' ELSE 'CLEARED_ACK' END \
-                             WHERE id = $5",
-                        )
+                        let row = sqlx::query(sqlx::AssertSqlSafe(
+                            [
+                                "UPDATE alarms SET seq = $1, \
+                                 acked_at = COALESCE(acked_at, $2), acked_by = $3, \
+                                 comment = COALESCE($4, comment), \
+                                 status = CASE active WHEN 1 THEN 'ACTIVE_ACK' \
+                                 ELSE 'CLEARED_ACK' END WHERE id = $5",
+                                RETURNING_ALARM,
+                            ]
+                            .concat(),
+                        ))
                         .bind(s)
                         .bind(now)
                         .bind(by)
                         .bind(comment)
                         .bind(id)
-                        .execute(&mut **tx)
+                        .fetch_optional(&mut **tx)
                         .await?;
-                        if r.rows_affected() > 0 {
-                            touched.push((*id, EventKind::Acked, seq.take()));
+                        if let Some(row) = row {
+                            entries.push(Entry {
+                                seq: seq.take(),
+                                event: EventKind::Acked,
+                                alarm: alarm(&row)?,
+                            });
                         }
                     }
                 }
-                let mut entries = Vec::with_capacity(touched.len());
-                for (id, event, s) in touched {
-                    let row = sqlx::query(ALARM_BY_ID)
-                        .bind(id)
-                        .fetch_one(&mut **tx)
-                        .await?;
-                    let alarm = alarm(&row)?;
+                for e in &entries {
                     let snapshot =
-                        serde_json::to_string(&alarm).map_err(|e| StoreError::Corrupt {
+                        serde_json::to_string(&e.alarm).map_err(|err| StoreError::Corrupt {
                             table: "alarm_events",
-                            id: s.to_string(),
-                            reason: e.to_string(),
+                            id: e.seq.to_string(),
+                            reason: err.to_string(),
                         })?;
                     sqlx::query(
                         "INSERT INTO alarm_events (seq, alarm_id, event, alarm) \
                          VALUES ($1, $2, $3, $4)",
                     )
-                    .bind(s)
-                    .bind(id)
-                    .bind(event.as_str())
+                    .bind(e.seq)
+                    .bind(e.alarm.id)
+                    .bind(e.event.as_str())
                     .bind(snapshot)
                     .execute(&mut **tx)
                     .await?;
-                    entries.push(Entry {
-                        seq: s,
-                        event,
-                        alarm,
-                    });
                 }
                 Ok(entries)
             }
