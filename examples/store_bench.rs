@@ -70,7 +70,7 @@ fn change(i: usize) -> Change {
     let round = i / VEHICLES;
     let kind = AlarmKind::Actuator((round / 2 % 4) as u8 + 1);
     let t = Some(round as f64);
-    if round % 2 == 0 {
+    if round.is_multiple_of(2) {
         Change::Raise {
             vehicle,
             kind,
