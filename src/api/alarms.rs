@@ -9,8 +9,8 @@
 
 use super::error::ApiError;
 use super::extract::Operator;
-use super::ingest::close;
-use super::{AppState, READ_BUFFER};
+use super::socket::{self, SendFailure};
+use super::AppState;
 use crate::alarm::Entry;
 use crate::alarm::{KindName, StatusFilter};
 use crate::server::alarm_log::{CommitError, Request};
@@ -163,7 +163,8 @@ pub async fn stream(
         .try_acquire_owned()
         .map_err(|_| ApiError::Unavailable("too many alarm subscribers".into()))?;
     let tasks = state.tasks.clone();
-    Ok(ws.read_buffer_size(READ_BUFFER).on_upgrade(move |socket| {
+    let max = state.config.max_frame_bytes;
+    Ok(socket::configure(ws, max).on_upgrade(move |socket| {
         tasks.track_future(subscriber(state, socket, q.since_seq, permit))
     }))
 }
@@ -182,13 +183,13 @@ fn entry(e: &Entry) -> Message {
 
 /// Sends with the send timeout; false when the subscriber is gone or too slow.
 async fn send(state: &AppState, socket: &mut WebSocket, m: Message) -> bool {
-    match tokio::time::timeout(state.config.send_timeout, socket.send(m)).await {
-        Ok(Ok(())) => true,
-        Ok(Err(_)) => false,
-        Err(_) => {
-            let _ = socket.send(close(1008, "subscriber too slow")).await;
+    match socket::send(state, socket, m).await {
+        Ok(()) => true,
+        Err(SendFailure::TooSlow) => {
+            tracing::info!("an alarm subscriber too slow to read was closed");
             false
         }
+        Err(SendFailure::Closed) => false,
     }
 }
 
@@ -244,16 +245,26 @@ async fn subscriber(
                         && replay(&state, &mut socket, &mut last).await;
                 }
                 Err(RecvError::Closed) => {
-                    let _ = socket.send(close(1001, "server shutting down")).await;
+                    socket::send_close(&mut socket, 1001, "server shutting down").await;
                     break;
                 }
             },
             m = socket.recv() => match m {
-                Some(Ok(Message::Close(_))) | None | Some(Err(_)) => break,
+                Some(Ok(Message::Close(_))) | None => break,
+                Some(Ok(Message::Ping(_))) => {
+                    alive = socket::answer_ping(&state, &mut socket).await.is_ok();
+                }
+                // A subscriber has nothing to say: whatever it sends is read and dropped, so
+                // that it costs nothing.
                 Some(Ok(_)) => {}
+                Some(Err(e)) => {
+                    let (code, reason) = socket::close_code(e);
+                    socket::send_close(&mut socket, code, &reason).await;
+                    break;
+                }
             },
             _ = state.cancel.cancelled() => {
-                let _ = socket.send(close(1001, "server shutting down")).await;
+                socket::send_close(&mut socket, 1001, "server shutting down").await;
                 break;
             }
         }

@@ -65,12 +65,21 @@ fn presented(parts: &Parts) -> Result<Option<String>, ApiError> {
     else {
         return Ok(None);
     };
+    // The server speaks plain HTTP: its own origin is http://HOST, port included.
     let host = headers.get(header::HOST).and_then(|h| h.to_str().ok());
-    if let Some(origin) = headers.get(header::ORIGIN).and_then(|o| o.to_str().ok()) {
-        let origin_host = origin.split("://").nth(1).unwrap_or("");
-        if Some(origin_host) != host {
+    let origin = headers.get(header::ORIGIN).and_then(|o| o.to_str().ok());
+    match (origin, host) {
+        (Some(o), Some(h)) if o.strip_prefix("http://") == Some(h) => {}
+        (None, _) => {
+            return Err(ApiError::Forbidden(
+                "access_token is accepted only with an Origin header (a browser's); \
+                 other clients send `Authorization: Bearer <token>`"
+                    .into(),
+            ));
+        }
+        (Some(o), _) => {
             return Err(ApiError::Forbidden(format!(
-                "access_token is accepted only from the server's own origin, not {origin}"
+                "access_token is accepted only from the server's own origin, not {o}"
             )));
         }
     }
@@ -118,19 +127,21 @@ impl FromRequestParts<AppState> for Device {
         let t = presented(parts)?.ok_or_else(|| {
             ApiError::Unauthorized("this endpoint needs the vehicle's device token".into())
         })?;
+        // The token first: without a valid one, a registered id and an unknown one get the
+        // same answer, so that ids cannot be enumerated.
+        let h = hash_token(&t);
+        if state.fleet.owner_of(&h).is_none() {
+            return Err(ApiError::Unauthorized("invalid device token".into()));
+        }
         let Some(v) = state.fleet.get(&id) else {
             return Err(ApiError::NotFound(format!("no vehicle {id:?}")));
         };
-        let h = hash_token(&t);
         if same(v.token_hash.as_bytes(), h.as_bytes()) {
             return Ok(Device(v));
         }
-        match state.fleet.owner_of(&h) {
-            Some(_) => Err(ApiError::Forbidden(format!(
-                "this device token is not {id:?}'s"
-            ))),
-            None => Err(ApiError::Unauthorized("invalid device token".into())),
-        }
+        Err(ApiError::Forbidden(format!(
+            "this device token is not {id:?}'s"
+        )))
     }
 }
 
@@ -224,6 +235,14 @@ mod tests {
             StatusCode::UNAUTHORIZED
         );
         assert_eq!(call(&s, post(Some(&two))).await.0, StatusCode::FORBIDDEN);
+        // Without a valid token, a registered id and an unknown one look the same.
+        let ghost = request("POST", "/api/v1/vehicles/ghost/samples", Some("guess"), body);
+        let known = request("POST", "/api/v1/vehicles/ugv1/samples", Some("guess"), body);
+        let (a, b) = (call(&s, ghost).await, call(&s, known).await);
+        assert_eq!((a.0, b.0), (StatusCode::UNAUTHORIZED, StatusCode::UNAUTHORIZED));
+        assert_eq!(a.1, b.1);
+        let ghost = request("POST", "/api/v1/vehicles/ghost/samples", Some(&one), body);
+        assert_eq!(call(&s, ghost).await.0, StatusCode::NOT_FOUND);
         let (status, ack) = call(&s, post(Some(&one))).await;
         assert_eq!(status, StatusCode::OK);
         assert_eq!(ack["accepted"], 1);
@@ -234,19 +253,30 @@ mod tests {
     async fn a_browser_token_must_come_from_the_servers_own_origin() {
         let (s, _db) = server("extract-origin").await;
         let upgrade = |origin: &str| {
-            Request::builder()
+            let mut r = Request::builder()
                 .uri(format!("/api/v1/alarms/stream?access_token={ADMIN}"))
-                .header(header::HOST, "127.0.0.1:8080")
-                .header(header::ORIGIN, origin)
-                .header(header::UPGRADE, "websocket")
+                .header(header::HOST, "127.0.0.1:8080");
+            if !origin.is_empty() {
+                r = r.header(header::ORIGIN, origin);
+            }
+            r.header(header::UPGRADE, "websocket")
                 .header(header::CONNECTION, "upgrade")
                 .header(header::SEC_WEBSOCKET_VERSION, "13")
                 .header(header::SEC_WEBSOCKET_KEY, "dGhlIHNhbXBsZSBub25jZQ==")
                 .body(Body::empty())
                 .unwrap()
         };
-        let (status, body) = call(&s, upgrade("http://evil.example")).await;
-        assert_eq!(status, StatusCode::FORBIDDEN, "{body}");
+        for origin in [
+            "http://evil.example",
+            "https://127.0.0.1:8080",
+            "http://127.0.0.1:8081",
+            "http://127.0.0.1",
+            "127.0.0.1:8080",
+            "",
+        ] {
+            let (status, body) = call(&s, upgrade(origin)).await;
+            assert_eq!(status, StatusCode::FORBIDDEN, "{origin:?}: {body}");
+        }
         // The origin matches: authentication passes (oneshot cannot complete an upgrade, so
         // the answer is the upgrade extractor's, not ours).
         let (status, _) = call(&s, upgrade("http://127.0.0.1:8080")).await;

@@ -3,18 +3,19 @@
 //!
 //! Close codes: 1007 for a frame that is not valid JSON or UTF-8, or whose length is not a
 //! multiple of 72; 1009 for a frame over the size limit; 1002 for a protocol violation; 1008
-//! when the vehicle is deleted or out of service; 1001 at shutdown.
+//! when the vehicle is deleted or out of service, when a newer stream of the vehicle replaces
+//! this one, or when the peer does not read its acks or pongs in time; 1001 at shutdown.
 
 use super::error::ApiError;
 use super::extract::Device;
-use super::{AppState, READ_BUFFER};
+use super::{AppState, socket};
 use crate::server::fleet::{Refused, VehicleHandle};
 use crate::wire::{self, Ack, Parsed, VehicleMessage};
 use axum::Json;
 use axum::body::Bytes;
 use axum::extract::State;
 use axum::extract::rejection::BytesRejection;
-use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
+use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::response::Response;
 use std::sync::Arc;
 use tokio::sync::OwnedSemaphorePermit;
@@ -45,35 +46,8 @@ pub async fn stream(
         .map_err(|_| ApiError::Unavailable("too many vehicle connections".into()))?;
     let max = state.config.max_frame_bytes;
     let tasks = state.tasks.clone();
-    Ok(ws
-        .read_buffer_size(READ_BUFFER)
-        .max_message_size(max)
-        .max_frame_size(max)
+    Ok(socket::configure(ws, max)
         .on_upgrade(move |socket| tasks.track_future(ingest_loop(state, v, socket, permit))))
-}
-
-/// A close frame; the reason is cut to the 123 bytes a close frame can carry.
-pub(super) fn close(code: u16, reason: &str) -> Message {
-    let mut end = reason.len().min(123);
-    while !reason.is_char_boundary(end) {
-        end -= 1;
-    }
-    Message::Close(Some(CloseFrame {
-        code,
-        reason: reason[..end].into(),
-    }))
-}
-
-/// The close code for a socket error, by its type: too big, not UTF-8, or a protocol
-/// violation.
-pub(super) fn close_code(e: axum::Error) -> (u16, String) {
-    let reason = e.to_string();
-    let code = match e.into_inner().downcast_ref::<tungstenite::Error>() {
-        Some(tungstenite::Error::Capacity(_)) => 1009,
-        Some(tungstenite::Error::Utf8(_)) => 1007,
-        _ => 1002,
-    };
-    (code, reason)
 }
 
 fn text(m: &VehicleMessage) -> Message {
@@ -86,18 +60,24 @@ async fn ingest_loop(
     mut socket: WebSocket,
     _permit: OwnedSemaphorePermit,
 ) {
+    // One live stream per vehicle: this one replaces any other, and is replaced in turn.
+    let replaced = v.claim_stream();
     let hello = VehicleMessage::Hello {
         vehicle: v.id.clone(),
         last_t: v.status().last_t,
     };
-    if socket.send(text(&hello)).await.is_err() {
+    if socket::send(&state, &mut socket, text(&hello)).await.is_err() {
         return;
     }
     loop {
         let msg = tokio::select! {
             m = socket.recv() => m,
+            _ = replaced.cancelled() => {
+                socket::send_close(&mut socket, 1008, "replaced by a newer stream of this vehicle").await;
+                return;
+            }
             _ = state.cancel.cancelled() => {
-                let _ = socket.send(close(1001, "server shutting down")).await;
+                socket::send_close(&mut socket, 1001, "server shutting down").await;
                 return;
             }
         };
@@ -105,32 +85,41 @@ async fn ingest_loop(
             Some(Ok(Message::Text(t))) => wire::parse_json(t.as_bytes()),
             Some(Ok(Message::Binary(b))) => wire::parse_binary(&b),
             Some(Ok(Message::Close(_))) | None => return,
-            Some(Ok(_)) => continue,
+            Some(Ok(Message::Ping(_))) => {
+                if socket::answer_ping(&state, &mut socket).await.is_err() {
+                    return;
+                }
+                continue;
+            }
+            Some(Ok(Message::Pong(_))) => continue,
             Some(Err(e)) => {
-                let (code, reason) = close_code(e);
-                let _ = socket.send(close(code, &reason)).await;
+                let (code, reason) = socket::close_code(e);
+                socket::send_close(&mut socket, code, &reason).await;
                 return;
             }
         };
         let parsed = match parsed {
             Ok(p) => p,
             Err(e) => {
-                let _ = socket.send(close(1007, &e.to_string())).await;
+                socket::send_close(&mut socket, 1007, &e.to_string()).await;
                 return;
             }
         };
         let ack = match process(&v, parsed).await {
             Ok(ack) => ack,
             Err(Refused::Gone(_)) => {
-                let _ = socket.send(close(1008, "vehicle deleted")).await;
+                socket::send_close(&mut socket, 1008, "vehicle deleted").await;
                 return;
             }
             Err(e @ Refused::OutOfService { .. }) => {
-                let _ = socket.send(close(1008, &e.to_string())).await;
+                socket::send_close(&mut socket, 1008, &e.to_string()).await;
                 return;
             }
         };
-        if socket.send(text(&VehicleMessage::Ack(ack))).await.is_err() {
+        if socket::send(&state, &mut socket, text(&VehicleMessage::Ack(ack)))
+            .await
+            .is_err()
+        {
             return;
         }
     }

@@ -56,6 +56,7 @@ pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
             ingest_connections: state.in_use(&state.ingest_permits),
             subscriber_connections: state.in_use(&state.subscriber_permits),
             pool: state.store.pool_status(),
+            max_connections: state.connection_limit,
         }),
     )
 }

@@ -8,6 +8,7 @@ pub mod error;
 pub mod extract;
 mod ingest;
 mod meta;
+mod socket;
 mod vehicles;
 
 use crate::server::alarm_log::{Hub, Inbox};
@@ -24,11 +25,6 @@ use std::time::Duration;
 use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
-
-/// Read buffer of each WebSocket: a frame of ten samples is under 1.5 KiB. tungstenite
-/// zero-fills its whole read buffer on every read: at the default 128 KiB that memset was 40 %
-/// of the server's CPU with thousands of small-frame streams.
-pub const READ_BUFFER: usize = 8 * 1024;
 
 /// Limits and settings of a running server.
 #[derive(Debug, Clone)]
@@ -75,6 +71,8 @@ pub struct Inner {
     pub subscriber_permits: Arc<Semaphore>,
     /// Limits and settings.
     pub config: ApiConfig,
+    /// Open client connections at most (the connection layer's limit).
+    pub connection_limit: usize,
     /// Every socket task is tracked here, so that shutdown waits for it.
     pub tasks: TaskTracker,
     /// Cancelled at shutdown: WebSocket loops close with a reason.

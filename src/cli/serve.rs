@@ -1,6 +1,7 @@
 //! `serve`: run the fleet server until SIGINT or SIGTERM.
 
 use super::CliError;
+use crate::server::connections::ConnectionLimits;
 use crate::server::store::{DEFAULT_POOL_SIZE, Database};
 use crate::server::{self, ServerConfig};
 use clap::Args;
@@ -36,6 +37,14 @@ pub struct ServeArgs {
     /// Seconds without samples after which a vehicle is stale.
     #[arg(long, default_value_t = 5.0)]
     pub stale_after: f64,
+    /// Open client connections at most, WebSockets included; more are closed at once.
+    /// Default: the descriptor limit (raised to its hard value) less 256.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
+    pub max_connections: Option<u64>,
+    /// Seconds a connection has to deliver a request's headers, from its start or from the
+    /// previous response (so also the idle keep-alive timeout).
+    #[arg(long, default_value_t = 10.0)]
+    pub header_timeout: f64,
 }
 
 pub fn init_logging() {
@@ -82,11 +91,20 @@ pub fn config(a: &ServeArgs) -> Result<ServerConfig, CliError> {
     if !(a.stale_after.is_finite() && a.stale_after > 0.0) {
         return Err(CliError::Usage("--stale-after must be positive".into()));
     }
+    if !(a.header_timeout.is_finite() && (0.1..=3600.0).contains(&a.header_timeout)) {
+        return Err(CliError::Usage(
+            "--header-timeout must be 0.1 to 3600 seconds".into(),
+        ));
+    }
     let mut c = ServerConfig {
         db: a.db.clone(),
         db_pool: a.db_pool,
         migrate: !a.no_migrate,
         stale_after: Duration::from_secs_f64(a.stale_after),
+        connections: ConnectionLimits {
+            max: a.max_connections.map(|m| m as usize),
+            header_timeout: Duration::from_secs_f64(a.header_timeout),
+        },
         ..ServerConfig::default()
     };
     c.api.admin_token = token;

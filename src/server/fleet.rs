@@ -174,9 +174,23 @@ pub struct VehicleHandle {
     pub token_hash: String,
     tx: mpsc::Sender<Message>,
     status: Arc<Mutex<VehicleStatus>>,
+    /// Cancelled when a newer stream of this vehicle takes over.
+    stream: Mutex<CancellationToken>,
 }
 
 impl VehicleHandle {
+    /// Makes the caller the vehicle's one live stream: the previous one, if any, is told to
+    /// close. The token is cancelled when a newer stream claims the vehicle in turn.
+    pub fn claim_stream(&self) -> CancellationToken {
+        let claim = CancellationToken::new();
+        let previous = std::mem::replace(
+            &mut *self.stream.lock().unwrap_or_else(|e| e.into_inner()),
+            claim.clone(),
+        );
+        previous.cancel();
+        claim
+    }
+
     /// Sends a batch to the actor and waits for what it made of it.
     pub async fn process(&self, samples: Vec<Sample>) -> Result<Ack, Refused> {
         let (reply, rx) = oneshot::channel();
@@ -336,6 +350,7 @@ impl Fleet {
             token_hash: token_hash.clone(),
             tx,
             status,
+            stream: Mutex::new(CancellationToken::new()),
         });
         let mut r = self.write();
         if let Some(old) = r.by_id.insert(id.to_string(), handle.clone()) {

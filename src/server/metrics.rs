@@ -97,6 +97,14 @@ pub struct Metrics {
     pub detector_resets: AtomicU64,
     /// Vehicle clocks that jumped back (or far forward): their banks restarted.
     pub clock_resets: AtomicU64,
+    /// Client connections open (TCP, WebSockets included).
+    pub connections_open: AtomicU64,
+    /// Connections closed at accept: over `--max-connections`, or the process short of
+    /// descriptors.
+    pub connections_refused: AtomicU64,
+    /// Connections closed because a request's headers did not arrive in time (or the
+    /// connection sat idle between requests for as long).
+    pub connections_timed_out: AtomicU64,
     sample_time: Histogram,
 }
 
@@ -112,6 +120,9 @@ impl Default for Metrics {
             subscribers_lagged: zero(),
             detector_resets: zero(),
             clock_resets: zero(),
+            connections_open: zero(),
+            connections_refused: zero(),
+            connections_timed_out: zero(),
             sample_time: Histogram::new(&SAMPLE_BUCKETS_NS),
         }
     }
@@ -128,6 +139,8 @@ pub struct Gauges<'a> {
     pub subscriber_connections: usize,
     /// The database's connection pool.
     pub pool: PoolStatus<'a>,
+    /// The connection limit in force.
+    pub max_connections: usize,
 }
 
 impl Metrics {
@@ -176,6 +189,16 @@ impl Metrics {
                 &self.clock_resets,
             ),
             (
+                "ugv_fdi_connections_refused_total",
+                "Connections closed at accept (over --max-connections, or short of descriptors).",
+                &self.connections_refused,
+            ),
+            (
+                "ugv_fdi_connections_timed_out_total",
+                "Connections closed because request headers did not arrive within --header-timeout.",
+                &self.connections_timed_out,
+            ),
+            (
                 "ugv_fdi_subscribers_lagged_total",
                 "Alarm subscribers that fell behind and were re-synced.",
                 &self.subscribers_lagged,
@@ -193,6 +216,15 @@ impl Metrics {
             "# HELP ugv_fdi_open_connections Open WebSocket connections.\n# TYPE ugv_fdi_open_connections gauge\n\
              ugv_fdi_open_connections{{kind=\"ingest\"}} {}\nugv_fdi_open_connections{{kind=\"alarms\"}} {}",
             g.ingest_connections, g.subscriber_connections
+        );
+        let _ = writeln!(
+            s,
+            "# HELP ugv_fdi_connections Open client connections (TCP, WebSockets included).\n\
+             # TYPE ugv_fdi_connections gauge\nugv_fdi_connections {}\n\
+             # HELP ugv_fdi_max_connections The connection limit (--max-connections).\n\
+             # TYPE ugv_fdi_max_connections gauge\nugv_fdi_max_connections {}",
+            self.connections_open.load(Relaxed),
+            g.max_connections
         );
         let _ = writeln!(
             s,

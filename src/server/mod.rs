@@ -8,12 +8,14 @@
 pub(crate) mod actor;
 pub mod alarm_log;
 pub mod clock;
+pub mod connections;
 pub mod fleet;
 pub mod metrics;
 pub mod store;
 
 use crate::api::{self, ApiConfig, AppState, Inner};
 use crate::wire::VehicleConfig;
+use connections::ConnectionLimits;
 use fleet::{ActorContext, ConfigProblem, Fleet};
 use metrics::Metrics;
 use std::future::Future;
@@ -36,6 +38,8 @@ pub struct ServerConfig {
     pub migrate: bool,
     /// Limits and settings of the API.
     pub api: ApiConfig,
+    /// Limits of the connection layer (connections, header and idle timeouts).
+    pub connections: ConnectionLimits,
     /// A vehicle silent for this long is shown stale and raises a `stale` alarm.
     pub stale_after: Duration,
     /// Capacity of the live alarm hub; a subscriber further behind is re-synced from the store.
@@ -53,6 +57,7 @@ impl Default for ServerConfig {
             db_pool: store::DEFAULT_POOL_SIZE,
             migrate: true,
             api: ApiConfig::default(),
+            connections: ConnectionLimits::default(),
             stale_after: Duration::from_secs(5),
             hub_capacity: 4096,
             vehicle_queue: 64,
@@ -83,6 +88,7 @@ pub enum ServerError {
 pub struct Server {
     state: AppState,
     store: Store,
+    connections: ConnectionLimits,
     tasks: TaskTracker,
     cancel: CancellationToken,
 }
@@ -142,7 +148,11 @@ impl Server {
             fleet.spawn(&row.id, cfg, detector, row.token_hash, row.created_at);
         }
 
-        let max = config.api.max_connections;
+        // Each kind of WebSocket fits under the global limit, or its own cap would never bite.
+        let connection_limit = config.connections.resolved_max();
+        let mut api_config = config.api.clone();
+        api_config.max_connections = api_config.max_connections.min(connection_limit);
+        let max = api_config.max_connections;
         let state = Arc::new(Inner {
             fleet,
             store: store.clone(),
@@ -151,7 +161,8 @@ impl Server {
             metrics,
             ingest_permits: Arc::new(Semaphore::new(max)),
             subscriber_permits: Arc::new(Semaphore::new(max)),
-            config: config.api.clone(),
+            config: api_config,
+            connection_limit,
             tasks: tasks.clone(),
             cancel: cancel.clone(),
             registry: tokio::sync::Mutex::new(()),
@@ -159,6 +170,10 @@ impl Server {
         Ok(Self {
             state,
             store,
+            connections: ConnectionLimits {
+                max: Some(connection_limit),
+                ..config.connections
+            },
             tasks,
             cancel,
         })
@@ -186,9 +201,15 @@ impl Server {
                 _ = stop.cancelled() => {}
             }
         });
-        let served = axum::serve(listener, app)
-            .with_graceful_shutdown(self.cancel.clone().cancelled_owned())
-            .await;
+        let served = connections::accept_loop(
+            listener,
+            app,
+            self.connections,
+            self.state.metrics.clone(),
+            self.tasks.clone(),
+            self.cancel.clone(),
+        )
+        .await;
         self.shutdown().await;
         Ok(served?)
     }

@@ -499,7 +499,7 @@ async fn device_tokens_are_scoped_to_their_vehicle(db: Database) {
         .await
         .unwrap();
     assert_eq!(status_of(r).await.0, 401);
-    // Deleting a vehicle revokes its token.
+    // Deleting a vehicle revokes its token: it is as good as no token.
     let r = http()
         .delete(s.api("/vehicles/ugv1"))
         .bearer_auth(ADMIN)
@@ -514,7 +514,7 @@ async fn device_tokens_are_scoped_to_their_vehicle(db: Database) {
         .send()
         .await
         .unwrap();
-    assert_eq!(status_of(r).await.0, 404);
+    assert_eq!(status_of(r).await.0, 401);
     s.stop().await;
 }
 

@@ -1,0 +1,97 @@
+//! What both WebSocket endpoints share: their buffer limits, close frames and codes, and
+//! sending within a deadline, so that a peer that does not read costs bounded memory and is
+//! closed instead of held.
+//!
+//! The write buffer is capped: a pong or a message that does not fit waits (a pong replaces
+//! the previous one) instead of growing the buffer. Every send and every answer to a ping must
+//! reach the socket within the send timeout, or the connection is dropped.
+
+use super::AppState;
+use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
+use futures_util::SinkExt;
+use std::time::Duration;
+
+/// Read buffer of each WebSocket: a frame of ten samples is under 1.5 KiB. tungstenite
+/// zero-fills its whole read buffer on every read: at the default 128 KiB that memset was 40 %
+/// of the server's CPU with thousands of small-frame streams.
+pub const READ_BUFFER: usize = 8 * 1024;
+/// Bytes collected before a write reaches the socket.
+const WRITE_BUFFER: usize = 8 * 1024;
+/// The most a connection buffers for a peer that does not read (its kernel buffer aside).
+pub const MAX_WRITE_BUFFER: usize = 256 * 1024;
+/// A close frame to a peer that may not be reading is given this long, then the socket drops.
+const CLOSE_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// The upgrade with this server's limits: frames and messages up to `max_frame`.
+pub fn configure(ws: WebSocketUpgrade, max_frame: usize) -> WebSocketUpgrade {
+    ws.read_buffer_size(READ_BUFFER)
+        .write_buffer_size(WRITE_BUFFER)
+        .max_write_buffer_size(MAX_WRITE_BUFFER)
+        .max_message_size(max_frame)
+        .max_frame_size(max_frame)
+}
+
+/// A close frame; the reason is cut to the 123 bytes a close frame can carry.
+pub fn close(code: u16, reason: &str) -> Message {
+    let mut end = reason.len().min(123);
+    while !reason.is_char_boundary(end) {
+        end -= 1;
+    }
+    Message::Close(Some(CloseFrame {
+        code,
+        reason: reason[..end].into(),
+    }))
+}
+
+/// Sends a close frame if the peer takes it within a second; the caller then drops the socket.
+pub async fn send_close(socket: &mut WebSocket, code: u16, reason: &str) {
+    let _ = tokio::time::timeout(CLOSE_TIMEOUT, socket.send(close(code, reason))).await;
+}
+
+/// The close code for a socket error, by its type: too big, not UTF-8, or a protocol
+/// violation.
+pub fn close_code(e: axum::Error) -> (u16, String) {
+    let reason = e.to_string();
+    let code = match e.into_inner().downcast_ref::<tungstenite::Error>() {
+        Some(tungstenite::Error::Capacity(_)) => 1009,
+        Some(tungstenite::Error::Utf8(_)) => 1007,
+        _ => 1002,
+    };
+    (code, reason)
+}
+
+/// Why a send did not complete.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SendFailure {
+    /// The connection is gone.
+    Closed,
+    /// The peer did not take it within the send timeout (it was told, if it listens, and is
+    /// to be dropped).
+    TooSlow,
+}
+
+/// Sends `m` within the send timeout.
+pub async fn send(state: &AppState, socket: &mut WebSocket, m: Message) -> Result<(), SendFailure> {
+    match tokio::time::timeout(state.config.send_timeout, socket.send(m)).await {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(_)) => Err(SendFailure::Closed),
+        Err(_) => {
+            send_close(socket, 1008, "not reading: the server's messages were not taken in time")
+                .await;
+            Err(SendFailure::TooSlow)
+        }
+    }
+}
+
+/// After a ping: the pong (queued by the protocol) must reach the socket within the send
+/// timeout, so that a peer that pings without reading is closed.
+pub async fn answer_ping(state: &AppState, socket: &mut WebSocket) -> Result<(), SendFailure> {
+    match tokio::time::timeout(state.config.send_timeout, socket.flush()).await {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(_)) => Err(SendFailure::Closed),
+        Err(_) => {
+            send_close(socket, 1008, "not reading: pongs were not taken in time").await;
+            Err(SendFailure::TooSlow)
+        }
+    }
+}

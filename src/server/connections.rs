@@ -1,0 +1,205 @@
+//! The connection layer under the router: HTTP/1.1 (WebSocket upgrades included) on hyper,
+//! with the limits a hostile client must not get around.
+//!
+//! - At most `max` open TCP connections, WebSockets included (the permit travels with the
+//!   socket into the upgrade). A connection over the limit is closed at once and counted, so
+//!   that the process never runs out of descriptors: the default leaves headroom below the
+//!   descriptor limit, whose soft value is first raised to the hard one.
+//! - A request's headers must arrive within `header_timeout` of the connection opening or of
+//!   the previous response: hyper starts that timer whenever it waits for a request head, so it
+//!   is the keep-alive idle timeout as well.
+
+use super::metrics::Metrics;
+use axum::Router;
+use hyper_util::rt::{TokioIo, TokioTimer};
+use hyper_util::service::TowerToHyperService;
+use std::io;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::sync::atomic::Ordering::Relaxed;
+use std::task::{Context, Poll};
+use std::time::Duration;
+use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+use tokio_util::sync::CancellationToken;
+use tokio_util::task::TaskTracker;
+
+/// Descriptors kept free for everything that is not a client connection: the database pool,
+/// files, the listener, the runtime.
+const DESCRIPTOR_HEADROOM: u64 = 256;
+/// The most a connection buffers while reading: bounds a request's headers (hyper's default
+/// is about 400 KB).
+const MAX_BUFFER_BYTES: usize = 64 * 1024;
+
+/// Limits of the connection layer.
+#[derive(Debug, Clone, Copy)]
+pub struct ConnectionLimits {
+    /// Open connections at most; `None`: the descriptor limit less a headroom.
+    pub max: Option<usize>,
+    /// Time allowed for a request's headers, counted from the connection's start or the
+    /// previous response (the idle keep-alive timeout too).
+    pub header_timeout: Duration,
+}
+
+impl Default for ConnectionLimits {
+    fn default() -> Self {
+        Self {
+            max: None,
+            header_timeout: Duration::from_secs(10),
+        }
+    }
+}
+
+impl ConnectionLimits {
+    /// The connection limit this process can honour: the one asked for, or the descriptor
+    /// limit (its soft value raised to the hard one) less a headroom.
+    pub fn resolved_max(&self) -> usize {
+        if let Some(max) = self.max {
+            return max.max(1);
+        }
+        let soft = rlimit::increase_nofile_limit(u64::MAX)
+            .or_else(|_| rlimit::getrlimit(rlimit::Resource::NOFILE).map(|(soft, _)| soft))
+            .unwrap_or(1024);
+        let usable = soft.saturating_sub(DESCRIPTOR_HEADROOM).max(soft / 2).max(16);
+        usize::try_from(usable).unwrap_or(usize::MAX)
+    }
+}
+
+/// A client connection holding its place under the limit for as long as the socket lives,
+/// through a WebSocket upgrade too.
+struct Counted {
+    stream: TcpStream,
+    _permit: OwnedSemaphorePermit,
+    metrics: Arc<Metrics>,
+}
+
+impl Drop for Counted {
+    fn drop(&mut self) {
+        self.metrics.connections_open.fetch_sub(1, Relaxed);
+    }
+}
+
+impl AsyncRead for Counted {
+    fn poll_read(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &mut ReadBuf<'_>,
+    ) -> Poll<io::Result<()>> {
+        Pin::new(&mut self.stream).poll_read(cx, buf)
+    }
+}
+
+impl AsyncWrite for Counted {
+    fn poll_write(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &[u8],
+    ) -> Poll<io::Result<usize>> {
+        Pin::new(&mut self.stream).poll_write(cx, buf)
+    }
+
+    fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
+        Pin::new(&mut self.stream).poll_flush(cx)
+    }
+
+    fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<io::Result<()>> {
+        Pin::new(&mut self.stream).poll_shutdown(cx)
+    }
+
+    fn poll_write_vectored(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        bufs: &[io::IoSlice<'_>],
+    ) -> Poll<io::Result<usize>> {
+        Pin::new(&mut self.stream).poll_write_vectored(cx, bufs)
+    }
+
+    fn is_write_vectored(&self) -> bool {
+        self.stream.is_write_vectored()
+    }
+}
+
+/// Accepts connections until `cancel`, serving each on its own tracked task; then asks every
+/// open HTTP connection to finish its request in flight and close.
+pub async fn accept_loop(
+    listener: TcpListener,
+    app: Router,
+    limits: ConnectionLimits,
+    metrics: Arc<Metrics>,
+    tasks: TaskTracker,
+    cancel: CancellationToken,
+) -> io::Result<()> {
+    let max = limits.resolved_max();
+    let permits = Arc::new(Semaphore::new(max));
+    tracing::info!(
+        "at most {max} connections; headers within {:?}",
+        limits.header_timeout
+    );
+    loop {
+        let accepted = tokio::select! {
+            a = listener.accept() => a,
+            _ = cancel.cancelled() => return Ok(()),
+        };
+        let stream = match accepted {
+            Ok((stream, _)) => stream,
+            Err(e) if is_transient(&e) => {
+                // Out of descriptors or memory despite the limit (another part of the process
+                // holds them): wait instead of spinning, and keep listening.
+                tracing::warn!("accept failed: {e}");
+                metrics.connections_refused.fetch_add(1, Relaxed);
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                continue;
+            }
+            Err(e) => {
+                tracing::debug!("accept: {e}");
+                continue;
+            }
+        };
+        let Ok(permit) = permits.clone().try_acquire_owned() else {
+            // Closed at once: the client sees a reset, the process keeps its descriptors.
+            metrics.connections_refused.fetch_add(1, Relaxed);
+            drop(stream);
+            continue;
+        };
+        let _ = stream.set_nodelay(true);
+        metrics.connections_open.fetch_add(1, Relaxed);
+        let io = TokioIo::new(Counted {
+            stream,
+            _permit: permit,
+            metrics: metrics.clone(),
+        });
+        let service = TowerToHyperService::new(app.clone());
+        let metrics = metrics.clone();
+        let cancel = cancel.clone();
+        tasks.spawn(async move {
+            let mut http = hyper::server::conn::http1::Builder::new();
+            http.timer(TokioTimer::new())
+                .header_read_timeout(limits.header_timeout)
+                .max_buf_size(MAX_BUFFER_BYTES);
+            let conn = http.serve_connection(io, service).with_upgrades();
+            tokio::pin!(conn);
+            let served = tokio::select! {
+                r = conn.as_mut() => r,
+                _ = cancel.cancelled() => {
+                    conn.as_mut().graceful_shutdown();
+                    conn.await
+                }
+            };
+            if let Err(e) = served {
+                if e.is_timeout() {
+                    metrics.connections_timed_out.fetch_add(1, Relaxed);
+                }
+                tracing::debug!("connection: {e}");
+            }
+        });
+    }
+}
+
+/// Accept errors that say the process is short of a resource, not that the peer misbehaved.
+fn is_transient(e: &io::Error) -> bool {
+    matches!(
+        e.raw_os_error(),
+        Some(code) if code == 23 || code == 24 || code == 12 || code == 105
+    ) // ENFILE, EMFILE, ENOMEM, ENOBUFS
+}
