@@ -7,10 +7,10 @@
 //! loses an event, and it never slows ingestion. One whose socket does not take a message
 //! within the send timeout is closed (1008).
 
+use super::AppState;
 use super::error::ApiError;
 use super::extract::Operator;
 use super::socket::{self, SendFailure};
-use super::AppState;
 use crate::alarm::Entry;
 use crate::alarm::{KindName, StatusFilter};
 use crate::server::alarm_log::{CommitError, Request};

@@ -236,10 +236,18 @@ mod tests {
         );
         assert_eq!(call(&s, post(Some(&two))).await.0, StatusCode::FORBIDDEN);
         // Without a valid token, a registered id and an unknown one look the same.
-        let ghost = request("POST", "/api/v1/vehicles/ghost/samples", Some("guess"), body);
+        let ghost = request(
+            "POST",
+            "/api/v1/vehicles/ghost/samples",
+            Some("guess"),
+            body,
+        );
         let known = request("POST", "/api/v1/vehicles/ugv1/samples", Some("guess"), body);
         let (a, b) = (call(&s, ghost).await, call(&s, known).await);
-        assert_eq!((a.0, b.0), (StatusCode::UNAUTHORIZED, StatusCode::UNAUTHORIZED));
+        assert_eq!(
+            (a.0, b.0),
+            (StatusCode::UNAUTHORIZED, StatusCode::UNAUTHORIZED)
+        );
         assert_eq!(a.1, b.1);
         let ghost = request("POST", "/api/v1/vehicles/ghost/samples", Some(&one), body);
         assert_eq!(call(&s, ghost).await.0, StatusCode::NOT_FOUND);

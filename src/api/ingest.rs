@@ -66,7 +66,10 @@ async fn ingest_loop(
         vehicle: v.id.clone(),
         last_t: v.status().last_t,
     };
-    if socket::send(&state, &mut socket, text(&hello)).await.is_err() {
+    if socket::send(&state, &mut socket, text(&hello))
+        .await
+        .is_err()
+    {
         return;
     }
     loop {

@@ -76,8 +76,12 @@ pub async fn send(state: &AppState, socket: &mut WebSocket, m: Message) -> Resul
         Ok(Ok(())) => Ok(()),
         Ok(Err(_)) => Err(SendFailure::Closed),
         Err(_) => {
-            send_close(socket, 1008, "not reading: the server's messages were not taken in time")
-                .await;
+            send_close(
+                socket,
+                1008,
+                "not reading: the server's messages were not taken in time",
+            )
+            .await;
             Err(SendFailure::TooSlow)
         }
     }

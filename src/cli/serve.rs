@@ -45,6 +45,10 @@ pub struct ServeArgs {
     /// previous response (so also the idle keep-alive timeout).
     #[arg(long, default_value_t = 10.0)]
     pub header_timeout: f64,
+    /// Seconds a WebSocket peer has to take each message (an ack, an alarm, a pong) before
+    /// it is closed as not reading.
+    #[arg(long, default_value_t = 10.0)]
+    pub send_timeout: f64,
 }
 
 pub fn init_logging() {
@@ -91,10 +95,15 @@ pub fn config(a: &ServeArgs) -> Result<ServerConfig, CliError> {
     if !(a.stale_after.is_finite() && a.stale_after > 0.0) {
         return Err(CliError::Usage("--stale-after must be positive".into()));
     }
-    if !(a.header_timeout.is_finite() && (0.1..=3600.0).contains(&a.header_timeout)) {
-        return Err(CliError::Usage(
-            "--header-timeout must be 0.1 to 3600 seconds".into(),
-        ));
+    for (flag, v) in [
+        ("--header-timeout", a.header_timeout),
+        ("--send-timeout", a.send_timeout),
+    ] {
+        if !(v.is_finite() && (0.1..=3600.0).contains(&v)) {
+            return Err(CliError::Usage(format!(
+                "{flag} must be 0.1 to 3600 seconds; got {v}"
+            )));
+        }
     }
     let mut c = ServerConfig {
         db: a.db.clone(),
@@ -108,6 +117,7 @@ pub fn config(a: &ServeArgs) -> Result<ServerConfig, CliError> {
         ..ServerConfig::default()
     };
     c.api.admin_token = token;
+    c.api.send_timeout = Duration::from_secs_f64(a.send_timeout);
     Ok(c)
 }
 
@@ -123,7 +133,9 @@ pub fn serve(a: &ServeArgs) -> Result<(), CliError> {
                 "development mode: no admin token, operator endpoints are open (loopback only)"
             );
         }
-        tracing::info!("listening on http://{} (database {})", a.bind, cfg.db);
+        // The address bound, port 0 resolved: what a supervisor or a test reads to connect.
+        let bound = listener.local_addr().unwrap_or(a.bind);
+        tracing::info!("listening on http://{bound} (database {})", cfg.db);
         Ok(server::run(listener, cfg, signal()).await?)
     })
 }

@@ -61,7 +61,10 @@ impl ConnectionLimits {
         let soft = rlimit::increase_nofile_limit(u64::MAX)
             .or_else(|_| rlimit::getrlimit(rlimit::Resource::NOFILE).map(|(soft, _)| soft))
             .unwrap_or(1024);
-        let usable = soft.saturating_sub(DESCRIPTOR_HEADROOM).max(soft / 2).max(16);
+        let usable = soft
+            .saturating_sub(DESCRIPTOR_HEADROOM)
+            .max(soft / 2)
+            .max(16);
         usize::try_from(usable).unwrap_or(usize::MAX)
     }
 }

@@ -8,6 +8,7 @@ mod dashboard;
 mod design_vectors;
 mod detection;
 mod health;
+mod hostile;
 mod low_rate;
 mod migrate;
 mod scenarios;

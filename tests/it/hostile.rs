@@ -1,0 +1,404 @@
+//! Clients that try to take the server down, against the real binary in a process of its own
+//! (so that its memory and descriptors are its own to measure). Each case ends with the server
+//! alive, its RSS and descriptors back near where they started, and every accepted sample
+//! counted.
+
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
+use tokio::net::TcpStream;
+use tokio_tungstenite::tungstenite::Message as WsMessage;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+use ugv_fdi::server::store::Database;
+
+const ADMIN: &str = "hostile-admin";
+const HEADER_TIMEOUT_S: f64 = 2.0;
+
+ugv_fdi::on_both_backends!(
+    a_ping_flood_without_reading_costs_bounded_memory_and_is_closed,
+    partial_headers_are_closed_within_the_header_timeout,
+    idle_sockets_over_the_limit_do_not_stop_a_streaming_vehicle,
+    a_second_stream_of_a_vehicle_replaces_the_first,
+);
+
+/// `ugv-fdi serve` in a child process on an ephemeral port.
+struct Served {
+    child: tokio::process::Child,
+    url: String,
+    addr: std::net::SocketAddr,
+    pid: u32,
+}
+
+impl Served {
+    async fn start(db: &Database, extra: &[&str]) -> Self {
+        let db_arg = match db {
+            Database::Sqlite(p) => p.display().to_string(),
+            Database::Postgres(u) => u.clone(),
+        };
+        let header = HEADER_TIMEOUT_S.to_string();
+        let mut child = tokio::process::Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))
+            .args(["serve", "--bind", "127.0.0.1:0", "--db", &db_arg])
+            .args(["--admin-token", ADMIN, "--header-timeout", &header])
+            .args(["--send-timeout", "2"])
+            .args(extra)
+            .env("RUST_LOG", "ugv_fdi::cli::serve=info,warn")
+            .env_remove("UGV_FDI_ADMIN_TOKEN")
+            .stdout(std::process::Stdio::piped())
+            .kill_on_drop(true)
+            .spawn()
+            .unwrap();
+        let pid = child.id().unwrap();
+        let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+        let url = tokio::time::timeout(Duration::from_secs(30), async {
+            while let Some(line) = lines.next_line().await.unwrap() {
+                if let Some(rest) = line.split("listening on ").nth(1) {
+                    return rest.split_whitespace().next().unwrap().to_string();
+                }
+            }
+            panic!("the server ended before listening");
+        })
+        .await
+        .expect("the server listens");
+        // Keep draining its log, or a full pipe would stall it.
+        tokio::spawn(async move { while let Ok(Some(_)) = lines.next_line().await {} });
+        let addr = url.trim_start_matches("http://").parse().unwrap();
+        Self {
+            child,
+            url,
+            addr,
+            pid,
+        }
+    }
+
+    fn api(&self, path: &str) -> String {
+        format!("{}/api/v1{path}", self.url)
+    }
+
+    /// Resident memory, KiB.
+    fn rss_kib(&self) -> u64 {
+        let status = std::fs::read_to_string(format!("/proc/{}/status", self.pid)).unwrap();
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix("VmRSS:"))
+            .and_then(|v| v.split_whitespace().next()?.parse().ok())
+            .unwrap()
+    }
+
+    fn descriptors(&self) -> usize {
+        std::fs::read_dir(format!("/proc/{}/fd", self.pid))
+            .unwrap()
+            .count()
+    }
+
+    async fn register(&self, id: &str) -> String {
+        let r = client()
+            .put(self.api(&format!("/vehicles/{id}")))
+            .bearer_auth(ADMIN)
+            .json(&json!({"friction": 1.2}))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 201);
+        r.json::<Value>().await.unwrap()["token"]
+            .as_str()
+            .unwrap()
+            .to_string()
+    }
+
+    async fn healthz(&self) -> Option<u16> {
+        let r = client()
+            .get(format!("{}/healthz", self.url))
+            .timeout(Duration::from_secs(2))
+            .send()
+            .await
+            .ok()?;
+        Some(r.status().as_u16())
+    }
+
+    async fn metric(&self, name: &str) -> f64 {
+        let text = client()
+            .get(format!("{}/metrics", self.url))
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap();
+        text.lines()
+            .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
+            .unwrap_or_else(|| panic!("{name} missing"))
+    }
+
+    async fn samples_processed(&self, id: &str) -> u64 {
+        let v: Value = client()
+            .get(self.api(&format!("/vehicles/{id}")))
+            .bearer_auth(ADMIN)
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        v["samples_processed"].as_u64().unwrap()
+    }
+
+    /// Alive, and back near where it started: memory within `rss_slack_kib`, descriptors
+    /// within a few.
+    async fn assert_recovered(&self, rss0: u64, fds0: usize, rss_slack_kib: u64) {
+        let mut last = (0, 0);
+        for _ in 0..100 {
+            assert_eq!(self.healthz().await, Some(200), "the server answers");
+            last = (self.rss_kib(), self.descriptors());
+            if last.0 <= rss0 + rss_slack_kib && last.1 <= fds0 + 4 {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        panic!(
+            "RSS {} KiB (from {rss0}), descriptors {} (from {fds0})",
+            last.0, last.1
+        );
+    }
+
+    async fn stop(mut self) {
+        let _ = std::process::Command::new("kill")
+            .args(["-INT", &self.pid.to_string()])
+            .status();
+        let status = tokio::time::timeout(Duration::from_secs(30), self.child.wait())
+            .await
+            .expect("a clean exit")
+            .unwrap();
+        assert!(status.success(), "{status}");
+    }
+}
+
+fn client() -> reqwest::Client {
+    reqwest::Client::new()
+}
+
+/// A vehicle WebSocket over a socket with a small receive buffer, so that a client that does
+/// not read stops taking data quickly.
+async fn vehicle_socket(
+    s: &Served,
+    id: &str,
+    token: &str,
+) -> tokio_tungstenite::WebSocketStream<TcpStream> {
+    let sock = tokio::net::TcpSocket::new_v4().unwrap();
+    sock.set_recv_buffer_size(4096).unwrap();
+    let stream = sock.connect(s.addr).await.unwrap();
+    let mut req = format!("ws://{}/api/v1/vehicles/{id}/stream", s.addr)
+        .into_client_request()
+        .unwrap();
+    req.headers_mut()
+        .insert("authorization", format!("Bearer {token}").parse().unwrap());
+    let (ws, _) = tokio_tungstenite::client_async(req, stream).await.unwrap();
+    ws
+}
+
+/// The samples of one text frame, from time `t0` on, 10 ms apart.
+fn frame(t0: f64, n: usize) -> WsMessage {
+    let samples: Vec<Value> = (0..n)
+        .map(|k| json!({"t": t0 + k as f64 * 0.01, "y": [0.0, 0.0, 0.0, 0.0], "tau": [0.0, 0.0, 0.0, 0.0]}))
+        .collect();
+    WsMessage::Text(serde_json::to_string(&samples).unwrap().into())
+}
+
+/// The next message that is not a pong or a ping.
+async fn next_data(ws: &mut tokio_tungstenite::WebSocketStream<TcpStream>) -> Option<WsMessage> {
+    loop {
+        match ws.next().await? {
+            Ok(WsMessage::Ping(_) | WsMessage::Pong(_)) => continue,
+            Ok(m) => return Some(m),
+            Err(_) => return None,
+        }
+    }
+}
+
+async fn a_ping_flood_without_reading_costs_bounded_memory_and_is_closed(db: Database) {
+    let s = Served::start(&db, &[]).await;
+    let token = s.register("flood").await;
+    let mut ws = vehicle_socket(&s, "flood", &token).await;
+    assert!(
+        matches!(next_data(&mut ws).await, Some(WsMessage::Text(_))),
+        "hello"
+    );
+    let (rss0, fds0) = (s.rss_kib(), s.descriptors());
+
+    // Pings, as fast as the socket takes them, never reading a pong, for up to 10 s.
+    let start = Instant::now();
+    let mut peak = rss0;
+    let mut closed = false;
+    while start.elapsed() < Duration::from_secs(10) {
+        let ping = WsMessage::Ping(vec![7u8; 125].into());
+        match tokio::time::timeout(Duration::from_millis(20), ws.send(ping)).await {
+            Ok(Ok(())) | Err(_) => {}
+            Ok(Err(_)) => {
+                closed = true;
+                break;
+            }
+        }
+        peak = peak.max(s.rss_kib());
+    }
+    assert!(
+        peak < rss0 + 20 * 1024,
+        "RSS grew from {rss0} KiB to {peak} KiB"
+    );
+    // The server closed it (or does so now): reading finds the end after the queued pongs.
+    if !closed {
+        let end = tokio::time::timeout(Duration::from_secs(15), async {
+            while let Some(Ok(m)) = ws.next().await {
+                if let WsMessage::Close(Some(c)) = m {
+                    assert_eq!(u16::from(c.code), 1008, "{c:?}");
+                    break;
+                }
+            }
+        })
+        .await;
+        assert!(end.is_ok(), "the connection was not closed");
+    }
+    drop(ws);
+    s.assert_recovered(rss0, fds0, 20 * 1024).await;
+    s.stop().await;
+}
+
+async fn partial_headers_are_closed_within_the_header_timeout(db: Database) {
+    let s = Served::start(&db, &[]).await;
+    let (rss0, fds0) = (s.rss_kib(), s.descriptors());
+    let mut sockets = Vec::new();
+    for _ in 0..300 {
+        let mut c = TcpStream::connect(s.addr).await.unwrap();
+        c.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\nX-Slow: ")
+            .await
+            .unwrap();
+        sockets.push(c);
+    }
+    let sent = Instant::now();
+    let deadline = Duration::from_secs_f64(HEADER_TIMEOUT_S + 2.0);
+    let mut closes = Vec::new();
+    for mut c in sockets {
+        closes.push(tokio::spawn(async move {
+            let mut buf = [0u8; 512];
+            loop {
+                match c.read(&mut buf).await {
+                    Ok(0) | Err(_) => return,
+                    Ok(_) => {}
+                }
+            }
+        }));
+    }
+    for c in closes {
+        let left = deadline.saturating_sub(sent.elapsed());
+        tokio::time::timeout(left, c)
+            .await
+            .expect("closed within the header timeout + 2 s")
+            .unwrap();
+    }
+    assert!(s.metric("ugv_fdi_connections_timed_out_total").await >= 300.0);
+    s.assert_recovered(rss0, fds0, 20 * 1024).await;
+    s.stop().await;
+}
+
+async fn idle_sockets_over_the_limit_do_not_stop_a_streaming_vehicle(db: Database) {
+    let s = Served::start(&db, &["--max-connections", "200"]).await;
+    assert_eq!(s.metric("ugv_fdi_max_connections").await, 200.0);
+    let token = s.register("steady").await;
+    let mut ws = vehicle_socket(&s, "steady", &token).await;
+    assert!(
+        matches!(next_data(&mut ws).await, Some(WsMessage::Text(_))),
+        "hello"
+    );
+    let (rss0, fds0) = (s.rss_kib(), s.descriptors());
+
+    // 300 sockets that never send a byte: the first take the free places, the rest are closed
+    // at once.
+    let mut idle = Vec::new();
+    for _ in 0..300 {
+        if let Ok(c) = TcpStream::connect(s.addr).await {
+            idle.push(c);
+        }
+    }
+    // The vehicle already streaming goes on, every frame acknowledged.
+    let mut accepted = 0;
+    for k in 0..20 {
+        ws.send(frame(k as f64 * 0.1, 10)).await.unwrap();
+        let ack: Value = match next_data(&mut ws).await {
+            Some(WsMessage::Text(t)) => serde_json::from_str(&t).unwrap(),
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(ack["type"], "ack", "{ack}");
+        accepted += ack["accepted"].as_u64().unwrap();
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert_eq!(accepted, 200);
+    // Once the idle sockets have timed out, /healthz answers again.
+    let since = Instant::now();
+    loop {
+        if s.healthz().await == Some(200) {
+            break;
+        }
+        assert!(
+            since.elapsed() < Duration::from_secs_f64(HEADER_TIMEOUT_S + 4.0),
+            "/healthz did not come back"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert!(s.metric("ugv_fdi_connections_refused_total").await >= 100.0);
+    drop(idle);
+    assert_eq!(s.samples_processed("steady").await, accepted);
+    drop(ws);
+    s.assert_recovered(rss0, fds0, 20 * 1024).await;
+    s.stop().await;
+}
+
+async fn a_second_stream_of_a_vehicle_replaces_the_first(db: Database) {
+    let s = Served::start(&db, &[]).await;
+    let token = s.register("twice").await;
+    let mut first = vehicle_socket(&s, "twice", &token).await;
+    assert!(matches!(
+        next_data(&mut first).await,
+        Some(WsMessage::Text(_))
+    ));
+    first.send(frame(0.0, 5)).await.unwrap();
+    assert!(
+        matches!(next_data(&mut first).await, Some(WsMessage::Text(_))),
+        "ack"
+    );
+
+    let mut second = vehicle_socket(&s, "twice", &token).await;
+    let hello: Value = match next_data(&mut second).await {
+        Some(WsMessage::Text(t)) => serde_json::from_str(&t).unwrap(),
+        other => panic!("{other:?}"),
+    };
+    // It resumes after what the first stream delivered.
+    assert_eq!(hello["last_t"], 0.04);
+    match next_data(&mut first).await {
+        Some(WsMessage::Close(Some(c))) => {
+            assert_eq!(u16::from(c.code), 1008);
+            assert!(c.reason.contains("replaced"), "{}", c.reason);
+        }
+        other => panic!("the first stream was not closed: {other:?}"),
+    }
+    second.send(frame(0.05, 5)).await.unwrap();
+    assert!(matches!(
+        next_data(&mut second).await,
+        Some(WsMessage::Text(_))
+    ));
+    assert_eq!(s.samples_processed("twice").await, 10);
+
+    // Many at once: one stays, the others are told why.
+    let mut many = Vec::new();
+    for _ in 0..50 {
+        many.push(vehicle_socket(&s, "twice", &token).await);
+    }
+    let mut replaced = 0;
+    for ws in many.iter_mut().take(49) {
+        if let Some(WsMessage::Text(_)) = next_data(ws).await {
+            if let Some(WsMessage::Close(Some(c))) = next_data(ws).await {
+                replaced += usize::from(c.reason.contains("replaced"));
+            }
+        }
+    }
+    assert_eq!(replaced, 49);
+    s.stop().await;
+}
