@@ -393,10 +393,10 @@ async fn a_second_stream_of_a_vehicle_replaces_the_first(db: Database) {
     }
     let mut replaced = 0;
     for ws in many.iter_mut().take(49) {
-        if let Some(WsMessage::Text(_)) = next_data(ws).await {
-            if let Some(WsMessage::Close(Some(c))) = next_data(ws).await {
-                replaced += usize::from(c.reason.contains("replaced"));
-            }
+        if let Some(WsMessage::Text(_)) = next_data(ws).await
+            && let Some(WsMessage::Close(Some(c))) = next_data(ws).await
+        {
+            replaced += usize::from(c.reason.contains("replaced"));
         }
     }
     assert_eq!(replaced, 49);
