@@ -124,6 +124,18 @@ impl InvalidParameter {
         )
     }
 
+    /// Checks `lo <= value <= hi`: the range in which the model stays physical and its
+    /// arithmetic finite. `expected` says the range in words, with its unit.
+    pub fn within(
+        name: &'static str,
+        value: f64,
+        lo: f64,
+        hi: f64,
+        expected: &'static str,
+    ) -> Result<(), Self> {
+        Self::check(name, value, (lo..=hi).contains(&value), expected)
+    }
+
     /// Checks `value < 0` and finite.
     pub fn negative(name: &'static str, value: f64) -> Result<(), Self> {
         Self::check(
@@ -188,14 +200,30 @@ impl Default for VehicleParams {
 pub const YAW_SIGN: [f64; 4] = [1.0, -1.0, -1.0, 1.0];
 
 impl VehicleParams {
-    /// Checks that every parameter is finite and physically meaningful.
+    /// Checks that every parameter is within the range of a wheeled ground vehicle: from a
+    /// desk robot to a 10-tonne platform. Outside it the observers' design stops being
+    /// finite (a wheel radius of 1e-320 m, a friction of 1e308) long before it stops being
+    /// positive.
     pub fn validate(&self) -> Result<(), InvalidParameter> {
-        InvalidParameter::positive("mass", self.mass)?;
-        InvalidParameter::positive("inertia", self.inertia)?;
-        InvalidParameter::positive("wheel_radius", self.wheel_radius)?;
-        InvalidParameter::positive("half_width", self.half_width)?;
-        InvalidParameter::positive("half_length", self.half_length)?;
-        InvalidParameter::non_negative("friction", self.friction)
+        use InvalidParameter as P;
+        P::within("mass", self.mass, 0.1, 1e4, "0.1 to 10,000 kg")?;
+        P::within(
+            "inertia",
+            self.inertia,
+            1e-4,
+            1e5,
+            "0.0001 to 100,000 kg·m²",
+        )?;
+        P::within(
+            "wheel_radius",
+            self.wheel_radius,
+            0.005,
+            2.0,
+            "0.005 to 2 m",
+        )?;
+        P::within("half_width", self.half_width, 0.01, 10.0, "0.01 to 10 m")?;
+        P::within("half_length", self.half_length, 0.01, 10.0, "0.01 to 10 m")?;
+        P::within("friction", self.friction, 0.0, 100.0, "0 to 100 N·m·s/rad")
     }
 
     /// h = (a + b) / (2 I R), eq. 6.

@@ -12,6 +12,7 @@ use crate::detector::{Detector, DetectorConfig, FrictionMode};
 use crate::dynamics::{InvalidParameter, NoiseModel, Sample, TorqueMeaning, VehicleParams};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
+use serde_json::value::RawValue;
 
 /// Vehicle physical parameters without friction (friction is its own field of the
 /// registration).
@@ -144,9 +145,16 @@ pub struct Ack {
     pub last_t: Option<f64>,
     /// Samples accepted from this frame.
     pub accepted: usize,
-    /// Samples refused from this frame, in order.
+    /// Samples refused from this frame, in order: the first [`MAX_REJECTIONS_LISTED`].
     pub rejected: Vec<Rejection>,
+    /// Samples refused from this frame, all of them.
+    #[serde(default)]
+    pub rejected_count: usize,
 }
+
+/// An ack lists at most this many rejections (and counts them all), so that its size is
+/// bounded whatever the frame.
+pub const MAX_REJECTIONS_LISTED: usize = 100;
 
 /// What the server sends on a vehicle's stream.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -196,30 +204,40 @@ pub struct Parsed {
 }
 
 impl Parsed {
-    fn push(&mut self, i: usize, v: Value) {
-        let t = v.get("t").and_then(Value::as_f64);
-        match serde_json::from_value::<Sample>(v) {
+    /// One item, parsed from its own text so that a duplicate key is refused (a map would
+    /// keep the last one silently).
+    fn push(&mut self, i: usize, item: &str) {
+        match serde_json::from_str::<Sample>(item) {
             Ok(s) => {
                 self.samples.push(s);
                 self.index.push(i);
             }
-            Err(e) => self.rejected.push(Rejection {
-                index: i,
-                t,
-                reason: format!("invalid sample: {e}"),
-            }),
+            Err(e) => {
+                let t = serde_json::from_str::<Value>(item)
+                    .ok()
+                    .and_then(|v| v.get("t")?.as_f64());
+                self.rejected.push(Rejection {
+                    index: i,
+                    t,
+                    reason: format!("invalid sample: {e}"),
+                });
+            }
         }
     }
 
-    /// Merges the detector's answer (indexed within `samples`) back into frame positions.
+    /// Merges the detector's answer (indexed within `samples`) back into frame positions,
+    /// keeping the first [`MAX_REJECTIONS_LISTED`] rejections and the count of all.
     pub fn finish(mut self, ack: Ack) -> Ack {
+        let count = self.rejected.len() + ack.rejected_count.max(ack.rejected.len());
         for mut rej in ack.rejected {
             rej.index = self.index[rej.index];
             self.rejected.push(rej);
         }
         self.rejected.sort_by_key(|r| r.index);
+        self.rejected.truncate(MAX_REJECTIONS_LISTED);
         Ack {
             rejected: self.rejected,
+            rejected_count: count,
             ..ack
         }
     }
@@ -237,25 +255,26 @@ pub fn parse_json(body: &[u8]) -> Result<Parsed, FrameError> {
             p.samples = samples;
             return Ok(p);
         }
-        let items: Vec<Value> = serde_json::from_str(text).map_err(FrameError::Json)?;
-        for (i, v) in items.into_iter().enumerate() {
-            p.push(i, v);
+        let items: Vec<&RawValue> = serde_json::from_str(text).map_err(FrameError::Json)?;
+        for (i, item) in items.into_iter().enumerate() {
+            p.push(i, item.get());
         }
         return Ok(p);
     }
-    if let Ok(v) = serde_json::from_str::<Value>(text) {
-        if !v.is_object() {
+    if let Ok(v) = serde_json::from_str::<&RawValue>(text) {
+        if !v.get().starts_with('{') {
             return Err(FrameError::NotSamples);
         }
-        p.push(0, v);
+        p.push(0, v.get());
         return Ok(p);
     }
     for (i, line) in text.lines().filter(|l| !l.trim().is_empty()).enumerate() {
-        let v: Value = serde_json::from_str(line).map_err(|source| FrameError::NdjsonLine {
-            line: i + 1,
-            source,
-        })?;
-        p.push(i, v);
+        let item: &RawValue =
+            serde_json::from_str(line).map_err(|source| FrameError::NdjsonLine {
+                line: i + 1,
+                source,
+            })?;
+        p.push(i, item.get());
     }
     if p.samples.is_empty() && p.rejected.is_empty() {
         return Err(FrameError::Empty);
@@ -351,10 +370,38 @@ mod tests {
                 t: Some(0.5),
                 reason: "late".into(),
             }],
+            rejected_count: 1,
         };
         let merged = p.finish(ack);
         let idx: Vec<usize> = merged.rejected.iter().map(|r| r.index).collect();
         assert_eq!(idx, [0, 2]);
+        assert_eq!(merged.rejected_count, 2);
+    }
+
+    #[test]
+    fn a_duplicate_key_refuses_the_sample() {
+        let body = br#"[{"t": 0, "t": 5, "y": [0,0,0,0], "tau": [0,0,0,0]}, {"t": 1, "y": [0,0,0,0], "tau": [0,0,0,0]}]"#;
+        let p = parse_json(body).unwrap();
+        assert_eq!(p.samples.len(), 1);
+        assert_eq!(p.samples[0].t, 1.0);
+        assert_eq!(p.rejected[0].index, 0);
+        assert!(
+            p.rejected[0].reason.contains("duplicate field"),
+            "{}",
+            p.rejected[0].reason
+        );
+        let nd = b"{\"t\":0,\"y\":[0,0,0,0],\"y\":[1,1,1,1],\"tau\":[0,0,0,0]}\n";
+        assert_eq!(parse_json(nd).unwrap().rejected.len(), 1);
+    }
+
+    #[test]
+    fn an_ack_lists_the_first_rejections_and_counts_them_all() {
+        let items: Vec<Value> = (0..1000).map(|_| json!({"t": "x"})).collect();
+        let p = parse_json(Value::from(items).to_string().as_bytes()).unwrap();
+        let ack = p.finish(Ack::default());
+        assert_eq!(ack.rejected.len(), MAX_REJECTIONS_LISTED);
+        assert_eq!(ack.rejected_count, 1000);
+        assert_eq!(ack.rejected[99].index, 99);
     }
 
     #[test]

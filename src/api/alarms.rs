@@ -130,11 +130,17 @@ pub async fn ack(
         Err(e @ CommitError::Unavailable) => return Err(ApiError::Unavailable(e.to_string())),
         Err(e @ CommitError::Change(_)) => return Err(ApiError::internal(e)),
     };
-    let alarm = entries
-        .into_iter()
-        .next()
-        .map(|e| e.alarm)
-        .ok_or_else(|| ApiError::NotFound(format!("no alarm {id}")))?;
+    let Some(alarm) = entries.into_iter().next().map(|e| e.alarm) else {
+        // No event: the alarm is unknown, or it was acknowledged before (which stands).
+        return Err(match state.store.alarm(id).await? {
+            Some(a) => ApiError::Conflict(format!(
+                "alarm {id} was already acknowledged by {:?} at {}; that acknowledgement stands",
+                a.acked_by.unwrap_or_default(),
+                a.acked_at.unwrap_or_default()
+            )),
+            None => ApiError::NotFound(format!("no alarm {id}")),
+        });
+    };
     Ok(Json(
         serde_json::to_value(alarm).map_err(ApiError::internal)?,
     ))

@@ -22,7 +22,7 @@ use tokio::sync::OwnedSemaphorePermit;
 
 async fn process(v: &VehicleHandle, mut p: Parsed) -> Result<Ack, Refused> {
     let samples = std::mem::take(&mut p.samples);
-    let ack = v.process(samples).await?;
+    let ack = v.process(samples, p.rejected.len()).await?;
     Ok(p.finish(ack))
 }
 

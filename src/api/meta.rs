@@ -136,7 +136,7 @@ pub fn spec() -> Value {
                     "cleared_at": {"type": ["string", "null"]}, "acked_at": {"type": ["string", "null"]}, "acked_by": {"type": ["string", "null"]},
                     "comment": {"type": ["string", "null"]}, "residuals": {"type": ["array", "null"]}, "thresholds": {"type": ["array", "null"]}
                 }},
-                "BatchResult": {"type": "object", "properties": {"accepted": {"type": "integer"}, "last_t": {"type": ["number", "null"]},
+                "BatchResult": {"type": "object", "properties": {"accepted": {"type": "integer"}, "last_t": {"type": ["number", "null"]}, "rejected_count": {"type": "integer", "description": "every sample refused; rejected lists the first 100"},
                     "rejected": {"type": "array", "items": {"type": "object", "properties": {"index": {"type": "integer"}, "t": {"type": ["number", "null"]}, "reason": {"type": "string"}}}}}}
             }
         },
@@ -156,9 +156,9 @@ pub fn spec() -> Value {
                 json!({"parameters": [id_param("id", "string"), query("access_token", "string", "device token for clients that cannot set headers")]}))},
             "/api/v1/alarms": {"get": op("Alarm history, newest first, cursor pagination: {items, next_cursor}", ("200", "page"), &["400", "401", "403"],
                 json!({"parameters": [query("vehicle", "string", ""), query_enum("status", StatusFilter::NAMES, "one status, or ACTIVE / CLEARED for both of a kind"), query_enum("kind", KindName::NAMES, "every actuator of actuator_fault, or one kind"), query("since", "string", "raised at or after (RFC 3339 UTC)"), query("limit", "integer", "1..500, default 50"), query("cursor", "string", "next_cursor of the previous page")]}))},
-            "/api/v1/alarms/{id}/ack": {"post": op("Acknowledge an alarm", ("200", "the alarm"), &["400", "401", "403", "404"],
+            "/api/v1/alarms/{id}/ack": {"post": op("Acknowledge an alarm (once: a second acknowledgement is 409 and the first stands)", ("200", "the alarm"), &["400", "401", "403", "404", "409"],
                 json!({"parameters": [id_param("id", "integer")], "requestBody": body(json!({"type": "object", "required": ["by"], "properties": {"by": {"type": "string"}, "comment": {"type": "string"}}}))}))},
-            "/api/v1/alarms/stream": {"get": op(&format!("Live alarm events (WebSocket): hello {{last_seq}}, then {{type: alarm, seq, event ({}), alarm}}; since_seq replays from SQLite first; {{type: resync}} after falling behind", EventKind::NAMES.join(" | ")), ("101", "switching protocols"), &["400", "401", "403", "503"],
+            "/api/v1/alarms/stream": {"get": op(&format!("Live alarm events (WebSocket): hello {{last_seq}}, then {{type: alarm, seq, event ({}), alarm}}; since_seq replays from the store first; {{type: resync}} after falling behind", EventKind::NAMES.join(" | ")), ("101", "switching protocols"), &["400", "401", "403", "503"],
                 json!({"parameters": [query("since_seq", "integer", "replay events after this seq"), query("access_token", "string", "operator token for browsers (same origin only)")]}))},
             "/healthz": {"get": op("Health: the server and its database", ("200", "{status: ok, vehicles, database: {backend, reachable, latency_ms}}; 503 with status degraded when the database does not answer"), &[], json!({"security": []}))},
             "/metrics": {"get": op("Prometheus metrics", ("200", "text/plain"), &[], json!({"security": []}))},

@@ -319,9 +319,9 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
                     Ok(ack) => {
                         lat.push(sent_at.elapsed().as_secs_f64());
                         totals.processed.fetch_add(ack.accepted as u64, Relaxed);
-                        if !ack.rejected.is_empty() {
+                        if ack.rejected_count > 0 {
                             totals
-                                .error(format!("{name}: {} samples rejected", ack.rejected.len()));
+                                .error(format!("{name}: {} samples rejected", ack.rejected_count));
                         }
                     }
                     Err(e) => {

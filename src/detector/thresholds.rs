@@ -208,11 +208,16 @@ impl ThresholdModel {
     /// Checks every value against its meaningful range.
     pub fn validate(&self) -> Result<(), InvalidParameter> {
         let n = &self.noise;
+        // A noise this large would make every threshold infinite: a detector unable to alarm.
+        for (name, v, hi, expected) in [
+            ("noise.x", n.x, 10.0, "0 to 10 m"),
+            ("noise.y", n.y, 10.0, "0 to 10 m"),
+            ("noise.theta", n.theta, std::f64::consts::PI, "0 to π rad"),
+            ("noise.theta_dot", n.theta_dot, 100.0, "0 to 100 rad/s"),
+        ] {
+            InvalidParameter::within(name, v, 0.0, hi, expected)?;
+        }
         for (name, v) in [
-            ("noise.x", n.x),
-            ("noise.y", n.y),
-            ("noise.theta", n.theta),
-            ("noise.theta_dot", n.theta_dot),
             (
                 "threshold_model.friction_uncertainty",
                 self.friction_uncertainty,

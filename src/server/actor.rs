@@ -30,6 +30,8 @@ pub const OUTBOX_LIMIT: usize = 1024;
 pub(super) enum Message {
     Samples {
         samples: Vec<Sample>,
+        /// Items of the frame that did not parse as samples: refused, and counted here.
+        unparsed: usize,
         reply: oneshot::Sender<Result<Ack, Refused>>,
     },
     Reconfigure {
@@ -140,8 +142,12 @@ impl Actor {
 
     async fn handle(&mut self, m: Message) -> std::ops::ControlFlow<()> {
         match m {
-            Message::Samples { samples, reply } => {
-                let r = self.process(&samples);
+            Message::Samples {
+                samples,
+                unparsed,
+                reply,
+            } => {
+                let r = self.process(&samples, unparsed);
                 let _ = reply.send(r);
             }
             Message::Reconfigure {
@@ -179,7 +185,7 @@ impl Actor {
         std::ops::ControlFlow::Continue(())
     }
 
-    fn process(&mut self, samples: &[Sample]) -> Result<Ack, Refused> {
+    fn process(&mut self, samples: &[Sample], unparsed: usize) -> Result<Ack, Refused> {
         let det = match &mut self.detector {
             Ok(d) => d,
             Err(reason) => {
@@ -231,9 +237,9 @@ impl Actor {
         metrics
             .samples_accepted
             .fetch_add(ack.accepted as u64, Relaxed);
-        metrics
-            .samples_rejected
-            .fetch_add(ack.rejected.len() as u64, Relaxed);
+        ack.rejected_count = ack.rejected.len();
+        let refused = (ack.rejected_count + unparsed) as u64;
+        metrics.samples_rejected.fetch_add(refused, Relaxed);
         ack.last_t = det.last_time();
         self.last_seen = Instant::now();
         let recovered = self.stale && ack.accepted > 0;
@@ -247,7 +253,7 @@ impl Actor {
         }
         let mut s = self.status.lock().unwrap_or_else(|e| e.into_inner());
         s.samples_processed += ack.accepted as u64;
-        s.samples_rejected += ack.rejected.len() as u64;
+        s.samples_rejected += refused;
         s.last_seen_at = Some(super::clock::now_rfc3339());
         s.observe(det, self.stale);
         drop(s);

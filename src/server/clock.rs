@@ -32,16 +32,53 @@ pub fn format_unix_millis(ms: i64) -> String {
 /// Accepts what [`format_unix_millis`] produces and the same without fraction or with `+00:00`.
 pub fn is_rfc3339_utc(text: &str) -> bool {
     let b = text.as_bytes();
-    b.len() >= 20
-        && b[4] == b'-'
-        && b[7] == b'-'
-        && b[10] == b'T'
-        && b[13] == b':'
-        && b[16] == b':'
-        && [0..4, 5..7, 8..10, 11..13, 14..16, 17..19]
-            .into_iter()
-            .all(|r| b[r].iter().all(u8::is_ascii_digit))
-        && (text.ends_with('Z') || text.ends_with("+00:00"))
+    let number = |r: std::ops::Range<usize>| -> Option<u32> {
+        let d = b.get(r)?;
+        d.iter()
+            .all(u8::is_ascii_digit)
+            .then(|| d.iter().fold(0, |n, c| n * 10 + u32::from(c - b'0')))
+    };
+    let fields = (|| {
+        let sep = [(4, b'-'), (7, b'-'), (10, b'T'), (13, b':'), (16, b':')];
+        if !sep.iter().all(|&(i, c)| b.get(i) == Some(&c)) {
+            return None;
+        }
+        Some((
+            number(0..4)?,
+            number(5..7)?,
+            number(8..10)?,
+            number(11..13)?,
+            number(14..16)?,
+            number(17..19)?,
+        ))
+    })();
+    let Some((year, month, day, hour, minute, second)) = fields else {
+        return false;
+    };
+    let leap = year % 4 == 0 && (year % 100 != 0 || year % 400 == 0);
+    let days = match month {
+        1 | 3 | 5 | 7 | 8 | 10 | 12 => 31,
+        4 | 6 | 9 | 11 => 30,
+        2 if leap => 29,
+        2 => 28,
+        _ => return false,
+    };
+    // Seconds up to 60: RFC 3339 allows a leap second.
+    if !(1..=days).contains(&day) || hour > 23 || minute > 59 || second > 60 {
+        return false;
+    }
+    let rest = &text[19..];
+    let rest = match rest.strip_prefix('.') {
+        Some(f) => {
+            let digits = f.bytes().take_while(u8::is_ascii_digit).count();
+            if !(1..=9).contains(&digits) {
+                return false;
+            }
+            &f[digits..]
+        }
+        None => rest,
+    };
+    rest == "Z" || rest == "+00:00"
 }
 
 #[cfg(test)]
@@ -62,5 +99,22 @@ mod tests {
         assert!(is_rfc3339_utc("2026-12-13T08:16:09Z"));
         assert!(is_rfc3339_utc(&now_rfc3339()));
         assert!(!is_rfc3339_utc("yesterday"));
+        assert!(is_rfc3339_utc("2024-02-29T23:59:60.5+00:00"));
+        for impossible in [
+            "2026-13-45T99:99:99Z",
+            "2026-00-10T00:00:00Z",
+            "2026-02-29T00:00:00Z",
+            "2026-04-31T00:00:00Z",
+            "2026-12-13T24:00:00Z",
+            "2026-12-13T08:60:00Z",
+            "2026-12-13T08:16:61Z",
+            "2026-12-13T08:16:09garbageZ",
+            "2026-12-13T08:16:09.Z",
+            "2026-12-13T08:16:09+01:00",
+            "2026-12-13T08:16:09",
+            "2026-12-13T08:16:09.1234567890Z",
+        ] {
+            assert!(!is_rfc3339_utc(impossible), "{impossible}");
+        }
     }
 }

@@ -191,12 +191,17 @@ impl VehicleHandle {
         claim
     }
 
-    /// Sends a batch to the actor and waits for what it made of it.
-    pub async fn process(&self, samples: Vec<Sample>) -> Result<Ack, Refused> {
+    /// Sends a batch to the actor and waits for what it made of it. `unparsed` counts the
+    /// items of the frame that were not samples at all, so that the vehicle counts them too.
+    pub async fn process(&self, samples: Vec<Sample>, unparsed: usize) -> Result<Ack, Refused> {
         let (reply, rx) = oneshot::channel();
         let gone = || Refused::Gone(self.id.clone());
         self.tx
-            .send(Message::Samples { samples, reply })
+            .send(Message::Samples {
+                samples,
+                unparsed,
+                reply,
+            })
             .await
             .map_err(|_| gone())?;
         rx.await.map_err(|_| gone())?

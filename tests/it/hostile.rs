@@ -144,13 +144,14 @@ impl Served {
     }
 
     /// Alive, and back near where it started: memory within `rss_slack_kib`, descriptors
-    /// within a few.
+    /// within what the database pool may open meanwhile (8 connections, up to 3 descriptors
+    /// each on SQLite), far below the hundreds a leak of the probe's sockets would leave.
     async fn assert_recovered(&self, rss0: u64, fds0: usize, rss_slack_kib: u64) {
         let mut last = (0, 0);
         for _ in 0..100 {
             assert_eq!(self.healthz().await, Some(200), "the server answers");
             last = (self.rss_kib(), self.descriptors());
-            if last.0 <= rss0 + rss_slack_kib && last.1 <= fds0 + 4 {
+            if last.0 <= rss0 + rss_slack_kib && last.1 <= fds0 + 8 * 3 {
                 return;
             }
             tokio::time::sleep(Duration::from_millis(100)).await;

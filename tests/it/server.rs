@@ -235,16 +235,29 @@ async fn bad_input_gets_clear_errors_and_the_server_keeps_serving(db: Database) 
     let ok = |t: f64| json!({"t": t, "y": [0, 0, 0, 0], "tau": [0, 0, 0, 0]});
     let (c, b) = status_of(post(json!([ok(0.0), ok(0.01)]).to_string()).await.unwrap()).await;
     assert_eq!((c, b["accepted"].as_u64()), (200, Some(2)));
-    // Malformed JSON, NaN, infinity: the body is not JSON.
+    // Malformed JSON, NaN: the body is not JSON.
     for body in [
         "[{\"t\": 0.02,",
         "[{\"t\": NaN, \"y\": [0,0,0,0], \"tau\": [0,0,0,0]}]",
-        "[{\"t\": 1e999, \"y\": [0,0,0,0], \"tau\": [0,0,0,0]}]",
         "42",
     ] {
         let (c, b) = status_of(post(body.into()).await.unwrap()).await;
         assert_eq!(c, 400, "{body}: {b}");
     }
+    // A number beyond f64 is JSON, but not a sample: that sample is refused.
+    let (c, b) = status_of(
+        post("[{\"t\": 1e999, \"y\": [0,0,0,0], \"tau\": [0,0,0,0]}]".into())
+            .await
+            .unwrap(),
+    )
+    .await;
+    assert_eq!((c, b["rejected_count"].as_u64()), (200, Some(1)), "{b}");
+    assert!(
+        b["rejected"][0]["reason"]
+            .as_str()
+            .unwrap()
+            .contains("out of range")
+    );
     // Wrong lengths and time going backwards are rejected one by one.
     let batch = json!([
         ok(0.02),
@@ -591,9 +604,56 @@ async fn a_stalled_subscriber_stalls_nothing(db: Database) {
             .unwrap()
             .unwrap();
     }
-    // 4 vehicles × (raised + cleared), then 400 acknowledgements: enough to fill the stalled
-    // socket. The reader gets every event, in seq order, without gaps.
-    let total = 8 + 400;
+    // Then 100 more vehicles raise an alarm each; each alarm is acknowledged (with a long
+    // comment) and its vehicle deleted, which clears it: some 300 events of a few KB, enough
+    // to fill the stalled socket. The reader gets every event, in seq order, without gaps.
+    let mut tasks = vec![];
+    for k in 0..100u64 {
+        let id = format!("f{k}");
+        let token = register(&s, &id, default_config()).await;
+        let url = s.url.clone();
+        tasks.push(tokio::spawn(async move {
+            let mut ws = VehicleStream::connect(&url, &id, &token, true)
+                .await
+                .unwrap();
+            for chunk in faulted_run(10 + k, 20.0).chunks(500) {
+                ws.send(chunk).await.unwrap();
+            }
+        }));
+    }
+    for t in tasks {
+        tokio::time::timeout(Duration::from_secs(60), t)
+            .await
+            .unwrap()
+            .unwrap();
+    }
+    let active = get_json(&s, "/alarms?status=ACTIVE_UNACK&limit=500").await;
+    let active = active["items"].as_array().unwrap();
+    assert!(active.len() >= 90, "{}", active.len());
+    for a in active {
+        let r = http()
+            .post(s.api(&format!("/alarms/{}/ack", a["id"])))
+            .bearer_auth(ADMIN)
+            .json(&json!({"by": "op", "comment": "x".repeat(2000)}))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200);
+    }
+    for k in 0..100 {
+        let r = http()
+            .delete(s.api(&format!("/vehicles/f{k}")))
+            .bearer_auth(ADMIN)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 204);
+    }
+    let total = AlarmStream::connect(&s.url, ADMIN, None)
+        .await
+        .unwrap()
+        .last_seq as usize;
+    assert!(total > 300, "{total}");
     let collect = tokio::spawn(async move {
         let mut seqs = vec![];
         while seqs.len() < total {
@@ -602,26 +662,6 @@ async fn a_stalled_subscriber_stalls_nothing(db: Database) {
         }
         seqs
     });
-    eventually("the first alarm", || async {
-        !get_json(&s, "/alarms").await["items"]
-            .as_array()
-            .unwrap()
-            .is_empty()
-    })
-    .await;
-    let id = get_json(&s, "/alarms").await["items"][0]["id"]
-        .as_i64()
-        .unwrap();
-    for k in 0..400 {
-        let r = http()
-            .post(s.api(&format!("/alarms/{id}/ack")))
-            .bearer_auth(ADMIN)
-            .json(&json!({"by": "op", "comment": format!("check {k} {}", "x".repeat(500))}))
-            .send()
-            .await
-            .unwrap();
-        assert_eq!(r.status(), 200);
-    }
     let seqs = tokio::time::timeout(Duration::from_secs(30), collect)
         .await
         .unwrap()

@@ -455,11 +455,12 @@ macro_rules! backend {
                         let s = seq.next;
                         let row = sqlx::query(sqlx::AssertSqlSafe(
                             [
-                                "UPDATE alarms SET seq = $1, \
-                                 acked_at = COALESCE(acked_at, $2), acked_by = $3, \
-                                 comment = COALESCE($4, comment), \
+                                // Only the first acknowledgement is written: a second
+                                // would rewrite the audit of the first.
+                                "UPDATE alarms SET seq = $1, acked_at = $2, acked_by = $3, \
+                                 comment = $4, \
                                  status = CASE active WHEN 1 THEN 'ACTIVE_ACK' \
-                                 ELSE 'CLEARED_ACK' END WHERE id = $5",
+                                 ELSE 'CLEARED_ACK' END WHERE id = $5 AND acked_at IS NULL",
                                 RETURNING_ALARM,
                             ]
                             .concat(),

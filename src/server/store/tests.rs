@@ -188,6 +188,19 @@ async fn acks_change_the_status_and_keep_the_first_time(db: Database) {
     assert_eq!(stored.comment.as_deref(), Some("checked"));
     assert_eq!(stored.cleared_t, Some(3.0));
     assert_eq!(s.last_seq().await.unwrap(), 3, "the unknown id took no seq");
+    // A second acknowledgement rewrites none of the first's audit fields and is no event.
+    let r = commit(&s, &[ack("bob")]).await;
+    assert!(r[0].as_ref().unwrap().is_empty());
+    let again = s.alarm(id).await.unwrap().unwrap();
+    assert_eq!(
+        (
+            again.acked_by.as_deref(),
+            again.acked_at,
+            again.comment.as_deref()
+        ),
+        (Some("ana"), first, Some("checked"))
+    );
+    assert_eq!(s.last_seq().await.unwrap(), 3);
 }
 
 async fn a_failing_change_does_not_drop_its_batch(db: Database) {
