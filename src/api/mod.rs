@@ -48,7 +48,7 @@ impl Default for ApiConfig {
             max_frame_bytes: 1 << 20,
             max_connections: 20_000,
             request_timeout: Duration::from_secs(30),
-            send_timeout: Duration::from_secs(10),
+            send_timeout: Duration::from_secs(5),
         }
     }
 }

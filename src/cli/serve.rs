@@ -47,7 +47,7 @@ pub struct ServeArgs {
     pub header_timeout: f64,
     /// Seconds a WebSocket peer has to take each message (an ack, an alarm, a pong) before
     /// it is closed as not reading.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 5.0)]
     pub send_timeout: f64,
 }
 
