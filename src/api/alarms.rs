@@ -18,6 +18,7 @@ use crate::server::store::{AlarmQuery, Change};
 use crate::wire::AlarmMessage;
 use axum::Json;
 use axum::extract::rejection::{JsonRejection, PathRejection, QueryRejection};
+use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{Path, Query, State};
 use axum::response::Response;
@@ -155,8 +156,10 @@ pub async fn stream(
     State(state): State<AppState>,
     _: Operator,
     q: Result<Query<StreamQuery>, QueryRejection>,
-    ws: WebSocketUpgrade,
+    ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
+    // Authentication first: without a token the answer is 401, upgrade or not.
+    let ws = ws?;
     let Query(q) = q?;
     if q.since_seq.is_some_and(|s| s < 0) {
         return Err(ApiError::BadRequest(

@@ -29,6 +29,9 @@ pub enum ApiError {
     /// 413.
     #[error("{0}")]
     PayloadTooLarge(String),
+    /// 426: a WebSocket endpoint asked without a WebSocket upgrade.
+    #[error("{0}")]
+    UpgradeRequired(String),
     /// 503.
     #[error("{0}")]
     Unavailable(String),
@@ -66,6 +69,12 @@ impl ApiError {
                 "Payload too large",
                 d.clone(),
             ),
+            ApiError::UpgradeRequired(d) => (
+                StatusCode::UPGRADE_REQUIRED,
+                "upgrade-required",
+                "Upgrade required",
+                d.clone(),
+            ),
             ApiError::Unavailable(d) => (
                 StatusCode::SERVICE_UNAVAILABLE,
                 "unavailable",
@@ -82,6 +91,14 @@ impl ApiError {
                 )
             }
         }
+    }
+}
+
+impl From<axum::extract::ws::rejection::WebSocketUpgradeRejection> for ApiError {
+    fn from(e: axum::extract::ws::rejection::WebSocketUpgradeRejection) -> Self {
+        ApiError::UpgradeRequired(format!(
+            "this endpoint is a WebSocket: connect with `Upgrade: websocket` ({e})"
+        ))
     }
 }
 

@@ -15,6 +15,7 @@ use axum::Json;
 use axum::body::Bytes;
 use axum::extract::State;
 use axum::extract::rejection::BytesRejection;
+use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::response::Response;
 use std::sync::Arc;
@@ -37,8 +38,10 @@ pub async fn post_samples(
 pub async fn stream(
     State(state): State<AppState>,
     Device(v): Device,
-    ws: WebSocketUpgrade,
+    ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
+    // Authentication first: without a token the answer is 401, upgrade or not.
+    let ws = ws?;
     let permit = state
         .ingest_permits
         .clone()

@@ -79,12 +79,20 @@ fn problem_responses(codes: &[&str]) -> Value {
 fn op(summary: &str, ok: (&str, &str), errors: &[&str], extra: Value) -> Value {
     let mut responses = problem_responses(errors);
     responses[ok.0] = json!({"description": ok.1});
-    let mut o = json!({"summary": summary, "responses": responses});
+    let mut o = json!({"summary": summary});
     if let Value::Object(m) = extra {
         for (k, v) in m {
-            o[k] = v;
+            // More responses add to the problem responses; they never replace them.
+            if let ("responses", Value::Object(more)) = (k.as_str(), &v) {
+                for (code, r) in more {
+                    responses[code] = r.clone();
+                }
+            } else {
+                o[k] = v;
+            }
         }
     }
+    o["responses"] = responses;
     o
 }
 
@@ -152,13 +160,13 @@ pub fn spec() -> Value {
             },
             "/api/v1/vehicles/{id}/samples": {"post": op("Post a batch of samples (JSON array or NDJSON); device token", ("200", "BatchResult"), &["400", "401", "403", "404", "413"],
                 json!({"parameters": [id_param("id", "string")], "requestBody": body(json!({"type": "array", "items": {"$ref": "#/components/schemas/Sample"}}))}))},
-            "/api/v1/vehicles/{id}/stream": {"get": op("Vehicle sample stream (WebSocket). Text frames: a sample or an array; binary frames: 72-byte records of 9 little-endian f64 (t, x, y, theta, theta_dot, tau1..tau4). Server sends hello {last_t} then an ack {last_t, accepted, rejected} per frame. Close codes 1007 invalid frame, 1009 too big, 1008 deleted, 1001 shutdown.", ("101", "switching protocols"), &["401", "403", "404", "503"],
+            "/api/v1/vehicles/{id}/stream": {"get": op("Vehicle sample stream (WebSocket). Text frames: a sample or an array; binary frames: 72-byte records of 9 little-endian f64 (t, x, y, theta, theta_dot, tau1..tau4). Server sends hello {last_t} then an ack {last_t, accepted, rejected} per frame. Close codes 1007 invalid frame, 1009 too big, 1008 deleted, 1001 shutdown.", ("101", "switching protocols"), &["401", "403", "404", "426", "503"],
                 json!({"parameters": [id_param("id", "string"), query("access_token", "string", "device token for clients that cannot set headers")]}))},
             "/api/v1/alarms": {"get": op("Alarm history, newest first, cursor pagination: {items, next_cursor}", ("200", "page"), &["400", "401", "403"],
-                json!({"parameters": [query("vehicle", "string", ""), query_enum("status", StatusFilter::NAMES, "one status, or ACTIVE / CLEARED for both of a kind"), query_enum("kind", KindName::NAMES, "every actuator of actuator_fault, or one kind"), query("since", "string", "raised at or after (RFC 3339 UTC)"), query("limit", "integer", "1..500, default 50"), query("cursor", "string", "next_cursor of the previous page")]}))},
+                json!({"parameters": [query("vehicle", "string", ""), query_enum("status", StatusFilter::NAMES, "one status, or ACTIVE / CLEARED for both of a kind"), query_enum("kind", KindName::NAMES, "every actuator of actuator_fault, or one kind"), json!({"name": "since", "in": "query", "required": false, "schema": {"type": "string", "format": "date-time", "pattern": "^[0-9]{4}-[0-9]{2}-[0-9]{2}T[0-9]{2}:[0-9]{2}:[0-9]{2}(\\.[0-9]{1,9})?(Z|\\+00:00)$"}, "description": "raised at or after (RFC 3339 UTC)"}), json!({"name": "limit", "in": "query", "required": false, "schema": {"type": "integer", "minimum": 1, "maximum": 500}, "description": "default 50"}), json!({"name": "cursor", "in": "query", "required": false, "schema": {"type": "string", "pattern": "^[0-9]+$"}, "description": "next_cursor of the previous page"})]}))},
             "/api/v1/alarms/{id}/ack": {"post": op("Acknowledge an alarm (once: a second acknowledgement is 409 and the first stands)", ("200", "the alarm"), &["400", "401", "403", "404", "409"],
-                json!({"parameters": [id_param("id", "integer")], "requestBody": body(json!({"type": "object", "required": ["by"], "properties": {"by": {"type": "string"}, "comment": {"type": "string"}}}))}))},
-            "/api/v1/alarms/stream": {"get": op(&format!("Live alarm events (WebSocket): hello {{last_seq}}, then {{type: alarm, seq, event ({}), alarm}}; since_seq replays from the store first; {{type: resync}} after falling behind", EventKind::NAMES.join(" | ")), ("101", "switching protocols"), &["400", "401", "403", "503"],
+                json!({"parameters": [id_param("id", "integer")], "requestBody": body(json!({"type": "object", "required": ["by"], "additionalProperties": false, "properties": {"by": {"type": "string", "minLength": 1, "maxLength": 200, "pattern": "\\S"}, "comment": {"type": ["string", "null"], "maxLength": 2000}}}))}))},
+            "/api/v1/alarms/stream": {"get": op(&format!("Live alarm events (WebSocket): hello {{last_seq}}, then {{type: alarm, seq, event ({}), alarm}}; since_seq replays from the store first; {{type: resync}} after falling behind", EventKind::NAMES.join(" | ")), ("101", "switching protocols"), &["400", "401", "403", "426", "503"],
                 json!({"parameters": [query("since_seq", "integer", "replay events after this seq"), query("access_token", "string", "operator token for browsers (same origin only)")]}))},
             "/healthz": {"get": op("Health: the server and its database", ("200", "{status: ok, vehicles, database: {backend, reachable, latency_ms}}; 503 with status degraded when the database does not answer"), &[], json!({"security": []}))},
             "/metrics": {"get": op("Prometheus metrics", ("200", "text/plain"), &[], json!({"security": []}))},

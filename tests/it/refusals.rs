@@ -9,7 +9,53 @@ ugv_fdi::on_both_backends!(
     impossible_timestamps_are_refused,
     samples_that_do_not_parse_are_refused_counted_and_listed_within_a_bound,
     a_second_acknowledgement_leaves_the_first_standing,
+    websocket_endpoints_answer_a_plain_get_with_a_problem,
 );
+
+/// A plain GET on a WebSocket endpoint: 401 without a token (as any request), 426 with one,
+/// problem+json both, and the description documents both.
+async fn websocket_endpoints_answer_a_plain_get_with_a_problem(db: Database) {
+    let s = TestServer::start(config(&db)).await;
+    let token = register(&s, "ugv1", default_config()).await;
+    for (path, good) in [
+        ("/alarms/stream", ADMIN.to_string()),
+        ("/vehicles/ugv1/stream", token),
+    ] {
+        for (bearer, code) in [(None, 401), (Some(good.as_str()), 426)] {
+            let mut r = http().get(s.api(path));
+            if let Some(b) = bearer {
+                r = r.bearer_auth(b);
+            }
+            let r = r.send().await.unwrap();
+            assert_eq!(r.status().as_u16(), code, "{path}");
+            assert_eq!(
+                r.headers()["content-type"],
+                "application/problem+json",
+                "{path}"
+            );
+        }
+    }
+    let spec = http()
+        .get(format!("{}/openapi.json", s.url))
+        .send()
+        .await
+        .unwrap()
+        .json::<Value>()
+        .await
+        .unwrap();
+    let paths = &spec["paths"];
+    for code in ["101", "401", "426"] {
+        assert!(paths["/api/v1/alarms/stream"]["get"]["responses"][code].is_object());
+        assert!(paths["/api/v1/vehicles/{id}/stream"]["get"]["responses"][code].is_object());
+    }
+    for code in ["200", "201", "400", "401", "403", "413"] {
+        assert!(
+            paths["/api/v1/vehicles/{id}"]["put"]["responses"][code].is_object(),
+            "PUT documents {code}"
+        );
+    }
+    s.stop().await;
+}
 
 async fn put(s: &TestServer, id: &str, body: Value) -> (u16, Value) {
     let r = http()
