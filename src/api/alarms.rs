@@ -158,14 +158,15 @@ pub async fn stream(
     q: Result<Query<StreamQuery>, QueryRejection>,
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
-    // Authentication first: without a token the answer is 401, upgrade or not.
-    let ws = ws?;
+    // Authentication first (an extractor): without a token the answer is 401, upgrade or
+    // not. Then the query, then the upgrade: a bad query is 400 however it is asked.
     let Query(q) = q?;
     if q.since_seq.is_some_and(|s| s < 0) {
         return Err(ApiError::BadRequest(
             "since_seq must be non-negative".into(),
         ));
     }
+    let ws = ws?;
     let permit = state
         .subscriber_permits
         .clone()

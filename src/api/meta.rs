@@ -97,7 +97,15 @@ fn op(summary: &str, ok: (&str, &str), errors: &[&str], extra: Value) -> Value {
 }
 
 fn id_param(name: &str, kind: &str) -> Value {
-    json!({"name": name, "in": "path", "required": true, "schema": {"type": kind}})
+    let schema = match kind {
+        // Alarm ids are positive 64-bit integers.
+        "integer" => {
+            json!({"type": "integer", "format": "int64", "minimum": 1, "maximum": i64::MAX})
+        }
+        // Vehicle ids: see `vehicles::valid_id`.
+        _ => json!({"type": "string", "pattern": "^[A-Za-z0-9_.-]{1,64}$"}),
+    };
+    json!({"name": name, "in": "path", "required": true, "schema": schema})
 }
 
 fn query(name: &str, kind: &str, desc: &str) -> Value {
@@ -154,7 +162,7 @@ pub fn spec() -> Value {
             "/api/v1/vehicles/{id}": {
                 "parameters": [id_param("id", "string")],
                 "put": op("Register (201, returns the device token once) or update (200) a vehicle", ("200", "updated"), &["400", "401", "403", "413"],
-                          json!({"requestBody": body(json!({"$ref": "#/components/schemas/VehicleConfig"})), "responses": {"201": {"description": "created: {id, token, ...status}"}}})),
+                          json!({"requestBody": {"required": false, "description": "every field optional; no body registers with the defaults", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/VehicleConfig"}}}}, "responses": {"201": {"description": "created: {id, token, ...status}"}}})),
                 "get": op("A vehicle's live status: state, isolated actuator, residuals, thresholds, friction, last sample, counts", ("200", "status"), &["401", "403", "404"], json!({})),
                 "delete": op("Delete a vehicle", ("204", "deleted"), &["401", "403", "404"], json!({}))
             },
