@@ -226,16 +226,20 @@ async fn a_ping_flood_without_reading_costs_bounded_memory_and_is_closed(db: Dat
     );
     let (rss0, fds0) = (s.rss_kib(), s.descriptors());
 
-    // Pings, as fast as the socket takes them, never reading a pong, for up to 10 s.
+    // Pings, as fast as the socket takes them (masked frames written straight to the socket,
+    // 64 KiB at a time), never reading a pong, until the server closes the connection.
+    let mut ping = vec![0x89, 0x80 | 125, 1, 2, 3, 4];
+    ping.extend((0..125u8).map(|k| k ^ [1, 2, 3, 4][usize::from(k % 4)]));
+    let chunk = ping.repeat(64 * 1024 / ping.len());
     let start = Instant::now();
     let mut peak = rss0;
-    let mut closed = false;
-    while start.elapsed() < Duration::from_secs(10) {
-        let ping = WsMessage::Ping(vec![7u8; 125].into());
-        match tokio::time::timeout(Duration::from_millis(20), ws.send(ping)).await {
+    let mut closed = None;
+    while start.elapsed() < Duration::from_secs(30) {
+        let raw = ws.get_mut();
+        match tokio::time::timeout(Duration::from_millis(100), raw.write_all(&chunk)).await {
             Ok(Ok(())) | Err(_) => {}
             Ok(Err(_)) => {
-                closed = true;
+                closed = Some(start.elapsed());
                 break;
             }
         }
@@ -245,19 +249,9 @@ async fn a_ping_flood_without_reading_costs_bounded_memory_and_is_closed(db: Dat
         peak < rss0 + 20 * 1024,
         "RSS grew from {rss0} KiB to {peak} KiB"
     );
-    // The server closed it (or does so now): reading finds the end after the queued pongs.
-    if !closed {
-        let end = tokio::time::timeout(Duration::from_secs(15), async {
-            while let Some(Ok(m)) = ws.next().await {
-                if let WsMessage::Close(Some(c)) = m {
-                    assert_eq!(u16::from(c.code), 1008, "{c:?}");
-                    break;
-                }
-            }
-        })
-        .await;
-        assert!(end.is_ok(), "the connection was not closed");
-    }
+    // Closed after the send timeout (2 s here) once the socket stopped taking pongs.
+    let closed = closed.expect("the server never closed a peer that does not read");
+    assert!(closed < Duration::from_secs(15), "closed after {closed:?}");
     drop(ws);
     s.assert_recovered(rss0, fds0, 20 * 1024).await;
     s.stop().await;

@@ -716,9 +716,15 @@ async fn reconnect_resumes_without_loss_or_duplicates(db: Database) {
     let v = get_json(&s, "/vehicles/ugv1").await;
     assert_eq!(v["samples_processed"], run.len());
     assert_eq!(v["samples_rejected"], 0);
-    // The stale alarm cleared when samples resumed.
-    let stale = get_json(&s, "/alarms?kind=stale").await;
-    assert_eq!(stale["items"][0]["status"], "CLEARED_UNACK");
+    // The stale alarm cleared when samples resumed (committed a moment after the ack; a
+    // loaded machine may have let the vehicle go stale again between rounds, and that one
+    // cleared too).
+    eventually("every stale alarm to be cleared", || async {
+        let stale = get_json(&s, "/alarms?kind=stale").await;
+        let items = stale["items"].as_array().unwrap().clone();
+        !items.is_empty() && items.iter().all(|a| a["status"] == "CLEARED_UNACK")
+    })
+    .await;
     s.stop().await;
 }
 
