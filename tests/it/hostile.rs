@@ -381,15 +381,20 @@ async fn a_second_stream_of_a_vehicle_replaces_the_first(db: Database) {
     ));
     assert_eq!(s.samples_processed("twice").await, 10);
 
-    // Many at once: one stays, the others are told why.
+    // Many at once: the last to be claimed stays (which one that is depends on the order
+    // their upgrades ran), the others are told why.
     let mut many = Vec::new();
     for _ in 0..50 {
         many.push(vehicle_socket(&s, "twice", &token).await);
     }
     let mut replaced = 0;
-    for ws in many.iter_mut().take(49) {
-        if let Some(WsMessage::Text(_)) = next_data(ws).await
-            && let Some(WsMessage::Close(Some(c))) = next_data(ws).await
+    for ws in many.iter_mut() {
+        assert!(
+            matches!(next_data(ws).await, Some(WsMessage::Text(_))),
+            "hello"
+        );
+        if let Ok(Some(WsMessage::Close(Some(c)))) =
+            tokio::time::timeout(Duration::from_secs(2), next_data(ws)).await
         {
             replaced += usize::from(c.reason.contains("replaced"));
         }

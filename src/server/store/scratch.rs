@@ -171,8 +171,17 @@ where
     let Some(scratch) = ScratchDatabase::for_test(backend, label).await else {
         return;
     };
-    test(scratch.database().clone()).await;
+    // A test that hangs fails instead, so that CI ends.
+    if tokio::time::timeout(TEST_LIMIT, test(scratch.database().clone()))
+        .await
+        .is_err()
+    {
+        panic!("{label} on {backend}: still running after {TEST_LIMIT:?}");
+    }
 }
+
+/// The longest a test on a scratch database may run.
+const TEST_LIMIT: std::time::Duration = std::time::Duration::from_secs(300);
 
 /// Runs SQL the store has no operation for, on its own connection (test set-up: triggers,
 /// forged rows). Several statements may be separated by semicolons.
