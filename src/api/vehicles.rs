@@ -44,8 +44,14 @@ pub async fn put(
     let Path(id) = path?;
     valid_id(&id)?;
     let body = body?;
-    let config: VehicleConfig = if body.iter().all(u8::is_ascii_whitespace) {
+    let first = body.iter().find(|b| !b.is_ascii_whitespace());
+    let config: VehicleConfig = if first.is_none() {
         VehicleConfig::default()
+    } else if first != Some(&b'{') {
+        // serde would also read a struct from an array of its fields, in order.
+        return Err(ApiError::BadRequest(
+            "a vehicle configuration is a JSON object".into(),
+        ));
     } else {
         serde_json::from_slice(&body)
             .map_err(|e| ApiError::BadRequest(format!("invalid vehicle configuration: {e}")))?

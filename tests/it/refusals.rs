@@ -84,6 +84,10 @@ async fn a_configuration_that_cannot_alarm_is_refused_with_its_field(db: Databas
         let detail = problem["detail"].as_str().unwrap();
         assert!(detail.contains(field), "{body}: {detail}");
     }
+    // serde would read the struct from an array of its fields; a configuration is an object.
+    let (status, problem) = put(&s, "odd", json!([null, null])).await;
+    assert_eq!(status, 400, "{problem}");
+    assert!(problem["detail"].as_str().unwrap().contains("JSON object"));
     let v = get_json(&s, "/vehicles").await;
     assert_eq!(v["items"].as_array().map(Vec::len), Some(0), "{v}");
     assert_eq!(put(&s, "fine", default_config()).await.0, 201);
