@@ -125,20 +125,18 @@ impl AsyncWrite for Counted {
 
 /// Accepts connections until `cancel`, serving each on its own tracked task; then asks every
 /// open HTTP connection to finish its request in flight and close.
+/// `max` is [`ConnectionLimits::resolved_max`], resolved once when the server opened.
 pub async fn accept_loop(
     listener: TcpListener,
     app: Router,
-    limits: ConnectionLimits,
+    max: usize,
+    header_timeout: Duration,
     metrics: Arc<Metrics>,
     tasks: TaskTracker,
     cancel: CancellationToken,
 ) -> io::Result<()> {
-    let max = limits.resolved_max();
     let permits = Arc::new(Semaphore::new(max));
-    tracing::info!(
-        "at most {max} connections; headers within {:?}",
-        limits.header_timeout
-    );
+    tracing::info!("at most {max} connections; headers within {header_timeout:?}");
     loop {
         let accepted = tokio::select! {
             a = listener.accept() => a,
@@ -178,7 +176,7 @@ pub async fn accept_loop(
         tasks.spawn(async move {
             let mut http = hyper::server::conn::http1::Builder::new();
             http.timer(TokioTimer::new())
-                .header_read_timeout(limits.header_timeout)
+                .header_read_timeout(header_timeout)
                 .max_buf_size(MAX_BUFFER_BYTES);
             let conn = http.serve_connection(io, service).with_upgrades();
             tokio::pin!(conn);

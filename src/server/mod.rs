@@ -88,7 +88,7 @@ pub enum ServerError {
 pub struct Server {
     state: AppState,
     store: Store,
-    connections: ConnectionLimits,
+    header_timeout: Duration,
     tasks: TaskTracker,
     cancel: CancellationToken,
 }
@@ -170,10 +170,7 @@ impl Server {
         Ok(Self {
             state,
             store,
-            connections: ConnectionLimits {
-                max: Some(connection_limit),
-                ..config.connections
-            },
+            header_timeout: config.connections.header_timeout,
             tasks,
             cancel,
         })
@@ -204,7 +201,8 @@ impl Server {
         let served = connections::accept_loop(
             listener,
             app,
-            self.connections,
+            self.state.connection_limit,
+            self.header_timeout,
             self.state.metrics.clone(),
             self.tasks.clone(),
             self.cancel.clone(),

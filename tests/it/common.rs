@@ -70,6 +70,32 @@ pub async fn next_json(sub: &mut AlarmStream) -> Value {
     serde_json::to_value(sub.next_alarm().await.unwrap()).unwrap()
 }
 
+/// The Prometheus text of the server at `base` (`http://HOST:PORT`).
+pub async fn metrics_text(base: &str) -> String {
+    http()
+        .get(format!("{base}/metrics"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap()
+}
+
+/// The value of one series (name and labels, as rendered) in a Prometheus text.
+pub fn sample(text: &str, series: &str) -> f64 {
+    text.lines()
+        .find_map(|l| l.strip_prefix(series)?.strip_prefix(' '))
+        .unwrap_or_else(|| panic!("{series} missing in\n{text}"))
+        .parse()
+        .unwrap()
+}
+
+/// The value of one series of the server at `base`.
+pub async fn metric(base: &str, series: &str) -> f64 {
+    sample(&metrics_text(base).await, series)
+}
+
 pub fn http() -> reqwest::Client {
     reqwest::Client::new()
 }

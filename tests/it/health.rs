@@ -1,7 +1,7 @@
 //! What an operator's monitoring sees of the database: `/healthz` says whether it answers,
 //! `/metrics` shows the pool's levels and the wait for a connection.
 
-use crate::common::{TestServer, config, http};
+use crate::common::{TestServer, config, http, metrics_text, sample};
 use serde_json::Value;
 use ugv_fdi::server::store::scratch::execute;
 use ugv_fdi::server::store::{Backend, Database};
@@ -17,26 +17,6 @@ async fn healthz(s: &TestServer) -> (u16, Value) {
     (r.status().as_u16(), r.json().await.unwrap())
 }
 
-async fn metrics(s: &TestServer) -> String {
-    http()
-        .get(format!("{}/metrics", s.url))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap()
-}
-
-/// The value of one sample line of the Prometheus text.
-fn sample(text: &str, series: &str) -> f64 {
-    text.lines()
-        .find_map(|l| l.strip_prefix(series)?.strip_prefix(' '))
-        .unwrap_or_else(|| panic!("{series} missing in\n{text}"))
-        .parse()
-        .unwrap()
-}
-
 async fn health_and_metrics_report_the_database(db: Database) {
     let mut cfg = config(&db);
     cfg.db_pool = 3;
@@ -48,7 +28,7 @@ async fn health_and_metrics_report_the_database(db: Database) {
     assert_eq!(h["database"]["reachable"], true);
     assert!(h["database"]["latency_ms"].as_f64().unwrap() >= 0.0);
 
-    let m = metrics(&s).await;
+    let m = metrics_text(&s.url).await;
     let label = format!("{{backend=\"{}\"}}", db.backend());
     assert_eq!(sample(&m, &format!("ugv_fdi_db_pool_max{label}")), 3.0);
     let size = sample(&m, &format!("ugv_fdi_db_pool_connections{label}"));

@@ -117,17 +117,7 @@ impl Served {
     }
 
     async fn metric(&self, name: &str) -> f64 {
-        let text = client()
-            .get(format!("{}/metrics", self.url))
-            .send()
-            .await
-            .unwrap()
-            .text()
-            .await
-            .unwrap();
-        text.lines()
-            .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
-            .unwrap_or_else(|| panic!("{name} missing"))
+        crate::common::metric(&self.url, name).await
     }
 
     async fn samples_processed(&self, id: &str) -> u64 {

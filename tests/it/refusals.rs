@@ -1,6 +1,6 @@
 //! Input the server must refuse, each with a clear error, and what it must count.
 
-use crate::common::{ADMIN, TestServer, config, default_config, get_json, http, register};
+use crate::common::{ADMIN, TestServer, config, default_config, get_json, http, metric, register};
 use serde_json::{Value, json};
 use ugv_fdi::server::store::Database;
 
@@ -124,20 +124,6 @@ async fn impossible_timestamps_are_refused(db: Database) {
     s.stop().await;
 }
 
-async fn metric(s: &TestServer, name: &str) -> f64 {
-    let text = http()
-        .get(format!("{}/metrics", s.url))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
-    text.lines()
-        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.parse().ok())
-        .unwrap()
-}
-
 async fn samples_that_do_not_parse_are_refused_counted_and_listed_within_a_bound(db: Database) {
     let s = TestServer::start(config(&db)).await;
     let token = register(&s, "ugv1", default_config()).await;
@@ -184,7 +170,10 @@ async fn samples_that_do_not_parse_are_refused_counted_and_listed_within_a_bound
     let v = get_json(&s, "/vehicles/ugv1").await;
     assert_eq!(v["samples_rejected"], 20_001, "{v}");
     assert_eq!(v["samples_processed"], 2);
-    assert_eq!(metric(&s, "ugv_fdi_samples_rejected_total").await, 20_001.0);
+    assert_eq!(
+        metric(&s.url, "ugv_fdi_samples_rejected_total").await,
+        20_001.0
+    );
     s.stop().await;
 }
 

@@ -550,19 +550,7 @@ async fn stalled_subscriber(
 }
 
 async fn open_subscribers(s: &TestServer) -> u64 {
-    let m = http()
-        .get(format!("{}/metrics", s.url))
-        .send()
-        .await
-        .unwrap()
-        .text()
-        .await
-        .unwrap();
-    let line = m
-        .lines()
-        .find(|l| l.starts_with("ugv_fdi_open_connections{kind=\"alarms\"}"))
-        .unwrap();
-    line.rsplit(' ').next().unwrap().parse().unwrap()
+    metric(&s.url, "ugv_fdi_open_connections{kind=\"alarms\"}").await as u64
 }
 
 /// A subscriber that never reads neither stalls ingestion nor the other subscribers; one that

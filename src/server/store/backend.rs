@@ -342,30 +342,33 @@ macro_rules! backend {
                 const INSERT: &str = "INSERT INTO alarms (seq, vehicle, kind, actuator, status, \
                      active, raised_t, raised_at, residuals, thresholds) \
                      VALUES ($1, $2, $3, $4, $5, 1, $6, $7, $8, $9)";
+                // The new row's values, bound once for both forms of the statement.
+                let insert = |tail: &[&str]| {
+                    let sql = std::iter::once(INSERT)
+                        .chain(tail.iter().copied())
+                        .collect::<String>();
+                    sqlx::query(sqlx::AssertSqlSafe(sql))
+                        .bind(seq)
+                        .bind(vehicle)
+                        .bind(kind.name().as_str())
+                        .bind(kind.actuator().map(i64::from))
+                        .bind(AlarmStatus::ActiveUnack.as_str())
+                        .bind(t)
+                        .bind(now)
+                        .bind(json4(residuals))
+                        .bind(json4(thresholds))
+                };
                 if $upsert {
                     // The conflict target repeats the partial unique index, WHERE included;
                     // xmax is 0 on a row this statement inserted.
-                    let row = sqlx::query(sqlx::AssertSqlSafe(
-                        [
-                            INSERT,
-                            " ON CONFLICT (vehicle, kind, (COALESCE(actuator, 0))) \
-                             WHERE active = 1 \
-                             DO UPDATE SET seq = EXCLUDED.seq, residuals = EXCLUDED.residuals, \
-                             thresholds = EXCLUDED.thresholds",
-                            RETURNING_ALARM,
-                            ", (xmax = 0) AS inserted",
-                        ]
-                        .concat(),
-                    ))
-                    .bind(seq)
-                    .bind(vehicle)
-                    .bind(kind.name().as_str())
-                    .bind(kind.actuator().map(i64::from))
-                    .bind(AlarmStatus::ActiveUnack.as_str())
-                    .bind(t)
-                    .bind(now)
-                    .bind(json4(residuals))
-                    .bind(json4(thresholds))
+                    let row = insert(&[
+                        " ON CONFLICT (vehicle, kind, (COALESCE(actuator, 0))) \
+                         WHERE active = 1 \
+                         DO UPDATE SET seq = EXCLUDED.seq, residuals = EXCLUDED.residuals, \
+                         thresholds = EXCLUDED.thresholds",
+                        RETURNING_ALARM,
+                        ", (xmax = 0) AS inserted",
+                    ])
                     .fetch_one(&mut **tx)
                     .await?;
                     let event = if row.try_get::<bool, _>("inserted")? {
@@ -393,18 +396,7 @@ macro_rules! backend {
                     .await?;
                     return Ok((alarm(&row)?, EventKind::Updated));
                 }
-                let row = sqlx::query(sqlx::AssertSqlSafe([INSERT, RETURNING_ALARM].concat()))
-                    .bind(seq)
-                    .bind(vehicle)
-                    .bind(kind.name().as_str())
-                    .bind(kind.actuator().map(i64::from))
-                    .bind(AlarmStatus::ActiveUnack.as_str())
-                    .bind(t)
-                    .bind(now)
-                    .bind(json4(residuals))
-                    .bind(json4(thresholds))
-                    .fetch_one(&mut **tx)
-                    .await?;
+                let row = insert(&[RETURNING_ALARM]).fetch_one(&mut **tx).await?;
                 Ok((alarm(&row)?, EventKind::Raised))
             }
 
@@ -427,10 +419,15 @@ macro_rules! backend {
                         let s = seq.take();
                         let (alarm, event) =
                             raise(tx, vehicle, *kind, *t, *residuals, *thresholds, s, now).await?;
-                        entries.push(Entry { seq: s, event, alarm });
+                        entries.push(Entry {
+                            seq: s,
+                            event,
+                            alarm,
+                        });
                     }
                     Change::Clear { vehicle, kind, t } => {
-                        if let Some((id, status)) = active(tx, vehicle, Some(*kind)).await?.first() {
+                        if let Some((id, status)) = active(tx, vehicle, Some(*kind)).await?.first()
+                        {
                             let s = seq.take();
                             let alarm = clear(tx, *id, status, *t, s, now).await?;
                             entries.push(Entry {
