@@ -3,6 +3,7 @@
 //! a seed), their reference paths and formations, and the one verdict on what a detector made
 //! of a run. No I/O: the tests, the scenarios and the fleet clients build on it.
 
+pub mod acceptance;
 pub mod control;
 pub mod evaluate;
 pub mod formation;
