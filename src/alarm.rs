@@ -22,6 +22,24 @@ pub struct UnknownName {
     pub expected: &'static [&'static str],
 }
 
+/// The OpenAPI schema of a type spelled as one of its `NAMES`.
+macro_rules! names_schema {
+    ($ty:ident) => {
+        #[cfg(feature = "server")]
+        impl utoipa::PartialSchema for $ty {
+            fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+                utoipa::openapi::ObjectBuilder::new()
+                    .schema_type(utoipa::openapi::Type::String)
+                    .enum_values(Some(Self::NAMES.iter().copied()))
+                    .into()
+            }
+        }
+
+        #[cfg(feature = "server")]
+        impl utoipa::ToSchema for $ty {}
+    };
+}
+
 /// Implements `as_str`, `Display`, `FromStr` and `ALL` for a field-less enum from one table of
 /// (variant, name), so that the wire, the database and the API description spell it alike.
 macro_rules! named {
@@ -61,6 +79,8 @@ macro_rules! named {
                 s.serialize_str(self.as_str())
             }
         }
+
+        names_schema!($ty);
 
         impl<'de> Deserialize<'de> for $ty {
             fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
@@ -104,6 +124,30 @@ pub enum AlarmKind {
     /// The vehicle has sent nothing for the stale interval.
     Stale,
 }
+
+/// `{kind, actuator}`, as the wire and the database spell an [`AlarmKind`].
+#[cfg(feature = "server")]
+impl utoipa::PartialSchema for AlarmKind {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::{ObjectBuilder, Type, schema::SchemaType};
+        ObjectBuilder::new()
+            .property("kind", <KindName as utoipa::PartialSchema>::schema())
+            .required("kind")
+            .property(
+                "actuator",
+                ObjectBuilder::new()
+                    .schema_type(SchemaType::from_iter([Type::Integer, Type::Null]))
+                    .minimum(Some(1))
+                    .maximum(Some(4))
+                    .description(Some("1..4 for actuator_fault, null for the other kinds")),
+            )
+            .required("actuator")
+            .into()
+    }
+}
+
+#[cfg(feature = "server")]
+impl utoipa::ToSchema for AlarmKind {}
 
 /// A `kind` and `actuator` pair that does not name an [`AlarmKind`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -268,6 +312,8 @@ impl StatusFilter {
     ];
 }
 
+names_schema!(StatusFilter);
+
 impl FromStr for StatusFilter {
     type Err = UnknownName;
     fn from_str(s: &str) -> Result<Self, UnknownName> {
@@ -312,6 +358,7 @@ named!(
 
 /// One alarm as stored and as served: at most one is active per vehicle and kind.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 pub struct Alarm {
     /// Its id, for acknowledgement and paging.
     pub id: i64,

@@ -19,6 +19,7 @@
 
 #![warn(missing_docs)]
 
+use crate::parameters::{InvalidParameter, Parameter, Range, Ranged};
 use nalgebra::{Matrix3x4, Matrix4x6, Matrix6, Matrix6x4, Vector4, Vector6};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{PI, TAU};
@@ -26,13 +27,16 @@ use std::f64::consts::{PI, TAU};
 /// One measurement: vehicle time (s), `y = [x, y, θ, θ̇]` (m, m, rad, rad/s) and the commanded
 /// wheel torques (N·m).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Sample {
     /// Vehicle time, s.
     pub t: f64,
     /// `[x, y, θ, θ̇]`: the output y = C x of eq. 7.
+    #[cfg_attr(feature = "server", schema(min_items = 4, max_items = 4))]
     pub y: [f64; 4],
     /// Commanded wheel torques τ1..τ4, N·m.
+    #[cfg_attr(feature = "server", schema(min_items = 4, max_items = 4))]
     pub tau: [f64; 4],
 }
 
@@ -47,6 +51,7 @@ impl Sample {
 
 /// What a sample's torques are, when the robot controls faster than it streams.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 #[cfg_attr(feature = "tools", derive(clap::ValueEnum))]
 pub enum TorqueMeaning {
@@ -61,6 +66,7 @@ pub enum TorqueMeaning {
 
 /// Standard deviations of the sensor noise on y = [x, y, θ, θ̇].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct NoiseModel {
     /// m
@@ -84,84 +90,36 @@ impl Default for NoiseModel {
     }
 }
 
+// A noise this large would make every threshold infinite: a detector unable to alarm.
+impl Ranged for NoiseModel {
+    const PARAMETERS: &'static [Parameter<Self>] = &[
+        Parameter {
+            name: "x",
+            value: |n| Some(n.x),
+            range: Range::closed(0.0, 10.0, "0 to 10 m"),
+        },
+        Parameter {
+            name: "y",
+            value: |n| Some(n.y),
+            range: Range::closed(0.0, 10.0, "0 to 10 m"),
+        },
+        Parameter {
+            name: "theta",
+            value: |n| Some(n.theta),
+            range: Range::closed(0.0, PI, "0 to π rad"),
+        },
+        Parameter {
+            name: "theta_dot",
+            value: |n| Some(n.theta_dot),
+            range: Range::closed(0.0, 100.0, "0 to 100 rad/s"),
+        },
+    ];
+}
+
 impl NoiseModel {
     /// `[σ_x, σ_y, σ_θ, σ_θ̇]`.
     pub fn sigma(&self) -> [f64; 4] {
         [self.x, self.y, self.theta, self.theta_dot]
-    }
-}
-
-/// A parameter outside the range in which the model means anything.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{name} must be {expected}, got {value}")]
-pub struct InvalidParameter {
-    /// The parameter's name as it is spelled in configuration files and requests.
-    pub name: &'static str,
-    /// The value given.
-    pub value: f64,
-    /// What it must be, e.g. "a positive finite number".
-    pub expected: &'static str,
-}
-
-impl InvalidParameter {
-    /// Checks `value > 0` and finite.
-    pub fn positive(name: &'static str, value: f64) -> Result<(), Self> {
-        Self::check(
-            name,
-            value,
-            value.is_finite() && value > 0.0,
-            "a positive finite number",
-        )
-    }
-
-    /// Checks `value >= 0` and finite.
-    pub fn non_negative(name: &'static str, value: f64) -> Result<(), Self> {
-        Self::check(
-            name,
-            value,
-            value.is_finite() && value >= 0.0,
-            "a non-negative finite number",
-        )
-    }
-
-    /// Checks `lo <= value <= hi`: the range in which the model stays physical and its
-    /// arithmetic finite. `expected` says the range in words, with its unit.
-    pub fn within(
-        name: &'static str,
-        value: f64,
-        lo: f64,
-        hi: f64,
-        expected: &'static str,
-    ) -> Result<(), Self> {
-        Self::check(name, value, (lo..=hi).contains(&value), expected)
-    }
-
-    /// Checks `value < 0` and finite.
-    pub fn negative(name: &'static str, value: f64) -> Result<(), Self> {
-        Self::check(
-            name,
-            value,
-            value.is_finite() && value < 0.0,
-            "a negative finite number",
-        )
-    }
-
-    /// `Ok` when `ok`, else this error.
-    pub fn check(
-        name: &'static str,
-        value: f64,
-        ok: bool,
-        expected: &'static str,
-    ) -> Result<(), Self> {
-        if ok {
-            Ok(())
-        } else {
-            Err(Self {
-                name,
-                value,
-                expected,
-            })
-        }
     }
 }
 
@@ -196,6 +154,54 @@ impl Default for VehicleParams {
     }
 }
 
+impl VehicleParams {
+    /// m.
+    pub const MASS: Range = Range::closed(0.1, 1e4, "0.1 to 10,000 kg");
+    /// I.
+    pub const INERTIA: Range = Range::closed(1e-4, 1e5, "0.0001 to 100,000 kg·m²");
+    /// R.
+    pub const WHEEL_RADIUS: Range = Range::closed(0.005, 2.0, "0.005 to 2 m");
+    /// a and b.
+    pub const HALF_SIZE: Range = Range::closed(0.01, 10.0, "0.01 to 10 m");
+    /// β.
+    pub const FRICTION: Range = Range::closed(0.0, 100.0, "0 to 100 N·m·s/rad");
+}
+
+impl Ranged for VehicleParams {
+    const PARAMETERS: &'static [Parameter<Self>] = &[
+        Parameter {
+            name: "mass",
+            value: |p| Some(p.mass),
+            range: Self::MASS,
+        },
+        Parameter {
+            name: "inertia",
+            value: |p| Some(p.inertia),
+            range: Self::INERTIA,
+        },
+        Parameter {
+            name: "wheel_radius",
+            value: |p| Some(p.wheel_radius),
+            range: Self::WHEEL_RADIUS,
+        },
+        Parameter {
+            name: "half_width",
+            value: |p| Some(p.half_width),
+            range: Self::HALF_SIZE,
+        },
+        Parameter {
+            name: "half_length",
+            value: |p| Some(p.half_length),
+            range: Self::HALF_SIZE,
+        },
+        Parameter {
+            name: "friction",
+            value: |p| Some(p.friction),
+            range: Self::FRICTION,
+        },
+    ];
+}
+
 /// Signs of the yaw row of B: `B[6, j] = YAW_SIGN[j] · h`.
 pub const YAW_SIGN: [f64; 4] = [1.0, -1.0, -1.0, 1.0];
 
@@ -205,25 +211,7 @@ impl VehicleParams {
     /// finite (a wheel radius of 1e-320 m, a friction of 1e308) long before it stops being
     /// positive.
     pub fn validate(&self) -> Result<(), InvalidParameter> {
-        use InvalidParameter as P;
-        P::within("mass", self.mass, 0.1, 1e4, "0.1 to 10,000 kg")?;
-        P::within(
-            "inertia",
-            self.inertia,
-            1e-4,
-            1e5,
-            "0.0001 to 100,000 kg·m²",
-        )?;
-        P::within(
-            "wheel_radius",
-            self.wheel_radius,
-            0.005,
-            2.0,
-            "0.005 to 2 m",
-        )?;
-        P::within("half_width", self.half_width, 0.01, 10.0, "0.01 to 10 m")?;
-        P::within("half_length", self.half_length, 0.01, 10.0, "0.01 to 10 m")?;
-        P::within("friction", self.friction, 0.0, 100.0, "0 to 100 N·m·s/rad")
+        self.check_ranges("")
     }
 
     /// h = (a + b) / (2 I R), eq. 6.

@@ -15,6 +15,7 @@
 pub mod alarm;
 pub mod detector;
 pub mod dynamics;
+pub mod parameters;
 pub mod samplelog;
 pub mod sim;
 pub mod wire;

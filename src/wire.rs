@@ -9,7 +9,8 @@
 
 use crate::alarm::Entry;
 use crate::detector::{Detector, DetectorConfig, FrictionMode};
-use crate::dynamics::{InvalidParameter, NoiseModel, Sample, TorqueMeaning, VehicleParams};
+use crate::dynamics::{NoiseModel, Sample, TorqueMeaning, VehicleParams};
+use crate::parameters::{InvalidParameter, Parameter, Ranged};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use serde_json::value::RawValue;
@@ -17,6 +18,7 @@ use serde_json::value::RawValue;
 /// Vehicle physical parameters without friction (friction is its own field of the
 /// registration).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct BodyParams {
     /// m, kg
@@ -31,9 +33,40 @@ pub struct BodyParams {
     pub half_length: Option<f64>,
 }
 
+impl Ranged for BodyParams {
+    const PARAMETERS: &'static [Parameter<Self>] = &[
+        Parameter {
+            name: "mass",
+            value: |b| b.mass,
+            range: VehicleParams::MASS,
+        },
+        Parameter {
+            name: "inertia",
+            value: |b| b.inertia,
+            range: VehicleParams::INERTIA,
+        },
+        Parameter {
+            name: "wheel_radius",
+            value: |b| b.wheel_radius,
+            range: VehicleParams::WHEEL_RADIUS,
+        },
+        Parameter {
+            name: "half_width",
+            value: |b| b.half_width,
+            range: VehicleParams::HALF_SIZE,
+        },
+        Parameter {
+            name: "half_length",
+            value: |b| b.half_length,
+            range: VehicleParams::HALF_SIZE,
+        },
+    ];
+}
+
 /// A vehicle's registration (`PUT /vehicles/{id}`); every field is optional and missing ones
 /// take the paper's values.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct VehicleConfig {
     /// The body.
@@ -77,6 +110,7 @@ impl VehicleConfig {
     pub fn detector(&self) -> Result<Detector, InvalidParameter> {
         let mut p = VehicleParams::default();
         if let Some(b) = self.params {
+            b.check_ranges("params")?;
             p.mass = b.mass.unwrap_or(p.mass);
             p.inertia = b.inertia.unwrap_or(p.inertia);
             p.wheel_radius = b.wheel_radius.unwrap_or(p.wheel_radius);
@@ -85,11 +119,13 @@ impl VehicleConfig {
         }
         let mut d = self.detector.unwrap_or_default();
         if let Some(n) = self.noise {
+            n.check_ranges("noise")?;
             d.threshold_model.noise = n;
         }
         if let Some(t) = self.torque {
             d.torque = t;
         }
+        d.validate().map_err(|e| e.under("detector"))?;
         let mode = self.friction.unwrap_or(FrictionMode::Fixed(p.friction));
         Detector::with_friction(p, d, mode)
     }
@@ -128,6 +164,7 @@ pub enum FrameError {
 
 /// One sample the server refused, by its position in the frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 pub struct Rejection {
     /// 0-based position in the frame or body.
     pub index: usize,
@@ -140,6 +177,7 @@ pub struct Rejection {
 /// The answer to a frame or a batch: how many samples were accepted, which were refused and
 /// why, and the latest vehicle time processed (the resume point).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 pub struct Ack {
     /// Vehicle time of the latest sample processed, over the vehicle's whole life.
     pub last_t: Option<f64>,

@@ -358,9 +358,10 @@ async function loadFilterChoices() {
   if (!r.ok) return;
   const spec = await r.json();
   const params = spec.paths["/api/v1/alarms"].get.parameters;
+  const resolve = (s) => (s && s.$ref ? spec.components.schemas[s.$ref.split("/").pop()] : s);
   for (const [name, select] of [["kind", "#f-kind"], ["status", "#f-status"]]) {
     const p = params.find((x) => x.name === name);
-    for (const v of (p && p.schema.enum) || []) {
+    for (const v of (p && resolve(p.schema)?.enum) || []) {
       const o = document.createElement("option");
       o.textContent = v;
       $(select).append(o);

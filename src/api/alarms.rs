@@ -9,9 +9,9 @@
 
 use super::AppState;
 use super::error::ApiError;
-use super::extract::Operator;
+use super::extract::{AccessToken, Operator};
 use super::socket::{self, SendFailure};
-use crate::alarm::Entry;
+use crate::alarm::{Alarm, Entry};
 use crate::alarm::{KindName, StatusFilter};
 use crate::server::alarm_log::{CommitError, Request};
 use crate::server::store::{AlarmQuery, Change};
@@ -22,27 +22,63 @@ use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{Path, Query, State};
 use axum::response::Response;
-use serde::Deserialize;
-use serde_json::{Value, json};
+use serde::{Deserialize, Serialize};
+
 use tokio::sync::OwnedSemaphorePermit;
 use tokio::sync::broadcast::error::RecvError;
 
-#[derive(Deserialize)]
+/// The filters and the page of `GET /alarms`.
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct ListQuery {
+    /// One vehicle's alarms.
     vehicle: Option<String>,
+    /// One status, or `ACTIVE` / `CLEARED` for both of a kind.
+    #[param(value_type = Option<StatusFilter>)]
     status: Option<String>,
+    /// Every actuator of `actuator_fault`, or one kind.
+    #[param(value_type = Option<KindName>)]
     kind: Option<String>,
+    /// Raised at or after this time (RFC 3339 UTC).
+    #[param(format = DateTime, pattern = "^[0-9]{4}-[0-9]{2}-[0-9]{2}T[0-9]{2}:[0-9]{2}:[0-9]{2}(\\.[0-9]{1,9})?(Z|\\+00:00)$")]
     since: Option<String>,
+    /// Alarms a page, 50 by default.
+    #[param(minimum = 1, maximum = 500)]
     limit: Option<i64>,
+    /// `next_cursor` of the previous page.
+    #[param(pattern = "^[0-9]{1,18}$")]
     cursor: Option<String>,
 }
 
+/// A page of the alarm history, newest first.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+pub struct AlarmPage {
+    /// The alarms of this page.
+    pub items: Vec<Alarm>,
+    /// Pass as `cursor` for the next page; null on the last.
+    pub next_cursor: Option<String>,
+}
+
+/// The alarm history, newest first, filtered, a page at a time.
+#[utoipa::path(
+    get,
+    path = "/alarms",
+    operation_id = "list_alarms",
+    tag = "alarms",
+    params(ListQuery),
+    responses(
+        (status = 200, description = "a page", body = AlarmPage),
+        (status = 400, description = "an invalid filter or cursor"),
+        (status = 401, description = "no operator token"),
+        (status = 403, description = "not the operator token"),
+    )
+)]
 pub async fn list(
     State(state): State<AppState>,
     _: Operator,
     q: Result<Query<ListQuery>, QueryRejection>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<AlarmPage>, ApiError> {
     let Query(q) = q?;
     let bad = |e: crate::alarm::UnknownName| ApiError::BadRequest(e.to_string());
     let status = q
@@ -91,30 +127,54 @@ pub async fn list(
     let next_cursor = (items.len() as i64 == limit)
         .then(|| items.last().map(|a| a.id.to_string()))
         .flatten();
-    Ok(Json(json!({"items": items, "next_cursor": next_cursor})))
+    Ok(Json(AlarmPage { items, next_cursor }))
 }
 
-#[derive(Deserialize)]
+/// Who acknowledges an alarm, and why.
+#[derive(Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AckBody {
+    /// The operator's name.
+    #[schema(min_length = 1, max_length = 200, pattern = "\\S")]
     by: String,
+    /// A note for the history.
+    #[schema(max_length = 2000)]
     comment: Option<String>,
 }
 
+/// Acknowledge an alarm, once: a second acknowledgement is 409, and the first stands.
+#[utoipa::path(
+    post,
+    path = "/alarms/{id}/ack",
+    operation_id = "ack_alarm",
+    tag = "alarms",
+    params(("id" = i64, Path, minimum = 1, description = "the alarm's id")),
+    request_body = AckBody,
+    responses(
+        (status = 200, description = "the alarm, acknowledged", body = Alarm),
+        (status = 400, description = "an invalid id or body"),
+        (status = 401, description = "no operator token"),
+        (status = 403, description = "not the operator token"),
+        (status = 404, description = "no such alarm"),
+        (status = 409, description = "already acknowledged: the first acknowledgement stands"),
+        (status = 503, description = "the database is unavailable"),
+    )
+)]
 pub async fn ack(
     State(state): State<AppState>,
     _: Operator,
     path: Result<Path<i64>, PathRejection>,
     body: Result<Json<AckBody>, JsonRejection>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<Alarm>, ApiError> {
     let Path(id) = path?;
     let Json(b) = body?;
-    if b.by.trim().is_empty() || b.by.len() > 200 {
+    // Characters, as the description's maxLength counts them.
+    if b.by.trim().is_empty() || b.by.chars().count() > 200 {
         return Err(ApiError::BadRequest(
             "`by` must be 1 to 200 characters".into(),
         ));
     }
-    if b.comment.as_ref().is_some_and(|c| c.len() > 2000) {
+    if b.comment.as_ref().is_some_and(|c| c.chars().count() > 2000) {
         return Err(ApiError::BadRequest(
             "`comment` is limited to 2000 characters".into(),
         ));
@@ -142,16 +202,37 @@ pub async fn ack(
             None => ApiError::NotFound(format!("no alarm {id}")),
         });
     };
-    Ok(Json(
-        serde_json::to_value(alarm).map_err(ApiError::internal)?,
-    ))
+    Ok(Json(alarm))
 }
 
-#[derive(Deserialize)]
+/// Where a subscription starts.
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 pub struct StreamQuery {
+    /// Replay every committed event after this seq from the store first.
+    #[param(minimum = 0)]
     since_seq: Option<i64>,
 }
 
+/// Live alarm events (WebSocket): `{"type": "hello", "last_seq"}`, then
+/// `{"type": "alarm", "seq", "event", "alarm"}` for each committed event in seq order, and
+/// `{"type": "resync", "missed", "from_seq"}` after falling behind (the missed events follow
+/// from the store). With `since_seq` the events after it are replayed first.
+#[utoipa::path(
+    get,
+    path = "/alarms/stream",
+    operation_id = "stream_alarms",
+    tag = "alarms",
+    params(StreamQuery, AccessToken),
+    responses(
+        (status = 101, description = "switching protocols"),
+        (status = 400, description = "an invalid since_seq"),
+        (status = 401, description = "no operator token"),
+        (status = 403, description = "not the operator token, or `access_token` from another origin"),
+        (status = 426, description = "a plain request: this endpoint speaks WebSocket only"),
+        (status = 503, description = "too many alarm subscribers"),
+    )
+)]
 pub async fn stream(
     State(state): State<AppState>,
     _: Operator,

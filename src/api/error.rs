@@ -1,12 +1,11 @@
 //! Every error answer is application/problem+json (RFC 9457): type, title, status, detail.
 //! Internal errors are logged and never shown.
 
-use crate::dynamics::InvalidParameter;
+use crate::parameters::InvalidParameter;
 use crate::server::fleet::Refused;
 use crate::server::store::StoreError;
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use serde_json::json;
 
 /// Every way a request can fail, each with its status; the text is the problem's `detail`.
 #[derive(Debug, thiserror::Error)]
@@ -123,15 +122,30 @@ impl From<Refused> for ApiError {
     }
 }
 
+/// The body of every error answer (RFC 9457).
+#[derive(Debug, serde::Serialize, utoipa::ToSchema)]
+pub struct Problem {
+    /// `/problems/<slug>`: what went wrong, for programs.
+    #[serde(rename = "type")]
+    pub kind: String,
+    /// The same, for people.
+    pub title: String,
+    /// The HTTP status.
+    pub status: u16,
+    /// What exactly, for this request.
+    pub detail: String,
+}
+
 /// A problem+json response (RFC 9457).
 pub fn problem(status: StatusCode, slug: &str, title: &str, detail: &str) -> Response {
-    let body = json!({
-        "type": format!("/problems/{slug}"),
-        "title": title,
-        "status": status.as_u16(),
-        "detail": detail,
-    });
-    let mut r = (status, body.to_string()).into_response();
+    let body = Problem {
+        kind: format!("/problems/{slug}"),
+        title: title.into(),
+        status: status.as_u16(),
+        detail: detail.into(),
+    };
+    let text = serde_json::to_string(&body).unwrap_or_default();
+    let mut r = (status, text).into_response();
     r.headers_mut().insert(
         header::CONTENT_TYPE,
         HeaderValue::from_static("application/problem+json"),

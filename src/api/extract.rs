@@ -38,8 +38,12 @@ fn is_websocket_upgrade(headers: &HeaderMap) -> bool {
         .is_some_and(|v| v.eq_ignore_ascii_case("websocket"))
 }
 
-#[derive(Deserialize)]
-struct TokenQuery {
+/// `?access_token=`: the token of a browser's WebSocket, which cannot set headers (same
+/// origin only).
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct AccessToken {
+    /// The token, for a browser's WebSocket upgrade from the server's own origin.
     access_token: Option<String>,
 }
 
@@ -59,7 +63,7 @@ fn presented(parts: &Parts) -> Result<Option<String>, ApiError> {
     if !is_websocket_upgrade(headers) {
         return Ok(None);
     }
-    let Some(t) = Query::<TokenQuery>::try_from_uri(&parts.uri)
+    let Some(t) = Query::<AccessToken>::try_from_uri(&parts.uri)
         .ok()
         .and_then(|Query(q)| q.access_token)
     else {

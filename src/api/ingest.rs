@@ -7,8 +7,10 @@
 //! this one, or when the peer does not read its acks or pongs in time; 1001 at shutdown.
 
 use super::error::ApiError;
-use super::extract::Device;
+use super::extract::{AccessToken, Device};
+use super::vehicles::VehicleId;
 use super::{AppState, socket};
+use crate::dynamics::Sample;
 use crate::server::fleet::{Refused, VehicleHandle};
 use crate::wire::{self, Ack, Parsed, VehicleMessage};
 use axum::Json;
@@ -27,6 +29,26 @@ async fn process(v: &VehicleHandle, mut p: Parsed) -> Result<Ack, Refused> {
     Ok(p.finish(ack))
 }
 
+/// Post a batch of samples: a JSON array, or NDJSON (one sample a line). Each sample is
+/// accepted or refused on its own; the answer says which, and the resume point.
+#[utoipa::path(
+    post,
+    path = "/vehicles/{id}/samples",
+    operation_id = "post_samples",
+    tag = "ingest",
+    params(VehicleId),
+    security(("device" = [])),
+    request_body(content = Vec<Sample>, description = "a JSON array of samples (or NDJSON with `Content-Type: application/x-ndjson`)"),
+    responses(
+        (status = 200, description = "what was accepted and refused", body = Ack),
+        (status = 400, description = "not a JSON array or NDJSON of objects"),
+        (status = 401, description = "no device token, or not a vehicle's token"),
+        (status = 403, description = "another vehicle's token"),
+        (status = 404, description = "the vehicle was deleted"),
+        (status = 409, description = "the vehicle is out of service: its configuration cannot build a detector"),
+        (status = 413, description = "body over the size limit"),
+    )
+)]
 pub async fn post_samples(
     Device(v): Device,
     body: Result<Bytes, BytesRejection>,
@@ -35,6 +57,28 @@ pub async fn post_samples(
     Ok(Json(process(&v, parsed).await?))
 }
 
+/// The vehicle's sample stream (WebSocket). Text frames: a sample or an array of them; binary
+/// frames: 72-byte records of nine little-endian f64 (t, x, y, θ, θ̇, τ1..τ4). The server
+/// sends `{"type": "hello", "vehicle", "last_t"}`, then an ack per frame (`Ack` with
+/// `"type": "ack"`). Close codes: 1007 an invalid frame, 1009 a frame over the limit, 1002 a
+/// protocol violation, 1008 deleted, out of service, replaced by a newer stream or too slow to
+/// read, 1001 shutdown.
+#[utoipa::path(
+    get,
+    path = "/vehicles/{id}/stream",
+    operation_id = "stream_samples",
+    tag = "ingest",
+    params(VehicleId, AccessToken),
+    security(("device" = [])),
+    responses(
+        (status = 101, description = "switching protocols"),
+        (status = 401, description = "no device token, or not a vehicle's token"),
+        (status = 403, description = "another vehicle's token, or `access_token` from another origin"),
+        (status = 404, description = "the vehicle was deleted"),
+        (status = 426, description = "a plain request: this endpoint speaks WebSocket only"),
+        (status = 503, description = "too many vehicle connections"),
+    )
+)]
 pub async fn stream(
     State(state): State<AppState>,
     Device(v): Device,

@@ -8,6 +8,7 @@ pub mod error;
 pub mod extract;
 mod ingest;
 mod meta;
+pub mod openapi;
 mod socket;
 mod vehicles;
 
@@ -18,13 +19,16 @@ use crate::server::store::Store;
 use axum::Router;
 use axum::extract::DefaultBodyLimit;
 use axum::http::StatusCode;
-use axum::routing::{get, post, put};
+use axum::routing::get;
 use error::problem;
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::Semaphore;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
+use utoipa::OpenApi;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
 /// Limits and settings of a running server.
 #[derive(Debug, Clone)]
@@ -93,32 +97,35 @@ impl Inner {
 /// What every handler extracts with `State`.
 pub type AppState = Arc<Inner>;
 
+/// Every documented route, each registered with its description, so that no route goes
+/// undocumented ([`openapi`]).
+fn routes() -> OpenApiRouter<AppState> {
+    let api = OpenApiRouter::new()
+        .routes(routes!(vehicles::list))
+        .routes(routes!(vehicles::put, vehicles::get, vehicles::delete))
+        .routes(routes!(ingest::post_samples))
+        .routes(routes!(ingest::stream))
+        .routes(routes!(alarms::list))
+        .routes(routes!(alarms::stream))
+        .routes(routes!(alarms::ack))
+        // The description's own second address, documented once, at /openapi.json.
+        .route("/openapi.json", get(meta::openapi));
+    OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
+        .nest("/api/v1", api)
+        .routes(routes!(meta::healthz))
+        .routes(routes!(meta::metrics))
+        .routes(routes!(meta::openapi))
+}
+
 /// The whole router on its state.
 pub fn app(state: AppState) -> Router {
     let body_limit = state.config.max_body_bytes;
     let timeout = state.config.request_timeout;
-    let api = Router::new()
-        .route("/vehicles", get(vehicles::list))
-        .route(
-            "/vehicles/{id}",
-            put(vehicles::put)
-                .get(vehicles::get)
-                .delete(vehicles::delete),
-        )
-        .route("/vehicles/{id}/samples", post(ingest::post_samples))
-        .route("/vehicles/{id}/stream", get(ingest::stream))
-        .route("/alarms", get(alarms::list))
-        .route("/alarms/stream", get(alarms::stream))
-        .route("/alarms/{id}/ack", post(alarms::ack))
-        .route("/openapi.json", get(meta::openapi));
-    Router::new()
-        .nest("/api/v1", api)
+    let (documented, _) = routes().split_for_parts();
+    documented
         .route("/", get(dashboard::index))
         .route("/app.js", get(dashboard::app))
         .route("/style.css", get(dashboard::style))
-        .route("/healthz", get(meta::healthz))
-        .route("/metrics", get(meta::metrics))
-        .route("/openapi.json", get(meta::openapi))
         .fallback(|| async {
             problem(
                 StatusCode::NOT_FOUND,

@@ -4,7 +4,7 @@
 use super::AppState;
 use super::error::ApiError;
 use super::extract::{Operator, hash_token, new_token};
-use crate::server::fleet::DeleteError;
+use crate::server::fleet::{DeleteError, VehicleStatus};
 use crate::server::store::VehicleRow;
 use crate::wire::VehicleConfig;
 use axum::Json;
@@ -13,7 +13,16 @@ use axum::extract::rejection::{BytesRejection, PathRejection};
 use axum::extract::{Path, State};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
-use serde_json::{Value, json};
+use serde::Serialize;
+
+/// `{id}` of a vehicle's paths: 1 to 64 of `A-Z a-z 0-9 _ . -` ([`valid_id`]).
+#[derive(serde::Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Path)]
+pub struct VehicleId {
+    /// The vehicle's id.
+    #[param(pattern = "^[A-Za-z0-9_.-]{1,64}$")]
+    pub id: String,
+}
 
 /// Vehicle ids: 1 to 64 of `A-Z a-z 0-9 _ . -`.
 pub fn valid_id(id: &str) -> Result<(), ApiError> {
@@ -31,21 +40,53 @@ pub fn valid_id(id: &str) -> Result<(), ApiError> {
     }
 }
 
-fn describe(v: &crate::server::fleet::VehicleHandle) -> Value {
-    serde_json::to_value(v.status()).unwrap_or(Value::Null)
+/// `GET /vehicles`.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+pub struct VehicleList {
+    /// Every registered vehicle's live status, by id.
+    pub items: Vec<VehicleStatus>,
 }
 
+/// A new vehicle: its status and its device token, shown this once.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+pub struct Registered {
+    /// The live status.
+    #[serde(flatten)]
+    pub status: VehicleStatus,
+    /// The device token the vehicle sends its samples with. Only its hash is stored.
+    pub token: String,
+}
+
+/// Register (201, with the device token, shown once) or reconfigure (200) a vehicle.
+/// Every field of the configuration is optional; no body registers with the defaults.
+#[utoipa::path(
+    put,
+    path = "/vehicles/{id}",
+    operation_id = "register_vehicle",
+    tag = "vehicles",
+    params(VehicleId),
+    request_body(content = Option<VehicleConfig>, description = "every field optional; the ranges are the physical ones, and every configuration within them builds a detector that can alarm"),
+    responses(
+        (status = 200, description = "reconfigured", body = VehicleStatus),
+        (status = 201, description = "registered: the status and the device token, shown this once", body = Registered),
+        (status = 400, description = "an invalid id or configuration; the detail names the field"),
+        (status = 401, description = "no operator token"),
+        (status = 403, description = "not the operator token"),
+        (status = 413, description = "body over the size limit"),
+    )
+)]
 pub async fn put(
     State(state): State<AppState>,
     _: Operator,
-    path: Result<Path<String>, PathRejection>,
+    path: Result<Path<VehicleId>, PathRejection>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    let Path(id) = path?;
+    let Path(VehicleId { id }) = path?;
     valid_id(&id)?;
     let body = body?;
     let first = body.iter().find(|b| !b.is_ascii_whitespace());
-    let config: VehicleConfig = if first.is_none() {
+    // No body, or JSON null: the defaults.
+    let config: VehicleConfig = if first.is_none() || body.trim_ascii() == b"null" {
         VehicleConfig::default()
     } else if first != Some(&b'{') {
         // serde would also read a struct from an array of its fields, in order.
@@ -64,7 +105,7 @@ pub async fn put(
         Some(v) => {
             state.store.update_vehicle(&id, &text, &now).await?;
             v.reconfigure(config, detector).await?;
-            Ok((StatusCode::OK, Json(describe(&v))).into_response())
+            Ok((StatusCode::OK, Json(v.status())).into_response())
         }
         None => {
             let token = new_token()?;
@@ -78,37 +119,83 @@ pub async fn put(
             let v = state
                 .fleet
                 .spawn(&id, config, Ok(detector), row.token_hash, row.created_at);
-            let mut body = describe(&v);
-            body["token"] = json!(token);
+            let body = Registered {
+                status: v.status(),
+                token,
+            };
             Ok((StatusCode::CREATED, Json(body)).into_response())
         }
     }
 }
 
-pub async fn list(State(state): State<AppState>, _: Operator) -> Json<Value> {
-    let items: Vec<Value> = state.fleet.all().iter().map(|v| describe(v)).collect();
-    Json(json!({ "items": items }))
+/// Every vehicle with its live status.
+#[utoipa::path(
+    get,
+    path = "/vehicles",
+    operation_id = "list_vehicles",
+    tag = "vehicles",
+    responses(
+        (status = 200, description = "every vehicle", body = VehicleList),
+        (status = 401, description = "no operator token"),
+        (status = 403, description = "not the operator token"),
+    )
+)]
+pub async fn list(State(state): State<AppState>, _: Operator) -> Json<VehicleList> {
+    let items = state.fleet.all().iter().map(|v| v.status()).collect();
+    Json(VehicleList { items })
 }
 
+/// A vehicle's live status: state, isolated actuator, residuals, thresholds, friction, last
+/// sample, counts.
+#[utoipa::path(
+    get,
+    path = "/vehicles/{id}",
+    operation_id = "get_vehicle",
+    tag = "vehicles",
+    params(VehicleId),
+    responses(
+        (status = 200, description = "the live status", body = VehicleStatus),
+        (status = 400, description = "an invalid id"),
+        (status = 401, description = "no operator token"),
+        (status = 403, description = "not the operator token"),
+        (status = 404, description = "no such vehicle"),
+    )
+)]
 pub async fn get(
     State(state): State<AppState>,
     _: Operator,
-    path: Result<Path<String>, PathRejection>,
-) -> Result<Json<Value>, ApiError> {
-    let Path(id) = path?;
+    path: Result<Path<VehicleId>, PathRejection>,
+) -> Result<Json<VehicleStatus>, ApiError> {
+    let Path(VehicleId { id }) = path?;
     let v = state
         .fleet
         .get(&id)
         .ok_or_else(|| ApiError::NotFound(format!("no vehicle {id:?}")))?;
-    Ok(Json(describe(&v)))
+    Ok(Json(v.status()))
 }
 
+/// Delete a vehicle: its active alarms are cleared, its history stays.
+#[utoipa::path(
+    delete,
+    path = "/vehicles/{id}",
+    operation_id = "delete_vehicle",
+    tag = "vehicles",
+    params(VehicleId),
+    responses(
+        (status = 204, description = "deleted"),
+        (status = 400, description = "an invalid id"),
+        (status = 401, description = "no operator token"),
+        (status = 403, description = "not the operator token"),
+        (status = 404, description = "no such vehicle"),
+        (status = 503, description = "deleted, but clearing its alarms failed"),
+    )
+)]
 pub async fn delete(
     State(state): State<AppState>,
     _: Operator,
-    path: Result<Path<String>, PathRejection>,
+    path: Result<Path<VehicleId>, PathRejection>,
 ) -> Result<StatusCode, ApiError> {
-    let Path(id) = path?;
+    let Path(VehicleId { id }) = path?;
     let _guard = state.registry.lock().await;
     if state.fleet.get(&id).is_none() {
         return Err(ApiError::NotFound(format!("no vehicle {id:?}")));

@@ -7,7 +7,8 @@ use super::design::ObserverPoles;
 use super::friction::FrictionConfig;
 use super::gates::SampleLimits;
 use super::thresholds::ThresholdModel;
-use crate::dynamics::{InvalidParameter, TorqueMeaning};
+use crate::dynamics::{TorqueMeaning, VehicleParams};
+use crate::parameters::{InvalidParameter, Parameter, Range, Ranged};
 use serde::{Deserialize, Serialize};
 
 /// How the detector knows the friction coefficient.
@@ -22,7 +23,7 @@ pub enum FrictionMode {
 
 /// A friction that is neither a non-negative number nor `auto`.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("friction must be a non-negative number or \"auto\", got {0:?}")]
+#[error("friction must be 0 to 100 N·m·s/rad or \"auto\", got {0:?}")]
 pub struct InvalidFriction(pub String);
 
 impl Serialize for FrictionMode {
@@ -49,6 +50,33 @@ impl<'de> Deserialize<'de> for FrictionMode {
     }
 }
 
+/// A number in the range of [`VehicleParams::FRICTION`], or `"auto"`.
+#[cfg(feature = "server")]
+impl utoipa::PartialSchema for FrictionMode {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::{ObjectBuilder, OneOfBuilder, Type};
+        let r = VehicleParams::FRICTION;
+        OneOfBuilder::new()
+            .item(
+                ObjectBuilder::new()
+                    .schema_type(Type::Number)
+                    .minimum(Some(r.lo))
+                    .maximum(Some(r.hi))
+                    .description(Some(format!("β̄. Range: {}.", r.expected))),
+            )
+            .item(
+                ObjectBuilder::new()
+                    .schema_type(Type::String)
+                    .enum_values(Some(["auto"]))
+                    .description(Some("estimate β")),
+            )
+            .into()
+    }
+}
+
+#[cfg(feature = "server")]
+impl utoipa::ToSchema for FrictionMode {}
+
 impl std::str::FromStr for FrictionMode {
     type Err = InvalidFriction;
     fn from_str(s: &str) -> Result<Self, InvalidFriction> {
@@ -57,7 +85,7 @@ impl std::str::FromStr for FrictionMode {
         }
         s.parse::<f64>()
             .ok()
-            .filter(|b| b.is_finite() && *b >= 0.0)
+            .filter(|b| VehicleParams::FRICTION.contains(*b))
             .map(FrictionMode::Fixed)
             .ok_or_else(|| InvalidFriction(s.to_string()))
     }
@@ -65,6 +93,7 @@ impl std::str::FromStr for FrictionMode {
 
 /// Everything about the detector that is not the vehicle.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct DetectorConfig {
     /// The observer poles.
@@ -120,52 +149,81 @@ impl Default for DetectorConfig {
     }
 }
 
-/// The names of the four thresholds, as a configuration spells them.
-const THRESHOLD_NAMES: [&str; 4] = [
-    "thresholds[0]",
-    "thresholds[1]",
-    "thresholds[2]",
-    "thresholds[3]",
-];
+/// A threshold δ_j, in the residual's units.
+const THRESHOLD: Range = Range::closed(1e-6, 100.0, "1e-6 to 100");
+/// A time constant or a duration of the arming logic, s.
+const DURATION: Range = Range::closed(0.0, 3600.0, "0 to 3600 s");
+
+impl Ranged for DetectorConfig {
+    const PARAMETERS: &'static [Parameter<Self>] = &[
+        Parameter {
+            name: "thresholds[0]",
+            value: |c| c.thresholds.map(|t| t[0]),
+            range: THRESHOLD,
+        },
+        Parameter {
+            name: "thresholds[1]",
+            value: |c| c.thresholds.map(|t| t[1]),
+            range: THRESHOLD,
+        },
+        Parameter {
+            name: "thresholds[2]",
+            value: |c| c.thresholds.map(|t| t[2]),
+            range: THRESHOLD,
+        },
+        Parameter {
+            name: "thresholds[3]",
+            value: |c| c.thresholds.map(|t| t[3]),
+            range: THRESHOLD,
+        },
+        Parameter {
+            name: "residual_filter",
+            value: |c| Some(c.residual_filter),
+            range: Range::closed(0.0, 1.0, "0 to 1 s"),
+        },
+        Parameter {
+            name: "gap_limit",
+            value: |c| Some(c.gap_limit),
+            range: Range::closed(1e-3, 3600.0, "0.001 to 3600 s"),
+        },
+        Parameter {
+            name: "settle_time",
+            value: |c| Some(c.settle_time),
+            range: DURATION,
+        },
+        Parameter {
+            name: "settle_fraction",
+            value: |c| Some(c.settle_fraction),
+            range: Range::closed(0.01, 1.0, "0.01 to 1"),
+        },
+        Parameter {
+            name: "max_warmup",
+            value: |c| Some(c.max_warmup),
+            range: Range::closed(0.0, 86400.0, "0 to 86,400 s"),
+        },
+        Parameter {
+            name: "friction_adapt_time",
+            value: |c| Some(c.friction_adapt_time),
+            range: Range::closed(0.1, 1e6, "0.1 to 1,000,000 s"),
+        },
+    ];
+}
 
 impl DetectorConfig {
-    /// Checks every setting against its meaningful range.
+    /// Checks every setting against its range.
     pub fn validate(&self) -> Result<(), InvalidParameter> {
+        self.check_ranges("")?;
         self.poles.validate()?;
-        self.threshold_model.validate()?;
-        if let Some(th) = self.thresholds {
-            for (name, d) in THRESHOLD_NAMES.into_iter().zip(th) {
-                InvalidParameter::positive(name, d)?;
-            }
-        }
-        for (name, v) in [
-            ("residual_filter", self.residual_filter),
-            ("holds.raise_hold", self.holds.raise_hold),
-            ("holds.clear_hold", self.holds.clear_hold),
-            ("holds.grace", self.holds.grace),
-            ("settle_time", self.settle_time),
-            ("max_warmup", self.max_warmup),
-        ] {
-            InvalidParameter::non_negative(name, v)?;
-        }
-        let f = &self.friction_estimator;
-        for (name, v) in [
-            ("gap_limit", self.gap_limit),
-            ("settle_fraction", self.settle_fraction),
-            ("friction_adapt_time", self.friction_adapt_time),
-            ("friction_estimator.filter_time", f.filter_time),
-            ("friction_estimator.forgetting_time", f.forgetting_time),
-            ("friction_estimator.convergence", f.convergence),
-            ("limits.speed_margin", self.limits.speed_margin),
-            ("limits.max_yaw_rate", self.limits.max_yaw_rate),
-            ("limits.max_torque", self.limits.max_torque),
-        ] {
-            InvalidParameter::positive(name, v)?;
-        }
-        InvalidParameter::non_negative("limits.position_slack", self.limits.position_slack)?;
-        // The scheduled thresholds' bound needs the envelope to decay slower than the slowest
-        // position pole and the residual filter (see `thresholds`).
-        let decay = self.threshold_model.envelope_decay;
+        let m = &self.threshold_model;
+        m.check_ranges("threshold_model")?;
+        m.noise.check_ranges("threshold_model.noise")?;
+        self.holds.check_ranges("holds")?;
+        self.friction_estimator.check_ranges("friction_estimator")?;
+        self.limits.check_ranges("limits")?;
+        // Implied by the ranges (see `POLE` and `envelope_decay`), and what the scheduled
+        // thresholds' bound needs: an envelope that decays slower than the slowest position
+        // pole and the residual filter.
+        let decay = m.envelope_decay;
         let slowest = -self.poles.position[0].max(self.poles.position[1]);
         InvalidParameter::check(
             "threshold_model.envelope_decay",
@@ -189,6 +247,110 @@ mod tests {
         assert_eq!(m, FrictionMode::Auto);
         let m: FrictionMode = serde_json::from_str("1.5").unwrap();
         assert_eq!(m, FrictionMode::Fixed(1.5));
+    }
+
+    /// Every range of a vehicle and its detector, with the names a request spells.
+    fn every_range() -> Vec<(String, Range)> {
+        fn of<T: Ranged>(prefix: &str, out: &mut Vec<(String, Range)>) {
+            for p in T::PARAMETERS {
+                let name = if prefix.is_empty() {
+                    p.name.to_string()
+                } else {
+                    format!("{prefix}.{}", p.name)
+                };
+                out.push((name, p.range));
+            }
+        }
+        let mut out = Vec::new();
+        of::<DetectorConfig>("detector", &mut out);
+        of::<ObserverPoles>("detector.poles", &mut out);
+        of::<ThresholdModel>("detector.threshold_model", &mut out);
+        of::<crate::dynamics::NoiseModel>("detector.threshold_model.noise", &mut out);
+        of::<Holds>("detector.holds", &mut out);
+        of::<FrictionConfig>("detector.friction_estimator", &mut out);
+        of::<SampleLimits>("detector.limits", &mut out);
+        of::<VehicleParams>("params", &mut out);
+        out
+    }
+
+    /// Sets `path` (`a.b[2]`) in a JSON object.
+    fn set(v: &mut serde_json::Value, path: &str, x: f64) {
+        let (field, rest) = path.split_once('.').unwrap_or((path, ""));
+        let (key, index) = match field.split_once('[') {
+            Some((k, i)) => (k, Some(i.trim_end_matches(']').parse::<usize>().unwrap())),
+            None => (field, None),
+        };
+        let slot = &mut v[key];
+        if rest.is_empty() {
+            match index {
+                Some(i) => {
+                    if slot.is_null() {
+                        *slot = serde_json::json!([1.0, 1.0, 1.0, 1.0]);
+                    }
+                    slot[i] = x.into();
+                }
+                None => *slot = x.into(),
+            }
+        } else {
+            set(slot, rest, x);
+        }
+    }
+
+    /// The ends of each range, and log-uniform values between them.
+    fn draw(r: &Range, rng: &mut crate::sim::Rng) -> f64 {
+        let lo = if r.lo_open { r.lo.next_up() } else { r.lo };
+        match rng.next_u64() % 4 {
+            0 => lo,
+            1 => r.hi,
+            _ if lo > 0.0 => lo * (r.hi / lo).powf(rng.uniform()),
+            _ if r.hi < 0.0 => r.hi * (lo / r.hi).powf(rng.uniform()),
+            _ => lo + (r.hi - lo) * rng.uniform(),
+        }
+    }
+
+    #[test]
+    fn every_configuration_within_the_ranges_builds_a_detector_that_can_alarm() {
+        use crate::sim::trajectory::Trajectory;
+        use crate::sim::{Rng, SimConfig, Simulator};
+        let mut sim = SimConfig::new(Trajectory::turning_circle(2.0, 1.0));
+        sim.duration = 3.0;
+        let samples: Vec<_> = Simulator::new(sim).map(|r| r.sample).collect();
+        let ranges = every_range();
+        let mut rng = Rng::new(11);
+        for trial in 0..300 {
+            let mut v = serde_json::json!({
+                "detector": DetectorConfig::default(),
+                "params": VehicleParams::default(),
+            });
+            for (name, r) in &ranges {
+                set(&mut v, name, draw(r, &mut rng));
+            }
+            if rng.next_u64().is_multiple_of(2) {
+                v["detector"]["thresholds"] = serde_json::Value::Null;
+            }
+            let mode = if trial % 3 == 0 {
+                FrictionMode::Auto
+            } else {
+                FrictionMode::Fixed(draw(&VehicleParams::FRICTION, &mut rng))
+            };
+            let config: DetectorConfig = serde_json::from_value(v["detector"].clone()).unwrap();
+            let params: VehicleParams = serde_json::from_value(v["params"].clone()).unwrap();
+            let mut det = super::super::Detector::with_friction(params, config, mode)
+                .unwrap_or_else(|e| panic!("trial {trial}: {e}\n{v:#}"));
+            for s in &samples {
+                let _ = det.push(s);
+            }
+            let (r, th) = (det.residuals(), det.thresholds());
+            assert!(
+                det.resets() == 0 && r.iter().chain(&th).all(|x| x.is_finite()),
+                "trial {trial}: residuals {r:?}, thresholds {th:?}, resets {}\n{v:#}",
+                det.resets()
+            );
+            assert!(
+                th.iter().all(|d| *d > 0.0),
+                "trial {trial}: thresholds {th:?}"
+            );
+        }
     }
 
     #[test]

@@ -8,6 +8,7 @@
 //! for `clear_hold` to clear; interruptions shorter than `grace` do not restart either timer.
 
 use crate::alarm::{AlarmKind, EventKind};
+use crate::parameters::{Parameter, Range, Ranged};
 use serde::{Deserialize, Serialize};
 
 /// What the 4-bit signature says.
@@ -141,6 +142,7 @@ impl Events {
 
 /// Hold times of the alarm state machine, s of vehicle time.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct Holds {
     /// A fault pattern must hold this long to raise, s.
@@ -159,6 +161,29 @@ impl Default for Holds {
             grace: 0.05,
         }
     }
+}
+
+/// Holds and grace up to an hour.
+const HOLD: Range = Range::closed(0.0, 3600.0, "0 to 3600 s");
+
+impl Ranged for Holds {
+    const PARAMETERS: &'static [Parameter<Self>] = &[
+        Parameter {
+            name: "raise_hold",
+            value: |h| Some(h.raise_hold),
+            range: HOLD,
+        },
+        Parameter {
+            name: "clear_hold",
+            value: |h| Some(h.clear_hold),
+            range: HOLD,
+        },
+        Parameter {
+            name: "grace",
+            value: |h| Some(h.grace),
+            range: HOLD,
+        },
+    ];
 }
 
 /// A pattern seen since `since`, last seen at `last`.

@@ -20,12 +20,14 @@
 //! sixth state one pole each. The paper's polytope (vertices from θ̇_max and β_max, weights μ) is
 //! kept in [`Polytope`] to verify this gain.
 
-use crate::dynamics::{InvalidParameter, VehicleParams, YAW_SIGN, output_matrix};
+use crate::dynamics::{VehicleParams, YAW_SIGN, output_matrix};
+use crate::parameters::{InvalidParameter, Parameter, Range, Ranged};
 use nalgebra::{Matrix2, Matrix6, Matrix6x4, Vector6};
 use serde::{Deserialize, Serialize};
 
 /// Observer poles (all real and negative, rad/s).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct ObserverPoles {
     /// The two poles of each (position, velocity) pair.
@@ -46,13 +48,40 @@ impl Default for ObserverPoles {
     }
 }
 
+/// Where an observer pole may be: stable, and at least as fast as 1 rad/s, so that the
+/// thresholds' envelope (which must decay slower than the slowest position pole, see
+/// `thresholds`) has room above 1 s.
+pub const POLE: Range = Range::closed(-100.0, -1.0, "−100 to −1 rad/s");
+
+impl Ranged for ObserverPoles {
+    const PARAMETERS: &'static [Parameter<Self>] = &[
+        Parameter {
+            name: "position[0]",
+            value: |p| Some(p.position[0]),
+            range: POLE,
+        },
+        Parameter {
+            name: "position[1]",
+            value: |p| Some(p.position[1]),
+            range: POLE,
+        },
+        Parameter {
+            name: "heading",
+            value: |p| Some(p.heading),
+            range: POLE,
+        },
+        Parameter {
+            name: "yaw_rate",
+            value: |p| Some(p.yaw_rate),
+            range: POLE,
+        },
+    ];
+}
+
 impl ObserverPoles {
-    /// Every pole must be real, finite and negative.
+    /// Every pole must be in [`POLE`].
     pub fn validate(&self) -> Result<(), InvalidParameter> {
-        InvalidParameter::negative("poles.position[0]", self.position[0])?;
-        InvalidParameter::negative("poles.position[1]", self.position[1])?;
-        InvalidParameter::negative("poles.heading", self.heading)?;
-        InvalidParameter::negative("poles.yaw_rate", self.yaw_rate)
+        self.check_ranges("poles")
     }
 
     /// The slowest pole's time constant, s.

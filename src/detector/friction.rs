@@ -22,11 +22,13 @@
 //! `β̂ = I/θ̇ · [h(τ1 - τ2 - τ3 + τ4) - θ̈]`, kept for comparison.
 
 use super::zoh;
+use crate::parameters::{Parameter, Range, Ranged};
 use nalgebra::{Matrix2, Vector2, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
 /// Settings of the least-squares friction estimator.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct FrictionConfig {
     /// T of the filter F(s) = 1/(T s + 1)², s.
@@ -54,6 +56,36 @@ impl Default for FrictionConfig {
     }
 }
 
+impl Ranged for FrictionConfig {
+    const PARAMETERS: &'static [Parameter<Self>] = &[
+        Parameter {
+            name: "filter_time",
+            value: |f| Some(f.filter_time),
+            range: Range::closed(0.01, 100.0, "0.01 to 100 s"),
+        },
+        Parameter {
+            name: "forgetting_time",
+            value: |f| Some(f.forgetting_time),
+            range: Range::closed(0.1, 1e6, "0.1 to 1,000,000 s"),
+        },
+        Parameter {
+            name: "convergence",
+            value: |f| Some(f.convergence),
+            range: Range::closed(1e-4, 1.0, "0.0001 to 1"),
+        },
+        Parameter {
+            name: "min_time",
+            value: |f| Some(f.min_time),
+            range: Range::closed(0.0, 86400.0, "0 to 86,400 s"),
+        },
+        Parameter {
+            name: "commit_delay",
+            value: |f| Some(f.commit_delay),
+            range: Range::closed(0.0, 3600.0, "0 to 3600 s"),
+        },
+    ];
+}
+
 const CHANNELS: usize = 6;
 
 /// Relative standard error up to which the data supports an estimate.
@@ -61,6 +93,7 @@ pub const SUPPORTED_ERROR: f64 = 0.25;
 
 /// How much the motion so far tells about β.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Excitation {
     /// Nothing has been learned yet.

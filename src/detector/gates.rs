@@ -3,6 +3,7 @@
 //! would otherwise poison the observers' state for good.
 
 use crate::dynamics::Sample;
+use crate::parameters::{Parameter, Range, Ranged};
 use serde::{Deserialize, Serialize};
 
 /// Positions beyond this, m, are not on this planet's roads.
@@ -10,6 +11,7 @@ pub const POSITION_BOUND: f64 = 1e7;
 
 /// Physical bounds of a sample.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct SampleLimits {
     /// A sample may be this many times `threshold_model.max_speed` (at least 1 m/s) away from
@@ -32,6 +34,31 @@ impl Default for SampleLimits {
             max_torque: 50.0,
         }
     }
+}
+
+impl Ranged for SampleLimits {
+    const PARAMETERS: &'static [Parameter<Self>] = &[
+        Parameter {
+            name: "speed_margin",
+            value: |l| Some(l.speed_margin),
+            range: Range::closed(0.1, 1000.0, "0.1 to 1000"),
+        },
+        Parameter {
+            name: "position_slack",
+            value: |l| Some(l.position_slack),
+            range: Range::closed(0.0, 1e4, "0 to 10,000 m"),
+        },
+        Parameter {
+            name: "max_yaw_rate",
+            value: |l| Some(l.max_yaw_rate),
+            range: Range::closed(0.1, 1000.0, "0.1 to 1000 rad/s"),
+        },
+        Parameter {
+            name: "max_torque",
+            value: |l| Some(l.max_torque),
+            range: Range::closed(0.1, 1e5, "0.1 to 100,000 N·m"),
+        },
+    ];
 }
 
 /// Why a finite sample is not believable.

@@ -31,7 +31,8 @@ pub use gates::{Implausible, SampleLimits};
 pub use thresholds::ThresholdModel;
 
 use crate::alarm::AlarmKind;
-use crate::dynamics::{InvalidParameter, Sample, TorqueMeaning, VehicleParams, unwrap_angle};
+use crate::dynamics::{Sample, TorqueMeaning, VehicleParams, unwrap_angle};
+use crate::parameters::InvalidParameter;
 use bank::ObserverBank;
 use decision::{AlarmLogic, classify};
 use friction::FrictionRls;
@@ -105,6 +106,7 @@ pub struct Step {
 
 /// Where β̄ comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum FrictionSource {
     /// Configured: `friction` is a number.
@@ -120,6 +122,7 @@ pub enum FrictionSource {
 
 /// What the detector knows of friction now.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 pub struct FrictionStatus {
     /// Where β̄ comes from.
     pub source: FrictionSource,
@@ -722,10 +725,10 @@ mod tests {
 
     #[test]
     fn a_poisoned_state_heals() {
-        // Limits wide open, so that a torque of 1e300 reaches the bank and overflows it.
-        let mut config = DetectorConfig::default();
-        config.limits.max_torque = f64::MAX;
-        let mut d = Detector::new(VehicleParams::default(), config).unwrap();
+        // Limits wide open (beyond what validation admits), so that a torque of 1e300
+        // reaches the bank and overflows it.
+        let mut d = Detector::new(VehicleParams::default(), DetectorConfig::default()).unwrap();
+        d.config.limits.max_torque = f64::MAX;
         for k in 0..100 {
             d.push(&at(k as f64 * 0.01)).unwrap();
         }

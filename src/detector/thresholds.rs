@@ -88,11 +88,13 @@
 
 use super::design::Design;
 use super::zoh::Decay;
-use crate::dynamics::{InvalidParameter, NoiseModel, VehicleParams};
+use crate::dynamics::{NoiseModel, VehicleParams};
+use crate::parameters::{Parameter, Range, Ranged};
 use serde::{Deserialize, Serialize};
 
 /// What the default thresholds are derived from.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(default, deny_unknown_fields)]
 pub struct ThresholdModel {
     /// The sensor noise.
@@ -204,44 +206,69 @@ impl MotionRate {
     }
 }
 
-impl ThresholdModel {
-    /// Checks every value against its meaningful range.
-    pub fn validate(&self) -> Result<(), InvalidParameter> {
-        let n = &self.noise;
-        // A noise this large would make every threshold infinite: a detector unable to alarm.
-        for (name, v, hi, expected) in [
-            ("noise.x", n.x, 10.0, "0 to 10 m"),
-            ("noise.y", n.y, 10.0, "0 to 10 m"),
-            ("noise.theta", n.theta, std::f64::consts::PI, "0 to π rad"),
-            ("noise.theta_dot", n.theta_dot, 100.0, "0 to 100 rad/s"),
-        ] {
-            InvalidParameter::within(name, v, 0.0, hi, expected)?;
-        }
-        for (name, v) in [
-            (
-                "threshold_model.friction_uncertainty",
-                self.friction_uncertainty,
-            ),
-            (
-                "threshold_model.auto_friction_uncertainty",
-                self.auto_friction_uncertainty,
-            ),
-            (
-                "threshold_model.friction_prior_uncertainty",
-                self.friction_prior_uncertainty,
-            ),
-            ("threshold_model.max_speed", self.max_speed),
-            ("threshold_model.max_yaw_rate", self.max_yaw_rate),
-            ("threshold_model.n_sigma", self.n_sigma),
-            ("threshold_model.margin", self.margin),
-        ] {
-            InvalidParameter::non_negative(name, v)?;
-        }
-        InvalidParameter::positive("threshold_model.envelope_decay", self.envelope_decay)?;
-        InvalidParameter::positive("threshold_model.control_rate", self.control_rate)?;
-        InvalidParameter::positive("threshold_model.sample_rate", self.sample_rate)
-    }
+/// Relative friction errors up to 10 (1000 %).
+const UNCERTAINTY: Range = Range::closed(0.0, 10.0, "0 to 10");
+/// Sample and control rates.
+const RATE: Range = Range::closed(0.1, 1e4, "0.1 to 10,000 Hz");
 
+impl Ranged for ThresholdModel {
+    const PARAMETERS: &'static [Parameter<Self>] = &[
+        Parameter {
+            name: "friction_uncertainty",
+            value: |m| Some(m.friction_uncertainty),
+            range: UNCERTAINTY,
+        },
+        Parameter {
+            name: "auto_friction_uncertainty",
+            value: |m| Some(m.auto_friction_uncertainty),
+            range: UNCERTAINTY,
+        },
+        Parameter {
+            name: "friction_prior_uncertainty",
+            value: |m| Some(m.friction_prior_uncertainty),
+            range: UNCERTAINTY,
+        },
+        Parameter {
+            name: "max_speed",
+            value: |m| Some(m.max_speed),
+            range: Range::closed(0.0, 100.0, "0 to 100 m/s"),
+        },
+        Parameter {
+            name: "max_yaw_rate",
+            value: |m| Some(m.max_yaw_rate),
+            range: Range::closed(0.0, 100.0, "0 to 100 rad/s"),
+        },
+        // Above the fastest admissible slowest pole's time constant (1 s, see `POLE`) and the
+        // longest residual filter (1 s): the bound of the scheduled thresholds needs both.
+        Parameter {
+            name: "envelope_decay",
+            value: |m| Some(m.envelope_decay),
+            range: Range::above(1.0, 1000.0, "more than 1 s, up to 1000 s"),
+        },
+        Parameter {
+            name: "sample_rate",
+            value: |m| Some(m.sample_rate),
+            range: RATE,
+        },
+        Parameter {
+            name: "control_rate",
+            value: |m| Some(m.control_rate),
+            range: RATE,
+        },
+        Parameter {
+            name: "n_sigma",
+            value: |m| Some(m.n_sigma),
+            range: Range::closed(0.0, 100.0, "0 to 100"),
+        },
+        Parameter {
+            name: "margin",
+            value: |m| Some(m.margin),
+            range: Range::closed(0.0, 100.0, "0 to 100"),
+        },
+    ];
+}
+
+impl ThresholdModel {
     /// `n_σ σ'` at the nominal sample rate: the filtered sensor noise the threshold must
     /// clear.
     pub fn noise_term(&self, residual_filter: f64) -> f64 {

@@ -10,7 +10,8 @@ mod sweep;
 
 use crate::alarm::AlarmKind;
 use crate::detector::{Detector, DetectorConfig, FrictionMode};
-use crate::dynamics::{ActuatorFault, InvalidParameter, Sample, VehicleParams};
+use crate::dynamics::{ActuatorFault, Sample, VehicleParams};
+use crate::parameters::InvalidParameter;
 use crate::scenario::plot::{Figure, Table};
 use crate::sim::SimConfig;
 use crate::sim::evaluate::{self, Outcome};

@@ -8,7 +8,8 @@
 use super::plot::{Figure, Panel, Series, Style, Table};
 use super::{Context, ScenarioError};
 use crate::detector::{Detector, DetectorConfig, FrictionMode};
-use crate::dynamics::{ActuatorFault, InvalidParameter, VehicleParams};
+use crate::dynamics::{ActuatorFault, VehicleParams};
+use crate::parameters::InvalidParameter;
 use crate::sim::SimConfig;
 use crate::sim::evaluate::{self, Outcome, Verdict};
 use crate::sim::trajectory::{Heading, Path, Trajectory};

@@ -7,7 +7,8 @@ use super::alarm_log::{CommitError, Inbox};
 use super::metrics::Metrics;
 use crate::alarm::AlarmKind;
 use crate::detector::{Detector, FrictionStatus};
-use crate::dynamics::{InvalidParameter, Sample};
+use crate::dynamics::Sample;
+use crate::parameters::InvalidParameter;
 use crate::wire::{Ack, VehicleConfig};
 use serde::Serialize;
 use std::collections::HashMap;
@@ -18,7 +19,7 @@ use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
 /// What the operator sees of a vehicle's life.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum VehicleState {
     /// Not armed yet: just registered, after a gap, or still estimating friction.
@@ -37,7 +38,7 @@ pub enum VehicleState {
 }
 
 /// Live status, written by the vehicle's actor and copied by readers.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct VehicleStatus {
     /// The vehicle's id.
     pub id: String,

@@ -1,0 +1,130 @@
+//! The OpenAPI 3.1 description, generated rather than written: the paths from each handler's
+//! `#[utoipa::path]`, registered with its route by [`super::routes`], so that no route goes
+//! undocumented; the schemas from the types the handlers take and return; every number's range
+//! from the [`Ranged`] table that validation reads. Every error answer is problem+json.
+
+use super::error::Problem;
+use crate::alarm::{KindName, StatusFilter};
+use crate::detector::friction::FrictionConfig;
+use crate::detector::{DetectorConfig, Holds, ObserverPoles, SampleLimits, ThresholdModel};
+use crate::dynamics::NoiseModel;
+use crate::parameters::{Range, Ranged};
+use crate::wire::BodyParams;
+use serde_json::{Value, json};
+use std::sync::OnceLock;
+use utoipa::{OpenApi, ToSchema};
+
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "ugv-fdi",
+        description = "Actuator fault detection and isolation for fleets of four-mecanum-wheel UGVs. \
+            Operator endpoints take `Authorization: Bearer <admin token>`; a vehicle's ingest endpoints \
+            take its device token. WebSocket endpoints also take `?access_token=` from a browser on the \
+            server's own origin. Every error is application/problem+json."
+    ),
+    security(("operator" = [])),
+    components(schemas(Problem, KindName, StatusFilter)),
+    tags(
+        (name = "vehicles", description = "registration and live status"),
+        (name = "ingest", description = "samples from a vehicle (its device token)"),
+        (name = "alarms", description = "the alarm history, acknowledgement and the live alarm stream"),
+        (name = "meta", description = "health, metrics and this document"),
+    )
+)]
+pub struct ApiDoc;
+
+/// The description, as served.
+pub fn json() -> &'static str {
+    static JSON: OnceLock<String> = OnceLock::new();
+    JSON.get_or_init(|| spec().to_string())
+}
+
+/// The description: what the routes generated, completed with the security schemes, the
+/// problem+json of every error and the ranges.
+pub fn spec() -> Value {
+    let (_, doc) = super::routes().split_for_parts();
+    let mut spec = serde_json::to_value(doc).unwrap_or_default();
+    let bearer = |who: &str| json!({"type": "http", "scheme": "bearer", "description": who});
+    spec["components"]["securitySchemes"] = json!({
+        "operator": bearer("the admin token (`serve --admin-token`)"),
+        "device": bearer("the vehicle's device token, returned once by its registration"),
+    });
+    problems(&mut spec);
+    let schemas = &mut spec["components"]["schemas"];
+    apply::<BodyParams>(schemas);
+    apply::<NoiseModel>(schemas);
+    apply::<ObserverPoles>(schemas);
+    apply::<ThresholdModel>(schemas);
+    apply::<Holds>(schemas);
+    apply::<FrictionConfig>(schemas);
+    apply::<SampleLimits>(schemas);
+    apply::<DetectorConfig>(schemas);
+    spec
+}
+
+/// Every 4xx and 5xx answer is a [`Problem`] in application/problem+json.
+fn problems(spec: &mut Value) {
+    let problem =
+        json!({"application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}});
+    let Some(paths) = spec["paths"].as_object_mut() else {
+        return;
+    };
+    for op in paths.values_mut().filter_map(Value::as_object_mut) {
+        for op in op.values_mut() {
+            let Some(responses) = op["responses"].as_object_mut() else {
+                continue;
+            };
+            for (code, r) in responses.iter_mut() {
+                if code.starts_with('4') || code.starts_with('5') {
+                    r["content"] = problem.clone();
+                }
+            }
+        }
+    }
+}
+
+/// Writes `T`'s ranges into its component schema.
+fn apply<T: Ranged + ToSchema>(schemas: &mut Value) {
+    let name = T::name();
+    let schema = &mut schemas[name.as_ref()];
+    assert!(schema.is_object(), "no component schema {name}");
+    for p in T::PARAMETERS {
+        let (field, element) = match p.name.split_once('[') {
+            Some((f, _)) => (f, true),
+            None => (p.name, false),
+        };
+        let property = &mut schema["properties"][field];
+        assert!(property.is_object(), "{name} has no property {field}");
+        if element {
+            let len = T::PARAMETERS
+                .iter()
+                .filter(|q| q.name.starts_with(&format!("{field}[")))
+                .count();
+            property["minItems"] = len.into();
+            property["maxItems"] = len.into();
+            bound(&mut property["items"], &p.range);
+        } else {
+            bound(property, &p.range);
+        }
+    }
+}
+
+fn bound(schema: &mut Value, r: &Range) {
+    let lo = if r.lo_open {
+        "exclusiveMinimum"
+    } else {
+        "minimum"
+    };
+    schema[lo] = r.lo.into();
+    schema["maximum"] = r.hi.into();
+    let said = format!("Range: {}.", r.expected);
+    schema["description"] = match schema["description"].as_str() {
+        Some(d) if d.contains(&said) => d.into(),
+        Some(d) => format!("{d} {said}").into(),
+        None => said.into(),
+    };
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,185 @@
+use super::*;
+use crate::wire::VehicleConfig;
+
+/// Follows `$ref`s and the non-null branch of a nullable `oneOf`.
+fn resolve<'a>(spec: &'a Value, schema: &'a Value) -> &'a Value {
+    if let Some(r) = schema["$ref"].as_str() {
+        let name = r.trim_start_matches("#/components/schemas/");
+        return resolve(spec, &spec["components"]["schemas"][name]);
+    }
+    if let Some(branches) = schema["oneOf"].as_array()
+        && let [only] = branches
+            .iter()
+            .filter(|b| b["type"] != "null")
+            .collect::<Vec<_>>()[..]
+    {
+        return resolve(spec, only);
+    }
+    schema
+}
+
+fn is_number(schema: &Value) -> bool {
+    schema["type"] == "number"
+        || schema["type"]
+            .as_array()
+            .is_some_and(|t| t.contains(&json!("number")))
+}
+
+/// Every number a vehicle's configuration holds: its path (`detector.holds.grace`,
+/// `detector.poles.position[0]`) and its schema.
+fn numbers(spec: &Value, schema: &Value, path: &str, out: &mut Vec<(String, Value)>) {
+    let schema = resolve(spec, schema);
+    if let Some(branches) = schema["oneOf"].as_array() {
+        for b in branches {
+            numbers(spec, b, path, out);
+        }
+    } else if let Some(props) = schema["properties"].as_object() {
+        for (k, v) in props {
+            let p = if path.is_empty() {
+                k.clone()
+            } else {
+                format!("{path}.{k}")
+            };
+            numbers(spec, v, &p, out);
+        }
+    } else if schema["items"].is_object() {
+        let n = schema["maxItems"].as_u64().expect("a fixed-size array") as usize;
+        for i in 0..n {
+            numbers(spec, &schema["items"], &format!("{path}[{i}]"), out);
+        }
+    } else if is_number(schema) {
+        out.push((path.to_string(), schema.clone()));
+    }
+}
+
+/// A configuration with `path` set to `x`, the rest at its defaults (arrays filled in).
+fn config_with(path: &str, x: f64) -> Value {
+    let mut v = json!({});
+    let mut slot = &mut v;
+    for part in path.split('.') {
+        match part.split_once('[') {
+            Some((key, i)) => {
+                let i: usize = i.trim_end_matches(']').parse().unwrap();
+                let arr = &mut slot[key];
+                if !arr.is_array() {
+                    // Valid elements everywhere else: the defaults, or mid-range.
+                    let fill = match key {
+                        "position" => json!([-2.0, -2.5]),
+                        _ => json!([0.1, 0.1, 0.1, 0.1]),
+                    };
+                    *arr = fill;
+                }
+                slot = &mut arr[i];
+            }
+            None => slot = &mut slot[part],
+        }
+    }
+    *slot = x.into();
+    v
+}
+
+fn outcome(config: &Value) -> Result<(), String> {
+    let c: VehicleConfig = serde_json::from_value(config.clone()).map_err(|e| e.to_string())?;
+    c.detector().map(|_| ()).map_err(|e| e.name)
+}
+
+#[test]
+fn every_number_of_a_configuration_has_the_range_its_validation_enforces() {
+    let spec = spec();
+    let root = json!({"$ref": "#/components/schemas/VehicleConfig"});
+    let mut found = Vec::new();
+    numbers(&spec, &root, "", &mut found);
+    assert!(found.len() >= 50, "{} numbers", found.len());
+    for (path, schema) in found {
+        let hi = schema["maximum"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{path}: no maximum"));
+        let (lo, open) = match (
+            schema["minimum"].as_f64(),
+            schema["exclusiveMinimum"].as_f64(),
+        ) {
+            (Some(lo), None) => (lo, false),
+            (None, Some(lo)) => (lo, true),
+            other => panic!("{path}: minimum {other:?}"),
+        };
+        assert!(
+            schema["description"]
+                .as_str()
+                .is_some_and(|d| d.contains("Range:")),
+            "{path}"
+        );
+        let inside_lo = if open { lo.next_up() } else { lo };
+        let outside_lo = if open { lo } else { lo.next_down() };
+        for x in [inside_lo, hi] {
+            assert_eq!(outcome(&config_with(&path, x)), Ok(()), "{path} = {x}");
+        }
+        for x in [outside_lo, hi.next_up(), f64::MAX, -f64::MAX] {
+            assert_eq!(
+                outcome(&config_with(&path, x)),
+                Err(path.clone()),
+                "{path} = {x}"
+            );
+        }
+    }
+}
+
+#[test]
+fn every_error_answer_is_a_problem() {
+    let spec = spec();
+    let mut errors = 0;
+    for (path, item) in spec["paths"].as_object().unwrap() {
+        for (method, op) in item.as_object().unwrap() {
+            for (code, r) in op["responses"].as_object().unwrap() {
+                assert!(
+                    r["description"].as_str().is_some_and(|d| !d.is_empty()),
+                    "{method} {path} {code}"
+                );
+                if code.starts_with('4') || code.starts_with('5') {
+                    errors += 1;
+                    assert_eq!(
+                        r["content"]["application/problem+json"]["schema"]["$ref"],
+                        "#/components/schemas/Problem",
+                        "{method} {path} {code}"
+                    );
+                }
+            }
+        }
+    }
+    assert!(errors > 30, "{errors} error answers");
+}
+
+#[test]
+fn the_description_names_every_endpoint_and_its_security() {
+    let spec = spec();
+    let paths = spec["paths"].as_object().unwrap();
+    for p in [
+        "/api/v1/vehicles",
+        "/api/v1/vehicles/{id}",
+        "/api/v1/vehicles/{id}/samples",
+        "/api/v1/vehicles/{id}/stream",
+        "/api/v1/alarms",
+        "/api/v1/alarms/{id}/ack",
+        "/api/v1/alarms/stream",
+        "/healthz",
+        "/metrics",
+        "/openapi.json",
+    ] {
+        assert!(paths.contains_key(p), "{p}");
+    }
+    assert_eq!(paths.len(), 10);
+    let mut ids: Vec<&str> = paths
+        .values()
+        .flat_map(|item| item.as_object().unwrap().values())
+        .map(|op| op["operationId"].as_str().unwrap())
+        .collect();
+    let n = ids.len();
+    ids.sort();
+    ids.dedup();
+    assert_eq!(ids.len(), n, "operation ids are unique: {ids:?}");
+    assert_eq!(spec["security"], json!([{"operator": []}]));
+    assert_eq!(paths["/healthz"]["get"]["security"], json!([{}]));
+    assert_eq!(
+        paths["/api/v1/vehicles/{id}/samples"]["post"]["security"],
+        json!([{"device": []}])
+    );
+}
