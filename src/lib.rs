@@ -8,6 +8,7 @@
 //!   the vocabulary the server and its clients share, [`alarm`] and [`wire`];
 //! - `server` (feature `server`): the store, the alarm log, one actor per vehicle, and `api`,
 //!   the HTTP and WebSocket interface;
+//! - `rosbag` (feature `ros2`): ROS 2 bags in MCAP as sample logs;
 //! - `client` (feature `client`): the API from the outside, the fleet driver and the load
 //!   generator;
 //! - `scenario` and `cli` (feature `tools`): the paper's figures and the command line.
@@ -24,6 +25,9 @@ pub mod wire;
 pub mod api;
 #[cfg(feature = "server")]
 pub mod server;
+
+#[cfg(feature = "ros2")]
+pub mod rosbag;
 
 #[cfg(feature = "client")]
 pub mod client;

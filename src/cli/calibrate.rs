@@ -1,13 +1,14 @@
 //! `calibrate`: thresholds measured on a fault-free log.
 
 use super::detect::{replay, summary};
+use super::input::BagArgs;
 use super::{CliError, DetectorArgs};
 use clap::Args;
 use std::path::PathBuf;
 
 #[derive(Args, Debug)]
 pub struct CalibrateArgs {
-    /// A fault-free CSV or NDJSON sample log (`-` reads standard input).
+    /// A fault-free CSV or NDJSON sample log, or a ROS 2 bag in MCAP (`-` reads standard input).
     #[arg(long)]
     pub input: PathBuf,
     /// Thresholds are this multiple of the largest residual seen while armed.
@@ -15,6 +16,8 @@ pub struct CalibrateArgs {
     pub margin: f64,
     #[command(flatten)]
     pub detector: DetectorArgs,
+    #[command(flatten)]
+    pub bag: BagArgs,
 }
 
 pub fn calibrate(a: &CalibrateArgs) -> Result<(), CliError> {
@@ -24,7 +27,7 @@ pub fn calibrate(a: &CalibrateArgs) -> Result<(), CliError> {
             a.margin
         )));
     }
-    let (r, det) = replay(&a.input, &a.detector, |_| Ok(()))?;
+    let (r, det) = replay(&a.input, &a.detector, &a.bag, |_| Ok(()))?;
     if r.armed_samples == 0 {
         return Err(CliError::NeverArmed);
     }

@@ -1,31 +1,23 @@
 //! `detect`: a sample log through the detector, one JSON line per alarm event. The replay of
 //! a log and its summary are shared with `calibrate`.
 
+use super::input::{BagArgs, Input};
 use super::{CliError, DetectorArgs};
 use crate::detector::{AlarmEvent, Detector, Excitation, Restart, SampleError, Transition};
-use crate::samplelog::{LogError, Reader};
+use crate::samplelog::LogError;
 use clap::Args;
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 #[derive(Args, Debug)]
 pub struct DetectArgs {
-    /// CSV or NDJSON sample log (`-` reads standard input).
+    /// CSV or NDJSON sample log, or a ROS 2 bag in MCAP (`-` reads standard input).
     #[arg(long)]
     pub input: PathBuf,
     #[command(flatten)]
     pub detector: DetectorArgs,
-}
-
-fn open(path: &Path) -> Result<Box<dyn BufRead>, CliError> {
-    if path.as_os_str() == "-" {
-        return Ok(Box::new(BufReader::new(std::io::stdin())));
-    }
-    let f = std::fs::File::open(path).map_err(|source| CliError::Read {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    Ok(Box::new(BufReader::new(f)))
+    #[command(flatten)]
+    pub bag: BagArgs,
 }
 
 /// Statistics of one replay.
@@ -49,10 +41,11 @@ pub(super) struct Replay {
 pub(super) fn replay(
     path: &Path,
     args: &DetectorArgs,
+    bag: &BagArgs,
     mut on_event: impl FnMut(&AlarmEvent) -> Result<(), CliError>,
 ) -> Result<(Replay, Detector), CliError> {
     let name = path.display().to_string();
-    let mut reader = Reader::new(open(path)?);
+    let mut reader = Input::open(path, bag)?;
     let mut r = Replay::default();
     let first = reader.next();
     let mut det = args.build(reader.torque().unwrap_or_default())?;
@@ -65,26 +58,26 @@ pub(super) fn replay(
         let step = match det.push(&s) {
             Ok(step) => step,
             Err(e @ SampleError::Implausible(_)) => {
-                eprintln!("warning: {name}: line {}: skipped: {e}", reader.line());
+                eprintln!("warning: {name}: {}: skipped: {e}", reader.at());
                 r.skipped += 1;
                 continue;
             }
             Err(source) => {
                 return Err(CliError::Sample {
                     path: name,
-                    line: reader.line(),
+                    at: reader.at(),
                     source,
                 });
             }
         };
         match step.restart {
             Some(Restart::Healed) => eprintln!(
-                "warning: {name}: line {}: detector_reset: the state was not finite; the bank restarted unarmed",
-                reader.line()
+                "warning: {name}: {}: detector_reset: the state was not finite; the bank restarted unarmed",
+                reader.at()
             ),
             Some(Restart::ClockReset) => eprintln!(
-                "note: {name}: line {}: the clock jumped to t = {}; the bank restarted unarmed",
-                reader.line(),
+                "note: {name}: {}: the clock jumped to t = {}; the bank restarted unarmed",
+                reader.at(),
                 s.t
             ),
             _ => {}
@@ -156,7 +149,7 @@ pub(super) fn summary(r: &Replay, det: &Detector) -> String {
 pub fn detect(a: &DetectArgs) -> Result<(), CliError> {
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
-    let (r, det) = replay(&a.input, &a.detector, |e| {
+    let (r, det) = replay(&a.input, &a.detector, &a.bag, |e| {
         serde_json::to_writer(&mut out, e).map_err(std::io::Error::from)?;
         Ok(writeln!(out)?)
     })?;

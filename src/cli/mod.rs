@@ -6,6 +6,7 @@ mod connect;
 mod demo;
 mod design;
 mod detect;
+mod input;
 mod load;
 mod migrate;
 mod replay;
@@ -96,13 +97,21 @@ pub enum CliError {
         /// What is wrong.
         source: LogError,
     },
+    /// A ROS 2 bag that cannot be read as samples.
+    #[error("{path}: {source}")]
+    Bag {
+        /// The bag.
+        path: String,
+        /// What is wrong.
+        source: crate::rosbag::BagError,
+    },
     /// A sample the detector refused.
-    #[error("{path}: line {line}: {source}")]
+    #[error("{path}: {at}: {source}")]
     Sample {
         /// The log.
         path: String,
-        /// 1-based.
-        line: usize,
+        /// `line 12`, or `sample 12` of a bag.
+        at: String,
         /// Why.
         source: SampleError,
     },

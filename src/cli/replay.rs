@@ -1,9 +1,9 @@
 //! `replay`: sample logs streamed to a server as vehicles.
 
 use super::connect::{PaceArgs, admin_token, connection};
+use super::input::{BagArgs, Input};
 use super::{CliError, DetectorArgs};
 use crate::client::drive::{self, Feed};
-use crate::samplelog::Reader;
 use clap::Args;
 use std::path::PathBuf;
 
@@ -12,7 +12,8 @@ pub struct ReplayArgs {
     /// Base URL of the server, e.g. http://127.0.0.1:8080
     #[arg(long)]
     pub server: String,
-    /// Sample logs (CSV or NDJSON, as `detect` reads); each streams as its own vehicle.
+    /// Sample logs (CSV, NDJSON or ROS 2 bags in MCAP, as `detect` reads); each streams as its
+    /// own vehicle.
     #[arg(long, required = true)]
     pub input: Vec<PathBuf>,
     /// Vehicle id (one input only); by default each file's name without its extension.
@@ -21,6 +22,8 @@ pub struct ReplayArgs {
     /// The detector to register for each vehicle, as `detect` takes it.
     #[command(flatten)]
     pub detector: DetectorArgs,
+    #[command(flatten)]
+    pub bag: BagArgs,
     #[command(flatten)]
     pub pace: PaceArgs,
     /// Send binary frames instead of JSON.
@@ -36,11 +39,7 @@ pub fn replay(a: &ReplayArgs) -> Result<(), CliError> {
     }
     let mut feeds = Vec::new();
     for path in &a.input {
-        let file = std::fs::File::open(path).map_err(|source| CliError::Read {
-            path: path.clone(),
-            source,
-        })?;
-        let mut reader = Reader::new(std::io::BufReader::new(file));
+        let mut reader = Input::open(path, &a.bag)?;
         let samples = reader
             .by_ref()
             .collect::<Result<Vec<_>, _>>()

@@ -12,6 +12,7 @@ mod hostile;
 mod low_rate;
 mod migrate;
 mod refusals;
+mod rosbag;
 mod scenarios;
 mod server;
 mod swarm;

@@ -1,0 +1,127 @@
+//! Where a command's samples come from: a CSV or NDJSON log, read line by line, or a ROS 2
+//! bag in MCAP, read whole ([`crate::rosbag`]). Told apart by content, not by name.
+
+use super::CliError;
+use crate::dynamics::{Sample, TorqueMeaning};
+use crate::rosbag::{self, Topics};
+use crate::samplelog::{LogError, Reader};
+use clap::Args;
+use std::io::{BufRead, BufReader, Read};
+use std::path::Path;
+
+/// How a ROS 2 bag is read.
+#[derive(Args, Debug, Clone)]
+pub struct BagArgs {
+    /// ROS 2 bags: the nav_msgs/msg/Odometry topic (x, y, yaw from the orientation, yaw rate).
+    #[arg(long, default_value = "/odom")]
+    pub odom_topic: String,
+    /// ROS 2 bags: the sensor_msgs/msg/JointState topic whose `effort` is the commanded torques.
+    #[arg(long, default_value = "/joint_states")]
+    pub joint_topic: String,
+    /// ROS 2 bags: the joint names of actuators 1-4, comma-separated; entries are mapped by
+    /// name, whatever order the driver publishes them in.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "J1,J2,J3,J4",
+        default_value = "front_left_wheel_joint,front_right_wheel_joint,rear_left_wheel_joint,rear_right_wheel_joint"
+    )]
+    pub joints: Vec<String>,
+}
+
+impl BagArgs {
+    fn topics(&self) -> Result<Topics, CliError> {
+        let joints: [String; 4] = self.joints.clone().try_into().map_err(|j: Vec<String>| {
+            CliError::Usage(format!("--joints names 4 joints, got {}", j.len()))
+        })?;
+        Ok(Topics {
+            odom: self.odom_topic.clone(),
+            joint: self.joint_topic.clone(),
+            joints,
+        })
+    }
+}
+
+/// The first bytes of every MCAP file.
+const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+/// A log's samples, one by one.
+pub enum Input {
+    /// CSV or NDJSON.
+    Text(Reader<Box<dyn BufRead>>),
+    /// A bag, read whole; `next` is the 0-based index of the next sample.
+    Bag { samples: Vec<Sample>, next: usize },
+}
+
+impl Input {
+    /// Opens `path` (`-`: standard input), as a bag when it starts with MCAP's magic.
+    pub fn open(path: &Path, bag: &BagArgs) -> Result<Self, CliError> {
+        let read_error = |source| CliError::Read {
+            path: path.to_path_buf(),
+            source,
+        };
+        let mut input: Box<dyn BufRead> = if path.as_os_str() == "-" {
+            Box::new(BufReader::new(std::io::stdin()))
+        } else {
+            Box::new(BufReader::new(
+                std::fs::File::open(path).map_err(read_error)?,
+            ))
+        };
+        if !input
+            .fill_buf()
+            .map_err(read_error)?
+            .starts_with(MCAP_MAGIC)
+        {
+            return Ok(Input::Text(Reader::new(input)));
+        }
+        let mut bytes = Vec::new();
+        input.read_to_end(&mut bytes).map_err(read_error)?;
+        let name = path.display().to_string();
+        let b = rosbag::read(&bytes, &bag.topics()?).map_err(|source| CliError::Bag {
+            path: name.clone(),
+            source,
+        })?;
+        if b.unpaired > 0 {
+            eprintln!(
+                "note: {name}: {} Odometry message(s) had no JointState of the same stamp or within half a sample period before it, and were left out",
+                b.unpaired
+            );
+        }
+        Ok(Input::Bag {
+            samples: b.samples,
+            next: 0,
+        })
+    }
+
+    /// What the log's torques are, once known: a bag's efforts are the commands at their
+    /// stamps.
+    pub fn torque(&self) -> Option<TorqueMeaning> {
+        match self {
+            Input::Text(r) => r.torque(),
+            Input::Bag { .. } => Some(TorqueMeaning::Point),
+        }
+    }
+
+    /// Where the last sample came from, for messages: `line 12`, or `sample 12` of a bag.
+    pub fn at(&self) -> String {
+        match self {
+            Input::Text(r) => format!("line {}", r.line()),
+            Input::Bag { next, .. } => format!("sample {next}"),
+        }
+    }
+}
+
+impl Iterator for Input {
+    type Item = Result<Sample, LogError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        match self {
+            Input::Text(r) => r.next(),
+            Input::Bag { samples, next } => {
+                let s = samples.get(*next).copied()?;
+                *next += 1;
+                Some(Ok(s))
+            }
+        }
+    }
+}
