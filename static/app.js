@@ -67,6 +67,7 @@ function remember(v) {
   if (!h) state.history.set(v.id, (h = { path: [], residuals: [], thresholds: [], friction: [], lastT: null }));
   if (v.last_t === h.lastT) return;
   h.lastT = v.last_t;
+  h.firstT ??= v.last_t;
   if (v.position) h.path.push([v.position[0], v.position[1]]);
   h.residuals.push(v.residuals);
   h.thresholds.push(v.thresholds);
@@ -173,18 +174,39 @@ function select(id) {
   $("#vehicle").hidden = false;
   $("#vehicle-name").textContent = id;
   drawTable();
+  prefill(id);
   drawVehicle();
   loadVehicleAlarms();
 }
 
-function chart(canvas, series, dashed) {
+// The chart opens full: the server's recent points (about 10 s) before what this page saw.
+async function prefill(id) {
+  try {
+    const r = await api(`/vehicles/${encodeURIComponent(id)}/residuals`);
+    const h = state.history.get(id);
+    if (!h || !r.points.length) return;
+    const older = r.points.filter((p) => h.firstT == null || p.t < h.firstT);
+    h.firstT = older.length ? older[0].t : h.firstT;
+    h.residuals.unshift(...older.map((p) => p.residuals));
+    h.thresholds.unshift(...older.map((p) => p.thresholds));
+    $("#vehicle").dataset.prefilled = older.length;
+    drawVehicle();
+  } catch (_) {}
+}
+
+// Lines against the sample index, or against `opts.x` (one value per point) with a vertical
+// marker at `opts.mark` (the raise).
+function chart(canvas, series, dashed, opts = {}) {
   const ctx = canvas.getContext("2d");
   const w = canvas.width, h = canvas.height, m = 28;
   ctx.clearRect(0, 0, w, h);
   const all = [...series, ...dashed].flat().filter((v) => v != null && isFinite(v));
   const top = Math.max(1e-6, ...all) * 1.15;
   const n = Math.max(2, ...series.map((s) => s.length));
-  const X = (i) => m + (i / (n - 1)) * (w - m - 8), Y = (v) => h - 18 - (v / top) * (h - 28);
+  const xs = opts.x;
+  const x0 = xs ? xs[0] : 0, x1 = xs ? Math.max(xs[xs.length - 1], x0 + 1e-9) : n - 1;
+  const Xv = (v) => m + ((v - x0) / (x1 - x0)) * (w - m - 8);
+  const X = (i) => Xv(xs ? xs[i] : i), Y = (v) => h - 18 - (v / top) * (h - 28);
   ctx.strokeStyle = "#cbd5e1";
   ctx.fillStyle = "#6b7280";
   ctx.font = "11px system-ui";
@@ -203,7 +225,51 @@ function chart(canvas, series, dashed) {
   series.forEach((s, j) => draw(s, LINE_COLOUR[j % 4], false));
   dashed.forEach((s, j) => draw(s, LINE_COLOUR[j % 4], true));
   ctx.setLineDash([]);
-  ctx.fillText("older ← samples → now", w / 2 - 60, h - 4);
+  if (opts.mark != null) {
+    ctx.strokeStyle = "#dc2626";
+    ctx.beginPath(); ctx.moveTo(Xv(opts.mark), 4); ctx.lineTo(Xv(opts.mark), h - 18); ctx.stroke();
+    ctx.fillStyle = "#dc2626";
+    ctx.fillText("raise", Xv(opts.mark) + 3, 12);
+    ctx.fillStyle = "#6b7280";
+  }
+  if (xs) {
+    for (const v of [x0, opts.mark ?? null, x1].filter((v) => v != null)) {
+      ctx.fillText(`${(v - (opts.mark ?? 0)).toFixed(1)} s`, Xv(v) - 12, h - 4);
+    }
+  } else {
+    ctx.fillText("older ← samples → now", w / 2 - 60, h - 4);
+  }
+}
+
+// The flight recorder's trace of an alarm: residuals against thresholds, 10 s before the
+// raise to 5 s after.
+async function showTrace(a) {
+  const d = $("#snapshot");
+  const what = a.actuator ? `actuator ${a.actuator}` : a.kind.replace("_", " ");
+  $("#snapshot-title").textContent = `${a.vehicle} · ${what}`;
+  try {
+    const detail = await api(`/alarms/${a.id}`);
+    const tr = detail.trace;
+    d.dataset.alarmId = a.id;
+    d.dataset.points = tr ? tr.points.length : 0;
+    d.dataset.complete = tr ? tr.complete : false;
+    $("#snapshot-caption").textContent = tr
+      ? `Residuals γ₁…γ₄ against thresholds δ (dashed), ${tr.points.length} points` +
+        (tr.complete ? "" : " (the 5 s after the raise are still being recorded)")
+      : "No trace: this alarm was not raised from residuals.";
+    const c = $("#snapshot-chart");
+    if (tr) {
+      const xs = tr.points.map((p) => p.t);
+      const res = [0, 1, 2, 3].map((j) => tr.points.map((p) => p.residuals[j]));
+      const th = [0, 1, 2, 3].map((j) => tr.points.map((p) => p.thresholds[j]));
+      chart(c, res, th, { x: xs, mark: tr.raised_t });
+    } else {
+      c.getContext("2d").clearRect(0, 0, c.width, c.height);
+    }
+    if (!d.open) d.showModal();
+  } catch (err) {
+    banner(`Trace failed: ${err.message}`);
+  }
 }
 
 function drawVehicle() {
@@ -268,6 +334,14 @@ function alarmItem(a, withAck) {
   li.querySelector(".what").textContent = what;
   const acked = a.acked_by ? ` · acked by ${a.acked_by}${a.comment ? ` (“${a.comment}”)` : ""}` : "";
   li.querySelector(".meta").textContent = `${a.status}${t} · raised ${new Date(a.raised_at).toLocaleTimeString()}${acked}`;
+  if (a.residuals) {
+    const b = document.createElement("button");
+    b.type = "button";
+    b.className = "trace";
+    b.textContent = "Residuals";
+    b.addEventListener("click", () => showTrace(a));
+    li.append(b);
+  }
   if (withAck && !a.acked_at) {
     const f = document.createElement("form");
     f.className = "ack";

@@ -14,6 +14,7 @@ use super::socket::{self, SendFailure};
 use crate::alarm::{Alarm, Entry};
 use crate::alarm::{KindName, StatusFilter};
 use crate::server::alarm_log::{CommitError, Request};
+use crate::server::recorder::Trace;
 use crate::server::store::{AlarmQuery, Change};
 use crate::wire::AlarmMessage;
 use axum::Json;
@@ -128,6 +129,48 @@ pub async fn list(
         .then(|| items.last().map(|a| a.id.to_string()))
         .flatten();
     Ok(Json(AlarmPage { items, next_cursor }))
+}
+
+/// One alarm, with the residuals around its raise.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+pub struct AlarmDetail {
+    /// The alarm.
+    #[serde(flatten)]
+    pub alarm: Alarm,
+    /// The flight recorder's trace: residuals, thresholds and pose from 10 s before the raise
+    /// to 5 s after (`complete` once those have passed). Null for an alarm without one (a
+    /// stale alarm, or one raised before the recorder existed).
+    pub trace: Option<Trace>,
+}
+
+/// One alarm and the residuals around its raise: what an operator needs to judge it.
+#[utoipa::path(
+    get,
+    path = "/alarms/{id}",
+    operation_id = "get_alarm",
+    tag = "alarms",
+    params(("id" = i64, Path, minimum = 1, description = "the alarm's id")),
+    responses(
+        (status = 200, description = "the alarm and its trace", body = AlarmDetail),
+        (status = 400, description = "an invalid id"),
+        (status = 401, description = "no operator token"),
+        (status = 403, description = "not the operator token"),
+        (status = 404, description = "no such alarm"),
+    )
+)]
+pub async fn get(
+    State(state): State<AppState>,
+    _: Operator,
+    path: Result<Path<i64>, PathRejection>,
+) -> Result<Json<AlarmDetail>, ApiError> {
+    let Path(id) = path?;
+    let alarm = state
+        .store
+        .alarm(id)
+        .await?
+        .ok_or_else(|| ApiError::NotFound(format!("no alarm {id}")))?;
+    let trace = state.store.trace(id).await?;
+    Ok(Json(AlarmDetail { alarm, trace }))
 }
 
 /// Who acknowledges an alarm, and why.

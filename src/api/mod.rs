@@ -103,10 +103,12 @@ fn routes() -> OpenApiRouter<AppState> {
     let api = OpenApiRouter::new()
         .routes(routes!(vehicles::list))
         .routes(routes!(vehicles::put, vehicles::get, vehicles::delete))
+        .routes(routes!(vehicles::recent))
         .routes(routes!(ingest::post_samples))
         .routes(routes!(ingest::stream))
         .routes(routes!(alarms::list))
         .routes(routes!(alarms::stream))
+        .routes(routes!(alarms::get))
         .routes(routes!(alarms::ack))
         // The description's own second address, documented once, at /openapi.json.
         .route("/openapi.json", get(meta::openapi));

@@ -5,12 +5,13 @@ use super::AppState;
 use super::error::ApiError;
 use super::extract::{Operator, hash_token, new_token};
 use crate::server::fleet::{DeleteError, VehicleStatus};
+use crate::server::recorder::TracePoint;
 use crate::server::store::VehicleRow;
 use crate::wire::VehicleConfig;
 use axum::Json;
 use axum::body::Bytes;
-use axum::extract::rejection::{BytesRejection, PathRejection};
-use axum::extract::{Path, State};
+use axum::extract::rejection::{BytesRejection, PathRejection, QueryRejection};
+use axum::extract::{Path, Query, State};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
@@ -172,6 +173,58 @@ pub async fn get(
         .get(&id)
         .ok_or_else(|| ApiError::NotFound(format!("no vehicle {id:?}")))?;
     Ok(Json(v.status()))
+}
+
+/// `?since=` of the recent residuals.
+#[derive(serde::Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct SinceQuery {
+    /// Only points after this vehicle time, s (default: the whole buffer, about 10 s).
+    since: Option<f64>,
+}
+
+/// The flight recorder's recent points.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+pub struct RecentPoints {
+    /// Residuals, thresholds and pose at up to 20 Hz of vehicle time, oldest first.
+    pub points: Vec<TracePoint>,
+}
+
+/// The vehicle's recent residuals, thresholds and pose (about the last 10 s, at up to 20
+/// Hz), so that a chart opens full.
+#[utoipa::path(
+    get,
+    path = "/vehicles/{id}/residuals",
+    operation_id = "recent_residuals",
+    tag = "vehicles",
+    params(VehicleId, SinceQuery),
+    responses(
+        (status = 200, description = "the recent points", body = RecentPoints),
+        (status = 400, description = "an invalid id or since"),
+        (status = 401, description = "no operator token"),
+        (status = 403, description = "not the operator token"),
+        (status = 404, description = "no such vehicle"),
+    )
+)]
+pub async fn recent(
+    State(state): State<AppState>,
+    _: Operator,
+    path: Result<Path<VehicleId>, PathRejection>,
+    q: Result<Query<SinceQuery>, QueryRejection>,
+) -> Result<Json<RecentPoints>, ApiError> {
+    let Path(VehicleId { id }) = path?;
+    let Query(q) = q?;
+    let since = q.since.unwrap_or(f64::NEG_INFINITY);
+    if since.is_nan() {
+        return Err(ApiError::BadRequest("since must be a number".into()));
+    }
+    let v = state
+        .fleet
+        .get(&id)
+        .ok_or_else(|| ApiError::NotFound(format!("no vehicle {id:?}")))?;
+    let points = v.recent(since).await?;
+    Ok(Json(RecentPoints { points }))
 }
 
 /// Delete a vehicle: its active alarms are cleared, its history stays.

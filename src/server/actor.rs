@@ -9,6 +9,7 @@
 
 use super::alarm_log::{CommitError, Request};
 use super::fleet::{ActorContext, VehicleStatus};
+use super::recorder::{Recorder, TracePoint};
 use super::store::Change;
 use crate::alarm::AlarmKind;
 use crate::detector::{AlarmEvent, Detector, Restart, Transition};
@@ -42,6 +43,11 @@ pub(super) enum Message {
     Delete {
         reply: oneshot::Sender<Result<(), CommitError>>,
     },
+    /// The flight recorder's points after a vehicle time.
+    Recent {
+        since: f64,
+        reply: oneshot::Sender<Vec<TracePoint>>,
+    },
 }
 
 pub(super) struct Actor {
@@ -51,12 +57,13 @@ pub(super) struct Actor {
     status: Arc<Mutex<VehicleStatus>>,
     ctx: ActorContext,
     outbox: VecDeque<Change>,
+    recorder: Recorder,
     last_seen: Instant,
     stale: bool,
 }
 
-/// The change a detector event stands for.
-fn change_for(vehicle: &str, e: &AlarmEvent) -> Change {
+/// The change a detector event stands for; a raise keeps the recorder's trace.
+fn change_for(vehicle: &str, e: &AlarmEvent, recorder: &mut Recorder) -> Change {
     match e.transition {
         Transition::Raised => Change::Raise {
             vehicle: vehicle.to_string(),
@@ -64,6 +71,7 @@ fn change_for(vehicle: &str, e: &AlarmEvent) -> Change {
             t: Some(e.t),
             residuals: Some(e.residuals),
             thresholds: Some(e.thresholds),
+            trace: Some(Box::new(recorder.raised(e.kind, e.t))),
         },
         Transition::Cleared => Change::Clear {
             vehicle: vehicle.to_string(),
@@ -86,6 +94,7 @@ impl Actor {
             status,
             ctx,
             outbox: VecDeque::new(),
+            recorder: Recorder::default(),
             last_seen: Instant::now(),
             stale: false,
         }
@@ -166,6 +175,9 @@ impl Actor {
                 self.detector = Ok(*detector);
                 let _ = reply.send(());
             }
+            Message::Recent { since, reply } => {
+                let _ = reply.send(self.recorder.since(since));
+            }
             Message::Delete { reply } => {
                 self.flush().await;
                 let (req, done) = Request::with_reply(Change::ClearAll {
@@ -223,8 +235,23 @@ impl Actor {
                         }
                         _ => {}
                     }
+                    let th = det.thresholds();
+                    let point = TracePoint {
+                        t: s.t,
+                        residuals: step.residuals.map(|r| r as f32),
+                        thresholds: th.map(|d| d as f32),
+                        pose: [s.y[0] as f32, s.y[1] as f32, s.y[2] as f32],
+                    };
+                    for done in self.recorder.push(point) {
+                        self.outbox.push_back(Change::Trace {
+                            vehicle: self.id.clone(),
+                            kind: done.kind,
+                            trace: Box::new(done.trace),
+                        });
+                    }
                     for e in step.events.iter() {
-                        self.outbox.push_back(change_for(&self.id, &e));
+                        let change = change_for(&self.id, &e, &mut self.recorder);
+                        self.outbox.push_back(change);
                     }
                 }
                 Err(e) => ack.rejected.push(Rejection {
@@ -270,6 +297,7 @@ impl Actor {
             t,
             residuals: None,
             thresholds: None,
+            trace: None,
         });
     }
 }

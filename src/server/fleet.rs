@@ -5,6 +5,7 @@
 use super::actor::{self, Message};
 use super::alarm_log::{CommitError, Inbox};
 use super::metrics::Metrics;
+use super::recorder::TracePoint;
 use crate::alarm::AlarmKind;
 use crate::detector::{Detector, FrictionStatus};
 use crate::dynamics::Sample;
@@ -222,6 +223,17 @@ impl VehicleHandle {
             reply,
         };
         self.tx.send(msg).await.map_err(|_| gone())?;
+        rx.await.map_err(|_| gone())
+    }
+
+    /// The flight recorder's points after vehicle time `since`, in order with the samples.
+    pub async fn recent(&self, since: f64) -> Result<Vec<TracePoint>, Refused> {
+        let (reply, rx) = oneshot::channel();
+        let gone = || Refused::Gone(self.id.clone());
+        self.tx
+            .send(Message::Recent { since, reply })
+            .await
+            .map_err(|_| gone())?;
         rx.await.map_err(|_| gone())
     }
 

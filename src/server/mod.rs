@@ -11,6 +11,7 @@ pub mod clock;
 pub mod connections;
 pub mod fleet;
 pub mod metrics;
+pub mod recorder;
 pub mod store;
 
 use crate::api::{self, ApiConfig, AppState, Inner};

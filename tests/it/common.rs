@@ -145,9 +145,22 @@ where
     F: FnMut() -> Fut,
     Fut: Future<Output = bool>,
 {
+    eventually_some(what, || {
+        let done = f();
+        async move { done.await.then_some(()) }
+    })
+    .await
+}
+
+/// The first `Some` of `f`, waited for with the same limit as [`eventually`].
+pub async fn eventually_some<T, F, Fut>(what: &str, mut f: F) -> T
+where
+    F: FnMut() -> Fut,
+    Fut: Future<Output = Option<T>>,
+{
     for _ in 0..400 {
-        if f().await {
-            return;
+        if let Some(v) = f().await {
+            return v;
         }
         tokio::time::sleep(Duration::from_millis(25)).await;
     }

@@ -258,7 +258,38 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it(db: Data
         "document.querySelectorAll('#vehicle-alarms li').length === 1",
     )
     .await;
+    b.wait_for(
+        "the chart prefilled from the server's recent residuals",
+        "document.querySelector('#vehicle').dataset.prefilled !== undefined",
+    )
+    .await;
     b.screenshot("2-vehicle-ugv2.png").await;
+
+    // The alarm's flight recorder: the residuals from 10 s before the raise, plotted.
+    b.eval(&format!(
+        "document.querySelector(\"{sel} button.trace\").click(); true"
+    ))
+    .await;
+    b.wait_for(
+        "ugv2's alarm trace",
+        "document.querySelector('#snapshot').open && +document.querySelector('#snapshot').dataset.points > 200",
+    )
+    .await;
+    let id = b
+        .eval("document.querySelector('#snapshot').dataset.alarmId")
+        .await;
+    let detail = get_json(&s, &format!("/alarms/{}", id.as_str().unwrap())).await;
+    assert_eq!(detail["vehicle"], "ugv2");
+    let points = detail["trace"]["points"].as_array().unwrap().len();
+    assert!(points > 200, "{points} points");
+    b.screenshot("2a-alarm-trace.png").await;
+    b.eval("document.querySelector('#snapshot form').requestSubmit(); true")
+        .await;
+    b.wait_for(
+        "the trace closed",
+        "!document.querySelector('#snapshot').open",
+    )
+    .await;
 
     // Acknowledge with a comment: reflected in the list and in GET /alarms.
     b.eval(&format!(

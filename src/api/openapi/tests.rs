@@ -158,7 +158,9 @@ fn the_description_names_every_endpoint_and_its_security() {
         "/api/v1/vehicles/{id}/samples",
         "/api/v1/vehicles/{id}/stream",
         "/api/v1/alarms",
+        "/api/v1/alarms/{id}",
         "/api/v1/alarms/{id}/ack",
+        "/api/v1/vehicles/{id}/residuals",
         "/api/v1/alarms/stream",
         "/healthz",
         "/metrics",
@@ -166,7 +168,7 @@ fn the_description_names_every_endpoint_and_its_security() {
     ] {
         assert!(paths.contains_key(p), "{p}");
     }
-    assert_eq!(paths.len(), 10);
+    assert_eq!(paths.len(), 12);
     let mut ids: Vec<&str> = paths
         .values()
         .flat_map(|item| item.as_object().unwrap().values())

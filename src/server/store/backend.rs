@@ -18,7 +18,7 @@ macro_rules! backend {
     ) => {
         pub(super) mod $module {
             use super::super::{
-                AlarmQuery, Change, StoreError, VehicleRow, alarm_columns, decode_alarm,
+                AlarmQuery, Change, StoreError, Trace, VehicleRow, alarm_columns, decode_alarm,
                 decode_entry, json4,
             };
             use crate::alarm::{Alarm, AlarmKind, AlarmStatus, Entry, EventKind, StatusFilter};
@@ -196,6 +196,33 @@ macro_rules! backend {
                     .fetch_optional(&mut *c)
                     .await?;
                 row.as_ref().map(alarm).transpose()
+            }
+
+            pub(crate) async fn trace(
+                c: &mut Conn,
+                alarm_id: i64,
+            ) -> Result<Option<Trace>, StoreError> {
+                let row = sqlx::query("SELECT trace FROM alarm_traces WHERE alarm_id = $1")
+                    .bind(alarm_id)
+                    .fetch_optional(&mut *c)
+                    .await?;
+                let Some(row) = row else { return Ok(None) };
+                let text: String = row.try_get("trace")?;
+                serde_json::from_str(&text)
+                    .map(Some)
+                    .map_err(|e| StoreError::Corrupt {
+                        table: "alarm_traces",
+                        id: alarm_id.to_string(),
+                        reason: e.to_string(),
+                    })
+            }
+
+            fn trace_text(alarm: &str, t: &Trace) -> Result<String, StoreError> {
+                serde_json::to_string(t).map_err(|e| StoreError::Corrupt {
+                    table: "alarm_traces",
+                    id: alarm.to_string(),
+                    reason: e.to_string(),
+                })
             }
 
             pub(crate) async fn alarms(
@@ -415,15 +442,47 @@ macro_rules! backend {
                         t,
                         residuals,
                         thresholds,
+                        trace,
                     } => {
                         let s = seq.take();
                         let (alarm, event) =
                             raise(tx, vehicle, *kind, *t, *residuals, *thresholds, s, now).await?;
+                        // A new alarm keeps the trace of its raise; a refresh keeps the first.
+                        if let (Some(trace), EventKind::Raised) = (trace, event) {
+                            sqlx::query(
+                                "INSERT INTO alarm_traces (alarm_id, raised_t, trace) \
+                                 VALUES ($1, $2, $3)",
+                            )
+                            .bind(alarm.id)
+                            .bind(trace.raised_t)
+                            .bind(trace_text(&alarm.id.to_string(), trace)?)
+                            .execute(&mut **tx)
+                            .await?;
+                        }
                         entries.push(Entry {
                             seq: s,
                             event,
                             alarm,
                         });
+                    }
+                    Change::Trace {
+                        vehicle,
+                        kind,
+                        trace,
+                    } => {
+                        // The trace of the alarm this vehicle raised at raised_t.
+                        sqlx::query(
+                            "UPDATE alarm_traces SET trace = $1 WHERE raised_t = $2 AND \
+                             alarm_id IN (SELECT id FROM alarms WHERE vehicle = $3 AND \
+                             kind = $4 AND COALESCE(actuator, 0) = $5)",
+                        )
+                        .bind(trace_text(vehicle, trace)?)
+                        .bind(trace.raised_t)
+                        .bind(vehicle)
+                        .bind(kind.name().as_str())
+                        .bind(i64::from(kind.actuator().unwrap_or(0)))
+                        .execute(&mut **tx)
+                        .await?;
                     }
                     Change::Clear { vehicle, kind, t } => {
                         if let Some((id, status)) = active(tx, vehicle, Some(*kind)).await?.first()

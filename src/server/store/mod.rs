@@ -17,6 +17,7 @@ pub use database::{Backend, Database, InvalidDatabase};
 pub use migrations::{MigrationState, MigrationStatus, planned_migrations};
 
 use super::metrics::{ACQUIRE_BUCKETS_NS, Histogram};
+use super::recorder::Trace;
 use crate::alarm::{Alarm, AlarmKind, AlarmStatus, Entry, InvalidKind, KindName, StatusFilter};
 use sqlx::pool::PoolConnection;
 use sqlx::postgres::{PgConnectOptions, PgPoolOptions};
@@ -96,6 +97,18 @@ pub enum Change {
         residuals: Option<[f64; 4]>,
         /// The thresholds at the raise.
         thresholds: Option<[f64; 4]>,
+        /// The flight recorder's trace up to the raise, kept with a new alarm.
+        trace: Option<Box<Trace>>,
+    },
+    /// The whole trace of an alarm raised at `trace.raised_t`, once the seconds after the
+    /// raise have passed: replaces the partial one. No event.
+    Trace {
+        /// The vehicle's id.
+        vehicle: String,
+        /// What the alarm is about.
+        kind: AlarmKind,
+        /// The trace.
+        trace: Box<Trace>,
     },
     /// Clear the active alarm of a kind, if there is one.
     Clear {
@@ -414,6 +427,11 @@ impl Store {
     /// One alarm by id.
     pub async fn alarm(&self, id: i64) -> Result<Option<Alarm>, StoreError> {
         on_backend!(self, alarm_by_id(id))
+    }
+
+    /// The flight recorder's trace of an alarm, when it has one.
+    pub async fn trace(&self, alarm_id: i64) -> Result<Option<Trace>, StoreError> {
+        on_backend!(self, trace(alarm_id))
     }
 
     /// The history, newest first.

@@ -4,6 +4,7 @@ use super::scratch::execute;
 use super::*;
 use crate::alarm::EventKind;
 use crate::on_both_backends;
+use crate::server::recorder::TracePoint;
 
 pub(crate) fn raise(vehicle: &str, kind: AlarmKind) -> Change {
     Change::Raise {
@@ -12,6 +13,7 @@ pub(crate) fn raise(vehicle: &str, kind: AlarmKind) -> Change {
         t: Some(1.5),
         residuals: Some([0.1, 0.2, 0.01, 0.3]),
         thresholds: Some([0.05; 4]),
+        trace: None,
     }
 }
 
@@ -39,7 +41,66 @@ on_both_backends!(
     vehicles_are_inserted_updated_and_deleted,
     filters_and_cursor_select_the_history,
     concurrent_writers_never_show_a_reader_a_gap,
+    a_new_alarm_keeps_its_trace_and_the_completion_replaces_it,
 );
+
+fn trace(raised_t: f64, points: usize, complete: bool) -> Box<Trace> {
+    let point = |k: usize| TracePoint {
+        t: raised_t - 10.0 + k as f64 * 0.05,
+        residuals: [0.01, 0.02, 0.03, k as f32],
+        thresholds: [0.05; 4],
+        pose: [1.0, 2.0, 0.5],
+    };
+    Box::new(Trace {
+        raised_t,
+        complete,
+        points: (0..points).map(point).collect(),
+    })
+}
+
+async fn a_new_alarm_keeps_its_trace_and_the_completion_replaces_it(db: Database) {
+    let s = Store::open(&db, 4).await.unwrap();
+    let a2 = AlarmKind::Actuator(2);
+    let with_trace = |t: f64, n: usize| Change::Raise {
+        vehicle: "ugv1".into(),
+        kind: a2,
+        t: Some(t),
+        residuals: Some([0.1, 0.2, 0.01, 0.3]),
+        thresholds: Some([0.05; 4]),
+        trace: Some(trace(t, n, false)),
+    };
+    let r = commit(&s, &[with_trace(30.5, 201)]).await;
+    let id = r[0].as_ref().unwrap()[0].alarm.id;
+    assert_eq!(s.trace(id).await.unwrap(), Some(*trace(30.5, 201, false)));
+    // A refresh of the active alarm keeps the first raise's trace.
+    commit(&s, &[with_trace(31.0, 3)]).await;
+    assert_eq!(s.trace(id).await.unwrap(), Some(*trace(30.5, 201, false)));
+    // The completion writes no event and replaces the partial trace.
+    let before = s.last_seq().await.unwrap();
+    let done = Change::Trace {
+        vehicle: "ugv1".into(),
+        kind: a2,
+        trace: trace(30.5, 301, true),
+    };
+    let r = commit(&s, &[done]).await;
+    assert_eq!(events(&r), vec![]);
+    assert_eq!(s.last_seq().await.unwrap(), before);
+    assert_eq!(s.trace(id).await.unwrap(), Some(*trace(30.5, 301, true)));
+    // Another vehicle's, or another raise time's, completion touches nothing.
+    for (vehicle, t) in [("ugv2", 30.5), ("ugv1", 99.0)] {
+        let other = Change::Trace {
+            vehicle: vehicle.into(),
+            kind: a2,
+            trace: trace(t, 1, true),
+        };
+        commit(&s, &[other]).await;
+    }
+    assert_eq!(s.trace(id).await.unwrap(), Some(*trace(30.5, 301, true)));
+    // A stale alarm has none.
+    let r = commit(&s, &[raise("ugv3", AlarmKind::Stale)]).await;
+    let stale = r[0].as_ref().unwrap()[0].alarm.id;
+    assert_eq!(s.trace(stale).await.unwrap(), None);
+}
 
 async fn migrations_are_listed_applied_once_and_checked(db: Database) {
     let s = Store::open(&db, 4).await.unwrap();
