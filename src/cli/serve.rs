@@ -2,6 +2,7 @@
 
 use super::CliError;
 use crate::server::connections::ConnectionLimits;
+use crate::server::notify::NotifyConfig;
 use crate::server::store::{DEFAULT_POOL_SIZE, Database};
 use crate::server::{self, ServerConfig};
 use clap::Args;
@@ -49,6 +50,24 @@ pub struct ServeArgs {
     /// it is closed as not reading.
     #[arg(long, default_value_t = 5.0)]
     pub send_timeout: f64,
+    /// Alertmanager's base URL (e.g. http://127.0.0.1:9093): every active alarm is an alert
+    /// there, resolved when the alarm clears.
+    #[arg(long)]
+    pub alertmanager: Option<String>,
+    /// Seconds between re-sends of every active alert to Alertmanager.
+    #[arg(long, default_value_t = 60.0)]
+    pub alertmanager_resend: f64,
+    /// POST every alarm event to this URL, signed (X-Ugv-Fdi-Signature: sha256=HMAC of the
+    /// body under UGV_FDI_WEBHOOK_SECRET), in order, retried until taken. Repeatable.
+    #[arg(long)]
+    pub webhook: Vec<String>,
+    /// The key of the webhooks' signature.
+    #[arg(long, env = "UGV_FDI_WEBHOOK_SECRET", hide_env_values = true)]
+    pub webhook_secret: Option<String>,
+    /// The dashboard's address as operators reach it, for the links in notifications
+    /// (default: http://BIND/).
+    #[arg(long)]
+    pub public_url: Option<String>,
 }
 
 pub fn init_logging() {
@@ -98,6 +117,7 @@ pub fn config(a: &ServeArgs) -> Result<ServerConfig, CliError> {
     for (flag, v) in [
         ("--header-timeout", a.header_timeout),
         ("--send-timeout", a.send_timeout),
+        ("--alertmanager-resend", a.alertmanager_resend),
     ] {
         if !(v.is_finite() && (0.1..=3600.0).contains(&v)) {
             return Err(CliError::Usage(format!(
@@ -118,6 +138,19 @@ pub fn config(a: &ServeArgs) -> Result<ServerConfig, CliError> {
     };
     c.api.admin_token = token;
     c.api.send_timeout = Duration::from_secs_f64(a.send_timeout);
+    c.notify = NotifyConfig {
+        alertmanager: a.alertmanager.clone(),
+        alertmanager_resend: Duration::from_secs_f64(a.alertmanager_resend),
+        webhooks: a.webhook.clone(),
+        webhook_secret: a.webhook_secret.clone(),
+        public_url: a
+            .public_url
+            .clone()
+            .unwrap_or_else(|| format!("http://{}/", a.bind)),
+    };
+    c.notify
+        .validate()
+        .map_err(|e| CliError::Usage(e.to_string()))?;
     Ok(c)
 }
 

@@ -78,9 +78,25 @@ impl Histogram {
     }
 }
 
+/// What one kind of notification sink did.
+#[derive(Debug, Default)]
+pub struct SinkCounters {
+    /// Deliveries the receiver accepted (2xx).
+    pub sent: AtomicU64,
+    /// Attempts that failed (no answer in time, or not 2xx); they are retried.
+    pub failed: AtomicU64,
+    /// Notifications given up: a full queue behind a dead receiver, or one the receiver
+    /// refused for good (4xx).
+    pub dropped: AtomicU64,
+}
+
 /// The server's counters.
 #[derive(Debug)]
 pub struct Metrics {
+    /// Alertmanager notifications.
+    pub alertmanager: SinkCounters,
+    /// Webhook deliveries.
+    pub webhooks: SinkCounters,
     /// Samples a detector accepted.
     pub samples_accepted: AtomicU64,
     /// Samples refused (bad values, time not increasing, unparseable).
@@ -112,6 +128,8 @@ impl Default for Metrics {
     fn default() -> Self {
         let zero = || AtomicU64::new(0);
         Self {
+            alertmanager: SinkCounters::default(),
+            webhooks: SinkCounters::default(),
             samples_accepted: zero(),
             samples_rejected: zero(),
             alarms_raised: zero(),
@@ -209,6 +227,31 @@ impl Metrics {
                 s,
                 "# HELP {name} {help}\n# TYPE {name} counter\n{name} {}",
                 v.load(Relaxed)
+            );
+        }
+        for (name, help, pick) in [
+            (
+                "ugv_fdi_notifications_sent_total",
+                "Notifications the receiver accepted.",
+                (|c: &SinkCounters| &c.sent) as fn(&SinkCounters) -> &AtomicU64,
+            ),
+            (
+                "ugv_fdi_notifications_failed_total",
+                "Notification attempts that failed (retried).",
+                |c| &c.failed,
+            ),
+            (
+                "ugv_fdi_notifications_dropped_total",
+                "Notifications given up (a full queue behind a dead receiver, or refused for good).",
+                |c| &c.dropped,
+            ),
+        ] {
+            let _ = writeln!(
+                s,
+                "# HELP {name} {help}\n# TYPE {name} counter\n\
+                 {name}{{sink=\"alertmanager\"}} {}\n{name}{{sink=\"webhook\"}} {}",
+                pick(&self.alertmanager).load(Relaxed),
+                pick(&self.webhooks).load(Relaxed)
             );
         }
         let _ = writeln!(

@@ -9,8 +9,10 @@ pub(crate) mod actor;
 pub mod alarm_log;
 pub mod clock;
 pub mod connections;
+pub mod feed;
 pub mod fleet;
 pub mod metrics;
+pub mod notify;
 pub mod recorder;
 pub mod store;
 
@@ -49,6 +51,8 @@ pub struct ServerConfig {
     pub vehicle_queue: usize,
     /// Capacity of the alarm log's inbox, in changes.
     pub alarm_queue: usize,
+    /// Where alarms are sent (Alertmanager, webhooks).
+    pub notify: notify::NotifyConfig,
 }
 
 impl Default for ServerConfig {
@@ -63,6 +67,10 @@ impl Default for ServerConfig {
             hub_capacity: 4096,
             vehicle_queue: 64,
             alarm_queue: 4096,
+            notify: notify::NotifyConfig {
+                alertmanager_resend: Duration::from_secs(60),
+                ..notify::NotifyConfig::default()
+            },
         }
     }
 }
@@ -81,6 +89,9 @@ pub enum ServerError {
     /// Serving failed.
     #[error("serving: {0}")]
     Io(#[from] std::io::Error),
+    /// The notifications cannot be set up.
+    #[error(transparent)]
+    Notify(#[from] notify::NotifyError),
 }
 
 /// A server that has opened its store, restored its vehicles and started its actors and
@@ -113,6 +124,7 @@ impl Server {
         let tasks = TaskTracker::new();
         let (alarm_tx, alarm_rx) = mpsc::channel(config.alarm_queue);
         let (hub, _) = broadcast::channel(config.hub_capacity);
+        notify::spawn(&config.notify, &hub, &store, &metrics, &tasks, &cancel).await?;
         tasks.spawn(alarm_log::run(
             store.clone(),
             alarm_rx,

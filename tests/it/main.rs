@@ -11,6 +11,7 @@ mod health;
 mod hostile;
 mod low_rate;
 mod migrate;
+mod notify;
 mod recorder;
 mod refusals;
 mod rosbag;

@@ -1,0 +1,240 @@
+//! Alarm notifications against real receivers: Debian's Alertmanager, started by the test on
+//! a loopback port, and a local HTTP receiver that checks signatures and fails on purpose.
+
+use crate::common::*;
+use axum::body::Bytes;
+use axum::extract::State;
+use axum::http::{HeaderMap, StatusCode};
+use serde_json::Value;
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use ugv_fdi::client::VehicleStream;
+use ugv_fdi::server::notify::webhook::{SIGNATURE, signature};
+use ugv_fdi::server::store::Database;
+
+ugv_fdi::on_both_backends!(
+    webhooks_are_signed_retried_and_in_order,
+    alertmanager_shows_the_alert_then_resolves_it,
+);
+
+const SECRET: &str = "webhook-secret";
+
+/// What the receiver saw: every attempt's status, and the bodies it took.
+#[derive(Default)]
+struct Received {
+    attempts: Vec<u16>,
+    taken: Vec<Value>,
+}
+
+async fn receive(
+    State(r): State<Arc<Mutex<Received>>>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> StatusCode {
+    let mut r = r.lock().unwrap();
+    let sig = headers.get(SIGNATURE).and_then(|v| v.to_str().ok());
+    assert_eq!(
+        sig,
+        Some(signature(SECRET, &body).as_str()),
+        "a valid signature"
+    );
+    // Every third attempt fails: each of those deliveries must be retried.
+    let status = if r.attempts.len() % 3 == 1 { 500 } else { 200 };
+    r.attempts.push(status);
+    if status == 200 {
+        r.taken.push(serde_json::from_slice(&body).unwrap());
+    }
+    StatusCode::from_u16(status).unwrap()
+}
+
+/// Streams the faulted run (raise at about 15 s, clear after 25 s) as one vehicle.
+async fn stream_fault(s: &TestServer) {
+    let token = register(s, "ugv1", default_config()).await;
+    let mut ws = VehicleStream::connect(&s.url, "ugv1", &token, false)
+        .await
+        .unwrap();
+    for chunk in faulted_run(1, 35.0).chunks(50) {
+        ws.send(chunk).await.unwrap();
+    }
+}
+
+async fn webhooks_are_signed_retried_and_in_order(db: Database) {
+    let received = Arc::new(Mutex::new(Received::default()));
+    let app = axum::Router::new()
+        .route("/hook", axum::routing::post(receive))
+        .with_state(received.clone());
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let hook = format!("http://{}/hook", listener.local_addr().unwrap());
+    tokio::spawn(async move { axum::serve(listener, app).await });
+
+    let mut cfg = config(&db);
+    cfg.notify.webhooks = vec![hook];
+    cfg.notify.webhook_secret = Some(SECRET.into());
+    let s = TestServer::start(cfg).await;
+    stream_fault(&s).await;
+    let id = eventually_some("the alarm", || async {
+        get_json(&s, "/alarms?vehicle=ugv1").await["items"][0]["id"].as_i64()
+    })
+    .await;
+    let r = http()
+        .post(s.api(&format!("/alarms/{id}/ack")))
+        .bearer_auth(ADMIN)
+        .json(&serde_json::json!({"by": "op"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    // raised, cleared, acked: every event, each once, in seq order.
+    let events = eventually_some("three deliveries", || async {
+        let r = received.lock().unwrap();
+        (r.taken.len() >= 3).then(|| r.taken.clone())
+    })
+    .await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let (taken, attempts) = {
+        let r = received.lock().unwrap();
+        (r.taken.len(), r.attempts.clone())
+    };
+    assert_eq!(taken, 3, "no duplicates: {events:?}");
+    let seqs: Vec<i64> = events.iter().map(|e| e["seq"].as_i64().unwrap()).collect();
+    assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "{seqs:?}");
+    let kinds: Vec<&str> = events
+        .iter()
+        .map(|e| e["event"].as_str().unwrap())
+        .collect();
+    let mut sorted = kinds.clone();
+    sorted.sort();
+    assert_eq!(sorted, ["acked", "cleared", "raised"], "{kinds:?}");
+    assert_eq!(kinds[0], "raised");
+    assert!(
+        events
+            .iter()
+            .all(|e| e["type"] == "alarm" && e["alarm"]["vehicle"] == "ugv1")
+    );
+    assert!(attempts.contains(&500), "{attempts:?}");
+    let failed = metric(
+        &s.url,
+        "ugv_fdi_notifications_failed_total{sink=\"webhook\"}",
+    )
+    .await;
+    let sent = metric(&s.url, "ugv_fdi_notifications_sent_total{sink=\"webhook\"}").await;
+    assert!(failed >= 1.0 && sent == 3.0, "failed {failed}, sent {sent}");
+    s.stop().await;
+}
+
+struct Alertmanager {
+    child: Child,
+    url: String,
+    _dir: std::path::PathBuf,
+}
+
+impl Drop for Alertmanager {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Debian's prometheus-alertmanager on a free loopback port, clustering off.
+fn start_alertmanager(tag: &str) -> Option<Alertmanager> {
+    let exe = std::path::Path::new("/usr/bin/prometheus-alertmanager");
+    if !exe.exists() {
+        if std::env::var("CI").as_deref() == Ok("true") {
+            panic!("Alertmanager is required in CI (.ci/run installs prometheus-alertmanager)");
+        }
+        eprintln!(
+            "\n!!!!! SKIPPED: no /usr/bin/prometheus-alertmanager; `apt-get install prometheus-alertmanager` to run the Alertmanager test !!!!!\n"
+        );
+        return None;
+    }
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let dir = std::env::temp_dir().join(format!("ugv-fdi-am-{}-{tag}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = dir.join("alertmanager.yml");
+    std::fs::write(
+        &cfg,
+        "route:\n  receiver: none\nreceivers:\n  - name: none\n",
+    )
+    .unwrap();
+    let child = Command::new(exe)
+        .arg(format!("--config.file={}", cfg.display()))
+        .arg(format!("--storage.path={}", dir.display()))
+        .arg(format!("--web.listen-address=127.0.0.1:{port}"))
+        .arg("--cluster.listen-address=")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start alertmanager");
+    Some(Alertmanager {
+        child,
+        url: format!("http://127.0.0.1:{port}"),
+        _dir: dir,
+    })
+}
+
+/// Alertmanager's alerts for ugv1 (active ones; a resolved alert is not listed).
+async fn alerts(am: &str) -> Option<Vec<Value>> {
+    let r = http()
+        .get(format!("{am}/api/v2/alerts?filter=vehicle%3D%22ugv1%22"))
+        .send()
+        .await
+        .ok()?;
+    r.json().await.ok()
+}
+
+async fn alertmanager_shows_the_alert_then_resolves_it(db: Database) {
+    let Some(am) = start_alertmanager(db.backend().as_str()) else {
+        return;
+    };
+    eventually_some("Alertmanager up", || alerts(&am.url)).await;
+    let mut cfg = config(&db);
+    cfg.notify.alertmanager = Some(am.url.clone());
+    cfg.notify.public_url = "http://fleet.example:8080/".into();
+    let s = TestServer::start(cfg).await;
+    let token = register(&s, "ugv1", default_config()).await;
+    let mut ws = VehicleStream::connect(&s.url, "ugv1", &token, false)
+        .await
+        .unwrap();
+    let run = faulted_run(1, 35.0);
+    let split = run.iter().position(|x| x.t >= 20.0).unwrap();
+    for chunk in run[..split].chunks(50) {
+        ws.send(chunk).await.unwrap();
+    }
+    let alert = eventually_some("the alert in Alertmanager", || async {
+        alerts(&am.url).await?.into_iter().next()
+    })
+    .await;
+    assert_eq!(alert["labels"]["alertname"], "UgvActuatorFault");
+    assert_eq!(alert["labels"]["vehicle"], "ugv1");
+    assert_eq!(alert["labels"]["actuator"], "3");
+    assert_eq!(alert["labels"]["severity"], "critical");
+    assert_eq!(alert["status"]["state"], "active");
+    assert_eq!(
+        alert["annotations"]["dashboard"],
+        "http://fleet.example:8080/"
+    );
+    let a = &get_json(&s, "/alarms?vehicle=ugv1").await["items"][0];
+    let starts = alert["startsAt"].as_str().unwrap();
+    assert_eq!(&starts[..19], &a["raised_at"].as_str().unwrap()[..19]);
+
+    for chunk in run[split..].chunks(50) {
+        ws.send(chunk).await.unwrap();
+    }
+    eventually_some("the alert resolved", || async {
+        alerts(&am.url).await.filter(|a| a.is_empty())
+    })
+    .await;
+    let sent = metric(
+        &s.url,
+        "ugv_fdi_notifications_sent_total{sink=\"alertmanager\"}",
+    )
+    .await;
+    assert!(sent >= 2.0, "{sent}");
+    s.stop().await;
+}
