@@ -14,6 +14,7 @@ use super::socket::{self, SendFailure};
 use crate::alarm::{Alarm, Entry};
 use crate::alarm::{KindName, StatusFilter};
 use crate::server::alarm_log::{CommitError, Request};
+use crate::server::feed::{Feed, Item};
 use crate::server::recorder::Trace;
 use crate::server::store::{AlarmQuery, Change};
 use crate::wire::AlarmMessage;
@@ -26,7 +27,6 @@ use axum::response::Response;
 use serde::{Deserialize, Serialize};
 
 use tokio::sync::OwnedSemaphorePermit;
-use tokio::sync::broadcast::error::RecvError;
 
 /// The filters and the page of `GET /alarms`.
 #[derive(Deserialize, utoipa::IntoParams)]
@@ -327,58 +327,25 @@ async fn send(state: &AppState, socket: &mut WebSocket, m: Message) -> bool {
     }
 }
 
-/// Replays committed events after `*last` from the store; false when the subscriber is gone.
-async fn replay(state: &AppState, socket: &mut WebSocket, last: &mut i64) -> bool {
-    loop {
-        let page = match state.store.events_since(*last, 500).await {
-            Ok(p) => p,
-            Err(e) => {
-                tracing::error!("alarm replay failed: {e}");
-                return false;
-            }
-        };
-        if page.is_empty() {
-            return true;
-        }
-        for e in &page {
-            if !send(state, socket, entry(e)).await {
-                return false;
-            }
-            *last = e.seq;
-        }
-    }
-}
-
 async fn subscriber(
     state: AppState,
     mut socket: WebSocket,
     since: Option<i64>,
     _permit: OwnedSemaphorePermit,
 ) {
-    // Subscribe before reading the database, so nothing committed in between is missed.
-    let mut rx = state.hub.subscribe();
-    let current = state.store.last_seq().await.unwrap_or(0);
-    let mut last = since.unwrap_or(current);
+    let (mut feed, current) = Feed::new(&state.hub, state.store.clone(), since).await;
     let hello = AlarmMessage::Hello { last_seq: current };
     let mut alive = send(&state, &mut socket, message(&hello)).await;
-    if alive && since.is_some() {
-        alive = replay(&state, &mut socket, &mut last).await;
-    }
     while alive {
         tokio::select! {
-            r = rx.recv() => match r {
-                Ok(e) if e.seq <= last => {}
-                Ok(e) => {
-                    alive = send(&state, &mut socket, entry(&e)).await;
-                    last = e.seq;
-                }
-                Err(RecvError::Lagged(missed)) => {
+            item = feed.next() => match item {
+                Some(Item::Event(e)) => alive = send(&state, &mut socket, entry(&e)).await,
+                Some(Item::Resync { missed, from_seq }) => {
                     state.metrics.subscribers_lagged.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    let m = AlarmMessage::Resync { missed, from_seq: last };
-                    alive = send(&state, &mut socket, message(&m)).await
-                        && replay(&state, &mut socket, &mut last).await;
+                    let m = AlarmMessage::Resync { missed, from_seq };
+                    alive = send(&state, &mut socket, message(&m)).await;
                 }
-                Err(RecvError::Closed) => {
+                None => {
                     socket::send_close(&mut socket, 1001, "server shutting down").await;
                     break;
                 }

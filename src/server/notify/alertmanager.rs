@@ -94,7 +94,7 @@ impl Alertmanager {
         let mut reachable = true;
         loop {
             tokio::select! {
-                e = feed.next() => {
+                e = feed.next_event() => {
                     let Some(e) = e else { break };
                     let a = e.alarm;
                     let changed = match e.event {

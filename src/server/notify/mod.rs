@@ -85,7 +85,7 @@ pub async fn spawn(
             client: client.clone(),
             metrics: metrics.clone(),
         };
-        let feed = Feed::new(hub, store.clone(), None).await;
+        let (feed, _) = Feed::new(hub, store.clone(), None).await;
         tasks.spawn(sink.run(feed, store.clone(), cancel.clone()));
     }
     for url in &config.webhooks {
@@ -95,7 +95,7 @@ pub async fn spawn(
             client: client.clone(),
             metrics: metrics.clone(),
         };
-        let feed = Feed::new(hub, store.clone(), None).await;
+        let (feed, _) = Feed::new(hub, store.clone(), None).await;
         sink.spawn(feed, tasks, cancel.clone());
     }
     Ok(())

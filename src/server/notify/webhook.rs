@@ -64,7 +64,7 @@ impl Webhook {
         tasks.spawn(async move {
             loop {
                 let e = tokio::select! {
-                    e = feed.next() => e,
+                    e = feed.next_event() => e,
                     _ = stop.cancelled() => None,
                 };
                 let Some(e) = e else { break };
