@@ -2,7 +2,7 @@
 //! ([`Operator`]); each vehicle's ingest endpoints take that vehicle's device token
 //! ([`Device`]), stored only as a SHA-256 hash. A browser WebSocket, which cannot set headers,
 //! may pass the token as `?access_token=` on an upgrade request; such requests must come with
-//! an `Origin` that matches the `Host` they are sent to.
+//! an `Origin` that matches the `Host` they are sent to, or one the operator allowed.
 
 use super::AppState;
 use super::error::ApiError;
@@ -49,7 +49,7 @@ pub struct AccessToken {
 
 /// The token a request carries: the bearer header, or (browser WebSockets) `access_token`
 /// with a matching Origin.
-fn presented(parts: &Parts) -> Result<Option<String>, ApiError> {
+fn presented(parts: &Parts, allowed: &[String]) -> Result<Option<String>, ApiError> {
     let headers = &parts.headers;
     if let Some(v) = headers.get(header::AUTHORIZATION) {
         let v = v
@@ -74,6 +74,8 @@ fn presented(parts: &Parts) -> Result<Option<String>, ApiError> {
     let origin = headers.get(header::ORIGIN).and_then(|o| o.to_str().ok());
     match (origin, host) {
         (Some(o), Some(h)) if o.strip_prefix("http://") == Some(h) => {}
+        // Origins the operator named (`serve --allow-origin`), such as Foxglove's web app.
+        (Some(o), _) if allowed.iter().any(|a| a == o) => {}
         (None, _) => {
             return Err(ApiError::Forbidden(
                 "access_token is accepted only with an Origin header (a browser's); \
@@ -101,7 +103,7 @@ impl FromRequestParts<AppState> for Operator {
         let Some(admin) = &state.config.admin_token else {
             return Ok(Operator);
         };
-        let Some(t) = presented(parts)? else {
+        let Some(t) = presented(parts, &state.config.allowed_origins)? else {
             return Err(ApiError::Unauthorized(
                 "this endpoint needs the operator token".into(),
             ));
@@ -128,7 +130,7 @@ impl FromRequestParts<AppState> for Device {
 
     async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
         let Path(id) = Path::<String>::from_request_parts(parts, state).await?;
-        let t = presented(parts)?.ok_or_else(|| {
+        let t = presented(parts, &state.config.allowed_origins)?.ok_or_else(|| {
             ApiError::Unauthorized("this endpoint needs the vehicle's device token".into())
         })?;
         // The token first: without a valid one, a registered id and an unknown one get the

@@ -6,6 +6,7 @@ mod alarms;
 mod dashboard;
 pub mod error;
 pub mod extract;
+mod foxglove;
 mod ingest;
 mod meta;
 pub mod openapi;
@@ -42,6 +43,9 @@ pub struct ApiConfig {
     pub request_timeout: Duration,
     /// A subscriber whose socket takes longer than this to accept one message is closed.
     pub send_timeout: Duration,
+    /// Origins besides the server's own from which a browser may pass `?access_token=` (for
+    /// example Foxglove's web app, `https://app.foxglove.dev`).
+    pub allowed_origins: Vec<String>,
 }
 
 impl Default for ApiConfig {
@@ -53,6 +57,7 @@ impl Default for ApiConfig {
             max_connections: 20_000,
             request_timeout: Duration::from_secs(30),
             send_timeout: Duration::from_secs(5),
+            allowed_origins: Vec::new(),
         }
     }
 }
@@ -114,6 +119,7 @@ fn routes() -> OpenApiRouter<AppState> {
         .route("/openapi.json", get(meta::openapi));
     OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
         .nest("/api/v1", api)
+        .routes(routes!(foxglove::foxglove))
         .routes(routes!(meta::healthz))
         .routes(routes!(meta::metrics))
         .routes(routes!(meta::openapi))

@@ -64,6 +64,10 @@ pub struct ServeArgs {
     /// The key of the webhooks' signature.
     #[arg(long, env = "UGV_FDI_WEBHOOK_SECRET", hide_env_values = true)]
     pub webhook_secret: Option<String>,
+    /// An origin besides the server's own from which a browser may pass `?access_token=` on
+    /// a WebSocket, e.g. https://app.foxglove.dev for Foxglove's web app. Repeatable.
+    #[arg(long)]
+    pub allow_origin: Vec<String>,
     /// The dashboard's address as operators reach it, for the links in notifications
     /// (default: http://BIND/).
     #[arg(long)]
@@ -138,6 +142,14 @@ pub fn config(a: &ServeArgs) -> Result<ServerConfig, CliError> {
     };
     c.api.admin_token = token;
     c.api.send_timeout = Duration::from_secs_f64(a.send_timeout);
+    for o in &a.allow_origin {
+        if !(o.starts_with("http://") || o.starts_with("https://")) || o.ends_with('/') {
+            return Err(CliError::Usage(format!(
+                "--allow-origin takes an origin such as https://app.foxglove.dev, not {o:?}"
+            )));
+        }
+    }
+    c.api.allowed_origins = a.allow_origin.clone();
     c.notify = NotifyConfig {
         alertmanager: a.alertmanager.clone(),
         alertmanager_resend: Duration::from_secs_f64(a.alertmanager_resend),

@@ -7,6 +7,7 @@ mod common;
 mod dashboard;
 mod design_vectors;
 mod detection;
+mod foxglove;
 mod health;
 mod hostile;
 mod low_rate;

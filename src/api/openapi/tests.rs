@@ -162,13 +162,14 @@ fn the_description_names_every_endpoint_and_its_security() {
         "/api/v1/alarms/{id}/ack",
         "/api/v1/vehicles/{id}/residuals",
         "/api/v1/alarms/stream",
+        "/foxglove",
         "/healthz",
         "/metrics",
         "/openapi.json",
     ] {
         assert!(paths.contains_key(p), "{p}");
     }
-    assert_eq!(paths.len(), 12);
+    assert_eq!(paths.len(), 13);
     let mut ids: Vec<&str> = paths
         .values()
         .flat_map(|item| item.as_object().unwrap().values())
