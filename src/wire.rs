@@ -8,7 +8,7 @@
 #![warn(missing_docs)]
 
 use crate::alarm::Entry;
-use crate::detector::{Detector, DetectorConfig, FrictionMode};
+use crate::detector::{Detector, DetectorConfig, FrictionMode, POSITION_BOUND};
 use crate::dynamics::{NoiseModel, Sample, TorqueMeaning, VehicleParams};
 use crate::parameters::{InvalidParameter, Parameter, Ranged};
 use serde::{Deserialize, Serialize};
@@ -86,7 +86,14 @@ pub struct VehicleConfig {
     /// robots that control faster than they stream). Overrides `detector.torque`.
     #[serde(default)]
     pub torque: Option<TorqueMeaning>,
+    /// The path the vehicle is meant to follow, `[x, y]` in m, for the map (at most
+    /// [`MAX_REFERENCE_POINTS`]). The detector does not use it.
+    #[serde(default)]
+    pub reference_path: Option<Vec<[f64; 2]>>,
 }
+
+/// Points of a reference path, at most.
+pub const MAX_REFERENCE_POINTS: usize = 4096;
 
 impl VehicleConfig {
     /// The registration that builds exactly this detector's configuration.
@@ -103,11 +110,13 @@ impl VehicleConfig {
             detector: Some(detector),
             noise: None,
             torque: None,
+            reference_path: None,
         }
     }
 
     /// The detector this configuration describes, or the parameter that prevents it.
     pub fn detector(&self) -> Result<Detector, InvalidParameter> {
+        self.check_reference_path()?;
         let mut p = VehicleParams::default();
         if let Some(b) = self.params {
             b.check_ranges("params")?;
@@ -128,6 +137,33 @@ impl VehicleConfig {
         d.validate().map_err(|e| e.under("detector"))?;
         let mode = self.friction.unwrap_or(FrictionMode::Fixed(p.friction));
         Detector::with_friction(p, d, mode)
+    }
+}
+
+impl VehicleConfig {
+    /// A reference path of at most [`MAX_REFERENCE_POINTS`] points on this planet (within
+    /// [`POSITION_BOUND`]).
+    fn check_reference_path(&self) -> Result<(), InvalidParameter> {
+        let Some(path) = &self.reference_path else {
+            return Ok(());
+        };
+        InvalidParameter::check(
+            "reference_path",
+            path.len() as f64,
+            path.len() <= MAX_REFERENCE_POINTS,
+            "a path of at most 4096 points",
+        )?;
+        for (i, p) in path.iter().enumerate() {
+            for v in p {
+                InvalidParameter::check(
+                    format!("reference_path[{i}]"),
+                    *v,
+                    v.abs() <= POSITION_BOUND,
+                    "a position within ±10,000,000 m",
+                )?;
+            }
+        }
+        Ok(())
     }
 }
 

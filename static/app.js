@@ -133,41 +133,93 @@ document.querySelectorAll("#vehicles th").forEach((th) =>
   }),
 );
 
+// A step of 1, 2 or 5 × 10^k metres giving about `n` grid lines across `span`.
+function niceStep(span, n) {
+  const raw = span / n, k = Math.pow(10, Math.floor(Math.log10(raw)));
+  return [1, 2, 5, 10].map((m) => m * k).find((s) => s >= raw);
+}
+
 function drawMap() {
   const svg = $("#map");
   const pts = [];
   for (const h of state.history.values()) pts.push(...h.path.slice(-HISTORY));
+  for (const v of state.vehicles) pts.push(...(v.config?.reference_path ?? []));
   if (!pts.length) return;
   const xs = pts.map((p) => p[0]), ys = pts.map((p) => p[1]);
   const pad = 1;
   const x0 = Math.min(...xs) - pad, x1 = Math.max(...xs) + pad, y0 = Math.min(...ys) - pad, y1 = Math.max(...ys) + pad;
+  const span = Math.max(x1 - x0, y1 - y0);
   // World y points up; SVG y points down: draw in (x, -y).
   svg.setAttribute("viewBox", `${x0} ${-y1} ${x1 - x0} ${y1 - y0}`);
   const ns = "http://www.w3.org/2000/svg";
-  const nodes = [];
+  const el = (tag, attrs, text) => {
+    const e = document.createElementNS(ns, tag);
+    for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
+    if (text != null) e.textContent = text;
+    return e;
+  };
+  const grid = [], paths = [], dots = [];
+  // The metric grid, every `step` metres.
+  const step = niceStep(span, 8), thin = span / 600;
+  for (let gx = Math.ceil(x0 / step) * step; gx <= x1; gx += step) {
+    grid.push(el("line", { x1: gx, y1: -y1, x2: gx, y2: -y0, class: "grid", "stroke-width": thin }));
+  }
+  for (let gy = Math.ceil(y0 / step) * step; gy <= y1; gy += step) {
+    grid.push(el("line", { x1: x0, y1: -gy, x2: x1, y2: -gy, class: "grid", "stroke-width": thin }));
+  }
+  // The scale bar, bottom left: one grid step.
+  const font = span / 28, sx = x0 + span / 30, sy = -y0 - span / 25;
+  const bar = el("g", { class: "scale", id: "scale-bar" });
+  bar.dataset.metres = step;
+  bar.append(
+    el("line", { x1: sx, y1: sy, x2: sx + step, y2: sy, "stroke-width": span / 150 }),
+    el("text", { x: sx, y: sy - font * 0.4, "font-size": font, "stroke-width": font * 0.2 }, `${step} m`),
+  );
+  const r = span / 70;
+  const placed = [];
   for (const v of state.vehicles) {
     const h = state.history.get(v.id);
-    if (!h || !h.path.length) continue;
     const colour = STATE_COLOUR[v.state] || "#888";
-    const line = document.createElementNS(ns, "polyline");
-    line.setAttribute("points", h.path.map((p) => `${p[0]},${-p[1]}`).join(" "));
-    line.setAttribute("stroke", colour);
+    const ref = v.config?.reference_path;
+    if (ref && ref.length > 1) {
+      const line = el("polyline", { points: ref.map((p) => `${p[0]},${-p[1]}`).join(" "), class: "reference", "stroke-width": thin * 2, "stroke-dasharray": `${span / 60} ${span / 90}` });
+      line.dataset.vehicle = v.id;
+      paths.push(line);
+    }
+    if (!h || !h.path.length) continue;
+    paths.push(el("polyline", { points: h.path.map((p) => `${p[0]},${-p[1]}`).join(" "), stroke: colour, "stroke-width": thin * 3 }));
     const [x, y] = h.path[h.path.length - 1];
-    const c = document.createElementNS(ns, "circle");
-    Object.entries({ cx: x, cy: -y, r: 0.25, fill: colour }).forEach(([k, val]) => c.setAttribute(k, val));
+    const c = el("circle", { cx: x, cy: -y, r, fill: colour, "stroke-width": r / 4 });
     c.dataset.vehicle = v.id;
     c.dataset.state = v.state;
     c.addEventListener("click", () => select(v.id));
-    const t = document.createElementNS(ns, "text");
-    t.setAttribute("x", x + 0.35);
-    t.setAttribute("y", -y + 0.15);
-    t.textContent = v.id;
-    nodes.push(line, c, t);
+    dots.push(c);
+    placed.push({ x: x - r * 1.25, y: -y - r * 1.25, width: r * 2.5, height: r * 2.5 });
   }
-  svg.replaceChildren(...nodes);
+  svg.replaceChildren(...grid, ...paths, ...dots, bar);
+  // Labels beside their dots, measured as drawn, on the side where they cover the fewest dots
+  // and labels (none, wherever there is room).
+  const overlaps = (a, b) => a.x < b.x + b.width && b.x < a.x + a.width && a.y < b.y + b.height && b.y < a.y + a.height;
+  for (const c of dots) {
+    const x = +c.getAttribute("cx"), y = +c.getAttribute("cy"), id = c.dataset.vehicle;
+    const t = el("text", { x, y, "font-size": font, "stroke-width": font * 0.2 }, id);
+    t.dataset.vehicle = id;
+    svg.append(t);
+    const b = t.getBBox();
+    const w = b.width, hgt = b.height, lift = y - b.y; // baseline to the box's top
+    const gap = r * 1.5;
+    const sides = [];
+    for (const d of [1, 2.5]) {
+      sides.push([x + gap * d, y - hgt / 2], [x - gap * d - w, y - hgt / 2], [x - w / 2, y - gap * d - hgt], [x - w / 2, y + gap * d],
+        [x + gap * d, y - gap * d - hgt], [x - gap * d - w, y - gap * d - hgt], [x + gap * d, y + gap * d], [x - gap * d - w, y + gap * d]);
+    }
+    const cost = ([lx, ly]) => placed.filter((p) => overlaps({ x: lx, y: ly, width: w, height: hgt }, p)).length;
+    const best = sides.reduce((a, s) => (cost(s) < cost(a) ? s : a), sides[0]);
+    t.setAttribute("x", best[0] - (b.x - x));
+    t.setAttribute("y", best[1] + lift);
+    placed.push({ x: best[0], y: best[1], width: w, height: hgt });
+  }
 }
-
-// ---- one vehicle ---------------------------------------------------------
 
 function select(id) {
   state.selected = id;

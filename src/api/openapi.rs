@@ -5,11 +5,12 @@
 
 use super::error::Problem;
 use crate::alarm::{KindName, StatusFilter};
+use crate::detector::POSITION_BOUND;
 use crate::detector::friction::FrictionConfig;
 use crate::detector::{DetectorConfig, Holds, ObserverPoles, SampleLimits, ThresholdModel};
 use crate::dynamics::NoiseModel;
 use crate::parameters::{Range, Ranged};
-use crate::wire::BodyParams;
+use crate::wire::{BodyParams, MAX_REFERENCE_POINTS};
 use serde_json::{Value, json};
 use std::sync::OnceLock;
 use utoipa::{OpenApi, ToSchema};
@@ -60,6 +61,13 @@ pub fn spec() -> Value {
     apply::<FrictionConfig>(schemas);
     apply::<SampleLimits>(schemas);
     apply::<DetectorConfig>(schemas);
+    let path = &mut schemas["VehicleConfig"]["properties"]["reference_path"];
+    path["maxItems"] = MAX_REFERENCE_POINTS.into();
+    path["items"] = json!({
+        "type": "array", "minItems": 2, "maxItems": 2,
+        "items": {"type": "number", "minimum": -POSITION_BOUND, "maximum": POSITION_BOUND},
+        "description": "[x, y], m",
+    });
     spec
 }
 

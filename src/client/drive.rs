@@ -272,6 +272,9 @@ pub struct Streamed {
     pub wall: Duration,
 }
 
+/// Points of each simulated vehicle's reference path, for the map.
+const REFERENCE_POINTS: usize = 400;
+
 /// Simulates each member and streams it; judges the alarms against the injected faults.
 pub async fn run(conn: Connection, members: Vec<Member>) -> Result<Report, DriveError> {
     let feeds = members
@@ -282,6 +285,8 @@ pub async fn run(conn: Connection, members: Vec<Member>) -> Result<Report, Drive
                 friction: Some(crate::detector::FrictionMode::Fixed(m.sim.plant.friction)),
                 // Below their control rate the simulated vehicles send interval means.
                 torque: Some(m.sim.torque_meaning()),
+                // The map draws it beside the path driven.
+                reference_path: Some(m.sim.reference_path(REFERENCE_POINTS)),
                 ..VehicleConfig::default()
             },
             samples: crate::sim::Simulator::new(m.sim.clone())

@@ -27,7 +27,7 @@ pub use config::{DetectorConfig, FrictionMode, InvalidFriction};
 pub use decision::{AlarmEvent, Events, Holds, Isolation, Transition};
 pub use design::{Design, ObserverPoles, Polytope};
 pub use friction::Excitation;
-pub use gates::{Implausible, SampleLimits};
+pub use gates::{Implausible, POSITION_BOUND, SampleLimits};
 pub use thresholds::ThresholdModel;
 
 use crate::alarm::AlarmKind;

@@ -122,6 +122,19 @@ impl SimConfig {
         })
     }
 
+    /// The reference path over the run, `[x, y]` at `points` evenly spaced times (for a map).
+    pub fn reference_path(&self, points: usize) -> Vec<[f64; 2]> {
+        let n = points.max(2) - 1;
+        (0..=n)
+            .map(|k| {
+                let r = self
+                    .trajectory
+                    .reference(self.duration * k as f64 / n as f64);
+                [r.pos.x, r.pos.y]
+            })
+            .collect()
+    }
+
     pub fn new(trajectory: Trajectory) -> Self {
         Self {
             plant: VehicleParams::default(),

@@ -243,6 +243,26 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it(db: Data
         "document.querySelector(\"#map circle[data-vehicle='ugv2']\").dataset.state === 'fault'",
     )
     .await;
+    // The map: a metric grid, a scale bar, each simulated vehicle's reference path, and
+    // labels that cover no dot and no other label.
+    b.wait_for(
+        "the grid, the scale bar and five reference paths",
+        "document.querySelectorAll('#map line.grid').length >= 4 && \
+         +document.querySelector('#scale-bar').dataset.metres > 0 && \
+         document.querySelectorAll('#map polyline.reference').length === 5",
+    )
+    .await;
+    let overlaps = b
+        .eval(
+            "(() => { const all = [...document.querySelectorAll('#map text[data-vehicle], #map circle')]; \
+             const labels = all.filter(e => e.tagName === 'text'); let n = 0; \
+             for (const l of labels) for (const o of all) { if (o === l) continue; \
+               const a = l.getBoundingClientRect(), b = o.getBoundingClientRect(); \
+               if (a.left < b.right - 0.5 && b.left < a.right - 0.5 && a.top < b.bottom - 0.5 && b.top < a.bottom - 0.5) n++; } \
+             return n; })()",
+        )
+        .await;
+    assert_eq!(overlaps, 0, "labels overlapping dots or labels");
     b.screenshot("1-fleet-and-alarms.png").await;
 
     // Vehicle view: residual chart and the Table 2 lamps (actuator 2: γ2 low, the others high).

@@ -1,4 +1,6 @@
 use super::*;
+use crate::detector::POSITION_BOUND;
+use crate::wire::MAX_REFERENCE_POINTS;
 use crate::wire::VehicleConfig;
 
 /// Follows `$ref`s and the non-null branch of a nullable `oneOf`.
@@ -29,6 +31,10 @@ fn is_number(schema: &Value) -> bool {
 /// `detector.poles.position[0]`) and its schema.
 fn numbers(spec: &Value, schema: &Value, path: &str, out: &mut Vec<(String, Value)>) {
     let schema = resolve(spec, schema);
+    if path == "reference_path" {
+        // A list, not a parameter: its own test below.
+        return;
+    }
     if let Some(branches) = schema["oneOf"].as_array() {
         for b in branches {
             numbers(spec, b, path, out);
@@ -185,4 +191,21 @@ fn the_description_names_every_endpoint_and_its_security() {
         paths["/api/v1/vehicles/{id}/samples"]["post"]["security"],
         json!([{"device": []}])
     );
+}
+
+#[test]
+fn a_reference_path_is_bounded_as_described() {
+    let spec = spec();
+    let p = &spec["components"]["schemas"]["VehicleConfig"]["properties"]["reference_path"];
+    assert_eq!(p["maxItems"], MAX_REFERENCE_POINTS);
+    assert_eq!(p["items"]["items"]["maximum"], POSITION_BOUND);
+    let with = |path: Value| outcome(&json!({"reference_path": path}));
+    assert_eq!(with(json!([[0.0, 1.0], [-1e7, 1e7]])), Ok(()));
+    assert_eq!(
+        with(json!([[0.0, 1.0], [0.0, 1.0000001e7]])),
+        Err("reference_path[1]".into())
+    );
+    let long: Vec<[f64; 2]> = vec![[0.0, 0.0]; MAX_REFERENCE_POINTS + 1];
+    assert_eq!(with(json!(long)), Err("reference_path".into()));
+    assert!(with(json!([[0.0, 1.0, 2.0]])).is_err(), "a point is [x, y]");
 }
