@@ -17,6 +17,7 @@ ugv_fdi::on_both_backends!(
     the_foxglove_client_gets_residuals_with_their_schema_and_the_alarm,
     channels_follow_the_fleet_in_either_subprotocol,
     an_allowed_origin_may_pass_the_token_in_the_url,
+    message_frames_stop_at_unsubscribe,
 );
 
 fn client_dir() -> PathBuf {
@@ -253,5 +254,86 @@ async fn an_allowed_origin_may_pass_the_token_in_the_url(db: Database) {
             Err(e) => panic!("{e}"),
         }
     }
+    s.stop().await;
+}
+
+/// Binary frames (opcode 1, the subscription id, a ns timestamp, the JSON) while subscribed,
+/// none after `unsubscribe`.
+async fn message_frames_stop_at_unsubscribe(db: Database) {
+    let s = TestServer::start(config(&db)).await;
+    let token = register(&s, "ugv1", default_config()).await;
+    let mut req = format!("{}/foxglove", s.url.replace("http://", "ws://"))
+        .into_client_request()
+        .unwrap();
+    let h = req.headers_mut();
+    h.insert(
+        "Sec-WebSocket-Protocol",
+        HeaderValue::from_static("foxglove.websocket.v1"),
+    );
+    h.insert(
+        "Authorization",
+        HeaderValue::from_str(&format!("Bearer {ADMIN}")).unwrap(),
+    );
+    let (mut ws, _) = tokio_tungstenite::connect_async(req).await.unwrap();
+    next_text(&mut ws).await;
+    let adv = next_text(&mut ws).await;
+    let pose = adv["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["topic"] == "/ugv/ugv1/pose")
+        .unwrap()["id"]
+        .clone();
+    let sub = json!({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": pose}]});
+    ws.send(Message::Text(sub.to_string().into()))
+        .await
+        .unwrap();
+    let mut vehicle = VehicleStream::connect(&s.url, "ugv1", &token, false)
+        .await
+        .unwrap();
+    let run = faulted_run(1, 4.0);
+    vehicle.send(&run[..100]).await.unwrap();
+    let frame = loop {
+        match tokio::time::timeout(Duration::from_secs(10), ws.next())
+            .await
+            .unwrap()
+            .unwrap()
+            .unwrap()
+        {
+            Message::Binary(b) => break b,
+            _ => continue,
+        }
+    };
+    assert_eq!(frame[0], 1, "opcode");
+    assert_eq!(u32::from_le_bytes(frame[1..5].try_into().unwrap()), 7);
+    let ns = u64::from_le_bytes(frame[5..13].try_into().unwrap());
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as u64;
+    assert!(now - ns < 10_000_000_000, "a recent timestamp");
+    let pose: Value = serde_json::from_slice(&frame[13..]).unwrap();
+    assert!(
+        (pose["t"].as_f64().unwrap() - run[99].t).abs() < 1e-9,
+        "{pose}"
+    );
+    assert_eq!(pose["x"].as_f64(), Some(run[99].y[0]));
+    let unsub = json!({"op": "unsubscribe", "subscriptionIds": [7]});
+    ws.send(Message::Text(unsub.to_string().into()))
+        .await
+        .unwrap();
+    // What was in flight may still arrive; after a moment, nothing more does.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    while let Ok(Some(_)) = tokio::time::timeout(Duration::from_millis(50), ws.next()).await {}
+    vehicle.send(&run[100..200]).await.unwrap();
+    let more = tokio::time::timeout(Duration::from_millis(500), async {
+        loop {
+            if let Some(Ok(Message::Binary(_))) = ws.next().await {
+                return;
+            }
+        }
+    })
+    .await;
+    assert!(more.is_err(), "a frame after unsubscribe");
     s.stop().await;
 }
