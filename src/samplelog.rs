@@ -93,7 +93,9 @@ pub struct Reader<R> {
     line: usize,
     format: Option<Format>,
     torque: Option<TorqueMeaning>,
-    buf: String,
+    /// The current line's bytes: a CSV row is parsed from them without a UTF-8 pass over the
+    /// whole line.
+    buf: Vec<u8>,
 }
 
 impl<R: BufRead> Reader<R> {
@@ -104,7 +106,7 @@ impl<R: BufRead> Reader<R> {
             line: 0,
             format: None,
             torque: None,
-            buf: String::new(),
+            buf: Vec::new(),
         }
     }
 
@@ -120,8 +122,8 @@ impl<R: BufRead> Reader<R> {
 }
 
 /// One NDJSON sample; `torque` is the log's torque form so far, and becomes this line's.
-fn parse_ndjson(text: &str, torque: &mut Option<TorqueMeaning>) -> Result<Sample, LineProblem> {
-    let l: Line = serde_json::from_str(text).map_err(LineProblem::Json)?;
+fn parse_ndjson(text: &[u8], torque: &mut Option<TorqueMeaning>) -> Result<Sample, LineProblem> {
+    let l: Line = serde_json::from_slice(text).map_err(LineProblem::Json)?;
     let (tau, meaning) = match (l.tau, l.tau_mean) {
         (Some(t), None) => (t, TorqueMeaning::Point),
         (None, Some(t)) => (t, TorqueMeaning::IntervalMean),
@@ -153,19 +155,20 @@ impl<R: BufRead> Iterator for Reader<R> {
     fn next(&mut self) -> Option<Self::Item> {
         loop {
             self.buf.clear();
-            match self.input.read_line(&mut self.buf) {
+            match self.input.read_until(b'\n', &mut self.buf) {
                 Ok(0) => return None,
                 Ok(_) => self.line += 1,
                 Err(e) => return Some(Err(LogError::Io(e))),
             }
-            let text = self.buf.trim();
+            let text = self.buf.trim_ascii();
             if text.is_empty() {
                 continue;
             }
             match self.format {
-                None if text.starts_with('{') => self.format = Some(Format::Ndjson),
+                None if text.starts_with(b"{") => self.format = Some(Format::Ndjson),
                 None => {
-                    let header: Vec<&str> = text.split(',').map(str::trim).collect();
+                    let header = String::from_utf8_lossy(text);
+                    let header: Vec<&str> = header.split(',').map(str::trim).collect();
                     let header = header.join(",");
                     self.torque = [TorqueMeaning::Point, TorqueMeaning::IntervalMean]
                         .into_iter()
@@ -180,25 +183,44 @@ impl<R: BufRead> Iterator for Reader<R> {
             }
             let row = match self.format {
                 Some(Format::Ndjson) => parse_ndjson(text, &mut self.torque),
-                _ => parse_csv_row(text, csv_header(self.torque.unwrap_or_default())),
+                _ => parse_csv_row(text, self.torque.unwrap_or_default()),
             };
             return Some(row.map_err(|p| self.error(p)));
         }
     }
 }
 
-fn parse_csv_row(text: &str, header: &'static str) -> Result<Sample, LineProblem> {
+/// The columns' names, for errors.
+fn columns(torque: TorqueMeaning) -> [&'static str; 9] {
+    let mut names = [""; 9];
+    for (n, c) in names.iter_mut().zip(csv_header(torque).split(',')) {
+        *n = c;
+    }
+    names
+}
+
+/// A number as Rust spells one (`1.5`, `-2e-3`, `inf`), correctly rounded.
+#[cfg(feature = "fast-logs")]
+fn parse_f64(b: &[u8]) -> Option<f64> {
+    fast_float2::parse(b).ok()
+}
+
+/// A number as Rust spells one (`1.5`, `-2e-3`, `inf`), correctly rounded.
+#[cfg(not(feature = "fast-logs"))]
+fn parse_f64(b: &[u8]) -> Option<f64> {
+    std::str::from_utf8(b).ok()?.parse().ok()
+}
+
+/// One CSV row, from its bytes: nine comma-separated numbers.
+fn parse_csv_row(text: &[u8], torque: TorqueMeaning) -> Result<Sample, LineProblem> {
     let mut v = [0.0; 9];
     let mut n = 0;
-    for (f, name) in text
-        .split(',')
-        .zip(header.split(',').chain(std::iter::repeat("")))
-    {
+    for field in text.split(|b| *b == b',') {
         if n < 9 {
-            let f = f.trim();
-            v[n] = f.parse::<f64>().map_err(|_| LineProblem::NotANumber {
-                column: name,
-                text: f.to_string(),
+            let field = field.trim_ascii();
+            v[n] = parse_f64(field).ok_or_else(|| LineProblem::NotANumber {
+                column: columns(torque)[n],
+                text: String::from_utf8_lossy(field).into_owned(),
             })?;
         }
         n += 1;
@@ -232,6 +254,53 @@ pub fn write_csv<W: Write>(
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn numbers_parse_as_the_standard_library_parses_them() {
+        let cases = [
+            "0",
+            "-0",
+            "1.5",
+            "2.0021038021899473",
+            "0.010836762266140967",
+            "-0.09672413793103452",
+            "1e-320",
+            "4.9e-324",
+            "1.7976931348623157e308",
+            "1e400",
+            "-1e400",
+            "+1",
+            ".5",
+            "5.",
+            "1E5",
+            "1e+5",
+            "inf",
+            "-inf",
+            "infinity",
+            "NaN",
+            "nan",
+            "",
+            "-",
+            "1e",
+            "0x10",
+            "1_0",
+            "1.2.3",
+            "١",
+            " 1",
+            "1 ",
+        ];
+        for c in cases {
+            let ours = parse_f64(c.as_bytes()).map(f64::to_bits);
+            let std = c.parse::<f64>().ok().map(f64::to_bits);
+            // Every NaN reads as a NaN.
+            let nan = |b: Option<u64>| b.map(|b| f64::from_bits(b).is_nan());
+            if nan(std) == Some(true) {
+                assert_eq!(nan(ours), Some(true), "{c:?}");
+            } else {
+                assert_eq!(ours, std, "{c:?}");
+            }
+        }
+    }
+
     use super::*;
 
     fn read(text: &str) -> Vec<Result<Sample, LogError>> {

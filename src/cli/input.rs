@@ -60,10 +60,13 @@ impl Input {
             path: path.to_path_buf(),
             source,
         };
+        // Reads of 256 KiB: a 33 MB log in 130 system calls instead of 4,000.
+        const CHUNK: usize = 256 << 10;
         let mut input: Box<dyn BufRead> = if path.as_os_str() == "-" {
-            Box::new(BufReader::new(std::io::stdin()))
+            Box::new(BufReader::with_capacity(CHUNK, std::io::stdin()))
         } else {
-            Box::new(BufReader::new(
+            Box::new(BufReader::with_capacity(
+                CHUNK,
                 std::fs::File::open(path).map_err(read_error)?,
             ))
         };
