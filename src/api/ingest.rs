@@ -23,6 +23,38 @@ use axum::response::Response;
 use std::sync::Arc;
 use tokio::sync::OwnedSemaphorePermit;
 
+/// A frame of the vehicle stream, as it arrived.
+#[derive(Debug, Clone, Copy)]
+pub enum Frame<'a> {
+    /// JSON: a sample or an array of them.
+    Text(&'a [u8]),
+    /// 72-byte records.
+    Binary(&'a [u8]),
+}
+
+/// Why a frame got no ack.
+#[derive(Debug, thiserror::Error)]
+pub enum FrameFailure {
+    /// It is not a frame of samples (1007).
+    #[error(transparent)]
+    Invalid(#[from] wire::FrameError),
+    /// The vehicle takes no samples (1008).
+    #[error(transparent)]
+    Refused(#[from] Refused),
+}
+
+/// One frame through the ingest path without its socket: decoded, processed in order by the
+/// vehicle's actor (its detector), and its ack encoded as the stream sends it. What the
+/// stream does for each frame, and what `benches/ingest.rs` measures.
+pub async fn frame(v: &VehicleHandle, frame: Frame<'_>) -> Result<String, FrameFailure> {
+    let parsed = match frame {
+        Frame::Text(t) => wire::parse_json(t)?,
+        Frame::Binary(b) => wire::parse_binary(b)?,
+    };
+    let ack = process(v, parsed).await?;
+    Ok(serde_json::to_string(&VehicleMessage::Ack(ack)).unwrap_or_default())
+}
+
 async fn process(v: &VehicleHandle, mut p: Parsed) -> Result<Ack, Refused> {
     let samples = std::mem::take(&mut p.samples);
     let ack = v.process(samples, p.rejected.len()).await?;
@@ -131,9 +163,9 @@ async fn ingest_loop(
                 return;
             }
         };
-        let parsed = match msg {
-            Some(Ok(Message::Text(t))) => wire::parse_json(t.as_bytes()),
-            Some(Ok(Message::Binary(b))) => wire::parse_binary(&b),
+        let answered = match msg {
+            Some(Ok(Message::Text(t))) => frame(&v, Frame::Text(t.as_bytes())).await,
+            Some(Ok(Message::Binary(b))) => frame(&v, Frame::Binary(&b)).await,
             Some(Ok(Message::Close(_))) | None => return,
             Some(Ok(Message::Ping(_))) => {
                 if socket::answer_ping(&state, &mut socket).await.is_err() {
@@ -148,25 +180,22 @@ async fn ingest_loop(
                 return;
             }
         };
-        let parsed = match parsed {
-            Ok(p) => p,
-            Err(e) => {
+        let ack = match answered {
+            Ok(ack) => ack,
+            Err(FrameFailure::Invalid(e)) => {
                 socket::send_close(&mut socket, 1007, &e.to_string()).await;
                 return;
             }
-        };
-        let ack = match process(&v, parsed).await {
-            Ok(ack) => ack,
-            Err(Refused::Gone(_)) => {
+            Err(FrameFailure::Refused(Refused::Gone(_))) => {
                 socket::send_close(&mut socket, 1008, "vehicle deleted").await;
                 return;
             }
-            Err(e @ Refused::OutOfService { .. }) => {
+            Err(FrameFailure::Refused(e @ Refused::OutOfService { .. })) => {
                 socket::send_close(&mut socket, 1008, &e.to_string()).await;
                 return;
             }
         };
-        if socket::send(&state, &mut socket, text(&VehicleMessage::Ack(ack)))
+        if socket::send(&state, &mut socket, Message::Text(ack.into()))
             .await
             .is_err()
         {

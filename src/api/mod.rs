@@ -13,6 +13,8 @@ pub mod openapi;
 mod socket;
 mod vehicles;
 
+pub use ingest::{Frame, FrameFailure, frame};
+
 use crate::server::alarm_log::{Hub, Inbox};
 use crate::server::fleet::Fleet;
 use crate::server::metrics::Metrics;
