@@ -10,7 +10,7 @@
 use super::AppState;
 use super::error::ApiError;
 use super::extract::{AccessToken, Operator};
-use super::socket::{self, SendFailure};
+use super::socket::{self, Received};
 use crate::alarm::{Alarm, Entry};
 use crate::alarm::{KindName, StatusFilter};
 use crate::server::alarm_log::{CommitError, Request};
@@ -317,14 +317,7 @@ fn entry(e: &Entry) -> Message {
 
 /// Sends with the send timeout; false when the subscriber is gone or too slow.
 async fn send(state: &AppState, socket: &mut WebSocket, m: Message) -> bool {
-    match socket::send(state, socket, m).await {
-        Ok(()) => true,
-        Err(SendFailure::TooSlow) => {
-            tracing::info!("an alarm subscriber too slow to read was closed");
-            false
-        }
-        Err(SendFailure::Closed) => false,
-    }
+    socket::deliver(state, socket, m, "an alarm subscriber").await
 }
 
 async fn subscriber(
@@ -350,19 +343,11 @@ async fn subscriber(
                     break;
                 }
             },
-            m = socket.recv() => match m {
-                Some(Ok(Message::Close(_))) | None => break,
-                Some(Ok(Message::Ping(_))) => {
-                    alive = socket::answer_ping(&state, &mut socket).await.is_ok();
-                }
-                // A subscriber has nothing to say: whatever it sends is read and dropped, so
-                // that it costs nothing.
-                Some(Ok(_)) => {}
-                Some(Err(e)) => {
-                    let (code, reason) = socket::close_code(e);
-                    socket::send_close(&mut socket, code, &reason).await;
-                    break;
-                }
+            // A subscriber has nothing to say: whatever it sends is read and dropped, so that
+            // it costs nothing.
+            m = socket.recv() => match socket::received(&state, &mut socket, m).await {
+                Received::End => break,
+                Received::Text(_) | Received::Binary(_) | Received::Handled => {}
             },
             _ = state.cancel.cancelled() => {
                 socket::send_close(&mut socket, 1001, "server shutting down").await;

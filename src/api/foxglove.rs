@@ -12,7 +12,7 @@
 
 use super::error::ApiError;
 use super::extract::Operator;
-use super::socket::{self, SendFailure};
+use super::socket::{self, Received};
 use super::{AppState, extract::AccessToken};
 use crate::alarm::Entry;
 use crate::detector::FrictionSource;
@@ -272,8 +272,14 @@ pub async fn foxglove(
 struct Channels {
     next_id: u32,
     by_topic: BTreeMap<Topic, u32>,
-    /// Subscription id → (channel id, the vehicle time last sent).
-    subscriptions: HashMap<u32, (u32, Option<f64>)>,
+    subscriptions: HashMap<u32, Subscribed>,
+}
+
+/// One subscription: its channel, what the channel carries, the vehicle time last sent.
+struct Subscribed {
+    channel: u32,
+    topic: Topic,
+    last: Option<f64>,
 }
 
 impl Channels {
@@ -296,7 +302,7 @@ impl Channels {
             .map(|(_, id)| *id)
             .collect();
         self.by_topic.retain(|_, id| !gone.contains(id));
-        self.subscriptions.retain(|_, (c, _)| !gone.contains(c));
+        self.subscriptions.retain(|_, s| !gone.contains(&s.channel));
         let mut added = Vec::new();
         for t in now {
             if !self.by_topic.contains_key(&t) {
@@ -327,14 +333,7 @@ fn text(v: &Value) -> Message {
 }
 
 async fn send(state: &AppState, socket: &mut WebSocket, m: Message) -> bool {
-    match socket::send(state, socket, m).await {
-        Ok(()) => true,
-        Err(SendFailure::TooSlow) => {
-            tracing::info!("a Foxglove client too slow to read was dropped");
-            false
-        }
-        Err(SendFailure::Closed) => false,
-    }
+    socket::deliver(state, socket, m, "a Foxglove client").await
 }
 
 /// Sends the advertisements and unadvertisements of the fleet's changes.
@@ -362,23 +361,19 @@ async fn sync_channels(state: &AppState, socket: &mut WebSocket, ch: &mut Channe
 /// Each subscribed vehicle channel whose vehicle has moved on since its last message.
 async fn publish(state: &AppState, socket: &mut WebSocket, ch: &mut Channels) -> bool {
     let mut out = Vec::new();
-    for (sub, (channel, last)) in ch.subscriptions.iter_mut() {
-        let Some(Topic::Vehicle(id, signal)) = ch
-            .by_topic
-            .iter()
-            .find_map(|(t, c)| (c == channel).then_some(t))
-        else {
+    for (sub, s) in ch.subscriptions.iter_mut() {
+        let Topic::Vehicle(id, signal) = &s.topic else {
             continue;
         };
         let Some(v) = state.fleet.get(id) else {
             continue;
         };
-        let status = v.status();
-        if status.last_t.is_none() || status.last_t == *last {
-            continue;
-        }
-        if let Some(m) = signal.message(&status) {
-            *last = status.last_t;
+        let message = v.with_status(|status| match status.last_t {
+            Some(t) if Some(t) != s.last => signal.message(status).map(|m| (t, m)),
+            _ => None,
+        });
+        if let Some((t, m)) = message {
+            s.last = Some(t);
             out.push((*sub, m.to_string()));
         }
     }
@@ -397,7 +392,7 @@ fn alarm_frame(ch: &Channels, e: &Entry) -> Vec<Message> {
     let payload = serde_json::to_vec(&AlarmMessage::Alarm(Box::new(e.clone()))).unwrap_or_default();
     ch.subscriptions
         .iter()
-        .filter(|(_, (c, _))| *c == alarms)
+        .filter(|(_, s)| s.channel == alarms)
         .map(|(sub, _)| data(*sub, &payload))
         .collect()
 }
@@ -433,12 +428,13 @@ async fn session(state: AppState, mut socket: WebSocket, _permit: OwnedSemaphore
                     break;
                 }
             },
-            m = socket.recv() => match m {
-                Some(Ok(Message::Text(t))) => match serde_json::from_str::<ClientOp>(&t) {
+            m = socket.recv() => match socket::received(&state, &mut socket, m).await {
+                Received::Text(t) => match serde_json::from_str::<ClientOp>(&t) {
                     Ok(ClientOp::Subscribe { subscriptions }) => {
                         for s in subscriptions {
-                            if ch.topic(s.channel_id).is_some() {
-                                ch.subscriptions.insert(s.id, (s.channel_id, None));
+                            if let Some(topic) = ch.topic(s.channel_id).cloned() {
+                                let sub = Subscribed { channel: s.channel_id, topic, last: None };
+                                ch.subscriptions.insert(s.id, sub);
                             } else {
                                 let m = json!({"op": "status", "level": 1, "message": format!("no channel {}", s.channel_id)});
                                 alive = alive && send(&state, &mut socket, text(&m)).await;
@@ -457,16 +453,8 @@ async fn session(state: AppState, mut socket: WebSocket, _permit: OwnedSemaphore
                         break;
                     }
                 },
-                Some(Ok(Message::Ping(_))) => {
-                    alive = socket::answer_ping(&state, &mut socket).await.is_ok();
-                }
-                Some(Ok(Message::Close(_))) | None => break,
-                Some(Ok(_)) => {}
-                Some(Err(e)) => {
-                    let (code, reason) = socket::close_code(e);
-                    socket::send_close(&mut socket, code, &reason).await;
-                    break;
-                }
+                Received::Binary(_) | Received::Handled => {}
+                Received::End => break,
             },
             _ = state.cancel.cancelled() => {
                 socket::send_close(&mut socket, 1001, "server shutting down").await;

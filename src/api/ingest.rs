@@ -6,10 +6,11 @@
 //! when the vehicle is deleted or out of service, when a newer stream of the vehicle replaces
 //! this one, or when the peer does not read its acks or pongs in time; 1001 at shutdown.
 
+use super::AppState;
 use super::error::ApiError;
 use super::extract::{AccessToken, Device};
+use super::socket::{self, Received};
 use super::vehicles::VehicleId;
-use super::{AppState, socket};
 use crate::dynamics::Sample;
 use crate::server::fleet::{Refused, VehicleHandle};
 use crate::wire::{self, Ack, Parsed, VehicleMessage};
@@ -163,22 +164,11 @@ async fn ingest_loop(
                 return;
             }
         };
-        let answered = match msg {
-            Some(Ok(Message::Text(t))) => frame(&v, Frame::Text(t.as_bytes())).await,
-            Some(Ok(Message::Binary(b))) => frame(&v, Frame::Binary(&b)).await,
-            Some(Ok(Message::Close(_))) | None => return,
-            Some(Ok(Message::Ping(_))) => {
-                if socket::answer_ping(&state, &mut socket).await.is_err() {
-                    return;
-                }
-                continue;
-            }
-            Some(Ok(Message::Pong(_))) => continue,
-            Some(Err(e)) => {
-                let (code, reason) = socket::close_code(e);
-                socket::send_close(&mut socket, code, &reason).await;
-                return;
-            }
+        let answered = match socket::received(&state, &mut socket, msg).await {
+            Received::Text(t) => frame(&v, Frame::Text(t.as_bytes())).await,
+            Received::Binary(b) => frame(&v, Frame::Binary(&b)).await,
+            Received::Handled => continue,
+            Received::End => return,
         };
         let ack = match answered {
             Ok(ack) => ack,

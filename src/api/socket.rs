@@ -99,3 +99,53 @@ pub async fn answer_ping(state: &AppState, socket: &mut WebSocket) -> Result<(),
         }
     }
 }
+
+/// Sends `m` within the send timeout; false when the peer is gone or too slow (then logged
+/// as `who`, and to be dropped).
+pub async fn deliver(state: &AppState, socket: &mut WebSocket, m: Message, who: &str) -> bool {
+    match send(state, socket, m).await {
+        Ok(()) => true,
+        Err(SendFailure::TooSlow) => {
+            tracing::info!("{who} too slow to read was closed");
+            false
+        }
+        Err(SendFailure::Closed) => false,
+    }
+}
+
+/// A received frame, once what every endpoint handles alike is handled.
+pub enum Received {
+    /// A text frame for the endpoint.
+    Text(axum::extract::ws::Utf8Bytes),
+    /// A binary frame for the endpoint.
+    Binary(axum::body::Bytes),
+    /// A control frame, handled: wait for the next.
+    Handled,
+    /// The connection is over: the peer closed it, did not take a pong in time, or broke
+    /// the protocol (closed with the code of the error's type).
+    End,
+}
+
+/// Answers pings (within the send timeout), drops pongs, ends on the peer's close, and closes
+/// a socket error with the code of its type.
+pub async fn received(
+    state: &AppState,
+    socket: &mut WebSocket,
+    m: Option<Result<Message, axum::Error>>,
+) -> Received {
+    match m {
+        Some(Ok(Message::Text(t))) => Received::Text(t),
+        Some(Ok(Message::Binary(b))) => Received::Binary(b),
+        Some(Ok(Message::Ping(_))) => match answer_ping(state, socket).await {
+            Ok(()) => Received::Handled,
+            Err(_) => Received::End,
+        },
+        Some(Ok(Message::Pong(_))) => Received::Handled,
+        Some(Ok(Message::Close(_))) | None => Received::End,
+        Some(Err(e)) => {
+            let (code, reason) = close_code(e);
+            send_close(socket, code, &reason).await;
+            Received::End
+        }
+    }
+}

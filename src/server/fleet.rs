@@ -252,10 +252,13 @@ impl VehicleHandle {
 
     /// A copy of the live status.
     pub fn status(&self) -> VehicleStatus {
-        self.status
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .clone()
+        self.with_status(VehicleStatus::clone)
+    }
+
+    /// `f` of the live status, read under its lock: for a reader that needs a few fields, not
+    /// a copy of the registration.
+    pub fn with_status<T>(&self, f: impl FnOnce(&VehicleStatus) -> T) -> T {
+        f(&self.status.lock().unwrap_or_else(|e| e.into_inner()))
     }
 }
 

@@ -81,11 +81,8 @@ impl Recorder {
         for pending in &mut self.pending {
             pending.trace.points.push(p);
         }
-        let (done, open): (Vec<_>, Vec<_>) = std::mem::take(&mut self.pending)
-            .into_iter()
-            .partition(|q| p.t >= q.trace.raised_t + AFTER);
-        self.pending = open;
-        done.into_iter()
+        self.pending
+            .extract_if(.., |q| p.t >= q.trace.raised_t + AFTER)
             .map(|mut q| {
                 q.trace.complete = true;
                 q
