@@ -212,7 +212,7 @@ pub struct Rejection {
 
 /// The answer to a frame or a batch: how many samples were accepted, which were refused and
 /// why, and the latest vehicle time processed (the resume point).
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 pub struct Ack {
     /// Vehicle time of the latest sample processed, over the vehicle's whole life.
@@ -224,6 +224,40 @@ pub struct Ack {
     /// Samples refused from this frame, all of them.
     #[serde(default)]
     pub rejected_count: usize,
+    /// Frames this ack answers: 1, or up to the stream's `ack_every`. The counts are their
+    /// sum; an ack that lists refusals ends its group, so they are its last frame's, indexed
+    /// within it.
+    #[serde(default = "one_frame")]
+    pub frames: usize,
+}
+
+fn one_frame() -> usize {
+    1
+}
+
+impl Default for Ack {
+    /// The answer to one frame with nothing in it.
+    fn default() -> Self {
+        Self {
+            last_t: None,
+            accepted: 0,
+            rejected: Vec::new(),
+            rejected_count: 0,
+            frames: 1,
+        }
+    }
+}
+
+impl Ack {
+    /// Adds the answer to the next frame to this one (acks coalesced by `ack_every`).
+    pub fn absorb(&mut self, next: Ack) {
+        self.last_t = next.last_t.or(self.last_t);
+        self.accepted += next.accepted;
+        self.rejected_count += next.rejected_count;
+        self.rejected.extend(next.rejected);
+        self.rejected.truncate(MAX_REJECTIONS_LISTED);
+        self.frames += next.frames;
+    }
 }
 
 /// An ack lists at most this many rejections (and counts them all), so that its size is
@@ -445,6 +479,7 @@ mod tests {
                 reason: "late".into(),
             }],
             rejected_count: 1,
+            frames: 1,
         };
         let merged = p.finish(ack);
         let idx: Vec<usize> = merged.rejected.iter().map(|r| r.index).collect();
@@ -476,6 +511,39 @@ mod tests {
         assert_eq!(ack.rejected.len(), MAX_REJECTIONS_LISTED);
         assert_eq!(ack.rejected_count, 1000);
         assert_eq!(ack.rejected[99].index, 99);
+    }
+
+    #[test]
+    fn coalesced_acks_sum_their_frames() {
+        let frame = |t: f64, accepted, refused: usize| Ack {
+            last_t: Some(t),
+            accepted,
+            rejected: (0..refused)
+                .map(|index| Rejection {
+                    index,
+                    t: None,
+                    reason: "bad".into(),
+                })
+                .collect(),
+            rejected_count: refused,
+            frames: 1,
+        };
+        let mut ack = frame(1.0, 10, 0);
+        ack.absorb(frame(2.0, 10, 0));
+        ack.absorb(frame(3.0, 8, 2));
+        assert_eq!((ack.frames, ack.accepted, ack.rejected_count), (3, 28, 2));
+        assert_eq!(ack.last_t, Some(3.0));
+        assert_eq!(ack.rejected.len(), 2);
+        // A frame with nothing accepted keeps the resume point.
+        ack.absorb(Ack {
+            last_t: None,
+            ..Ack::default()
+        });
+        assert_eq!((ack.frames, ack.last_t), (4, Some(3.0)));
+        // An ack from before `frames` existed answers one frame.
+        let old: Ack =
+            serde_json::from_value(json!({"last_t": 1.0, "accepted": 1, "rejected": []})).unwrap();
+        assert_eq!(old.frames, 1);
     }
 
     #[test]

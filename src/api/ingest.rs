@@ -16,12 +16,16 @@ use crate::server::fleet::{Refused, VehicleHandle};
 use crate::wire::{self, Ack, Parsed, VehicleMessage};
 use axum::Json;
 use axum::body::Bytes;
+use axum::extract::Query;
 use axum::extract::State;
 use axum::extract::rejection::BytesRejection;
+use axum::extract::rejection::QueryRejection;
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::response::Response;
+use serde::Deserialize;
 use std::sync::Arc;
+use std::time::Duration;
 use tokio::sync::OwnedSemaphorePermit;
 
 /// A frame of the vehicle stream, as it arrived.
@@ -44,17 +48,39 @@ pub enum FrameFailure {
     Refused(#[from] Refused),
 }
 
-/// One frame through the ingest path without its socket: decoded, processed in order by the
-/// vehicle's actor (its detector), and its ack encoded as the stream sends it. What the
-/// stream does for each frame, and what `benches/ingest.rs` measures.
-pub async fn frame(v: &VehicleHandle, frame: Frame<'_>) -> Result<String, FrameFailure> {
+/// One frame through the ingest path without its socket: decoded, and processed in order by
+/// the vehicle's actor (its detector). What the stream does for each frame before it acks
+/// ([`encode_ack`]), and what `benches/ingest.rs` measures.
+pub async fn frame(v: &VehicleHandle, frame: Frame<'_>) -> Result<Ack, FrameFailure> {
     let parsed = match frame {
         Frame::Text(t) => wire::parse_json(t)?,
         Frame::Binary(b) => wire::parse_binary(b)?,
     };
-    let ack = process(v, parsed).await?;
-    Ok(serde_json::to_string(&VehicleMessage::Ack(ack)).unwrap_or_default())
+    Ok(process(v, parsed).await?)
 }
+
+/// An ack as the stream sends it.
+pub fn encode_ack(ack: Ack) -> String {
+    serde_json::to_string(&VehicleMessage::Ack(ack)).unwrap_or_default()
+}
+
+/// How often the vehicle stream acks: `?ack_every=N`.
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct StreamOptions {
+    /// Ack every N frames instead of every frame (1 to 100, default 1). The ack then counts
+    /// the N frames (`frames`); a frame with a refusal is acked at once, ending its group,
+    /// and frames left unacknowledged are acked once none has followed for 200 ms. Fewer
+    /// acks cost the server (and the vehicle) fewer socket writes and wake-ups; the resume
+    /// point (`hello.last_t`) is exact either way.
+    #[param(minimum = 1, maximum = 100)]
+    ack_every: Option<u32>,
+}
+
+/// The most frames one ack answers.
+pub const MAX_ACK_EVERY: u32 = 100;
+/// Frames left unacknowledged are acked once no frame has followed for this long.
+pub const ACK_DELAY: Duration = Duration::from_millis(200);
 
 async fn process(v: &VehicleHandle, mut p: Parsed) -> Result<Ack, Refused> {
     let samples = std::mem::take(&mut p.samples);
@@ -101,10 +127,11 @@ pub async fn post_samples(
     path = "/vehicles/{id}/stream",
     operation_id = "stream_samples",
     tag = "ingest",
-    params(VehicleId, AccessToken),
+    params(VehicleId, AccessToken, StreamOptions),
     security(("device" = [])),
     responses(
         (status = 101, description = "switching protocols"),
+        (status = 400, description = "an ack_every outside 1 to 100"),
         (status = 401, description = "no device token, or not a vehicle's token"),
         (status = 403, description = "another vehicle's token, or `access_token` from another origin"),
         (status = 404, description = "the vehicle was deleted"),
@@ -115,9 +142,18 @@ pub async fn post_samples(
 pub async fn stream(
     State(state): State<AppState>,
     Device(v): Device,
+    options: Result<Query<StreamOptions>, QueryRejection>,
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
-    // Authentication first: without a token the answer is 401, upgrade or not.
+    // Authentication first: without a token the answer is 401, upgrade or not. Then the
+    // query: a bad one is 400 however it is asked.
+    let Query(options) = options?;
+    let ack_every = options.ack_every.unwrap_or(1);
+    if !(1..=MAX_ACK_EVERY).contains(&ack_every) {
+        return Err(ApiError::BadRequest(format!(
+            "ack_every must be 1 to {MAX_ACK_EVERY}, got {ack_every}"
+        )));
+    }
     let ws = ws?;
     let permit = state
         .ingest_permits
@@ -126,8 +162,9 @@ pub async fn stream(
         .map_err(|_| ApiError::Unavailable("too many vehicle connections".into()))?;
     let max = state.config.max_frame_bytes;
     let tasks = state.tasks.clone();
-    Ok(socket::configure(ws, max)
-        .on_upgrade(move |socket| tasks.track_future(ingest_loop(state, v, socket, permit))))
+    Ok(socket::configure(ws, max).on_upgrade(move |socket| {
+        tasks.track_future(ingest_loop(state, v, socket, ack_every as usize, permit))
+    }))
 }
 
 fn text(m: &VehicleMessage) -> Message {
@@ -138,6 +175,7 @@ async fn ingest_loop(
     state: AppState,
     v: Arc<VehicleHandle>,
     mut socket: WebSocket,
+    ack_every: usize,
     _permit: OwnedSemaphorePermit,
 ) {
     // One live stream per vehicle: this one replaces any other, and is replaced in turn.
@@ -152,15 +190,28 @@ async fn ingest_loop(
     {
         return;
     }
+    // The frames processed and not yet acknowledged (with `ack_every` > 1), and when the last
+    // of them arrived.
+    let mut pending: Option<Ack> = None;
+    let flush = tokio::time::sleep(ACK_DELAY);
+    tokio::pin!(flush);
     loop {
         let msg = tokio::select! {
             m = socket.recv() => m,
+            () = &mut flush, if pending.is_some() => {
+                if let Some(ack) = pending.take()
+                    && socket::send(&state, &mut socket, Message::Text(encode_ack(ack).into())).await.is_err()
+                {
+                    return;
+                }
+                continue;
+            }
             _ = replaced.cancelled() => {
-                socket::send_close(&mut socket, 1008, "replaced by a newer stream of this vehicle").await;
+                end(&state, &mut socket, pending, 1008, "replaced by a newer stream of this vehicle").await;
                 return;
             }
             _ = state.cancel.cancelled() => {
-                socket::send_close(&mut socket, 1001, "server shutting down").await;
+                end(&state, &mut socket, pending, 1001, "server shutting down").await;
                 return;
             }
         };
@@ -173,23 +224,57 @@ async fn ingest_loop(
         let ack = match answered {
             Ok(ack) => ack,
             Err(FrameFailure::Invalid(e)) => {
-                socket::send_close(&mut socket, 1007, &e.to_string()).await;
+                end(&state, &mut socket, pending, 1007, &e.to_string()).await;
                 return;
             }
             Err(FrameFailure::Refused(Refused::Gone(_))) => {
-                socket::send_close(&mut socket, 1008, "vehicle deleted").await;
+                end(&state, &mut socket, pending, 1008, "vehicle deleted").await;
                 return;
             }
             Err(FrameFailure::Refused(e @ Refused::OutOfService { .. })) => {
-                socket::send_close(&mut socket, 1008, &e.to_string()).await;
+                end(&state, &mut socket, pending, 1008, &e.to_string()).await;
                 return;
             }
         };
-        if socket::send(&state, &mut socket, Message::Text(ack.into()))
+        let refused = ack.rejected_count > 0;
+        let group = match pending.take() {
+            Some(mut group) => {
+                group.absorb(ack);
+                group
+            }
+            None => ack,
+        };
+        if group.frames < ack_every && !refused {
+            pending = Some(group);
+            flush
+                .as_mut()
+                .reset(tokio::time::Instant::now() + ACK_DELAY);
+            continue;
+        }
+        if socket::send(&state, &mut socket, Message::Text(encode_ack(group).into()))
             .await
             .is_err()
         {
             return;
         }
     }
+}
+
+/// Acks what is pending, then closes with `code`: every processed frame is acknowledged
+/// before the stream ends, when the peer still reads.
+async fn end(
+    state: &AppState,
+    socket: &mut WebSocket,
+    pending: Option<Ack>,
+    code: u16,
+    reason: &str,
+) {
+    if let Some(ack) = pending
+        && socket::send(state, socket, Message::Text(encode_ack(ack).into()))
+            .await
+            .is_err()
+    {
+        return;
+    }
+    socket::send_close(socket, code, reason).await;
 }

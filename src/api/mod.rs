@@ -13,7 +13,7 @@ pub mod openapi;
 mod socket;
 mod vehicles;
 
-pub use ingest::{Frame, FrameFailure, frame};
+pub use ingest::{Frame, FrameFailure, encode_ack, frame};
 
 use crate::server::alarm_log::{Hub, Inbox};
 use crate::server::fleet::Fleet;

@@ -11,10 +11,12 @@ use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
 use futures_util::SinkExt;
 use std::time::Duration;
 
-/// Read buffer of each WebSocket: a frame of ten samples is under 1.5 KiB. tungstenite
-/// zero-fills its whole read buffer on every read: at the default 128 KiB that memset was 40 %
-/// of the server's CPU with thousands of small-frame streams.
-pub const READ_BUFFER: usize = 8 * 1024;
+/// Read buffer of each WebSocket: a binary frame of twenty samples is 1.4 KiB, and a larger
+/// frame grows the buffer to fit. tungstenite zero-fills its whole read buffer on every read:
+/// at the default 128 KiB that memset was 40 % of the server's CPU with thousands of
+/// small-frame streams; at 8 KiB the buffer was the largest part of a streaming vehicle's
+/// memory.
+pub const READ_BUFFER: usize = 2 * 1024;
 /// Bytes collected before a write reaches the socket.
 const WRITE_BUFFER: usize = 8 * 1024;
 /// The most a connection buffers for a peer that does not read (its kernel buffer aside).

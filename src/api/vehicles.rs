@@ -187,7 +187,7 @@ pub struct SinceQuery {
 /// The flight recorder's recent points.
 #[derive(Debug, Serialize, utoipa::ToSchema)]
 pub struct RecentPoints {
-    /// Residuals, thresholds and pose at up to 20 Hz of vehicle time, oldest first.
+    /// Residuals, thresholds and pose at up to 10 Hz of vehicle time, oldest first.
     pub points: Vec<TracePoint>,
 }
 

@@ -26,6 +26,9 @@ pub struct LoadArgs {
     /// One vehicle in this many carries a fault at half time (0: none).
     #[arg(long, default_value_t = 100)]
     pub fault_every: usize,
+    /// The server acks every N frames (`?ack_every=N`, 1 to 100).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
+    pub ack_every: u32,
 }
 
 pub fn load(a: &LoadArgs) -> Result<(), CliError> {
@@ -40,6 +43,7 @@ pub fn load(a: &LoadArgs) -> Result<(), CliError> {
         binary: a.binary,
         duration: a.duration,
         fault_every: a.fault_every,
+        ack_every: a.ack_every,
     };
     let report = super::runtime()?.block_on(load::run(opts))?;
     println!("{}", report.table());

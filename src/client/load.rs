@@ -10,9 +10,10 @@ use crate::detector::FrictionMode;
 use crate::dynamics::{ActuatorFault, Sample};
 use crate::sim::trajectory::Trajectory;
 use crate::sim::{SimConfig, Simulator};
+use crate::wire::Ack;
 use crate::wire::{VehicleConfig, encode_binary};
 use serde::Serialize;
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -28,6 +29,9 @@ pub enum LoadError {
     #[error(transparent)]
     Drive(#[from] DriveError),
 }
+
+/// How long the load waits for the last acks after its last frame.
+const DRAIN: Duration = Duration::from_secs(10);
 
 /// What to load the server with.
 #[derive(Debug, Clone)]
@@ -48,6 +52,8 @@ pub struct LoadOptions {
     pub duration: f64,
     /// One vehicle in this many carries a fault at half time (for the alarm latency).
     pub fault_every: usize,
+    /// The server acks every this many frames (`?ack_every=`).
+    pub ack_every: u32,
 }
 
 /// A latency distribution.
@@ -88,6 +94,8 @@ pub struct LoadReport {
     pub rate_hz: f64,
     /// Samples per frame.
     pub batch: usize,
+    /// Frames per ack.
+    pub ack_every: u32,
     /// Binary frames.
     pub binary: bool,
     /// Wall seconds of streaming.
@@ -102,7 +110,7 @@ pub struct LoadReport {
     pub samples_sent: u64,
     /// Samples acknowledged.
     pub samples_processed: u64,
-    /// Send → acknowledgement, per frame.
+    /// Send → acknowledgement, per ack: from the send of the newest frame it answers.
     pub latency: Option<Percentiles>,
     /// Fault onset (the send of the frame that carries it) → the alarm on the stream.
     pub fault_to_alarm: Option<Percentiles>,
@@ -128,7 +136,7 @@ impl LoadReport {
         };
         format!(
             "| measure | value |\n|---|---|\n\
-             | vehicles × rate | {} × {} Hz, {} samples/frame, {} |\n\
+             | vehicles × rate | {} × {} Hz, {} samples/frame, an ack every {} frames, {} |\n\
              | target | {:.0} samples/s |\n\
              | sent | {:.0} samples/s ({} samples) |\n\
              | processed | {:.0} samples/s ({} samples) |\n\
@@ -138,6 +146,7 @@ impl LoadReport {
             self.vehicles,
             self.rate_hz,
             self.batch,
+            self.ack_every,
             if self.binary { "binary" } else { "JSON" },
             self.target_samples_per_s,
             self.sent_samples_per_s,
@@ -227,7 +236,12 @@ impl Totals {
 /// Registers the vehicles, streams for the duration, and reports.
 pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
     let positive = |x: f64| x.is_finite() && x > 0.0;
-    if o.vehicles == 0 || o.batch == 0 || !positive(o.rate) || !positive(o.duration) {
+    if o.vehicles == 0
+        || o.batch == 0
+        || o.ack_every == 0
+        || !positive(o.rate)
+        || !positive(o.duration)
+    {
         return Err(LoadError::Options);
     }
     let http = reqwest::Client::new();
@@ -280,12 +294,15 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
         let totals = totals.clone();
         let onsets = onsets.clone();
         let (server, name, binary, batch) = (o.server.clone(), name.clone(), o.binary, o.batch);
+        let ack_every = o.ack_every;
         let faulted = faulty[k];
         // Spread the vehicles over one frame interval, so that frames do not arrive in bursts.
         let offset = interval.mul_f64(k as f64 / o.vehicles as f64);
         tasks.push(tokio::spawn(async move {
             let mut lat = Vec::new();
-            let mut ws = match VehicleStream::connect(&server, &name, &token, binary).await {
+            let connected =
+                VehicleStream::connect_acking(&server, &name, &token, binary, ack_every).await;
+            let mut ws = match connected {
                 Ok(ws) => ws,
                 Err(e) => {
                     totals.error(format!("{name}: {e}"));
@@ -297,36 +314,79 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
             } else {
                 &frames.clean
             };
-            for (i, payload) in list.iter().enumerate() {
-                let due = start + offset + interval.mul_f64(i as f64);
-                if due >= end {
-                    break;
+            // The vehicle streams on its own clock with at most `ack_every` frames waiting for
+            // an ack: one at a time when the server acks each frame, so that a slow server
+            // slows its vehicles rather than queueing without bound. Each ack answers the
+            // oldest frames still waiting.
+            let mut waiting: VecDeque<Instant> = VecDeque::new();
+            let mut on_ack = |ack: Ack, waiting: &mut VecDeque<Instant>| {
+                let answered = waiting.drain(..ack.frames.min(waiting.len())).next_back();
+                if let Some(sent_at) = answered {
+                    lat.push(sent_at.elapsed().as_secs_f64());
                 }
-                tokio::time::sleep_until(due.into()).await;
-                let sent_at = Instant::now();
-                if faulted && i == frames.onset_frame {
-                    onsets
-                        .lock()
-                        .unwrap_or_else(|e| e.into_inner())
-                        .insert(name.clone(), sent_at);
+                totals.processed.fetch_add(ack.accepted as u64, Relaxed);
+                if ack.rejected_count > 0 {
+                    totals.error(format!("{name}: {} samples rejected", ack.rejected_count));
                 }
-                let msg = match payload.as_ref() {
-                    Payload::Text(t) => Message::Text(t.clone().into()),
-                    Payload::Binary(b) => Message::Binary(b.clone().into()),
-                };
-                totals.sent.fetch_add(batch as u64, Relaxed);
-                match ws.send_raw(msg).await {
-                    Ok(ack) => {
-                        lat.push(sent_at.elapsed().as_secs_f64());
-                        totals.processed.fetch_add(ack.accepted as u64, Relaxed);
-                        if ack.rejected_count > 0 {
-                            totals
-                                .error(format!("{name}: {} samples rejected", ack.rejected_count));
+            };
+            let due = |i: usize| start + offset + interval.mul_f64(i as f64);
+            let mut i = 0;
+            while i < list.len() && due(i) < end {
+                if waiting.len() >= ack_every as usize {
+                    match ws.next_ack().await {
+                        Ok(ack) => on_ack(ack, &mut waiting),
+                        Err(e) => {
+                            totals.error(format!("{name}: {e}"));
+                            return lat;
                         }
                     }
-                    Err(e) => {
+                    continue;
+                }
+                tokio::select! {
+                    biased;
+                    ack = ws.next_ack() => match ack {
+                        Ok(ack) => on_ack(ack, &mut waiting),
+                        Err(e) => {
+                            totals.error(format!("{name}: {e}"));
+                            return lat;
+                        }
+                    },
+                    () = tokio::time::sleep_until(due(i).into()) => {
+                        let sent_at = Instant::now();
+                        if faulted && i == frames.onset_frame {
+                            onsets
+                                .lock()
+                                .unwrap_or_else(|e| e.into_inner())
+                                .insert(name.clone(), sent_at);
+                        }
+                        let msg = match list[i].as_ref() {
+                            Payload::Text(t) => Message::Text(t.clone().into()),
+                            Payload::Binary(b) => Message::Binary(b.clone().into()),
+                        };
+                        totals.sent.fetch_add(batch as u64, Relaxed);
+                        if let Err(e) = ws.push_raw(msg).await {
+                            totals.error(format!("{name}: {e}"));
+                            return lat;
+                        }
+                        waiting.push_back(sent_at);
+                        i += 1;
+                    }
+                }
+            }
+            // The last acks: the server acks what is left once no frame follows.
+            while !waiting.is_empty() {
+                match tokio::time::timeout(DRAIN, ws.next_ack()).await {
+                    Ok(Ok(ack)) => on_ack(ack, &mut waiting),
+                    Ok(Err(e)) => {
                         totals.error(format!("{name}: {e}"));
-                        return lat;
+                        break;
+                    }
+                    Err(_) => {
+                        totals.error(format!(
+                            "{name}: {} frames never acknowledged",
+                            waiting.len()
+                        ));
+                        break;
                     }
                 }
             }
@@ -359,6 +419,7 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
         vehicles: o.vehicles,
         rate_hz: o.rate,
         batch: o.batch,
+        ack_every: o.ack_every,
         binary: o.binary,
         duration_s: elapsed,
         target_samples_per_s: o.vehicles as f64 * o.rate,

@@ -108,14 +108,30 @@ pub struct VehicleStream {
 }
 
 impl VehicleStream {
-    /// Connects as vehicle `id` with its device token and reads the hello.
+    /// Connects as vehicle `id` with its device token and reads the hello; the server acks
+    /// every frame.
     pub async fn connect(
         server: &str,
         id: &str,
         token: &str,
         binary: bool,
     ) -> Result<Self, ClientError> {
-        let url = format!("{}/api/v1/vehicles/{id}/stream", ws_base(server));
+        Self::connect_acking(server, id, token, binary, 1).await
+    }
+
+    /// [`Self::connect`] with the server acking every `ack_every` frames (`?ack_every=`):
+    /// send with [`Self::push_raw`] and read the acks with [`Self::next_ack`].
+    pub async fn connect_acking(
+        server: &str,
+        id: &str,
+        token: &str,
+        binary: bool,
+        ack_every: u32,
+    ) -> Result<Self, ClientError> {
+        let mut url = format!("{}/api/v1/vehicles/{id}/stream", ws_base(server));
+        if ack_every != 1 {
+            url += &format!("?ack_every={ack_every}");
+        }
         let mut ws = connect(&url, token).await?;
         match next_message(&mut ws).await? {
             VehicleMessage::Hello { last_t, .. } => Ok(Self {
@@ -143,10 +159,20 @@ impl VehicleStream {
 
     /// Sends any message (tests use this for malformed frames) and waits for the answer.
     pub async fn send_raw(&mut self, msg: Message) -> Result<Ack, ClientError> {
+        self.push_raw(msg).await?;
+        self.next_ack().await
+    }
+
+    /// Sends any message without waiting for an answer.
+    pub async fn push_raw(&mut self, msg: Message) -> Result<(), ClientError> {
         self.ws
             .send(msg)
             .await
-            .map_err(|e| ClientError::Protocol(e.to_string()))?;
+            .map_err(|e| ClientError::Protocol(e.to_string()))
+    }
+
+    /// The next ack (cancel-safe: nothing is lost when a `select!` drops it).
+    pub async fn next_ack(&mut self) -> Result<Ack, ClientError> {
         match next_message(&mut self.ws).await? {
             VehicleMessage::Ack(ack) => Ok(ack),
             other => Err(ClientError::Protocol(format!(

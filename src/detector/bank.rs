@@ -81,6 +81,8 @@ impl Endpoint {
     }
 
     /// This endpoint for the measurement `y`, in place, with (sin θ, cos θ) given.
+    // Inlined into both builds of `Detector::push` (`detector::wide`).
+    #[inline(always)]
     fn set(&mut self, d: &Design, y: &Vector4<f64>, sin_cos: (f64, f64)) {
         let w = y[3];
         let (r1, r2) = d.params.rho_sin_cos(sin_cos);
@@ -119,6 +121,8 @@ impl Endpoint {
     /// Rows 4-5 of U across the observers for the torques' accelerations `bt = B_v τ`:
     /// `L_j y` plus `G_j τ`, which adds `(Bτ)₄₅ + H_j[4..5, 4] (Bτ)₆` (its row 6,
     /// `(Bτ)₆ - (Bτ)₆`, is zero; rows 1-3 have none).
+    // Inlined into both builds of `Detector::push` (`detector::wide`).
+    #[inline(always)]
     fn velocity_input(&self, bt: &Vector3<f64>) -> [Lanes; 2] {
         let mut u = [self.ly[3], self.ly[4]];
         for (row, (h, b)) in u.iter_mut().zip([(self.h[0], bt[0]), (self.h[1], bt[1])]) {
@@ -190,6 +194,8 @@ impl ObserverBank {
     /// to the measurement `y`, with the torques `tau` over it and the input linear between
     /// the two samples. Returns the mean of `B_v(θ) τ` at the two ends: the accelerations the
     /// torques alone command (the friction estimator's input).
+    // Inlined into both builds of `Detector::push` (`detector::wide`).
+    #[inline(always)]
     pub fn propagate(&mut self, dt: f64, tau: &Vector4<f64>, y: &Vector4<f64>) -> Vector3<f64> {
         let (start, next) = (self.last, 1 - self.last);
         self.ends[next].set(&self.design, y, y[2].sin_cos());
@@ -259,6 +265,8 @@ impl ObserverBank {
 
     /// Filters the output errors at `y` through `filtered += α (e - filtered)`, component by
     /// component across the observers (`filtered[c][j]`), and returns the four norms r_j.
+    // Inlined into both builds of `Detector::push` (`detector::wide`).
+    #[inline(always)]
     pub fn filter_residuals(
         &self,
         y: &Vector4<f64>,

@@ -251,6 +251,8 @@ impl AlarmLogic {
     }
 
     /// Feeds one armed sample's classification at vehicle time `t`.
+    // Inlined into both builds of `Detector::push` (`detector::wide`).
+    #[inline(always)]
     pub fn update(
         &mut self,
         t: f64,

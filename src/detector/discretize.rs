@@ -17,7 +17,7 @@
 //! free.
 
 use super::design::Design;
-use super::zoh;
+use super::zoh::{self, Exponential2};
 use nalgebra::{Matrix2, Matrix6, Matrix6x4, SMatrix};
 
 /// (pos, vel) index pairs of the two 2×2 blocks, and the two scalar states.
@@ -40,6 +40,12 @@ pub struct BlockZoh {
     pub yaw_rate: (f64, f64, f64),
 }
 
+/// The (position, velocity) block N shares between both pairs.
+fn position_block(n: &Matrix6<f64>) -> Matrix2<f64> {
+    let (p, v) = BLOCKS[0];
+    Matrix2::new(n[(p, p)], n[(p, v)], n[(v, p)], n[(v, v)])
+}
+
 /// Γ₁ of a scalar `m` with its Γ (see the module doc).
 fn ramp_scalar(m: f64, gamma: f64, dt: f64) -> f64 {
     if m == 0.0 {
@@ -52,32 +58,21 @@ fn ramp_scalar(m: f64, gamma: f64, dt: f64) -> f64 {
 impl BlockZoh {
     /// Φ(Δt), Γ(Δt) of a matrix with the bank's block structure.
     pub fn new(n: &Matrix6<f64>, dt: f64) -> Self {
-        let (p, v) = BLOCKS[0];
-        let m = Matrix2::new(n[(p, p)], n[(p, v)], n[(v, p)], n[(v, v)]);
-        Self::with_inverse(n, &m, m.try_inverse(), dt)
+        Self::with_exponential(n, &Exponential2::new(&position_block(n)), dt)
     }
 
-    /// [`Self::new`] with the position block `m` and its inverse already at hand.
-    fn with_inverse(
-        n: &Matrix6<f64>,
-        m: &Matrix2<f64>,
-        inverse: Option<Matrix2<f64>>,
-        dt: f64,
-    ) -> Self {
-        let pos = zoh::block2(m, dt);
-        let pos_ramp = match inverse {
-            Some(inv) if dt > 0.0 => inv * (pos.1 - Matrix2::identity() * dt) / dt,
-            _ => Matrix2::identity() * (dt / 2.0),
-        };
+    /// [`Self::new`] with the position block's eigenstructure already at hand.
+    fn with_exponential(n: &Matrix6<f64>, block: &Exponential2, dt: f64) -> Self {
+        let h = block.hold(dt);
         let scalar = |k: usize| {
             let m = n[(k, k)];
             let (f, g) = zoh::scalar(m, dt);
             (f, g, ramp_scalar(m, g, dt))
         };
         Self {
-            pos,
-            pos_ramp,
-            pos_start: pos.1 - pos_ramp,
+            pos: (h.phi, h.gamma),
+            pos_ramp: h.ramp,
+            pos_start: h.gamma - h.ramp,
             heading: scalar(SCALARS[0]),
             yaw_rate: scalar(SCALARS[1]),
         }
@@ -142,8 +137,7 @@ impl BlockZoh {
 #[derive(Debug, Clone)]
 pub struct Discretizer {
     n: Matrix6<f64>,
-    block: Matrix2<f64>,
-    inverse: Option<Matrix2<f64>>,
+    block: Exponential2,
     cached_dt: f64,
     zoh: BlockZoh,
 }
@@ -151,11 +145,9 @@ pub struct Discretizer {
 impl Discretizer {
     /// A cache for the design's N.
     pub fn new(design: &Design) -> Self {
-        let block = design.position_block();
         Self {
             n: design.n,
-            block,
-            inverse: block.try_inverse(),
+            block: Exponential2::new(&design.position_block()),
             cached_dt: f64::NAN,
             zoh: BlockZoh::new(&design.n, 0.0),
         }
@@ -164,7 +156,7 @@ impl Discretizer {
     /// (Φ(Δt), Γ(Δt)) for the design's N, in block form.
     pub fn get(&mut self, dt: f64) -> &BlockZoh {
         if !zoh::same_interval(dt, self.cached_dt) {
-            self.zoh = BlockZoh::with_inverse(&self.n, &self.block, self.inverse, dt);
+            self.zoh = BlockZoh::with_exponential(&self.n, &self.block, dt);
             self.cached_dt = dt;
         }
         &self.zoh

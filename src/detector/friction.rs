@@ -112,7 +112,8 @@ struct StateVariableFilter {
     t: f64,
     /// 1/T², for the per-sample path.
     inv_t2: f64,
-    m: Matrix2<f64>,
+    /// `[[0, 1], [-1/T², -2/T]]`: a double pole at -1/T.
+    m: zoh::Exponential2,
     cached_dt: f64,
     phi: Matrix2<f64>,
     gamma_b: Vector2<f64>,
@@ -129,7 +130,7 @@ impl StateVariableFilter {
         Self {
             t,
             inv_t2: 1.0 / (t * t),
-            m: Matrix2::new(0.0, 1.0, -1.0 / (t * t), -2.0 / t),
+            m: zoh::Exponential2::new(&Matrix2::new(0.0, 1.0, -1.0 / (t * t), -2.0 / t)),
             cached_dt: f64::NAN,
             phi: Matrix2::identity(),
             gamma_b: Vector2::zeros(),
@@ -145,11 +146,13 @@ impl StateVariableFilter {
 
     /// Advances over `dt` with `held` as the input over the interval; `current` is the input's
     /// value at the end of it.
+    // Inlined into both builds of `Detector::push` (`detector::wide`).
+    #[inline(always)]
     fn step(&mut self, dt: f64, held: &Channels, current: &Channels) {
         if !zoh::same_interval(dt, self.cached_dt) {
-            let (phi, gamma) = zoh::block2(&self.m, dt);
-            self.phi = phi;
-            self.gamma_b = gamma.column(1) / (self.t * self.t);
+            let h = self.m.hold(dt);
+            self.phi = h.phi;
+            self.gamma_b = h.gamma.column(1) / (self.t * self.t);
             self.cached_dt = dt;
         }
         let (p, g) = (&self.phi, &self.gamma_b);
@@ -261,6 +264,8 @@ impl FrictionRls {
     /// Advances the filters over `dt` with `y` = [x, y, θ, θ̇] and `u` = B_v(θ) τ held over the
     /// interval (`y_end` is the measurement at its end), and, when `learn` is true and the
     /// filters have settled, adds the three rows to the fit.
+    // Inlined into both builds of `Detector::push` (`detector::wide`).
+    #[inline(always)]
     pub fn update(
         &mut self,
         dt: f64,

@@ -21,6 +21,7 @@ pub mod discretize;
 pub mod friction;
 mod gates;
 pub mod thresholds;
+mod wide;
 pub mod zoh;
 
 pub use config::{DetectorConfig, FrictionMode, InvalidFriction};
@@ -187,6 +188,9 @@ pub struct Detector {
     block_norm: f64,
     /// `1 / threshold_model.control_rate`, s.
     control_period: f64,
+    /// The processor runs the AVX2 build of the per-sample path ([`wide`]).
+    #[cfg(target_arch = "x86_64")]
+    wide: bool,
 }
 
 impl Detector {
@@ -248,6 +252,8 @@ impl Detector {
             noise_alpha: f64::NAN,
             block_norm: 0.0,
             control_period: 1.0 / config.threshold_model.control_rate,
+            #[cfg(target_arch = "x86_64")]
+            wide: wide::available(),
         };
         det.block_norm = det.bank.design().position_block().norm();
         det.update_schedule();
@@ -302,6 +308,7 @@ impl Detector {
     /// Advances the bias bounds over an interval of `dt` with the residual filter's gain
     /// `alpha`, this sample's mismatch rate (capped at the configured envelope's bound) and
     /// the accelerations its torques command, and sets δ.
+    #[inline(always)]
     fn update_thresholds(&mut self, dt: f64, alpha: f64, rate: f64, accel: &Vector3<f64>) {
         if alpha != self.noise_alpha {
             // The noise the residual filter passes depends on the interval, not on a
@@ -449,6 +456,7 @@ impl Detector {
     }
 
     /// What the bank does with this sample: refuse it, restart on it, or step to it.
+    #[inline(always)]
     fn admit(&self, s: &Sample) -> Result<Admit, SampleError> {
         if !s.is_finite() {
             return Err(SampleError::NotFinite);
@@ -484,6 +492,17 @@ impl Detector {
 
     /// Feeds one sample. A refused sample leaves the detector exactly as it was.
     pub fn push(&mut self, s: &Sample) -> Result<Step, SampleError> {
+        #[cfg(target_arch = "x86_64")]
+        if self.wide {
+            return wide::push(self, s);
+        }
+        self.push_lanes(s)
+    }
+
+    /// [`Self::push`], built once for the target's baseline and once with AVX2 ([`wide`]):
+    /// everything the sample touches is inlined here, so that both builds are whole.
+    #[inline(always)]
+    fn push_lanes(&mut self, s: &Sample) -> Result<Step, SampleError> {
         let admit = self.admit(s)?;
         let mut y = Vector4::from(s.y);
         let tau = Vector4::from(s.tau);

@@ -371,6 +371,8 @@ impl MismatchBound {
 
     /// Advances over an interval with the bank's position-block discretisation `(Φ, Γ)`, the
     /// residual filter's gain `alpha` and the mismatch rate `rate` at the interval's end.
+    // Inlined into both builds of `Detector::push` (`detector::wide`).
+    #[inline(always)]
     pub fn update(
         &mut self,
         pos: &(nalgebra::Matrix2<f64>, nalgebra::Matrix2<f64>),

@@ -58,12 +58,149 @@ impl Decay {
     }
 }
 
-/// `(e^{mΔt}, ∫₀^Δt e^{ms} ds)` for a scalar `m`.
+/// `(e^{mΔt}, ∫₀^Δt e^{ms} ds)` for a scalar `m`: one `exp_m1`, which keeps Γ accurate for
+/// small |m Δt|.
 pub fn scalar(m: f64, dt: f64) -> (f64, f64) {
-    let phi = (m * dt).exp();
-    // (e^{mΔt} - 1)/m, written with exp_m1 so that it stays accurate for small |m Δt|.
-    let gamma = if m == 0.0 { dt } else { (m * dt).exp_m1() / m };
-    (phi, gamma)
+    if m == 0.0 {
+        return (1.0, dt);
+    }
+    let e = (m * dt).exp_m1();
+    (1.0 + e, e / m)
+}
+
+/// Φ, Γ and Γ₁ of a 2×2 block over one interval (see `detector::discretize` for Γ₁, the
+/// first-order hold's ramp term).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Hold2 {
+    /// `e^{MΔt}`
+    pub phi: Matrix2<f64>,
+    /// `∫₀^Δt e^{Ms} ds`
+    pub gamma: Matrix2<f64>,
+    /// `M⁻¹ (Γ - Δt I) / Δt`
+    pub ramp: Matrix2<f64>,
+}
+
+/// The exponential of one 2×2 matrix for any Δt, from its eigenstructure found once. Distinct
+/// real eigenvalues (the observers' position blocks: their poles) take two `exp_m1` an interval
+/// and no inverse; a repeated one (the friction filter's double pole) one; anything else falls
+/// back to [`block2`]. The same numbers as [`block2`] to rounding: this is the closed form of
+/// the same exponential, not an approximation, and it is what a stream with jittered stamps
+/// pays for every sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Exponential2 {
+    modes: Modes,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Modes {
+    /// `M = λ₁ P₁ + λ₂ P₂` with the spectral projectors `P₁ + P₂ = I`: `e^{MΔt} = I + Σ (e^{λᵢΔt} - 1) Pᵢ`.
+    Distinct {
+        lambda: [f64; 2],
+        projector: [Matrix2<f64>; 2],
+    },
+    /// `M = λ I + N` with `N² = 0`: `e^{MΔt} = e^{λΔt} (I + Δt N)`.
+    Repeated {
+        lambda: f64,
+        nilpotent: Matrix2<f64>,
+    },
+    /// Complex eigenvalues, a singular matrix, or eigenvalues too close for the projectors to be
+    /// accurate.
+    General {
+        m: Matrix2<f64>,
+        inverse: Option<Matrix2<f64>>,
+    },
+}
+
+/// Eigenvalues closer than this fraction of their mean magnitude use [`block2`]: the
+/// projectors' rounding grows as `|λ| / |λ₁ - λ₂|` ulps.
+const DISTINCT: f64 = 1e-3;
+/// `q² = s² - det M` below this many ulps of `s²` is a repeated eigenvalue (the friction
+/// filter's `1/(Ts + 1)²` gives `q² = 0` up to rounding).
+const REPEATED: f64 = 64.0 * f64::EPSILON;
+
+impl Exponential2 {
+    /// The eigenstructure of `m`.
+    pub fn new(m: &Matrix2<f64>) -> Self {
+        let s = 0.5 * (m[(0, 0)] + m[(1, 1)]);
+        let q2 = s * s - m.determinant();
+        let general = Modes::General {
+            m: *m,
+            inverse: m.try_inverse(),
+        };
+        let modes = if s != 0.0 && q2.abs() <= REPEATED * s * s {
+            Modes::Repeated {
+                lambda: s,
+                nilpotent: m - Matrix2::identity() * s,
+            }
+        } else if q2 > 0.0 {
+            let q = q2.sqrt();
+            let lambda = [s + q, s - q];
+            if lambda[0] != 0.0 && lambda[1] != 0.0 && 2.0 * q > DISTINCT * s.abs().max(q) {
+                let i = Matrix2::identity();
+                let d = lambda[0] - lambda[1];
+                Modes::Distinct {
+                    lambda,
+                    projector: [(m - i * lambda[1]) / d, (i * lambda[0] - m) / d],
+                }
+            } else {
+                general
+            }
+        } else {
+            general
+        };
+        Self { modes }
+    }
+
+    /// Φ, Γ and Γ₁ over an interval of `dt` (an empty interval changes nothing).
+    pub fn hold(&self, dt: f64) -> Hold2 {
+        let i = Matrix2::identity();
+        if dt <= 0.0 {
+            return Hold2 {
+                phi: i,
+                gamma: Matrix2::zeros(),
+                ramp: Matrix2::zeros(),
+            };
+        }
+        match &self.modes {
+            Modes::Distinct { lambda, projector } => {
+                let mut h = Hold2 {
+                    phi: i,
+                    gamma: Matrix2::zeros(),
+                    ramp: Matrix2::zeros(),
+                };
+                for (l, p) in lambda.iter().zip(projector) {
+                    let e = (l * dt).exp_m1();
+                    let g = e / l;
+                    h.phi += p * e;
+                    h.gamma += p * g;
+                    h.ramp += p * ((g - dt) / (l * dt));
+                }
+                h
+            }
+            Modes::Repeated { lambda, nilpotent } => {
+                let l = *lambda;
+                let e = (l * dt).exp_m1();
+                // Γ = g₀ I + g₁ N with g₀ = ∫ e^{λs}, g₁ = ∫ s e^{λs}; M⁻¹ = I/λ - N/λ².
+                let g0 = e / l;
+                let g1 = (dt * (1.0 + e) - g0) / l;
+                let r0 = (g0 - dt) / l;
+                let r1 = g1 / l - r0 / l;
+                Hold2 {
+                    phi: (i + nilpotent * dt) * (1.0 + e),
+                    gamma: i * g0 + nilpotent * g1,
+                    ramp: (i * r0 + nilpotent * r1) / dt,
+                }
+            }
+            Modes::General { m, inverse } => {
+                let (phi, gamma) = block2(m, dt);
+                let ramp = match inverse {
+                    Some(inv) => inv * (gamma - i * dt) / dt,
+                    None => i * (dt / 2.0),
+                };
+                Hold2 { phi, gamma, ramp }
+            }
+        }
+    }
 }
 
 /// `(e^{MΔt}, ∫₀^Δt e^{Ms} ds)` for a 2×2 matrix with real eigenvalues (distinct or repeated).
@@ -154,6 +291,55 @@ mod tests {
                 assert!((g - gr).amax() < 1e-11, "{m} {dt}: {g} vs {gr}");
             }
         }
+    }
+
+    /// Γ₁ from its definition, `(1/Δt) ∫₀^Δt e^{M(Δt-s)} s ds`, through the augmented
+    /// exponential `exp([M I 0; 0 0 I; 0 0 0] Δt)`.
+    fn reference_ramp(m: &Matrix2<f64>, dt: f64) -> Matrix2<f64> {
+        let mut aug = nalgebra::Matrix6::zeros();
+        aug.fixed_view_mut::<2, 2>(0, 0).copy_from(m);
+        aug.fixed_view_mut::<2, 2>(0, 2)
+            .copy_from(&Matrix2::identity());
+        aug.fixed_view_mut::<2, 2>(2, 4)
+            .copy_from(&Matrix2::identity());
+        let e = (aug * dt).exp();
+        e.fixed_view::<2, 2>(0, 4).into_owned() / dt
+    }
+
+    #[test]
+    fn every_mode_matches_the_augmented_exponential() {
+        let t = 0.5;
+        let cases = [
+            Matrix2::new(-3.0, 1.0, -1.8, -0.2), // distinct real poles
+            Matrix2::new(-4.5, 1.0, -5.0, 0.0),  // the observers' poles -2, -2.5
+            Matrix2::new(0.0, 1.0, -1.0 / (t * t), -2.0 / t), // repeated: 1/(Ts + 1)²
+            Matrix2::new(-3.0, 1.0, -1.0, -1.0), // repeated pole at -2
+            Matrix2::new(-2.0, 1.0, 1e-7, -2.0), // nearly repeated: the fallback
+            Matrix2::new(-1.0, 2.0, -2.0, -1.0), // complex pair
+        ];
+        for m in cases {
+            let e = Exponential2::new(&m);
+            for dt in [1e-4, 0.01, 0.0123, 0.37, 2.0] {
+                let h = e.hold(dt);
+                let (p, g) = reference(&m, dt);
+                let r = reference_ramp(&m, dt);
+                assert!((h.phi - p).amax() < 1e-11, "{m} {dt}: {} vs {p}", h.phi);
+                assert!((h.gamma - g).amax() < 1e-11, "{m} {dt}: {} vs {g}", h.gamma);
+                assert!((h.ramp - r).amax() < 1e-9, "{m} {dt}: {} vs {r}", h.ramp);
+            }
+        }
+        assert!(matches!(
+            Exponential2::new(&cases[1]).modes,
+            Modes::Distinct { .. }
+        ));
+        assert!(matches!(
+            Exponential2::new(&cases[2]).modes,
+            Modes::Repeated { .. }
+        ));
+        assert!(matches!(
+            Exponential2::new(&cases[4]).modes,
+            Modes::General { .. }
+        ));
     }
 
     #[test]

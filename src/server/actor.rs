@@ -209,11 +209,9 @@ impl Actor {
         };
         let metrics = &self.ctx.metrics;
         let mut ack = Ack::default();
+        let start = std::time::Instant::now();
         for (index, s) in samples.iter().enumerate() {
-            let start = std::time::Instant::now();
-            let step = det.push(s);
-            metrics.observe_sample_ns(start.elapsed().as_nanos() as u64);
-            match step {
+            match det.push(s) {
                 Ok(step) => {
                     ack.accepted += 1;
                     match step.restart {
@@ -261,6 +259,7 @@ impl Actor {
                 }),
             }
         }
+        metrics.observe_samples_ns(start.elapsed().as_nanos() as u64, samples.len() as u64);
         metrics
             .samples_accepted
             .fetch_add(ack.accepted as u64, Relaxed);
@@ -281,7 +280,7 @@ impl Actor {
         let mut s = self.status.lock().unwrap_or_else(|e| e.into_inner());
         s.samples_processed += ack.accepted as u64;
         s.samples_rejected += refused;
-        s.last_seen_at = Some(super::clock::now_rfc3339());
+        s.last_seen_at = Some(std::time::SystemTime::now());
         s.observe(det, self.stale);
         drop(s);
         Ok(ack)

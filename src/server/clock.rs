@@ -4,10 +4,25 @@
 use std::time::{SystemTime, UNIX_EPOCH};
 
 pub fn now_rfc3339() -> String {
-    let d = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .unwrap_or_default();
+    format_system_time(SystemTime::now())
+}
+
+/// A server time as RFC 3339 text.
+pub fn format_system_time(t: SystemTime) -> String {
+    let d = t.duration_since(UNIX_EPOCH).unwrap_or_default();
     format_unix_millis(d.as_millis() as i64)
+}
+
+/// Serializes a server time kept as a `SystemTime` (cheap to take on every frame) as the RFC
+/// 3339 text of [`format_system_time`], when it is read.
+pub fn serialize_rfc3339<S: serde::Serializer>(
+    t: &Option<SystemTime>,
+    s: S,
+) -> Result<S::Ok, S::Error> {
+    match t {
+        Some(t) => s.serialize_str(&format_system_time(*t)),
+        None => s.serialize_none(),
+    }
 }
 
 /// Formats milliseconds since the Unix epoch (civil-from-days, proleptic Gregorian).

@@ -66,8 +66,10 @@ pub struct VehicleStatus {
     pub detector_resets: u64,
     /// Vehicle time of the latest sample processed.
     pub last_t: Option<f64>,
-    /// Server time of the latest batch.
-    pub last_seen_at: Option<String>,
+    /// Server time of the latest batch (RFC 3339).
+    #[serde(serialize_with = "super::clock::serialize_rfc3339")]
+    #[schema(value_type = Option<String>, format = DateTime)]
+    pub last_seen_at: Option<std::time::SystemTime>,
     /// Samples accepted since the vehicle was (re)registered.
     pub samples_processed: u64,
     /// Samples refused since the vehicle was (re)registered.

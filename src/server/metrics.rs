@@ -48,11 +48,20 @@ impl Histogram {
 
     /// Counts one duration.
     pub fn observe_ns(&self, ns: u64) {
-        if let Some(i) = self.bounds.iter().position(|b| ns <= *b) {
-            self.buckets[i].fetch_add(1, Relaxed);
+        self.observe_shared_ns(ns, 1);
+    }
+
+    /// Counts `n` events that took `total_ns` together, each at their mean.
+    pub fn observe_shared_ns(&self, total_ns: u64, n: u64) {
+        if n == 0 {
+            return;
         }
-        self.count.fetch_add(1, Relaxed);
-        self.sum_ns.fetch_add(ns, Relaxed);
+        let each = total_ns / n;
+        if let Some(i) = self.bounds.iter().position(|b| each <= *b) {
+            self.buckets[i].fetch_add(n, Relaxed);
+        }
+        self.count.fetch_add(n, Relaxed);
+        self.sum_ns.fetch_add(total_ns, Relaxed);
     }
 
     /// Appends the histogram, in seconds, as `name` with `labels` (`k="v"` pairs, or empty).
@@ -162,9 +171,10 @@ pub struct Gauges<'a> {
 }
 
 impl Metrics {
-    /// Counts one sample's processing time.
-    pub fn observe_sample_ns(&self, ns: u64) {
-        self.sample_time.observe_ns(ns);
+    /// Counts the processing time of a frame's `n` samples: two clock readings a frame
+    /// instead of two a sample, and three shared counters touched instead of thirty.
+    pub fn observe_samples_ns(&self, total_ns: u64, n: u64) {
+        self.sample_time.observe_shared_ns(total_ns, n);
     }
 
     /// Prometheus text exposition.
@@ -277,7 +287,7 @@ impl Metrics {
         self.sample_time.render(
             &mut s,
             "ugv_fdi_sample_processing_seconds",
-            "Time to process one sample in its vehicle's detector.",
+            "Time to process one sample in its vehicle's actor (detector, flight recorder, alarm changes); a frame's time is shared among its samples.",
             "",
         );
         let p = g.pool;

@@ -2,8 +2,9 @@
 //! alarm keeps what led up to it and what followed ([`Trace`]: [`BEFORE`] s before the raise
 //! and [`AFTER`] s after), and so that a chart can start full.
 //!
-//! Points are kept at most [`RATE`] Hz of vehicle time, in `f32`: about 11 kB a vehicle for the
-//! whole ring, whatever the vehicle streams at.
+//! Points are kept at most [`RATE`] Hz of vehicle time, in `f32`, in a ring allocated to its
+//! exact length on the first point: 5.7 kB a streaming vehicle, whatever it streams at (at
+//! 10,000 vehicles the ring is the largest part of a vehicle's memory).
 
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -13,7 +14,7 @@ pub const BEFORE: f64 = 10.0;
 /// Seconds of vehicle time added after it.
 pub const AFTER: f64 = 5.0;
 /// Points a second, at most.
-pub const RATE: f64 = 20.0;
+pub const RATE: f64 = 10.0;
 /// The ring's length: [`BEFORE`] s at [`RATE`] Hz, and one more.
 const CAPACITY: usize = (BEFORE * RATE) as usize + 1;
 
@@ -76,6 +77,9 @@ impl Recorder {
         }
         if self.ring.len() == CAPACITY {
             self.ring.pop_front();
+        } else if self.ring.capacity() == 0 {
+            // Exactly the ring: growing by doubling would take 256 points' room for 101.
+            self.ring.reserve_exact(CAPACITY);
         }
         self.ring.push_back(p);
         for pending in &mut self.pending {
@@ -126,7 +130,7 @@ mod tests {
     }
 
     #[test]
-    fn a_trace_holds_ten_seconds_before_and_five_after_at_twenty_hertz() {
+    fn a_trace_holds_ten_seconds_before_and_five_after_at_ten_hertz() {
         let mut r = Recorder::default();
         let mut done = Vec::new();
         let mut trace = None;
@@ -140,22 +144,23 @@ mod tests {
         }
         let before = trace.unwrap();
         assert!(!before.complete);
-        assert_eq!(before.points.len(), 201, "10 s at 20 Hz, both ends");
+        assert_eq!(before.points.len(), 101, "10 s at 10 Hz, both ends");
         assert!((before.points[0].t - 10.0).abs() < 1e-9);
         assert_eq!(done.len(), 1);
         let full = &done[0].trace;
         assert!(full.complete && done[0].kind == AlarmKind::Actuator(2));
-        assert_eq!(full.points.len(), 301, "10 s before and 5 s after");
+        assert_eq!(full.points.len(), 151, "10 s before and 5 s after");
         assert!((full.points.last().unwrap().t - 25.0).abs() < 1e-9);
         assert!(full.points.windows(2).all(|w| w[1].t > w[0].t));
         assert_eq!(r.ring.len(), CAPACITY);
+        assert_eq!(r.ring.capacity(), CAPACITY, "no room beyond the ring");
     }
 
     #[test]
     fn a_clock_reset_starts_the_ring_afresh() {
         let mut r = Recorder::default();
         for k in 0..100 {
-            r.push(point(100.0 + k as f64 * 0.05));
+            r.push(point(100.0 + k as f64 * 0.1));
         }
         r.push(point(0.0));
         assert_eq!(r.since(f64::NEG_INFINITY), vec![point(0.0)]);

@@ -293,7 +293,7 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it(db: Data
     .await;
     b.wait_for(
         "ugv2's alarm trace",
-        "document.querySelector('#snapshot').open && +document.querySelector('#snapshot').dataset.points >= 150",
+        "document.querySelector('#snapshot').open && +document.querySelector('#snapshot').dataset.points >= 75",
     )
     .await;
     let id = b
@@ -303,8 +303,8 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it(db: Data
     assert_eq!(detail["vehicle"], "ugv2");
     let points = detail["trace"]["points"].as_array().unwrap().len();
     assert!(
-        points >= 150,
-        "{points} points: at least the 10 s before the raise at 20 Hz, less a few"
+        points >= 75,
+        "{points} points: at least the 10 s before the raise at 10 Hz, less a few"
     );
     b.screenshot("2a-alarm-trace.png").await;
     b.eval("document.querySelector('#snapshot form').requestSubmit(); true")

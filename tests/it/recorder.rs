@@ -48,15 +48,15 @@ async fn an_alarm_keeps_the_residuals_around_its_raise(db: Database) {
         "19 s streamed, the raise + 5 s not yet"
     );
     let t = times(trace);
-    // The 10 s before the raise at 20 Hz, and what has come since.
+    // The 10 s before the raise at 10 Hz, and what has come since.
     assert!(
-        (t[0] - (raised - 10.0)).abs() < 0.06,
+        (t[0] - (raised - 10.0)).abs() < 0.11,
         "{} for a raise at {raised}",
         t[0]
     );
     assert!(
-        t.windows(2).all(|w| (w[1] - w[0] - 0.05).abs() < 0.011),
-        "20 Hz"
+        t.windows(2).all(|w| (w[1] - w[0] - 0.1).abs() < 0.011),
+        "10 Hz"
     );
     assert!(*t.last().unwrap() < 19.0);
     // At the raise the trace shows actuator 3's signature (paper Table 2): every residual
@@ -82,18 +82,18 @@ async fn an_alarm_keeps_the_residuals_around_its_raise(db: Database) {
     .await;
     let t = times(&detail["trace"]);
     assert!(
-        (t.last().unwrap() - (raised + 5.0)).abs() < 0.06,
+        (t.last().unwrap() - (raised + 5.0)).abs() < 0.11,
         "{:?}",
         t.last()
     );
-    assert!((300..=302).contains(&t.len()), "{} points", t.len());
+    assert!((150..=152).contains(&t.len()), "{} points", t.len());
 
     let recent = get_json(&s, "/vehicles/ugv1/residuals?since=25").await;
     let t = times(&recent);
-    assert!(t.iter().all(|t| *t >= 25.0) && t.len() >= 99, "{t:?}");
-    assert!((t.last().unwrap() - run.last().unwrap().t).abs() < 0.06);
+    assert!(t.iter().all(|t| *t >= 25.0) && t.len() >= 49, "{t:?}");
+    assert!((t.last().unwrap() - run.last().unwrap().t).abs() < 0.11);
     let all = times(&get_json(&s, "/vehicles/ugv1/residuals").await);
-    assert_eq!(all.len(), 201, "the last 10 s at 20 Hz");
+    assert_eq!(all.len(), 101, "the last 10 s at 10 Hz");
     let r = http()
         .get(s.api("/vehicles/nobody/residuals"))
         .bearer_auth(ADMIN)

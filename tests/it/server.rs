@@ -14,6 +14,7 @@ ugv_fdi::on_both_backends!(
     device_tokens_are_scoped_to_their_vehicle,
     a_stalled_subscriber_stalls_nothing,
     reconnect_resumes_without_loss_or_duplicates,
+    acks_every_n_frames_count_every_sample_and_resume_exactly,
     alarm_history_pages_with_a_cursor,
 );
 
@@ -713,6 +714,79 @@ async fn reconnect_resumes_without_loss_or_duplicates(db: Database) {
         !items.is_empty() && items.iter().all(|a| a["status"] == "CLEARED_UNACK")
     })
     .await;
+    s.stop().await;
+}
+
+/// `?ack_every=5`: one ack for five frames, counting all of them; a frame with a refusal is
+/// acked at once; the frames left over are acked after a pause; a reconnect resumes exactly
+/// after what was processed. Out-of-range values are refused before the upgrade.
+async fn acks_every_n_frames_count_every_sample_and_resume_exactly(db: Database) {
+    let s = TestServer::start(config(&db)).await;
+    let token = register(&s, "ugv1", default_config()).await;
+    for bad in ["0", "101", "x"] {
+        let r = http()
+            .get(s.api(&format!("/vehicles/ugv1/stream?ack_every={bad}")))
+            .bearer_auth(&token)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 400, "ack_every={bad}");
+    }
+    let run = faulted_run(7, 10.0);
+    let frames: Vec<&[ugv_fdi::dynamics::Sample]> = run.chunks(10).collect();
+    let mut ws = VehicleStream::connect_acking(&s.url, "ugv1", &token, true, 5)
+        .await
+        .unwrap();
+    // Twelve frames sent without waiting: two acks of five, then the last two after the pause
+    // (a machine that stalls the server for 200 ms between two frames splits a group: the
+    // sums hold whatever the split).
+    for f in &frames[..12] {
+        ws.push_raw(WsMessage::Binary(ugv_fdi::wire::encode_binary(f).into()))
+            .await
+            .unwrap();
+    }
+    let mut acks = Vec::new();
+    while acks
+        .iter()
+        .map(|a: &ugv_fdi::wire::Ack| a.frames)
+        .sum::<usize>()
+        < 12
+    {
+        let ack = tokio::time::timeout(Duration::from_secs(5), ws.next_ack())
+            .await
+            .expect("an ack")
+            .unwrap();
+        assert!(
+            ack.frames <= 5 && ack.accepted == 10 * ack.frames,
+            "{ack:?}"
+        );
+        acks.push(ack);
+    }
+    assert_eq!(acks[0].frames, 5, "{acks:?}");
+    assert!(acks.len() <= 4, "{} acks for 12 frames", acks.len());
+    assert_eq!(acks.last().unwrap().last_t, Some(frames[11][9].t));
+    // A lone frame is acked after the pause.
+    let ack = ws.send(frames[12]).await.unwrap();
+    assert_eq!((ack.frames, ack.accepted), (1, 10));
+    drop(ws);
+    let mut ws = VehicleStream::connect_acking(&s.url, "ugv1", &token, true, 5)
+        .await
+        .unwrap();
+    assert_eq!(ws.resume_after, Some(frames[12][9].t), "resume point");
+    // A refused sample (its time not after the previous one) ends its group at once.
+    ws.push_raw(WsMessage::Binary(
+        ugv_fdi::wire::encode_binary(frames[13]).into(),
+    ))
+    .await
+    .unwrap();
+    let mut late = frames[14].to_vec();
+    late[3].t = late[2].t;
+    let ack = ws.send(&late).await.unwrap();
+    assert_eq!((ack.frames, ack.accepted, ack.rejected_count), (2, 19, 1));
+    assert_eq!(ack.rejected[0].index, 3, "indexed within its frame");
+    let v = get_json(&s, "/vehicles/ugv1").await;
+    assert_eq!(v["samples_processed"], 15 * 10 - 1);
+    assert_eq!(v["samples_rejected"], 1);
     s.stop().await;
 }
 

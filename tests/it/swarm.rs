@@ -57,7 +57,7 @@ async fn paper_swarm_raises_exactly_the_two_faults(db: Database) {
 /// fault comes back as an alarm. (Its speed figures are measured, not asserted.)
 async fn load_generator_counts_add_up(db: Database) {
     let s = TestServer::start(config(&db)).await;
-    for binary in [false, true] {
+    for (binary, ack_every) in [(false, 1), (true, 1), (true, 10)] {
         let r = ugv_fdi::client::load::run(ugv_fdi::client::load::LoadOptions {
             server: s.url.clone(),
             admin_token: Some(ADMIN.into()),
@@ -67,6 +67,7 @@ async fn load_generator_counts_add_up(db: Database) {
             binary,
             duration: 8.0,
             fault_every: 2,
+            ack_every,
         })
         .await
         .unwrap();
@@ -75,7 +76,11 @@ async fn load_generator_counts_add_up(db: Database) {
         assert_eq!(r.samples_sent, 6 * 800);
         assert_eq!(r.faults_injected, 3);
         assert_eq!(r.alarms_received, 3, "{}", r.table());
-        assert_eq!(r.latency.as_ref().unwrap().count, 6 * 80);
+        // 80 frames a vehicle, an ack for every `ack_every` of them.
+        assert_eq!(
+            r.latency.as_ref().unwrap().count,
+            6 * 80 / ack_every as usize
+        );
     }
     s.stop().await;
 }
@@ -96,6 +101,7 @@ async fn load_at_10_and_20_hz_raises_every_fault(db: Database) {
                 binary: prefix == "b",
                 duration: 10.0,
                 fault_every: 1,
+                ack_every: 1,
             })
             .await
             .unwrap();
