@@ -60,13 +60,15 @@ async fn an_alarm_keeps_the_residuals_around_its_raise(db: Database) {
     );
     assert!(*t.last().unwrap() < 19.0);
     // At the raise the trace shows actuator 3's signature (paper Table 2): every residual
-    // but r3 over its threshold.
+    // but r3 over its threshold. The raise follows the signature held for `raise_hold`
+    // (0.2 s), so the last point at or before it (at most 0.1 s before, at 10 Hz) shows it.
     let at_raise = trace["points"]
         .as_array()
         .unwrap()
         .iter()
-        .find(|p| p["t"].as_f64().unwrap() >= raised)
+        .rfind(|p| p["t"].as_f64().unwrap() <= raised)
         .unwrap();
+    assert!(raised - at_raise["t"].as_f64().unwrap() < 0.11);
     let over: Vec<bool> = (0..4)
         .map(|j| at_raise["residuals"][j].as_f64() > at_raise["thresholds"][j].as_f64())
         .collect();

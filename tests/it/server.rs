@@ -707,11 +707,19 @@ async fn reconnect_resumes_without_loss_or_duplicates(db: Database) {
     assert_eq!(v["samples_rejected"], 0);
     // The stale alarm cleared when samples resumed (committed a moment after the ack; a
     // loaded machine may have let the vehicle go stale again between rounds, and that one
-    // cleared too).
-    eventually("every stale alarm to be cleared", || async {
+    // cleared too). The vehicle goes stale once more 400 ms after the run's last sample,
+    // at its last time: that alarm stays active, as it should.
+    let end_t = run.last().unwrap().t;
+    eventually("every stale alarm between rounds to be cleared", || async {
         let stale = get_json(&s, "/alarms?kind=stale").await;
-        let items = stale["items"].as_array().unwrap().clone();
-        !items.is_empty() && items.iter().all(|a| a["status"] == "CLEARED_UNACK")
+        let between: Vec<Value> = stale["items"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|a| a["raised_t"].as_f64().is_some_and(|t| t < end_t))
+            .cloned()
+            .collect();
+        !between.is_empty() && between.iter().all(|a| a["status"] == "CLEARED_UNACK")
     })
     .await;
     s.stop().await;
