@@ -11,11 +11,7 @@ use ugv_fdi::api::{Frame, encode_ack, frame};
 mod setup;
 
 fn bench(c: &mut Criterion) {
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = setup::runtime();
     // Actors are spawned on this runtime.
     let _runtime = rt.enter();
     let mut bench = rt.block_on(setup::Bench::open("bench-ingest"));

@@ -13,11 +13,7 @@ fn main() {
         .and_then(|a| a.parse().ok())
         .unwrap_or(1000);
     let binary = std::env::args().nth(2).as_deref() != Some("json");
-    let rt = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap();
+    let rt = setup::runtime();
     let _runtime = rt.enter();
     let frames = setup::frames(binary);
     rt.block_on(async {

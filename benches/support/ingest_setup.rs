@@ -32,6 +32,15 @@ pub fn frames(binary: bool) -> Vec<Vec<u8>> {
         .collect()
 }
 
+/// The runtime the server's actors run on: two workers, as on the 2-core machine.
+pub fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
 /// A server on a scratch database (call inside the runtime the actors should run on).
 pub struct Bench {
     pub server: Server,

@@ -21,6 +21,7 @@ pub mod discretize;
 pub mod friction;
 mod gates;
 pub mod thresholds;
+#[cfg(target_arch = "x86_64")]
 mod wide;
 pub mod zoh;
 
@@ -188,7 +189,7 @@ pub struct Detector {
     block_norm: f64,
     /// `1 / threshold_model.control_rate`, s.
     control_period: f64,
-    /// The processor runs the AVX2 build of the per-sample path ([`wide`]).
+    /// The processor runs the AVX2 build of the per-sample path (`detector::wide`).
     #[cfg(target_arch = "x86_64")]
     wide: bool,
 }
@@ -499,8 +500,9 @@ impl Detector {
         self.push_lanes(s)
     }
 
-    /// [`Self::push`], built once for the target's baseline and once with AVX2 ([`wide`]):
-    /// everything the sample touches is inlined here, so that both builds are whole.
+    /// [`Self::push`], built once for the target's baseline and, on x86-64, once with AVX2
+    /// (`detector::wide`): everything the sample touches is inlined here, so that both builds
+    /// are whole.
     #[inline(always)]
     fn push_lanes(&mut self, s: &Sample) -> Result<Step, SampleError> {
         let admit = self.admit(s)?;

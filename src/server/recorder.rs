@@ -78,7 +78,7 @@ impl Recorder {
         if self.ring.len() == CAPACITY {
             self.ring.pop_front();
         } else if self.ring.capacity() == 0 {
-            // Exactly the ring: growing by doubling would take 256 points' room for 101.
+            // Exactly the ring: growing by doubling would keep room for 128 points to hold 101.
             self.ring.reserve_exact(CAPACITY);
         }
         self.ring.push_back(p);
