@@ -123,7 +123,7 @@ impl Exponential2 {
     pub fn new(m: &Matrix2<f64>) -> Self {
         let s = 0.5 * (m[(0, 0)] + m[(1, 1)]);
         let q2 = s * s - m.determinant();
-        let general = Modes::General {
+        let general = || Modes::General {
             m: *m,
             inverse: m.try_inverse(),
         };
@@ -143,10 +143,10 @@ impl Exponential2 {
                     projector: [(m - i * lambda[1]) / d, (i * lambda[0] - m) / d],
                 }
             } else {
-                general
+                general()
             }
         } else {
-            general
+            general()
         };
         Self { modes }
     }
@@ -154,20 +154,18 @@ impl Exponential2 {
     /// Φ, Γ and Γ₁ over an interval of `dt` (an empty interval changes nothing).
     pub fn hold(&self, dt: f64) -> Hold2 {
         let i = Matrix2::identity();
+        let nothing = Hold2 {
+            phi: i,
+            gamma: Matrix2::zeros(),
+            ramp: Matrix2::zeros(),
+        };
         if dt <= 0.0 {
-            return Hold2 {
-                phi: i,
-                gamma: Matrix2::zeros(),
-                ramp: Matrix2::zeros(),
-            };
+            return nothing;
         }
         match &self.modes {
             Modes::Distinct { lambda, projector } => {
-                let mut h = Hold2 {
-                    phi: i,
-                    gamma: Matrix2::zeros(),
-                    ramp: Matrix2::zeros(),
-                };
+                // The sum over the modes, starting from the identity of `Φ = I + Σ (e^{λᵢΔt} - 1) Pᵢ`.
+                let mut h = nothing;
                 for (l, p) in lambda.iter().zip(projector) {
                     let e = (l * dt).exp_m1();
                     let g = e / l;
