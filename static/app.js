@@ -1,12 +1,24 @@
-// ugv-fdi dashboard: plain ES module, only the public REST and WebSocket API.
+// ugv-fdi dashboard: plain ES modules, only the public REST and WebSocket API. The fleet comes
+// from the live fleet stream (/fleet/stream: the summary, every state change, positions every
+// few seconds, and status deltas for the rows on screen) and from paged requests for the table:
+// nothing polls the whole fleet.
+
+import { FleetMap } from "/map.js";
 
 const $ = (s) => document.querySelector(s);
+const PAGE = 50; // table rows a page: the DOM holds at most this many
 const state = {
   token: sessionStorage.getItem("ugv-fdi-token") || "",
-  vehicles: [],
-  history: new Map(), // id -> { path: [[x, y]], residuals: [[4]], thresholds: [[4]], friction: [[est, nom]] }
+  summary: null,
+  rows: [], // the table's page: statuses from GET /vehicles, updated by the stream's deltas
+  details: new Map(), // id -> the latest status seen (page rows and the selected vehicle)
+  history: new Map(), // the selected vehicle: { path, residuals, thresholds, friction }
   selected: null,
-  sort: { key: "id", dir: 1 },
+  filter: new Set(), // states picked on the tiles; empty: all
+  pages: [null], // the cursor of each page visited
+  page: 0,
+  fleetWs: null,
+  fleetSeq: null,
   alarms: new Map(), // id -> alarm (the list shown)
   cursor: null,
   lastSeq: null,
@@ -35,6 +47,7 @@ $("#login-form").addEventListener("submit", () => {
   banner("");
   reloadAlarms();
   connectAlarms();
+  start();
 });
 $("#logout").addEventListener("click", () => askToken("Enter another operator token."));
 
@@ -62,6 +75,11 @@ async function api(path, opts = {}) {
 
 // ---- fleet ---------------------------------------------------------------
 
+const map = new FleetMap($("#map"), $("#map-tip"), STATE_COLOUR, (id) => select(id));
+map.visible = (v) => !state.filter.size || state.filter.has(v.state);
+window.ugvFdiMap = map; // for a look from the console (and the browser tests)
+$("#map-fit").addEventListener("click", () => map.fit());
+
 function remember(v) {
   let h = state.history.get(v.id);
   if (!h) state.history.set(v.id, (h = { path: [], residuals: [], thresholds: [], friction: [], lastT: null }));
@@ -73,43 +91,115 @@ function remember(v) {
   h.thresholds.push(v.thresholds);
   h.friction.push([v.friction_estimate, v.friction_nominal]);
   for (const k of ["path", "residuals", "thresholds", "friction"]) if (h[k].length > HISTORY) h[k].shift();
+  if (v.id === state.selected) map.trail = h.path;
 }
 
-async function pollVehicles() {
-  try {
-    const r = await api("/vehicles");
-    state.vehicles = r.items;
-    r.items.forEach(remember);
-    drawTable();
-    drawMap();
-    drawVehicle();
-    const faults = r.items.filter((v) => v.state === "fault" || v.state === "unisolated").length;
-    $("#summary").textContent = `${r.items.length} vehicles · ${faults} in fault`;
-  } catch (_) {
-    /* banner or dialog already shown */
+function drawSummary() {
+  const s = state.summary;
+  if (!s) return;
+  for (const b of document.querySelectorAll("#tiles .tile")) {
+    const k = b.dataset.state;
+    const n = k ? s.states[k] : s.vehicles;
+    b.querySelector(".count").textContent = n;
+    b.classList.toggle("nonzero", n > 0);
+    b.setAttribute("aria-pressed", k ? state.filter.has(k) : !state.filter.size);
   }
+  const faults = s.states.fault + s.states.unisolated;
+  $("#summary").textContent = `${s.vehicles} vehicles · ${faults} in fault · ${s.states.stale} stale`;
+  const o = s.oldest_unacknowledged;
+  $("#oldest").textContent = o
+    ? `Oldest unacknowledged alarm: ${o.vehicle} · ${o.actuator ? `actuator ${o.actuator}` : o.kind.replace("_", " ")} · raised ${new Date(o.raised_at).toLocaleString()}`
+    : "No unacknowledged alarm.";
+  $("#oldest").dataset.alarmId = o ? o.id : "";
+}
+
+for (const b of document.querySelectorAll("#tiles .tile")) {
+  b.addEventListener("click", () => {
+    const k = b.dataset.state;
+    if (!k) state.filter.clear();
+    else if (state.filter.has(k)) state.filter.delete(k);
+    else state.filter.add(k);
+    drawSummary();
+    firstPage();
+    map.redraw();
+  });
+}
+
+function listQuery() {
+  const q = new URLSearchParams({ sort: $("#sort").value, limit: PAGE });
+  for (const k of state.filter) q.append("state", k);
+  const prefix = $("#search").value.trim();
+  if (prefix) q.set("q", prefix);
+  const c = state.pages[state.page];
+  if (c) q.set("cursor", c);
+  return q;
+}
+
+// The page on screen, again: at most twice a second, however many changes call for it.
+let reloading = null, reloadAgain = false;
+function reloadPage() {
+  if (reloading) {
+    reloadAgain = true;
+    return;
+  }
+  reloading = (async () => {
+    try {
+      const r = await api(`/vehicles?${listQuery()}`);
+      state.rows = r.items;
+      for (const v of r.items) state.details.set(v.id, v);
+      state.pages.length = state.page + 1;
+      if (r.next_cursor) state.pages.push(r.next_cursor);
+      const from = r.items.length ? state.page * PAGE + 1 : 0;
+      $("#page-info").textContent = `${from}–${state.page * PAGE + r.items.length} of ${r.total}`;
+      $("#prev").disabled = state.page === 0;
+      $("#next").disabled = !r.next_cursor;
+      map.paths = r.items.filter((v) => v.config?.reference_path?.length > 1).map((v) => ({ id: v.id, points: v.config.reference_path }));
+      drawTable();
+      map.redraw();
+      subscribe();
+    } catch (_) {
+      /* banner or dialog already shown */
+    }
+    await new Promise((ok) => setTimeout(ok, 500));
+    reloading = null;
+    if (reloadAgain) {
+      reloadAgain = false;
+      reloadPage();
+    }
+  })();
+}
+
+function firstPage() {
+  state.pages = [null];
+  state.page = 0;
+  reloadPage();
+}
+
+$("#prev").addEventListener("click", () => { state.page = Math.max(0, state.page - 1); reloadPage(); });
+$("#next").addEventListener("click", () => { if (state.pages[state.page + 1]) { state.page++; reloadPage(); } });
+$("#sort").addEventListener("change", firstPage);
+let searchTimer = null;
+$("#search").addEventListener("input", () => { clearTimeout(searchTimer); searchTimer = setTimeout(firstPage, 200); });
+$("#table-tools").addEventListener("submit", (e) => e.preventDefault());
+
+function cells(v) {
+  return [
+    v.id,
+    v.state,
+    v.isolated_actuator ?? "–",
+    v.friction_estimate == null ? "–" : v.friction_estimate.toFixed(3),
+    v.last_seen_at ? new Date(v.last_seen_at).toLocaleTimeString() : "never",
+  ];
 }
 
 function drawTable() {
-  const { key, dir } = state.sort;
-  const rows = [...state.vehicles].sort((a, b) => {
-    const x = a[key] ?? "", y = b[key] ?? "";
-    return (x < y ? -1 : x > y ? 1 : 0) * dir;
-  });
-  const body = $("#vehicles tbody");
-  body.replaceChildren(
-    ...rows.map((v) => {
+  $("#vehicles tbody").replaceChildren(
+    ...state.rows.map((row) => {
+      const v = state.details.get(row.id) || row;
       const tr = document.createElement("tr");
       tr.dataset.vehicle = v.id;
       tr.className = `row-${v.state}${v.id === state.selected ? " selected" : ""}`;
-      const cells = [
-        v.id,
-        v.state,
-        v.isolated_actuator ?? "–",
-        v.friction_estimate == null ? "–" : v.friction_estimate.toFixed(3),
-        v.last_seen_at ? new Date(v.last_seen_at).toLocaleTimeString() : "never",
-      ];
-      cells.forEach((c, i) => {
+      cells(v).forEach((c, i) => {
         const td = document.createElement("td");
         td.textContent = c;
         if (i === 1) td.className = `state ${v.state}`;
@@ -119,115 +209,109 @@ function drawTable() {
       return tr;
     }),
   );
-  document.querySelectorAll("#vehicles th").forEach((th) => {
-    th.classList.toggle("sorted", th.dataset.sort === key);
-    th.classList.toggle("asc", th.dataset.sort === key && dir > 0);
+}
+
+// A row's cells from a delta, in place.
+function drawRow(v) {
+  const tr = document.querySelector(`#vehicles tr[data-vehicle="${CSS.escape(v.id)}"]`);
+  if (!tr) return;
+  tr.className = `row-${v.state}${v.id === state.selected ? " selected" : ""}`;
+  cells(v).forEach((c, i) => {
+    const td = tr.children[i];
+    if (td.textContent !== String(c)) td.textContent = c;
+    if (i === 1) td.className = `state ${v.state}`;
   });
 }
 
-document.querySelectorAll("#vehicles th").forEach((th) =>
-  th.addEventListener("click", () => {
-    const k = th.dataset.sort;
-    state.sort = { key: k, dir: state.sort.key === k ? -state.sort.dir : 1 };
-    drawTable();
-  }),
-);
-
-// A step of 1, 2 or 5 × 10^k metres giving about `n` grid lines across `span`.
-function niceStep(span, n) {
-  const raw = span / n, k = Math.pow(10, Math.floor(Math.log10(raw)));
-  return [1, 2, 5, 10].map((m) => m * k).find((s) => s >= raw);
+// The stream follows the page's rows and the selected vehicle.
+function subscribe() {
+  const ws = state.fleetWs;
+  if (!ws || ws.readyState !== WebSocket.OPEN) return;
+  const ids = state.rows.map((v) => v.id);
+  ws.send(JSON.stringify({ type: "subscribe", fleet: true, ids, interval_ms: 2000, focus: state.selected }));
 }
 
-function drawMap() {
-  const svg = $("#map");
-  const pts = [];
-  for (const h of state.history.values()) pts.push(...h.path.slice(-HISTORY));
-  for (const v of state.vehicles) pts.push(...(v.config?.reference_path ?? []));
-  if (!pts.length) return;
-  const xs = pts.map((p) => p[0]), ys = pts.map((p) => p[1]);
-  const pad = 1;
-  const x0 = Math.min(...xs) - pad, x1 = Math.max(...xs) + pad, y0 = Math.min(...ys) - pad, y1 = Math.max(...ys) + pad;
-  const span = Math.max(x1 - x0, y1 - y0);
-  // World y points up; SVG y points down: draw in (x, -y).
-  svg.setAttribute("viewBox", `${x0} ${-y1} ${x1 - x0} ${y1 - y0}`);
-  const ns = "http://www.w3.org/2000/svg";
-  const el = (tag, attrs, text) => {
-    const e = document.createElementNS(ns, tag);
-    for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
-    if (text != null) e.textContent = text;
-    return e;
+function onFleet(msg) {
+  if (msg.type === "summary") {
+    state.summary = msg.summary;
+    drawSummary();
+    reloadPage();
+  } else if (msg.type === "states") {
+    if (msg.reset) for (const v of map.vehicles.values()) v.unconfirmed = true;
+    for (const c of msg.changes) {
+      if (c.state == null) {
+        map.vehicles.delete(c.id);
+        continue;
+      }
+      const v = map.vehicles.get(c.id) || { x: null, y: null };
+      Object.assign(v, { state: c.state, actuator: c.isolated_actuator, unconfirmed: false });
+      map.vehicles.set(c.id, v);
+    }
+    if (msg.reset) for (const [id, v] of map.vehicles) if (v.unconfirmed) map.vehicles.delete(id);
+    state.fleetSeq = msg.seq;
+    // A state change can reorder the table without changing the counts.
+    if (!msg.reset && msg.changes.length) reloadPage();
+    map.redraw();
+  } else if (msg.type === "positions") {
+    for (const [id, x, y, th] of msg.items) {
+      const v = map.vehicles.get(id);
+      if (v) Object.assign(v, { x, y, th });
+    }
+    map.redraw();
+  } else if (msg.type === "vehicles") {
+    for (const d of msg.items) {
+      const v = Object.assign(state.details.get(d.id) || {}, d);
+      state.details.set(d.id, v);
+      drawRow(v);
+      if (d.id === state.selected) {
+        remember(v);
+        drawVehicle();
+      }
+    }
+  }
+}
+
+function connectFleet() {
+  if (state.fleetWs) state.fleetWs.onclose = null, state.fleetWs.close();
+  const proto = location.protocol === "https:" ? "wss:" : "ws:";
+  const q = new URLSearchParams();
+  if (state.fleetSeq != null) q.set("since", state.fleetSeq);
+  if (state.token) q.set("access_token", state.token);
+  const ws = new WebSocket(`${proto}//${location.host}/api/v1/fleet/stream?${q}`);
+  state.fleetWs = ws;
+  ws.onopen = () => subscribe();
+  ws.onmessage = (m) => onFleet(JSON.parse(m.data));
+  ws.onclose = () => {
+    // Back once the server answers (the request shows the banner or the token dialog).
+    setTimeout(async () => {
+      try {
+        state.summary = await api("/fleet/summary");
+        drawSummary();
+        connectFleet();
+      } catch (_) {
+        ws.onclose();
+      }
+    }, 1000);
   };
-  const grid = [], paths = [], dots = [];
-  // The metric grid, every `step` metres.
-  const step = niceStep(span, 8), thin = span / 600;
-  for (let gx = Math.ceil(x0 / step) * step; gx <= x1; gx += step) {
-    grid.push(el("line", { x1: gx, y1: -y1, x2: gx, y2: -y0, class: "grid", "stroke-width": thin }));
-  }
-  for (let gy = Math.ceil(y0 / step) * step; gy <= y1; gy += step) {
-    grid.push(el("line", { x1: x0, y1: -gy, x2: x1, y2: -gy, class: "grid", "stroke-width": thin }));
-  }
-  // The scale bar, bottom left: one grid step.
-  const font = span / 28, sx = x0 + span / 30, sy = -y0 - span / 25;
-  const bar = el("g", { class: "scale", id: "scale-bar" });
-  bar.dataset.metres = step;
-  bar.append(
-    el("line", { x1: sx, y1: sy, x2: sx + step, y2: sy, "stroke-width": span / 150 }),
-    el("text", { x: sx, y: sy - font * 0.4, "font-size": font, "stroke-width": font * 0.2 }, `${step} m`),
-  );
-  const r = span / 70;
-  const placed = [];
-  for (const v of state.vehicles) {
-    const h = state.history.get(v.id);
-    const colour = STATE_COLOUR[v.state] || "#888";
-    const ref = v.config?.reference_path;
-    if (ref && ref.length > 1) {
-      const line = el("polyline", { points: ref.map((p) => `${p[0]},${-p[1]}`).join(" "), class: "reference", "stroke-width": thin * 2, "stroke-dasharray": `${span / 60} ${span / 90}` });
-      line.dataset.vehicle = v.id;
-      paths.push(line);
-    }
-    if (!h || !h.path.length) continue;
-    paths.push(el("polyline", { points: h.path.map((p) => `${p[0]},${-p[1]}`).join(" "), stroke: colour, "stroke-width": thin * 3 }));
-    const [x, y] = h.path[h.path.length - 1];
-    const c = el("circle", { cx: x, cy: -y, r, fill: colour, "stroke-width": r / 4 });
-    c.dataset.vehicle = v.id;
-    c.dataset.state = v.state;
-    c.addEventListener("click", () => select(v.id));
-    dots.push(c);
-    placed.push({ x: x - r * 1.25, y: -y - r * 1.25, width: r * 2.5, height: r * 2.5 });
-  }
-  svg.replaceChildren(...grid, ...paths, ...dots, bar);
-  // Labels beside their dots, measured as drawn, on the side where they cover the fewest dots
-  // and labels (none, wherever there is room).
-  const overlaps = (a, b) => a.x < b.x + b.width && b.x < a.x + a.width && a.y < b.y + b.height && b.y < a.y + a.height;
-  for (const c of dots) {
-    const x = +c.getAttribute("cx"), y = +c.getAttribute("cy"), id = c.dataset.vehicle;
-    const t = el("text", { x, y, "font-size": font, "stroke-width": font * 0.2 }, id);
-    t.dataset.vehicle = id;
-    svg.append(t);
-    const b = t.getBBox();
-    const w = b.width, hgt = b.height, lift = y - b.y; // baseline to the box's top
-    const gap = r * 1.5;
-    const sides = [];
-    for (const d of [1, 2.5]) {
-      sides.push([x + gap * d, y - hgt / 2], [x - gap * d - w, y - hgt / 2], [x - w / 2, y - gap * d - hgt], [x - w / 2, y + gap * d],
-        [x + gap * d, y - gap * d - hgt], [x - gap * d - w, y - gap * d - hgt], [x + gap * d, y + gap * d], [x - gap * d - w, y + gap * d]);
-    }
-    const cost = ([lx, ly]) => placed.filter((p) => overlaps({ x: lx, y: ly, width: w, height: hgt }, p)).length;
-    const best = sides.reduce((a, s) => (cost(s) < cost(a) ? s : a), sides[0]);
-    t.setAttribute("x", best[0] - (b.x - x));
-    t.setAttribute("y", best[1] + lift);
-    placed.push({ x: best[0], y: best[1], width: w, height: hgt });
-  }
 }
 
 function select(id) {
   state.selected = id;
   $("#vehicle").hidden = false;
   $("#vehicle-name").textContent = id;
+  map.selected = id;
+  map.trail = state.history.get(id)?.path || [];
   drawTable();
-  prefill(id);
-  drawVehicle();
+  map.redraw();
+  subscribe();
+  api(`/vehicles/${encodeURIComponent(id)}`)
+    .then((v) => {
+      state.details.set(id, Object.assign(state.details.get(id) || {}, v));
+      remember(state.details.get(id));
+      prefill(id);
+      drawVehicle();
+    })
+    .catch(() => {});
   loadVehicleAlarms();
 }
 
@@ -327,7 +411,7 @@ async function showTrace(a) {
 function drawVehicle() {
   const id = state.selected;
   if (!id) return;
-  const v = state.vehicles.find((x) => x.id === id);
+  const v = state.details.get(id);
   const h = state.history.get(id);
   if (!v || !h) return;
   $("#lamps").replaceChildren(
@@ -495,10 +579,21 @@ async function loadFilterChoices() {
   }
 }
 
+// The tiles and the map at once, then the table and the live streams.
+async function start() {
+  try {
+    state.summary = await api("/fleet/summary");
+    drawSummary();
+  } catch (_) {
+    return; // the token dialog is open; signing in starts again
+  }
+  firstPage();
+  connectFleet();
+}
+
 if (state.token) $("#logout").hidden = false;
 loadFilterChoices();
 reloadAlarms();
 connectAlarms();
-pollVehicles();
-setInterval(pollVehicles, 500);
+start();
 setInterval(() => state.selected && loadVehicleAlarms(), 3000);

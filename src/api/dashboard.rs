@@ -5,6 +5,7 @@ use axum::response::IntoResponse;
 
 const INDEX: &str = include_str!("../../static/index.html");
 const APP: &str = include_str!("../../static/app.js");
+const MAP: &str = include_str!("../../static/map.js");
 const STYLE: &str = include_str!("../../static/style.css");
 
 pub async fn index() -> impl IntoResponse {
@@ -15,6 +16,13 @@ pub async fn app() -> impl IntoResponse {
     (
         [(header::CONTENT_TYPE, "text/javascript; charset=utf-8")],
         APP,
+    )
+}
+
+pub async fn map() -> impl IntoResponse {
+    (
+        [(header::CONTENT_TYPE, "text/javascript; charset=utf-8")],
+        MAP,
     )
 }
 

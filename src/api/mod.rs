@@ -6,16 +6,20 @@ mod alarms;
 mod dashboard;
 pub mod error;
 pub mod extract;
+mod fleet;
+mod fleet_view;
 mod foxglove;
 mod ingest;
 mod meta;
 pub mod openapi;
 mod socket;
+mod vehicle_query;
 mod vehicles;
 
 pub use ingest::{Frame, FrameFailure, encode_ack, frame};
 
 use crate::server::alarm_log::{Hub, Inbox};
+use crate::server::board::BoardHub;
 use crate::server::fleet::Fleet;
 use crate::server::metrics::Metrics;
 use crate::server::store::Store;
@@ -67,7 +71,9 @@ impl Default for ApiConfig {
 /// The one state object every handler gets.
 pub struct Inner {
     /// The registry of vehicles and their actors.
-    pub fleet: Fleet,
+    pub fleet: Arc<Fleet>,
+    /// The fleet read every tick for the operator's view.
+    pub boards: Arc<BoardHub>,
     /// Vehicles and the alarm history.
     pub store: Store,
     /// The alarm log's inbox (acknowledgements).
@@ -111,6 +117,8 @@ fn routes() -> OpenApiRouter<AppState> {
         .routes(routes!(vehicles::list))
         .routes(routes!(vehicles::put, vehicles::get, vehicles::delete))
         .routes(routes!(vehicles::recent))
+        .routes(routes!(fleet::summary))
+        .routes(routes!(fleet::stream))
         .routes(routes!(ingest::post_samples))
         .routes(routes!(ingest::stream))
         .routes(routes!(alarms::list))
@@ -135,6 +143,7 @@ pub fn app(state: AppState) -> Router {
     documented
         .route("/", get(dashboard::index))
         .route("/app.js", get(dashboard::app))
+        .route("/map.js", get(dashboard::map))
         .route("/style.css", get(dashboard::style))
         .fallback(|| async {
             problem(

@@ -30,6 +30,7 @@ use utoipa::{OpenApi, ToSchema};
         (name = "vehicles", description = "registration and live status"),
         (name = "ingest", description = "samples from a vehicle (its device token)"),
         (name = "alarms", description = "the alarm history, acknowledgement and the live alarm stream"),
+        (name = "fleet", description = "the operator's view of the whole fleet: the summary and the live fleet stream"),
         (name = "meta", description = "health, metrics and this document"),
     )
 )]

@@ -4,6 +4,7 @@
 use super::AppState;
 use super::error::ApiError;
 use super::extract::{Operator, hash_token, new_token};
+use super::vehicle_query::{ListParams, ListQuery};
 use crate::server::fleet::{DeleteError, VehicleStatus};
 use crate::server::recorder::TracePoint;
 use crate::server::store::VehicleRow;
@@ -11,7 +12,7 @@ use crate::wire::VehicleConfig;
 use axum::Json;
 use axum::body::Bytes;
 use axum::extract::rejection::{BytesRejection, PathRejection, QueryRejection};
-use axum::extract::{Path, Query, State};
+use axum::extract::{Path, Query, RawQuery, State};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
@@ -44,8 +45,12 @@ pub fn valid_id(id: &str) -> Result<(), ApiError> {
 /// `GET /vehicles`.
 #[derive(Debug, Serialize, utoipa::ToSchema)]
 pub struct VehicleList {
-    /// Every registered vehicle's live status, by id.
+    /// The live status of the page's vehicles, in the query's order.
     pub items: Vec<VehicleStatus>,
+    /// Pass as `cursor` for the next page; null on the last.
+    pub next_cursor: Option<String>,
+    /// Vehicles that match the filters, on every page.
+    pub total: usize,
 }
 
 /// A new vehicle: its status and its device token, shown this once.
@@ -129,21 +134,33 @@ pub async fn put(
     }
 }
 
-/// Every vehicle with its live status.
+/// The vehicles with their live status: filtered by state and id prefix, most urgent first
+/// (or by id, or the longest silent first), a page at a time.
 #[utoipa::path(
     get,
     path = "/vehicles",
     operation_id = "list_vehicles",
     tag = "vehicles",
+    params(ListParams),
     responses(
-        (status = 200, description = "every vehicle", body = VehicleList),
+        (status = 200, description = "a page of vehicles; every match without `limit`", body = VehicleList),
+        (status = 400, description = "an unknown state, sort or parameter, a limit out of range, or an invalid cursor"),
         (status = 401, description = "no operator token"),
         (status = 403, description = "not the operator token"),
     )
 )]
-pub async fn list(State(state): State<AppState>, _: Operator) -> Json<VehicleList> {
-    let items = state.fleet.all().iter().map(|v| v.status()).collect();
-    Json(VehicleList { items })
+pub async fn list(
+    State(state): State<AppState>,
+    _: Operator,
+    RawQuery(raw): RawQuery,
+) -> Result<Json<VehicleList>, ApiError> {
+    let q = ListQuery::parse(raw.as_deref())?;
+    let (page, next, total) = q.page(state.fleet.all());
+    Ok(Json(VehicleList {
+        items: page.iter().map(|v| v.status()).collect(),
+        next_cursor: next.map(|c| c.text()),
+        total,
+    }))
 }
 
 /// A vehicle's live status: state, isolated actuator, residuals, thresholds, friction, last

@@ -29,6 +29,10 @@ pub struct LoadArgs {
     /// The server acks every N frames (`?ack_every=N`, 1 to 100).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=100))]
     pub ack_every: u32,
+    /// Metres between neighbours of the formation: each vehicle drives its own circle at a
+    /// point of a square grid (0: all on one circle).
+    #[arg(long, default_value_t = 6.0)]
+    pub spacing: f64,
 }
 
 pub fn load(a: &LoadArgs) -> Result<(), CliError> {
@@ -44,6 +48,7 @@ pub fn load(a: &LoadArgs) -> Result<(), CliError> {
         duration: a.duration,
         fault_every: a.fault_every,
         ack_every: a.ack_every,
+        spacing: a.spacing,
     };
     let report = super::runtime()?.block_on(load::run(opts))?;
     println!("{}", report.table());

@@ -23,7 +23,7 @@ use tokio_tungstenite::tungstenite::Message;
 #[derive(Debug, thiserror::Error)]
 pub enum LoadError {
     /// A count, rate or duration that is not positive.
-    #[error("vehicles, rate, batch and duration must be positive")]
+    #[error("vehicles, rate, batch and duration must be positive, and spacing not negative")]
     Options,
     /// Registering the vehicles or subscribing failed.
     #[error(transparent)]
@@ -54,6 +54,10 @@ pub struct LoadOptions {
     pub fault_every: usize,
     /// The server acks every this many frames (`?ack_every=`).
     pub ack_every: u32,
+    /// Metres between neighbours of the formation (a square grid, one vehicle's circle at each
+    /// point), so that a map of the loaded fleet shows a fleet; 0 puts every vehicle on the
+    /// same circle.
+    pub spacing: f64,
 }
 
 /// A latency distribution.
@@ -167,23 +171,34 @@ impl LoadReport {
 }
 
 /// The frames every vehicle sends: a fault-free run and one with a fault at half time,
-/// encoded once and shared.
+/// simulated once and shared; each vehicle sends them from its own place.
 struct Frames {
-    clean: Vec<Arc<Payload>>,
-    faulted: Vec<Arc<Payload>>,
+    clean: Vec<Vec<Sample>>,
+    faulted: Vec<Vec<Sample>>,
     onset_frame: usize,
 }
 
-enum Payload {
-    Text(String),
-    Binary(Vec<u8>),
+/// Where vehicle `k` of `n` drives: a point of a square grid `spacing` metres apart.
+pub fn formation_offset(k: usize, n: usize, spacing: f64) -> [f64; 2] {
+    let columns = (n as f64).sqrt().ceil().max(1.0) as usize;
+    [
+        (k % columns) as f64 * spacing,
+        (k / columns) as f64 * spacing,
+    ]
 }
 
-fn encode(samples: &[Sample], binary: bool) -> Payload {
+/// A frame of `samples` moved by `offset` (positions only: the dynamics do not depend on
+/// where the vehicle is).
+fn encode(samples: &[Sample], offset: [f64; 2], binary: bool) -> Message {
+    let mut moved = samples.to_vec();
+    for s in &mut moved {
+        s.y[0] += offset[0];
+        s.y[1] += offset[1];
+    }
     if binary {
-        Payload::Binary(encode_binary(samples))
+        Message::Binary(encode_binary(&moved).into())
     } else {
-        Payload::Text(serde_json::to_string(samples).unwrap_or_default())
+        Message::Text(serde_json::to_string(&moved).unwrap_or_default().into())
     }
 }
 
@@ -203,14 +218,11 @@ fn frames(o: &LoadOptions) -> Frames {
     cfg.faults.push(ActuatorFault::bias(2, onset, 0.5));
     let faulted: Vec<Sample> = Simulator::new(cfg).map(|r| r.sample).collect();
     let onset_index = faulted.iter().position(|s| s.t >= onset).unwrap_or(0);
-    let enc = |v: &[Sample]| -> Vec<Arc<Payload>> {
-        v.chunks(o.batch)
-            .map(|c| Arc::new(encode(c, o.binary)))
-            .collect()
-    };
+    let split =
+        |v: &[Sample]| -> Vec<Vec<Sample>> { v.chunks(o.batch).map(<[Sample]>::to_vec).collect() };
     Frames {
-        clean: enc(&clean),
-        faulted: enc(&faulted),
+        clean: split(&clean),
+        faulted: split(&faulted),
         onset_frame: onset_index / o.batch,
     }
 }
@@ -241,6 +253,7 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
         || o.ack_every == 0
         || !positive(o.rate)
         || !positive(o.duration)
+        || !(o.spacing.is_finite() && o.spacing >= 0.0)
     {
         return Err(LoadError::Options);
     }
@@ -296,6 +309,7 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
         let (server, name, binary, batch) = (o.server.clone(), name.clone(), o.binary, o.batch);
         let ack_every = o.ack_every;
         let faulted = faulty[k];
+        let place = formation_offset(k, o.vehicles, o.spacing);
         // Spread the vehicles over one frame interval, so that frames do not arrive in bursts.
         let offset = interval.mul_f64(k as f64 / o.vehicles as f64);
         tasks.push(tokio::spawn(async move {
@@ -359,10 +373,7 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
                                 .unwrap_or_else(|e| e.into_inner())
                                 .insert(name.clone(), sent_at);
                         }
-                        let msg = match list[i].as_ref() {
-                            Payload::Text(t) => Message::Text(t.clone().into()),
-                            Payload::Binary(b) => Message::Binary(b.clone().into()),
-                        };
+                        let msg = encode(&list[i], place, binary);
                         totals.sent.fetch_add(batch as u64, Relaxed);
                         if let Err(e) = ws.push_raw(msg).await {
                             totals.error(format!("{name}: {e}"));
@@ -438,4 +449,68 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
             .unwrap_or_else(|e| e.into_inner())
             .clone(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_formation_is_a_square_grid_one_vehicle_a_point() {
+        let places: Vec<[f64; 2]> = (0..10).map(|k| formation_offset(k, 10, 6.0)).collect();
+        // 10 vehicles: 4 columns.
+        assert_eq!(places[0], [0.0, 0.0]);
+        assert_eq!(places[3], [18.0, 0.0]);
+        assert_eq!(places[4], [0.0, 6.0]);
+        assert_eq!(places[9], [6.0, 12.0]);
+        let distinct: std::collections::BTreeSet<_> = places
+            .iter()
+            .map(|p| (p[0].to_bits(), p[1].to_bits()))
+            .collect();
+        assert_eq!(distinct.len(), 10);
+        assert_eq!(formation_offset(5, 10, 0.0), [0.0, 0.0]);
+    }
+
+    /// A vehicle moved 200 m raises the same alarms at the same samples: the detector sees
+    /// where it is only through the observers' error, which does not depend on the place.
+    #[test]
+    fn a_vehicle_elsewhere_raises_the_same_alarms_at_the_same_times() {
+        let o = LoadOptions {
+            server: String::new(),
+            admin_token: None,
+            vehicles: 1,
+            rate: 20.0,
+            batch: 10,
+            binary: true,
+            duration: 30.0,
+            fault_every: 1,
+            ack_every: 1,
+            spacing: 6.0,
+        };
+        let frames = frames(&o);
+        let cfg = VehicleConfig {
+            friction: Some(FrictionMode::Fixed(1.2)),
+            torque: Some(sim_config(&o).torque_meaning()),
+            ..VehicleConfig::default()
+        };
+        let events = |offset: [f64; 2]| {
+            let mut det = cfg.detector().unwrap();
+            let mut out = Vec::new();
+            for s in frames.faulted.iter().flatten() {
+                let mut s = *s;
+                s.y[0] += offset[0];
+                s.y[1] += offset[1];
+                let step = det.push(&s).unwrap();
+                out.extend(
+                    step.events
+                        .iter()
+                        .map(|e| (e.t, format!("{:?} {:?}", e.transition, e.kind))),
+                );
+            }
+            out
+        };
+        let here = events([0.0, 0.0]);
+        assert!(!here.is_empty(), "the fault at half time is raised");
+        assert_eq!(events([200.0, -150.0]), here);
+    }
 }

@@ -166,11 +166,9 @@ impl Actor {
             } => {
                 let created_at = self.status().created_at.clone();
                 let mut fresh = VehicleStatus::new(&self.id, *config, created_at, Ok(&detector));
-                fresh.state = if self.stale {
-                    VehicleState::Stale
-                } else {
-                    fresh.state
-                };
+                if self.stale {
+                    fresh.set_state(VehicleState::Stale);
+                }
                 *self.status() = fresh;
                 self.detector = Ok(*detector);
                 let _ = reply.send(());
@@ -289,7 +287,7 @@ impl Actor {
     fn go_stale(&mut self) {
         self.stale = true;
         let t = self.status().last_t;
-        self.status().state = VehicleState::Stale;
+        self.status().set_state(VehicleState::Stale);
         self.outbox.push_back(Change::Raise {
             vehicle: self.id.clone(),
             kind: AlarmKind::Stale,

@@ -20,7 +20,9 @@ use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
 /// What the operator sees of a vehicle's life.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, serde::Deserialize, utoipa::ToSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum VehicleState {
     /// Not armed yet: just registered, after a gap, or still estimating friction.
@@ -38,6 +40,58 @@ pub enum VehicleState {
     OutOfService,
 }
 
+impl VehicleState {
+    /// Every state, most urgent first: the order of `sort=severity` and of the summary.
+    pub const ALL: [VehicleState; 6] = [
+        VehicleState::Fault,
+        VehicleState::Unisolated,
+        VehicleState::Stale,
+        VehicleState::OutOfService,
+        VehicleState::Initializing,
+        VehicleState::Healthy,
+    ];
+    /// Their wire spellings, in the same order.
+    pub const NAMES: [&'static str; 6] = [
+        "fault",
+        "unisolated",
+        "stale",
+        "out_of_service",
+        "initializing",
+        "healthy",
+    ];
+
+    /// 0 for the most urgent: the state's place in [`VehicleState::ALL`].
+    pub fn severity(self) -> u8 {
+        match self {
+            VehicleState::Fault => 0,
+            VehicleState::Unisolated => 1,
+            VehicleState::Stale => 2,
+            VehicleState::OutOfService => 3,
+            VehicleState::Initializing => 4,
+            VehicleState::Healthy => 5,
+        }
+    }
+
+    /// The wire spelling.
+    pub fn as_str(self) -> &'static str {
+        Self::NAMES[self.severity() as usize]
+    }
+}
+
+impl std::str::FromStr for VehicleState {
+    type Err = crate::alarm::UnknownName;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|v| v.as_str() == s)
+            .ok_or_else(|| crate::alarm::UnknownName {
+                what: "state",
+                got: s.to_string(),
+                expected: &Self::NAMES,
+            })
+    }
+}
+
 /// Live status, written by the vehicle's actor and copied by readers.
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct VehicleStatus {
@@ -45,6 +99,10 @@ pub struct VehicleStatus {
     pub id: String,
     /// Where it is in its life.
     pub state: VehicleState,
+    /// Server time it entered that state (RFC 3339): since registration, or the last change.
+    #[serde(serialize_with = "super::clock::serialize_rfc3339")]
+    #[schema(value_type = Option<String>, format = DateTime)]
+    pub state_since: Option<std::time::SystemTime>,
     /// Why it is out of service.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub problem: Option<String>,
@@ -96,6 +154,7 @@ impl VehicleStatus {
         let mut s = Self {
             id: id.to_string(),
             state,
+            state_since: Some(std::time::SystemTime::now()),
             problem,
             isolated_actuator: None,
             residuals: [0.0; 4],
@@ -129,7 +188,7 @@ impl VehicleStatus {
         self.last_t = det.last_time();
         self.position = det.last_output().map(|y| [y[0], y[1], y[2]]);
         self.isolated_actuator = det.active_alarm().and_then(AlarmKind::actuator);
-        self.state = if stale {
+        self.set_state(if stale {
             VehicleState::Stale
         } else {
             match det.active_alarm() {
@@ -138,7 +197,15 @@ impl VehicleStatus {
                 None if det.is_armed() => VehicleState::Healthy,
                 None => VehicleState::Initializing,
             }
-        };
+        });
+    }
+
+    /// Moves to `state`; `state_since` is when it last changed.
+    pub(super) fn set_state(&mut self, state: VehicleState) {
+        if state != self.state {
+            self.state = state;
+            self.state_since = Some(std::time::SystemTime::now());
+        }
     }
 }
 
@@ -394,5 +461,22 @@ impl Fleet {
     /// Drops every handle the registry holds.
     pub fn clear(&self) {
         *self.write() = Registry::default();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::VehicleState;
+
+    #[test]
+    fn state_names_are_the_wire_spellings_in_severity_order() {
+        for (i, s) in VehicleState::ALL.into_iter().enumerate() {
+            assert_eq!(s.severity() as usize, i);
+            let wire = serde_json::to_value(s).unwrap();
+            assert_eq!(wire, s.as_str());
+            assert_eq!(s.as_str().parse::<VehicleState>(), Ok(s));
+        }
+        let e = "broken".parse::<VehicleState>().unwrap_err();
+        assert!(e.to_string().contains("out_of_service"), "{e}");
     }
 }

@@ -7,6 +7,7 @@
 
 pub(crate) mod actor;
 pub mod alarm_log;
+pub mod board;
 pub mod clock;
 pub mod connections;
 pub mod feed;
@@ -133,14 +134,14 @@ impl Server {
             cancel.clone(),
         ));
 
-        let fleet = Fleet::new(ActorContext {
+        let fleet = Arc::new(Fleet::new(ActorContext {
             alarms: alarm_tx.clone(),
             metrics: metrics.clone(),
             tasks: tasks.clone(),
             cancel: cancel.clone(),
             stale_after: config.stale_after,
             queue: config.vehicle_queue,
-        });
+        }));
         for row in store.vehicles().await.map_err(db_error)? {
             // A restarted server starts each detector afresh: the vehicle is initializing
             // again. A configuration that no longer builds one keeps the vehicle out of
@@ -166,8 +167,17 @@ impl Server {
         let mut api_config = config.api.clone();
         api_config.max_connections = api_config.max_connections.min(connection_limit);
         let max = api_config.max_connections;
+        let boards = Arc::new(board::BoardHub::default());
+        tasks.spawn(board::run(
+            fleet.clone(),
+            store.clone(),
+            hub.clone(),
+            boards.clone(),
+            cancel.clone(),
+        ));
         let state = Arc::new(Inner {
             fleet,
+            boards,
             store: store.clone(),
             alarms: alarm_tx,
             hub,

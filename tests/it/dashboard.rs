@@ -15,23 +15,25 @@ use ugv_fdi::server::store::Database;
 
 ugv_fdi::on_both_backends!(dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it,);
 
-fn chromium() -> Option<PathBuf> {
+pub(crate) fn chromium() -> Option<PathBuf> {
     ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
         .into_iter()
         .map(PathBuf::from)
         .find(|p| p.exists())
 }
 
-struct Browser {
+pub(crate) struct Browser {
     child: Child,
     ws: tokio_tungstenite::WebSocketStream<
         tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>,
     >,
     id: u64,
+    /// DevTools events received while waiting for answers, oldest first.
+    events: Vec<Value>,
 }
 
 impl Browser {
-    async fn launch(exe: &PathBuf, url: &str) -> Self {
+    pub(crate) async fn launch(exe: &PathBuf, url: &str) -> Self {
         // A profile of its own per browser: tests on both backends run in parallel.
         static BROWSERS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
         let n = BROWSERS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -90,27 +92,54 @@ impl Browser {
         let (ws, _) = tokio_tungstenite::connect_async(page.expect("a page target"))
             .await
             .unwrap();
-        Self { child, ws, id: 0 }
+        Self {
+            child,
+            ws,
+            id: 0,
+            events: Vec::new(),
+        }
     }
 
-    async fn call(&mut self, method: &str, params: Value) -> Value {
+    /// Sends a command without waiting for its answer; returns its id.
+    pub(crate) async fn send(&mut self, method: &str, params: Value) -> u64 {
         self.id += 1;
-        let id = self.id;
-        let msg = json!({"id": id, "method": method, "params": params}).to_string();
+        let msg = json!({"id": self.id, "method": method, "params": params}).to_string();
         self.ws.send(Message::Text(msg.into())).await.unwrap();
+        self.id
+    }
+
+    /// The next message from DevTools.
+    pub(crate) async fn receive(&mut self) -> Value {
         while let Some(Ok(m)) = self.ws.next().await {
             if let Message::Text(t) = m {
-                let v: Value = serde_json::from_str(&t).unwrap();
-                if v["id"] == id {
-                    assert!(v.get("error").is_none(), "{method}: {v}");
-                    return v["result"].clone();
-                }
+                return serde_json::from_str(&t).unwrap();
             }
         }
         panic!("DevTools connection closed");
     }
 
-    async fn eval(&mut self, expr: &str) -> Value {
+    pub(crate) async fn call(&mut self, method: &str, params: Value) -> Value {
+        let id = self.send(method, params).await;
+        loop {
+            let v = self.receive().await;
+            if v["id"] == id {
+                assert!(v.get("error").is_none(), "{method}: {v}");
+                return v["result"].clone();
+            }
+            if v.get("method").is_some() {
+                self.events.push(v);
+            }
+        }
+    }
+
+    /// Every event up to now, taken.
+    pub(crate) async fn events(&mut self) -> Vec<Value> {
+        self.call("Runtime.evaluate", json!({"expression": "0"}))
+            .await;
+        std::mem::take(&mut self.events)
+    }
+
+    pub(crate) async fn eval(&mut self, expr: &str) -> Value {
         let r = self
             .call(
                 "Runtime.evaluate",
@@ -121,7 +150,7 @@ impl Browser {
         r["result"]["value"].clone()
     }
 
-    async fn wait_for(&mut self, what: &str, expr: &str) {
+    pub(crate) async fn wait_for(&mut self, what: &str, expr: &str) {
         let guarded = format!(
             "(() => {{ try {{ return ({expr}) === true; }} catch (e) {{ return false; }} }})()"
         );
@@ -135,7 +164,7 @@ impl Browser {
         panic!("the page never showed {what} ({expr})");
     }
 
-    async fn screenshot(&mut self, name: &str) -> PathBuf {
+    pub(crate) async fn screenshot(&mut self, name: &str) -> PathBuf {
         let r = self
             .call("Page.captureScreenshot", json!({"format": "png"}))
             .await;
@@ -207,7 +236,7 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it(db: Data
     .await;
     b.wait_for(
         "five vehicles on the map",
-        "document.querySelectorAll('#map circle[data-vehicle]').length === 5",
+        "+document.querySelector('#map').dataset.dots === 5",
     )
     .await;
     b.wait_for(
@@ -240,29 +269,89 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it(db: Data
     .await;
     b.wait_for(
         "ugv2 drawn in the fault colour",
-        "document.querySelector(\"#map circle[data-vehicle='ugv2']\").dataset.state === 'fault'",
+        "ugvFdiMap.drawn.dots.find(d => d.id === 'ugv2').state === 'fault'",
+    )
+    .await;
+    // The tiles count each state, as the summary does.
+    b.wait_for(
+        "the tiles: five vehicles, two in fault",
+        "document.querySelector(\"#tiles [data-state='']\").textContent.startsWith('5') && \
+         document.querySelector(\"#tiles [data-state='fault'] .count\").textContent === '2'",
     )
     .await;
     // The map: a metric grid, a scale bar, each simulated vehicle's reference path, and
-    // labels that cover no dot and no other label.
+    // labels for the faulted vehicles only, covering no dot and no other label.
     b.wait_for(
         "the grid, the scale bar and five reference paths",
-        "document.querySelectorAll('#map line.grid').length >= 4 && \
-         +document.querySelector('#scale-bar').dataset.metres > 0 && \
-         document.querySelectorAll('#map polyline.reference').length === 5",
+        "ugvFdiMap.drawn.gridLines >= 4 && ugvFdiMap.drawn.scaleMetres > 0 && \
+         ugvFdiMap.drawn.referencePaths === 5",
+    )
+    .await;
+    b.wait_for(
+        "labels on the faulted vehicles only",
+        "document.querySelector('#map').dataset.labels.split(',').sort().join() === 'ugv2,ugv5'",
     )
     .await;
     let overlaps = b
         .eval(
-            "(() => { const all = [...document.querySelectorAll('#map text[data-vehicle], #map circle')]; \
-             const labels = all.filter(e => e.tagName === 'text'); let n = 0; \
-             for (const l of labels) for (const o of all) { if (o === l) continue; \
-               const a = l.getBoundingClientRect(), b = o.getBoundingClientRect(); \
-               if (a.left < b.right - 0.5 && b.left < a.right - 0.5 && a.top < b.bottom - 0.5 && b.top < a.bottom - 0.5) n++; } \
+            "(() => { const { dots, labels } = ugvFdiMap.drawn; let n = 0; \
+             const hit = (a, b) => a.x < b.x + b.w - 0.5 && b.x < a.x + a.w - 0.5 && a.y < b.y + b.h - 0.5 && b.y < a.y + a.h - 0.5; \
+             for (const l of labels) { \
+               for (const d of dots) if (hit(l, { x: d.x - d.r, y: d.y - d.r, w: 2 * d.r, h: 2 * d.r })) n++; \
+               for (const o of labels) if (o !== l && hit(l, o)) n++; } \
              return n; })()",
         )
         .await;
     assert_eq!(overlaps, 0, "labels overlapping dots or labels");
+    // Hover: a tooltip names the vehicle under the pointer.
+    b.eval(
+        "(() => { const d = ugvFdiMap.drawn.dots.find(d => d.id === 'ugv3'); const r = document.querySelector('#map').getBoundingClientRect(); \
+         document.querySelector('#map').dispatchEvent(new PointerEvent('pointermove', { clientX: r.left + d.x, clientY: r.top + d.y, bubbles: true })); return true; })()",
+    )
+    .await;
+    b.wait_for(
+        "the tooltip of ugv3",
+        "!document.querySelector('#map-tip').hidden && document.querySelector('#map-tip').textContent.startsWith('ugv3')",
+    )
+    .await;
+    // Wheel zoom around the pointer, then Fit.
+    let before = b.eval("ugvFdiMap.current.scale").await.as_f64().unwrap();
+    b.eval(
+        "(() => { const r = document.querySelector('#map').getBoundingClientRect(); \
+         document.querySelector('#map').dispatchEvent(new WheelEvent('wheel', { deltaY: -400, clientX: r.left + r.width / 2, clientY: r.top + r.height / 2, bubbles: true, cancelable: true })); return true; })()",
+    )
+    .await;
+    b.wait_for(
+        "the map zoomed in",
+        &format!("ugvFdiMap.current.scale > {before} * 1.5"),
+    )
+    .await;
+    b.screenshot("1a-map-zoomed.png").await;
+    b.eval("document.querySelector('#map-fit').click(); true")
+        .await;
+    b.wait_for(
+        "the map fitted again",
+        &format!("ugvFdiMap.view === null && ugvFdiMap.current.scale < {before} * 1.2"),
+    )
+    .await;
+    // A tile filters the table and the map; "all" shows everything again.
+    b.eval("document.querySelector(\"#tiles [data-state='fault']\").click(); true")
+        .await;
+    b.wait_for(
+        "only the faulted vehicles in the table and on the map",
+        "document.querySelectorAll('#vehicles tbody tr').length === 2 && \
+         +document.querySelector('#map').dataset.dots === 2",
+    )
+    .await;
+    b.screenshot("1b-fault-tile.png").await;
+    b.eval("document.querySelector(\"#tiles [data-state='']\").click(); true")
+        .await;
+    b.wait_for(
+        "every vehicle again",
+        "document.querySelectorAll('#vehicles tbody tr').length === 5 && \
+         +document.querySelector('#map').dataset.dots === 5",
+    )
+    .await;
     b.screenshot("1-fleet-and-alarms.png").await;
 
     // Vehicle view: residual chart and the Table 2 lamps (actuator 2: γ2 low, the others high).

@@ -68,6 +68,7 @@ async fn load_generator_counts_add_up(db: Database) {
             duration: 8.0,
             fault_every: 2,
             ack_every,
+            spacing: 6.0,
         })
         .await
         .unwrap();
@@ -102,6 +103,7 @@ async fn load_at_10_and_20_hz_raises_every_fault(db: Database) {
                 duration: 10.0,
                 fault_every: 1,
                 ack_every: 1,
+                spacing: 6.0,
             })
             .await
             .unwrap();

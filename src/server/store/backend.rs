@@ -18,8 +18,8 @@ macro_rules! backend {
     ) => {
         pub(super) mod $module {
             use super::super::{
-                AlarmQuery, Change, StoreError, Trace, VehicleRow, alarm_columns, decode_alarm,
-                decode_entry, json4,
+                ActiveAlarms, AlarmOverview, AlarmQuery, Change, StoreError, Trace, VehicleRow,
+                alarm_columns, decode_alarm, decode_entry, json4,
             };
             use crate::alarm::{Alarm, AlarmKind, AlarmStatus, Entry, EventKind, StatusFilter};
             use sqlx::{Connection, QueryBuilder, Row};
@@ -261,6 +261,42 @@ macro_rules! backend {
                 b.push(" ORDER BY id DESC LIMIT ").push_bind(q.limit);
                 let rows = b.build().fetch_all(&mut *c).await?;
                 rows.iter().map(alarm).collect()
+            }
+
+            pub(crate) async fn alarm_overview(c: &mut Conn) -> Result<AlarmOverview, StoreError> {
+                let rows = sqlx::query(
+                    "SELECT kind, actuator, COUNT(*) AS n FROM alarms WHERE active = 1 \
+                     GROUP BY kind, actuator ORDER BY kind, actuator",
+                )
+                .fetch_all(&mut *c)
+                .await?;
+                let mut active = Vec::with_capacity(rows.len());
+                for r in &rows {
+                    let kind: String = r.try_get("kind")?;
+                    let name = kind.parse().map_err(|e: crate::alarm::UnknownName| {
+                        StoreError::Corrupt {
+                            table: "alarms",
+                            id: String::new(),
+                            reason: e.to_string(),
+                        }
+                    })?;
+                    let count: i64 = r.try_get("n")?;
+                    active.push(ActiveAlarms {
+                        kind: AlarmKind::from_parts(name, r.try_get("actuator")?)?,
+                        count: count.max(0) as u64,
+                    });
+                }
+                let oldest = sqlx::query(concat!(
+                    "SELECT ",
+                    alarm_columns!(),
+                    " FROM alarms WHERE acked_at IS NULL ORDER BY id LIMIT 1"
+                ))
+                .fetch_optional(&mut *c)
+                .await?;
+                Ok(AlarmOverview {
+                    active,
+                    oldest_unacknowledged: oldest.as_ref().map(alarm).transpose()?,
+                })
             }
 
             pub(crate) async fn events_since(

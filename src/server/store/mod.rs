@@ -69,6 +69,25 @@ impl From<InvalidKind> for StoreError {
     }
 }
 
+/// Active alarms of one kind (and actuator).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, utoipa::ToSchema)]
+pub struct ActiveAlarms {
+    /// The kind (`kind` and `actuator` on the wire).
+    #[serde(flatten)]
+    pub kind: AlarmKind,
+    /// How many are active.
+    pub count: u64,
+}
+
+/// What the alarm history says of the fleet now.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct AlarmOverview {
+    /// The active alarms counted by kind and actuator, in kind order.
+    pub active: Vec<ActiveAlarms>,
+    /// The oldest alarm, active or cleared, that no operator has acknowledged.
+    pub oldest_unacknowledged: Option<Alarm>,
+}
+
 /// A registered vehicle as stored.
 #[derive(Debug, Clone)]
 pub struct VehicleRow {
@@ -437,6 +456,11 @@ impl Store {
     /// The history, newest first.
     pub async fn alarms(&self, q: &AlarmQuery) -> Result<Vec<Alarm>, StoreError> {
         on_backend!(self, alarms(q))
+    }
+
+    /// The active alarms counted by kind, and the oldest alarm nobody has acknowledged.
+    pub async fn alarm_overview(&self) -> Result<AlarmOverview, StoreError> {
+        on_backend!(self, alarm_overview())
     }
 
     /// Committed events after `seq`, oldest first.
