@@ -150,6 +150,8 @@ export class FleetMap {
     ctx.fillStyle = "#1d2430";
     ctx.textBaseline = "bottom";
     ctx.fillText(`${step} m`, bx, by - 5);
+    // A tooltip whose vehicle is no longer drawn (filtered out, deleted, off screen) goes.
+    if (!this.tip.hidden && !dots.some((d) => d.id === this.tip.dataset.vehicle)) this.tip.hidden = true;
     this.drawn = { dots, labels, gridLines, scaleMetres: step, referencePaths: this.paths.length };
     c.dataset.dots = dots.length;
     c.dataset.labels = labels.map((l) => l.id).join(",");

@@ -50,7 +50,7 @@ pub struct FleetStreamQuery {
     /// The `seq` of the last message taken before a disconnect: the changes since are sent
     /// instead of the whole fleet, when that board is still held (about 2 s).
     #[param(minimum = 0)]
-    since: Option<u64>,
+    since: Option<i64>,
 }
 
 /// The live fleet (WebSocket, JSON text). The server sends `hello`, then `summary` whenever
@@ -80,6 +80,12 @@ pub async fn stream(
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
     let Query(q) = q?;
+    let since = match q.since {
+        Some(s) if s < 0 => {
+            return Err(ApiError::BadRequest("since must be non-negative".into()));
+        }
+        s => s.map(|s| s as u64),
+    };
     let ws = ws?;
     let permit = state
         .subscriber_permits
@@ -89,5 +95,5 @@ pub async fn stream(
     let tasks = state.tasks.clone();
     let max = state.config.max_frame_bytes;
     Ok(socket::configure(ws, max)
-        .on_upgrade(move |ws| tasks.track_future(fleet_view::run(state, ws, q.since, permit))))
+        .on_upgrade(move |ws| tasks.track_future(fleet_view::run(state, ws, since, permit))))
 }

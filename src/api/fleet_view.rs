@@ -5,7 +5,7 @@
 //! boards it holds are shared with every other client, it watches at most [`MAX_IDS`]
 //! vehicles, each at most every [`MIN_INTERVAL`], the fleet's positions come at most every
 //! [`MIN_FLEET_INTERVAL`] (and no more than [`POSITIONS_PER_S`] a second), and no message
-//! carries more than [`CHUNK`] items.
+//! carries more than [`CHUNK`] states or positions or [`DELTAS`] vehicle deltas.
 
 use super::AppState;
 use super::socket::{self, Received};
@@ -31,8 +31,10 @@ pub const MIN_FLEET_INTERVAL: Duration = Duration::from_secs(1);
 const DEFAULT_FLEET_INTERVAL: Duration = Duration::from_secs(2);
 /// Positions a second at most to one client: a larger fleet's positions come less often.
 pub const POSITIONS_PER_S: f64 = 2000.0;
-/// Items a message at most.
+/// States or positions a message at most.
 pub const CHUNK: usize = 1000;
+/// Vehicle deltas a message at most (each about 450 bytes).
+pub const DELTAS: usize = 100;
 const MAX_INTERVAL: Duration = Duration::from_secs(60);
 
 /// What a client asks for. Each subscription replaces the previous one.
@@ -83,7 +85,7 @@ enum Update<'a> {
         items: Vec<(&'a str, f64, f64, f64)>,
     },
     /// Status deltas of watched vehicles.
-    Vehicles { seq: u64, items: Vec<VehicleDelta> },
+    Vehicles { seq: u64, items: &'a [VehicleDelta] },
 }
 
 /// A vehicle's new state; `state` null: it was deleted.
@@ -339,8 +341,8 @@ impl View {
                 items.push(delta);
             }
         }
-        if !items.is_empty() {
-            out.push(text(&Update::Vehicles { seq, items }));
+        for part in items.chunks(DELTAS) {
+            out.push(text(&Update::Vehicles { seq, items: part }));
         }
         out
     }

@@ -4,12 +4,14 @@
 //! from the [`Ranged`] table that validation reads. Every error answer is problem+json.
 
 use super::error::Problem;
+use super::vehicle_query::Sort;
 use crate::alarm::{KindName, StatusFilter};
 use crate::detector::POSITION_BOUND;
 use crate::detector::friction::FrictionConfig;
 use crate::detector::{DetectorConfig, Holds, ObserverPoles, SampleLimits, ThresholdModel};
 use crate::dynamics::NoiseModel;
 use crate::parameters::{Range, Ranged};
+use crate::server::fleet::VehicleState;
 use crate::wire::{BodyParams, MAX_REFERENCE_POINTS};
 use serde_json::{Value, json};
 use std::sync::OnceLock;
@@ -25,7 +27,7 @@ use utoipa::{OpenApi, ToSchema};
             server's own origin. Every error is application/problem+json."
     ),
     security(("operator" = [])),
-    components(schemas(Problem, KindName, StatusFilter)),
+    components(schemas(Problem, KindName, StatusFilter, Sort, VehicleState)),
     tags(
         (name = "vehicles", description = "registration and live status"),
         (name = "ingest", description = "samples from a vehicle (its device token)"),
@@ -40,6 +42,78 @@ pub struct ApiDoc;
 pub fn json() -> &'static str {
     static JSON: OnceLock<String> = OnceLock::new();
     JSON.get_or_init(|| spec().to_string())
+}
+
+/// Where `value` holds an array that the description of `schema` (a component's name) says
+/// is not one: serde reads a struct from an array of its fields, in order, and a struct whose
+/// fields all have defaults from an empty one, which the description does not admit.
+pub fn misplaced_array(schema: &str, value: &Value) -> Option<String> {
+    static SPEC: OnceLock<Value> = OnceLock::new();
+    let spec = SPEC.get_or_init(spec);
+    let root = &spec["components"]["schemas"][schema];
+    walk(
+        &spec["components"]["schemas"],
+        root,
+        value,
+        &mut String::new(),
+    )
+}
+
+fn walk(schemas: &Value, schema: &Value, value: &Value, at: &mut String) -> Option<String> {
+    if let Some(name) = schema["$ref"].as_str() {
+        let name = name.rsplit('/').next().unwrap_or_default();
+        return walk(schemas, &schemas[name], value, at);
+    }
+    if let Some(alternatives) = schema["oneOf"].as_array().or(schema["anyOf"].as_array()) {
+        // An optional field is `oneOf: [T, null]`: a null is that, anything else is T.
+        if value.is_null() {
+            return None;
+        }
+        let not_null = alternatives.iter().find(|a| a["type"] != "null")?;
+        return walk(schemas, not_null, value, at);
+    }
+    let types: Vec<&str> = match &schema["type"] {
+        Value::String(t) => vec![t.as_str()],
+        Value::Array(ts) => ts.iter().filter_map(Value::as_str).collect(),
+        _ => Vec::new(),
+    };
+    match value {
+        Value::Array(items) => {
+            if !types.is_empty() && !types.contains(&"array") {
+                return Some(if at.is_empty() {
+                    "the body".into()
+                } else {
+                    at.clone()
+                });
+            }
+            for (i, item) in items.iter().enumerate() {
+                let len = at.len();
+                at.push_str(&format!("[{i}]"));
+                let found = walk(schemas, &schema["items"], item, at);
+                at.truncate(len);
+                if found.is_some() {
+                    return found;
+                }
+            }
+            None
+        }
+        Value::Object(fields) => {
+            for (k, v) in fields {
+                let len = at.len();
+                if !at.is_empty() {
+                    at.push('.');
+                }
+                at.push_str(k);
+                let found = walk(schemas, &schema["properties"][k], v, at);
+                at.truncate(len);
+                if found.is_some() {
+                    return found;
+                }
+            }
+            None
+        }
+        _ => None,
+    }
 }
 
 /// The description: what the routes generated, completed with the security schemes, the

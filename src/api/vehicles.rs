@@ -100,8 +100,18 @@ pub async fn put(
             "a vehicle configuration is a JSON object".into(),
         ));
     } else {
-        serde_json::from_slice(&body)
-            .map_err(|e| ApiError::BadRequest(format!("invalid vehicle configuration: {e}")))?
+        let invalid = |e: serde_json::Error| {
+            ApiError::BadRequest(format!("invalid vehicle configuration: {e}"))
+        };
+        // Straight to the struct first: it refuses duplicate keys, which a Value would merge.
+        let config = serde_json::from_slice(&body).map_err(invalid)?;
+        let value: serde_json::Value = serde_json::from_slice(&body).map_err(invalid)?;
+        if let Some(at) = super::openapi::misplaced_array("VehicleConfig", &value) {
+            return Err(ApiError::BadRequest(format!(
+                "invalid vehicle configuration: `{at}` is not an array"
+            )));
+        }
+        config
     };
     let detector = config.detector()?;
     let text = serde_json::to_string(&config).map_err(ApiError::internal)?;

@@ -168,6 +168,8 @@ fn the_description_names_every_endpoint_and_its_security() {
         "/api/v1/alarms/{id}/ack",
         "/api/v1/vehicles/{id}/residuals",
         "/api/v1/alarms/stream",
+        "/api/v1/fleet/summary",
+        "/api/v1/fleet/stream",
         "/foxglove",
         "/healthz",
         "/metrics",
@@ -175,7 +177,7 @@ fn the_description_names_every_endpoint_and_its_security() {
     ] {
         assert!(paths.contains_key(p), "{p}");
     }
-    assert_eq!(paths.len(), 13);
+    assert_eq!(paths.len(), 15);
     let mut ids: Vec<&str> = paths
         .values()
         .flat_map(|item| item.as_object().unwrap().values())
@@ -208,4 +210,37 @@ fn a_reference_path_is_bounded_as_described() {
     let long: Vec<[f64; 2]> = vec![[0.0, 0.0]; MAX_REFERENCE_POINTS + 1];
     assert_eq!(with(json!(long)), Err("reference_path".into()));
     assert!(with(json!([[0.0, 1.0, 2.0]])).is_err(), "a point is [x, y]");
+}
+
+#[test]
+fn an_array_where_an_object_is_described_is_found() {
+    let at = |v: Value| misplaced_array("VehicleConfig", &v);
+    assert_eq!(
+        at(json!({"detector": {"limits": []}})),
+        Some("detector.limits".into())
+    );
+    assert_eq!(at(json!({"params": [1.0, 2.0]})), Some("params".into()));
+    assert_eq!(
+        at(json!({"detector": {"holds": [1, 2, 3]}})),
+        Some("detector.holds".into())
+    );
+    assert_eq!(at(json!([])), Some("the body".into()));
+    // Arrays where arrays are described, and nulls, pass.
+    assert_eq!(
+        at(json!({"reference_path": [[0.0, 0.0], [1.0, 1.0]]})),
+        None
+    );
+    assert_eq!(
+        at(json!({"detector": {"thresholds": [0.1, 0.1, 0.1, 0.1]}})),
+        None
+    );
+    assert_eq!(
+        at(json!({"detector": null, "params": null, "friction": "auto"})),
+        None
+    );
+    assert_eq!(
+        at(json!({"reference_path": [[0.0, 0.0], {"x": 1}]})),
+        None,
+        "serde refuses that one"
+    );
 }
