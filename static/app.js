@@ -20,6 +20,7 @@ const state = {
   fleetWs: null,
   fleetSeq: null,
   alarms: new Map(), // id -> alarm (the list shown)
+  alarmsPaged: 0, // alarms the operator paged to with "Older alarms"
   cursor: null,
   lastSeq: null,
   ws: null,
@@ -53,7 +54,8 @@ $("#logout").addEventListener("click", () => askToken("Enter another operator to
 
 async function api(path, opts = {}) {
   const headers = Object.assign({ "content-type": "application/json" }, opts.headers || {});
-  if (state.token) headers.authorization = `Bearer ${state.token}`;
+  const sent = state.token;
+  if (sent) headers.authorization = `Bearer ${sent}`;
   let r;
   try {
     r = await fetch(`/api/v1${path}`, { ...opts, headers });
@@ -62,7 +64,8 @@ async function api(path, opts = {}) {
     throw e;
   }
   if (r.status === 401 || r.status === 403) {
-    askToken(r.status === 401 ? "The token is missing or wrong." : "That token is not an operator token.");
+    // An answer to a request sent before the operator signed in says nothing of the new token.
+    if (sent === state.token) askToken(r.status === 401 ? "The token is missing or wrong." : "That token is not an operator token.");
     throw new Error(`auth ${r.status}`);
   }
   if (!r.ok) {
@@ -510,8 +513,18 @@ function drawAlarms(freshId) {
   );
 }
 
+// The list keeps the newest alarms it was sent live, so that a storm of them does not grow the
+// page without bound: the older ones are a click away ("Older alarms").
+const ALARMS_SHOWN = 100;
 function upsert(a) {
   state.alarms.set(a.id, a);
+  const cap = Math.max(ALARMS_SHOWN, state.alarmsPaged);
+  if (state.alarms.size > cap) {
+    const ids = [...state.alarms.keys()].sort((x, y) => y - x);
+    for (const id of ids.slice(cap)) state.alarms.delete(id);
+    state.cursor = String(ids[cap - 1]);
+    $("#older").hidden = false;
+  }
   drawAlarms(a.id);
   if (a.vehicle === state.selected) loadVehicleAlarms();
 }
@@ -524,6 +537,8 @@ async function reloadAlarms(older = false) {
     const r = await api(`/alarms?${q}`);
     if (!older) state.alarms.clear();
     r.items.forEach((a) => state.alarms.set(a.id, a));
+    // What the operator paged to stays until the filters change.
+    state.alarmsPaged = older ? state.alarms.size : 0;
     state.cursor = r.next_cursor;
     $("#older").hidden = !r.next_cursor;
     drawAlarms();

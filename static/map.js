@@ -1,5 +1,6 @@
 // The fleet map on a canvas: one dot a vehicle in its state's colour, labels for the selected
-// and the faulted vehicles only (placed where they cover no dot and no other label), a tooltip
+// and the faulted vehicles only (placed where they cover the fewest dots, and never over
+// another label: a label that does not fit waits for a closer zoom), a tooltip
 // on hover, wheel zoom around the pointer, drag to pan, a metric grid and a scale bar. It
 // draws at most once a frame, however often the data changes.
 
@@ -136,6 +137,9 @@ export class FleetMap {
       // A label cut by the canvas's edge counts as covering many.
       const cost = (b) => this.covered(b, labels) + (b.x < 0 || b.y < 0 || b.x + b.w > w || b.y + b.h > h ? 100 : 0);
       const best = sides.map(box).reduce((a, b) => (cost(b) < cost(a) ? b : a));
+      // A faulted vehicle's label that would cover another label waits for a closer zoom; the
+      // selected vehicle's is always drawn (it comes first).
+      if (d.id !== this.selected && labels.some((l) => l.x < best.x + best.w && best.x < l.x + l.w && l.y < best.y + best.h && best.y < l.y + l.h)) continue;
       ctx.fillStyle = "rgba(238,242,247,.85)";
       ctx.fillRect(best.x, best.y, best.w, best.h);
       ctx.fillStyle = "#1d2430";
@@ -155,7 +159,7 @@ export class FleetMap {
     this.drawn = { dots, labels, gridLines, scaleMetres: step, referencePaths: this.paths.length };
     c.dataset.dots = dots.length;
     c.dataset.labels = labels.map((l) => l.id).join(",");
-    c.setAttribute("aria-label", `map of ${dots.length} vehicles; ${want.length} labelled`);
+    c.setAttribute("aria-label", `map of ${dots.length} vehicles; ${labels.length} labelled`);
   }
 
   bucket(d, r) {

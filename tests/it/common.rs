@@ -7,6 +7,7 @@ use serde_json::{Value, json};
 use std::time::Duration;
 use tokio::sync::oneshot;
 use ugv_fdi::client::AlarmStream;
+use ugv_fdi::client::drive;
 use ugv_fdi::dynamics::ActuatorFault;
 use ugv_fdi::dynamics::Sample;
 use ugv_fdi::server::store::Database;
@@ -98,6 +99,41 @@ pub async fn metric(base: &str, series: &str) -> f64 {
 
 pub fn http() -> reqwest::Client {
     reqwest::Client::new()
+}
+
+/// Posts samples to a vehicle's batch endpoint, 500 at a time; each batch must be accepted.
+pub async fn post_samples(s: &TestServer, id: &str, token: &str, samples: &[Sample]) {
+    for chunk in samples.chunks(500) {
+        let r = http()
+            .post(s.api(&format!("/vehicles/{id}/samples")))
+            .bearer_auth(token)
+            .json(&chunk)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200, "{}", r.text().await.unwrap());
+    }
+}
+
+/// The paper's five-UGV swarm streamed to `s` at 15× speed, in the background: ugv2 and ugv5
+/// fault at 50 s of its time.
+pub fn paper_swarm_at_15x(
+    s: &TestServer,
+    duration: f64,
+    binary: bool,
+) -> tokio::task::JoinHandle<Result<drive::Report, drive::DriveError>> {
+    let conn = drive::Connection {
+        server: s.url.clone(),
+        admin_token: Some(ADMIN.into()),
+        pace: drive::Pace::Speed(15.0),
+        binary,
+        progress: false,
+        on_alarm: None,
+    };
+    tokio::spawn(drive::run(
+        conn,
+        ugv_fdi::sim::formation::paper_swarm(duration, 3),
+    ))
 }
 
 /// Registers a vehicle and returns its device token.

@@ -10,7 +10,6 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 use tokio_tungstenite::tungstenite::Message;
-use ugv_fdi::client::drive::{self, Connection, Pace};
 use ugv_fdi::server::store::Database;
 
 ugv_fdi::on_both_backends!(dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it,);
@@ -216,18 +215,7 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it(db: Data
     )
     .await;
 
-    let url = s.url.clone();
-    let sim = tokio::spawn(async move {
-        let conn = Connection {
-            server: url,
-            admin_token: Some(ADMIN.into()),
-            pace: Pace::Speed(15.0),
-            binary: false,
-            progress: false,
-            on_alarm: None,
-        };
-        drive::run(conn, ugv_fdi::sim::formation::paper_swarm(60.0, 3)).await
-    });
+    let sim = paper_swarm_at_15x(&s, 60.0, false);
 
     b.wait_for(
         "five vehicles in the table",

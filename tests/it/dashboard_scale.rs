@@ -14,11 +14,16 @@ use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use ugv_fdi::client::AlarmStream;
-use ugv_fdi::client::drive::{self, Connection, Pace};
 use ugv_fdi::client::load::{self, LoadOptions};
 use ugv_fdi::server::store::{Backend, Database, scratch};
 
-const VEHICLES: usize = 1000;
+/// Vehicles streaming; `UGV_FDI_DASHBOARD_VEHICLES=10000` measures a larger fleet.
+fn vehicles() -> usize {
+    std::env::var("UGV_FDI_DASHBOARD_VEHICLES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1000)
+}
 /// Frames of 10 samples at 20 Hz: what fleets stream, and light enough for two cores shared
 /// with the browser.
 const RATE: f64 = 20.0;
@@ -161,6 +166,65 @@ const TILE_COUNTS: &str = "JSON.stringify([...document.querySelectorAll('#tiles 
     .map(t => [t.dataset.state || 'all', +t.querySelector('.count').textContent])\
     .sort((a, b) => a[0] < b[0] ? -1 : 1))";
 
+/// The load generator: in this process, or (above a few thousand vehicles, whose sockets at
+/// both ends would pass one process's descriptor limit) as `ugv-fdi load` beside it.
+enum Load {
+    Task(tokio::task::JoinHandle<Result<load::LoadReport, load::LoadError>>),
+    Process(std::process::Child),
+}
+
+impl Load {
+    fn start(s: &TestServer) -> Self {
+        if vehicles() <= 4000 {
+            return Load::Task(tokio::spawn(load::run(LoadOptions {
+                server: s.url.clone(),
+                admin_token: Some(ADMIN.into()),
+                vehicles: vehicles(),
+                rate: RATE,
+                batch: 10,
+                binary: true,
+                duration: DURATION,
+                fault_every: 50,
+                ack_every: 1,
+                spacing: 6.0,
+            })));
+        }
+        let child = std::process::Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))
+            .args([
+                "load",
+                "--server",
+                &s.url,
+                "--binary",
+                "--batch",
+                "10",
+                "--fault-every",
+                "50",
+            ])
+            .args([
+                "--vehicles",
+                &vehicles().to_string(),
+                "--rate",
+                &RATE.to_string(),
+            ])
+            .args(["--duration", &DURATION.to_string()])
+            .env("UGV_FDI_ADMIN_TOKEN", ADMIN)
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .expect("ugv-fdi load");
+        Load::Process(child)
+    }
+
+    fn stop(self) {
+        match self {
+            Load::Task(t) => t.abort(),
+            Load::Process(mut c) => {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+    }
+}
+
 async fn at_scale(db: Database, old: Option<PathBuf>) {
     let Some(exe) = chromium() else {
         if std::env::var("CI").as_deref() == Ok("true") {
@@ -172,20 +236,10 @@ async fn at_scale(db: Database, old: Option<PathBuf>) {
         return;
     };
     let s = TestServer::start(config(&db)).await;
-    let load = tokio::spawn(load::run(LoadOptions {
-        server: s.url.clone(),
-        admin_token: Some(ADMIN.into()),
-        vehicles: VEHICLES,
-        rate: RATE,
-        batch: 10,
-        binary: true,
-        duration: DURATION,
-        fault_every: 50,
-        ack_every: 1,
-        spacing: 6.0,
-    }));
-    server_until(&s, "1000 streaming vehicles", |v| {
-        v["vehicles"] == VEHICLES && v["states"]["healthy"].as_u64() > Some(900)
+    let load = Load::start(&s);
+    server_until(&s, "every vehicle streaming", |v| {
+        v["vehicles"] == vehicles()
+            && v["states"]["healthy"].as_u64() > Some(vehicles() as u64 * 9 / 10)
     })
     .await;
 
@@ -202,12 +256,15 @@ async fn at_scale(db: Database, old: Option<PathBuf>) {
     .await;
 
     // The load's faults, at half time: one vehicle in fifty.
-    let faults = VEHICLES as u64 / 50;
+    let faults = vehicles() as u64 / 50;
     server_until(&s, "the load's faults", |v| v["states"]["fault"] == faults).await;
     if old.is_some() {
         b.wait_for(
             "every row",
-            "document.querySelectorAll('#vehicles tbody tr').length === 1000",
+            &format!(
+                "document.querySelectorAll('#vehicles tbody tr').length === {}",
+                vehicles()
+            ),
         )
         .await;
     } else {
@@ -235,20 +292,36 @@ async fn at_scale(db: Database, old: Option<PathBuf>) {
         let elements = b.eval("document.getElementsByTagName('*').length").await;
         assert!(elements.as_u64() < Some(1500), "{elements} elements");
         b.wait_for(
-            "1000 dots on the map",
-            "+document.querySelector('#map').dataset.dots === 1000",
-        )
-        .await;
-        b.wait_for(
-            "the faulted vehicles labelled",
+            "every vehicle on the map",
             &format!(
-                "document.querySelector('#map').dataset.labels.split(',').length === {faults}"
+                "+document.querySelector('#map').dataset.dots === {}",
+                vehicles()
             ),
         )
         .await;
+        // Labels for faulted vehicles only, and none over another (a label that does not fit
+        // waits for a closer zoom): at 1,000 most of the faulted fit.
+        let min_labels = if vehicles() <= 1000 { faults / 2 } else { 1 };
+        b.wait_for(
+            "the faulted vehicles labelled",
+            &format!(
+                "(() => {{ const {{ dots, labels }} = ugvFdiMap.drawn; \
+                 const faulted = new Set(dots.filter(d => d.state === 'fault').map(d => d.id)); \
+                 return labels.length >= {min_labels} && labels.every(l => faulted.has(l.id)); }})()"
+            ),
+        )
+        .await;
+        let stacked = b
+            .eval(
+                "(() => { const ls = ugvFdiMap.drawn.labels; let n = 0; \
+                 for (const a of ls) for (const b of ls) if (a !== b && a.x < b.x + b.w && b.x < a.x + a.w && a.y < b.y + b.h && b.y < a.y + a.h) n++; \
+                 return n; })()",
+            )
+            .await;
+        assert_eq!(stacked, 0, "labels over labels");
     }
     let name = if old.is_some() { "old" } else { "new" };
-    b.screenshot(&format!("scale-1-{name}-1000-vehicles.png"))
+    b.screenshot(&format!("scale-1-{name}-{}-vehicles.png", vehicles()))
         .await;
 
     // Steady state: no state changes for 10 s.
@@ -261,31 +334,23 @@ async fn at_scale(db: Database, old: Option<PathBuf>) {
     let rate = bytes as f64 / window.as_secs_f64();
     let heap = js_heap_bytes(&mut b).await;
     eprintln!(
-        "MEASURED {name} dashboard at {VEHICLES} vehicles: {:.1} kB/s received over {window:?}, JS heap {:.1} MB",
+        "MEASURED {name} dashboard at {} vehicles: {:.1} kB/s received over {window:?}, JS heap {:.1} MB",
+        vehicles(),
         rate / 1e3,
         heap / 1e6
     );
     if old.is_some() {
-        load.abort();
+        load.stop();
         s.stop().await;
         return;
     }
-    assert!(rate < 50e3, "{:.1} kB/s to one dashboard", rate / 1e3);
+    if vehicles() <= 1000 {
+        assert!(rate < 50e3, "{:.1} kB/s to one dashboard", rate / 1e3);
+    }
 
     // A new fault: the paper's swarm joins (ugv2 and ugv5 fault at 50 s of its time).
     let mut alarms = AlarmStream::connect(&s.url, ADMIN, None).await.unwrap();
-    let url = s.url.clone();
-    let swarm = tokio::spawn(async move {
-        let conn = Connection {
-            server: url,
-            admin_token: Some(ADMIN.into()),
-            pace: Pace::Speed(15.0),
-            binary: true,
-            progress: false,
-            on_alarm: None,
-        };
-        drive::run(conn, ugv_fdi::sim::formation::paper_swarm(55.0, 3)).await
-    });
+    let swarm = paper_swarm_at_15x(&s, 55.0, true);
     let raised = loop {
         let m = alarms.next_alarm().await.unwrap();
         if m.alarm.vehicle.starts_with("ugv") {
@@ -322,6 +387,6 @@ async fn at_scale(db: Database, old: Option<PathBuf>) {
     .await;
     tokio::time::sleep(Duration::from_millis(300)).await;
     b.screenshot("scale-3-zoomed.png").await;
-    load.abort();
+    load.stop();
     s.stop().await;
 }

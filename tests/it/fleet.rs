@@ -17,19 +17,6 @@ ugv_fdi::on_both_backends!(
     the_fleet_stream_sends_changes_and_resumes,
 );
 
-async fn post(s: &TestServer, id: &str, token: &str, samples: &[ugv_fdi::dynamics::Sample]) {
-    for chunk in samples.chunks(500) {
-        let r = http()
-            .post(s.api(&format!("/vehicles/{id}/samples")))
-            .bearer_auth(token)
-            .json(&chunk)
-            .send()
-            .await
-            .unwrap();
-        assert_eq!(r.status(), 200, "{}", r.text().await.unwrap());
-    }
-}
-
 fn clean_run(duration: f64) -> Vec<ugv_fdi::dynamics::Sample> {
     let mut cfg = SimConfig::new(Trajectory::turning_circle(2.0, 1.0));
     cfg.duration = duration;
@@ -43,11 +30,11 @@ async fn fleet(s: &TestServer) {
     let faulted = faulted_run(7, 20.0);
     for id in ["b-ok", "a-ok", "c-ok"] {
         let t = register(s, id, default_config()).await;
-        post(s, id, &t, &clean).await;
+        post_samples(s, id, &t, &clean).await;
     }
     for id in ["z-bad", "m-bad"] {
         let t = register(s, id, default_config()).await;
-        post(s, id, &t, &faulted).await;
+        post_samples(s, id, &t, &faulted).await;
     }
     register(s, "new-one", default_config()).await;
 }
@@ -321,7 +308,7 @@ async fn the_fleet_stream_sends_changes_and_resumes(db: Database) {
 
     // Resume: after a reconnect with `since`, only the changes since then.
     ws.close(None).await.unwrap();
-    post(&s, "d-late", &t, &clean_run(10.0)).await;
+    post_samples(&s, "d-late", &t, &clean_run(10.0)).await;
     let mut ws = connect(&s, &format!("since={seq}")).await;
     let hello = next(&mut ws).await;
     assert_eq!(hello["resumed"], true, "{hello}");
