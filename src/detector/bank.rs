@@ -28,7 +28,7 @@ type Lanes = [f64; 4];
 
 /// What the bank keeps of one sample: the part of U that does not depend on the torques,
 /// and what `G_j τ` needs there.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct Endpoint {
     y: Vector4<f64>,
     /// `L_j y`, rows 1-5 across the observers (row 6 is zero: the sixth state has no input).
@@ -42,7 +42,7 @@ struct Endpoint {
 /// The torques as B_v sees them: `B_v τ = [ρ2 S₁₃ + ρ1 S₂₄, ρ1 S₁₃ - ρ2 S₂₄, h D]` with
 /// `S₁₃ = τ1 + τ3`, `S₂₄ = τ2 + τ4` and `D = τ1 - τ2 - τ3 + τ4` (eq. 4), shared by both ends of
 /// an interval.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct TorqueSums {
     s13: f64,
     s24: f64,
@@ -135,7 +135,7 @@ impl Endpoint {
 }
 
 /// The four observers' states and the design and discretisation they share.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct ObserverBank {
     design: Design,
     disc: Discretizer,

@@ -26,8 +26,17 @@ pub enum FrictionMode {
 #[error("friction must be 0 to 100 N·m·s/rad or \"auto\", got {0:?}")]
 pub struct InvalidFriction(pub String);
 
+/// Text formats (JSON) spell it a number or `"auto"`; binary ones (a detector's snapshot),
+/// which cannot tell a number from a word by looking, an optional number (none: auto).
 impl Serialize for FrictionMode {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        if !s.is_human_readable() {
+            let fixed = match self {
+                FrictionMode::Fixed(b) => Some(*b),
+                FrictionMode::Auto => None,
+            };
+            return fixed.serialize(s);
+        }
         match self {
             FrictionMode::Fixed(b) => s.serialize_f64(*b),
             FrictionMode::Auto => s.serialize_str("auto"),
@@ -37,6 +46,11 @@ impl Serialize for FrictionMode {
 
 impl<'de> Deserialize<'de> for FrictionMode {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        if !d.is_human_readable() {
+            return Ok(
+                Option::<f64>::deserialize(d)?.map_or(FrictionMode::Auto, FrictionMode::Fixed)
+            );
+        }
         #[derive(Deserialize)]
         #[serde(untagged)]
         enum Raw {

@@ -187,7 +187,7 @@ impl Ranged for Holds {
 }
 
 /// A pattern seen since `since`, last seen at `last`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 struct Run<T> {
     what: T,
     since: f64,
@@ -217,7 +217,7 @@ fn extend<T: PartialEq>(
 }
 
 /// The alarm state machine: at most one active alarm, raised and cleared with hysteresis.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AlarmLogic {
     holds: Holds,
     active: Option<AlarmKind>,

@@ -99,7 +99,7 @@ impl ObserverPoles {
 }
 
 /// The matrices of observer j at one operating point (θ, θ̇).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ObserverMatrices {
     /// H_j, step 1.
     pub h: Matrix6x4<f64>,
@@ -120,7 +120,7 @@ pub struct ObserverMatrices {
 }
 
 /// The bank's design for one vehicle, nominal friction β̄ and set of poles.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Design {
     /// The vehicle (its friction is β̄).
     pub params: VehicleParams,

@@ -26,7 +26,7 @@ const SCALARS: [usize; 2] = [2, 5];
 
 /// Φ and Γ of one Δt, kept in the block form of N: the two (position, velocity) pairs share one
 /// 2×2 block, θ and the sixth state have one scalar each.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BlockZoh {
     /// (Φ, Γ) of each (position, velocity) block.
     pub pos: (Matrix2<f64>, Matrix2<f64>),
@@ -134,7 +134,7 @@ impl BlockZoh {
 }
 
 /// Φ and Γ of one design, cached for the last Δt.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Discretizer {
     n: Matrix6<f64>,
     block: Exponential2,

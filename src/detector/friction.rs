@@ -107,7 +107,7 @@ pub enum Excitation {
 
 /// Six channels (x, y, θ̇, u_x, u_y, u_θ) through `F(s) = 1/(T s + 1)²`, as states
 /// `[F q, sF q]`, discretised exactly with the input held over each interval.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 struct StateVariableFilter {
     t: f64,
     /// 1/T², for the per-sample path.
@@ -183,7 +183,7 @@ impl StateVariableFilter {
 }
 
 /// Exponentially weighted least-squares estimate of β from all three rows of the model.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct FrictionRls {
     cfg: FrictionConfig,
     /// 1/m and 1/I, for the per-sample path.
@@ -205,7 +205,7 @@ pub struct FrictionRls {
 }
 
 /// Exponentially weighted sums of one regression.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
 struct Sums {
     pp: f64,
     py: f64,

@@ -20,6 +20,8 @@ pub mod design;
 pub mod discretize;
 pub mod friction;
 mod gates;
+#[cfg(feature = "snapshot")]
+pub mod snapshot;
 pub mod thresholds;
 #[cfg(target_arch = "x86_64")]
 mod wide;
@@ -140,7 +142,7 @@ pub struct FrictionStatus {
     pub excitation: Excitation,
 }
 
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct Previous {
     t: f64,
     y: Vector4<f64>,
@@ -148,7 +150,7 @@ struct Previous {
 }
 
 /// The per-vehicle detector.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Detector {
     params: VehicleParams,
     config: DetectorConfig,
@@ -189,8 +191,10 @@ pub struct Detector {
     block_norm: f64,
     /// `1 / threshold_model.control_rate`, s.
     control_period: f64,
-    /// The processor runs the AVX2 build of the per-sample path (`detector::wide`).
+    /// The processor runs the AVX2 build of the per-sample path (`detector::wide`): a fact of
+    /// the machine, not of the state, so a snapshot leaves it out and a restore asks again.
     #[cfg(target_arch = "x86_64")]
+    #[serde(skip, default = "wide::available")]
     wide: bool,
 }
 

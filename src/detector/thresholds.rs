@@ -169,7 +169,7 @@ pub fn mismatch_rate(p: &VehicleParams, speed: f64, yaw_rate: f64) -> f64 {
 }
 
 /// [`mismatch_rate`] with its constants computed once, for the per-sample path.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MotionRate {
     /// 1/m
     inv_mass: f64,
@@ -306,7 +306,7 @@ impl ThresholdModel {
 
 /// The scheduled threshold's parts that change only with the design, the friction
 /// knowledge or the interval: `δ(t) = noise + slope · H_a(t) + margin · H_d(t)`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Schedule {
     /// `n_σ σ'`.
     pub noise: f64,
@@ -345,7 +345,7 @@ pub fn inter_sample_factor(
 
 /// `H(t)`: the bias bound per unit of friction error, `B = g ∗ a`, held at its peak and
 /// decaying with time constant T.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 pub struct MismatchBound {
     /// (position, velocity) of the bound's position block.
     state: [f64; 2],

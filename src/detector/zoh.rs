@@ -22,7 +22,7 @@ pub fn same_interval(dt: f64, cached: f64) -> bool {
 
 /// The decay factor `e^{-Δt/τ}` of a first-order filter or a forgetting factor, cached for the
 /// last Δt (τ = 0 gives 0: no memory).
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 pub struct Decay {
     tau: f64,
     dt: f64,
@@ -70,7 +70,7 @@ pub fn scalar(m: f64, dt: f64) -> (f64, f64) {
 
 /// Φ, Γ and Γ₁ of a 2×2 block over one interval (see `detector::discretize` for Γ₁, the
 /// first-order hold's ramp term).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Hold2 {
     /// `e^{MΔt}`
     pub phi: Matrix2<f64>,
@@ -86,12 +86,12 @@ pub struct Hold2 {
 /// back to [`block2`]. The same numbers as [`block2`] to rounding: this is the closed form of
 /// the same exponential, not an approximation, and it is what a stream with jittered stamps
 /// pays for every sample.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Exponential2 {
     modes: Modes,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 enum Modes {
     /// `M = λ₁ P₁ + λ₂ P₂` with the spectral projectors `P₁ + P₂ = I`: `e^{MΔt} = I + Σ (e^{λᵢΔt} - 1) Pᵢ`.
     Distinct {
