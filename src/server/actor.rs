@@ -104,40 +104,48 @@ impl Actor {
         self.status.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    pub(super) async fn run(mut self, mut rx: mpsc::Receiver<Message>) {
-        let cancel = self.ctx.cancel.clone();
-        loop {
-            let watching = !self.stale && self.detector.is_ok();
-            let stale_at = self.last_seen + self.ctx.stale_after;
-            let alarms = self.ctx.alarms.clone();
-            tokio::select! {
-                biased;
-                _ = cancel.cancelled() => break,
-                permit = alarms.reserve(), if !self.outbox.is_empty() => match permit {
-                    Ok(p) => {
-                        if let Some(c) = self.outbox.pop_front() {
-                            p.send(Request::change(c));
+    /// The actor's life. Not an `async fn`: one of those keeps its arguments twice in its
+    /// state (once as passed, once bound), and the actor is mostly its detector, 3.4 kB.
+    #[allow(clippy::manual_async_fn)]
+    pub(super) fn run(
+        mut self,
+        mut rx: mpsc::Receiver<Message>,
+    ) -> impl Future<Output = ()> + Send {
+        async move {
+            let cancel = self.ctx.cancel.clone();
+            loop {
+                let watching = !self.stale && self.detector.is_ok();
+                let stale_at = self.last_seen + self.ctx.stale_after;
+                let alarms = self.ctx.alarms.clone();
+                tokio::select! {
+                    biased;
+                    _ = cancel.cancelled() => break,
+                    permit = alarms.reserve(), if !self.outbox.is_empty() => match permit {
+                        Ok(p) => {
+                            if let Some(c) = self.outbox.pop_front() {
+                                p.send(Request::change(c));
+                            }
                         }
-                    }
-                    // The alarm log is gone: only at the very end of a shutdown.
-                    Err(_) => self.outbox.clear(),
-                },
-                msg = rx.recv(), if self.outbox.len() < OUTBOX_LIMIT => match msg {
-                    Some(m) => if self.handle(m).await.is_break() { return },
-                    None => break,
-                },
-                _ = tokio::time::sleep_until(stale_at), if watching => self.go_stale(),
+                        // The alarm log is gone: only at the very end of a shutdown.
+                        Err(_) => self.outbox.clear(),
+                    },
+                    msg = rx.recv(), if self.outbox.len() < OUTBOX_LIMIT => match msg {
+                        Some(m) => if self.handle(m).await.is_break() { return },
+                        None => break,
+                    },
+                    _ = tokio::time::sleep_until(stale_at), if watching => self.go_stale(),
+                }
             }
-        }
-        // Shutdown (or the last handle dropped): finish what is queued, then hand every pending
-        // change to the alarm log, which commits them before it ends.
-        rx.close();
-        while let Some(m) = rx.recv().await {
-            if self.handle(m).await.is_break() {
-                return;
+            // Shutdown (or the last handle dropped): finish what is queued, then hand every pending
+            // change to the alarm log, which commits them before it ends.
+            rx.close();
+            while let Some(m) = rx.recv().await {
+                if self.handle(m).await.is_break() {
+                    return;
+                }
             }
+            self.flush().await;
         }
-        self.flush().await;
     }
 
     /// Hands every pending change to the alarm log, waiting for room.
@@ -296,5 +304,36 @@ impl Actor {
             thresholds: None,
             trace: None,
         });
+    }
+}
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every vehicle pays for its actor's task: the future must hold the actor (mostly its
+    /// detector) once, not twice as an `async fn` holds its arguments.
+    #[test]
+    fn the_actor_task_holds_its_actor_once() {
+        let (alarms, _log) = mpsc::channel(1);
+        let ctx = ActorContext {
+            alarms,
+            metrics: Default::default(),
+            tasks: Default::default(),
+            cancel: Default::default(),
+            stale_after: std::time::Duration::from_secs(1),
+            queue: 4,
+        };
+        let config = VehicleConfig::default();
+        let det = config.detector().unwrap();
+        let status = VehicleStatus::new("v", config, String::new(), Ok(&det));
+        let actor = Actor::new("v".into(), Ok(det), Arc::new(Mutex::new(status)), ctx);
+        let actor_size = size_of_val(&actor);
+        let (_tx, rx) = mpsc::channel(4);
+        let task = actor.run(rx);
+        let task_size = size_of_val(&task);
+        assert!(
+            task_size < actor_size + 2048,
+            "the actor is {actor_size} bytes, its task {task_size}"
+        );
     }
 }
