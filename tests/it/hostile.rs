@@ -17,6 +17,7 @@ const HEADER_TIMEOUT_S: f64 = 2.0;
 
 ugv_fdi::on_both_backends!(
     a_ping_flood_without_reading_costs_bounded_memory_and_is_closed,
+    a_fleet_viewer_that_floods_pings_without_reading_is_closed,
     partial_headers_are_closed_within_the_header_timeout,
     idle_sockets_over_the_limit_do_not_stop_a_streaming_vehicle,
     a_second_stream_of_a_vehicle_replaces_the_first,
@@ -168,23 +169,32 @@ fn client() -> reqwest::Client {
     reqwest::Client::new()
 }
 
-/// A vehicle WebSocket over a socket with a small receive buffer, so that a client that does
-/// not read stops taking data quickly.
-async fn vehicle_socket(
+/// A WebSocket to `path` with `token`, over a socket with a small receive buffer, so that a
+/// client that does not read stops taking data quickly.
+async fn small_socket(
     s: &Served,
-    id: &str,
+    path: &str,
     token: &str,
 ) -> tokio_tungstenite::WebSocketStream<TcpStream> {
     let sock = tokio::net::TcpSocket::new_v4().unwrap();
     sock.set_recv_buffer_size(4096).unwrap();
     let stream = sock.connect(s.addr).await.unwrap();
-    let mut req = format!("ws://{}/api/v1/vehicles/{id}/stream", s.addr)
+    let mut req = format!("ws://{}/api/v1{path}", s.addr)
         .into_client_request()
         .unwrap();
     req.headers_mut()
         .insert("authorization", format!("Bearer {token}").parse().unwrap());
     let (ws, _) = tokio_tungstenite::client_async(req, stream).await.unwrap();
     ws
+}
+
+/// A vehicle's stream over a small socket.
+async fn vehicle_socket(
+    s: &Served,
+    id: &str,
+    token: &str,
+) -> tokio_tungstenite::WebSocketStream<TcpStream> {
+    small_socket(s, &format!("/vehicles/{id}/stream"), token).await
 }
 
 /// The samples of one text frame, from time `t0` on, 10 ms apart.
@@ -209,15 +219,38 @@ async fn next_data(ws: &mut tokio_tungstenite::WebSocketStream<TcpStream>) -> Op
 async fn a_ping_flood_without_reading_costs_bounded_memory_and_is_closed(db: Database) {
     let s = Served::start(&db, &[]).await;
     let token = s.register("flood").await;
-    let mut ws = vehicle_socket(&s, "flood", &token).await;
+    let ws = vehicle_socket(&s, "flood", &token).await;
+    flood_until_closed(&s, ws).await;
+    s.stop().await;
+}
+
+/// The fleet stream takes no more from a viewer that never reads than a vehicle's stream does.
+async fn a_fleet_viewer_that_floods_pings_without_reading_is_closed(db: Database) {
+    let s = Served::start(&db, &[]).await;
+    for k in 0..20 {
+        s.register(&format!("v{k}")).await;
+    }
+    let mut ws = small_socket(&s, "/fleet/stream", ADMIN).await;
+    ws.send(WsMessage::Text(
+        json!({"type": "subscribe", "fleet": true, "ids": ["v1", "v2"]})
+            .to_string()
+            .into(),
+    ))
+    .await
+    .unwrap();
+    flood_until_closed(&s, ws).await;
+    s.stop().await;
+}
+
+/// Pings, as fast as the socket takes them (masked frames written straight to the socket, 64
+/// KiB at a time), never reading a pong: the server's memory stays bounded, it closes the
+/// connection within the send timeout, and it comes back to where it was.
+async fn flood_until_closed(s: &Served, mut ws: tokio_tungstenite::WebSocketStream<TcpStream>) {
     assert!(
         matches!(next_data(&mut ws).await, Some(WsMessage::Text(_))),
         "hello"
     );
     let (rss0, fds0) = (s.rss_kib(), s.descriptors());
-
-    // Pings, as fast as the socket takes them (masked frames written straight to the socket,
-    // 64 KiB at a time), never reading a pong, until the server closes the connection.
     let mut ping = vec![0x89, 0x80 | 125, 1, 2, 3, 4];
     ping.extend((0..125u8).map(|k| k ^ [1, 2, 3, 4][usize::from(k % 4)]));
     let chunk = ping.repeat(64 * 1024 / ping.len());
@@ -244,7 +277,6 @@ async fn a_ping_flood_without_reading_costs_bounded_memory_and_is_closed(db: Dat
     assert!(closed < Duration::from_secs(15), "closed after {closed:?}");
     drop(ws);
     s.assert_recovered(rss0, fds0, 20 * 1024).await;
-    s.stop().await;
 }
 
 async fn partial_headers_are_closed_within_the_header_timeout(db: Database) {
