@@ -208,7 +208,17 @@ function drawTable() {
         if (i === 1) td.className = `state ${v.state}`;
         tr.append(td);
       });
+      // Rows are reachable from the keyboard: Tab to one, Enter or Space to open it.
+      tr.tabIndex = 0;
       tr.addEventListener("click", () => select(v.id));
+      tr.addEventListener("keydown", (e) => {
+        if (e.key === "Enter" || e.key === " ") {
+          e.preventDefault();
+          select(v.id);
+          // The table was drawn again: keep the focus on the row.
+          document.querySelector(`#vehicles tr[data-vehicle="${CSS.escape(v.id)}"]`)?.focus();
+        }
+      });
       return tr;
     }),
   );

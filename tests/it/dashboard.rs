@@ -342,9 +342,22 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it(db: Data
     .await;
     b.screenshot("1-fleet-and-alarms.png").await;
 
-    // Vehicle view: residual chart and the Table 2 lamps (actuator 2: γ2 low, the others high).
-    b.eval("document.querySelector(\"#vehicles tr[data-vehicle='ugv2']\").click(); true")
+    // Vehicle view, opened from the keyboard (the row focused, Enter): residual chart and the
+    // Table 2 lamps (actuator 2: γ2 low, the others high).
+    b.eval("document.querySelector(\"#vehicles tr[data-vehicle='ugv2']\").focus(); true")
         .await;
+    for kind in ["keyDown", "keyUp"] {
+        b.call(
+            "Input.dispatchKeyEvent",
+            json!({"type": kind, "key": "Enter", "code": "Enter", "windowsVirtualKeyCode": 13}),
+        )
+        .await;
+    }
+    b.wait_for(
+        "the focus kept on ugv2's row",
+        "document.activeElement.dataset.vehicle === 'ugv2'",
+    )
+    .await;
     b.wait_for(
         "the lamps of ugv2",
         "[...document.querySelectorAll('#lamps .lamp')].map(l => l.dataset.on).join() === 'true,false,true,true'",
