@@ -415,6 +415,13 @@ pub fn parse_binary(frame: &[u8]) -> Result<Parsed, FrameError> {
 /// Encodes samples in the binary frame layout.
 pub fn encode_binary(samples: &[Sample]) -> Vec<u8> {
     let mut out = Vec::with_capacity(samples.len() * RECORD_BYTES);
+    encode_binary_into(samples.iter().copied(), &mut out);
+    out
+}
+
+/// Appends samples to `out` in the binary frame layout (for a sender that makes its samples
+/// as it encodes them).
+pub fn encode_binary_into(samples: impl IntoIterator<Item = Sample>, out: &mut Vec<u8>) {
     for s in samples {
         for v in [
             s.t, s.y[0], s.y[1], s.y[2], s.y[3], s.tau[0], s.tau[1], s.tau[2], s.tau[3],
@@ -422,7 +429,6 @@ pub fn encode_binary(samples: &[Sample]) -> Vec<u8> {
             out.extend_from_slice(&v.to_le_bytes());
         }
     }
-    out
 }
 
 #[cfg(test)]

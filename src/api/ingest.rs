@@ -171,91 +171,97 @@ fn text(m: &VehicleMessage) -> Message {
     Message::Text(serde_json::to_string(m).unwrap_or_default().into())
 }
 
-async fn ingest_loop(
+/// Not an `async fn`: one of those keeps its arguments twice in its state, and every
+/// streaming vehicle pays for this task (the socket alone is 368 bytes).
+#[allow(clippy::manual_async_fn)]
+fn ingest_loop(
     state: AppState,
     v: Arc<VehicleHandle>,
     mut socket: WebSocket,
     ack_every: usize,
-    _permit: OwnedSemaphorePermit,
-) {
-    // One live stream per vehicle: this one replaces any other, and is replaced in turn.
-    let replaced = v.claim_stream();
-    let hello = VehicleMessage::Hello {
-        vehicle: v.id.clone(),
-        last_t: v.status().last_t,
-    };
-    if socket::send(&state, &mut socket, text(&hello))
-        .await
-        .is_err()
-    {
-        return;
-    }
-    // The frames processed and not yet acknowledged (with `ack_every` > 1), and when the last
-    // of them arrived.
-    let mut pending: Option<Ack> = None;
-    let flush = tokio::time::sleep(ACK_DELAY);
-    tokio::pin!(flush);
-    loop {
-        let msg = tokio::select! {
-            m = socket.recv() => m,
-            () = &mut flush, if pending.is_some() => {
-                if let Some(ack) = pending.take()
-                    && socket::send(&state, &mut socket, Message::Text(encode_ack(ack).into())).await.is_err()
-                {
-                    return;
-                }
-                continue;
-            }
-            _ = replaced.cancelled() => {
-                end(&state, &mut socket, pending, 1008, "replaced by a newer stream of this vehicle").await;
-                return;
-            }
-            _ = state.cancel.cancelled() => {
-                end(&state, &mut socket, pending, 1001, "server shutting down").await;
-                return;
-            }
+    permit: OwnedSemaphorePermit,
+) -> impl Future<Output = ()> + Send {
+    async move {
+        let _permit = permit;
+        // One live stream per vehicle: this one replaces any other, and is replaced in turn.
+        let replaced = v.claim_stream();
+        let hello = VehicleMessage::Hello {
+            vehicle: v.id.clone(),
+            last_t: v.status().last_t,
         };
-        let answered = match socket::received(&state, &mut socket, msg).await {
-            Received::Text(t) => frame(&v, Frame::Text(t.as_bytes())).await,
-            Received::Binary(b) => frame(&v, Frame::Binary(&b)).await,
-            Received::Handled => continue,
-            Received::End => return,
-        };
-        let ack = match answered {
-            Ok(ack) => ack,
-            Err(FrameFailure::Invalid(e)) => {
-                end(&state, &mut socket, pending, 1007, &e.to_string()).await;
-                return;
-            }
-            Err(FrameFailure::Refused(Refused::Gone(_))) => {
-                end(&state, &mut socket, pending, 1008, "vehicle deleted").await;
-                return;
-            }
-            Err(FrameFailure::Refused(e @ Refused::OutOfService { .. })) => {
-                end(&state, &mut socket, pending, 1008, &e.to_string()).await;
-                return;
-            }
-        };
-        let refused = ack.rejected_count > 0;
-        let group = match pending.take() {
-            Some(mut group) => {
-                group.absorb(ack);
-                group
-            }
-            None => ack,
-        };
-        if group.frames < ack_every && !refused {
-            pending = Some(group);
-            flush
-                .as_mut()
-                .reset(tokio::time::Instant::now() + ACK_DELAY);
-            continue;
-        }
-        if socket::send(&state, &mut socket, Message::Text(encode_ack(group).into()))
+        if socket::send(&state, &mut socket, text(&hello))
             .await
             .is_err()
         {
             return;
+        }
+        // The frames processed and not yet acknowledged (with `ack_every` > 1), and when the last
+        // of them arrived.
+        let mut pending: Option<Ack> = None;
+        let flush = tokio::time::sleep(ACK_DELAY);
+        tokio::pin!(flush);
+        loop {
+            let msg = tokio::select! {
+                m = socket.recv() => m,
+                () = &mut flush, if pending.is_some() => {
+                    if let Some(ack) = pending.take()
+                        && socket::send(&state, &mut socket, Message::Text(encode_ack(ack).into())).await.is_err()
+                    {
+                        return;
+                    }
+                    continue;
+                }
+                _ = replaced.cancelled() => {
+                    end(&state, &mut socket, pending, 1008, "replaced by a newer stream of this vehicle").await;
+                    return;
+                }
+                _ = state.cancel.cancelled() => {
+                    end(&state, &mut socket, pending, 1001, "server shutting down").await;
+                    return;
+                }
+            };
+            let answered = match socket::received(&state, &mut socket, msg).await {
+                Received::Text(t) => frame(&v, Frame::Text(t.as_bytes())).await,
+                Received::Binary(b) => frame(&v, Frame::Binary(&b)).await,
+                Received::Handled => continue,
+                Received::End => return,
+            };
+            let ack = match answered {
+                Ok(ack) => ack,
+                Err(FrameFailure::Invalid(e)) => {
+                    end(&state, &mut socket, pending, 1007, &e.to_string()).await;
+                    return;
+                }
+                Err(FrameFailure::Refused(Refused::Gone(_))) => {
+                    end(&state, &mut socket, pending, 1008, "vehicle deleted").await;
+                    return;
+                }
+                Err(FrameFailure::Refused(e @ Refused::OutOfService { .. })) => {
+                    end(&state, &mut socket, pending, 1008, &e.to_string()).await;
+                    return;
+                }
+            };
+            let refused = ack.rejected_count > 0;
+            let group = match pending.take() {
+                Some(mut group) => {
+                    group.absorb(ack);
+                    group
+                }
+                None => ack,
+            };
+            if group.frames < ack_every && !refused {
+                pending = Some(group);
+                flush
+                    .as_mut()
+                    .reset(tokio::time::Instant::now() + ACK_DELAY);
+                continue;
+            }
+            if socket::send(&state, &mut socket, Message::Text(encode_ack(group).into()))
+                .await
+                .is_err()
+            {
+                return;
+            }
         }
     }
 }

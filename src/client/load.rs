@@ -11,7 +11,7 @@ use crate::dynamics::{ActuatorFault, Sample};
 use crate::sim::trajectory::Trajectory;
 use crate::sim::{SimConfig, Simulator};
 use crate::wire::Ack;
-use crate::wire::{VehicleConfig, encode_binary};
+use crate::wire::{RECORD_BYTES, VehicleConfig, encode_binary_into};
 use serde::Serialize;
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
@@ -190,14 +190,19 @@ pub fn formation_offset(k: usize, n: usize, spacing: f64) -> [f64; 2] {
 /// A frame of `samples` moved by `offset` (positions only: the dynamics do not depend on
 /// where the vehicle is).
 fn encode(samples: &[Sample], offset: [f64; 2], binary: bool) -> Message {
-    let mut moved = samples.to_vec();
-    for s in &mut moved {
+    let moved = samples.iter().map(|s| {
+        let mut s = *s;
         s.y[0] += offset[0];
         s.y[1] += offset[1];
-    }
+        s
+    });
     if binary {
-        Message::Binary(encode_binary(&moved).into())
+        // One allocation a frame, as when the frames were encoded once and cloned.
+        let mut out = Vec::with_capacity(samples.len() * RECORD_BYTES);
+        encode_binary_into(moved, &mut out);
+        Message::Binary(out.into())
     } else {
+        let moved: Vec<Sample> = moved.collect();
         Message::Text(serde_json::to_string(&moved).unwrap_or_default().into())
     }
 }
