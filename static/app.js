@@ -284,13 +284,17 @@ function onFleet(msg) {
   }
 }
 
+// A WebSocket of the API, with the token in the query (a browser cannot set its headers).
+function openSocket(path, params) {
+  const proto = location.protocol === "https:" ? "wss:" : "ws:";
+  const q = new URLSearchParams(params);
+  if (state.token) q.set("access_token", state.token);
+  return new WebSocket(`${proto}//${location.host}/api/v1${path}?${q}`);
+}
+
 function connectFleet() {
   if (state.fleetWs) state.fleetWs.onclose = null, state.fleetWs.close();
-  const proto = location.protocol === "https:" ? "wss:" : "ws:";
-  const q = new URLSearchParams();
-  if (state.fleetSeq != null) q.set("since", state.fleetSeq);
-  if (state.token) q.set("access_token", state.token);
-  const ws = new WebSocket(`${proto}//${location.host}/api/v1/fleet/stream?${q}`);
+  const ws = openSocket("/fleet/stream", state.fleetSeq != null ? { since: state.fleetSeq } : {});
   state.fleetWs = ws;
   ws.onopen = () => subscribe();
   ws.onmessage = (m) => onFleet(JSON.parse(m.data));
@@ -561,11 +565,7 @@ $("#filters").addEventListener("submit", (e) => e.preventDefault());
 
 function connectAlarms() {
   if (state.ws) state.ws.onclose = null, state.ws.close();
-  const proto = location.protocol === "https:" ? "wss:" : "ws:";
-  const q = new URLSearchParams();
-  if (state.lastSeq != null) q.set("since_seq", state.lastSeq);
-  if (state.token) q.set("access_token", state.token);
-  const ws = new WebSocket(`${proto}//${location.host}/api/v1/alarms/stream?${q}`);
+  const ws = openSocket("/alarms/stream", state.lastSeq != null ? { since_seq: state.lastSeq } : {});
   state.ws = ws;
   ws.onopen = () => { $("#live").textContent = "live"; $("#live").classList.add("on"); };
   ws.onmessage = (m) => {

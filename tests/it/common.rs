@@ -150,15 +150,21 @@ pub async fn register(s: &TestServer, id: &str, config: Value) -> String {
     v["token"].as_str().unwrap().to_string()
 }
 
-pub async fn get_json(s: &TestServer, path: &str) -> Value {
+/// An operator's GET: the status and the body (null when it is not JSON).
+pub async fn get_with_status(s: &TestServer, path: &str) -> (u16, Value) {
     let r = http()
         .get(s.api(path))
         .bearer_auth(ADMIN)
         .send()
         .await
         .unwrap();
-    assert_eq!(r.status(), 200, "{path}");
-    r.json().await.unwrap()
+    (r.status().as_u16(), r.json().await.unwrap_or(Value::Null))
+}
+
+pub async fn get_json(s: &TestServer, path: &str) -> Value {
+    let (status, body) = get_with_status(s, path).await;
+    assert_eq!(status, 200, "{path}: {body}");
+    body
 }
 
 /// A faulted run: circle at 1 m/s, actuator 3 biased by 0.4 N·m from 15 s to 25 s.

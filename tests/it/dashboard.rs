@@ -14,11 +14,21 @@ use ugv_fdi::server::store::Database;
 
 ugv_fdi::on_both_backends!(dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it,);
 
-pub(crate) fn chromium() -> Option<PathBuf> {
-    ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
+/// Debian's Chromium, or `None` after a loud SKIPPED line (a failure under `CI=true`).
+pub(crate) fn chromium(test: &str) -> Option<PathBuf> {
+    let found = ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
         .into_iter()
         .map(PathBuf::from)
-        .find(|p| p.exists())
+        .find(|p| p.exists());
+    if found.is_none() {
+        if std::env::var("CI").as_deref() == Ok("true") {
+            panic!("Chromium is required in CI (.ci/run installs Debian's chromium)");
+        }
+        eprintln!(
+            "\n!!!!! SKIPPED {test}: no Chromium at /usr/bin/chromium; `apt-get install chromium` to run it !!!!!\n"
+        );
+    }
+    found
 }
 
 pub(crate) struct Browser {
@@ -187,13 +197,7 @@ impl Drop for Browser {
 }
 
 async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it(db: Database) {
-    let Some(exe) = chromium() else {
-        if std::env::var("CI").as_deref() == Ok("true") {
-            panic!("Chromium is required in CI (.ci/run installs Debian's chromium)");
-        }
-        eprintln!(
-            "\n!!!!! SKIPPED: no Chromium at /usr/bin/chromium; `apt-get install chromium` to run the dashboard test !!!!!\n"
-        );
+    let Some(exe) = chromium("the dashboard test") else {
         return;
     };
     let s = TestServer::start(config(&db)).await;

@@ -226,13 +226,7 @@ impl Load {
 }
 
 async fn at_scale(db: Database, old: Option<PathBuf>) {
-    let Some(exe) = chromium() else {
-        if std::env::var("CI").as_deref() == Ok("true") {
-            panic!("Chromium is required in CI (.ci/run installs Debian's chromium)");
-        }
-        eprintln!(
-            "\n!!!!! SKIPPED: no Chromium at /usr/bin/chromium: the dashboard at scale !!!!!\n"
-        );
+    let Some(exe) = chromium("the dashboard at scale") else {
         return;
     };
     let s = TestServer::start(config(&db)).await;

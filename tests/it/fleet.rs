@@ -39,16 +39,6 @@ async fn fleet(s: &TestServer) {
     register(s, "new-one", default_config()).await;
 }
 
-async fn get_status(s: &TestServer, path: &str) -> (u16, Value) {
-    let r = http()
-        .get(s.api(path))
-        .bearer_auth(ADMIN)
-        .send()
-        .await
-        .unwrap();
-    (r.status().as_u16(), r.json().await.unwrap_or(Value::Null))
-}
-
 fn ids(page: &Value) -> Vec<String> {
     page["items"]
         .as_array()
@@ -123,7 +113,7 @@ async fn the_listing_filters_orders_and_pages_the_fleet(db: Database) {
         ("/vehicles?cursor=nope", "cursor"),
         ("/vehicles?page=2", "unknown parameter"),
     ] {
-        let (code, body) = get_status(&s, path).await;
+        let (code, body) = get_with_status(&s, path).await;
         assert_eq!(code, 400, "{path}");
         assert!(
             body["detail"].as_str().unwrap().contains(says),
@@ -166,7 +156,7 @@ async fn the_listing_filters_orders_and_pages_the_fleet(db: Database) {
         sum["active_alarms"][0]["count"], 2,
         "acknowledged, still active"
     );
-    let (code, _) = get_status(&s, "/fleet/summary").await;
+    let (code, _) = get_with_status(&s, "/fleet/summary").await;
     assert_eq!(code, 200);
     let r = http().get(s.api("/fleet/summary")).send().await.unwrap();
     assert_eq!(r.status(), 401);
