@@ -173,6 +173,19 @@ impl Browser {
         panic!("the page never showed {what} ({expr})");
     }
 
+    /// Answers the page's token dialog, which it opens once.
+    pub(crate) async fn sign_in(&mut self, token: &str) {
+        self.wait_for(
+            "the token dialog",
+            "document.querySelector('#login').open === true",
+        )
+        .await;
+        self.eval(&format!(
+            "document.querySelector('#token').value = '{token}'; document.querySelector('#login-form').requestSubmit(); true"
+        ))
+        .await;
+    }
+
     pub(crate) async fn screenshot(&mut self, name: &str) -> PathBuf {
         let r = self
             .call("Page.captureScreenshot", json!({"format": "png"}))
@@ -204,15 +217,7 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it(db: Data
     let mut b = Browser::launch(&exe, &format!("{}/", s.url)).await;
 
     // The page asks for the operator token once.
-    b.wait_for(
-        "the token dialog",
-        "document.querySelector('#login').open === true",
-    )
-    .await;
-    b.eval(&format!(
-        "document.querySelector('#token').value = '{ADMIN}'; document.querySelector('#login-form').requestSubmit(); true"
-    ))
-    .await;
+    b.sign_in(ADMIN).await;
     b.wait_for(
         "the live alarm stream",
         "document.querySelector('#live').textContent === 'live'",

@@ -239,15 +239,7 @@ async fn at_scale(db: Database, old: Option<PathBuf>) {
 
     let mut b = Browser::launch(&exe, "about:blank").await;
     open(&mut b, &format!("{}/", s.url), old.as_deref()).await;
-    b.wait_for(
-        "the token dialog",
-        "document.querySelector('#login').open === true",
-    )
-    .await;
-    b.eval(&format!(
-        "document.querySelector('#token').value = '{ADMIN}'; document.querySelector('#login-form').requestSubmit(); true"
-    ))
-    .await;
+    b.sign_in(ADMIN).await;
 
     // The load's faults, at half time: one vehicle in fifty.
     let faults = vehicles() as u64 / 50;
