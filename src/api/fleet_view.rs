@@ -293,12 +293,11 @@ impl View {
                     },
                 })
                 .collect();
-            chunks(changes, reset, |changes, reset| Update::States {
+            out.extend(chunks(changes, reset, |changes, reset| Update::States {
                 seq,
                 reset,
                 changes,
-            })
-            .for_each(|m| out.push(m));
+            }));
             f.states = Some(board.clone());
             if now >= f.positions_due {
                 let base = f.positions.as_deref().unwrap_or(&empty);
@@ -312,12 +311,11 @@ impl View {
                         Change::Gone(_) => None,
                     })
                     .collect();
-                chunks(items, reset, |items, reset| Update::Positions {
+                out.extend(chunks(items, reset, |items, reset| Update::Positions {
                     seq,
                     reset,
                     items,
-                })
-                .for_each(|m| out.push(m));
+                }));
                 f.positions = Some(board.clone());
                 // A larger fleet's positions come less often, so that they stay bounded.
                 let spread = Duration::from_secs_f64(board.entries.len() as f64 / POSITIONS_PER_S);

@@ -116,11 +116,13 @@ impl ListQuery {
                 "q" if v.chars().count() > 64 => return bad("q is at most 64 characters".into()),
                 "q" => q.prefix = Some(v.into_owned()),
                 "sort" => {
-                    q.sort = match &*v {
-                        "severity" => Sort::Severity,
-                        "id" => Sort::Id,
-                        "last_seen" => Sort::LastSeen,
-                        _ => {
+                    // The spelling of the description: Sort's own serde names.
+                    use serde::de::IntoDeserializer;
+                    let de: serde::de::value::StrDeserializer<'_, serde::de::value::Error> =
+                        v.as_ref().into_deserializer();
+                    q.sort = match serde::Deserialize::deserialize(de) {
+                        Ok(sort) => sort,
+                        Err(_) => {
                             return bad(format!(
                                 "sort must be one of severity, id, last_seen; got {v:?}"
                             ));

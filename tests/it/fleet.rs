@@ -24,7 +24,7 @@ fn clean_run(duration: f64) -> Vec<ugv_fdi::dynamics::Sample> {
 }
 
 /// Three healthy vehicles, two in fault (the fault of `faulted_run` is active from 15 s to
-/// 25 s), one that never streamed.
+/// 25 s), one that never streamed; returns once both faults show.
 async fn fleet(s: &TestServer) {
     let clean = clean_run(10.0);
     let faulted = faulted_run(7, 20.0);
@@ -37,6 +37,10 @@ async fn fleet(s: &TestServer) {
         post_samples(s, id, &t, &faulted).await;
     }
     register(s, "new-one", default_config()).await;
+    eventually("two vehicles in fault", || async {
+        get_json(s, "/vehicles?state=fault").await["total"] == 2
+    })
+    .await;
 }
 
 fn ids(page: &Value) -> Vec<String> {
@@ -51,10 +55,6 @@ fn ids(page: &Value) -> Vec<String> {
 async fn the_listing_filters_orders_and_pages_the_fleet(db: Database) {
     let s = TestServer::start(config(&db)).await;
     fleet(&s).await;
-    eventually("two vehicles in fault", || async {
-        get_json(&s, "/vehicles?state=fault").await["total"] == 2
-    })
-    .await;
 
     // Most urgent first, the latest to enter its state first within it (m-bad's fault was
     // raised after z-bad's, c-ok armed last); every vehicle without a limit.
@@ -210,10 +210,6 @@ async fn subscribe(ws: &mut Ws, sub: Value) {
 async fn the_fleet_stream_sends_changes_and_resumes(db: Database) {
     let s = TestServer::start(config(&db)).await;
     fleet(&s).await;
-    eventually("two vehicles in fault", || async {
-        get_json(&s, "/vehicles?state=fault").await["total"] == 2
-    })
-    .await;
 
     let mut ws = connect(&s, "").await;
     let hello = next(&mut ws).await;
