@@ -98,6 +98,7 @@ async fn burst(db: &Database) -> (f64, (Duration, Duration)) {
         hub,
         metrics,
         CancellationToken::new(),
+        None,
     ));
 
     let changes: Vec<Change> = (0..BURST).map(change).collect();

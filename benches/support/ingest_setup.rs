@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 use ugv_fdi::api::AppState;
-use ugv_fdi::server::fleet::VehicleHandle;
+use ugv_fdi::server::fleet::{ActorSeed, Registration, VehicleHandle};
 use ugv_fdi::server::store::Database;
 use ugv_fdi::server::{Server, ServerConfig};
 use ugv_fdi::sim::trajectory::Trajectory;
@@ -73,13 +73,14 @@ impl Bench {
         let n = self.vehicles;
         let config = VehicleConfig::default();
         let detector = config.detector().map_err(Into::into);
-        self.state.fleet.spawn(
-            &format!("bench{n}"),
+        let reg = Registration {
+            id: format!("bench{n}"),
             config,
-            detector,
-            format!("{n:064}"),
-            "2026-12-14T00:00:00Z".into(),
-        )
+            token_hash: format!("{n:064}"),
+            created_at: "2026-12-14T00:00:00Z".into(),
+            generation: 0,
+        };
+        self.state.fleet.spawn(reg, detector, ActorSeed::default())
     }
 
     pub async fn close(self) {

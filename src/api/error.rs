@@ -2,6 +2,7 @@
 //! Internal errors are logged and never shown.
 
 use crate::parameters::InvalidParameter;
+use crate::server::cluster::PublishError;
 use crate::server::fleet::Refused;
 use crate::server::store::StoreError;
 use axum::http::{HeaderValue, StatusCode, header};
@@ -110,6 +111,15 @@ impl From<StoreError> for ApiError {
 impl From<InvalidParameter> for ApiError {
     fn from(e: InvalidParameter) -> Self {
         ApiError::BadRequest(format!("invalid vehicle configuration: {e}"))
+    }
+}
+
+impl From<PublishError> for ApiError {
+    fn from(e: PublishError) -> Self {
+        match e {
+            PublishError::Refused(r) => r.into(),
+            PublishError::Nats(why) => ApiError::Unavailable(format!("the cluster is unavailable: {why}")),
+        }
     }
 }
 

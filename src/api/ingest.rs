@@ -12,7 +12,9 @@ use super::extract::{AccessToken, Device};
 use super::socket::{self, Received};
 use super::vehicles::VehicleId;
 use crate::dynamics::Sample;
+use crate::server::cluster::{Cluster, PublishError};
 use crate::server::fleet::{Refused, VehicleHandle};
+use std::sync::atomic::Ordering::Relaxed;
 use crate::wire::{self, Ack, Parsed, VehicleMessage};
 use axum::Json;
 use axum::body::Bytes;
@@ -46,6 +48,18 @@ pub enum FrameFailure {
     /// The vehicle takes no samples (1008).
     #[error(transparent)]
     Refused(#[from] Refused),
+    /// The cluster's stream did not take it (1011: reconnect, and resume at `hello.last_t`).
+    #[error("{0}")]
+    Unavailable(String),
+}
+
+impl From<PublishError> for FrameFailure {
+    fn from(e: PublishError) -> Self {
+        match e {
+            PublishError::Refused(r) => FrameFailure::Refused(r),
+            PublishError::Nats(why) => FrameFailure::Unavailable(why),
+        }
+    }
 }
 
 /// One frame through the ingest path without its socket: decoded, and processed in order by
@@ -88,6 +102,41 @@ async fn process(v: &VehicleHandle, mut p: Parsed) -> Result<Ack, Refused> {
     Ok(p.finish(ack))
 }
 
+/// A frame through this server's ingest: the vehicle's actor here, or in a cluster the
+/// samples stream (the owner's actor takes it from there).
+async fn answer(state: &AppState, v: &VehicleHandle, f: Frame<'_>) -> Result<Ack, FrameFailure> {
+    let Some(cluster) = &state.cluster else {
+        return frame(v, f).await;
+    };
+    let parsed = match f {
+        Frame::Text(t) => wire::parse_json(t)?,
+        Frame::Binary(b) => wire::parse_binary(b)?,
+    };
+    answer_parsed(state, cluster, v, parsed).await
+}
+
+async fn answer_parsed(
+    state: &AppState,
+    cluster: &Cluster,
+    v: &VehicleHandle,
+    p: Parsed,
+) -> Result<Ack, FrameFailure> {
+    let ack = cluster.publish(v, &p.samples).await?;
+    let metrics = &state.metrics;
+    let refused = (ack.rejected_count + p.rejected.len()) as u64;
+    metrics.samples_rejected.fetch_add(refused, Relaxed);
+    Ok(p.finish(ack))
+}
+
+/// Where the vehicle resumes: its last sample processed here, or in a cluster the last in
+/// the stream, through whichever node it came.
+async fn resume_point(state: &AppState, v: &VehicleHandle) -> Result<Option<f64>, FrameFailure> {
+    match &state.cluster {
+        Some(c) => Ok(c.resume_point(v).await?),
+        None => Ok(v.status().last_t),
+    }
+}
+
 /// Post a batch of samples: a JSON array, or NDJSON (one sample a line). Each sample is
 /// accepted or refused on its own; the answer says which, and the resume point.
 #[utoipa::path(
@@ -109,11 +158,20 @@ async fn process(v: &VehicleHandle, mut p: Parsed) -> Result<Ack, Refused> {
     )
 )]
 pub async fn post_samples(
+    State(state): State<AppState>,
     Device(v): Device,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Json<Ack>, ApiError> {
     let parsed = wire::parse_json(&body?).map_err(|e| ApiError::BadRequest(e.to_string()))?;
-    Ok(Json(process(&v, parsed).await?))
+    let ack = match &state.cluster {
+        Some(c) => answer_parsed(&state, c, &v, parsed).await.map_err(|e| match e {
+            FrameFailure::Refused(r) => ApiError::from(r),
+            FrameFailure::Invalid(e) => ApiError::BadRequest(e.to_string()),
+            FrameFailure::Unavailable(why) => ApiError::Unavailable(why),
+        })?,
+        None => process(&v, parsed).await?,
+    };
+    Ok(Json(ack))
 }
 
 /// The vehicle's sample stream (WebSocket). Text frames: a sample or an array of them; binary
@@ -185,9 +243,16 @@ fn ingest_loop(
         let _permit = permit;
         // One live stream per vehicle: this one replaces any other, and is replaced in turn.
         let replaced = v.claim_stream();
+        let last_t = match resume_point(&state, &v).await {
+            Ok(t) => t,
+            Err(e) => {
+                socket::send_close(&mut socket, 1011, &e.to_string()).await;
+                return;
+            }
+        };
         let hello = VehicleMessage::Hello {
             vehicle: v.id.clone(),
-            last_t: v.status().last_t,
+            last_t,
         };
         if socket::send(&state, &mut socket, text(&hello))
             .await
@@ -221,8 +286,8 @@ fn ingest_loop(
                 }
             };
             let answered = match socket::received(&state, &mut socket, msg).await {
-                Received::Text(t) => frame(&v, Frame::Text(t.as_bytes())).await,
-                Received::Binary(b) => frame(&v, Frame::Binary(&b)).await,
+                Received::Text(t) => answer(&state, &v, Frame::Text(t.as_bytes())).await,
+                Received::Binary(b) => answer(&state, &v, Frame::Binary(&b)).await,
                 Received::Handled => continue,
                 Received::End => return,
             };
@@ -238,6 +303,10 @@ fn ingest_loop(
                 }
                 Err(FrameFailure::Refused(e @ Refused::OutOfService { .. })) => {
                     end(&state, &mut socket, pending, 1008, &e.to_string()).await;
+                    return;
+                }
+                Err(FrameFailure::Unavailable(why)) => {
+                    end(&state, &mut socket, pending, 1011, &why).await;
                     return;
                 }
             };

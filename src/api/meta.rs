@@ -21,6 +21,24 @@ pub struct Health {
     pub vehicles: usize,
     /// The database.
     pub database: DatabaseHealth,
+    /// This node of its cluster (`serve --cluster` only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cluster: Option<ClusterHealth>,
+}
+
+/// A cluster node's leases, as its last lease round left them (every third of the TTL).
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+pub struct ClusterHealth {
+    /// The node's id.
+    pub node: String,
+    /// It holds the lease of every partition it should among the live nodes. False for a
+    /// round or two after a node joins or leaves, while leases move; the node takes samples
+    /// either way.
+    pub leases_held: bool,
+    /// Partitions whose lease it holds.
+    pub partitions_owned: u64,
+    /// Partitions it should hold.
+    pub partitions_preferred: u64,
 }
 
 /// See [`Health`].
@@ -83,10 +101,20 @@ pub async fn healthz(State(state): State<AppState>) -> impl IntoResponse {
     } else {
         (StatusCode::SERVICE_UNAVAILABLE, HealthStatus::Degraded)
     };
+    let cluster = state.cluster.as_ref().map(|c| {
+        let (leases_held, partitions_owned, partitions_preferred) = c.health();
+        ClusterHealth {
+            node: c.config.node_id.clone(),
+            leases_held,
+            partitions_owned,
+            partitions_preferred,
+        }
+    });
     let body = Health {
         status,
         vehicles: state.fleet.len(),
         database,
+        cluster,
     };
     (code, Json(body))
 }
@@ -102,16 +130,17 @@ pub async fn healthz(State(state): State<AppState>) -> impl IntoResponse {
     responses((status = 200, description = "Prometheus text", body = String, content_type = "text/plain"))
 )]
 pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
-    (
-        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
-        state.metrics.render(Gauges {
-            vehicles: state.fleet.len(),
-            ingest_connections: state.in_use(&state.ingest_permits),
-            subscriber_connections: state.in_use(&state.subscriber_permits),
-            pool: state.store.pool_status(),
-            max_connections: state.connection_limit,
-        }),
-    )
+    let mut text = state.metrics.render(Gauges {
+        vehicles: state.fleet.len(),
+        ingest_connections: state.in_use(&state.ingest_permits),
+        subscriber_connections: state.in_use(&state.subscriber_permits),
+        pool: state.store.pool_status(),
+        max_connections: state.connection_limit,
+    });
+    if let Some(c) = &state.cluster {
+        c.render_metrics(&mut text);
+    }
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text)
 }
 
 /// This document: the OpenAPI 3.1 description of every endpoint (also at

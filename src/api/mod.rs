@@ -20,6 +20,7 @@ pub use ingest::{Frame, FrameFailure, encode_ack, frame};
 
 use crate::server::alarm_log::{Hub, Inbox};
 use crate::server::board::BoardHub;
+use crate::server::cluster::Cluster;
 use crate::server::fleet::Fleet;
 use crate::server::metrics::Metrics;
 use crate::server::store::Store;
@@ -96,6 +97,8 @@ pub struct Inner {
     pub cancel: CancellationToken,
     /// Serialises registrations, so that two PUTs of one id cannot both create it.
     pub registry: tokio::sync::Mutex<()>,
+    /// This node's cluster, when it is one of several (`serve --cluster`).
+    pub cluster: Option<Arc<Cluster>>,
 }
 
 impl Inner {

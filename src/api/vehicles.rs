@@ -5,7 +5,7 @@ use super::AppState;
 use super::error::ApiError;
 use super::extract::{Operator, hash_token, new_token};
 use super::vehicle_query::{ListParams, ListQuery};
-use crate::server::fleet::{DeleteError, VehicleStatus};
+use crate::server::fleet::{ActorSeed, DeleteError, Registration, VehicleStatus};
 use crate::server::recorder::TracePoint;
 use crate::server::store::VehicleRow;
 use crate::wire::VehicleConfig;
@@ -117,6 +117,41 @@ pub async fn put(
     let text = serde_json::to_string(&config).map_err(ApiError::internal)?;
     let now = crate::server::clock::now_rfc3339();
     let _guard = state.registry.lock().await;
+    if let Some(cluster) = &state.cluster {
+        // Every node hears of it from the registry bucket; the owner starts the detector.
+        let held = state.fleet.get(&id);
+        let (token, token_hash, created_at) = match &held {
+            Some(v) => (None, v.token_hash.clone(), v.status().created_at),
+            None => {
+                let token = new_token()?;
+                let hash = hash_token(&token);
+                (Some(token), hash, now.clone())
+            }
+        };
+        let row = VehicleRow {
+            id: id.clone(),
+            config: text,
+            token_hash,
+            created_at,
+        };
+        match held {
+            Some(_) => {
+                state.store.update_vehicle(&id, &row.config, &now).await?;
+            }
+            None => state.store.insert_vehicle(&row).await?,
+        }
+        let v = cluster.register(&state.fleet, &row).await?;
+        return Ok(match token {
+            Some(token) => {
+                let body = Registered {
+                    status: v.status(),
+                    token,
+                };
+                (StatusCode::CREATED, Json(body)).into_response()
+            }
+            None => (StatusCode::OK, Json(v.status())).into_response(),
+        });
+    }
     match state.fleet.get(&id) {
         Some(v) => {
             state.store.update_vehicle(&id, &text, &now).await?;
@@ -132,9 +167,14 @@ pub async fn put(
                 created_at: now,
             };
             state.store.insert_vehicle(&row).await?;
-            let v = state
-                .fleet
-                .spawn(&id, config, Ok(detector), row.token_hash, row.created_at);
+            let reg = Registration {
+                id: id.clone(),
+                config,
+                token_hash: row.token_hash,
+                created_at: row.created_at,
+                generation: 0,
+            };
+            let v = state.fleet.spawn(reg, Ok(detector), ActorSeed::default());
             let body = Registered {
                 status: v.status(),
                 token,
@@ -281,6 +321,11 @@ pub async fn delete(
         return Err(ApiError::NotFound(format!("no vehicle {id:?}")));
     }
     state.store.delete_vehicle(&id).await?;
+    if let Some(cluster) = &state.cluster {
+        // The owner clears its active alarms, here at once or when the registry tells it.
+        cluster.unregister(&state.fleet, &id).await?;
+        return Ok(StatusCode::NO_CONTENT);
+    }
     let Some(v) = state.fleet.remove(&id) else {
         return Err(ApiError::NotFound(format!("no vehicle {id:?}")));
     };

@@ -71,13 +71,13 @@ pub fn finish(report: &Report) -> Result<(), CliError> {
 
 /// How the commands stream: with a progress bar, printing each alarm as it arrives.
 pub fn connection(
-    server: String,
+    servers: Vec<String>,
     admin_token: Option<String>,
     pace: Pace,
     binary: bool,
 ) -> Connection {
     Connection {
-        server,
+        servers,
         admin_token,
         pace,
         binary,

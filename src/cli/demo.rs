@@ -55,7 +55,7 @@ pub fn demo(a: &DemoArgs) -> Result<(), CliError> {
         println!(
             "Paper swarm scenario: 5 UGVs in a triangle formation on a circle; actuator 2 of ugv2 and actuator 3 of ugv5 fail at 50 s.\n"
         );
-        let conn = connection(url, admin, pace, false);
+        let conn = connection(vec![url], admin, pace, false);
         let members = formation::paper_swarm(a.duration, a.seed);
         let outcome = tokio::select! {
             r = drive::run(conn, members) => Some(r),

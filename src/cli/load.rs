@@ -6,8 +6,10 @@ use clap::Args;
 
 #[derive(Args, Debug)]
 pub struct LoadArgs {
-    #[arg(long)]
-    pub server: String,
+    /// The server; repeat it for the nodes of a cluster (the vehicles are spread over them
+    /// round-robin).
+    #[arg(long, required = true)]
+    pub server: Vec<String>,
     #[arg(long, default_value_t = 100)]
     pub vehicles: usize,
     /// Samples per second per vehicle. Each vehicle controls at about 100 Hz (a whole multiple
@@ -37,7 +39,7 @@ pub struct LoadArgs {
 
 pub fn load(a: &LoadArgs) -> Result<(), CliError> {
     let opts = LoadOptions {
-        server: a.server.clone(),
+        servers: a.server.clone(),
         admin_token: std::env::var("UGV_FDI_ADMIN_TOKEN")
             .ok()
             .filter(|t| !t.is_empty()),

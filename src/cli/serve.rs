@@ -1,6 +1,7 @@
 //! `serve`: run the fleet server until SIGINT or SIGTERM.
 
 use super::CliError;
+use crate::server::cluster::ClusterConfig;
 use crate::server::connections::ConnectionLimits;
 use crate::server::notify::NotifyConfig;
 use crate::server::store::{DEFAULT_POOL_SIZE, Database};
@@ -72,6 +73,25 @@ pub struct ServeArgs {
     /// (default: http://BIND/).
     #[arg(long)]
     pub public_url: Option<String>,
+    /// Run as a node of a cluster on this NATS JetStream server (nats://HOST:PORT), with the
+    /// other nodes on the same --db (PostgreSQL). Any node takes any vehicle.
+    #[arg(long, value_name = "NATS_URL")]
+    pub cluster: Option<String>,
+    /// This node's name in the cluster (unique; A-Z a-z 0-9 _ -).
+    #[arg(long, requires = "cluster")]
+    pub node_id: Option<String>,
+    /// Partitions of the fleet; every node of a cluster must agree.
+    #[arg(long, default_value_t = 64, requires = "cluster", value_parser = clap::value_parser!(u32).range(1..=4096))]
+    pub partitions: u32,
+    /// Names the cluster's stream, buckets and subjects, so that clusters can share a NATS.
+    #[arg(long, default_value = "ugv-fdi", requires = "cluster")]
+    pub cluster_name: String,
+    /// Seconds a partition's lease lasts unrenewed: how long a dead node's vehicles wait.
+    #[arg(long, default_value_t = 6.0, requires = "cluster")]
+    pub lease_ttl: f64,
+    /// Seconds between an owner's snapshots of its vehicles: how much a new owner replays.
+    #[arg(long, default_value_t = 5.0, requires = "cluster")]
+    pub snapshot_every: f64,
 }
 
 pub fn init_logging() {
@@ -163,7 +183,35 @@ pub fn config(a: &ServeArgs) -> Result<ServerConfig, CliError> {
     c.notify
         .validate()
         .map_err(|e| CliError::Usage(e.to_string()))?;
+    c.cluster = cluster_config(a)?;
     Ok(c)
+}
+
+fn cluster_config(a: &ServeArgs) -> Result<Option<ClusterConfig>, CliError> {
+    let Some(url) = &a.cluster else {
+        return Ok(None);
+    };
+    let Some(node) = &a.node_id else {
+        return Err(CliError::Usage("--cluster needs --node-id NAME".into()));
+    };
+    if !matches!(a.db, Database::Postgres(_)) {
+        return Err(CliError::Usage(
+            "--cluster needs --db postgres://...: the nodes share one history".into(),
+        ));
+    }
+    for (flag, v) in [("--lease-ttl", a.lease_ttl), ("--snapshot-every", a.snapshot_every)] {
+        if !(v.is_finite() && (0.3..=600.0).contains(&v)) {
+            return Err(CliError::Usage(format!(
+                "{flag} must be 0.3 to 600 seconds; got {v}"
+            )));
+        }
+    }
+    let mut c = ClusterConfig::new(url, node);
+    c.name = a.cluster_name.clone();
+    c.partitions = a.partitions;
+    c.lease_ttl = Duration::from_secs_f64(a.lease_ttl);
+    c.snapshot_every = Duration::from_secs_f64(a.snapshot_every);
+    Ok(Some(c))
 }
 
 pub fn serve(a: &ServeArgs) -> Result<(), CliError> {

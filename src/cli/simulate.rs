@@ -8,9 +8,11 @@ use clap::Args;
 
 #[derive(Args, Debug)]
 pub struct SimulateArgs {
-    /// The server, e.g. http://127.0.0.1:8080.
-    #[arg(long)]
-    pub server: String,
+    /// The server, e.g. http://127.0.0.1:8080. Repeat it for the nodes of a cluster: the
+    /// vehicles are spread over them round-robin, and a vehicle whose node fails moves to the
+    /// next (resuming where the stream ends).
+    #[arg(long, required = true)]
+    pub server: Vec<String>,
     #[arg(long, default_value_t = 5)]
     pub vehicles: usize,
     #[arg(long, value_enum, default_value = "triangle")]

@@ -53,6 +53,9 @@ pub enum DriveError {
     /// The alarm subscription failed.
     #[error("alarm stream: {0}")]
     Alarms(ClientError),
+    /// No server to stream to.
+    #[error("no server given")]
+    NoServer,
     /// A streaming task panicked or was cancelled.
     #[error("a streaming task failed: {0}")]
     Task(#[from] tokio::task::JoinError),
@@ -178,7 +181,9 @@ pub async fn register(
 
 /// One vehicle's stream: where to, which samples, how fast.
 struct Streamer {
-    server: String,
+    /// Every server; the vehicle starts on `first` and moves to the next when one fails.
+    servers: Arc<Vec<String>>,
+    first: usize,
     id: String,
     token: String,
     samples: Vec<Sample>,
@@ -188,9 +193,22 @@ struct Streamer {
     sent: Arc<AtomicU64>,
 }
 
+/// Connection attempts a vehicle makes across its servers before giving up.
+const RECONNECTS: usize = 20;
+
+/// Whether another server may take the vehicle where this one failed: it was lost, is
+/// shutting down or could not reach its stream; not when it refused the vehicle.
+fn may_move(e: &ClientError) -> bool {
+    match e {
+        ClientError::Connect(_) | ClientError::Protocol(_) => true,
+        ClientError::Closed(c) => matches!(c.code, 1001 | 1005 | 1006 | 1011 | 1012 | 1013),
+    }
+}
+
 async fn stream_vehicle(v: Streamer) -> Result<(), DriveError> {
     let Streamer {
-        server,
+        servers,
+        first,
         id,
         token,
         samples,
@@ -203,9 +221,6 @@ async fn stream_vehicle(v: Streamer) -> Result<(), DriveError> {
         vehicle: id.clone(),
         source,
     };
-    let mut ws = VehicleStream::connect(&server, &id, &token, binary)
-        .await
-        .map_err(failed)?;
     // 10 samples (0.1 s at 100 Hz) a frame in paced mode; bigger frames when unpaced.
     let frame = if pace == Pace::AsFastAsPossible {
         100
@@ -213,26 +228,60 @@ async fn stream_vehicle(v: Streamer) -> Result<(), DriveError> {
         10
     };
     let t0 = samples.first().map_or(0.0, |s| s.t);
-    for chunk in samples.chunks(frame) {
-        // A log may hold a time that is not finite: send it at once (the server refuses it
-        // and says why) rather than compute a wait from it.
-        if let Pace::Speed(x) = pace
-            && let Ok(wait) =
-                Duration::try_from_secs_f64(((chunk[chunk.len() - 1].t - t0) / x).max(0.0))
-        {
-            tokio::time::sleep_until((start + wait).into()).await;
+    let mut server = first;
+    let mut moves = 0;
+    // Samples acknowledged: counted once, however often the vehicle reconnects.
+    let mut counted = 0;
+    'connect: loop {
+        let at = &servers[server % servers.len()];
+        let mut ws = match VehicleStream::connect(at, &id, &token, binary).await {
+            Ok(ws) => ws,
+            Err(e) if servers.len() > 1 && moves < RECONNECTS && may_move(&e) => {
+                moves += 1;
+                server += 1;
+                tokio::time::sleep(Duration::from_millis(100)).await;
+                continue;
+            }
+            Err(e) => return Err(failed(e)),
+        };
+        // The server says where the vehicle's samples end: no gap, no duplicate.
+        let from = match ws.resume_after {
+            Some(t) if moves > 0 => samples.iter().position(|s| s.t > t).unwrap_or(samples.len()),
+            _ => 0,
+        };
+        for (k, chunk) in samples[from..].chunks(frame).enumerate() {
+            // A log may hold a time that is not finite: send it at once (the server refuses it
+            // and says why) rather than compute a wait from it.
+            if let Pace::Speed(x) = pace
+                && let Ok(wait) =
+                    Duration::try_from_secs_f64(((chunk[chunk.len() - 1].t - t0) / x).max(0.0))
+            {
+                tokio::time::sleep_until((start + wait).into()).await;
+            }
+            let ack = match ws.send(chunk).await {
+                Ok(ack) => ack,
+                Err(e) if servers.len() > 1 && moves < RECONNECTS && may_move(&e) => {
+                    moves += 1;
+                    server += 1;
+                    continue 'connect;
+                }
+                Err(e) => return Err(failed(e)),
+            };
+            if !ack.rejected.is_empty() {
+                return Err(DriveError::Rejected {
+                    vehicle: id,
+                    rejected: ack.rejected,
+                });
+            }
+            let done = from + k * frame + chunk.len();
+            if done > counted {
+                sent.fetch_add((done - counted) as u64, Relaxed);
+                counted = done;
+            }
         }
-        let ack = ws.send(chunk).await.map_err(failed)?;
-        if !ack.rejected.is_empty() {
-            return Err(DriveError::Rejected {
-                vehicle: id,
-                rejected: ack.rejected,
-            });
-        }
-        sent.fetch_add(chunk.len() as u64, Relaxed);
+        ws.close().await;
+        return Ok(());
     }
-    ws.close().await;
-    Ok(())
 }
 
 /// One vehicle to stream: how to register it and what it sends.
@@ -247,8 +296,10 @@ pub struct Feed {
 
 /// Where to stream, how fast, and who hears the alarms.
 pub struct Connection {
-    /// The server's base URL.
-    pub server: String,
+    /// The servers' base URLs: the vehicles are spread over them round-robin, and move to
+    /// the next when theirs fails (the nodes of a cluster). The first registers them and
+    /// serves the alarm stream.
+    pub servers: Vec<String>,
     /// The operator token, unless the server is in development mode.
     pub admin_token: Option<String>,
     /// How fast.
@@ -308,14 +359,23 @@ pub async fn run(conn: Connection, members: Vec<Member>) -> Result<Report, Drive
 /// WebSockets, and collects their alarms from the alarm stream until it has been quiet.
 pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, DriveError> {
     let http = reqwest::Client::new();
-    let server = opts.server.trim_end_matches('/').to_string();
+    let servers: Arc<Vec<String>> = Arc::new(
+        opts.servers
+            .iter()
+            .map(|s| s.trim_end_matches('/').to_string())
+            .collect(),
+    );
+    let Some(server) = servers.first().cloned() else {
+        return Err(DriveError::NoServer);
+    };
     let admin = opts.admin_token.as_deref();
     let mut tokens = Vec::new();
     for f in &feeds {
         tokens.push(register(&http, &server, admin, &f.name, &f.config).await?);
     }
     let names: Vec<String> = feeds.iter().map(|f| f.name.clone()).collect();
-    let mut alarms_ws = AlarmStream::connect(&server, admin.unwrap_or(""), None)
+    let admin_token = admin.unwrap_or("").to_string();
+    let mut alarms_ws = AlarmStream::connect(&server, &admin_token, None)
         .await
         .map_err(DriveError::Alarms)?;
     let raised: Arc<Mutex<Vec<Alarm>>> = Arc::default();
@@ -325,8 +385,27 @@ pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, Driv
         let last_event = last_event.clone();
         let names = names.clone();
         let on_alarm = opts.on_alarm;
+        let servers = servers.clone();
         tokio::spawn(async move {
-            while let Ok(m) = alarms_ws.next_alarm().await {
+            let mut last_seq = None;
+            let mut at = 0;
+            loop {
+                let m = match alarms_ws.next_alarm().await {
+                    Ok(m) => m,
+                    // Its server failed: another takes the subscription on after the last
+                    // event seen (every node serves every event).
+                    Err(_) if servers.len() > 1 => {
+                        at += 1;
+                        let next = &servers[at % servers.len()];
+                        match AlarmStream::connect(next, &admin_token, last_seq).await {
+                            Ok(ws) => alarms_ws = ws,
+                            Err(_) => tokio::time::sleep(Duration::from_millis(100)).await,
+                        }
+                        continue;
+                    }
+                    Err(_) => break,
+                };
+                last_seq = Some(m.seq);
                 if !names.contains(&m.alarm.vehicle) {
                     continue;
                 }
@@ -359,9 +438,10 @@ pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, Driv
     let sent = Arc::new(AtomicU64::new(0));
     let start = Instant::now();
     let mut tasks = Vec::new();
-    for (f, token) in feeds.into_iter().zip(tokens) {
+    for (i, (f, token)) in feeds.into_iter().zip(tokens).enumerate() {
         tasks.push(tokio::spawn(stream_vehicle(Streamer {
-            server: server.clone(),
+            servers: servers.clone(),
+            first: i,
             id: f.name,
             token,
             samples: f.samples,

@@ -36,8 +36,9 @@ const DRAIN: Duration = Duration::from_secs(10);
 /// What to load the server with.
 #[derive(Debug, Clone)]
 pub struct LoadOptions {
-    /// The server's base URL.
-    pub server: String,
+    /// The servers' base URLs: vehicle k streams to server k mod n (the nodes of a
+    /// cluster); the first registers the vehicles and serves the alarm stream.
+    pub servers: Vec<String>,
     /// The operator token, unless the server is in development mode.
     pub admin_token: Option<String>,
     /// Streaming vehicles.
@@ -264,6 +265,9 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
     }
     let http = reqwest::Client::new();
     let admin = o.admin_token.as_deref();
+    let Some(first) = o.servers.first().cloned() else {
+        return Err(LoadError::Options);
+    };
     let names: Vec<String> = (1..=o.vehicles).map(|k| format!("load-{k:05}")).collect();
     let mut tokens = Vec::with_capacity(o.vehicles);
     let cfg = VehicleConfig {
@@ -272,7 +276,7 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
         ..VehicleConfig::default()
     };
     for n in &names {
-        tokens.push(super::drive::register(&http, &o.server, admin, n, &cfg).await?);
+        tokens.push(super::drive::register(&http, &first, admin, n, &cfg).await?);
     }
     let frames = Arc::new(frames(&o));
     let faulty: Vec<bool> = (0..o.vehicles)
@@ -281,7 +285,7 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
     let onsets: Arc<Mutex<HashMap<String, Instant>>> = Arc::default();
     let alarm_latencies: Arc<Mutex<Vec<f64>>> = Arc::default();
 
-    let mut alarms = AlarmStream::connect(&o.server, admin.unwrap_or(""), None)
+    let mut alarms = AlarmStream::connect(&first, admin.unwrap_or(""), None)
         .await
         .map_err(DriveError::Alarms)?;
     let collector = {
@@ -311,7 +315,8 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
         let frames = frames.clone();
         let totals = totals.clone();
         let onsets = onsets.clone();
-        let (server, name, binary, batch) = (o.server.clone(), name.clone(), o.binary, o.batch);
+        let server = o.servers[k % o.servers.len()].clone();
+        let (name, binary, batch) = (name.clone(), o.binary, o.batch);
         let ack_every = o.ack_every;
         let faulted = faulty[k];
         let place = formation_offset(k, o.vehicles, o.spacing);
@@ -481,7 +486,7 @@ mod tests {
     #[test]
     fn a_vehicle_elsewhere_raises_the_same_alarms_at_the_same_times() {
         let o = LoadOptions {
-            server: String::new(),
+            servers: vec![String::new()],
             admin_token: None,
             vehicles: 1,
             rate: 20.0,

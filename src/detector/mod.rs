@@ -463,36 +463,12 @@ impl Detector {
     /// What the bank does with this sample: refuse it, restart on it, or step to it.
     #[inline(always)]
     fn admit(&self, s: &Sample) -> Result<Admit, SampleError> {
-        if !s.is_finite() {
-            return Err(SampleError::NotFinite);
-        }
-        self.config.limits.check(s)?;
-        let Some(p) = self.prev else {
-            return Ok(Admit::Restart(Restart::Start));
-        };
-        let dt = s.t - p.t;
-        let gap = self.config.gap_limit;
-        if dt <= 0.0 {
-            // A small step back is a reordered sample; a large one, a clock that was reset.
-            return if -dt > gap {
-                Ok(Admit::Restart(Restart::ClockReset))
-            } else {
-                Err(SampleError::TimeNotIncreasing)
-            };
-        }
-        if dt > CLOCK_JUMP {
-            return Ok(Admit::Restart(Restart::ClockReset));
-        }
-        if dt > gap {
-            // After a gap (including a run of refused samples) the previous position says
-            // nothing about this one: it may have been the glitch.
-            return Ok(Admit::Restart(Restart::Gap));
-        }
-        let max_speed = self.config.threshold_model.max_speed;
-        self.config
-            .limits
-            .check_jump([p.y[0], p.y[1]], [s.y[0], s.y[1]], dt, max_speed)?;
-        Ok(Admit::Step(p, dt))
+        let last = self.prev.map(|p| (p.t, [p.y[0], p.y[1]]));
+        Ok(match (admit(&self.config, last, s)?, self.prev) {
+            (None, Some(p)) => Admit::Step(p, s.t - p.t),
+            (Some(why), _) => Admit::Restart(why),
+            (None, None) => Admit::Restart(Restart::Start),
+        })
     }
 
     /// Feeds one sample. A refused sample leaves the detector exactly as it was.
@@ -677,6 +653,48 @@ impl Detector {
         self.block_norm = self.bank.design().position_block().norm();
         self.update_schedule();
     }
+}
+
+/// Whether a detector with `config` takes `s` after `last` (the time and position of the last
+/// sample it took), and whether the sample restarts its bank (`Some`) or steps it (`None`):
+/// every check of [`Detector::push`], without the bank. The cluster's ingest answers a vehicle
+/// with it, before the detector on another node sees the sample, and must answer the same.
+#[inline(always)]
+pub fn admit(
+    config: &DetectorConfig,
+    last: Option<(f64, [f64; 2])>,
+    s: &Sample,
+) -> Result<Option<Restart>, SampleError> {
+    if !s.is_finite() {
+        return Err(SampleError::NotFinite);
+    }
+    config.limits.check(s)?;
+    let Some((t, position)) = last else {
+        return Ok(Some(Restart::Start));
+    };
+    let dt = s.t - t;
+    let gap = config.gap_limit;
+    if dt <= 0.0 {
+        // A small step back is a reordered sample; a large one, a clock that was reset.
+        return if -dt > gap {
+            Ok(Some(Restart::ClockReset))
+        } else {
+            Err(SampleError::TimeNotIncreasing)
+        };
+    }
+    if dt > CLOCK_JUMP {
+        return Ok(Some(Restart::ClockReset));
+    }
+    if dt > gap {
+        // After a gap (including a run of refused samples) the previous position says
+        // nothing about this one: it may have been the glitch.
+        return Ok(Some(Restart::Gap));
+    }
+    let max_speed = config.threshold_model.max_speed;
+    config
+        .limits
+        .check_jump(position, [s.y[0], s.y[1]], dt, max_speed)?;
+    Ok(None)
 }
 
 /// What [`Detector::admit`] decided.

@@ -10,7 +10,7 @@
 use super::alarm_log::{CommitError, Request};
 use super::fleet::{ActorContext, VehicleStatus};
 use super::recorder::{Recorder, TracePoint};
-use super::store::Change;
+use super::store::{Change, StreamPosition};
 use crate::alarm::AlarmKind;
 use crate::detector::{AlarmEvent, Detector, Restart, Transition};
 use crate::dynamics::Sample;
@@ -33,7 +33,17 @@ pub(super) enum Message {
         samples: Vec<Sample>,
         /// Items of the frame that did not parse as samples: refused, and counted here.
         unparsed: usize,
-        reply: oneshot::Sender<Result<Ack, Refused>>,
+        /// The cluster stream's sequence of the message the samples came in.
+        origin: Option<u64>,
+        /// `None`: nobody waits (the cluster's stream acked the vehicle already).
+        reply: Option<oneshot::Sender<Result<Ack, Refused>>>,
+    },
+    Snapshot {
+        reply: oneshot::Sender<Option<VehicleSnapshot>>,
+    },
+    /// Commit every change made, snapshot, and end.
+    Release {
+        reply: oneshot::Sender<Option<VehicleSnapshot>>,
     },
     Reconfigure {
         config: Box<VehicleConfig>,
@@ -50,8 +60,27 @@ pub(super) enum Message {
     },
 }
 
+/// A vehicle's watch as bytes: its detector and where it stands in the cluster's stream, what
+/// a node that takes its partition over restores ([`Detector::restore`]).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct VehicleSnapshot {
+    /// The registration the detector was built for.
+    pub generation: u64,
+    /// The stream sequence of the last message the detector has taken in.
+    pub applied: u64,
+    /// Samples accepted since the vehicle was (re)registered.
+    pub samples_processed: u64,
+    /// Samples refused since the vehicle was (re)registered.
+    pub samples_rejected: u64,
+    /// [`Detector::snapshot`].
+    pub detector: Vec<u8>,
+}
+
 pub(super) struct Actor {
     id: String,
+    generation: u64,
+    /// The stream sequence of the last message taken in (0: none, or not in a cluster).
+    applied: u64,
     /// The detector, or why the configuration cannot build one (out of service).
     detector: Result<Detector, ConfigProblem>,
     status: Arc<Mutex<VehicleStatus>>,
@@ -84,12 +113,16 @@ fn change_for(vehicle: &str, e: &AlarmEvent, recorder: &mut Recorder) -> Change 
 impl Actor {
     pub(super) fn new(
         id: String,
+        generation: u64,
         detector: Result<Detector, ConfigProblem>,
+        applied: u64,
         status: Arc<Mutex<VehicleStatus>>,
         ctx: ActorContext,
     ) -> Self {
         Self {
             id,
+            generation,
+            applied,
             detector,
             status,
             ctx,
@@ -157,15 +190,61 @@ impl Actor {
         }
     }
 
+    /// [`Self::flush`], then waits until the last change is committed: the log commits in
+    /// order, so everything before it is too.
+    async fn flush_committed(&mut self) {
+        let Some(last) = self.outbox.pop_back() else {
+            return;
+        };
+        self.flush().await;
+        let (req, done) = Request::with_reply(last);
+        if self.ctx.alarms.send(req).await.is_ok() {
+            let _ = done.await;
+        }
+    }
+
+    fn snapshot(&self) -> Option<VehicleSnapshot> {
+        let det = self.detector.as_ref().ok()?;
+        let detector = match det.snapshot() {
+            Ok(bytes) => bytes,
+            Err(e) => {
+                tracing::error!("vehicle {}: its detector does not snapshot: {e}", self.id);
+                return None;
+            }
+        };
+        let s = self.status();
+        Some(VehicleSnapshot {
+            generation: self.generation,
+            applied: self.applied,
+            samples_processed: s.samples_processed,
+            samples_rejected: s.samples_rejected,
+            detector,
+        })
+    }
+
     async fn handle(&mut self, m: Message) -> std::ops::ControlFlow<()> {
         match m {
             Message::Samples {
                 samples,
                 unparsed,
+                origin,
                 reply,
             } => {
-                let r = self.process(&samples, unparsed);
-                let _ = reply.send(r);
+                let r = match origin {
+                    Some(seq) if seq <= self.applied => Ok(Ack::default()),
+                    _ => self.process(&samples, unparsed, origin),
+                };
+                if let Some(reply) = reply {
+                    let _ = reply.send(r);
+                }
+            }
+            Message::Snapshot { reply } => {
+                let _ = reply.send(self.snapshot());
+            }
+            Message::Release { reply } => {
+                self.flush_committed().await;
+                let _ = reply.send(self.snapshot());
+                return std::ops::ControlFlow::Break(());
             }
             Message::Reconfigure {
                 config,
@@ -203,7 +282,12 @@ impl Actor {
         std::ops::ControlFlow::Continue(())
     }
 
-    fn process(&mut self, samples: &[Sample], unparsed: usize) -> Result<Ack, Refused> {
+    fn process(
+        &mut self,
+        samples: &[Sample],
+        unparsed: usize,
+        origin: Option<u64>,
+    ) -> Result<Ack, Refused> {
         let det = match &mut self.detector {
             Ok(d) => d,
             Err(reason) => {
@@ -215,6 +299,7 @@ impl Actor {
         };
         let metrics = &self.ctx.metrics;
         let mut ack = Ack::default();
+        let mut events = 0u32;
         let start = std::time::Instant::now();
         for (index, s) in samples.iter().enumerate() {
             match det.push(s) {
@@ -255,6 +340,20 @@ impl Actor {
                     }
                     for e in step.events.iter() {
                         let change = change_for(&self.id, &e, &mut self.recorder);
+                        // From the cluster's stream, a detector's change is committed once
+                        // at its place, however many owners replay it.
+                        let change = match origin {
+                            Some(seq) => {
+                                let index = events;
+                                events += 1;
+                                Change::Sequenced {
+                                    vehicle: self.id.clone(),
+                                    origin: StreamPosition { seq, index },
+                                    change: Box::new(change),
+                                }
+                            }
+                            None => change,
+                        };
                         self.outbox.push_back(change);
                     }
                 }
@@ -273,6 +372,9 @@ impl Actor {
         let refused = (ack.rejected_count + unparsed) as u64;
         metrics.samples_rejected.fetch_add(refused, Relaxed);
         ack.last_t = det.last_time();
+        if let Some(seq) = origin {
+            self.applied = seq;
+        }
         self.last_seen = Instant::now();
         let recovered = self.stale && ack.accepted > 0;
         if recovered {
@@ -322,11 +424,12 @@ mod tests {
             cancel: Default::default(),
             stale_after: std::time::Duration::from_secs(1),
             queue: 4,
+            node: None,
         };
         let config = VehicleConfig::default();
         let det = config.detector().unwrap();
         let status = VehicleStatus::new("v", config, String::new(), Ok(&det));
-        let actor = Actor::new("v".into(), Ok(det), Arc::new(Mutex::new(status)), ctx);
+        let actor = Actor::new("v".into(), 0, Ok(det), 0, Arc::new(Mutex::new(status)), ctx);
         let actor_size = size_of_val(&actor);
         let (_tx, rx) = mpsc::channel(4);
         let task = actor.run(rx);

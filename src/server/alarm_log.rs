@@ -7,6 +7,7 @@
 //! its own is rolled back alone (a savepoint each), logged, counted and answered, and the rest
 //! of its batch commits.
 
+use super::cluster::Cluster;
 use super::metrics::Metrics;
 use super::store::{Change, Store, StoreError};
 use crate::alarm::Entry;
@@ -82,6 +83,7 @@ pub async fn run(
     hub: Hub,
     metrics: Arc<Metrics>,
     cancel: CancellationToken,
+    cluster: Option<Arc<Cluster>>,
 ) {
     let mut batch = Vec::with_capacity(BATCH);
     while rx.recv_many(&mut batch, BATCH).await > 0 {
@@ -104,6 +106,9 @@ pub async fn run(
                                 };
                                 // No subscriber is not an error.
                                 let _ = hub.send(Arc::new(e.clone()));
+                            }
+                            if let Some(c) = &cluster {
+                                c.publish_alarms(&entries).await;
                             }
                             Ok(entries)
                         }
@@ -192,6 +197,7 @@ mod tests {
             hub,
             metrics.clone(),
             CancellationToken::new(),
+            None,
         ));
         Log {
             tx,

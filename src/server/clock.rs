@@ -46,6 +46,12 @@ pub fn format_unix_millis(ms: i64) -> String {
 
 /// Accepts what [`format_unix_millis`] produces and the same without fraction or with `+00:00`.
 pub fn is_rfc3339_utc(text: &str) -> bool {
+    parse_rfc3339_utc(text).is_some()
+}
+
+/// The instant of an RFC 3339 UTC text that [`is_rfc3339_utc`] accepts, to the millisecond
+/// (a leap second is the second before it).
+pub fn parse_rfc3339_utc(text: &str) -> Option<SystemTime> {
     let b = text.as_bytes();
     let number = |r: std::ops::Range<usize>| -> Option<u32> {
         let d = b.get(r)?;
@@ -53,47 +59,63 @@ pub fn is_rfc3339_utc(text: &str) -> bool {
             .all(u8::is_ascii_digit)
             .then(|| d.iter().fold(0, |n, c| n * 10 + u32::from(c - b'0')))
     };
-    let fields = (|| {
-        let sep = [(4, b'-'), (7, b'-'), (10, b'T'), (13, b':'), (16, b':')];
-        if !sep.iter().all(|&(i, c)| b.get(i) == Some(&c)) {
-            return None;
-        }
-        Some((
-            number(0..4)?,
-            number(5..7)?,
-            number(8..10)?,
-            number(11..13)?,
-            number(14..16)?,
-            number(17..19)?,
-        ))
-    })();
-    let Some((year, month, day, hour, minute, second)) = fields else {
-        return false;
-    };
+    let sep = [(4, b'-'), (7, b'-'), (10, b'T'), (13, b':'), (16, b':')];
+    if !sep.iter().all(|&(i, c)| b.get(i) == Some(&c)) {
+        return None;
+    }
+    let (year, month, day) = (number(0..4)?, number(5..7)?, number(8..10)?);
+    let (hour, minute, second) = (number(11..13)?, number(14..16)?, number(17..19)?);
     let leap = year % 4 == 0 && (year % 100 != 0 || year % 400 == 0);
     let days = match month {
         1 | 3 | 5 | 7 | 8 | 10 | 12 => 31,
         4 | 6 | 9 | 11 => 30,
         2 if leap => 29,
         2 => 28,
-        _ => return false,
+        _ => return None,
     };
     // Seconds up to 60: RFC 3339 allows a leap second.
     if !(1..=days).contains(&day) || hour > 23 || minute > 59 || second > 60 {
-        return false;
+        return None;
     }
     let rest = &text[19..];
-    let rest = match rest.strip_prefix('.') {
+    let (millis, rest) = match rest.strip_prefix('.') {
         Some(f) => {
             let digits = f.bytes().take_while(u8::is_ascii_digit).count();
             if !(1..=9).contains(&digits) {
-                return false;
+                return None;
             }
-            &f[digits..]
+            let ms = f.bytes().chain(std::iter::repeat(b'0')).take(3);
+            let ms = ms.fold(0u64, |n, c| n * 10 + u64::from(c - b'0'));
+            (ms, &f[digits..])
         }
-        None => rest,
+        None => (0, rest),
     };
-    rest == "Z" || rest == "+00:00"
+    if rest != "Z" && rest != "+00:00" {
+        return None;
+    }
+    // Days from civil (proleptic Gregorian), the inverse of `format_unix_millis`.
+    let (y, m) = (i64::from(year) - i64::from(month <= 2), i64::from(month));
+    let era = y.div_euclid(400);
+    let yoe = y - era * 400;
+    let mp = (m + 9) % 12;
+    let doy = (153 * mp + 2) / 5 + i64::from(day) - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    let days = era * 146_097 + doe - 719_468;
+    let secs = days * 86_400 + i64::from(hour * 3600 + minute * 60 + second.min(59));
+    let ms = u64::try_from(secs).ok()? * 1000 + millis;
+    Some(UNIX_EPOCH + std::time::Duration::from_millis(ms))
+}
+
+/// Reads what [`serialize_rfc3339`] wrote.
+pub fn deserialize_rfc3339<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<Option<SystemTime>, D::Error> {
+    let text: Option<String> = serde::Deserialize::deserialize(d)?;
+    text.map(|t| {
+        parse_rfc3339_utc(&t)
+            .ok_or_else(|| serde::de::Error::custom(format!("not an RFC 3339 UTC time: {t:?}")))
+    })
+    .transpose()
 }
 
 #[cfg(test)]
@@ -115,6 +137,12 @@ mod tests {
         assert!(is_rfc3339_utc(&now_rfc3339()));
         assert!(!is_rfc3339_utc("yesterday"));
         assert!(is_rfc3339_utc("2024-02-29T23:59:60.5+00:00"));
+        for ms in [0, 951_782_400_123, 1_797_146_169_000, 1_797_146_169_999] {
+            let back = parse_rfc3339_utc(&format_unix_millis(ms)).unwrap();
+            assert_eq!(back, UNIX_EPOCH + std::time::Duration::from_millis(ms as u64));
+        }
+        let t = parse_rfc3339_utc("2026-12-13T07:16:09.5+00:00").unwrap();
+        assert_eq!(t, UNIX_EPOCH + std::time::Duration::from_millis(1_797_146_169_500));
         for impossible in [
             "2026-13-45T99:99:99Z",
             "2026-00-10T00:00:00Z",

@@ -2,16 +2,17 @@
 //! (Alice Ryhl's "Actors with Tokio"). The registry's lock is held only to look up, insert or
 //! remove a handle, never while a sample is processed; a connection resolves its handle once.
 
-use super::actor::{self, Message};
+use super::actor::{self, Message, VehicleSnapshot};
 use super::alarm_log::{CommitError, Inbox};
 use super::metrics::Metrics;
 use super::recorder::TracePoint;
+use super::store::VehicleRow;
 use crate::alarm::AlarmKind;
 use crate::detector::{Detector, FrictionStatus};
 use crate::dynamics::Sample;
 use crate::parameters::InvalidParameter;
 use crate::wire::{Ack, VehicleConfig};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, RwLock};
 use std::time::Duration;
@@ -20,7 +21,7 @@ use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
 /// What the operator sees of a vehicle's life.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum VehicleState {
     /// Not armed yet: just registered, after a gap, or still estimating friction.
@@ -90,15 +91,19 @@ impl std::str::FromStr for VehicleState {
     }
 }
 
-/// Live status, written by the vehicle's actor and copied by readers.
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+/// Live status, written by the vehicle's actor and copied by readers (in a cluster, read back
+/// from what the owner published).
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct VehicleStatus {
     /// The vehicle's id.
     pub id: String,
     /// Where it is in its life.
     pub state: VehicleState,
     /// Server time it entered that state (RFC 3339): since registration, or the last change.
-    #[serde(serialize_with = "super::clock::serialize_rfc3339")]
+    #[serde(
+        serialize_with = "super::clock::serialize_rfc3339",
+        deserialize_with = "super::clock::deserialize_rfc3339"
+    )]
     #[schema(value_type = Option<String>, format = DateTime)]
     pub state_since: Option<std::time::SystemTime>,
     /// Why it is out of service.
@@ -123,7 +128,10 @@ pub struct VehicleStatus {
     /// Vehicle time of the latest sample processed.
     pub last_t: Option<f64>,
     /// Server time of the latest batch (RFC 3339).
-    #[serde(serialize_with = "super::clock::serialize_rfc3339")]
+    #[serde(
+        serialize_with = "super::clock::serialize_rfc3339",
+        deserialize_with = "super::clock::deserialize_rfc3339"
+    )]
     #[schema(value_type = Option<String>, format = DateTime)]
     pub last_seen_at: Option<std::time::SystemTime>,
     /// Samples accepted since the vehicle was (re)registered.
@@ -136,6 +144,9 @@ pub struct VehicleStatus {
     pub config: VehicleConfig,
     /// Server time of the first registration.
     pub created_at: String,
+    /// In a cluster, the node whose actor processes the vehicle.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub processed_by: Option<String>,
 }
 
 impl VehicleStatus {
@@ -168,6 +179,7 @@ impl VehicleStatus {
             position: None,
             config,
             created_at,
+            processed_by: None,
         };
         if let Ok(d) = det {
             s.observe(d, false);
@@ -234,13 +246,72 @@ pub enum Refused {
     },
 }
 
-/// A registered vehicle: who it is, and the mailbox of its actor.
+/// Who a vehicle is, as registered.
+#[derive(Debug, Clone)]
+pub struct Registration {
+    /// The vehicle's id.
+    pub id: String,
+    /// What it was registered with.
+    pub config: VehicleConfig,
+    /// SHA-256 of its device token, hex.
+    pub token_hash: String,
+    /// Server time of the first registration.
+    pub created_at: String,
+    /// Which registration of the id this is: the cluster registry's revision of it (0 on a
+    /// single node). Samples sent under an earlier one belong to a detector that is gone.
+    pub generation: u64,
+}
+
+impl Registration {
+    /// The registration a stored row describes, and the detector its configuration builds
+    /// (or why it cannot: the vehicle is then out of service, and says so in the log).
+    pub fn of_row(row: VehicleRow, generation: u64) -> (Self, Result<Detector, ConfigProblem>) {
+        let (config, detector) = match serde_json::from_str::<VehicleConfig>(&row.config) {
+            Ok(cfg) => {
+                let det = cfg.detector().map_err(ConfigProblem::from);
+                (cfg, det)
+            }
+            Err(e) => (
+                VehicleConfig::default(),
+                Err(ConfigProblem::Unparseable(e.to_string())),
+            ),
+        };
+        if let Err(why) = &detector {
+            tracing::error!("vehicle {} is out of service: {why}", row.id);
+        }
+        let reg = Registration {
+            id: row.id,
+            config,
+            token_hash: row.token_hash,
+            created_at: row.created_at,
+            generation,
+        };
+        (reg, detector)
+    }
+}
+
+/// Where a restored actor starts: what the vehicle's snapshot carried besides its detector.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ActorSeed {
+    /// The stream sequence of the last message the detector has taken in.
+    pub applied: u64,
+    /// Samples accepted since the vehicle was (re)registered.
+    pub samples_processed: u64,
+    /// Samples refused since the vehicle was (re)registered.
+    pub samples_rejected: u64,
+}
+
+/// A registered vehicle: who it is, and the mailbox of its actor. In a cluster, a vehicle
+/// processed on another node has a mirror here: its status as the owner last published it,
+/// and a mailbox that is closed.
 #[derive(Debug)]
 pub struct VehicleHandle {
     /// The vehicle's id.
     pub id: String,
     /// SHA-256 of its device token, hex.
     pub token_hash: String,
+    /// See [`Registration::generation`].
+    pub generation: u64,
     tx: mpsc::Sender<Message>,
     status: Arc<Mutex<VehicleStatus>>,
     /// Cancelled when a newer stream of this vehicle takes over.
@@ -269,11 +340,61 @@ impl VehicleHandle {
             .send(Message::Samples {
                 samples,
                 unparsed,
-                reply,
+                origin: None,
+                reply: Some(reply),
             })
             .await
             .map_err(|_| gone())?;
         rx.await.map_err(|_| gone())?
+    }
+
+    /// Queues the samples of the cluster's stream message `seq` for the actor, without
+    /// waiting for it: what the message caused is committed at its place in the stream, and
+    /// a message at or before the last one the detector took in is skipped.
+    pub async fn feed(&self, samples: Vec<Sample>, seq: u64) -> Result<(), Refused> {
+        let msg = Message::Samples {
+            samples,
+            unparsed: 0,
+            origin: Some(seq),
+            reply: None,
+        };
+        self.tx
+            .send(msg)
+            .await
+            .map_err(|_| Refused::Gone(self.id.clone()))
+    }
+
+    /// The actor's state as bytes, after everything queued before.
+    pub async fn snapshot(&self) -> Result<Option<VehicleSnapshot>, Refused> {
+        let (reply, rx) = oneshot::channel();
+        let gone = || Refused::Gone(self.id.clone());
+        self.tx
+            .send(Message::Snapshot { reply })
+            .await
+            .map_err(|_| gone())?;
+        rx.await.map_err(|_| gone())
+    }
+
+    /// Ends the actor after everything queued before, once every alarm change it made is
+    /// committed: its partition moves to another node, which carries on from the snapshot.
+    pub async fn release(&self) -> Result<Option<VehicleSnapshot>, Refused> {
+        let (reply, rx) = oneshot::channel();
+        let gone = || Refused::Gone(self.id.clone());
+        self.tx
+            .send(Message::Release { reply })
+            .await
+            .map_err(|_| gone())?;
+        rx.await.map_err(|_| gone())
+    }
+
+    /// Whether the vehicle's actor runs here (not a mirror, not ended).
+    pub fn is_local(&self) -> bool {
+        !self.tx.is_closed()
+    }
+
+    /// Replaces a mirror's status with the owner's newest.
+    pub fn mirror_status(&self, status: VehicleStatus) {
+        *self.status.lock().unwrap_or_else(|e| e.into_inner()) = status;
     }
 
     /// Replaces the vehicle's configuration and detector, in order with its samples.
@@ -355,6 +476,8 @@ pub struct ActorContext {
     pub stale_after: Duration,
     /// Capacity of each vehicle's mailbox.
     pub queue: usize,
+    /// In a cluster, this node's id.
+    pub node: Option<String>,
 }
 
 #[derive(Default)]
@@ -416,35 +539,59 @@ impl Fleet {
 
     /// Starts the actor of a vehicle and registers its handle. `detector` is the detector its
     /// configuration built, or why it could not: the vehicle is then out of service, visibly.
+    /// `seed`: where a detector restored from a snapshot left off.
     pub fn spawn(
         &self,
-        id: &str,
-        config: VehicleConfig,
+        reg: Registration,
         detector: Result<Detector, ConfigProblem>,
-        token_hash: String,
-        created_at: String,
+        seed: ActorSeed,
     ) -> Arc<VehicleHandle> {
-        let status = Arc::new(Mutex::new(VehicleStatus::new(
-            id,
-            config,
-            created_at,
-            detector.as_ref(),
-        )));
+        let mut status = VehicleStatus::new(&reg.id, reg.config, reg.created_at, detector.as_ref());
+        status.samples_processed = seed.samples_processed;
+        status.samples_rejected = seed.samples_rejected;
+        status.processed_by = self.ctx.node.clone();
+        let status = Arc::new(Mutex::new(status));
         let (tx, rx) = mpsc::channel(self.ctx.queue);
-        let actor = actor::Actor::new(id.to_string(), detector, status.clone(), self.ctx.clone());
+        let actor = actor::Actor::new(
+            reg.id.clone(),
+            reg.generation,
+            detector,
+            seed.applied,
+            status.clone(),
+            self.ctx.clone(),
+        );
         self.ctx.tasks.spawn(actor.run(rx));
-        let handle = Arc::new(VehicleHandle {
-            id: id.to_string(),
-            token_hash: token_hash.clone(),
+        self.insert(VehicleHandle {
+            id: reg.id,
+            token_hash: reg.token_hash,
+            generation: reg.generation,
             tx,
             status,
             stream: Mutex::new(CancellationToken::new()),
-        });
+        })
+    }
+
+    /// Registers a vehicle whose actor runs on another node, showing `status`.
+    pub fn mirror(&self, reg: &Registration, status: VehicleStatus) -> Arc<VehicleHandle> {
+        let (tx, _) = mpsc::channel(1);
+        self.insert(VehicleHandle {
+            id: reg.id.clone(),
+            token_hash: reg.token_hash.clone(),
+            generation: reg.generation,
+            tx,
+            status: Arc::new(Mutex::new(status)),
+            stream: Mutex::new(CancellationToken::new()),
+        })
+    }
+
+    fn insert(&self, handle: VehicleHandle) -> Arc<VehicleHandle> {
+        let handle = Arc::new(handle);
         let mut r = self.write();
-        if let Some(old) = r.by_id.insert(id.to_string(), handle.clone()) {
+        if let Some(old) = r.by_id.insert(handle.id.clone(), handle.clone()) {
             r.by_token.remove(&old.token_hash);
         }
-        r.by_token.insert(token_hash, id.to_string());
+        r.by_token
+            .insert(handle.token_hash.clone(), handle.id.clone());
         handle
     }
 

@@ -8,6 +8,7 @@
 pub(crate) mod actor;
 pub mod alarm_log;
 pub mod board;
+pub mod cluster;
 pub mod clock;
 pub mod connections;
 pub mod feed;
@@ -18,9 +19,8 @@ pub mod recorder;
 pub mod store;
 
 use crate::api::{self, ApiConfig, AppState, Inner};
-use crate::wire::VehicleConfig;
 use connections::ConnectionLimits;
-use fleet::{ActorContext, ConfigProblem, Fleet};
+use fleet::{ActorContext, ActorSeed, Fleet, Registration};
 use metrics::Metrics;
 use std::future::Future;
 use std::sync::Arc;
@@ -54,6 +54,8 @@ pub struct ServerConfig {
     pub alarm_queue: usize,
     /// Where alarms are sent (Alertmanager, webhooks).
     pub notify: notify::NotifyConfig,
+    /// A node of a cluster (`serve --cluster`), or the single server.
+    pub cluster: Option<cluster::ClusterConfig>,
 }
 
 impl Default for ServerConfig {
@@ -72,6 +74,7 @@ impl Default for ServerConfig {
                 alertmanager_resend: Duration::from_secs(60),
                 ..notify::NotifyConfig::default()
             },
+            cluster: None,
         }
     }
 }
@@ -93,6 +96,12 @@ pub enum ServerError {
     /// The notifications cannot be set up.
     #[error(transparent)]
     Notify(#[from] notify::NotifyError),
+    /// The cluster could not be joined.
+    #[error("cluster: {0}")]
+    Cluster(#[from] cluster::ClusterError),
+    /// The nodes of a cluster share one history.
+    #[error("a cluster keeps its history in PostgreSQL: --db postgres://..., not {0}")]
+    ClusterNeedsPostgres(Database),
 }
 
 /// A server that has opened its store, restored its vehicles and started its actors and
@@ -120,6 +129,15 @@ impl Server {
             Store::open_migrated(&config.db, config.db_pool).await
         }
         .map_err(db_error)?;
+        let cluster = match &config.cluster {
+            Some(c) => {
+                if !matches!(config.db, Database::Postgres(_)) {
+                    return Err(ServerError::ClusterNeedsPostgres(config.db.clone()));
+                }
+                Some(Arc::new(cluster::Cluster::connect(c.clone()).await?))
+            }
+            None => None,
+        };
         let metrics = Arc::new(Metrics::default());
         let cancel = CancellationToken::new();
         let tasks = TaskTracker::new();
@@ -132,6 +150,7 @@ impl Server {
             hub.clone(),
             metrics.clone(),
             cancel.clone(),
+            cluster.clone(),
         ));
 
         let fleet = Arc::new(Fleet::new(ActorContext {
@@ -141,25 +160,31 @@ impl Server {
             cancel: cancel.clone(),
             stale_after: config.stale_after,
             queue: config.vehicle_queue,
+            node: config.cluster.as_ref().map(|c| c.node_id.clone()),
         }));
-        for row in store.vehicles().await.map_err(db_error)? {
-            // A restarted server starts each detector afresh: the vehicle is initializing
-            // again. A configuration that no longer builds one keeps the vehicle out of
-            // service, visibly.
-            let (cfg, detector) = match serde_json::from_str::<VehicleConfig>(&row.config) {
-                Ok(cfg) => {
-                    let det = cfg.detector().map_err(ConfigProblem::from);
-                    (cfg, det)
-                }
-                Err(e) => (
-                    VehicleConfig::default(),
-                    Err(ConfigProblem::Unparseable(e.to_string())),
-                ),
-            };
-            if let Err(why) = &detector {
-                tracing::error!("vehicle {} is out of service: {why}", row.id);
+        match &cluster {
+            // The registry bucket brings every vehicle, each an actor where its partition is
+            // processed.
+            Some(c) => {
+                c.start(cluster::NodeContext {
+                    fleet: fleet.clone(),
+                    store: store.clone(),
+                    hub: hub.clone(),
+                    metrics: metrics.clone(),
+                    tasks: tasks.clone(),
+                    cancel: cancel.clone(),
+                })
+                .await?
             }
-            fleet.spawn(&row.id, cfg, detector, row.token_hash, row.created_at);
+            None => {
+                for row in store.vehicles().await.map_err(db_error)? {
+                    // A restarted server starts each detector afresh: the vehicle is
+                    // initializing again. A configuration that no longer builds one keeps
+                    // the vehicle out of service, visibly.
+                    let (reg, detector) = Registration::of_row(row, 0);
+                    fleet.spawn(reg, detector, ActorSeed::default());
+                }
+            }
         }
 
         // Each kind of WebSocket fits under the global limit, or its own cap would never bite.
@@ -189,6 +214,7 @@ impl Server {
             tasks: tasks.clone(),
             cancel: cancel.clone(),
             registry: tokio::sync::Mutex::new(()),
+            cluster,
         });
         Ok(Self {
             state,
@@ -212,10 +238,15 @@ impl Server {
     ) -> Result<(), ServerError> {
         let app = api::app(self.state.clone());
         let stop = self.cancel.clone();
+        let cluster = self.state.cluster.clone();
         self.tasks.spawn(async move {
             tokio::select! {
                 _ = shutdown => {
                     tracing::info!("shutting down");
+                    // Partitions are handed over while the actors still run.
+                    if let Some(c) = cluster {
+                        c.leave().await;
+                    }
                     stop.cancel();
                 }
                 _ = stop.cancelled() => {}
@@ -238,6 +269,9 @@ impl Server {
     /// Closes every socket with a reason, lets each actor finish its queue and hand over its
     /// last changes, and returns once the alarm log has committed everything.
     pub async fn shutdown(self) {
+        if let Some(c) = &self.state.cluster {
+            c.leave().await;
+        }
         self.cancel.cancel();
         self.state.fleet.clear();
         drop(self.state);

@@ -123,7 +123,7 @@ pub fn paper_swarm_at_15x(
     binary: bool,
 ) -> tokio::task::JoinHandle<Result<drive::Report, drive::DriveError>> {
     let conn = drive::Connection {
-        server: s.url.clone(),
+        servers: vec![s.url.clone()],
         admin_token: Some(ADMIN.into()),
         pace: drive::Pace::Speed(15.0),
         binary,

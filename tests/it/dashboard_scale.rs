@@ -177,7 +177,7 @@ impl Load {
     fn start(s: &TestServer) -> Self {
         if vehicles() <= 4000 {
             return Load::Task(tokio::spawn(load::run(LoadOptions {
-                server: s.url.clone(),
+                servers: vec![s.url.clone()],
                 admin_token: Some(ADMIN.into()),
                 vehicles: vehicles(),
                 rate: RATE,

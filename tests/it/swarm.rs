@@ -17,7 +17,7 @@ async fn paper_swarm_raises_exactly_the_two_faults(db: Database) {
     let s = TestServer::start(config(&db)).await;
     for binary in [false, true] {
         let conn = Connection {
-            server: s.url.clone(),
+            servers: vec![s.url.clone()],
             admin_token: Some(ADMIN.into()),
             pace: Pace::AsFastAsPossible,
             binary,
@@ -59,7 +59,7 @@ async fn load_generator_counts_add_up(db: Database) {
     let s = TestServer::start(config(&db)).await;
     for (binary, ack_every) in [(false, 1), (true, 1), (true, 10)] {
         let r = ugv_fdi::client::load::run(ugv_fdi::client::load::LoadOptions {
-            server: s.url.clone(),
+            servers: vec![s.url.clone()],
             admin_token: Some(ADMIN.into()),
             vehicles: 6,
             rate: 100.0,
@@ -94,7 +94,7 @@ async fn load_at_10_and_20_hz_raises_every_fault(db: Database) {
         let url = s.url.clone();
         async move {
             let r = ugv_fdi::client::load::run(ugv_fdi::client::load::LoadOptions {
-                server: url,
+                servers: vec![url],
                 admin_token: Some(ADMIN.into()),
                 vehicles: 4,
                 rate,

@@ -18,7 +18,8 @@ macro_rules! backend {
     ) => {
         pub(super) mod $module {
             use super::super::{
-                ActiveAlarms, AlarmOverview, AlarmQuery, Change, StoreError, Trace, VehicleRow,
+                ActiveAlarms, AlarmOverview, AlarmQuery, Change, StoreError, StreamPosition, Trace,
+                VehicleRow,
                 alarm_columns, decode_alarm, decode_entry, json4,
             };
             use crate::alarm::{Alarm, AlarmKind, AlarmStatus, Entry, EventKind, StatusFilter};
@@ -531,6 +532,38 @@ macro_rules! backend {
                                 alarm,
                             });
                         }
+                    }
+                    Change::Sequenced {
+                        vehicle,
+                        origin,
+                        change,
+                    } => {
+                        let mark = sqlx::query("SELECT seq, idx FROM stream_marks WHERE vehicle = $1")
+                            .bind(vehicle)
+                            .fetch_optional(&mut **tx)
+                            .await?;
+                        if let Some(r) = mark {
+                            let committed = StreamPosition {
+                                seq: r.try_get::<i64, _>("seq")? as u64,
+                                index: r.try_get::<i32, _>("idx")? as u32,
+                            };
+                            if *origin <= committed {
+                                // Committed before, by this owner or the one before it.
+                                return Ok(entries);
+                            }
+                        }
+                        entries = Box::pin(apply(tx, change, seq, now)).await?;
+                        sqlx::query(
+                            "INSERT INTO stream_marks (vehicle, seq, idx) VALUES ($1, $2, $3) \
+                             ON CONFLICT (vehicle) DO UPDATE SET seq = excluded.seq, idx = excluded.idx",
+                        )
+                        .bind(vehicle)
+                        .bind(origin.seq as i64)
+                        .bind(origin.index as i32)
+                        .execute(&mut **tx)
+                        .await?;
+                        // Its events were written by the inner change.
+                        return Ok(entries);
                     }
                     Change::ClearAll { vehicle } => {
                         for (id, status) in active(tx, vehicle, None).await? {

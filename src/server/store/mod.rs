@@ -88,8 +88,8 @@ pub struct AlarmOverview {
     pub oldest_unacknowledged: Option<Alarm>,
 }
 
-/// A registered vehicle as stored.
-#[derive(Debug, Clone)]
+/// A registered vehicle as stored (and, in a cluster, as the registry bucket carries it).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct VehicleRow {
     /// Its id.
     pub id: String,
@@ -143,6 +143,17 @@ pub enum Change {
         /// The vehicle's id.
         vehicle: String,
     },
+    /// A change a vehicle's detector caused, at its place in the cluster's sample stream:
+    /// committed only if nothing at or after that place was committed for the vehicle before
+    /// (a new owner replays what the old one may already have committed).
+    Sequenced {
+        /// The vehicle's id.
+        vehicle: String,
+        /// Where it came from.
+        origin: StreamPosition,
+        /// The change (a raise or a clear).
+        change: Box<Change>,
+    },
     /// An operator's acknowledgement.
     Ack {
         /// The alarm's id.
@@ -152,6 +163,16 @@ pub enum Change {
         /// Why, or what was done.
         comment: Option<String>,
     },
+}
+
+/// A change's place in a vehicle's sample stream: the stream sequence of the message whose
+/// samples caused it, and its index among that message's changes. Ordered by both.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub struct StreamPosition {
+    /// The message's stream sequence.
+    pub seq: u64,
+    /// The change's index among the message's changes.
+    pub index: u32,
 }
 
 /// Filters of `GET /alarms`.

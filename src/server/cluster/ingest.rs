@@ -1,0 +1,242 @@
+//! A node's ingest in a cluster: a vehicle's frames go to its subject of the samples stream,
+//! and the vehicle's ack is the stream's (the samples are durable when the vehicle hears of
+//! them).
+//!
+//! Each node keeps a cursor per vehicle: the last sequence on the vehicle's subject and the
+//! last sample taken. It answers each sample as the owner's detector will ([`admit`]), and
+//! publishes only what is taken, expecting the subject's last sequence to be its cursor's: a
+//! frame another node appended in between (the vehicle reconnected there) makes the publish
+//! fail, and the cursor is read again from the stream. So the subject holds each vehicle's
+//! samples once and in order, whichever nodes it streams through, and `hello.last_t` read
+//! from the stream is exact on every node.
+
+use super::names::partition_of;
+use super::{Cluster, GENERATION_HEADER};
+use crate::detector::{DetectorConfig, admit};
+use crate::dynamics::Sample;
+use crate::server::fleet::{ConfigProblem, Refused, VehicleHandle};
+use crate::wire::{self, Ack, RECORD_BYTES, Rejection};
+use async_nats::jetstream::context::PublishErrorKind;
+use async_nats::jetstream::stream::LastRawMessageErrorKind;
+use std::sync::Arc;
+use std::sync::atomic::Ordering::Relaxed;
+
+/// Samples in one stream message at most: well under NATS's default 1 MiB payload.
+const MESSAGE_SAMPLES: usize = 4096;
+/// Publishes tried for one frame before the vehicle is told to reconnect.
+const ATTEMPTS: usize = 4;
+
+/// Why a frame was not published.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PublishError {
+    /// The vehicle takes no samples.
+    #[error(transparent)]
+    Refused(#[from] Refused),
+    /// The stream did not take the frame: nothing of it was acknowledged.
+    #[error("the cluster's stream is unavailable: {0}")]
+    Nats(String),
+}
+
+/// Where the ingest stands on a vehicle's subject.
+#[derive(Debug, Clone)]
+pub(super) struct Cursor {
+    /// The registration the samples are taken for.
+    generation: u64,
+    /// The last sequence on the subject (0: none).
+    seq: u64,
+    /// Time and position of the last sample taken under this registration.
+    last: Option<(f64, [f64; 2])>,
+    /// What the owner's detector checks samples against.
+    config: Box<DetectorConfig>,
+}
+
+/// The time and position of the last record of a frame.
+fn last_record(payload: &[u8]) -> Option<(f64, [f64; 2])> {
+    let start = payload.len().checked_sub(RECORD_BYTES)?;
+    let f = |i: usize| {
+        let at = start + 8 * i;
+        f64::from_le_bytes(payload[at..at + 8].try_into().unwrap_or_default())
+    };
+    Some((f(0), [f(1), f(2)]))
+}
+
+impl Cluster {
+    fn cursor_cell(&self, id: &str) -> Arc<tokio::sync::Mutex<Option<Cursor>>> {
+        let mut cursors = self.cursors.lock().unwrap_or_else(|e| e.into_inner());
+        cursors.entry(id.to_string()).or_default().clone()
+    }
+
+    /// Drops a vehicle's cursor (it was deleted).
+    pub(super) fn forget_cursor(&self, id: &str) {
+        let mut cursors = self.cursors.lock().unwrap_or_else(|e| e.into_inner());
+        cursors.remove(id);
+    }
+
+    /// Reads the vehicle's cursor from the stream: its subject's last message.
+    async fn load_cursor(&self, v: &VehicleHandle) -> Result<Cursor, PublishError> {
+        let config = v.with_status(|s| s.config.detector());
+        let config = match config {
+            Ok(d) => Box::new(d.config().clone()),
+            Err(e) => {
+                return Err(PublishError::Refused(Refused::OutOfService {
+                    id: v.id.clone(),
+                    reason: ConfigProblem::Invalid(e),
+                }));
+            }
+        };
+        let subject = self.subject(&v.id);
+        let (seq, last) = match self.samples.get_last_raw_message_by_subject(&subject).await {
+            Ok(m) => {
+                let generation = m
+                    .headers
+                    .get(GENERATION_HEADER)
+                    .and_then(|g| g.as_str().parse::<u64>().ok());
+                // Samples of an earlier registration say nothing of this one's clock.
+                let last = (generation == Some(v.generation))
+                    .then(|| last_record(&m.payload))
+                    .flatten();
+                (m.sequence, last)
+            }
+            Err(e) if e.kind() == LastRawMessageErrorKind::NoMessageFound => (0, None),
+            Err(e) => return Err(PublishError::Nats(e.to_string())),
+        };
+        Ok(Cursor {
+            generation: v.generation,
+            seq,
+            last,
+            config,
+        })
+    }
+
+    fn subject(&self, id: &str) -> String {
+        self.names
+            .samples_subject(partition_of(id, self.config.partitions), id)
+    }
+
+    /// The time of the vehicle's last sample in the stream: where a reconnecting vehicle
+    /// resumes (`hello.last_t`), whichever node it streamed through before.
+    pub async fn resume_point(&self, v: &VehicleHandle) -> Result<Option<f64>, PublishError> {
+        let cell = self.cursor_cell(&v.id);
+        let mut cursor = cell.lock().await;
+        // Read afresh: another node may have taken samples since this one last did.
+        let fresh = self.load_cursor(v).await?;
+        let last = fresh.last.map(|(t, _)| t);
+        *cursor = Some(fresh);
+        Ok(last)
+    }
+
+    /// Answers a frame's samples as the owner's detector will, and publishes those it takes;
+    /// the ack is sent only once the stream holds them.
+    pub async fn publish(
+        &self,
+        v: &VehicleHandle,
+        samples: &[Sample],
+    ) -> Result<Ack, PublishError> {
+        let cell = self.cursor_cell(&v.id);
+        let mut held = cell.lock().await;
+        for _ in 0..ATTEMPTS {
+            let mut cursor = match held.take() {
+                Some(c) if c.generation == v.generation => c,
+                _ => self.load_cursor(v).await?,
+            };
+            let (ack, taken) = answer(&cursor, samples);
+            let mut conflict = false;
+            let mut failure = None;
+            for chunk in taken.chunks(MESSAGE_SAMPLES) {
+                match self.append(v, &cursor, chunk).await {
+                    Ok(seq) => {
+                        cursor.seq = seq;
+                        let s = chunk[chunk.len() - 1];
+                        cursor.last = Some((s.t, [s.y[0], s.y[1]]));
+                    }
+                    Err(Appended::Conflict) => {
+                        conflict = true;
+                        break;
+                    }
+                    Err(Appended::Failed(e)) => {
+                        failure = Some(e);
+                        break;
+                    }
+                }
+            }
+            if let Some(e) = failure {
+                // What was appended before the failure is in the stream: the next frame
+                // reads the cursor again and the vehicle resumes after it.
+                return Err(e);
+            }
+            if conflict {
+                self.metrics.publish_conflicts.fetch_add(1, Relaxed);
+                continue;
+            }
+            let mut ack = ack;
+            ack.last_t = cursor.last.map(|(t, _)| t);
+            ack.rejected_count = ack.rejected.len();
+            *held = Some(cursor);
+            return Ok(ack);
+        }
+        Err(PublishError::Nats(
+            "the vehicle's subject kept changing under this node: another stream of it is live"
+                .into(),
+        ))
+    }
+
+    async fn append(
+        &self,
+        v: &VehicleHandle,
+        cursor: &Cursor,
+        samples: &[Sample],
+    ) -> Result<u64, Appended> {
+        let mut body = Vec::with_capacity(samples.len() * RECORD_BYTES);
+        wire::encode_binary_into(samples.iter().copied(), &mut body);
+        let mut headers = async_nats::HeaderMap::new();
+        headers.insert(
+            async_nats::header::NATS_EXPECTED_LAST_SUBJECT_SEQUENCE,
+            cursor.seq.to_string().as_str(),
+        );
+        headers.insert(GENERATION_HEADER, v.generation.to_string().as_str());
+        let failed = |e: &dyn std::fmt::Display| Appended::Failed(PublishError::Nats(e.to_string()));
+        let ack = self
+            .js
+            .publish_with_headers(self.subject(&v.id), headers, body.into())
+            .await
+            .map_err(|e| failed(&e))?
+            .await;
+        match ack {
+            Ok(a) => {
+                self.metrics.frames_published.fetch_add(1, Relaxed);
+                Ok(a.sequence)
+            }
+            Err(e) if e.kind() == PublishErrorKind::WrongLastSequence => Err(Appended::Conflict),
+            Err(e) => Err(failed(&e)),
+        }
+    }
+}
+
+enum Appended {
+    /// Another node appended to the subject first.
+    Conflict,
+    Failed(PublishError),
+}
+
+/// What the owner's detector will make of `samples` after the cursor: the ack, and the
+/// samples it takes.
+fn answer(cursor: &Cursor, samples: &[Sample]) -> (Ack, Vec<Sample>) {
+    let mut ack = Ack::default();
+    let mut taken = Vec::with_capacity(samples.len());
+    let mut last = cursor.last;
+    for (index, s) in samples.iter().enumerate() {
+        match admit(&cursor.config, last, s) {
+            Ok(_) => {
+                ack.accepted += 1;
+                last = Some((s.t, [s.y[0], s.y[1]]));
+                taken.push(*s);
+            }
+            Err(e) => ack.rejected.push(Rejection {
+                index,
+                t: s.t.is_finite().then_some(s.t),
+                reason: e.to_string(),
+            }),
+        }
+    }
+    (ack, taken)
+}
