@@ -3,6 +3,7 @@
 
 mod actors;
 mod cli;
+mod cluster;
 mod common;
 mod dashboard;
 mod dashboard_scale;

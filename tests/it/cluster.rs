@@ -1,0 +1,407 @@
+//! The cluster (`serve --cluster`): real `ugv-fdi serve` processes on the machine's NATS
+//! JetStream and PostgreSQL, each test in its own cluster name (stream and buckets) and
+//! database, removed at the end. A node is killed with SIGKILL, as a crashed box would be.
+
+use crate::common::ADMIN;
+use serde_json::Value;
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncBufReadExt, BufReader};
+use ugv_fdi::alarm::{AlarmKind, EventKind};
+use ugv_fdi::client::{AlarmStream, drive};
+use ugv_fdi::server::store::Database;
+use ugv_fdi::server::store::scratch::ScratchDatabase;
+use ugv_fdi::server::store::Backend;
+
+const NATS: &str = "nats://127.0.0.1:4222";
+/// Short leases, so that a dead node's partitions move within a couple of seconds.
+const LEASE_TTL: &str = "1.5";
+
+/// NATS, or a loud SKIPPED line (a failure under `CI=true`).
+async fn nats(label: &str) -> Option<async_nats::Client> {
+    let url = std::env::var("UGV_FDI_TEST_NATS").unwrap_or_else(|_| NATS.into());
+    match async_nats::connect(&url).await {
+        Ok(c) => Some(c),
+        Err(e) if std::env::var("CI").as_deref() == Ok("true") => {
+            panic!("CI=true and the cluster tests cannot reach NATS at {url}: {e}")
+        }
+        Err(e) => {
+            eprintln!("\n******** SKIPPED {label}: NATS at {url}: {e} (set UGV_FDI_TEST_NATS) ********\n");
+            None
+        }
+    }
+}
+
+struct Node {
+    child: tokio::process::Child,
+    url: String,
+    id: String,
+}
+
+/// Nodes of one cluster, its database and its NATS names.
+struct Cluster {
+    name: String,
+    db: ScratchDatabase,
+    nats: async_nats::Client,
+    nodes: Vec<Option<Node>>,
+    args: Vec<String>,
+}
+
+impl Cluster {
+    /// `n` nodes, each started with `args` besides the cluster's own; `None` when skipped.
+    async fn start(label: &str, n: usize, args: &[&str]) -> Option<Self> {
+        let nats = nats(label).await?;
+        let db = ScratchDatabase::for_test(Backend::Postgres, label).await?;
+        let name = format!("it_{}_{}", label.replace('-', "_"), std::process::id());
+        let mut c = Self {
+            name,
+            db,
+            nats,
+            nodes: Vec::new(),
+            args: args.iter().map(|a| a.to_string()).collect(),
+        };
+        for _ in 0..n {
+            c.add_node().await;
+        }
+        c.wait_until_settled().await;
+        Some(c)
+    }
+
+    /// Starts one more node.
+    async fn add_node(&mut self) -> usize {
+        let k = self.nodes.len();
+        let id = format!("n{}", k + 1);
+        let db = match self.db.database() {
+            Database::Postgres(u) => u.clone(),
+            Database::Sqlite(_) => unreachable!("a cluster runs on PostgreSQL"),
+        };
+        let mut child = tokio::process::Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))
+            .args(["serve", "--bind", "127.0.0.1:0", "--db", &db])
+            .args(["--admin-token", ADMIN, "--cluster", NATS, "--node-id", &id])
+            .args(["--cluster-name", &self.name, "--lease-ttl", LEASE_TTL])
+            .args(["--partitions", "16"])
+            .args(&self.args)
+            .env("RUST_LOG", "ugv_fdi=info,warn")
+            .env_remove("UGV_FDI_ADMIN_TOKEN")
+            .stdout(std::process::Stdio::piped())
+            .kill_on_drop(true)
+            .spawn()
+            .unwrap();
+        let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+        let url = tokio::time::timeout(Duration::from_secs(30), async {
+            while let Some(line) = lines.next_line().await.unwrap() {
+                if let Some(rest) = line.split("listening on ").nth(1) {
+                    return rest.split_whitespace().next().unwrap().to_string();
+                }
+            }
+            panic!("node {id} ended before listening");
+        })
+        .await
+        .expect("the node listens");
+        let tag = id.clone();
+        tokio::spawn(async move {
+            while let Ok(Some(line)) = lines.next_line().await {
+                if line.contains("WARN") || line.contains("ERROR") || line.contains("cluster:") {
+                    eprintln!("[{tag}] {line}");
+                }
+            }
+        });
+        self.nodes.push(Some(Node { child, url, id }));
+        k
+    }
+
+    fn live(&self) -> impl Iterator<Item = &Node> {
+        self.nodes.iter().flatten()
+    }
+
+    fn urls(&self) -> Vec<String> {
+        self.live().map(|n| n.url.clone()).collect()
+    }
+
+    /// SIGKILL: no handover, no last snapshot, leases left to expire.
+    async fn kill(&mut self, k: usize) {
+        let mut node = self.nodes[k].take().expect("a live node");
+        node.child.kill().await.unwrap();
+        eprintln!("killed {}", node.id);
+    }
+
+    /// The index of the node whose actor processes `vehicle`.
+    async fn processing(&self, vehicle: &str) -> usize {
+        let end = Instant::now() + Duration::from_secs(10);
+        loop {
+            let s = get(&self.live().next().unwrap().url, &format!("/vehicles/{vehicle}")).await;
+            if let Some(id) = s["processed_by"].as_str() {
+                return self.nodes.iter().position(|n| n.as_ref().is_some_and(|n| n.id == id)).unwrap();
+            }
+            assert!(Instant::now() < end, "nobody processes {vehicle}: {s}");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
+    /// Until every live node holds the leases it should, and they cover every partition.
+    async fn wait_until_settled(&self) {
+        let end = Instant::now() + Duration::from_secs(20);
+        loop {
+            let mut owned = 0;
+            let mut held = true;
+            for n in self.live() {
+                let h = health(&n.url).await;
+                held &= h["cluster"]["leases_held"] == true;
+                owned += h["cluster"]["partitions_owned"].as_u64().unwrap_or(0);
+            }
+            if held && owned == 16 {
+                return;
+            }
+            assert!(Instant::now() < end, "the leases did not settle ({owned} of 16 owned)");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
+    /// A counter of every live node's `/metrics`, summed.
+    async fn metric(&self, name: &str) -> u64 {
+        let mut sum = 0;
+        for n in self.live() {
+            let text = reqwest::get(format!("{}/metrics", n.url)).await.unwrap().text().await.unwrap();
+            sum += text
+                .lines()
+                .filter(|l| l.starts_with(&format!("ugv_fdi_{name}{{")))
+                .filter_map(|l| l.rsplit(' ').next()?.parse::<u64>().ok())
+                .sum::<u64>();
+        }
+        sum
+    }
+
+    /// Stops the nodes and removes the cluster's stream and buckets.
+    async fn finish(mut self) {
+        for n in self.nodes.iter_mut().flatten() {
+            let _ = n.child.kill().await;
+        }
+        let js = async_nats::jetstream::new(self.nats.clone());
+        let _ = js.delete_stream(format!("{}_samples", self.name)).await;
+        for b in ["leases", "nodes", "snapshots", "statuses", "vehicles"] {
+            let _ = js.delete_stream(format!("KV_{}_{b}", self.name)).await;
+        }
+    }
+}
+
+async fn get(base: &str, path: &str) -> Value {
+    reqwest::Client::new()
+        .get(format!("{base}/api/v1{path}"))
+        .bearer_auth(ADMIN)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
+}
+
+async fn health(base: &str) -> Value {
+    reqwest::get(format!("{base}/healthz")).await.unwrap().json().await.unwrap()
+}
+
+/// The paper's swarm at `speed`×, its vehicles round-robin over the nodes.
+fn swarm(c: &Cluster, speed: f64) -> tokio::task::JoinHandle<Result<drive::Report, drive::DriveError>> {
+    let conn = drive::Connection {
+        servers: c.urls(),
+        admin_token: Some(ADMIN.into()),
+        pace: drive::Pace::Speed(speed),
+        binary: true,
+        progress: false,
+        on_alarm: None,
+    };
+    tokio::spawn(drive::run(conn, ugv_fdi::sim::formation::paper_swarm(80.0, 3)))
+}
+
+/// Until `vehicle` has been processed up to vehicle time `t`, read on any live node.
+async fn wait_for_time(c: &Cluster, vehicle: &str, t: f64) {
+    let end = Instant::now() + Duration::from_secs(60);
+    loop {
+        let s = get(&c.live().next().unwrap().url, &format!("/vehicles/{vehicle}")).await;
+        if s["last_t"].as_f64().is_some_and(|last| last >= t) {
+            return;
+        }
+        assert!(Instant::now() < end, "{vehicle} never reached t = {t}: {s}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// Every event of the alarm log, replayed from a node's `/alarms/stream?since_seq=0`.
+async fn event_log(base: &str) -> Vec<(i64, EventKind, String, AlarmKind, Option<f64>)> {
+    let mut ws = AlarmStream::connect(base, ADMIN, Some(0)).await.unwrap();
+    let mut events = Vec::new();
+    while let Ok(Ok(e)) = tokio::time::timeout(Duration::from_millis(500), ws.next_alarm()).await {
+        events.push((e.seq, e.event, e.alarm.vehicle.clone(), e.alarm.kind, e.alarm.raised_t));
+    }
+    events
+}
+
+/// The fault alarms in a node's history: (vehicle, kind, raised_t).
+async fn fault_history(base: &str) -> Vec<(String, AlarmKind, f64)> {
+    let page = get(base, "/alarms?kind=actuator_fault&limit=100").await;
+    let mut v: Vec<_> = page["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| {
+            let alarm: ugv_fdi::alarm::Alarm = serde_json::from_value(a.clone()).unwrap();
+            (alarm.vehicle, alarm.kind, alarm.raised_t.unwrap())
+        })
+        .collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+/// Exactly ugv2/actuator 2 and ugv5/actuator 3, each raised once, within 2 s of 50 s; the
+/// same history on every live node, and each raise once in the event log with no update.
+async fn assert_the_two_faults_once(c: &Cluster) {
+    let mut histories = Vec::new();
+    for n in c.live() {
+        histories.push(fault_history(&n.url).await);
+    }
+    let h = &histories[0];
+    assert_eq!(h.len(), 2, "{h:?}");
+    assert_eq!((h[0].0.as_str(), h[0].1), ("ugv2", AlarmKind::Actuator(2)));
+    assert_eq!((h[1].0.as_str(), h[1].1), ("ugv5", AlarmKind::Actuator(3)));
+    for (_, _, t) in h {
+        assert!((50.0..=52.0).contains(t), "raised at {t}");
+    }
+    assert!(histories.iter().all(|x| x == h), "the nodes disagree: {histories:?}");
+    let log = event_log(&c.live().next().unwrap().url).await;
+    let faults: Vec<_> = log.iter().filter(|e| e.3.is_fault()).collect();
+    let raised = faults.iter().filter(|e| e.1 == EventKind::Raised).count();
+    let updated = faults.iter().filter(|e| e.1 == EventKind::Updated).count();
+    assert_eq!((raised, updated), (2, 0), "{faults:?}");
+    // The log has no gap: seqs 1..=n.
+    for (i, e) in log.iter().enumerate() {
+        assert_eq!(e.0, i as i64 + 1, "{log:?}");
+    }
+}
+
+/// Every vehicle's samples processed once: the mirrors on every node say 8,001 (80 s at
+/// 100 Hz, the first at t = 0).
+async fn assert_every_sample_processed_once(c: &Cluster) {
+    let end = Instant::now() + Duration::from_secs(10);
+    loop {
+        let mut counts: HashMap<String, Vec<u64>> = HashMap::new();
+        for n in c.live() {
+            let page = get(&n.url, "/vehicles").await;
+            for v in page["items"].as_array().unwrap() {
+                counts
+                    .entry(v["id"].as_str().unwrap().to_string())
+                    .or_default()
+                    .push(v["samples_processed"].as_u64().unwrap());
+            }
+        }
+        let live = c.live().count();
+        let done = counts.len() == 5
+            && counts.values().all(|v| v.len() == live && v.iter().all(|&n| n == 8001));
+        if done {
+            return;
+        }
+        assert!(Instant::now() < end, "samples processed: {counts:?}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// A live subscriber on a node: the fault alarms raised it has received, (vehicle, kind).
+struct Subscriber {
+    raised: Arc<Mutex<Vec<(String, AlarmKind)>>>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+fn subscribe(base: &str) -> Subscriber {
+    let base = base.to_string();
+    let raised: Arc<Mutex<Vec<(String, AlarmKind)>>> = Arc::default();
+    let into = raised.clone();
+    let task = tokio::spawn(async move {
+        let mut ws = AlarmStream::connect(&base, ADMIN, None).await.unwrap();
+        while let Ok(e) = ws.next_alarm().await {
+            if e.event == EventKind::Raised && e.alarm.kind.is_fault() {
+                into.lock().unwrap().push((e.alarm.vehicle, e.alarm.kind));
+            }
+        }
+    });
+    Subscriber { raised, task }
+}
+
+impl Subscriber {
+    fn received(self) -> Vec<(String, AlarmKind)> {
+        self.task.abort();
+        let mut v = self.raised.lock().unwrap().clone();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn three_nodes_lose_one_before_the_faults_and_raise_each_once() {
+    let Some(mut c) = Cluster::start("cluster-kill-before", 3, &["--snapshot-every", "1"]).await else {
+        return;
+    };
+    let subscribers: Vec<_> = c.live().map(|n| subscribe(&n.url)).collect();
+    let run = swarm(&c, 5.0);
+    wait_for_time(&c, "ugv2", 40.0).await;
+    // The node processing ugv2: its partition moves, restored from its snapshot.
+    let victim = c.processing("ugv2").await;
+    c.kill(victim).await;
+    let report = run.await.unwrap().expect("the vehicles reconnect to the other nodes");
+    assert!(report.agree(), "{}", report.table());
+    assert_the_two_faults_once(&c).await;
+    assert_every_sample_processed_once(&c).await;
+    assert!(c.metric("cluster_vehicles_restored_total").await >= 1);
+    assert_eq!(c.metric("cluster_cold_starts_total").await, 0);
+    for (k, s) in subscribers.into_iter().enumerate() {
+        let raised = s.received();
+        if k == victim {
+            continue;
+        }
+        assert_eq!(
+            raised,
+            [("ugv2".into(), AlarmKind::Actuator(2)), ("ugv5".into(), AlarmKind::Actuator(3))],
+            "the subscriber on node {}",
+            k + 1
+        );
+    }
+    c.finish().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_node_killed_after_the_faults_duplicates_and_loses_no_alarm() {
+    // No snapshot before the kill: the new owner replays ugv2 from its first sample, through
+    // the raise the dead node had committed.
+    let Some(mut c) = Cluster::start("cluster-kill-after", 3, &["--snapshot-every", "600"]).await else {
+        return;
+    };
+    let run = swarm(&c, 5.0);
+    wait_for_time(&c, "ugv2", 55.0).await;
+    let victim = c.processing("ugv2").await;
+    c.kill(victim).await;
+    let report = run.await.unwrap().expect("the vehicles reconnect to the other nodes");
+    assert!(report.agree(), "{}", report.table());
+    assert_the_two_faults_once(&c).await;
+    assert_every_sample_processed_once(&c).await;
+    assert!(c.metric("cluster_cold_starts_total").await >= 1, "ugv2 had no snapshot");
+    c.finish().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fourth_node_takes_partitions_and_no_sample_is_lost_or_doubled() {
+    let Some(mut c) = Cluster::start("cluster-join", 3, &["--snapshot-every", "1"]).await else {
+        return;
+    };
+    let run = swarm(&c, 5.0);
+    wait_for_time(&c, "ugv1", 30.0).await;
+    let k = c.add_node().await;
+    c.wait_until_settled().await;
+    let joined = health(&c.nodes[k].as_ref().unwrap().url).await;
+    assert!(joined["cluster"]["partitions_owned"].as_u64().unwrap() > 0, "{joined}");
+    let report = run.await.unwrap().unwrap();
+    assert!(report.agree(), "{}", report.table());
+    assert_the_two_faults_once(&c).await;
+    assert_every_sample_processed_once(&c).await;
+    assert!(c.metric("cluster_releases_total").await >= 1, "partitions moved to the new node");
+    assert_eq!(c.metric("cluster_cold_starts_total").await, 0);
+    c.finish().await;
+}
