@@ -118,7 +118,9 @@ impl From<PublishError> for ApiError {
     fn from(e: PublishError) -> Self {
         match e {
             PublishError::Refused(r) => r.into(),
-            PublishError::Nats(why) => ApiError::Unavailable(format!("the cluster is unavailable: {why}")),
+            PublishError::Nats(why) => {
+                ApiError::Unavailable(format!("the cluster is unavailable: {why}"))
+            }
         }
     }
 }

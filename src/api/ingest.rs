@@ -14,7 +14,6 @@ use super::vehicles::VehicleId;
 use crate::dynamics::Sample;
 use crate::server::cluster::{Cluster, PublishError};
 use crate::server::fleet::{Refused, VehicleHandle};
-use std::sync::atomic::Ordering::Relaxed;
 use crate::wire::{self, Ack, Parsed, VehicleMessage};
 use axum::Json;
 use axum::body::Bytes;
@@ -27,6 +26,7 @@ use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::response::Response;
 use serde::Deserialize;
 use std::sync::Arc;
+use std::sync::atomic::Ordering::Relaxed;
 use std::time::Duration;
 use tokio::sync::OwnedSemaphorePermit;
 
@@ -164,11 +164,13 @@ pub async fn post_samples(
 ) -> Result<Json<Ack>, ApiError> {
     let parsed = wire::parse_json(&body?).map_err(|e| ApiError::BadRequest(e.to_string()))?;
     let ack = match &state.cluster {
-        Some(c) => answer_parsed(&state, c, &v, parsed).await.map_err(|e| match e {
-            FrameFailure::Refused(r) => ApiError::from(r),
-            FrameFailure::Invalid(e) => ApiError::BadRequest(e.to_string()),
-            FrameFailure::Unavailable(why) => ApiError::Unavailable(why),
-        })?,
+        Some(c) => answer_parsed(&state, c, &v, parsed)
+            .await
+            .map_err(|e| match e {
+                FrameFailure::Refused(r) => ApiError::from(r),
+                FrameFailure::Invalid(e) => ApiError::BadRequest(e.to_string()),
+                FrameFailure::Unavailable(why) => ApiError::Unavailable(why),
+            })?,
         None => process(&v, parsed).await?,
     };
     Ok(Json(ack))

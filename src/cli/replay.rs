@@ -65,7 +65,12 @@ pub fn replay(a: &ReplayArgs) -> Result<(), CliError> {
             samples,
         });
     }
-    let conn = connection(vec![a.server.clone()], admin_token(), a.pace.pace()?, a.binary);
+    let conn = connection(
+        vec![a.server.clone()],
+        admin_token(),
+        a.pace.pace()?,
+        a.binary,
+    );
     let names: Vec<String> = feeds.iter().map(|f| f.name.clone()).collect();
     let streamed = super::runtime()?.block_on(drive::stream(conn, feeds))?;
     println!();

@@ -199,7 +199,10 @@ fn cluster_config(a: &ServeArgs) -> Result<Option<ClusterConfig>, CliError> {
             "--cluster needs --db postgres://...: the nodes share one history".into(),
         ));
     }
-    for (flag, v) in [("--lease-ttl", a.lease_ttl), ("--snapshot-every", a.snapshot_every)] {
+    for (flag, v) in [
+        ("--lease-ttl", a.lease_ttl),
+        ("--snapshot-every", a.snapshot_every),
+    ] {
         if !(v.is_finite() && (0.3..=600.0).contains(&v)) {
             return Err(CliError::Usage(format!(
                 "{flag} must be 0.3 to 600 seconds; got {v}"

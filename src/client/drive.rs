@@ -182,7 +182,7 @@ pub async fn register(
 /// One vehicle's stream: where to, which samples, how fast.
 struct Streamer {
     /// Every server; the vehicle starts on `first` and moves to the next when one fails.
-    servers: Arc<Vec<String>>,
+    servers: Arc<[String]>,
     first: usize,
     id: String,
     token: String,
@@ -246,7 +246,10 @@ async fn stream_vehicle(v: Streamer) -> Result<(), DriveError> {
         };
         // The server says where the vehicle's samples end: no gap, no duplicate.
         let from = match ws.resume_after {
-            Some(t) if moves > 0 => samples.iter().position(|s| s.t > t).unwrap_or(samples.len()),
+            Some(t) if moves > 0 => samples
+                .iter()
+                .position(|s| s.t > t)
+                .unwrap_or(samples.len()),
             _ => 0,
         };
         for (k, chunk) in samples[from..].chunks(frame).enumerate() {
@@ -359,12 +362,11 @@ pub async fn run(conn: Connection, members: Vec<Member>) -> Result<Report, Drive
 /// WebSockets, and collects their alarms from the alarm stream until it has been quiet.
 pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, DriveError> {
     let http = reqwest::Client::new();
-    let servers: Arc<Vec<String>> = Arc::new(
-        opts.servers
-            .iter()
-            .map(|s| s.trim_end_matches('/').to_string())
-            .collect(),
-    );
+    let servers: Arc<[String]> = opts
+        .servers
+        .iter()
+        .map(|s| s.trim_end_matches('/').to_string())
+        .collect();
     let Some(server) = servers.first().cloned() else {
         return Err(DriveError::NoServer);
     };

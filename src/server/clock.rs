@@ -139,10 +139,16 @@ mod tests {
         assert!(is_rfc3339_utc("2024-02-29T23:59:60.5+00:00"));
         for ms in [0, 951_782_400_123, 1_797_146_169_000, 1_797_146_169_999] {
             let back = parse_rfc3339_utc(&format_unix_millis(ms)).unwrap();
-            assert_eq!(back, UNIX_EPOCH + std::time::Duration::from_millis(ms as u64));
+            assert_eq!(
+                back,
+                UNIX_EPOCH + std::time::Duration::from_millis(ms as u64)
+            );
         }
         let t = parse_rfc3339_utc("2026-12-13T07:16:09.5+00:00").unwrap();
-        assert_eq!(t, UNIX_EPOCH + std::time::Duration::from_millis(1_797_146_169_500));
+        assert_eq!(
+            t,
+            UNIX_EPOCH + std::time::Duration::from_millis(1_797_146_169_500)
+        );
         for impossible in [
             "2026-13-45T99:99:99Z",
             "2026-00-10T00:00:00Z",

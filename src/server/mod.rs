@@ -8,8 +8,8 @@
 pub(crate) mod actor;
 pub mod alarm_log;
 pub mod board;
-pub mod cluster;
 pub mod clock;
+pub mod cluster;
 pub mod connections;
 pub mod feed;
 pub mod fleet;

@@ -10,9 +10,9 @@ use std::time::{Duration, Instant};
 use tokio::io::{AsyncBufReadExt, BufReader};
 use ugv_fdi::alarm::{AlarmKind, EventKind};
 use ugv_fdi::client::{AlarmStream, drive};
+use ugv_fdi::server::store::Backend;
 use ugv_fdi::server::store::Database;
 use ugv_fdi::server::store::scratch::ScratchDatabase;
-use ugv_fdi::server::store::Backend;
 
 const NATS: &str = "nats://127.0.0.1:4222";
 /// Short leases, so that a dead node's partitions move within a couple of seconds.
@@ -27,7 +27,9 @@ async fn nats(label: &str) -> Option<async_nats::Client> {
             panic!("CI=true and the cluster tests cannot reach NATS at {url}: {e}")
         }
         Err(e) => {
-            eprintln!("\n******** SKIPPED {label}: NATS at {url}: {e} (set UGV_FDI_TEST_NATS) ********\n");
+            eprintln!(
+                "\n******** SKIPPED {label}: NATS at {url}: {e} (set UGV_FDI_TEST_NATS) ********\n"
+            );
             None
         }
     }
@@ -130,9 +132,17 @@ impl Cluster {
     async fn processing(&self, vehicle: &str) -> usize {
         let end = Instant::now() + Duration::from_secs(10);
         loop {
-            let s = get(&self.live().next().unwrap().url, &format!("/vehicles/{vehicle}")).await;
+            let s = get(
+                &self.live().next().unwrap().url,
+                &format!("/vehicles/{vehicle}"),
+            )
+            .await;
             if let Some(id) = s["processed_by"].as_str() {
-                return self.nodes.iter().position(|n| n.as_ref().is_some_and(|n| n.id == id)).unwrap();
+                return self
+                    .nodes
+                    .iter()
+                    .position(|n| n.as_ref().is_some_and(|n| n.id == id))
+                    .unwrap();
             }
             assert!(Instant::now() < end, "nobody processes {vehicle}: {s}");
             tokio::time::sleep(Duration::from_millis(100)).await;
@@ -153,7 +163,10 @@ impl Cluster {
             if held && owned == 16 {
                 return;
             }
-            assert!(Instant::now() < end, "the leases did not settle ({owned} of 16 owned)");
+            assert!(
+                Instant::now() < end,
+                "the leases did not settle ({owned} of 16 owned)"
+            );
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
     }
@@ -162,7 +175,12 @@ impl Cluster {
     async fn metric(&self, name: &str) -> u64 {
         let mut sum = 0;
         for n in self.live() {
-            let text = reqwest::get(format!("{}/metrics", n.url)).await.unwrap().text().await.unwrap();
+            let text = reqwest::get(format!("{}/metrics", n.url))
+                .await
+                .unwrap()
+                .text()
+                .await
+                .unwrap();
             sum += text
                 .lines()
                 .filter(|l| l.starts_with(&format!("ugv_fdi_{name}{{")))
@@ -198,11 +216,19 @@ async fn get(base: &str, path: &str) -> Value {
 }
 
 async fn health(base: &str) -> Value {
-    reqwest::get(format!("{base}/healthz")).await.unwrap().json().await.unwrap()
+    reqwest::get(format!("{base}/healthz"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
 }
 
 /// The paper's swarm at `speed`×, its vehicles round-robin over the nodes.
-fn swarm(c: &Cluster, speed: f64) -> tokio::task::JoinHandle<Result<drive::Report, drive::DriveError>> {
+fn swarm(
+    c: &Cluster,
+    speed: f64,
+) -> tokio::task::JoinHandle<Result<drive::Report, drive::DriveError>> {
     let conn = drive::Connection {
         servers: c.urls(),
         admin_token: Some(ADMIN.into()),
@@ -211,14 +237,21 @@ fn swarm(c: &Cluster, speed: f64) -> tokio::task::JoinHandle<Result<drive::Repor
         progress: false,
         on_alarm: None,
     };
-    tokio::spawn(drive::run(conn, ugv_fdi::sim::formation::paper_swarm(80.0, 3)))
+    tokio::spawn(drive::run(
+        conn,
+        ugv_fdi::sim::formation::paper_swarm(80.0, 3),
+    ))
 }
 
 /// Until `vehicle` has been processed up to vehicle time `t`, read on any live node.
 async fn wait_for_time(c: &Cluster, vehicle: &str, t: f64) {
     let end = Instant::now() + Duration::from_secs(60);
     loop {
-        let s = get(&c.live().next().unwrap().url, &format!("/vehicles/{vehicle}")).await;
+        let s = get(
+            &c.live().next().unwrap().url,
+            &format!("/vehicles/{vehicle}"),
+        )
+        .await;
         if s["last_t"].as_f64().is_some_and(|last| last >= t) {
             return;
         }
@@ -232,7 +265,13 @@ async fn event_log(base: &str) -> Vec<(i64, EventKind, String, AlarmKind, Option
     let mut ws = AlarmStream::connect(base, ADMIN, Some(0)).await.unwrap();
     let mut events = Vec::new();
     while let Ok(Ok(e)) = tokio::time::timeout(Duration::from_millis(500), ws.next_alarm()).await {
-        events.push((e.seq, e.event, e.alarm.vehicle.clone(), e.alarm.kind, e.alarm.raised_t));
+        events.push((
+            e.seq,
+            e.event,
+            e.alarm.vehicle.clone(),
+            e.alarm.kind,
+            e.alarm.raised_t,
+        ));
     }
     events
 }
@@ -267,7 +306,10 @@ async fn assert_the_two_faults_once(c: &Cluster) {
     for (_, _, t) in h {
         assert!((50.0..=52.0).contains(t), "raised at {t}");
     }
-    assert!(histories.iter().all(|x| x == h), "the nodes disagree: {histories:?}");
+    assert!(
+        histories.iter().all(|x| x == h),
+        "the nodes disagree: {histories:?}"
+    );
     let log = event_log(&c.live().next().unwrap().url).await;
     let faults: Vec<_> = log.iter().filter(|e| e.3.is_fault()).collect();
     let raised = faults.iter().filter(|e| e.1 == EventKind::Raised).count();
@@ -296,7 +338,9 @@ async fn assert_every_sample_processed_once(c: &Cluster) {
         }
         let live = c.live().count();
         let done = counts.len() == 5
-            && counts.values().all(|v| v.len() == live && v.iter().all(|&n| n == 8001));
+            && counts
+                .values()
+                .all(|v| v.len() == live && v.iter().all(|&n| n == 8001));
         if done {
             return;
         }
@@ -337,7 +381,8 @@ impl Subscriber {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn three_nodes_lose_one_before_the_faults_and_raise_each_once() {
-    let Some(mut c) = Cluster::start("cluster-kill-before", 3, &["--snapshot-every", "1"]).await else {
+    let Some(mut c) = Cluster::start("cluster-kill-before", 3, &["--snapshot-every", "1"]).await
+    else {
         return;
     };
     let subscribers: Vec<_> = c.live().map(|n| subscribe(&n.url)).collect();
@@ -346,7 +391,10 @@ async fn three_nodes_lose_one_before_the_faults_and_raise_each_once() {
     // The node processing ugv2: its partition moves, restored from its snapshot.
     let victim = c.processing("ugv2").await;
     c.kill(victim).await;
-    let report = run.await.unwrap().expect("the vehicles reconnect to the other nodes");
+    let report = run
+        .await
+        .unwrap()
+        .expect("the vehicles reconnect to the other nodes");
     assert!(report.agree(), "{}", report.table());
     assert_the_two_faults_once(&c).await;
     assert_every_sample_processed_once(&c).await;
@@ -359,7 +407,10 @@ async fn three_nodes_lose_one_before_the_faults_and_raise_each_once() {
         }
         assert_eq!(
             raised,
-            [("ugv2".into(), AlarmKind::Actuator(2)), ("ugv5".into(), AlarmKind::Actuator(3))],
+            [
+                ("ugv2".into(), AlarmKind::Actuator(2)),
+                ("ugv5".into(), AlarmKind::Actuator(3))
+            ],
             "the subscriber on node {}",
             k + 1
         );
@@ -371,18 +422,25 @@ async fn three_nodes_lose_one_before_the_faults_and_raise_each_once() {
 async fn a_node_killed_after_the_faults_duplicates_and_loses_no_alarm() {
     // No snapshot before the kill: the new owner replays ugv2 from its first sample, through
     // the raise the dead node had committed.
-    let Some(mut c) = Cluster::start("cluster-kill-after", 3, &["--snapshot-every", "600"]).await else {
+    let Some(mut c) = Cluster::start("cluster-kill-after", 3, &["--snapshot-every", "600"]).await
+    else {
         return;
     };
     let run = swarm(&c, 5.0);
     wait_for_time(&c, "ugv2", 55.0).await;
     let victim = c.processing("ugv2").await;
     c.kill(victim).await;
-    let report = run.await.unwrap().expect("the vehicles reconnect to the other nodes");
+    let report = run
+        .await
+        .unwrap()
+        .expect("the vehicles reconnect to the other nodes");
     assert!(report.agree(), "{}", report.table());
     assert_the_two_faults_once(&c).await;
     assert_every_sample_processed_once(&c).await;
-    assert!(c.metric("cluster_cold_starts_total").await >= 1, "ugv2 had no snapshot");
+    assert!(
+        c.metric("cluster_cold_starts_total").await >= 1,
+        "ugv2 had no snapshot"
+    );
     c.finish().await;
 }
 
@@ -396,12 +454,171 @@ async fn a_fourth_node_takes_partitions_and_no_sample_is_lost_or_doubled() {
     let k = c.add_node().await;
     c.wait_until_settled().await;
     let joined = health(&c.nodes[k].as_ref().unwrap().url).await;
-    assert!(joined["cluster"]["partitions_owned"].as_u64().unwrap() > 0, "{joined}");
+    assert!(
+        joined["cluster"]["partitions_owned"].as_u64().unwrap() > 0,
+        "{joined}"
+    );
     let report = run.await.unwrap().unwrap();
     assert!(report.agree(), "{}", report.table());
     assert_the_two_faults_once(&c).await;
     assert_every_sample_processed_once(&c).await;
-    assert!(c.metric("cluster_releases_total").await >= 1, "partitions moved to the new node");
+    assert!(
+        c.metric("cluster_releases_total").await >= 1,
+        "partitions moved to the new node"
+    );
     assert_eq!(c.metric("cluster_cold_starts_total").await, 0);
     c.finish().await;
+}
+
+async fn put(base: &str, id: &str, body: Value) -> (u16, Value) {
+    let r = reqwest::Client::new()
+        .put(format!("{base}/api/v1/vehicles/{id}"))
+        .bearer_auth(ADMIN)
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    (r.status().as_u16(), r.json().await.unwrap_or(Value::Null))
+}
+
+async fn post(base: &str, id: &str, token: &str, samples: &[ugv_fdi::dynamics::Sample]) -> Value {
+    let r = reqwest::Client::new()
+        .post(format!("{base}/api/v1/vehicles/{id}/samples"))
+        .bearer_auth(token)
+        .json(&samples)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    r.json().await.unwrap()
+}
+
+/// Until `check` holds of the vehicle's status on every live node (null: not registered).
+async fn until_every_node(c: &Cluster, id: &str, what: &str, check: impl Fn(&Value) -> bool) {
+    let end = Instant::now() + Duration::from_secs(15);
+    loop {
+        let mut seen = Vec::new();
+        for n in c.live() {
+            let r = reqwest::Client::new()
+                .get(format!("{}/api/v1/vehicles/{id}", n.url))
+                .bearer_auth(ADMIN)
+                .send()
+                .await
+                .unwrap();
+            seen.push(if r.status() == 404 {
+                Value::Null
+            } else {
+                r.json().await.unwrap()
+            });
+        }
+        if seen.iter().all(&check) {
+            return;
+        }
+        assert!(Instant::now() < end, "{what}: {seen:?}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+fn circle(n: usize) -> Vec<ugv_fdi::dynamics::Sample> {
+    use ugv_fdi::sim::{SimConfig, Simulator, trajectory::Trajectory};
+    let sim = SimConfig::new(Trajectory::turning_circle(2.0, 1.0));
+    Simulator::new(sim).take(n).map(|r| r.sample).collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn registrations_changes_and_deletions_reach_every_node_and_the_owner() {
+    let Some(c) = Cluster::start("cluster-registry", 2, &["--stale-after", "1"]).await else {
+        return;
+    };
+    let (a, b) = (c.urls()[0].clone(), c.urls()[1].clone());
+    // A dotted id: one subject token, one key.
+    let id = "ugv.7";
+    let (code, reg) = put(&a, id, serde_json::json!({})).await;
+    assert_eq!(code, 201, "{reg}");
+    let token = reg["token"].as_str().unwrap().to_string();
+    let samples = circle(300);
+    let ack = post(&b, id, &token, &samples[..200]).await;
+    assert_eq!(
+        (ack["accepted"].as_u64(), ack["last_t"].as_f64()),
+        (Some(200), Some(samples[199].t))
+    );
+    // Any node resumes the vehicle where the stream ends.
+    let ws = ugv_fdi::client::VehicleStream::connect(&a, id, &token, true)
+        .await
+        .unwrap();
+    assert_eq!(ws.resume_after, Some(samples[199].t));
+    ws.close().await;
+    until_every_node(&c, id, "200 samples shown everywhere", |s| {
+        s["samples_processed"] == 200
+    })
+    .await;
+
+    // A new configuration, sent to either node: a fresh detector on the owner, a fresh
+    // resume point on every node (the vehicle may restart its clock).
+    let (code, status) = put(&b, id, serde_json::json!({"friction": 0.9})).await;
+    assert_eq!(code, 200, "{status}");
+    until_every_node(&c, id, "the new configuration everywhere", |s| {
+        s["samples_processed"] == 0 && s["config"]["friction"] == 0.9
+    })
+    .await;
+    let ws = ugv_fdi::client::VehicleStream::connect(&b, id, &token, true)
+        .await
+        .unwrap();
+    assert_eq!(ws.resume_after, None);
+    ws.close().await;
+    let ack = post(&a, id, &token, &samples[..100]).await;
+    assert_eq!(ack["accepted"], 100, "{ack}");
+    until_every_node(&c, id, "100 samples of the new registration", |s| {
+        s["samples_processed"] == 100
+    })
+    .await;
+
+    // Silent for a second: the owner raises stale, every node lists it.
+    until_every_node(&c, id, "stale everywhere", |s| s["state"] == "stale").await;
+    for base in [&a, &b] {
+        let page = get(
+            base,
+            &format!("/alarms?vehicle={id}&kind=stale&status=ACTIVE"),
+        )
+        .await;
+        assert_eq!(page["items"].as_array().unwrap().len(), 1, "{page}");
+    }
+    // Deleted through the node that does not process it: gone everywhere, its alarm cleared.
+    let owner = c.processing(id).await;
+    let other = c.urls()[1 - owner].clone();
+    let r = reqwest::Client::new()
+        .delete(format!("{other}/api/v1/vehicles/{id}"))
+        .bearer_auth(ADMIN)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 204);
+    until_every_node(&c, id, "deleted everywhere", Value::is_null).await;
+    let end = Instant::now() + Duration::from_secs(10);
+    loop {
+        let page = get(&a, &format!("/alarms?vehicle={id}&status=ACTIVE")).await;
+        if page["items"].as_array().unwrap().is_empty() {
+            break;
+        }
+        assert!(
+            Instant::now() < end,
+            "the deleted vehicle's alarms stay active: {page}"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let r = post_refused(&a, id, &token).await;
+    assert_eq!(r, 401);
+    c.finish().await;
+}
+
+async fn post_refused(base: &str, id: &str, token: &str) -> u16 {
+    reqwest::Client::new()
+        .post(format!("{base}/api/v1/vehicles/{id}/samples"))
+        .bearer_auth(token)
+        .json(&circle(1))
+        .send()
+        .await
+        .unwrap()
+        .status()
+        .as_u16()
 }

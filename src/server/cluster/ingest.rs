@@ -76,7 +76,7 @@ impl Cluster {
     async fn load_cursor(&self, v: &VehicleHandle) -> Result<Cursor, PublishError> {
         let config = v.with_status(|s| s.config.detector());
         let config = match config {
-            Ok(d) => Box::new(d.config().clone()),
+            Ok(d) => Box::new(*d.config()),
             Err(e) => {
                 return Err(PublishError::Refused(Refused::OutOfService {
                     id: v.id.clone(),
@@ -194,7 +194,8 @@ impl Cluster {
             cursor.seq.to_string().as_str(),
         );
         headers.insert(GENERATION_HEADER, v.generation.to_string().as_str());
-        let failed = |e: &dyn std::fmt::Display| Appended::Failed(PublishError::Nats(e.to_string()));
+        let failed =
+            |e: &dyn std::fmt::Display| Appended::Failed(PublishError::Nats(e.to_string()));
         let ack = self
             .js
             .publish_with_headers(self.subject(&v.id), headers, body.into())
@@ -239,4 +240,84 @@ fn answer(cursor: &Cursor, samples: &[Sample]) -> (Ack, Vec<Sample>) {
         }
     }
     (ack, taken)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::trajectory::Trajectory;
+    use crate::sim::{SimConfig, Simulator};
+    use crate::wire::VehicleConfig;
+
+    /// The ingest acks for the detector of another node: every sample it takes, the detector
+    /// takes, and every one it refuses, the detector refuses, for the same reason.
+    #[test]
+    fn the_ingest_answers_as_the_owners_detector_will() {
+        let sim = SimConfig::new(Trajectory::turning_circle(2.0, 1.0));
+        let mut samples: Vec<Sample> = Simulator::new(sim).take(600).map(|r| r.sample).collect();
+        samples[10].t = f64::NAN;
+        samples[20].t = samples[19].t;
+        samples[30].y[0] += 100.0;
+        for s in &mut samples[200..] {
+            s.t += 5.0;
+        }
+        for s in &mut samples[400..] {
+            s.t -= 1000.0;
+        }
+        samples[450].tau[1] = f64::INFINITY;
+        let mut detector = VehicleConfig::default().detector().unwrap();
+        let cursor = Cursor {
+            generation: 0,
+            seq: 0,
+            last: None,
+            config: Box::new(*detector.config()),
+        };
+        // In two frames, the second after the cursor the first left.
+        let (first, taken) = answer(&cursor, &samples[..300]);
+        let mut after = cursor.clone();
+        after.last = taken.last().map(|s| (s.t, [s.y[0], s.y[1]]));
+        let (second, rest) = answer(&after, &samples[300..]);
+        let mut expected = Vec::new();
+        let mut reasons = Vec::new();
+        for (i, s) in samples.iter().enumerate() {
+            match detector.push(s) {
+                Ok(_) => expected.push(*s),
+                Err(e) => reasons.push((i, e.to_string())),
+            }
+        }
+        let ours: Vec<Sample> = taken.into_iter().chain(rest).collect();
+        assert_eq!(ours.len(), expected.len());
+        assert!(
+            ours.iter()
+                .zip(&expected)
+                .all(|(a, b)| a.t.to_bits() == b.t.to_bits())
+        );
+        let refused: Vec<(usize, String)> = first
+            .rejected
+            .iter()
+            .map(|r| (r.index, r.reason.clone()))
+            .chain(
+                second
+                    .rejected
+                    .iter()
+                    .map(|r| (r.index + 300, r.reason.clone())),
+            )
+            .collect();
+        assert_eq!(refused, reasons);
+        assert_eq!(refused.len(), 4, "{refused:?}");
+        assert_eq!(first.accepted + second.accepted, 596);
+    }
+
+    #[test]
+    fn the_last_record_of_a_frame_is_its_resume_point() {
+        let at = |t, x, y| Sample {
+            t,
+            y: [x, y, 0.1, 0.0],
+            tau: [0.0; 4],
+        };
+        let mut body = Vec::new();
+        wire::encode_binary_into([at(12.4, 0.0, 0.0), at(12.5, 3.0, -4.0)], &mut body);
+        assert_eq!(last_record(&body), Some((12.5, [3.0, -4.0])));
+        assert_eq!(last_record(&[]), None);
+    }
 }

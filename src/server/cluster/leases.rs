@@ -100,7 +100,11 @@ impl Cluster {
         let wanted: Vec<bool> = (0..self.config.partitions).map(wants).collect();
         // Renewals first: a slow release must not let another lease lapse.
         for (&p, h) in held.iter_mut().filter(|(p, _)| wanted[**p as usize]) {
-            match self.leases.update(partition_key(p), node.to_string().into(), h.revision).await {
+            match self
+                .leases
+                .update(partition_key(p), node.to_string().into(), h.revision)
+                .await
+            {
                 Ok(r) => {
                     h.revision = r;
                     h.renewed = Instant::now();
@@ -140,11 +144,22 @@ impl Cluster {
             if !wanted[p as usize] || held.contains_key(&p) {
                 continue;
             }
-            match self.leases.create(partition_key(p), node.to_string().into()).await {
+            match self
+                .leases
+                .create(partition_key(p), node.to_string().into())
+                .await
+            {
                 Ok(revision) => {
                     let worker = self.start_partition(ctx, p);
                     let renewed = Instant::now();
-                    held.insert(p, Held { revision, renewed, worker });
+                    held.insert(
+                        p,
+                        Held {
+                            revision,
+                            renewed,
+                            worker,
+                        },
+                    );
                 }
                 // Its old owner still holds it: released soon, or expired within a TTL.
                 Err(_) => all_held = false,

@@ -308,7 +308,11 @@ impl Cluster {
     /// deleted) while the actors still run, so that the others take over at once.
     pub async fn leave(&self) {
         self.leaving.cancel();
-        let task = self.lease_task.lock().unwrap_or_else(|e| e.into_inner()).take();
+        let task = self
+            .lease_task
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .take();
         if let Some(t) = task {
             let _ = t.await;
         }
@@ -376,16 +380,66 @@ impl Cluster {
         let m = &self.metrics;
         let node = &self.config.node_id;
         let lines: [(&str, &str, &str, u64); 10] = [
-            ("cluster_partitions_owned", "gauge", "Partitions whose lease this node holds.", m.partitions_owned.load(Relaxed)),
-            ("cluster_partitions_preferred", "gauge", "Partitions this node should hold among the live nodes.", m.partitions_preferred.load(Relaxed)),
-            ("cluster_consumer_lag", "gauge", "Messages of owned partitions not yet delivered to this node.", self.lags.iter().map(|l| l.load(Relaxed)).sum()),
-            ("cluster_handoffs_total", "counter", "Partitions taken over by this node.", m.handoffs.load(Relaxed)),
-            ("cluster_releases_total", "counter", "Partitions this node gave up or lost.", m.releases.load(Relaxed)),
-            ("cluster_vehicles_restored_total", "counter", "Vehicles restored from a snapshot on a takeover.", m.restored.load(Relaxed)),
-            ("cluster_cold_starts_total", "counter", "Vehicles started without a snapshot on a takeover.", m.cold_starts.load(Relaxed)),
-            ("cluster_snapshots_written_total", "counter", "Vehicle snapshots written.", m.snapshots_written.load(Relaxed)),
-            ("cluster_frames_published_total", "counter", "Frames published to the samples stream.", m.frames_published.load(Relaxed)),
-            ("cluster_publish_conflicts_total", "counter", "Publishes retried because another node appended to the vehicle's subject first.", m.publish_conflicts.load(Relaxed)),
+            (
+                "cluster_partitions_owned",
+                "gauge",
+                "Partitions whose lease this node holds.",
+                m.partitions_owned.load(Relaxed),
+            ),
+            (
+                "cluster_partitions_preferred",
+                "gauge",
+                "Partitions this node should hold among the live nodes.",
+                m.partitions_preferred.load(Relaxed),
+            ),
+            (
+                "cluster_consumer_lag",
+                "gauge",
+                "Messages of owned partitions not yet delivered to this node.",
+                self.lags.iter().map(|l| l.load(Relaxed)).sum(),
+            ),
+            (
+                "cluster_handoffs_total",
+                "counter",
+                "Partitions taken over by this node.",
+                m.handoffs.load(Relaxed),
+            ),
+            (
+                "cluster_releases_total",
+                "counter",
+                "Partitions this node gave up or lost.",
+                m.releases.load(Relaxed),
+            ),
+            (
+                "cluster_vehicles_restored_total",
+                "counter",
+                "Vehicles restored from a snapshot on a takeover.",
+                m.restored.load(Relaxed),
+            ),
+            (
+                "cluster_cold_starts_total",
+                "counter",
+                "Vehicles started without a snapshot on a takeover.",
+                m.cold_starts.load(Relaxed),
+            ),
+            (
+                "cluster_snapshots_written_total",
+                "counter",
+                "Vehicle snapshots written.",
+                m.snapshots_written.load(Relaxed),
+            ),
+            (
+                "cluster_frames_published_total",
+                "counter",
+                "Frames published to the samples stream.",
+                m.frames_published.load(Relaxed),
+            ),
+            (
+                "cluster_publish_conflicts_total",
+                "counter",
+                "Publishes retried because another node appended to the vehicle's subject first.",
+                m.publish_conflicts.load(Relaxed),
+            ),
         ];
         for (name, kind, help, value) in lines {
             let _ = writeln!(out, "# HELP ugv_fdi_{name} {help}");

@@ -52,7 +52,9 @@ impl Names {
 
     /// The vehicle id of a samples subject.
     pub fn vehicle_of_subject(&self, subject: &str) -> Option<String> {
-        let rest = subject.strip_prefix(&self.cluster)?.strip_prefix(".samples.")?;
+        let rest = subject
+            .strip_prefix(&self.cluster)?
+            .strip_prefix(".samples.")?;
         let (_, token) = rest.split_once('.')?;
         Some(id_of_key(token))
     }
@@ -104,7 +106,7 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
 /// The node that should own `partition` among `nodes`: the highest of a hash of both
 /// (rendezvous hashing), so that a node joining or leaving moves only the partitions it takes
 /// or held.
-pub fn preferred_owner<'a>(partition: u32, nodes: &'a [String]) -> Option<&'a str> {
+pub fn preferred_owner(partition: u32, nodes: &[String]) -> Option<&str> {
     nodes
         .iter()
         .max_by_key(|n| {
@@ -141,7 +143,10 @@ mod tests {
         for i in 0..8000 {
             counts[partition_of(&format!("ugv{i}"), 8) as usize] += 1;
         }
-        assert!(counts.iter().all(|&c| (800..1200).contains(&c)), "{counts:?}");
+        assert!(
+            counts.iter().all(|&c| (800..1200).contains(&c)),
+            "{counts:?}"
+        );
     }
 
     #[test]

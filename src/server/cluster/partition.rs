@@ -165,7 +165,10 @@ impl Cluster {
         }
         drop(owned);
         self.metrics.handoffs.fetch_add(1, Relaxed);
-        tracing::info!("cluster: node {} took partition {p} (cursor {cursor})", self.config.node_id);
+        tracing::info!(
+            "cluster: node {} took partition {p} (cursor {cursor})",
+            self.config.node_id
+        );
         cursor
     }
 
@@ -351,7 +354,14 @@ impl Cluster {
 
     /// The partition leaves this node: each actor commits what it raised and ends, its last
     /// snapshot and status are written (with `write_back`), and it becomes a mirror.
-    async fn give_up(&self, fleet: &Fleet, p: u32, delivered: u64, write_back: bool, w: &mut Written) {
+    async fn give_up(
+        &self,
+        fleet: &Fleet,
+        p: u32,
+        delivered: u64,
+        write_back: bool,
+        w: &mut Written,
+    ) {
         let mut owned = self.owned.lock().await;
         owned.remove(&p);
         let mut complete = true;
@@ -387,6 +397,9 @@ impl Cluster {
         }
         drop(owned);
         self.metrics.releases.fetch_add(1, Relaxed);
-        tracing::info!("cluster: node {} left partition {p} (cursor {delivered})", self.config.node_id);
+        tracing::info!(
+            "cluster: node {} left partition {p} (cursor {delivered})",
+            self.config.node_id
+        );
     }
 }

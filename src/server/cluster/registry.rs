@@ -64,7 +64,9 @@ impl Cluster {
             .put(key(&row.id), body.into())
             .await
             .map_err(|e| PublishError::Nats(e.to_string()))?;
-        Ok(self.apply_registration(fleet, row.clone(), generation).await)
+        Ok(self
+            .apply_registration(fleet, row.clone(), generation)
+            .await)
     }
 
     /// Publishes a deletion PostgreSQL already holds, and applies it on this node.
@@ -149,7 +151,9 @@ impl Cluster {
         };
         if h.is_local() {
             if let Err(e) = h.delete().await {
-                tracing::error!("cluster: vehicle {id:?} deleted, but clearing its alarms failed: {e}");
+                tracing::error!(
+                    "cluster: vehicle {id:?} deleted, but clearing its alarms failed: {e}"
+                );
             }
             let _ = self.snapshots.delete(key(id)).await;
             let _ = self.statuses.delete(key(id)).await;

@@ -42,7 +42,62 @@ on_both_backends!(
     filters_and_cursor_select_the_history,
     concurrent_writers_never_show_a_reader_a_gap,
     a_new_alarm_keeps_its_trace_and_the_completion_replaces_it,
+    a_sequenced_change_commits_once_at_its_stream_position,
 );
+
+/// What a new owner replays after a handoff: changes at or before the vehicle's last
+/// committed stream position are skipped (no event, no seq), later ones commit.
+async fn a_sequenced_change_commits_once_at_its_stream_position(db: Database) {
+    let s = Store::open(&db, 4).await.unwrap();
+    let at = |vehicle: &str, seq, index, change| Change::Sequenced {
+        vehicle: vehicle.into(),
+        origin: StreamPosition { seq, index },
+        change: Box::new(change),
+    };
+    let a2 = AlarmKind::Actuator(2);
+    let clear = |vehicle: &str| Change::Clear {
+        vehicle: vehicle.into(),
+        kind: a2,
+        t: Some(9.0),
+    };
+    let r = commit(
+        &s,
+        &[
+            at("ugv1", 10, 0, raise("ugv1", a2)),
+            at("ugv1", 10, 1, clear("ugv1")),
+        ],
+    )
+    .await;
+    assert_eq!(
+        events(&r),
+        [(1, EventKind::Raised), (2, EventKind::Cleared)]
+    );
+    // The replay of both, and of the first alone: nothing, not even an update.
+    let r = commit(
+        &s,
+        &[
+            at("ugv1", 10, 0, raise("ugv1", a2)),
+            at("ugv1", 10, 1, clear("ugv1")),
+        ],
+    )
+    .await;
+    assert_eq!(events(&r), []);
+    let r = commit(&s, &[at("ugv1", 9, 5, raise("ugv1", a2))]).await;
+    assert_eq!(events(&r), []);
+    assert_eq!(s.last_seq().await.unwrap(), 2);
+    // Later in the stream, or another vehicle at the same place: committed.
+    let r = commit(
+        &s,
+        &[
+            at("ugv1", 10, 2, raise("ugv1", a2)),
+            at("ugv2", 10, 0, raise("ugv2", a2)),
+        ],
+    )
+    .await;
+    assert_eq!(events(&r), [(3, EventKind::Raised), (4, EventKind::Raised)]);
+    let r = commit(&s, &[at("ugv1", 11, 0, raise("ugv1", a2))]).await;
+    assert_eq!(events(&r), [(5, EventKind::Updated)]);
+}
 
 fn trace(raised_t: f64, points: usize, complete: bool) -> Box<Trace> {
     let point = |k: usize| TracePoint {
