@@ -274,7 +274,7 @@ mod tests {
         };
         // In two frames, the second after the cursor the first left.
         let (first, taken) = answer(&cursor, &samples[..300]);
-        let mut after = cursor.clone();
+        let mut after = cursor;
         after.last = taken.last().map(|s| (s.t, [s.y[0], s.y[1]]));
         let (second, rest) = answer(&after, &samples[300..]);
         let mut expected = Vec::new();
