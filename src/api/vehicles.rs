@@ -290,7 +290,10 @@ pub async fn recent(
         .fleet
         .get(&id)
         .ok_or_else(|| ApiError::NotFound(format!("no vehicle {id:?}")))?;
-    let points = v.recent(since).await?;
+    let points = match &state.cluster {
+        Some(c) => c.recent(&v, since).await?,
+        None => v.recent(since).await?,
+    };
     Ok(Json(RecentPoints { points }))
 }
 

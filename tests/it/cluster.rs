@@ -552,6 +552,14 @@ async fn registrations_changes_and_deletions_reach_every_node_and_the_owner() {
         s["samples_processed"] == 200
     })
     .await;
+    // The flight recorder is the owner's; every node answers from it.
+    let recent = format!("/vehicles/{id}/residuals");
+    let (ra, rb) = (get(&a, &recent).await, get(&b, &recent).await);
+    assert!(
+        ra["points"].as_array().is_some_and(|p| p.len() >= 15),
+        "{ra} / {rb}"
+    );
+    assert_eq!(ra, rb);
 
     // A new configuration, sent to either node: a fresh detector on the owner, a fresh
     // resume point on every node (the vehicle may restart its clock).

@@ -19,6 +19,7 @@ mod ingest;
 mod leases;
 pub mod names;
 mod partition;
+mod recent;
 mod registry;
 
 pub use ingest::PublishError;
@@ -292,6 +293,7 @@ impl Cluster {
             .subscribe(self.names.alarm_subjects())
             .await
             .map_err(nats(&url))?;
+        let recent = self.subscribe_recent().await.map_err(nats(&url))?;
         // The whole registry before serving: a vehicle may connect at once. The watches,
         // opened before, bring whatever changes meanwhile (applying twice changes nothing).
         self.load_registry(&ctx.fleet).await.map_err(nats(&url))?;
@@ -299,6 +301,7 @@ impl Cluster {
         tasks.spawn(self.clone().follow_registry(ctx.clone(), registry));
         tasks.spawn(self.clone().follow_statuses(ctx.clone(), statuses));
         tasks.spawn(self.clone().relay_alarms(ctx.clone(), alarms));
+        tasks.spawn(self.clone().answer_recent(ctx.clone(), recent));
         let leases = tasks.spawn(self.clone().hold_leases(ctx));
         *self.lease_task.lock().unwrap_or_else(|e| e.into_inner()) = Some(leases);
         Ok(())
