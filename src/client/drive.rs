@@ -193,8 +193,8 @@ struct Streamer {
     sent: Arc<AtomicU64>,
 }
 
-/// Connection attempts a vehicle makes across its servers before giving up.
-const RECONNECTS: usize = 20;
+/// How long a vehicle keeps trying other servers without an ack before it gives up.
+const RECONNECT_FOR: Duration = Duration::from_secs(30);
 
 /// Whether another server may take the vehicle where this one failed: it was lost, is
 /// shutting down or could not reach its stream; not when it refused the vehicle.
@@ -229,20 +229,28 @@ async fn stream_vehicle(v: Streamer) -> Result<(), DriveError> {
     };
     let t0 = samples.first().map_or(0.0, |s| s.t);
     let mut server = first;
-    let mut moves = 0;
+    let mut moves = 0u32;
+    let mut progress = Instant::now();
+    // Whether to try the next server, after a pause that grows while none answers.
+    let retry = |e: &ClientError, moves: u32, progress: Instant| {
+        (servers.len() > 1 && progress.elapsed() < RECONNECT_FOR && may_move(e))
+            .then(|| Duration::from_millis(50 << moves.min(4)))
+    };
     // Samples acknowledged: counted once, however often the vehicle reconnects.
     let mut counted = 0;
     'connect: loop {
         let at = &servers[server % servers.len()];
         let mut ws = match VehicleStream::connect(at, &id, &token, binary).await {
             Ok(ws) => ws,
-            Err(e) if servers.len() > 1 && moves < RECONNECTS && may_move(&e) => {
-                moves += 1;
-                server += 1;
-                tokio::time::sleep(Duration::from_millis(100)).await;
-                continue;
-            }
-            Err(e) => return Err(failed(e)),
+            Err(e) => match retry(&e, moves, progress) {
+                Some(pause) => {
+                    moves += 1;
+                    server += 1;
+                    tokio::time::sleep(pause).await;
+                    continue;
+                }
+                None => return Err(failed(e)),
+            },
         };
         // The server says where the vehicle's samples end: no gap, no duplicate.
         let from = match ws.resume_after {
@@ -263,13 +271,17 @@ async fn stream_vehicle(v: Streamer) -> Result<(), DriveError> {
             }
             let ack = match ws.send(chunk).await {
                 Ok(ack) => ack,
-                Err(e) if servers.len() > 1 && moves < RECONNECTS && may_move(&e) => {
-                    moves += 1;
-                    server += 1;
-                    continue 'connect;
-                }
-                Err(e) => return Err(failed(e)),
+                Err(e) => match retry(&e, moves, progress) {
+                    Some(_) => {
+                        moves += 1;
+                        server += 1;
+                        continue 'connect;
+                    }
+                    None => return Err(failed(e)),
+                },
             };
+            progress = Instant::now();
+            moves = 0;
             if !ack.rejected.is_empty() {
                 return Err(DriveError::Rejected {
                     vehicle: id,

@@ -18,10 +18,14 @@ const NATS: &str = "nats://127.0.0.1:4222";
 /// Short leases, so that a dead node's partitions move within a couple of seconds.
 const LEASE_TTL: &str = "1.5";
 
-/// NATS, or a loud SKIPPED line (a failure under `CI=true`).
-async fn nats(label: &str) -> Option<async_nats::Client> {
-    let url = std::env::var("UGV_FDI_TEST_NATS").unwrap_or_else(|_| NATS.into());
-    match async_nats::connect(&url).await {
+/// The machine's NATS for the tests.
+fn nats_url() -> String {
+    std::env::var("UGV_FDI_TEST_NATS").unwrap_or_else(|_| NATS.into())
+}
+
+/// NATS at `url`, or a loud SKIPPED line (a failure under `CI=true`).
+async fn nats(label: &str, url: &str) -> Option<async_nats::Client> {
+    match async_nats::connect(url).await {
         Ok(c) => Some(c),
         Err(e) if std::env::var("CI").as_deref() == Ok("true") => {
             panic!("CI=true and the cluster tests cannot reach NATS at {url}: {e}")
@@ -44,6 +48,7 @@ struct Node {
 /// Nodes of one cluster, its database and its NATS names.
 struct Cluster {
     name: String,
+    nats_url: String,
     db: ScratchDatabase,
     nats: async_nats::Client,
     nodes: Vec<Option<Node>>,
@@ -53,11 +58,17 @@ struct Cluster {
 impl Cluster {
     /// `n` nodes, each started with `args` besides the cluster's own; `None` when skipped.
     async fn start(label: &str, n: usize, args: &[&str]) -> Option<Self> {
-        let nats = nats(label).await?;
+        Self::start_on(&nats_url(), label, n, args).await
+    }
+
+    /// The same on the NATS at `url`.
+    async fn start_on(url: &str, label: &str, n: usize, args: &[&str]) -> Option<Self> {
+        let nats = nats(label, url).await?;
         let db = ScratchDatabase::for_test(Backend::Postgres, label).await?;
         let name = format!("it_{}_{}", label.replace('-', "_"), std::process::id());
         let mut c = Self {
             name,
+            nats_url: url.to_string(),
             db,
             nats,
             nodes: Vec::new(),
@@ -80,7 +91,14 @@ impl Cluster {
         };
         let mut child = tokio::process::Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))
             .args(["serve", "--bind", "127.0.0.1:0", "--db", &db])
-            .args(["--admin-token", ADMIN, "--cluster", NATS, "--node-id", &id])
+            .args([
+                "--admin-token",
+                ADMIN,
+                "--cluster",
+                &self.nats_url,
+                "--node-id",
+                &id,
+            ])
             .args(["--cluster-name", &self.name, "--lease-ttl", LEASE_TTL])
             .args(["--partitions", "16"])
             .args(&self.args)
@@ -629,4 +647,103 @@ async fn post_refused(base: &str, id: &str, token: &str) -> u16 {
         .unwrap()
         .status()
         .as_u16()
+}
+
+/// A NATS server of the test's own, on file storage, that the test may stop and start.
+struct PrivateNats {
+    dir: std::path::PathBuf,
+    port: u16,
+    child: Option<tokio::process::Child>,
+}
+
+impl PrivateNats {
+    /// `None` (after a SKIPPED line, a failure under `CI=true`) without `nats-server`.
+    async fn start(label: &str) -> Option<Self> {
+        let port = {
+            let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+            l.local_addr().unwrap().port()
+        };
+        let dir = std::env::temp_dir().join(format!("ugv-fdi-{label}-{}", std::process::id()));
+        let mut n = Self {
+            dir,
+            port,
+            child: None,
+        };
+        if let Err(e) = n.run() {
+            if std::env::var("CI").as_deref() == Ok("true") {
+                panic!("CI=true and nats-server cannot start: {e}");
+            }
+            eprintln!("\n******** SKIPPED {label}: nats-server: {e} ********\n");
+            return None;
+        }
+        n.wait_until_up().await;
+        Some(n)
+    }
+
+    fn url(&self) -> String {
+        format!("nats://127.0.0.1:{}", self.port)
+    }
+
+    fn run(&mut self) -> std::io::Result<()> {
+        let child = tokio::process::Command::new("nats-server")
+            .args(["-js", "-a", "127.0.0.1", "-p", &self.port.to_string()])
+            .arg("-sd")
+            .arg(&self.dir)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .kill_on_drop(true)
+            .spawn()?;
+        self.child = Some(child);
+        Ok(())
+    }
+
+    async fn wait_until_up(&self) {
+        let end = Instant::now() + Duration::from_secs(10);
+        while async_nats::connect(self.url()).await.is_err() {
+            assert!(Instant::now() < end, "nats-server did not come up");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+
+    async fn stop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            c.kill().await.unwrap();
+        }
+    }
+}
+
+impl Drop for PrivateNats {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_nats_restart_mid_run_loses_no_sample_and_no_alarm() {
+    let Some(mut nats) = PrivateNats::start("cluster-nats-restart").await else {
+        return;
+    };
+    let url = nats.url();
+    let Some(c) =
+        Cluster::start_on(&url, "cluster-nats-restart", 2, &["--snapshot-every", "1"]).await
+    else {
+        return;
+    };
+    let run = swarm(&c, 5.0);
+    wait_for_time(&c, "ugv1", 30.0).await;
+    // Three seconds without NATS: publishes fail (1011), leases lapse, then all comes back.
+    nats.stop().await;
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    nats.run().unwrap();
+    nats.wait_until_up().await;
+    let report = run
+        .await
+        .unwrap()
+        .expect("the vehicles reconnect once NATS is back");
+    assert!(report.agree(), "{}", report.table());
+    c.wait_until_settled().await;
+    assert_the_two_faults_once(&c).await;
+    assert_every_sample_processed_once(&c).await;
+    c.finish().await;
+    nats.stop().await;
 }
