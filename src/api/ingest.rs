@@ -4,7 +4,9 @@
 //! Close codes: 1007 for a frame that is not valid JSON or UTF-8, or whose length is not a
 //! multiple of 72; 1009 for a frame over the size limit; 1002 for a protocol violation; 1008
 //! when the vehicle is deleted or out of service, when a newer stream of the vehicle replaces
-//! this one, or when the peer does not read its acks or pongs in time; 1001 at shutdown.
+//! this one, or when the peer does not read its acks or pongs in time; 1001 at shutdown; 1011
+//! on a cluster node whose samples stream did not take a frame (reconnect, to any node, and
+//! resume at `hello.last_t`).
 
 use super::AppState;
 use super::error::ApiError;
@@ -155,6 +157,7 @@ async fn resume_point(state: &AppState, v: &VehicleHandle) -> Result<Option<f64>
         (status = 404, description = "the vehicle was deleted"),
         (status = 409, description = "the vehicle is out of service: its configuration cannot build a detector"),
         (status = 413, description = "body over the size limit"),
+        (status = 503, description = "a cluster node whose samples stream did not take the batch: nothing of it was accepted"),
     )
 )]
 pub async fn post_samples(
@@ -181,7 +184,7 @@ pub async fn post_samples(
 /// sends `{"type": "hello", "vehicle", "last_t"}`, then an ack per frame (`Ack` with
 /// `"type": "ack"`). Close codes: 1007 an invalid frame, 1009 a frame over the limit, 1002 a
 /// protocol violation, 1008 deleted, out of service, replaced by a newer stream or too slow to
-/// read, 1001 shutdown.
+/// read, 1001 shutdown, 1011 (a cluster node) the samples stream is unavailable.
 #[utoipa::path(
     get,
     path = "/vehicles/{id}/stream",
