@@ -31,6 +31,8 @@ pub struct Health {
 pub struct ClusterHealth {
     /// The node's id.
     pub node: String,
+    /// The cluster's name: its stream is `<name>_samples`, its buckets `<name>_leases`, ….
+    pub name: String,
     /// It holds the lease of every partition it should among the live nodes. False for a
     /// round or two after a node joins or leaves, while leases move; the node takes samples
     /// either way.
@@ -105,6 +107,7 @@ pub async fn healthz(State(state): State<AppState>) -> impl IntoResponse {
         let (leases_held, partitions_owned, partitions_preferred) = c.health();
         ClusterHealth {
             node: c.config.node_id.clone(),
+            name: c.names().cluster.clone(),
             leases_held,
             partitions_owned,
             partitions_preferred,

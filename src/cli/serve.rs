@@ -83,9 +83,11 @@ pub struct ServeArgs {
     /// Partitions of the fleet; every node of a cluster must agree.
     #[arg(long, default_value_t = 64, requires = "cluster", value_parser = clap::value_parser!(u32).range(1..=4096))]
     pub partitions: u32,
-    /// Names the cluster's stream, buckets and subjects, so that clusters can share a NATS.
-    #[arg(long, default_value = "ugv-fdi", requires = "cluster")]
-    pub cluster_name: String,
+    /// Names the cluster's stream, buckets and subjects (`[A-Za-z0-9_-]`, at most 32), so
+    /// that clusters can share a NATS. Default: a name the database's first node chose and
+    /// keeps in the database, so that the nodes of one database always agree.
+    #[arg(long, requires = "cluster")]
+    pub cluster_name: Option<String>,
     /// Seconds a partition's lease lasts unrenewed: how long a dead node's vehicles wait.
     #[arg(long, default_value_t = 6.0, requires = "cluster")]
     pub lease_ttl: f64,

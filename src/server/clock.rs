@@ -84,7 +84,11 @@ pub fn parse_rfc3339_utc(text: &str) -> Option<SystemTime> {
             if !(1..=9).contains(&digits) {
                 return None;
             }
-            let ms = f.bytes().chain(std::iter::repeat(b'0')).take(3);
+            let ms = f
+                .bytes()
+                .take(digits)
+                .chain(std::iter::repeat(b'0'))
+                .take(3);
             let ms = ms.fold(0u64, |n, c| n * 10 + u64::from(c - b'0'));
             (ms, &f[digits..])
         }

@@ -134,7 +134,15 @@ impl Server {
                 if !matches!(config.db, Database::Postgres(_)) {
                     return Err(ServerError::ClusterNeedsPostgres(config.db.clone()));
                 }
-                Some(Arc::new(cluster::Cluster::connect(c.clone()).await?))
+                let mut c = c.clone();
+                if c.name.is_none() {
+                    // The nodes of one database share one name; another database, another.
+                    let mut id = [0u8; 4];
+                    getrandom::fill(&mut id).map_err(|e| std::io::Error::other(e.to_string()))?;
+                    let candidate = format!("ugv-fdi-{}", hex::encode(id));
+                    c.name = Some(store.cluster_name(&candidate).await.map_err(db_error)?);
+                }
+                Some(Arc::new(cluster::Cluster::connect(c).await?))
             }
             None => None,
         };

@@ -65,7 +65,11 @@ impl Cluster {
     async fn start_on(url: &str, label: &str, n: usize, args: &[&str]) -> Option<Self> {
         let nats = nats(label, url).await?;
         let db = ScratchDatabase::for_test(Backend::Postgres, label).await?;
-        let name = format!("it_{}_{}", label.replace('-', "_"), std::process::id());
+        // One test leaves the name to the database, as an operator would.
+        let name = match label {
+            "cluster-registry" => String::new(),
+            _ => format!("it_{}_{}", label.replace('-', "_"), std::process::id()),
+        };
         let mut c = Self {
             name,
             nats_url: url.to_string(),
@@ -76,6 +80,11 @@ impl Cluster {
         };
         for _ in 0..n {
             c.add_node().await;
+            if c.name.is_empty() {
+                let h = health(&c.live().next().unwrap().url).await;
+                c.name = h["cluster"]["name"].as_str().unwrap().to_string();
+                assert!(c.name.starts_with("ugv-fdi-"), "{h}");
+            }
         }
         c.wait_until_settled().await;
         Some(c)
@@ -99,7 +108,11 @@ impl Cluster {
                 "--node-id",
                 &id,
             ])
-            .args(["--cluster-name", &self.name, "--lease-ttl", LEASE_TTL])
+            .args(["--lease-ttl", LEASE_TTL])
+            .args(match self.name.as_str() {
+                "" => vec![],
+                name => vec!["--cluster-name", name],
+            })
             .args(["--partitions", "16"])
             .args(&self.args)
             .env("RUST_LOG", "ugv_fdi=info,warn")

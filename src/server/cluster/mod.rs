@@ -51,7 +51,8 @@ pub struct ClusterConfig {
     /// The NATS server, `nats://HOST:PORT`.
     pub url: String,
     /// Names the stream, the buckets and the subjects: clusters on one NATS stay apart.
-    pub name: String,
+    /// `None`: the name this database's first node chose ([`Store::cluster_name`]).
+    pub name: Option<String>,
     /// This node's name: unique in the cluster.
     pub node_id: String,
     /// Partitions of the fleet (every node must agree).
@@ -71,7 +72,7 @@ impl ClusterConfig {
     pub fn new(url: &str, node_id: &str) -> Self {
         Self {
             url: url.to_string(),
-            name: "ugv-fdi".into(),
+            name: None,
             node_id: node_id.to_string(),
             partitions: 64,
             lease_ttl: Duration::from_secs(6),
@@ -183,7 +184,7 @@ fn nats<E: std::fmt::Display>(url: &str) -> impl Fn(E) -> ClusterError + '_ {
 impl Cluster {
     /// Connects, and creates the stream and the buckets where they do not exist yet.
     pub async fn connect(config: ClusterConfig) -> Result<Self, ClusterError> {
-        let names = Names::new(&config.name)?;
+        let names = Names::new(config.name.as_deref().unwrap_or_default())?;
         let id_ok = !config.node_id.is_empty()
             && config.node_id.len() <= 64
             && config

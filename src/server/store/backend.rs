@@ -116,6 +116,22 @@ macro_rules! backend {
                 Ok(r.try_get("last")?)
             }
 
+            pub(crate) async fn cluster_name(
+                c: &mut Conn,
+                candidate: &str,
+            ) -> Result<String, StoreError> {
+                sqlx::query(
+                    "INSERT INTO cluster_name (id, name) VALUES (1, $1) ON CONFLICT (id) DO NOTHING",
+                )
+                .bind(candidate)
+                .execute(&mut *c)
+                .await?;
+                let r = sqlx::query("SELECT name FROM cluster_name WHERE id = 1")
+                    .fetch_one(&mut *c)
+                    .await?;
+                Ok(r.try_get("name")?)
+            }
+
             pub(crate) async fn ping(c: &mut Conn) -> Result<(), StoreError> {
                 sqlx::query("SELECT 1").execute(&mut *c).await?;
                 Ok(())

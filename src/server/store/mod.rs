@@ -445,6 +445,11 @@ impl Store {
         on_backend!(self, delete_vehicle(id))
     }
 
+    /// The cluster name of this database: `candidate` if none was set before.
+    pub async fn cluster_name(&self, candidate: &str) -> Result<String, StoreError> {
+        on_backend!(self, cluster_name(candidate))
+    }
+
     /// The last committed alarm event's seq (0 when there is none).
     pub async fn last_seq(&self) -> Result<i64, StoreError> {
         on_backend!(self, last_seq())
