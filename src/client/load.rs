@@ -125,6 +125,8 @@ pub struct LoadReport {
     pub alarms_received: usize,
     /// Failed frames and connections.
     pub errors: u64,
+    /// Vehicles that moved to another server when theirs failed (several `servers`).
+    pub moves: u64,
     /// The first failure, in words.
     pub first_error: Option<String>,
 }
@@ -147,7 +149,8 @@ impl LoadReport {
              | processed | {:.0} samples/s ({} samples) |\n\
              | send → processed | {} |\n\
              | fault onset → alarm | {} ({} of {} faults) |\n\
-             | errors | {}{} |\n",
+             | errors | {}{} |\n\
+             | moved to another server | {} |\n",
             self.vehicles,
             self.rate_hz,
             self.batch,
@@ -167,6 +170,7 @@ impl LoadReport {
                 .as_ref()
                 .map(|e| format!(" (first: {e})"))
                 .unwrap_or_default(),
+            self.moves,
         )
     }
 }
@@ -238,6 +242,8 @@ struct Totals {
     sent: AtomicU64,
     processed: AtomicU64,
     errors: AtomicU64,
+    /// Vehicles that moved to another server when theirs failed.
+    moves: AtomicU64,
     first_error: Mutex<Option<String>>,
 }
 
@@ -248,6 +254,33 @@ impl Totals {
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .get_or_insert(e);
+    }
+}
+
+/// How long a vehicle tries the other servers before it gives up.
+const RECONNECT_FOR: Duration = Duration::from_secs(30);
+
+/// A vehicle's stream on `servers[at]`, or the next that takes it (moving `at`), trying for
+/// [`RECONNECT_FOR`] when there are several.
+async fn connect_any(
+    servers: &[String],
+    at: &mut usize,
+    name: &str,
+    token: &str,
+    binary: bool,
+    ack_every: u32,
+) -> Result<VehicleStream, super::ClientError> {
+    let since = Instant::now();
+    loop {
+        let server = &servers[*at % servers.len()];
+        match VehicleStream::connect_acking(server, name, token, binary, ack_every).await {
+            Ok(ws) => return Ok(ws),
+            Err(e) if servers.len() == 1 || since.elapsed() > RECONNECT_FOR => return Err(e),
+            Err(_) => {
+                *at += 1;
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        }
     }
 }
 
@@ -269,6 +302,7 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
         return Err(LoadError::Options);
     };
     let names: Vec<String> = (1..=o.vehicles).map(|k| format!("load-{k:05}")).collect();
+    let servers: Arc<[String]> = o.servers.iter().cloned().collect();
     let mut tokens = Vec::with_capacity(o.vehicles);
     let cfg = VehicleConfig {
         friction: Some(FrictionMode::Fixed(1.2)),
@@ -315,7 +349,7 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
         let frames = frames.clone();
         let totals = totals.clone();
         let onsets = onsets.clone();
-        let server = o.servers[k % o.servers.len()].clone();
+        let servers = servers.clone();
         let (name, binary, batch) = (name.clone(), o.binary, o.batch);
         let ack_every = o.ack_every;
         let faulted = faulty[k];
@@ -324,19 +358,18 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
         let offset = interval.mul_f64(k as f64 / o.vehicles as f64);
         tasks.push(tokio::spawn(async move {
             let mut lat = Vec::new();
-            let connected =
-                VehicleStream::connect_acking(&server, &name, &token, binary, ack_every).await;
-            let mut ws = match connected {
+            let list = if faulted {
+                &frames.faulted
+            } else {
+                &frames.clean
+            };
+            let mut at = k;
+            let mut ws = match connect_any(&servers, &mut at, &name, &token, binary, ack_every).await {
                 Ok(ws) => ws,
                 Err(e) => {
                     totals.error(format!("{name}: {e}"));
                     return lat;
                 }
-            };
-            let list = if faulted {
-                &frames.faulted
-            } else {
-                &frames.clean
             };
             // The vehicle streams on its own clock with at most `ack_every` frames waiting for
             // an ack: one at a time when the server acks each frame, so that a slow server
@@ -356,42 +389,63 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
             let due = |i: usize| start + offset + interval.mul_f64(i as f64);
             let mut i = 0;
             while i < list.len() && due(i) < end {
-                if waiting.len() >= ack_every as usize {
+                let failed = if waiting.len() >= ack_every as usize {
                     match ws.next_ack().await {
-                        Ok(ack) => on_ack(ack, &mut waiting),
-                        Err(e) => {
-                            totals.error(format!("{name}: {e}"));
-                            return lat;
+                        Ok(ack) => {
+                            on_ack(ack, &mut waiting);
+                            continue;
+                        }
+                        Err(e) => e,
+                    }
+                } else {
+                    tokio::select! {
+                        biased;
+                        ack = ws.next_ack() => match ack {
+                            Ok(ack) => {
+                                on_ack(ack, &mut waiting);
+                                continue;
+                            }
+                            Err(e) => e,
+                        },
+                        () = tokio::time::sleep_until(due(i).into()) => {
+                            let sent_at = Instant::now();
+                            if faulted && i == frames.onset_frame {
+                                onsets
+                                    .lock()
+                                    .unwrap_or_else(|e| e.into_inner())
+                                    .insert(name.clone(), sent_at);
+                            }
+                            let msg = encode(&list[i], place, binary);
+                            match ws.push_raw(msg).await {
+                                Ok(()) => {
+                                    totals.sent.fetch_add(batch as u64, Relaxed);
+                                    waiting.push_back(sent_at);
+                                    i += 1;
+                                    continue;
+                                }
+                                Err(e) => e,
+                            }
                         }
                     }
-                    continue;
+                };
+                // Its server is gone: with others, move on to the next and resume where the
+                // stream ends (frames sent and not acknowledged are sent again if not taken).
+                if servers.len() == 1 {
+                    totals.error(format!("{name}: {failed}"));
+                    return lat;
                 }
-                tokio::select! {
-                    biased;
-                    ack = ws.next_ack() => match ack {
-                        Ok(ack) => on_ack(ack, &mut waiting),
-                        Err(e) => {
-                            totals.error(format!("{name}: {e}"));
-                            return lat;
-                        }
-                    },
-                    () = tokio::time::sleep_until(due(i).into()) => {
-                        let sent_at = Instant::now();
-                        if faulted && i == frames.onset_frame {
-                            onsets
-                                .lock()
-                                .unwrap_or_else(|e| e.into_inner())
-                                .insert(name.clone(), sent_at);
-                        }
-                        let msg = encode(&list[i], place, binary);
-                        totals.sent.fetch_add(batch as u64, Relaxed);
-                        if let Err(e) = ws.push_raw(msg).await {
-                            totals.error(format!("{name}: {e}"));
-                            return lat;
-                        }
-                        waiting.push_back(sent_at);
-                        i += 1;
+                at += 1;
+                ws = match connect_any(&servers, &mut at, &name, &token, binary, ack_every).await {
+                    Ok(ws) => ws,
+                    Err(e) => {
+                        totals.error(format!("{name}: {e}"));
+                        return lat;
                     }
+                };
+                totals.moves.fetch_add(1, Relaxed);
+                waiting.clear();
+                if let Some(t) = ws.resume_after {
+                    i = list.iter().position(|f| f[f.len() - 1].t > t).unwrap_or(list.len());
                 }
             }
             // The last acks: the server acks what is left once no frame follows.
@@ -453,6 +507,7 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
         fault_to_alarm: Percentiles::of(alarm_lat),
         faults_injected,
         errors: totals.errors.load(Relaxed),
+        moves: totals.moves.load(Relaxed),
         first_error: totals
             .first_error
             .lock()
