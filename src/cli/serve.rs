@@ -94,6 +94,11 @@ pub struct ServeArgs {
     /// Seconds between an owner's snapshots of its vehicles: how much a new owner replays.
     #[arg(long, default_value_t = 5.0, requires = "cluster")]
     pub snapshot_every: f64,
+    /// Seconds the samples stream keeps samples: how long a partition may go unprocessed
+    /// without losing any, and a vehicle stay silent and still resume exactly. Applies when
+    /// the stream is created.
+    #[arg(long, default_value_t = 3600.0, requires = "cluster")]
+    pub retention: f64,
 }
 
 pub fn init_logging() {
@@ -216,6 +221,13 @@ fn cluster_config(a: &ServeArgs) -> Result<Option<ClusterConfig>, CliError> {
     c.partitions = a.partitions;
     c.lease_ttl = Duration::from_secs_f64(a.lease_ttl);
     c.snapshot_every = Duration::from_secs_f64(a.snapshot_every);
+    if !(a.retention.is_finite() && (60.0..=365.0 * 86_400.0).contains(&a.retention)) {
+        return Err(CliError::Usage(format!(
+            "--retention must be 60 s to a year; got {}",
+            a.retention
+        )));
+    }
+    c.retention = Duration::from_secs_f64(a.retention);
     Ok(Some(c))
 }
 

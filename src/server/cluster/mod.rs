@@ -63,7 +63,8 @@ pub struct ClusterConfig {
     pub snapshot_every: Duration,
     /// How often an owner publishes its vehicles' statuses (the other nodes' staleness bound).
     pub status_every: Duration,
-    /// How long the stream keeps samples.
+    /// How long the stream keeps samples: how long a partition may go unprocessed (NATS or
+    /// PostgreSQL down) and how long a vehicle may be silent and still resume exactly.
     pub retention: Duration,
 }
 
@@ -78,7 +79,7 @@ impl ClusterConfig {
             lease_ttl: Duration::from_secs(6),
             snapshot_every: Duration::from_secs(5),
             status_every: Duration::from_secs(1),
-            retention: Duration::from_secs(24 * 3600),
+            retention: Duration::from_secs(3600),
         }
     }
 }
