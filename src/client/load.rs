@@ -364,13 +364,14 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
                 &frames.clean
             };
             let mut at = k;
-            let mut ws = match connect_any(&servers, &mut at, &name, &token, binary, ack_every).await {
-                Ok(ws) => ws,
-                Err(e) => {
-                    totals.error(format!("{name}: {e}"));
-                    return lat;
-                }
-            };
+            let mut ws =
+                match connect_any(&servers, &mut at, &name, &token, binary, ack_every).await {
+                    Ok(ws) => ws,
+                    Err(e) => {
+                        totals.error(format!("{name}: {e}"));
+                        return lat;
+                    }
+                };
             // The vehicle streams on its own clock with at most `ack_every` frames waiting for
             // an ack: one at a time when the server acks each frame, so that a slow server
             // slows its vehicles rather than queueing without bound. Each ack answers the
@@ -445,7 +446,10 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
                 totals.moves.fetch_add(1, Relaxed);
                 waiting.clear();
                 if let Some(t) = ws.resume_after {
-                    i = list.iter().position(|f| f[f.len() - 1].t > t).unwrap_or(list.len());
+                    i = list
+                        .iter()
+                        .position(|f| f[f.len() - 1].t > t)
+                        .unwrap_or(list.len());
                 }
             }
             // The last acks: the server acks what is left once no frame follows.

@@ -366,24 +366,23 @@ impl VehicleHandle {
 
     /// The actor's state as bytes, after everything queued before.
     pub async fn snapshot(&self) -> Result<Option<VehicleSnapshot>, Refused> {
-        let (reply, rx) = oneshot::channel();
-        let gone = || Refused::Gone(self.id.clone());
-        self.tx
-            .send(Message::Snapshot { reply })
-            .await
-            .map_err(|_| gone())?;
-        rx.await.map_err(|_| gone())
+        self.ask(|reply| Message::Snapshot { reply }).await
     }
 
     /// Ends the actor after everything queued before, once every alarm change it made is
     /// committed: its partition moves to another node, which carries on from the snapshot.
     pub async fn release(&self) -> Result<Option<VehicleSnapshot>, Refused> {
+        self.ask(|reply| Message::Release { reply }).await
+    }
+
+    /// Sends the actor a message and waits for its answer, after everything queued before.
+    async fn ask<T>(
+        &self,
+        message: impl FnOnce(oneshot::Sender<T>) -> Message,
+    ) -> Result<T, Refused> {
         let (reply, rx) = oneshot::channel();
         let gone = || Refused::Gone(self.id.clone());
-        self.tx
-            .send(Message::Release { reply })
-            .await
-            .map_err(|_| gone())?;
+        self.tx.send(message(reply)).await.map_err(|_| gone())?;
         rx.await.map_err(|_| gone())
     }
 
@@ -403,26 +402,17 @@ impl VehicleHandle {
         config: VehicleConfig,
         detector: Detector,
     ) -> Result<(), Refused> {
-        let (reply, rx) = oneshot::channel();
-        let gone = || Refused::Gone(self.id.clone());
-        let msg = Message::Reconfigure {
+        self.ask(|reply| Message::Reconfigure {
             config: Box::new(config),
             detector: Box::new(detector),
             reply,
-        };
-        self.tx.send(msg).await.map_err(|_| gone())?;
-        rx.await.map_err(|_| gone())
+        })
+        .await
     }
 
     /// The flight recorder's points after vehicle time `since`, in order with the samples.
     pub async fn recent(&self, since: f64) -> Result<Vec<TracePoint>, Refused> {
-        let (reply, rx) = oneshot::channel();
-        let gone = || Refused::Gone(self.id.clone());
-        self.tx
-            .send(Message::Recent { since, reply })
-            .await
-            .map_err(|_| gone())?;
-        rx.await.map_err(|_| gone())
+        self.ask(|reply| Message::Recent { since, reply }).await
     }
 
     /// Ends the actor after everything queued before: it clears the vehicle's active alarms

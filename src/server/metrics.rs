@@ -170,6 +170,26 @@ pub struct Gauges<'a> {
     pub max_connections: usize,
 }
 
+/// One metric of one series in Prometheus text: its help, its type and its value.
+pub fn write_metric(
+    s: &mut String,
+    name: &str,
+    kind: &str,
+    help: &str,
+    labels: &str,
+    value: impl std::fmt::Display,
+) {
+    let labels = if labels.is_empty() {
+        String::new()
+    } else {
+        format!("{{{labels}}}")
+    };
+    let _ = writeln!(
+        s,
+        "# HELP {name} {help}\n# TYPE {name} {kind}\n{name}{labels} {value}"
+    );
+}
+
 impl Metrics {
     /// Counts the processing time of a frame's `n` samples: two clock readings a frame
     /// instead of two a sample, and three shared counters touched instead of thirty.
@@ -233,11 +253,7 @@ impl Metrics {
             ),
         ];
         for (name, help, v) in counters {
-            let _ = writeln!(
-                s,
-                "# HELP {name} {help}\n# TYPE {name} counter\n{name} {}",
-                v.load(Relaxed)
-            );
+            write_metric(&mut s, name, "counter", help, "", v.load(Relaxed));
         }
         for (name, help, pick) in [
             (

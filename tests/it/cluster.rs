@@ -7,7 +7,6 @@ use serde_json::Value;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use tokio::io::{AsyncBufReadExt, BufReader};
 use ugv_fdi::alarm::{AlarmKind, EventKind};
 use ugv_fdi::client::{AlarmStream, drive};
 use ugv_fdi::server::store::Backend;
@@ -98,48 +97,15 @@ impl Cluster {
             Database::Postgres(u) => u.clone(),
             Database::Sqlite(_) => unreachable!("a cluster runs on PostgreSQL"),
         };
-        let mut child = tokio::process::Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))
-            .args(["serve", "--bind", "127.0.0.1:0", "--db", &db])
-            .args([
-                "--admin-token",
-                ADMIN,
-                "--cluster",
-                &self.nats_url,
-                "--node-id",
-                &id,
-            ])
-            .args(["--lease-ttl", LEASE_TTL])
-            .args(match self.name.as_str() {
-                "" => vec![],
-                name => vec!["--cluster-name", name],
-            })
-            .args(["--partitions", "16"])
-            .args(&self.args)
-            .env("RUST_LOG", "ugv_fdi=info,warn")
-            .env_remove("UGV_FDI_ADMIN_TOKEN")
-            .stdout(std::process::Stdio::piped())
-            .kill_on_drop(true)
-            .spawn()
-            .unwrap();
-        let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-        let url = tokio::time::timeout(Duration::from_secs(30), async {
-            while let Some(line) = lines.next_line().await.unwrap() {
-                if let Some(rest) = line.split("listening on ").nth(1) {
-                    return rest.split_whitespace().next().unwrap().to_string();
-                }
-            }
-            panic!("node {id} ended before listening");
-        })
-        .await
-        .expect("the node listens");
-        let tag = id.clone();
-        tokio::spawn(async move {
-            while let Ok(Some(line)) = lines.next_line().await {
-                if line.contains("WARN") || line.contains("ERROR") || line.contains("cluster:") {
-                    eprintln!("[{tag}] {line}");
-                }
-            }
-        });
+        let mut args = vec!["--bind", "127.0.0.1:0", "--db", &db, "--admin-token", ADMIN];
+        args.extend(["--cluster", &self.nats_url, "--node-id", &id]);
+        args.extend(["--lease-ttl", LEASE_TTL, "--partitions", "16"]);
+        if !self.name.is_empty() {
+            args.extend(["--cluster-name", &self.name]);
+        }
+        args.extend(self.args.iter().map(String::as_str));
+        let echo = Some((id.clone(), "cluster:"));
+        let (child, url) = crate::common::serve_process(&args, "ugv_fdi=info,warn", echo).await;
         self.nodes.push(Some(Node { child, url, id }));
         k
     }
@@ -204,21 +170,12 @@ impl Cluster {
 
     /// A counter of every live node's `/metrics`, summed.
     async fn metric(&self, name: &str) -> u64 {
-        let mut sum = 0;
+        let mut sum = 0.0;
         for n in self.live() {
-            let text = reqwest::get(format!("{}/metrics", n.url))
-                .await
-                .unwrap()
-                .text()
-                .await
-                .unwrap();
-            sum += text
-                .lines()
-                .filter(|l| l.starts_with(&format!("ugv_fdi_{name}{{")))
-                .filter_map(|l| l.rsplit(' ').next()?.parse::<u64>().ok())
-                .sum::<u64>();
+            let series = format!("ugv_fdi_{name}{{node=\"{}\"}}", n.id);
+            sum += crate::common::metric(&n.url, &series).await;
         }
-        sum
+        sum as u64
     }
 
     /// Stops the nodes and removes the cluster's stream and buckets.
@@ -234,17 +191,7 @@ impl Cluster {
     }
 }
 
-async fn get(base: &str, path: &str) -> Value {
-    reqwest::Client::new()
-        .get(format!("{base}/api/v1{path}"))
-        .bearer_auth(ADMIN)
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap()
-}
+use crate::common::get_json_at as get;
 
 async fn health(base: &str) -> Value {
     reqwest::get(format!("{base}/healthz"))
@@ -410,16 +357,12 @@ impl Subscriber {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn three_nodes_lose_one_before_the_faults_and_raise_each_once() {
-    let Some(mut c) = Cluster::start("cluster-kill-before", 3, &["--snapshot-every", "1"]).await
-    else {
-        return;
-    };
-    let subscribers: Vec<_> = c.live().map(|n| subscribe(&n.url)).collect();
-    let run = swarm(&c, 5.0);
-    wait_for_time(&c, "ugv2", 40.0).await;
-    // The node processing ugv2: its partition moves, restored from its snapshot.
+/// The swarm at 5×; once ugv2 reached vehicle time `t`, SIGKILL of the node processing it.
+/// Its vehicles move to the others; then the alarms and the samples are checked. Returns
+/// the node killed.
+async fn swarm_losing_the_node_of_ugv2_at(c: &mut Cluster, t: f64) -> usize {
+    let run = swarm(c, 5.0);
+    wait_for_time(c, "ugv2", t).await;
     let victim = c.processing("ugv2").await;
     c.kill(victim).await;
     let report = run
@@ -427,8 +370,20 @@ async fn three_nodes_lose_one_before_the_faults_and_raise_each_once() {
         .unwrap()
         .expect("the vehicles reconnect to the other nodes");
     assert!(report.agree(), "{}", report.table());
-    assert_the_two_faults_once(&c).await;
-    assert_every_sample_processed_once(&c).await;
+    assert_the_two_faults_once(c).await;
+    assert_every_sample_processed_once(c).await;
+    victim
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn three_nodes_lose_one_before_the_faults_and_raise_each_once() {
+    let Some(mut c) = Cluster::start("cluster-kill-before", 3, &["--snapshot-every", "1"]).await
+    else {
+        return;
+    };
+    let subscribers: Vec<_> = c.live().map(|n| subscribe(&n.url)).collect();
+    // ugv2's partition moves, restored from its snapshot.
+    let victim = swarm_losing_the_node_of_ugv2_at(&mut c, 40.0).await;
     assert!(c.metric("cluster_vehicles_restored_total").await >= 1);
     assert_eq!(c.metric("cluster_cold_starts_total").await, 0);
     for (k, s) in subscribers.into_iter().enumerate() {
@@ -457,17 +412,7 @@ async fn a_node_killed_after_the_faults_duplicates_and_loses_no_alarm() {
     else {
         return;
     };
-    let run = swarm(&c, 5.0);
-    wait_for_time(&c, "ugv2", 55.0).await;
-    let victim = c.processing("ugv2").await;
-    c.kill(victim).await;
-    let report = run
-        .await
-        .unwrap()
-        .expect("the vehicles reconnect to the other nodes");
-    assert!(report.agree(), "{}", report.table());
-    assert_the_two_faults_once(&c).await;
-    assert_every_sample_processed_once(&c).await;
+    swarm_losing_the_node_of_ugv2_at(&mut c, 55.0).await;
     assert!(
         c.metric("cluster_cold_starts_total").await >= 1,
         "ugv2 had no snapshot"

@@ -208,3 +208,58 @@ where
     }
     panic!("timed out waiting for {what}");
 }
+
+/// `ugv-fdi serve ARGS` in a process of its own (killed when dropped), with `RUST_LOG=log`;
+/// returns it and the URL it listens on, read from its log. The rest of its log is drained
+/// (or a full pipe would stall it); with `echo`, its warnings and errors and the lines
+/// holding `echo.1` go to stderr, prefixed with `echo.0`.
+pub async fn serve_process(
+    args: &[&str],
+    log: &str,
+    echo: Option<(String, &'static str)>,
+) -> (tokio::process::Child, String) {
+    use tokio::io::{AsyncBufReadExt, BufReader};
+    let mut child = tokio::process::Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))
+        .arg("serve")
+        .args(args)
+        .env("RUST_LOG", log)
+        .env_remove("UGV_FDI_ADMIN_TOKEN")
+        .stdout(std::process::Stdio::piped())
+        .kill_on_drop(true)
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let url = tokio::time::timeout(Duration::from_secs(30), async {
+        while let Some(line) = lines.next_line().await.unwrap() {
+            if let Some(rest) = line.split("listening on ").nth(1) {
+                return rest.split_whitespace().next().unwrap().to_string();
+            }
+        }
+        panic!("the server ended before listening");
+    })
+    .await
+    .expect("the server listens");
+    tokio::spawn(async move {
+        while let Ok(Some(line)) = lines.next_line().await {
+            if let Some((tag, also)) = &echo
+                && (line.contains("WARN") || line.contains("ERROR") || line.contains(also))
+            {
+                eprintln!("[{tag}] {line}");
+            }
+        }
+    });
+    (child, url)
+}
+
+/// An operator's GET of `path` under `/api/v1` of the server at `base`, as JSON.
+pub async fn get_json_at(base: &str, path: &str) -> Value {
+    http()
+        .get(format!("{base}/api/v1{path}"))
+        .bearer_auth(ADMIN)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
+}

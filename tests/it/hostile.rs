@@ -6,7 +6,7 @@
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{Value, json};
 use std::time::{Duration, Instant};
-use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 use tokio_tungstenite::tungstenite::Message as WsMessage;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
@@ -38,31 +38,13 @@ impl Served {
             Database::Postgres(u) => u.clone(),
         };
         let header = HEADER_TIMEOUT_S.to_string();
-        let mut child = tokio::process::Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))
-            .args(["serve", "--bind", "127.0.0.1:0", "--db", &db_arg])
-            .args(["--admin-token", ADMIN, "--header-timeout", &header])
-            .args(["--send-timeout", "2"])
-            .args(extra)
-            .env("RUST_LOG", "ugv_fdi::cli::serve=info,warn")
-            .env_remove("UGV_FDI_ADMIN_TOKEN")
-            .stdout(std::process::Stdio::piped())
-            .kill_on_drop(true)
-            .spawn()
-            .unwrap();
+        let mut args = vec!["--bind", "127.0.0.1:0", "--db", &db_arg];
+        args.extend(["--admin-token", ADMIN, "--header-timeout", &header]);
+        args.extend(["--send-timeout", "2"]);
+        args.extend(extra);
+        let (child, url) =
+            crate::common::serve_process(&args, "ugv_fdi::cli::serve=info,warn", None).await;
         let pid = child.id().unwrap();
-        let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-        let url = tokio::time::timeout(Duration::from_secs(30), async {
-            while let Some(line) = lines.next_line().await.unwrap() {
-                if let Some(rest) = line.split("listening on ").nth(1) {
-                    return rest.split_whitespace().next().unwrap().to_string();
-                }
-            }
-            panic!("the server ended before listening");
-        })
-        .await
-        .expect("the server listens");
-        // Keep draining its log, or a full pipe would stall it.
-        tokio::spawn(async move { while let Ok(Some(_)) = lines.next_line().await {} });
         let addr = url.trim_start_matches("http://").parse().unwrap();
         Self {
             child,

@@ -123,15 +123,7 @@ async fn replay_streams_a_bag_to_the_server_and_it_isolates_the_wheel(db: Databa
         .await
         .unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
-    let alarms: serde_json::Value = reqwest::Client::new()
-        .get(s.api("/alarms?vehicle=bagged"))
-        .bearer_auth(ADMIN)
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let alarms = crate::common::get_json_at(&s.url, "/alarms?vehicle=bagged").await;
     let items = alarms["items"].as_array().unwrap();
     assert_eq!(items.len(), 1, "{alarms}");
     assert_eq!(

@@ -17,7 +17,6 @@ use super::names::{partition_key, preferred_owner};
 use super::partition::Worker;
 use super::{Cluster, NodeContext};
 use async_nats::jetstream::kv;
-use futures_util::TryStreamExt;
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::Ordering::Relaxed;
@@ -33,14 +32,7 @@ struct Held {
 impl Cluster {
     /// The live nodes, this one included.
     async fn members(&self) -> Result<Vec<String>, String> {
-        let mut nodes: Vec<String> = self
-            .nodes
-            .keys()
-            .await
-            .map_err(|e| e.to_string())?
-            .try_collect()
-            .await
-            .map_err(|e| e.to_string())?;
+        let mut nodes = super::keys_of(&self.nodes).await?;
         if !nodes.contains(&self.config.node_id) {
             nodes.push(self.config.node_id.clone());
         }

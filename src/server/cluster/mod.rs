@@ -28,12 +28,11 @@ pub use names::Names;
 use super::actor::VehicleSnapshot;
 use super::alarm_log::Hub;
 use super::fleet::Fleet;
-use super::metrics::Metrics;
+use super::metrics::{Metrics, write_metric};
 use super::store::Store;
 use crate::alarm::Entry;
 use async_nats::jetstream::{self, kv, stream};
 use std::collections::{BTreeSet, HashMap};
-use std::fmt::Write as _;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -446,12 +445,18 @@ impl Cluster {
                 m.publish_conflicts.load(Relaxed),
             ),
         ];
+        let labels = format!("node=\"{node}\"");
         for (name, kind, help, value) in lines {
-            let _ = writeln!(out, "# HELP ugv_fdi_{name} {help}");
-            let _ = writeln!(out, "# TYPE ugv_fdi_{name} {kind}");
-            let _ = writeln!(out, "ugv_fdi_{name}{{node=\"{node}\"}} {value}");
+            write_metric(out, &format!("ugv_fdi_{name}"), kind, help, &labels, value);
         }
     }
+}
+
+/// Every key a bucket holds now.
+async fn keys_of(kv: &kv::Store) -> Result<Vec<String>, String> {
+    use futures_util::TryStreamExt;
+    let keys = kv.keys().await.map_err(|e| e.to_string())?;
+    keys.try_collect().await.map_err(|e| e.to_string())
 }
 
 /// A vehicle's snapshot as stored in the snapshots bucket.

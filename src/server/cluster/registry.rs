@@ -8,7 +8,7 @@ use super::{Cluster, NodeContext, PublishError};
 use crate::server::fleet::{ActorSeed, Fleet, Registration, VehicleHandle, VehicleStatus};
 use crate::server::store::VehicleRow;
 use async_nats::jetstream::kv;
-use futures_util::{StreamExt, TryStreamExt};
+use futures_util::StreamExt;
 use std::sync::Arc;
 
 impl Cluster {
@@ -29,15 +29,7 @@ impl Cluster {
 
     /// Applies every registration and status the buckets hold now.
     pub(super) async fn load_registry(&self, fleet: &Fleet) -> Result<(), String> {
-        let keys: Vec<String> = self
-            .vehicles
-            .keys()
-            .await
-            .map_err(|e| e.to_string())?
-            .try_collect()
-            .await
-            .map_err(|e| e.to_string())?;
-        for k in keys {
+        for k in super::keys_of(&self.vehicles).await? {
             if let Some(e) = self.vehicles.entry(&k).await.map_err(|e| e.to_string())? {
                 self.apply_entry(fleet, e).await;
             }
