@@ -123,7 +123,14 @@ async fn answer_parsed(
     v: &VehicleHandle,
     p: Parsed,
 ) -> Result<Ack, FrameFailure> {
-    let ack = cluster.publish(v, &p.samples).await?;
+    // The registration now, not the one the connection began with: a new configuration
+    // (a new generation) takes this stream's next frame; a deletion ends the stream.
+    let current = state
+        .fleet
+        .get(&v.id)
+        .filter(|h| h.token_hash == v.token_hash)
+        .ok_or_else(|| Refused::Gone(v.id.clone()))?;
+    let ack = cluster.publish(&current, &p.samples).await?;
     let metrics = &state.metrics;
     let refused = (ack.rejected_count + p.rejected.len()) as u64;
     metrics.samples_rejected.fetch_add(refused, Relaxed);

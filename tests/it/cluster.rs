@@ -538,7 +538,11 @@ async fn registrations_changes_and_deletions_reach_every_node_and_the_owner() {
     assert_eq!(ra, rb);
 
     // A new configuration, sent to either node: a fresh detector on the owner, a fresh
-    // resume point on every node (the vehicle may restart its clock).
+    // resume point on every node (the vehicle may restart its clock). A stream open across
+    // it carries on under the new registration.
+    let mut open = ugv_fdi::client::VehicleStream::connect(&a, id, &token, true)
+        .await
+        .unwrap();
     let (code, status) = put(&b, id, serde_json::json!({"friction": 0.9})).await;
     assert_eq!(code, 200, "{status}");
     until_every_node(&c, id, "the new configuration everywhere", |s| {
@@ -550,8 +554,10 @@ async fn registrations_changes_and_deletions_reach_every_node_and_the_owner() {
         .unwrap();
     assert_eq!(ws.resume_after, None);
     ws.close().await;
-    let ack = post(&a, id, &token, &samples[..100]).await;
-    assert_eq!(ack["accepted"], 100, "{ack}");
+    let ack = open.send(&samples[..50]).await.unwrap();
+    assert_eq!(ack.accepted, 50, "{ack:?}");
+    let ack = post(&a, id, &token, &samples[50..100]).await;
+    assert_eq!(ack["accepted"], 50, "{ack}");
     until_every_node(&c, id, "100 samples of the new registration", |s| {
         s["samples_processed"] == 100
     })
@@ -578,6 +584,11 @@ async fn registrations_changes_and_deletions_reach_every_node_and_the_owner() {
         .unwrap();
     assert_eq!(r.status(), 204);
     until_every_node(&c, id, "deleted everywhere", Value::is_null).await;
+    // The stream still open is told.
+    match open.send(&samples[100..110]).await {
+        Err(ugv_fdi::client::ClientError::Closed(c)) => assert_eq!(c.code, 1008, "{c:?}"),
+        other => panic!("a deleted vehicle's stream goes on: {other:?}"),
+    }
     let end = Instant::now() + Duration::from_secs(10);
     loop {
         let page = get(&a, &format!("/alarms?vehicle={id}&status=ACTIVE")).await;
