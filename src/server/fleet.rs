@@ -520,6 +520,12 @@ impl Fleet {
         self.len() == 0
     }
 
+    /// The vehicles whose id `keep` takes, in no order: a cluster partition's, every second.
+    pub fn filtered(&self, keep: impl Fn(&str) -> bool) -> Vec<Arc<VehicleHandle>> {
+        let r = self.read();
+        r.by_id.values().filter(|h| keep(&h.id)).cloned().collect()
+    }
+
     /// Every vehicle, by id.
     pub fn all(&self) -> Vec<Arc<VehicleHandle>> {
         let mut v: Vec<_> = self.read().by_id.values().cloned().collect();

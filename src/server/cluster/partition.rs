@@ -229,9 +229,7 @@ impl Cluster {
     }
 
     fn vehicles_of(&self, fleet: &Fleet, p: u32) -> Vec<Arc<VehicleHandle>> {
-        let mut v = fleet.all();
-        v.retain(|h| self.partition_of(&h.id) == p);
-        v
+        fleet.filtered(|id| self.partition_of(id) == p)
     }
 
     /// Hands one stream message to its vehicle's actor; returns its stream sequence.
