@@ -106,8 +106,14 @@ pub fn parse_rfc3339_utc(text: &str) -> Option<SystemTime> {
     let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
     let days = era * 146_097 + doe - 719_468;
     let secs = days * 86_400 + i64::from(hour * 3600 + minute * 60 + second.min(59));
-    let ms = u64::try_from(secs).ok()? * 1000 + millis;
-    Some(UNIX_EPOCH + std::time::Duration::from_millis(ms))
+    let ms = i128::from(secs) * 1000 + i128::from(millis);
+    let magnitude = std::time::Duration::from_millis(u64::try_from(ms.unsigned_abs()).ok()?);
+    // Years before 1970 are times too (the alarm filters take any RFC 3339 UTC time).
+    if ms >= 0 {
+        UNIX_EPOCH.checked_add(magnitude)
+    } else {
+        UNIX_EPOCH.checked_sub(magnitude)
+    }
 }
 
 /// Reads what [`serialize_rfc3339`] wrote.
@@ -148,6 +154,10 @@ mod tests {
                 UNIX_EPOCH + std::time::Duration::from_millis(ms as u64)
             );
         }
+        assert!(is_rfc3339_utc("0605-11-02T02:31:40Z"));
+        assert!(is_rfc3339_utc("0000-01-01T00:00:00Z"));
+        let before = UNIX_EPOCH - std::time::Duration::from_millis(1500);
+        assert_eq!(parse_rfc3339_utc("1969-12-31T23:59:58.500Z"), Some(before));
         let t = parse_rfc3339_utc("2026-12-13T07:16:09.5+00:00").unwrap();
         assert_eq!(
             t,

@@ -125,6 +125,24 @@ impl Cluster {
         eprintln!("killed {}", node.id);
     }
 
+    /// SIGTERM, and the node's exit: a clean shutdown.
+    async fn stop(&mut self, k: usize) {
+        let mut node = self.nodes[k].take().expect("a live node");
+        let pid = node.child.id().unwrap().to_string();
+        let sent = std::process::Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .unwrap();
+        assert!(sent.success());
+        let exit = tokio::time::timeout(Duration::from_secs(30), node.child.wait()).await;
+        assert!(
+            exit.expect("the node stops").unwrap().success(),
+            "{} did not stop cleanly",
+            node.id
+        );
+        eprintln!("stopped {}", node.id);
+    }
+
     /// The index of the node whose actor processes `vehicle`.
     async fn processing(&self, vehicle: &str) -> usize {
         let end = Instant::now() + Duration::from_secs(10);
@@ -421,7 +439,7 @@ async fn a_node_killed_after_the_faults_duplicates_and_loses_no_alarm() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_fourth_node_takes_partitions_and_no_sample_is_lost_or_doubled() {
+async fn nodes_joining_and_leaving_move_partitions_and_no_sample_is_lost_or_doubled() {
     let Some(mut c) = Cluster::start("cluster-join", 3, &["--snapshot-every", "1"]).await else {
         return;
     };
@@ -434,14 +452,21 @@ async fn a_fourth_node_takes_partitions_and_no_sample_is_lost_or_doubled() {
         joined["cluster"]["partitions_owned"].as_u64().unwrap() > 0,
         "{joined}"
     );
+    // The node processing ugv5 leaves as an operator stops it: it hands its partitions over
+    // (last snapshots written) before it closes its streams.
+    wait_for_time(&c, "ugv5", 55.0).await;
+    let leaving = c.processing("ugv5").await;
+    c.stop(leaving).await;
     let report = run.await.unwrap().unwrap();
     assert!(report.agree(), "{}", report.table());
+    c.wait_until_settled().await;
     assert_the_two_faults_once(&c).await;
     assert_every_sample_processed_once(&c).await;
     assert!(
         c.metric("cluster_releases_total").await >= 1,
         "partitions moved to the new node"
     );
+    assert!(c.metric("cluster_vehicles_restored_total").await >= 1);
     assert_eq!(c.metric("cluster_cold_starts_total").await, 0);
     c.finish().await;
 }
