@@ -178,7 +178,6 @@ impl Server {
                     fleet: fleet.clone(),
                     store: store.clone(),
                     hub: hub.clone(),
-                    metrics: metrics.clone(),
                     tasks: tasks.clone(),
                     cancel: cancel.clone(),
                 })

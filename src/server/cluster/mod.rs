@@ -28,7 +28,7 @@ pub use names::Names;
 use super::actor::VehicleSnapshot;
 use super::alarm_log::Hub;
 use super::fleet::Fleet;
-use super::metrics::{Metrics, write_metric};
+use super::metrics::write_metric;
 use super::store::Store;
 use crate::alarm::Entry;
 use async_nats::jetstream::{self, kv, stream};
@@ -166,8 +166,6 @@ pub struct NodeContext {
     pub store: Store,
     /// Where alarm events from other nodes are published for this node's subscribers.
     pub hub: Hub,
-    /// The server's counters.
-    pub metrics: Arc<Metrics>,
     /// Every task.
     pub tasks: TaskTracker,
     /// Cancelled at shutdown.
