@@ -210,6 +210,18 @@ pub struct Rejection {
     pub reason: String,
 }
 
+impl Rejection {
+    /// Sample `s`, at `index` of its frame, refused for `why` (the detector's refusal, from
+    /// whichever side answers the vehicle: its actor, or a cluster node's ingest).
+    pub fn of(index: usize, s: &Sample, why: impl std::fmt::Display) -> Self {
+        Self {
+            index,
+            t: s.t.is_finite().then_some(s.t),
+            reason: why.to_string(),
+        }
+    }
+}
+
 /// The answer to a frame or a batch: how many samples were accepted, which were refused and
 /// why, and the latest vehicle time processed (the resume point).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

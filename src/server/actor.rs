@@ -357,11 +357,7 @@ impl Actor {
                         self.outbox.push_back(change);
                     }
                 }
-                Err(e) => ack.rejected.push(Rejection {
-                    index,
-                    t: s.t.is_finite().then_some(s.t),
-                    reason: e.to_string(),
-                }),
+                Err(e) => ack.rejected.push(Rejection::of(index, s, e)),
             }
         }
         metrics.observe_samples_ns(start.elapsed().as_nanos() as u64, samples.len() as u64);

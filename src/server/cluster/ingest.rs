@@ -232,11 +232,7 @@ fn answer(cursor: &Cursor, samples: &[Sample]) -> (Ack, Vec<Sample>) {
                 last = Some((s.t, [s.y[0], s.y[1]]));
                 taken.push(*s);
             }
-            Err(e) => ack.rejected.push(Rejection {
-                index,
-                t: s.t.is_finite().then_some(s.t),
-                reason: e.to_string(),
-            }),
+            Err(e) => ack.rejected.push(Rejection::of(index, s, e)),
         }
     }
     (ack, taken)
