@@ -407,7 +407,13 @@ pub fn parse_binary(frame: &[u8]) -> Result<Parsed, FrameError> {
     if !frame.len().is_multiple_of(RECORD_BYTES) {
         return Err(FrameError::RecordLength(frame.len()));
     }
-    let mut p = Parsed::default();
+    // Sized once: grown push by push, a 10-sample frame cost six allocations.
+    let n = frame.len() / RECORD_BYTES;
+    let mut p = Parsed {
+        samples: Vec::with_capacity(n),
+        index: Vec::with_capacity(n),
+        rejected: Vec::new(),
+    };
     for (i, rec) in frame.chunks_exact(RECORD_BYTES).enumerate() {
         let f = |k: usize| {
             let mut b = [0u8; 8];

@@ -106,6 +106,10 @@ async fn process(v: &VehicleHandle, mut p: Parsed) -> Result<Ack, Refused> {
 
 /// A frame through this server's ingest: the vehicle's actor here, or in a cluster the
 /// samples stream (the owner's actor takes it from there).
+///
+/// The cluster's futures (JetStream publishes and KV reads, kilobytes of state) are boxed:
+/// inline, every vehicle stream of every server would hold room for them, used or not (the
+/// stream's task was 7 KiB, most of it this).
 async fn answer(state: &AppState, v: &VehicleHandle, f: Frame<'_>) -> Result<Ack, FrameFailure> {
     let Some(cluster) = &state.cluster else {
         return frame(v, f).await;
@@ -114,7 +118,7 @@ async fn answer(state: &AppState, v: &VehicleHandle, f: Frame<'_>) -> Result<Ack
         Frame::Text(t) => wire::parse_json(t)?,
         Frame::Binary(b) => wire::parse_binary(b)?,
     };
-    answer_parsed(state, cluster, v, parsed).await
+    Box::pin(answer_parsed(state, cluster, v, parsed)).await
 }
 
 async fn answer_parsed(
@@ -141,7 +145,8 @@ async fn answer_parsed(
 /// the stream, through whichever node it came.
 async fn resume_point(state: &AppState, v: &VehicleHandle) -> Result<Option<f64>, FrameFailure> {
     match &state.cluster {
-        Some(c) => Ok(c.resume_point(v).await?),
+        // Boxed, as in `answer`.
+        Some(c) => Ok(Box::pin(c.resume_point(v)).await?),
         None => Ok(v.status().last_t),
     }
 }
@@ -254,7 +259,9 @@ fn ingest_loop(
     async move {
         let _permit = permit;
         // One live stream per vehicle: this one replaces any other, and is replaced in turn.
-        let replaced = v.claim_stream();
+        // The claim is a child of the server's shutdown, so one future waits for both, made
+        // once for the connection rather than once a frame.
+        let claim = v.claim_stream(&state.cancel);
         let last_t = match resume_point(&state, &v).await {
             Ok(t) => t,
             Err(e) => {
@@ -272,29 +279,44 @@ fn ingest_loop(
         {
             return;
         }
-        // The frames processed and not yet acknowledged (with `ack_every` > 1), and when the last
-        // of them arrived.
+        let ended = claim.cancelled();
+        tokio::pin!(ended);
+        // The frames processed and not yet acknowledged (with `ack_every` > 1), and when the
+        // last of them arrived. The timer is set when a group starts and moved on only when
+        // it fires early: resetting it for every frame was a timer-wheel update a frame.
         let mut pending: Option<Ack> = None;
+        let mut last_frame = tokio::time::Instant::now();
         let flush = tokio::time::sleep(ACK_DELAY);
         tokio::pin!(flush);
         loop {
+            // In this order: the end of the stream first, then a frame that has come, and the
+            // idle ack only when none has. Unbiased, a late server would often find the timer
+            // and the next frame ready together, ack half a group, and leave a vehicle that
+            // keeps `ack_every` frames in flight waiting out the delay for the rest.
             let msg = tokio::select! {
+                biased;
+                () = &mut ended => {
+                    let (code, reason) = if state.cancel.is_cancelled() {
+                        (1001, "server shutting down")
+                    } else {
+                        (1008, "replaced by a newer stream of this vehicle")
+                    };
+                    end(&state, &mut socket, pending, code, reason).await;
+                    return;
+                }
                 m = socket.recv() => m,
                 () = &mut flush, if pending.is_some() => {
+                    let due = last_frame + ACK_DELAY;
+                    if tokio::time::Instant::now() < due {
+                        flush.as_mut().reset(due);
+                        continue;
+                    }
                     if let Some(ack) = pending.take()
                         && socket::send(&state, &mut socket, Message::Text(encode_ack(ack).into())).await.is_err()
                     {
                         return;
                     }
                     continue;
-                }
-                _ = replaced.cancelled() => {
-                    end(&state, &mut socket, pending, 1008, "replaced by a newer stream of this vehicle").await;
-                    return;
-                }
-                _ = state.cancel.cancelled() => {
-                    end(&state, &mut socket, pending, 1001, "server shutting down").await;
-                    return;
                 }
             };
             let answered = match socket::received(&state, &mut socket, msg).await {
@@ -331,10 +353,11 @@ fn ingest_loop(
                 None => ack,
             };
             if group.frames < ack_every && !refused {
+                last_frame = tokio::time::Instant::now();
+                if group.frames == 1 {
+                    flush.as_mut().reset(last_frame + ACK_DELAY);
+                }
                 pending = Some(group);
-                flush
-                    .as_mut()
-                    .reset(tokio::time::Instant::now() + ACK_DELAY);
                 continue;
             }
             if socket::send(&state, &mut socket, Message::Text(encode_ack(group).into()))

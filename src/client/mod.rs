@@ -67,7 +67,9 @@ async fn connect(url: &str, token: &str) -> Result<Ws, ClientError> {
         .map_err(|e| ClientError::Connect(e.to_string()))?;
     req.headers_mut().insert("authorization", auth);
     let config = WebSocketConfig::default().read_buffer_size(READ_BUFFER);
-    let (ws, _) = tokio_tungstenite::connect_async_with_config(req, Some(config), false)
+    // No Nagle: a frame held back until the server's TCP ack of the one before (up to its
+    // delayed-ack time, 40 ms) is a frame late by that much.
+    let (ws, _) = tokio_tungstenite::connect_async_with_config(req, Some(config), true)
         .await
         .map_err(|e| ClientError::Connect(e.to_string()))?;
     Ok(ws)

@@ -25,6 +25,7 @@ pub enum Isolation {
 }
 
 /// Classifies a signature `bits[j] = γ_j > δ_j` by Table 2.
+#[inline]
 pub fn classify(bits: [bool; 4]) -> Isolation {
     let high = bits.iter().filter(|b| **b).count();
     match high {

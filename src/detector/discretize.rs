@@ -154,6 +154,7 @@ impl Discretizer {
     }
 
     /// (Φ(Δt), Γ(Δt)) for the design's N, in block form.
+    #[inline(always)]
     pub fn get(&mut self, dt: f64) -> &BlockZoh {
         if !zoh::same_interval(dt, self.cached_dt) {
             self.zoh = BlockZoh::with_exponential(&self.n, &self.block, dt);

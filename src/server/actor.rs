@@ -31,12 +31,7 @@ pub const OUTBOX_LIMIT: usize = 1024;
 pub(super) enum Message {
     Samples {
         samples: Vec<Sample>,
-        /// Items of the frame that did not parse as samples: refused, and counted here.
-        unparsed: usize,
-        /// The cluster stream's sequence of the message the samples came in.
-        origin: Option<u64>,
-        /// `None`: nobody waits (the cluster's stream acked the vehicle already).
-        reply: Option<oneshot::Sender<Result<Ack, Refused>>>,
+        from: Source,
     },
     Snapshot {
         reply: oneshot::Sender<Option<VehicleSnapshot>>,
@@ -58,6 +53,21 @@ pub(super) enum Message {
         since: f64,
         reply: oneshot::Sender<Vec<TracePoint>>,
     },
+}
+
+/// Where a batch of samples comes from. Every vehicle's mailbox holds its messages in blocks
+/// of 32 (tokio's), often two at a time, so a message is kept small: 40 bytes.
+#[derive(Debug)]
+pub(super) enum Source {
+    /// The vehicle, waiting for its ack.
+    Vehicle {
+        /// Items of the frame that did not parse as samples: refused, and counted here.
+        unparsed: u32,
+        reply: oneshot::Sender<Result<Ack, Refused>>,
+    },
+    /// The cluster's stream message `seq`: nobody waits (the stream acked the vehicle
+    /// already), and a message at or before the last one applied is skipped.
+    Stream { seq: u64 },
 }
 
 /// A vehicle's watch as bytes: its detector and where it stands in the cluster's stream, what
@@ -145,14 +155,20 @@ impl Actor {
         mut rx: mpsc::Receiver<Message>,
     ) -> impl Future<Output = ()> + Send {
         async move {
+            // Made once, not once a message: a fresh cancellation future, sender clone and
+            // timer entry for every frame were a third of the hop's cost. The stale timer is
+            // moved on only when it fires before `last_seen + stale_after`.
             let cancel = self.ctx.cancel.clone();
+            let cancelled = cancel.cancelled();
+            tokio::pin!(cancelled);
+            let alarms = self.ctx.alarms.clone();
+            let stale_timer = tokio::time::sleep_until(self.last_seen + self.ctx.stale_after);
+            tokio::pin!(stale_timer);
             loop {
                 let watching = !self.stale && self.detector.is_ok();
-                let stale_at = self.last_seen + self.ctx.stale_after;
-                let alarms = self.ctx.alarms.clone();
                 tokio::select! {
                     biased;
-                    _ = cancel.cancelled() => break,
+                    () = &mut cancelled => break,
                     permit = alarms.reserve(), if !self.outbox.is_empty() => match permit {
                         Ok(p) => {
                             if let Some(c) = self.outbox.pop_front() {
@@ -166,7 +182,14 @@ impl Actor {
                         Some(m) => if self.handle(m).await.is_break() { return },
                         None => break,
                     },
-                    _ = tokio::time::sleep_until(stale_at), if watching => self.go_stale(),
+                    () = &mut stale_timer, if watching => {
+                        let stale_at = self.last_seen + self.ctx.stale_after;
+                        if Instant::now() < stale_at {
+                            stale_timer.as_mut().reset(stale_at);
+                        } else {
+                            self.go_stale();
+                        }
+                    }
                 }
             }
             // Shutdown (or the last handle dropped): finish what is queued, then hand every pending
@@ -224,20 +247,15 @@ impl Actor {
 
     async fn handle(&mut self, m: Message) -> std::ops::ControlFlow<()> {
         match m {
-            Message::Samples {
-                samples,
-                unparsed,
-                origin,
-                reply,
-            } => {
-                let r = match origin {
-                    Some(seq) if seq <= self.applied => Ok(Ack::default()),
-                    _ => self.process(&samples, unparsed, origin),
-                };
-                if let Some(reply) = reply {
-                    let _ = reply.send(r);
+            Message::Samples { samples, from } => match from {
+                Source::Vehicle { unparsed, reply } => {
+                    let _ = reply.send(self.process(&samples, unparsed as usize, None));
                 }
-            }
+                Source::Stream { seq } if seq <= self.applied => {}
+                Source::Stream { seq } => {
+                    let _ = self.process(&samples, 0, Some(seq));
+                }
+            },
             Message::Snapshot { reply } => {
                 let _ = reply.send(self.snapshot());
             }
@@ -324,19 +342,20 @@ impl Actor {
                         }
                         _ => {}
                     }
-                    let th = det.thresholds();
-                    let point = TracePoint {
-                        t: s.t,
-                        residuals: step.residuals.map(|r| r as f32),
-                        thresholds: th.map(|d| d as f32),
-                        pose: [s.y[0] as f32, s.y[1] as f32, s.y[2] as f32],
-                    };
-                    for done in self.recorder.push(point) {
-                        self.outbox.push_back(Change::Trace {
-                            vehicle: self.id.clone(),
-                            kind: done.kind,
-                            trace: Box::new(done.trace),
-                        });
+                    if self.recorder.due(s.t) {
+                        let point = TracePoint {
+                            t: s.t,
+                            residuals: step.residuals.map(|r| r as f32),
+                            thresholds: det.thresholds().map(|d| d as f32),
+                            pose: [s.y[0] as f32, s.y[1] as f32, s.y[2] as f32],
+                        };
+                        for done in self.recorder.push(point) {
+                            self.outbox.push_back(Change::Trace {
+                                vehicle: self.id.clone(),
+                                kind: done.kind,
+                                trace: Box::new(done.trace),
+                            });
+                        }
                     }
                     for e in step.events.iter() {
                         let change = change_for(&self.id, &e, &mut self.recorder);
@@ -360,7 +379,10 @@ impl Actor {
                 Err(e) => ack.rejected.push(Rejection::of(index, s, e)),
             }
         }
-        metrics.observe_samples_ns(start.elapsed().as_nanos() as u64, samples.len() as u64);
+        // One clock reading for the frame's timing and for when it was seen.
+        let end = std::time::Instant::now();
+        let spent = end.saturating_duration_since(start).as_nanos() as u64;
+        metrics.observe_samples_ns(spent, samples.len() as u64);
         metrics
             .samples_accepted
             .fetch_add(ack.accepted as u64, Relaxed);
@@ -371,7 +393,7 @@ impl Actor {
         if let Some(seq) = origin {
             self.applied = seq;
         }
-        self.last_seen = Instant::now();
+        self.last_seen = Instant::from_std(end);
         let recovered = self.stale && ack.accepted > 0;
         if recovered {
             self.stale = false;
@@ -434,5 +456,10 @@ mod tests {
             task_size < actor_size + 2048,
             "the actor is {actor_size} bytes, its task {task_size}"
         );
+    }
+
+    #[test]
+    fn a_mailbox_slot_is_forty_bytes() {
+        assert!(size_of::<Message>() <= 40, "{}", size_of::<Message>());
     }
 }

@@ -2,7 +2,7 @@
 //! (Alice Ryhl's "Actors with Tokio"). The registry's lock is held only to look up, insert or
 //! remove a handle, never while a sample is processed; a connection resolves its handle once.
 
-use super::actor::{self, Message, VehicleSnapshot};
+use super::actor::{self, Message, Source, VehicleSnapshot};
 use super::alarm_log::{CommitError, Inbox};
 use super::metrics::Metrics;
 use super::recorder::TracePoint;
@@ -320,9 +320,10 @@ pub struct VehicleHandle {
 
 impl VehicleHandle {
     /// Makes the caller the vehicle's one live stream: the previous one, if any, is told to
-    /// close. The token is cancelled when a newer stream claims the vehicle in turn.
-    pub fn claim_stream(&self) -> CancellationToken {
-        let claim = CancellationToken::new();
+    /// close. The token is cancelled when a newer stream claims the vehicle in turn, and with
+    /// `parent` (the server's shutdown): one token for the stream to wait on.
+    pub fn claim_stream(&self, parent: &CancellationToken) -> CancellationToken {
+        let claim = parent.child_token();
         let previous = std::mem::replace(
             &mut *self.stream.lock().unwrap_or_else(|e| e.into_inner()),
             claim.clone(),
@@ -336,12 +337,11 @@ impl VehicleHandle {
     pub async fn process(&self, samples: Vec<Sample>, unparsed: usize) -> Result<Ack, Refused> {
         let (reply, rx) = oneshot::channel();
         let gone = || Refused::Gone(self.id.clone());
+        let unparsed = u32::try_from(unparsed).unwrap_or(u32::MAX);
         self.tx
             .send(Message::Samples {
                 samples,
-                unparsed,
-                origin: None,
-                reply: Some(reply),
+                from: Source::Vehicle { unparsed, reply },
             })
             .await
             .map_err(|_| gone())?;
@@ -354,9 +354,7 @@ impl VehicleHandle {
     pub async fn feed(&self, samples: Vec<Sample>, seq: u64) -> Result<(), Refused> {
         let msg = Message::Samples {
             samples,
-            unparsed: 0,
-            origin: Some(seq),
-            reply: None,
+            from: Source::Stream { seq },
         };
         self.tx
             .send(msg)

@@ -61,14 +61,19 @@ pub struct Recorder {
 }
 
 impl Recorder {
+    /// Whether a sample at vehicle time `t` makes a point: at most [`RATE`] a second, so that
+    /// the caller builds one for one sample in ten at 100 Hz.
+    #[inline]
+    pub fn due(&self, t: f64) -> bool {
+        self.ring
+            .back()
+            .is_none_or(|last| t - last.t >= 1.0 / RATE - 1e-9 || t < last.t)
+    }
+
     /// Records one sample's point (if [`RATE`] allows it) and returns the traces whose
     /// after-part is now complete.
     pub fn push(&mut self, p: TracePoint) -> Vec<Pending> {
-        let due = self
-            .ring
-            .back()
-            .is_none_or(|last| p.t - last.t >= 1.0 / RATE - 1e-9 || p.t < last.t);
-        if !due {
+        if !self.due(p.t) {
             return Vec::new();
         }
         if p.t < self.ring.back().map_or(p.t, |l| l.t) {

@@ -21,6 +21,7 @@ ugv_fdi::on_both_backends!(
     partial_headers_are_closed_within_the_header_timeout,
     idle_sockets_over_the_limit_do_not_stop_a_streaming_vehicle,
     a_second_stream_of_a_vehicle_replaces_the_first,
+    a_shutdown_acks_the_frames_it_took_then_closes_streams_with_1001,
 );
 
 /// `ugv-fdi serve` in a child process on an ephemeral port.
@@ -135,10 +136,20 @@ impl Served {
         );
     }
 
-    async fn stop(mut self) {
+    /// Asks for a graceful shutdown (SIGINT), without waiting for it.
+    fn interrupt(&self) {
         let _ = std::process::Command::new("kill")
             .args(["-INT", &self.pid.to_string()])
             .status();
+    }
+
+    async fn stop(self) {
+        self.interrupt();
+        self.exited().await;
+    }
+
+    /// Waits for the exit a shutdown began, which must be clean.
+    async fn exited(mut self) {
         let status = tokio::time::timeout(Duration::from_secs(30), self.child.wait())
             .await
             .expect("a clean exit")
@@ -405,4 +416,41 @@ async fn a_second_stream_of_a_vehicle_replaces_the_first(db: Database) {
     }
     assert_eq!(replaced, 49);
     s.stop().await;
+}
+
+/// A vehicle acking every 10 frames has 3 taken and not yet acknowledged when the server is
+/// told to stop: it gets their ack, then 1001, and the server exits cleanly.
+async fn a_shutdown_acks_the_frames_it_took_then_closes_streams_with_1001(db: Database) {
+    let s = Served::start(&db, &[]).await;
+    let token = s.register("leaving").await;
+    let mut ws = small_socket(&s, "/vehicles/leaving/stream?ack_every=10", &token).await;
+    assert!(
+        matches!(next_data(&mut ws).await, Some(WsMessage::Text(_))),
+        "hello"
+    );
+    for k in 0..3 {
+        ws.send(frame(k as f64 * 0.05, 5)).await.unwrap();
+    }
+    crate::common::eventually("the three frames are processed", || async {
+        s.samples_processed("leaving").await == 15
+    })
+    .await;
+    s.interrupt();
+    let ack: Value = match next_data(&mut ws).await {
+        Some(WsMessage::Text(t)) => serde_json::from_str(&t).unwrap(),
+        other => panic!("no ack before the close: {other:?}"),
+    };
+    assert_eq!(ack["type"], "ack");
+    assert_eq!(
+        (ack["frames"].as_u64(), ack["accepted"].as_u64()),
+        (Some(3), Some(15))
+    );
+    match next_data(&mut ws).await {
+        Some(WsMessage::Close(Some(c))) => {
+            assert_eq!(u16::from(c.code), 1001);
+            assert_eq!(c.reason.as_str(), "server shutting down");
+        }
+        other => panic!("not closed for the shutdown: {other:?}"),
+    }
+    s.exited().await;
 }
