@@ -155,8 +155,8 @@ impl Actor {
         mut rx: mpsc::Receiver<Message>,
     ) -> impl Future<Output = ()> + Send {
         async move {
-            // Made once, not once a message: a fresh cancellation future, sender clone and
-            // timer entry for every frame were a third of the hop's cost. The stale timer is
+            // Made once, not once a message: before, every frame made a cancellation future,
+            // cloned the alarm log's sender and put a timer in the wheel. The stale timer is
             // moved on only when it fires before `last_seen + stale_after`.
             let cancel = self.ctx.cancel.clone();
             let cancelled = cancel.cancelled();
@@ -200,7 +200,7 @@ impl Actor {
                     return;
                 }
             }
-            self.flush().await;
+            Box::pin(self.flush()).await;
         }
     }
 
@@ -259,8 +259,10 @@ impl Actor {
             Message::Snapshot { reply } => {
                 let _ = reply.send(self.snapshot());
             }
+            // The rare ends are boxed: inline, their futures would be room in every
+            // vehicle's task for its whole life.
             Message::Release { reply } => {
-                self.flush_committed().await;
+                Box::pin(self.flush_committed()).await;
                 let _ = reply.send(self.snapshot());
                 return std::ops::ControlFlow::Break(());
             }
@@ -282,22 +284,27 @@ impl Actor {
                 let _ = reply.send(self.recorder.since(since));
             }
             Message::Delete { reply } => {
-                self.flush().await;
-                let (req, done) = Request::with_reply(Change::ClearAll {
-                    vehicle: self.id.clone(),
-                });
-                let result = match self.ctx.alarms.send(req).await {
-                    Ok(()) => done
-                        .await
-                        .unwrap_or(Err(CommitError::Unavailable))
-                        .map(|_| ()),
-                    Err(_) => Err(CommitError::Unavailable),
-                };
-                let _ = reply.send(result);
+                let _ = reply.send(Box::pin(self.delete()).await);
                 return std::ops::ControlFlow::Break(());
             }
         }
         std::ops::ControlFlow::Continue(())
+    }
+
+    /// Hands the pending changes over, then clears the vehicle's alarms and waits for the
+    /// commit.
+    async fn delete(&mut self) -> Result<(), CommitError> {
+        self.flush().await;
+        let (req, done) = Request::with_reply(Change::ClearAll {
+            vehicle: self.id.clone(),
+        });
+        match self.ctx.alarms.send(req).await {
+            Ok(()) => done
+                .await
+                .unwrap_or(Err(CommitError::Unavailable))
+                .map(|_| ()),
+            Err(_) => Err(CommitError::Unavailable),
+        }
     }
 
     fn process(
@@ -431,7 +438,9 @@ mod tests {
     use super::*;
 
     /// Every vehicle pays for its actor's task: the future must hold the actor (mostly its
-    /// detector) once, not twice as an `async fn` holds its arguments.
+    /// detector) once, not twice as an `async fn` holds its arguments, and no room for the
+    /// rare ends (release, delete, shutdown), which are boxed: 4,144 bytes for an actor of
+    /// 3,640, where they made it 5,040.
     #[test]
     fn the_actor_task_holds_its_actor_once() {
         let (alarms, _log) = mpsc::channel(1);
@@ -453,7 +462,7 @@ mod tests {
         let task = actor.run(rx);
         let task_size = size_of_val(&task);
         assert!(
-            task_size < actor_size + 2048,
+            task_size < actor_size + 1024,
             "the actor is {actor_size} bytes, its task {task_size}"
         );
     }
