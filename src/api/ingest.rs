@@ -15,6 +15,7 @@ use super::socket::{self, Received};
 use super::vehicles::VehicleId;
 use crate::dynamics::Sample;
 use crate::server::cluster::{Cluster, PublishError};
+use crate::server::deadline;
 use crate::server::fleet::{Refused, VehicleHandle};
 use crate::wire::{self, Ack, Parsed, VehicleMessage};
 use axum::Json;
@@ -306,9 +307,7 @@ fn ingest_loop(
                 }
                 m = socket.recv() => m,
                 () = &mut flush, if pending.is_some() => {
-                    let due = last_frame + ACK_DELAY;
-                    if tokio::time::Instant::now() < due {
-                        flush.as_mut().reset(due);
+                    if !deadline::passed_or_rearm(flush.as_mut(), last_frame + ACK_DELAY) {
                         continue;
                     }
                     if let Some(ack) = pending.take()

@@ -21,6 +21,7 @@ use std::sync::{Arc, Mutex};
 use tokio::sync::{mpsc, oneshot};
 use tokio::time::Instant;
 
+use super::deadline;
 use super::fleet::{ConfigProblem, Refused, VehicleState};
 
 /// Alarm changes a vehicle may have waiting for the alarm log before it stops taking samples.
@@ -158,8 +159,7 @@ impl Actor {
             // Made once, not once a message: before, every frame made a cancellation future,
             // cloned the alarm log's sender and put a timer in the wheel. The stale timer is
             // moved on only when it fires before `last_seen + stale_after`.
-            let cancel = self.ctx.cancel.clone();
-            let cancelled = cancel.cancelled();
+            let cancelled = self.ctx.cancel.clone().cancelled_owned();
             tokio::pin!(cancelled);
             let alarms = self.ctx.alarms.clone();
             let stale_timer = tokio::time::sleep_until(self.last_seen + self.ctx.stale_after);
@@ -184,9 +184,7 @@ impl Actor {
                     },
                     () = &mut stale_timer, if watching => {
                         let stale_at = self.last_seen + self.ctx.stale_after;
-                        if Instant::now() < stale_at {
-                            stale_timer.as_mut().reset(stale_at);
-                        } else {
+                        if deadline::passed_or_rearm(stale_timer.as_mut(), stale_at) {
                             self.go_stale();
                         }
                     }

@@ -11,6 +11,7 @@ pub mod board;
 pub mod clock;
 pub mod cluster;
 pub mod connections;
+pub mod deadline;
 pub mod feed;
 pub mod fleet;
 pub mod metrics;
