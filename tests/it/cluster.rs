@@ -44,6 +44,12 @@ struct Node {
     id: String,
 }
 
+/// One cluster at a time: three nodes of one test already load two cores, and five clusters
+/// at once (13 nodes beside the other tests) starve nodes past their 1.5 s leases, which
+/// then move between live nodes, as they should on so slow a machine, and the tests that
+/// count moves see more than they caused.
+static ONE_CLUSTER_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 /// Nodes of one cluster, its database and its NATS names.
 struct Cluster {
     name: String,
@@ -52,6 +58,8 @@ struct Cluster {
     nats: async_nats::Client,
     nodes: Vec<Option<Node>>,
     args: Vec<String>,
+    /// Held until the nodes are gone (fields drop in order).
+    _turn: tokio::sync::MutexGuard<'static, ()>,
 }
 
 impl Cluster {
@@ -64,6 +72,7 @@ impl Cluster {
     async fn start_on(url: &str, label: &str, n: usize, args: &[&str]) -> Option<Self> {
         let nats = nats(label, url).await?;
         let db = ScratchDatabase::for_test(Backend::Postgres, label).await?;
+        let turn = ONE_CLUSTER_AT_A_TIME.lock().await;
         // One test leaves the name to the database, as an operator would.
         let name = match label {
             "cluster-registry" => String::new(),
@@ -76,6 +85,7 @@ impl Cluster {
             nats,
             nodes: Vec::new(),
             args: args.iter().map(|a| a.to_string()).collect(),
+            _turn: turn,
         };
         for _ in 0..n {
             c.add_node().await;
@@ -549,8 +559,25 @@ async fn registrations_changes_and_deletions_reach_every_node_and_the_owner() {
         .unwrap();
     assert_eq!(ws.resume_after, Some(samples[199].t));
     ws.close().await;
-    until_every_node(&c, id, "200 samples shown everywhere", |s| {
-        s["samples_processed"] == 200
+    // Samples that reached the stream through another node after this stream read where to
+    // resume (a publish NATS took late, after the vehicle had given up on it): the vehicle
+    // sends them again, and they are accepted and held once. (JSON, as they were posted: the
+    // same text parses to the same bits.)
+    let mut again = ugv_fdi::client::VehicleStream::connect(&a, id, &token, false)
+        .await
+        .unwrap();
+    assert_eq!(again.resume_after, Some(samples[199].t));
+    let ack = post(&b, id, &token, &samples[200..220]).await;
+    assert_eq!(ack["accepted"], 20, "{ack}");
+    let ack = again.send(&samples[200..250]).await.unwrap();
+    assert_eq!(
+        (ack.accepted, ack.rejected_count, ack.last_t),
+        (50, 0, Some(samples[249].t)),
+        "{ack:?}"
+    );
+    again.close().await;
+    until_every_node(&c, id, "250 samples shown everywhere", |s| {
+        s["samples_processed"] == 250
     })
     .await;
     // The flight recorder is the owner's; every node answers from it.

@@ -17,6 +17,15 @@ ugv_fdi::on_both_backends!(
     the_fleet_stream_sends_changes_and_resumes,
 );
 
+/// No vehicle goes stale while a test reads the fleet: on a loaded machine, more than the
+/// usual 30 s passed between a vehicle's last sample and a listing, which then moved it.
+fn unhurried(db: &Database) -> ugv_fdi::server::ServerConfig {
+    ugv_fdi::server::ServerConfig {
+        stale_after: Duration::from_secs(3600),
+        ..config(db)
+    }
+}
+
 fn clean_run(duration: f64) -> Vec<ugv_fdi::dynamics::Sample> {
     let mut cfg = SimConfig::new(Trajectory::turning_circle(2.0, 1.0));
     cfg.duration = duration;
@@ -53,7 +62,7 @@ fn ids(page: &Value) -> Vec<String> {
 }
 
 async fn the_listing_filters_orders_and_pages_the_fleet(db: Database) {
-    let s = TestServer::start(config(&db)).await;
+    let s = TestServer::start(unhurried(&db)).await;
     fleet(&s).await;
 
     // Most urgent first, the latest to enter its state first within it (m-bad's fault was
@@ -208,7 +217,7 @@ async fn subscribe(ws: &mut Ws, sub: Value) {
 }
 
 async fn the_fleet_stream_sends_changes_and_resumes(db: Database) {
-    let s = TestServer::start(config(&db)).await;
+    let s = TestServer::start(unhurried(&db)).await;
     fleet(&s).await;
 
     let mut ws = connect(&s, "").await;

@@ -46,6 +46,9 @@ pub(super) struct Cursor {
     seq: u64,
     /// Time and position of the last sample taken under this registration.
     last: Option<(f64, [f64; 2])>,
+    /// The records of the subject's last message, as read from the stream (none once this
+    /// node appends): what a vehicle may send again without knowing it is held.
+    held: Vec<u8>,
     /// What the owner's detector checks samples against.
     config: Box<DetectorConfig>,
 }
@@ -85,25 +88,27 @@ impl Cluster {
             }
         };
         let subject = self.subject(&v.id);
-        let (seq, last) = match self.samples.get_last_raw_message_by_subject(&subject).await {
+        let (seq, last, held) = match self.samples.get_last_raw_message_by_subject(&subject).await {
             Ok(m) => {
                 let generation = m
                     .headers
                     .get(GENERATION_HEADER)
                     .and_then(|g| g.as_str().parse::<u64>().ok());
                 // Samples of an earlier registration say nothing of this one's clock.
-                let last = (generation == Some(v.generation))
-                    .then(|| last_record(&m.payload))
-                    .flatten();
-                (m.sequence, last)
+                if generation == Some(v.generation) {
+                    (m.sequence, last_record(&m.payload), m.payload.to_vec())
+                } else {
+                    (m.sequence, None, Vec::new())
+                }
             }
-            Err(e) if e.kind() == LastRawMessageErrorKind::NoMessageFound => (0, None),
+            Err(e) if e.kind() == LastRawMessageErrorKind::NoMessageFound => (0, None, Vec::new()),
             Err(e) => return Err(PublishError::Nats(e.to_string())),
         };
         Ok(Cursor {
             generation: v.generation,
             seq,
             last,
+            held,
             config,
         })
     }
@@ -148,6 +153,7 @@ impl Cluster {
                         cursor.seq = seq;
                         let s = chunk[chunk.len() - 1];
                         cursor.last = Some((s.t, [s.y[0], s.y[1]]));
+                        cursor.held.clear();
                     }
                     Err(Appended::Conflict) => {
                         conflict = true;
@@ -221,11 +227,18 @@ enum Appended {
 
 /// What the owner's detector will make of `samples` after the cursor: the ack, and the
 /// samples it takes.
+///
+/// A frame that begins with records the subject's last message holds, bit for bit, is a
+/// vehicle sending again what it was never acked for: a publish given up on (NATS was away)
+/// can land after the vehicle has reconnected and read where to resume. Those samples are
+/// held once already; they count as accepted and are not taken again.
 fn answer(cursor: &Cursor, samples: &[Sample]) -> (Ack, Vec<Sample>) {
     let mut ack = Ack::default();
     let mut taken = Vec::with_capacity(samples.len());
     let mut last = cursor.last;
-    for (index, s) in samples.iter().enumerate() {
+    let repeated = already_held(&cursor.held, samples);
+    ack.accepted = repeated;
+    for (index, s) in samples.iter().enumerate().skip(repeated) {
         match admit(&cursor.config, last, s) {
             Ok(_) => {
                 ack.accepted += 1;
@@ -236,6 +249,28 @@ fn answer(cursor: &Cursor, samples: &[Sample]) -> (Ack, Vec<Sample>) {
         }
     }
     (ack, taken)
+}
+
+/// How many of the first `samples` repeat consecutive records of `held`.
+fn already_held(held: &[u8], samples: &[Sample]) -> usize {
+    let Some(first) = samples.first().filter(|_| !held.is_empty()) else {
+        return 0;
+    };
+    let record = |s: &Sample| {
+        let mut r = Vec::with_capacity(RECORD_BYTES);
+        wire::encode_binary_into([*s], &mut r);
+        r
+    };
+    let mut records = held.chunks_exact(RECORD_BYTES);
+    let first = record(first);
+    if records.by_ref().all(|r| r != first.as_slice()) {
+        return 0;
+    }
+    1 + samples[1..]
+        .iter()
+        .zip(records)
+        .take_while(|(s, r)| record(s).as_slice() == *r)
+        .count()
 }
 
 #[cfg(test)]
@@ -266,6 +301,7 @@ mod tests {
             generation: 0,
             seq: 0,
             last: None,
+            held: Vec::new(),
             config: Box::new(*detector.config()),
         };
         // In two frames, the second after the cursor the first left.
@@ -302,6 +338,50 @@ mod tests {
         assert_eq!(refused, reasons);
         assert_eq!(refused.len(), 4, "{refused:?}");
         assert_eq!(first.accepted + second.accepted, 596);
+    }
+
+    /// A publish given up on landed after the vehicle read where to resume: the vehicle sends
+    /// those samples again. They are accepted and not taken twice; what follows them is
+    /// taken; a sample at a held time that differs from the one held is still refused.
+    #[test]
+    fn samples_the_subject_already_holds_are_accepted_once() {
+        let sim = SimConfig::new(Trajectory::turning_circle(2.0, 1.0));
+        let samples: Vec<Sample> = Simulator::new(sim).take(40).map(|r| r.sample).collect();
+        let config = Box::new(*VehicleConfig::default().detector().unwrap().config());
+        let mut held = Vec::new();
+        wire::encode_binary_into(samples[10..20].iter().copied(), &mut held);
+        let cursor = Cursor {
+            generation: 0,
+            seq: 2,
+            last: last_record(&held),
+            held,
+            config,
+        };
+        // The vehicle resumed after sample 9 and sends 10..30.
+        let (ack, taken) = answer(&cursor, &samples[10..30]);
+        assert_eq!((ack.accepted, ack.rejected.len()), (20, 0));
+        assert_eq!(taken.len(), 10);
+        assert_eq!(taken[0].t.to_bits(), samples[20].t.to_bits());
+        // Part of the held message, then on.
+        let (ack, taken) = answer(&cursor, &samples[15..25]);
+        assert_eq!((ack.accepted, taken.len()), (10, 5));
+        // Not the same sample: refused as a time that does not move on.
+        let mut changed = samples[10..30].to_vec();
+        changed[0].tau[2] += 0.5;
+        let (ack, taken) = answer(&cursor, &changed);
+        assert_eq!(ack.accepted, 10);
+        assert_eq!(taken.len(), 10);
+        assert_eq!(
+            ack.rejected.iter().map(|r| r.index).collect::<Vec<_>>(),
+            (0..10).collect::<Vec<_>>()
+        );
+        // Nothing held: every repeat refused.
+        let bare = Cursor {
+            held: Vec::new(),
+            ..cursor
+        };
+        let (ack, _) = answer(&bare, &samples[10..30]);
+        assert_eq!((ack.accepted, ack.rejected.len()), (10, 10));
     }
 
     #[test]
