@@ -2,11 +2,64 @@
 //! `ugv-fdi migrate` shows before anything changes.
 
 use super::{Database, Pool, Store, StoreError};
-use sqlx::Row;
-use sqlx::migrate::{Migration, Migrator};
+use sqlx::migrate::{Migration, MigrationType, Migrator};
+use sqlx::{AssertSqlSafe, Row, SqlSafeStr};
+use std::sync::LazyLock;
 
-static SQLITE: Migrator = sqlx::migrate!("./migrations/sqlite");
-static POSTGRES: Migrator = sqlx::migrate!("./migrations/postgres");
+/// A backend's migration files, in the binary: (file name, text).
+type Files = &'static [(&'static str, &'static str)];
+
+/// The files of `migrations/<dir>`, listed by name: a file added there and not here fails
+/// the test `the_embedded_migrations_are_the_directorys`.
+macro_rules! files_of {
+    ($dir:literal: $($file:literal),+ $(,)?) => {
+        &[$((
+            $file,
+            include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/migrations/", $dir, "/", $file)),
+        )),+]
+    };
+}
+
+const SQLITE_FILES: Files = files_of!("sqlite":
+    "0001_init.sql",
+    "0002_seq_counter.sql",
+    "0003_alarm_traces.sql",
+    "0004_stream_marks.sql",
+    "0005_cluster_name.sql",
+);
+const POSTGRES_FILES: Files = files_of!("postgres":
+    "0001_init.sql",
+    "0002_alarm_traces.sql",
+    "0003_stream_marks.sql",
+    "0004_cluster_name.sql",
+);
+
+// Built at run time, not by `sqlx::migrate!`: the macro needs sqlx's drivers (SQLite's C
+// source among them) compiled a second time, for the compiler, which was minutes of every
+// fresh build. Read as sqlx reads a directory (version, description, checksum, the
+// `-- no-transaction` opt-out), so that databases migrated by either agree.
+static SQLITE: LazyLock<Migrator> = LazyLock::new(|| migrator(SQLITE_FILES));
+static POSTGRES: LazyLock<Migrator> = LazyLock::new(|| migrator(POSTGRES_FILES));
+
+fn migrator(files: Files) -> Migrator {
+    let migrations = files
+        .iter()
+        .map(|&(name, sql)| {
+            let (version, rest) = name.split_once('_').expect("<version>_<description>.sql");
+            let migration_type = MigrationType::from_filename(rest);
+            Migration::new(
+                version.parse().expect("an integer version"),
+                rest.trim_end_matches(migration_type.suffix())
+                    .replace('_', " ")
+                    .into(),
+                migration_type,
+                AssertSqlSafe(sql).into_sql_str(),
+                sql.starts_with("-- no-transaction"),
+            )
+        })
+        .collect();
+    Migrator::with_migrations(migrations)
+}
 
 /// Where a database stands with one migration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -156,6 +209,37 @@ impl Store {
         match &self.pool {
             Pool::Sqlite(p) => read!(p, PRESENT_SQLITE),
             Pool::Postgres(p) => read!(p, PRESENT_POSTGRES),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The embedded migrations are the directory's, file for file, as sqlx itself reads a
+    /// directory: the same versions, descriptions, checksums and transaction choice.
+    #[tokio::test]
+    async fn the_embedded_migrations_are_the_directorys() {
+        for (dir, ours) in [("sqlite", &*SQLITE), ("postgres", &*POSTGRES)] {
+            let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("migrations")
+                .join(dir);
+            let theirs = Migrator::new(path).await.unwrap();
+            let key = |m: &Migration| {
+                (
+                    m.version,
+                    m.description.to_string(),
+                    m.migration_type,
+                    m.checksum.to_vec(),
+                    m.no_tx,
+                    m.sql.as_str().to_string(),
+                )
+            };
+            let ours: Vec<_> = ours.iter().map(key).collect();
+            let theirs: Vec<_> = theirs.iter().map(key).collect();
+            assert_eq!(ours, theirs, "migrations/{dir}");
+            assert!(ours.len() >= 4);
         }
     }
 }
