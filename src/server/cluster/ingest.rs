@@ -46,8 +46,9 @@ pub(super) struct Cursor {
     seq: u64,
     /// Time and position of the last sample taken under this registration.
     last: Option<(f64, [f64; 2])>,
-    /// The records of the subject's last message, as read from the stream (none once this
-    /// node appends): what a vehicle may send again without knowing it is held.
+    /// The records of the subject's last message, as read from the stream before a publish
+    /// (none after a resume point is read, none once this node appends): what a vehicle may
+    /// send again without knowing it is held. One message at most, 295 kB at most.
     held: Vec<u8>,
     /// What the owner's detector checks samples against.
     config: Box<DetectorConfig>,
@@ -124,7 +125,10 @@ impl Cluster {
         let cell = self.cursor_cell(&v.id);
         let mut cursor = cell.lock().await;
         // Read afresh: another node may have taken samples since this one last did.
-        let fresh = self.load_cursor(v).await?;
+        let mut fresh = self.load_cursor(v).await?;
+        // The vehicle resumes after this message: it will not send it again, and the cursor
+        // of a vehicle that streams elsewhere would hold it for nothing.
+        fresh.held = Vec::new();
         let last = fresh.last.map(|(t, _)| t);
         *cursor = Some(fresh);
         Ok(last)
