@@ -257,23 +257,22 @@ fn answer(cursor: &Cursor, samples: &[Sample]) -> (Ack, Vec<Sample>) {
 
 /// How many of the first `samples` repeat consecutive records of `held`.
 fn already_held(held: &[u8], samples: &[Sample]) -> usize {
-    let Some(first) = samples.first().filter(|_| !held.is_empty()) else {
-        return 0;
-    };
-    let record = |s: &Sample| {
-        let mut r = Vec::with_capacity(RECORD_BYTES);
-        wire::encode_binary_into([*s], &mut r);
-        r
-    };
-    let mut records = held.chunks_exact(RECORD_BYTES);
-    let first = record(first);
-    if records.by_ref().all(|r| r != first.as_slice()) {
+    if held.is_empty() || samples.is_empty() {
         return 0;
     }
-    1 + samples[1..]
-        .iter()
+    // The frame encoded once, as the stream holds it: one allocation, on this rare path only.
+    let mut ours = Vec::with_capacity(samples.len() * RECORD_BYTES);
+    wire::encode_binary_into(samples.iter().copied(), &mut ours);
+    let first = &ours[..RECORD_BYTES];
+    let mut records = held.chunks_exact(RECORD_BYTES);
+    if records.by_ref().all(|r| r != first) {
+        return 0;
+    }
+    1 + ours
+        .chunks_exact(RECORD_BYTES)
+        .skip(1)
         .zip(records)
-        .take_while(|(s, r)| record(s).as_slice() == *r)
+        .take_while(|(a, b)| a == b)
         .count()
 }
 
