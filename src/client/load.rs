@@ -28,6 +28,9 @@ pub enum LoadError {
     /// Registering the vehicles or subscribing failed.
     #[error(transparent)]
     Drive(#[from] DriveError),
+    /// A vehicle's connecting task ended without an answer (it panicked).
+    #[error("connecting a vehicle failed: {0}")]
+    Connect(String),
 }
 
 /// How long the load waits for the last acks after its last frame.
@@ -103,8 +106,12 @@ pub struct LoadReport {
     pub ack_every: u32,
     /// Binary frames.
     pub binary: bool,
-    /// Wall seconds of streaming.
+    /// Wall seconds of streaming: from the first frame due to the last ack.
     pub duration_s: f64,
+    /// Wall seconds to connect every vehicle, before the streaming starts.
+    pub connect_s: f64,
+    /// Wall seconds to close every stream, after the last ack.
+    pub close_s: f64,
     /// vehicles × rate.
     pub target_samples_per_s: f64,
     /// Samples sent per second.
@@ -144,6 +151,7 @@ impl LoadReport {
         format!(
             "| measure | value |\n|---|---|\n\
              | vehicles × rate | {} × {} Hz, {} samples/frame, an ack every {} frames, {} |\n\
+             | connect, then close, every vehicle | {:.2} s, {:.2} s |\n\
              | target | {:.0} samples/s |\n\
              | sent | {:.0} samples/s ({} samples) |\n\
              | processed | {:.0} samples/s ({} samples) |\n\
@@ -156,6 +164,8 @@ impl LoadReport {
             self.batch,
             self.ack_every,
             if self.binary { "binary" } else { "JSON" },
+            self.connect_s,
+            self.close_s,
             self.target_samples_per_s,
             self.sent_samples_per_s,
             self.samples_sent,
@@ -341,11 +351,30 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
     };
 
     let totals = Arc::new(Totals::default());
+    // Every vehicle connects before the clock starts, and closes only once every vehicle has
+    // its last ack: thousands of handshakes (or closes) in the same instant are not
+    // streaming, and a frame sent among them would measure them, not the stream.
+    let connecting = Instant::now();
+    let mut connections = Vec::with_capacity(o.vehicles);
+    for (k, (name, token)) in names.iter().zip(&tokens).enumerate() {
+        let (servers, name, token) = (servers.clone(), name.clone(), token.clone());
+        let (binary, ack_every) = (o.binary, o.ack_every);
+        connections.push(tokio::spawn(async move {
+            let mut at = k;
+            let ws = connect_any(&servers, &mut at, &name, &token, binary, ack_every).await;
+            (at, ws)
+        }));
+    }
+    let mut streams = Vec::with_capacity(o.vehicles);
+    for c in connections {
+        streams.push(c.await.map_err(|e| LoadError::Connect(e.to_string()))?);
+    }
+    let connect_s = connecting.elapsed().as_secs_f64();
     let interval = Duration::from_secs_f64(o.batch as f64 / o.rate);
     let start = Instant::now() + Duration::from_millis(200);
     let end = start + Duration::from_secs_f64(o.duration);
     let mut tasks = Vec::with_capacity(o.vehicles);
-    for (k, (name, token)) in names.iter().zip(tokens).enumerate() {
+    for (k, ((name, token), (at, ws))) in names.iter().zip(tokens).zip(streams).enumerate() {
         let frames = frames.clone();
         let totals = totals.clone();
         let onsets = onsets.clone();
@@ -363,15 +392,14 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
             } else {
                 &frames.clean
             };
-            let mut at = k;
-            let mut ws =
-                match connect_any(&servers, &mut at, &name, &token, binary, ack_every).await {
-                    Ok(ws) => ws,
-                    Err(e) => {
-                        totals.error(format!("{name}: {e}"));
-                        return lat;
-                    }
-                };
+            let mut at = at;
+            let mut ws = match ws {
+                Ok(ws) => ws,
+                Err(e) => {
+                    totals.error(format!("{name}: {e}"));
+                    return (lat, None);
+                }
+            };
             // The vehicle streams on its own clock with at most `ack_every` frames waiting for
             // an ack: one at a time when the server acks each frame, so that a slow server
             // slows its vehicles rather than queueing without bound. Each ack answers the
@@ -433,14 +461,14 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
                 // stream ends (frames sent and not acknowledged are sent again if not taken).
                 if servers.len() == 1 {
                     totals.error(format!("{name}: {failed}"));
-                    return lat;
+                    return (lat, None);
                 }
                 at += 1;
                 ws = match connect_any(&servers, &mut at, &name, &token, binary, ack_every).await {
                     Ok(ws) => ws,
                     Err(e) => {
                         totals.error(format!("{name}: {e}"));
-                        return lat;
+                        return (lat, None);
                     }
                 };
                 totals.moves.fetch_add(1, Relaxed);
@@ -469,17 +497,27 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
                     }
                 }
             }
-            ws.close().await;
-            lat
+            (lat, Some(ws))
         }));
     }
     let mut latencies = Vec::new();
+    let mut open = Vec::with_capacity(o.vehicles);
     for t in tasks {
-        if let Ok(l) = t.await {
+        if let Ok((l, ws)) = t.await {
             latencies.extend(l);
+            open.extend(ws);
         }
     }
     let elapsed = start.elapsed().as_secs_f64().max(1e-9);
+    let closing = Instant::now();
+    let closes: Vec<_> = open
+        .into_iter()
+        .map(|ws| tokio::spawn(ws.close()))
+        .collect();
+    for c in closes {
+        let _ = c.await;
+    }
+    let close_s = closing.elapsed().as_secs_f64();
     // Give the last alarms a moment to arrive.
     tokio::time::sleep(Duration::from_millis(500)).await;
     collector.abort();
@@ -501,6 +539,8 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
         ack_every: o.ack_every,
         binary: o.binary,
         duration_s: elapsed,
+        connect_s,
+        close_s,
         target_samples_per_s: o.vehicles as f64 * o.rate,
         sent_samples_per_s: sent as f64 / elapsed,
         processed_samples_per_s: processed as f64 / elapsed,
