@@ -3,8 +3,10 @@
 //! and [`AFTER`] s after), and so that a chart can start full.
 //!
 //! Points are kept at most [`RATE`] Hz of vehicle time, in `f32`, in a ring allocated to its
-//! exact length on the first point: 5.7 kB a streaming vehicle, whatever it streams at (at
-//! 10,000 vehicles the ring is the largest part of a vehicle's memory).
+//! exact length on the first point: 4 kB a streaming vehicle, whatever it streams at (at
+//! 10,000 vehicles the ring is the largest part of a vehicle's memory). The ring holds one
+//! threshold a point: the detector's scheduled thresholds are the same for all four observers,
+//! and only configured per-observer ones differ, which are kept beside the ring.
 
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -52,10 +54,30 @@ pub struct Pending {
     pub trace: Trace,
 }
 
+/// A [`TracePoint`] as the ring keeps it: 40 bytes instead of 56.
+#[derive(Debug, Clone, Copy)]
+struct Stored {
+    t: f64,
+    residuals: [f32; 4],
+    pose: [f32; 3],
+    /// The four thresholds' one value, or NaN when they differ (or are NaN): then they are
+    /// the next entry of [`Recorder::distinct`].
+    threshold: f32,
+}
+
+impl Stored {
+    fn uniform(&self) -> bool {
+        !self.threshold.is_nan()
+    }
+}
+
 /// A vehicle's recent points, decimated to [`RATE`].
 #[derive(Debug, Clone, Default)]
 pub struct Recorder {
-    ring: VecDeque<TracePoint>,
+    ring: VecDeque<Stored>,
+    /// The thresholds of the ring's points whose four differ, in the ring's order: empty
+    /// (unallocated) unless the thresholds are configured per observer.
+    distinct: VecDeque<[f32; 4]>,
     /// Raises still recording their after-part.
     pending: Vec<Pending>,
 }
@@ -79,14 +101,28 @@ impl Recorder {
         if p.t < self.ring.back().map_or(p.t, |l| l.t) {
             // A clock reset: the old points belong to another time line.
             self.ring.clear();
+            self.distinct.clear();
         }
         if self.ring.len() == CAPACITY {
-            self.ring.pop_front();
+            if self.ring.pop_front().is_some_and(|old| !old.uniform()) {
+                self.distinct.pop_front();
+            }
         } else if self.ring.capacity() == 0 {
             // Exactly the ring: growing by doubling would keep room for 128 points to hold 101.
             self.ring.reserve_exact(CAPACITY);
         }
-        self.ring.push_back(p);
+        let [first, ..] = p.thresholds;
+        let uniform =
+            !first.is_nan() && p.thresholds.iter().all(|d| d.to_bits() == first.to_bits());
+        if !uniform {
+            self.distinct.push_back(p.thresholds);
+        }
+        self.ring.push_back(Stored {
+            t: p.t,
+            residuals: p.residuals,
+            pose: p.pose,
+            threshold: if uniform { first } else { f32::NAN },
+        });
         for pending in &mut self.pending {
             pending.trace.points.push(p);
         }
@@ -116,7 +152,22 @@ impl Recorder {
 
     /// The points after `t`, in time order.
     pub fn since(&self, t: f64) -> Vec<TracePoint> {
-        self.ring.iter().filter(|p| p.t >= t).copied().collect()
+        let mut distinct = self.distinct.iter();
+        self.ring
+            .iter()
+            .map(|p| TracePoint {
+                t: p.t,
+                residuals: p.residuals,
+                thresholds: match p.uniform() {
+                    true => [p.threshold; 4],
+                    // One entry for each such point, in order: the ring and `distinct` are
+                    // pushed and popped together.
+                    false => distinct.next().copied().unwrap_or([f32::NAN; 4]),
+                },
+                pose: p.pose,
+            })
+            .filter(|p| p.t >= t)
+            .collect()
     }
 }
 
@@ -159,6 +210,44 @@ mod tests {
         assert!(full.points.windows(2).all(|w| w[1].t > w[0].t));
         assert_eq!(r.ring.len(), CAPACITY);
         assert_eq!(r.ring.capacity(), CAPACITY, "no room beyond the ring");
+    }
+
+    #[test]
+    fn thresholds_that_differ_between_observers_come_back_as_recorded() {
+        assert_eq!(size_of::<Stored>(), 40);
+        let bits = |p: &TracePoint| (p.t.to_bits(), p.thresholds.map(f32::to_bits));
+        let mut r = Recorder::default();
+        let mut pushed = Vec::new();
+        // Uniform and per-observer thresholds interleaved, NaN and signed zeros among them, and
+        // the ring wrapping over twice: every point comes back as pushed, bit for bit.
+        for k in 0..300 {
+            let mut p = point(k as f64 * 0.1);
+            p.thresholds = match k % 4 {
+                0 => [0.5; 4],
+                1 => [0.1, 0.2, 0.3, k as f32],
+                2 => [f32::NAN; 4],
+                _ => [0.0, 0.0, 0.0, -0.0],
+            };
+            r.push(p);
+            pushed.push(p);
+        }
+        let kept = &pushed[pushed.len() - CAPACITY..];
+        let got = r.since(f64::NEG_INFINITY);
+        assert_eq!(
+            got.iter().map(bits).collect::<Vec<_>>(),
+            kept.iter().map(bits).collect::<Vec<_>>()
+        );
+        let later: Vec<_> = kept.iter().filter(|p| p.t >= 25.0).map(bits).collect();
+        assert_eq!(r.since(25.0).iter().map(bits).collect::<Vec<_>>(), later);
+        // Only the points whose four thresholds differ (or are NaN) are kept beside the ring.
+        assert_eq!(
+            r.distinct.len(),
+            kept.iter().filter(|p| p.thresholds != [0.5; 4]).count()
+        );
+        // A clock reset drops both.
+        r.push(point(0.0));
+        assert_eq!(r.since(f64::NEG_INFINITY), vec![point(0.0)]);
+        assert!(r.distinct.is_empty());
     }
 
     #[test]
