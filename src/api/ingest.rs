@@ -195,7 +195,8 @@ pub async fn post_samples(
 /// The vehicle's sample stream (WebSocket). Text frames: a sample or an array of them; binary
 /// frames: 72-byte records of nine little-endian f64 (t, x, y, θ, θ̇, τ1..τ4). The server
 /// sends `{"type": "hello", "vehicle", "last_t"}`, then an ack per frame (`Ack` with
-/// `"type": "ack"`). Close codes: 1007 an invalid frame, 1009 a frame over the limit, 1002 a
+/// `"type": "ack"`); with `ack_every`, a ping is answered by the pending ack, then the pong.
+/// Close codes: 1007 an invalid frame, 1009 a frame over the limit, 1002 a
 /// protocol violation, 1008 deleted, out of service, replaced by a newer stream or too slow to
 /// read, 1001 shutdown, 1011 (a cluster node) the samples stream is unavailable.
 #[utoipa::path(
@@ -318,6 +319,18 @@ fn ingest_loop(
                     continue;
                 }
             };
+            if matches!(msg, Some(Ok(Message::Ping(_))))
+                && let Some(ack) = pending.take()
+            {
+                // A ping asks for what is owed: the pending ack goes out before the pong, so a
+                // vehicle that stops streaming need not wait out the idle delay.
+                if socket::send(&state, &mut socket, Message::Text(encode_ack(ack).into()))
+                    .await
+                    .is_err()
+                {
+                    return;
+                }
+            }
             let answered = match socket::received(&state, &mut socket, msg).await {
                 Received::Text(t) => answer(&state, &v, Frame::Text(t.as_bytes())).await,
                 Received::Binary(b) => answer(&state, &v, Frame::Binary(&b)).await,

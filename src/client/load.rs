@@ -480,7 +480,14 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
                         .unwrap_or(list.len());
                 }
             }
-            // The last acks: the server acks what is left once no frame follows.
+            // The last acks: asked for, rather than waited for until the server's idle delay
+            // (a group that a stall split leaves the last one short).
+            if !waiting.is_empty()
+                && let Err(e) = ws.ask_for_acks().await
+            {
+                totals.error(format!("{name}: {e}"));
+                return (lat, None);
+            }
             while !waiting.is_empty() {
                 match tokio::time::timeout(DRAIN, ws.next_ack()).await {
                     Ok(Ok(ack)) => on_ack(ack, &mut waiting),

@@ -173,6 +173,12 @@ impl VehicleStream {
             .map_err(|e| ClientError::Protocol(e.to_string()))
     }
 
+    /// Asks for the acks still owed (with `ack_every` > 1): the server sends the pending ack
+    /// at once, instead of after its idle delay, then the pong.
+    pub async fn ask_for_acks(&mut self) -> Result<(), ClientError> {
+        self.push_raw(Message::Ping(Default::default())).await
+    }
+
     /// The next ack (cancel-safe: nothing is lost when a `select!` drops it).
     pub async fn next_ack(&mut self) -> Result<Ack, ClientError> {
         match next_message(&mut self.ws).await? {

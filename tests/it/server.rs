@@ -776,24 +776,50 @@ async fn acks_every_n_frames_count_every_sample_and_resume_exactly(db: Database)
     // A lone frame is acked after the pause.
     let ack = ws.send(frames[12]).await.unwrap();
     assert_eq!((ack.frames, ack.accepted), (1, 10));
+    // Or at once when asked with a ping: two frames, the ping, a third frame sent right after
+    // it. Only the ping splits the group (the frames follow each other far within the pause).
+    let push =
+        |f: &[ugv_fdi::dynamics::Sample]| WsMessage::Binary(ugv_fdi::wire::encode_binary(f).into());
+    ws.push_raw(push(frames[13])).await.unwrap();
+    ws.push_raw(push(frames[14])).await.unwrap();
+    ws.ask_for_acks().await.unwrap();
+    ws.push_raw(push(frames[15])).await.unwrap();
+    let mut acks = Vec::new();
+    while acks
+        .iter()
+        .map(|a: &ugv_fdi::wire::Ack| a.frames)
+        .sum::<usize>()
+        < 3
+    {
+        let ack = tokio::time::timeout(Duration::from_secs(5), ws.next_ack())
+            .await
+            .expect("an ack")
+            .unwrap();
+        acks.push(ack);
+    }
+    assert_eq!(
+        (acks[0].frames, acks[0].last_t),
+        (2, Some(frames[14][9].t)),
+        "the ping's ack answers what came before it: {acks:?}"
+    );
     drop(ws);
     let mut ws = VehicleStream::connect_acking(&s.url, "ugv1", &token, true, 5)
         .await
         .unwrap();
-    assert_eq!(ws.resume_after, Some(frames[12][9].t), "resume point");
+    assert_eq!(ws.resume_after, Some(frames[15][9].t), "resume point");
     // A refused sample (its time not after the previous one) ends its group at once.
     ws.push_raw(WsMessage::Binary(
-        ugv_fdi::wire::encode_binary(frames[13]).into(),
+        ugv_fdi::wire::encode_binary(frames[16]).into(),
     ))
     .await
     .unwrap();
-    let mut late = frames[14].to_vec();
+    let mut late = frames[17].to_vec();
     late[3].t = late[2].t;
     let ack = ws.send(&late).await.unwrap();
     assert_eq!((ack.frames, ack.accepted, ack.rejected_count), (2, 19, 1));
     assert_eq!(ack.rejected[0].index, 3, "indexed within its frame");
     let v = get_json(&s, "/vehicles/ugv1").await;
-    assert_eq!(v["samples_processed"], 15 * 10 - 1);
+    assert_eq!(v["samples_processed"], 18 * 10 - 1);
     assert_eq!(v["samples_rejected"], 1);
     s.stop().await;
 }
