@@ -46,11 +46,6 @@ fn position_block(n: &Matrix6<f64>) -> Matrix2<f64> {
     Matrix2::new(n[(p, p)], n[(p, v)], n[(v, p)], n[(v, v)])
 }
 
-/// N's entries of the two scalar states.
-fn scalars(n: &Matrix6<f64>) -> [f64; 2] {
-    SCALARS.map(|k| n[(k, k)])
-}
-
 /// Γ₁ of a scalar `m` with its Γ (see the module doc).
 fn ramp_scalar(m: f64, gamma: f64, dt: f64) -> f64 {
     if m == 0.0 {
@@ -63,14 +58,14 @@ fn ramp_scalar(m: f64, gamma: f64, dt: f64) -> f64 {
 impl BlockZoh {
     /// Φ(Δt), Γ(Δt) of a matrix with the bank's block structure.
     pub fn new(n: &Matrix6<f64>, dt: f64) -> Self {
-        Self::with_exponential(&Exponential2::new(&position_block(n)), scalars(n), dt)
+        Self::with_exponential(n, &Exponential2::new(&position_block(n)), dt)
     }
 
-    /// [`Self::new`] with the position block's eigenstructure and the scalar states' entries
-    /// of N already at hand.
-    fn with_exponential(block: &Exponential2, scalars: [f64; 2], dt: f64) -> Self {
+    /// [`Self::new`] with the position block's eigenstructure already at hand.
+    fn with_exponential(n: &Matrix6<f64>, block: &Exponential2, dt: f64) -> Self {
         let h = block.hold(dt);
-        let scalar = |m: f64| {
+        let scalar = |k: usize| {
+            let m = n[(k, k)];
             let (f, g) = zoh::scalar(m, dt);
             (f, g, ramp_scalar(m, g, dt))
         };
@@ -78,8 +73,8 @@ impl BlockZoh {
             pos: (h.phi, h.gamma),
             pos_ramp: h.ramp,
             pos_start: h.gamma - h.ramp,
-            heading: scalar(scalars[0]),
-            yaw_rate: scalar(scalars[1]),
+            heading: scalar(SCALARS[0]),
+            yaw_rate: scalar(SCALARS[1]),
         }
     }
 
@@ -141,8 +136,7 @@ impl BlockZoh {
 /// Φ and Γ of one design, cached for the last Δt.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Discretizer {
-    /// N's entries of the heading and yaw-rate states (the rest of N is the position block).
-    scalars: [f64; 2],
+    n: Matrix6<f64>,
     block: Exponential2,
     cached_dt: f64,
     zoh: BlockZoh,
@@ -152,7 +146,7 @@ impl Discretizer {
     /// A cache for the design's N.
     pub fn new(design: &Design) -> Self {
         Self {
-            scalars: scalars(&design.n),
+            n: design.n,
             block: Exponential2::new(&design.position_block()),
             cached_dt: f64::NAN,
             zoh: BlockZoh::new(&design.n, 0.0),
@@ -163,7 +157,7 @@ impl Discretizer {
     #[inline(always)]
     pub fn get(&mut self, dt: f64) -> &BlockZoh {
         if !zoh::same_interval(dt, self.cached_dt) {
-            self.zoh = BlockZoh::with_exponential(&self.block, self.scalars, dt);
+            self.zoh = BlockZoh::with_exponential(&self.n, &self.block, dt);
             self.cached_dt = dt;
         }
         &self.zoh

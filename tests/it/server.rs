@@ -725,6 +725,19 @@ async fn reconnect_resumes_without_loss_or_duplicates(db: Database) {
     s.stop().await;
 }
 
+/// The acks that answer the next `frames` frames, each within 5 s.
+async fn acks_for(ws: &mut VehicleStream, frames: usize) -> Vec<ugv_fdi::wire::Ack> {
+    let mut acks: Vec<ugv_fdi::wire::Ack> = Vec::new();
+    while acks.iter().map(|a| a.frames).sum::<usize>() < frames {
+        let ack = tokio::time::timeout(Duration::from_secs(5), ws.next_ack())
+            .await
+            .expect("an ack")
+            .unwrap();
+        acks.push(ack);
+    }
+    acks
+}
+
 /// `?ack_every=5`: one ack for five frames, counting all of them; a frame with a refusal is
 /// acked at once; the frames left over are acked after a pause; a reconnect resumes exactly
 /// after what was processed. Out-of-range values are refused before the upgrade.
@@ -748,27 +761,17 @@ async fn acks_every_n_frames_count_every_sample_and_resume_exactly(db: Database)
     // Twelve frames sent without waiting: two acks of five, then the last two after the pause
     // (a machine that stalls the server for 200 ms between two frames splits a group: the
     // sums hold whatever the split).
+    let push =
+        |f: &[ugv_fdi::dynamics::Sample]| WsMessage::Binary(ugv_fdi::wire::encode_binary(f).into());
     for f in &frames[..12] {
-        ws.push_raw(WsMessage::Binary(ugv_fdi::wire::encode_binary(f).into()))
-            .await
-            .unwrap();
+        ws.push_raw(push(f)).await.unwrap();
     }
-    let mut acks = Vec::new();
-    while acks
-        .iter()
-        .map(|a: &ugv_fdi::wire::Ack| a.frames)
-        .sum::<usize>()
-        < 12
-    {
-        let ack = tokio::time::timeout(Duration::from_secs(5), ws.next_ack())
-            .await
-            .expect("an ack")
-            .unwrap();
+    let acks = acks_for(&mut ws, 12).await;
+    for ack in &acks {
         assert!(
             ack.frames <= 5 && ack.accepted == 10 * ack.frames,
             "{ack:?}"
         );
-        acks.push(ack);
     }
     assert_eq!(acks[0].frames, 5, "{acks:?}");
     assert!(acks.len() <= 4, "{} acks for 12 frames", acks.len());
@@ -778,25 +781,11 @@ async fn acks_every_n_frames_count_every_sample_and_resume_exactly(db: Database)
     assert_eq!((ack.frames, ack.accepted), (1, 10));
     // Or at once when asked with a ping: two frames, the ping, a third frame sent right after
     // it. Only the ping splits the group (the frames follow each other far within the pause).
-    let push =
-        |f: &[ugv_fdi::dynamics::Sample]| WsMessage::Binary(ugv_fdi::wire::encode_binary(f).into());
     ws.push_raw(push(frames[13])).await.unwrap();
     ws.push_raw(push(frames[14])).await.unwrap();
     ws.ask_for_acks().await.unwrap();
     ws.push_raw(push(frames[15])).await.unwrap();
-    let mut acks = Vec::new();
-    while acks
-        .iter()
-        .map(|a: &ugv_fdi::wire::Ack| a.frames)
-        .sum::<usize>()
-        < 3
-    {
-        let ack = tokio::time::timeout(Duration::from_secs(5), ws.next_ack())
-            .await
-            .expect("an ack")
-            .unwrap();
-        acks.push(ack);
-    }
+    let acks = acks_for(&mut ws, 3).await;
     assert_eq!(
         (acks[0].frames, acks[0].last_t),
         (2, Some(frames[14][9].t)),
@@ -808,11 +797,7 @@ async fn acks_every_n_frames_count_every_sample_and_resume_exactly(db: Database)
         .unwrap();
     assert_eq!(ws.resume_after, Some(frames[15][9].t), "resume point");
     // A refused sample (its time not after the previous one) ends its group at once.
-    ws.push_raw(WsMessage::Binary(
-        ugv_fdi::wire::encode_binary(frames[16]).into(),
-    ))
-    .await
-    .unwrap();
+    ws.push_raw(push(frames[16])).await.unwrap();
     let mut late = frames[17].to_vec();
     late[3].t = late[2].t;
     let ack = ws.send(&late).await.unwrap();
