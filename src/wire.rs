@@ -462,6 +462,39 @@ mod tests {
         }
     }
 
+    /// `hello.last_t` is where a vehicle resumes: read one ulp low, the vehicle sends the last
+    /// processed sample again and has it refused (time not after the previous). The same for
+    /// a sample's own JSON: it must mean the f64 the vehicle printed. Simulated times, which
+    /// print with 17 digits, all come back bit for bit.
+    #[test]
+    fn json_times_come_back_bit_for_bit() {
+        let mut t = 0.0_f64;
+        let mut misread = Vec::new();
+        for k in 0..200_000 {
+            t += 0.01 + 1e-4 * ((k % 7) as f64);
+            let hello = VehicleMessage::Hello {
+                vehicle: "ugv1".into(),
+                last_t: Some(t),
+            };
+            let back: VehicleMessage =
+                serde_json::from_str(&serde_json::to_string(&hello).unwrap()).unwrap();
+            let VehicleMessage::Hello { last_t, .. } = back else {
+                unreachable!()
+            };
+            let sample: Sample =
+                serde_json::from_str(&serde_json::to_string(&sample(t)).unwrap()).unwrap();
+            if last_t.map(f64::to_bits) != Some(t.to_bits()) || sample.t.to_bits() != t.to_bits() {
+                misread.push(t);
+            }
+        }
+        assert!(
+            misread.is_empty(),
+            "{} misread, first {:?}",
+            misread.len(),
+            &misread[..misread.len().min(3)]
+        );
+    }
+
     #[test]
     fn binary_round_trip() {
         let s = [sample(0.0), sample(0.01)];
