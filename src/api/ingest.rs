@@ -312,7 +312,7 @@ fn ingest_loop(
                         continue;
                     }
                     if let Some(ack) = pending.take()
-                        && socket::send(&state, &mut socket, Message::Text(encode_ack(ack).into())).await.is_err()
+                        && !send_ack(&state, &mut socket, ack).await
                     {
                         return;
                     }
@@ -324,10 +324,7 @@ fn ingest_loop(
             {
                 // A ping asks for what is owed: the pending ack goes out before the pong, so a
                 // vehicle that stops streaming need not wait out the idle delay.
-                if socket::send(&state, &mut socket, Message::Text(encode_ack(ack).into()))
-                    .await
-                    .is_err()
-                {
+                if !send_ack(&state, &mut socket, ack).await {
                     return;
                 }
             }
@@ -372,10 +369,7 @@ fn ingest_loop(
                 pending = Some(group);
                 continue;
             }
-            if socket::send(&state, &mut socket, Message::Text(encode_ack(group).into()))
-                .await
-                .is_err()
-            {
+            if !send_ack(&state, &mut socket, group).await {
                 return;
             }
         }
@@ -392,11 +386,16 @@ async fn end(
     reason: &str,
 ) {
     if let Some(ack) = pending
-        && socket::send(state, socket, Message::Text(encode_ack(ack).into()))
-            .await
-            .is_err()
+        && !send_ack(state, socket, ack).await
     {
         return;
     }
     socket::send_close(socket, code, reason).await;
+}
+
+/// Sends one ack; false when the peer is gone or too slow (then the stream ends).
+async fn send_ack(state: &AppState, socket: &mut WebSocket, ack: Ack) -> bool {
+    socket::send(state, socket, Message::Text(encode_ack(ack).into()))
+        .await
+        .is_ok()
 }

@@ -66,8 +66,36 @@ struct Stored {
 }
 
 impl Stored {
+    /// `p` as kept, and its four thresholds when they are not one value.
+    fn of(p: &TracePoint) -> (Self, Option<[f32; 4]>) {
+        let [first, ..] = p.thresholds;
+        let uniform =
+            !first.is_nan() && p.thresholds.iter().all(|d| d.to_bits() == first.to_bits());
+        let stored = Self {
+            t: p.t,
+            residuals: p.residuals,
+            pose: p.pose,
+            threshold: if uniform { first } else { f32::NAN },
+        };
+        (stored, (!uniform).then_some(p.thresholds))
+    }
+
     fn uniform(&self) -> bool {
         !self.threshold.is_nan()
+    }
+
+    /// The point again, with its four thresholds (`distinct`'s entry when not uniform).
+    fn point(&self, distinct: impl FnOnce() -> [f32; 4]) -> TracePoint {
+        TracePoint {
+            t: self.t,
+            residuals: self.residuals,
+            thresholds: if self.uniform() {
+                [self.threshold; 4]
+            } else {
+                distinct()
+            },
+            pose: self.pose,
+        }
     }
 }
 
@@ -111,18 +139,9 @@ impl Recorder {
             // Exactly the ring: growing by doubling would keep room for 128 points to hold 101.
             self.ring.reserve_exact(CAPACITY);
         }
-        let [first, ..] = p.thresholds;
-        let uniform =
-            !first.is_nan() && p.thresholds.iter().all(|d| d.to_bits() == first.to_bits());
-        if !uniform {
-            self.distinct.push_back(p.thresholds);
-        }
-        self.ring.push_back(Stored {
-            t: p.t,
-            residuals: p.residuals,
-            pose: p.pose,
-            threshold: if uniform { first } else { f32::NAN },
-        });
+        let (stored, distinct) = Stored::of(&p);
+        self.distinct.extend(distinct);
+        self.ring.push_back(stored);
         for pending in &mut self.pending {
             pending.trace.points.push(p);
         }
@@ -152,20 +171,12 @@ impl Recorder {
 
     /// The points after `t`, in time order.
     pub fn since(&self, t: f64) -> Vec<TracePoint> {
-        let mut distinct = self.distinct.iter();
+        // One entry of `distinct` for each point that is not uniform, in order: the ring and
+        // `distinct` are pushed and popped together.
+        let mut distinct = self.distinct.iter().copied();
         self.ring
             .iter()
-            .map(|p| TracePoint {
-                t: p.t,
-                residuals: p.residuals,
-                thresholds: match p.uniform() {
-                    true => [p.threshold; 4],
-                    // One entry for each such point, in order: the ring and `distinct` are
-                    // pushed and popped together.
-                    false => distinct.next().copied().unwrap_or([f32::NAN; 4]),
-                },
-                pose: p.pose,
-            })
+            .map(|p| p.point(|| distinct.next().unwrap_or([f32::NAN; 4])))
             .filter(|p| p.t >= t)
             .collect()
     }
