@@ -271,14 +271,11 @@ fn ingest_loop(
                 return;
             }
         };
-        let hello = VehicleMessage::Hello {
+        let hello = text(&VehicleMessage::Hello {
             vehicle: v.id.clone(),
             last_t,
-        };
-        if socket::send(&state, &mut socket, text(&hello))
-            .await
-            .is_err()
-        {
+        });
+        if socket::send(&state, &mut socket, hello).await.is_err() {
             return;
         }
         let ended = claim.cancelled();
@@ -303,7 +300,7 @@ fn ingest_loop(
                     } else {
                         (1008, "replaced by a newer stream of this vehicle")
                     };
-                    end(&state, &mut socket, pending, code, reason).await;
+                    Box::pin(end(&state, &mut socket, pending, code, reason)).await;
                     return;
                 }
                 m = socket.recv() => m,
@@ -336,20 +333,16 @@ fn ingest_loop(
             };
             let ack = match answered {
                 Ok(ack) => ack,
-                Err(FrameFailure::Invalid(e)) => {
-                    end(&state, &mut socket, pending, 1007, &e.to_string()).await;
-                    return;
-                }
-                Err(FrameFailure::Refused(Refused::Gone(_))) => {
-                    end(&state, &mut socket, pending, 1008, "vehicle deleted").await;
-                    return;
-                }
-                Err(FrameFailure::Refused(e @ Refused::OutOfService { .. })) => {
-                    end(&state, &mut socket, pending, 1008, &e.to_string()).await;
-                    return;
-                }
-                Err(FrameFailure::Unavailable(why)) => {
-                    end(&state, &mut socket, pending, 1011, &why).await;
+                Err(failure) => {
+                    let (code, reason) = match failure {
+                        FrameFailure::Invalid(e) => (1007, e.to_string()),
+                        FrameFailure::Refused(Refused::Gone(_)) => (1008, "vehicle deleted".into()),
+                        FrameFailure::Refused(e @ Refused::OutOfService { .. }) => {
+                            (1008, e.to_string())
+                        }
+                        FrameFailure::Unavailable(why) => (1011, why),
+                    };
+                    Box::pin(end(&state, &mut socket, pending, code, &reason)).await;
                     return;
                 }
             };
@@ -377,7 +370,8 @@ fn ingest_loop(
 }
 
 /// Acks what is pending, then closes with `code`: every processed frame is acknowledged
-/// before the stream ends, when the peer still reads.
+/// before the stream ends, when the peer still reads. Called boxed: it runs once a stream,
+/// and inline its state would be room in every streaming vehicle's task.
 async fn end(
     state: &AppState,
     socket: &mut WebSocket,

@@ -11,12 +11,14 @@ use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
 use futures_util::SinkExt;
 use std::time::Duration;
 
-/// Read buffer of each WebSocket: a binary frame of twenty samples is 1.4 KiB, and a larger
-/// frame grows the buffer to fit. tungstenite zero-fills its whole read buffer on every read:
-/// at the default 128 KiB that memset was 40 % of the server's CPU with thousands of
-/// small-frame streams; at 8 KiB the buffer was the largest part of a streaming vehicle's
-/// memory.
-pub const READ_BUFFER: usize = 2 * 1024;
+/// Read buffer of each WebSocket. tungstenite reserves a frame's whole length on top of what
+/// it has read of it, so a frame of L bytes keeps a buffer of 2L: at 2 KiB, a binary frame of
+/// twenty samples (1,440 B) doubled every streaming vehicle's buffer to 4 KiB. At 1.5 KiB a
+/// ten-sample frame fits and a twenty-sample one doubles it once, to 3 KiB; a larger frame
+/// grows it to fit. tungstenite also zero-fills the free part of its buffer on every read: at
+/// the default 128 KiB that memset was 40 % of the server's CPU with thousands of small-frame
+/// streams.
+pub const READ_BUFFER: usize = 1536;
 /// Bytes collected before a write reaches the socket.
 const WRITE_BUFFER: usize = 8 * 1024;
 /// The most a connection buffers for a peer that does not read (its kernel buffer aside).

@@ -31,7 +31,8 @@ pub const OUTBOX_LIMIT: usize = 1024;
 #[derive(Debug)]
 pub(super) enum Message {
     Samples {
-        samples: Vec<Sample>,
+        /// Boxed rather than a `Vec`: its capacity word would make every slot 40 bytes.
+        samples: Box<[Sample]>,
         from: Source,
     },
     Snapshot {
@@ -57,7 +58,7 @@ pub(super) enum Message {
 }
 
 /// Where a batch of samples comes from. Every vehicle's mailbox holds its messages in blocks
-/// of 32 (tokio's), often two at a time, so a message is kept small: 40 bytes.
+/// of 32 (tokio's), often two at a time, so a message is kept small: 32 bytes.
 #[derive(Debug)]
 pub(super) enum Source {
     /// The vehicle, waiting for its ack.
@@ -466,7 +467,7 @@ mod tests {
     }
 
     #[test]
-    fn a_mailbox_slot_is_forty_bytes() {
-        assert!(size_of::<Message>() <= 40, "{}", size_of::<Message>());
+    fn a_mailbox_slot_is_thirty_two_bytes() {
+        assert!(size_of::<Message>() <= 32, "{}", size_of::<Message>());
     }
 }

@@ -340,7 +340,7 @@ impl VehicleHandle {
         let unparsed = u32::try_from(unparsed).unwrap_or(u32::MAX);
         self.tx
             .send(Message::Samples {
-                samples,
+                samples: samples.into_boxed_slice(),
                 from: Source::Vehicle { unparsed, reply },
             })
             .await
@@ -353,7 +353,7 @@ impl VehicleHandle {
     /// a message at or before the last one the detector took in is skipped.
     pub async fn feed(&self, samples: Vec<Sample>, seq: u64) -> Result<(), Refused> {
         let msg = Message::Samples {
-            samples,
+            samples: samples.into_boxed_slice(),
             from: Source::Stream { seq },
         };
         self.tx
