@@ -221,7 +221,7 @@ impl VehicleParams {
 
     /// (ρ1, ρ2) of eq. 5.
     pub fn rho(&self, theta: f64) -> (f64, f64) {
-        self.rho_sin_cos(theta.sin_cos())
+        self.rho_sin_cos(crate::trig::sin_cos(theta))
     }
 
     /// (ρ1, ρ2) of eq. 5 from (sin θ, cos θ).

@@ -4,7 +4,7 @@
 //!
 //! The layers, from the bottom:
 //! - the math, with no I/O and no async, built with nalgebra and serde alone
-//!   (`default-features = false`): [`dynamics`], [`detector`], [`sim`], [`samplelog`], and
+//!   (`default-features = false`): [`dynamics`], [`detector`], [`sim`], [`samplelog`], [`trig`], and
 //!   the vocabulary the server and its clients share, [`alarm`] and [`wire`];
 //! - `server` (feature `server`): the store, the alarm log, one actor per vehicle, and `api`,
 //!   the HTTP and WebSocket interface;
@@ -19,6 +19,7 @@ pub mod dynamics;
 pub mod parameters;
 pub mod samplelog;
 pub mod sim;
+pub mod trig;
 pub mod wire;
 
 #[cfg(feature = "server")]

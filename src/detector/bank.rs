@@ -76,7 +76,7 @@ impl Endpoint {
             h: [[0.0; 4]; 2],
             rho: (0.0, 0.0),
         };
-        e.set(d, y, y[2].sin_cos());
+        e.set(d, y, crate::trig::sin_cos(y[2]));
         e
     }
 
@@ -169,7 +169,7 @@ impl ObserverBank {
     pub fn set_design(&mut self, design: Design) {
         self.disc = Discretizer::new(&design);
         let y = self.ends[self.last].y;
-        self.ends[self.last].set(&design, &y, y[2].sin_cos());
+        self.ends[self.last].set(&design, &y, crate::trig::sin_cos(y[2]));
         self.design = design;
     }
 
@@ -182,7 +182,7 @@ impl ObserverBank {
                 row[j] = *v;
             }
         }
-        self.ends[self.last].set(&self.design, y, y[2].sin_cos());
+        self.ends[self.last].set(&self.design, y, crate::trig::sin_cos(y[2]));
     }
 
     /// Observer j's state z_j.
@@ -198,7 +198,7 @@ impl ObserverBank {
     #[inline(always)]
     pub fn propagate(&mut self, dt: f64, tau: &Vector4<f64>, y: &Vector4<f64>) -> Vector3<f64> {
         let (start, next) = (self.last, 1 - self.last);
-        self.ends[next].set(&self.design, y, y[2].sin_cos());
+        self.ends[next].set(&self.design, y, crate::trig::sin_cos(y[2]));
         self.last = next;
         let [e0, e1] = [&self.ends[start], &self.ends[next]];
         let sums = TorqueSums::new(tau, self.design.yaw_gain());
