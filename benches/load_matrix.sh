@@ -6,15 +6,17 @@
 # its RSS idle, the difference per streaming vehicle, and the server's CPU time per sample
 # (steadier than the sustained rate when the load generator shares the cores).
 #
-#   [ACK_EVERY=N] [LOAD=LOAD_BINARY] benches/load_matrix.sh BINARY [DURATION_S] [VEHICLES:BATCH ...]
+#   [ACK_EVERY=N] [RATE=HZ] [LOAD=LOAD_BINARY] benches/load_matrix.sh BINARY [DURATION_S] [VEHICLES:BATCH ...]
 #   benches/load_matrix.sh target/release/ugv-fdi 20 1000:10 5000:10 10000:20
-# ACK_EVERY asks the server for an ack every N frames (default 1); LOAD runs the load
+# ACK_EVERY asks the server for an ack every N frames (default 1); RATE is each vehicle's
+# sample rate (default 100 Hz: below it, a vehicle's memory shows without a backlog); LOAD runs the load
 # generator of another build against BINARY's server (default: BINARY's own).
 set -euo pipefail
 
 bin=$(realpath "$1")
 load=$(realpath "${LOAD:-$1}")
 ack_every=${ACK_EVERY:-1}
+rate=${RATE:-100}
 duration=${2:-20}
 shift $(( $# >= 2 ? 2 : 1 ))
 runs=("$@")
@@ -48,7 +50,7 @@ for run in "${runs[@]}"; do
     done
   ) &
   sampler=$!
-  report=$("$load" load --server "http://127.0.0.1:$port" --vehicles "$vehicles" --rate 100 \
+  report=$("$load" load --server "http://127.0.0.1:$port" --vehicles "$vehicles" --rate "$rate" \
     --batch "$batch" --ack-every "$ack_every" --binary --duration "$duration" | tail -n 1)
   peak=$(cat "$dir/peak")
   cpu=$(( $(cpu_ticks "$server") - cpu_before ))

@@ -104,7 +104,8 @@ fn reduce(x: f64) -> (f64, f64, i32) {
 }
 
 /// (sin x, cos x), within one ulp of each.
-#[inline]
+// Inlined into both builds of `Detector::push` (`detector::wide`).
+#[inline(always)]
 pub fn sin_cos(x: f64) -> (f64, f64) {
     let ix = high_word(x);
     if ix <= 0x3fe9_21fb {
@@ -188,7 +189,11 @@ mod tests {
         // Where x - nπ/2 cancels, the second and third pieces of π/2 matter.
         for n in 1..2000 {
             let x = n as f64 * std::f64::consts::FRAC_PI_2;
-            for x in [x, f64::from_bits(x.to_bits() + 1), f64::from_bits(x.to_bits() - 1)] {
+            for x in [
+                x,
+                f64::from_bits(x.to_bits() + 1),
+                f64::from_bits(x.to_bits() - 1),
+            ] {
                 let (s, c) = sin_cos(x);
                 let (rs, rc) = x.sin_cos();
                 // The result there is tiny: compare absolutely, to a tenth of an ulp of 1.

@@ -27,14 +27,13 @@ use super::fleet::{ConfigProblem, Refused, VehicleState};
 /// Alarm changes a vehicle may have waiting for the alarm log before it stops taking samples.
 pub const OUTBOX_LIMIT: usize = 1024;
 
-/// What an actor is asked to do.
+/// What an actor is asked to do. Every vehicle's mailbox holds its messages in blocks of 32
+/// (tokio's), often two at a time, so a message is one pointer and its tag: 16 bytes. A frame's
+/// batch costs an allocation of its own, where a 40-byte message cost every vehicle 768 bytes
+/// of mailbox.
 #[derive(Debug)]
 pub(super) enum Message {
-    Samples {
-        /// Boxed rather than a `Vec`: its capacity word would make every slot 40 bytes.
-        samples: Box<[Sample]>,
-        from: Source,
-    },
+    Samples(Box<Batch>),
     Snapshot {
         reply: oneshot::Sender<Option<VehicleSnapshot>>,
     },
@@ -42,23 +41,37 @@ pub(super) enum Message {
     Release {
         reply: oneshot::Sender<Option<VehicleSnapshot>>,
     },
-    Reconfigure {
-        config: Box<VehicleConfig>,
-        detector: Box<Detector>,
-        reply: oneshot::Sender<()>,
-    },
+    Reconfigure(Box<Reconfiguration>),
     Delete {
         reply: oneshot::Sender<Result<(), CommitError>>,
     },
     /// The flight recorder's points after a vehicle time.
-    Recent {
-        since: f64,
-        reply: oneshot::Sender<Vec<TracePoint>>,
-    },
+    Recent(Box<RecentPoints>),
 }
 
-/// Where a batch of samples comes from. Every vehicle's mailbox holds its messages in blocks
-/// of 32 (tokio's), often two at a time, so a message is kept small: 32 bytes.
+/// A frame's samples, and who waits for them.
+#[derive(Debug)]
+pub(super) struct Batch {
+    pub(super) samples: Vec<Sample>,
+    pub(super) from: Source,
+}
+
+/// A new configuration and the detector it builds.
+#[derive(Debug)]
+pub(super) struct Reconfiguration {
+    pub(super) config: VehicleConfig,
+    pub(super) detector: Detector,
+    pub(super) reply: oneshot::Sender<()>,
+}
+
+/// The flight recorder's points after vehicle time `since`.
+#[derive(Debug)]
+pub(super) struct RecentPoints {
+    pub(super) since: f64,
+    pub(super) reply: oneshot::Sender<Vec<TracePoint>>,
+}
+
+/// Where a batch of samples comes from.
 #[derive(Debug)]
 pub(super) enum Source {
     /// The vehicle, waiting for its ack.
@@ -246,13 +259,13 @@ impl Actor {
 
     async fn handle(&mut self, m: Message) -> std::ops::ControlFlow<()> {
         match m {
-            Message::Samples { samples, from } => match from {
+            Message::Samples(batch) => match batch.from {
                 Source::Vehicle { unparsed, reply } => {
-                    let _ = reply.send(self.process(&samples, unparsed as usize, None));
+                    let _ = reply.send(self.process(&batch.samples, unparsed as usize, None));
                 }
                 Source::Stream { seq } if seq <= self.applied => {}
                 Source::Stream { seq } => {
-                    let _ = self.process(&samples, 0, Some(seq));
+                    let _ = self.process(&batch.samples, 0, Some(seq));
                 }
             },
             Message::Snapshot { reply } => {
@@ -265,22 +278,23 @@ impl Actor {
                 let _ = reply.send(self.snapshot());
                 return std::ops::ControlFlow::Break(());
             }
-            Message::Reconfigure {
-                config,
-                detector,
-                reply,
-            } => {
+            Message::Reconfigure(change) => {
+                let Reconfiguration {
+                    config,
+                    detector,
+                    reply,
+                } = *change;
                 let created_at = self.status().created_at.clone();
-                let mut fresh = VehicleStatus::new(&self.id, *config, created_at, Ok(&detector));
+                let mut fresh = VehicleStatus::new(&self.id, config, created_at, Ok(&detector));
                 if self.stale {
                     fresh.set_state(VehicleState::Stale);
                 }
                 *self.status() = fresh;
-                self.detector = Ok(*detector);
+                self.detector = Ok(detector);
                 let _ = reply.send(());
             }
-            Message::Recent { since, reply } => {
-                let _ = reply.send(self.recorder.since(since));
+            Message::Recent(ask) => {
+                let _ = ask.reply.send(self.recorder.since(ask.since));
             }
             Message::Delete { reply } => {
                 let _ = reply.send(Box::pin(self.delete()).await);
@@ -467,7 +481,7 @@ mod tests {
     }
 
     #[test]
-    fn a_mailbox_slot_is_thirty_two_bytes() {
-        assert!(size_of::<Message>() <= 32, "{}", size_of::<Message>());
+    fn a_mailbox_slot_is_sixteen_bytes() {
+        assert!(size_of::<Message>() <= 16, "{}", size_of::<Message>());
     }
 }

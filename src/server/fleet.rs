@@ -2,7 +2,7 @@
 //! (Alice Ryhl's "Actors with Tokio"). The registry's lock is held only to look up, insert or
 //! remove a handle, never while a sample is processed; a connection resolves its handle once.
 
-use super::actor::{self, Message, Source, VehicleSnapshot};
+use super::actor::{self, Batch, Message, RecentPoints, Reconfiguration, Source, VehicleSnapshot};
 use super::alarm_log::{CommitError, Inbox};
 use super::metrics::Metrics;
 use super::recorder::TracePoint;
@@ -339,10 +339,10 @@ impl VehicleHandle {
         let gone = || Refused::Gone(self.id.clone());
         let unparsed = u32::try_from(unparsed).unwrap_or(u32::MAX);
         self.tx
-            .send(Message::Samples {
-                samples: samples.into_boxed_slice(),
+            .send(Message::Samples(Box::new(Batch {
+                samples,
                 from: Source::Vehicle { unparsed, reply },
-            })
+            })))
             .await
             .map_err(|_| gone())?;
         rx.await.map_err(|_| gone())?
@@ -352,10 +352,10 @@ impl VehicleHandle {
     /// waiting for it: what the message caused is committed at its place in the stream, and
     /// a message at or before the last one the detector took in is skipped.
     pub async fn feed(&self, samples: Vec<Sample>, seq: u64) -> Result<(), Refused> {
-        let msg = Message::Samples {
-            samples: samples.into_boxed_slice(),
+        let msg = Message::Samples(Box::new(Batch {
+            samples,
             from: Source::Stream { seq },
-        };
+        }));
         self.tx
             .send(msg)
             .await
@@ -400,17 +400,20 @@ impl VehicleHandle {
         config: VehicleConfig,
         detector: Detector,
     ) -> Result<(), Refused> {
-        self.ask(|reply| Message::Reconfigure {
-            config: Box::new(config),
-            detector: Box::new(detector),
-            reply,
+        self.ask(|reply| {
+            Message::Reconfigure(Box::new(Reconfiguration {
+                config,
+                detector,
+                reply,
+            }))
         })
         .await
     }
 
     /// The flight recorder's points after vehicle time `since`, in order with the samples.
     pub async fn recent(&self, since: f64) -> Result<Vec<TracePoint>, Refused> {
-        self.ask(|reply| Message::Recent { since, reply }).await
+        self.ask(|reply| Message::Recent(Box::new(RecentPoints { since, reply })))
+            .await
     }
 
     /// Ends the actor after everything queued before: it clears the vehicle's active alarms
