@@ -99,10 +99,15 @@ pub const MAX_ACK_EVERY: u32 = 100;
 /// Frames left unacknowledged are acked once no frame has followed for this long.
 pub const ACK_DELAY: Duration = Duration::from_millis(200);
 
-async fn process(v: &VehicleHandle, mut p: Parsed) -> Result<Ack, Refused> {
+/// Not an `async fn`, which would keep `p` twice in every vehicle stream's task.
+#[allow(clippy::manual_async_fn)]
+fn process(v: &VehicleHandle, mut p: Parsed) -> impl Future<Output = Result<Ack, Refused>> + '_ {
     let samples = std::mem::take(&mut p.samples);
-    let ack = v.process(samples, p.rejected.len()).await?;
-    Ok(p.finish(ack))
+    let unparsed = p.rejected.len();
+    async move {
+        let ack = v.process(samples, unparsed).await?;
+        Ok(p.finish(ack))
+    }
 }
 
 /// A frame through this server's ingest: the vehicle's actor here, or in a cluster the
@@ -259,7 +264,8 @@ fn ingest_loop(
     permit: OwnedSemaphorePermit,
 ) -> impl Future<Output = ()> + Send {
     async move {
-        let _permit = permit;
+        // Held, not moved: a moved capture would be kept twice in the task's state.
+        let _permit = &permit;
         // One live stream per vehicle: this one replaces any other, and is replaced in turn.
         // The claim is a child of the server's shutdown, so one future waits for both, made
         // once for the connection rather than once a frame.

@@ -80,11 +80,13 @@ pub async fn send(state: &AppState, socket: &mut WebSocket, m: Message) -> Resul
         Ok(Ok(())) => Ok(()),
         Ok(Err(_)) => Err(SendFailure::Closed),
         Err(_) => {
-            send_close(
+            // Boxed, here and below: a close is rare, and inline its state would be room in
+            // every stream's task.
+            Box::pin(send_close(
                 socket,
                 1008,
                 "not reading: the server's messages were not taken in time",
-            )
+            ))
             .await;
             Err(SendFailure::TooSlow)
         }
@@ -98,7 +100,12 @@ pub async fn answer_ping(state: &AppState, socket: &mut WebSocket) -> Result<(),
         Ok(Ok(())) => Ok(()),
         Ok(Err(_)) => Err(SendFailure::Closed),
         Err(_) => {
-            send_close(socket, 1008, "not reading: pongs were not taken in time").await;
+            Box::pin(send_close(
+                socket,
+                1008,
+                "not reading: pongs were not taken in time",
+            ))
+            .await;
             Err(SendFailure::TooSlow)
         }
     }
@@ -148,7 +155,7 @@ pub async fn received(
         Some(Ok(Message::Close(_))) | None => Received::End,
         Some(Err(e)) => {
             let (code, reason) = close_code(e);
-            send_close(socket, code, &reason).await;
+            Box::pin(send_close(socket, code, &reason)).await;
             Received::End
         }
     }

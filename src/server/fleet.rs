@@ -334,18 +334,33 @@ impl VehicleHandle {
 
     /// Sends a batch to the actor and waits for what it made of it. `unparsed` counts the
     /// items of the frame that were not samples at all, so that the vehicle counts them too.
-    pub async fn process(&self, samples: Vec<Sample>, unparsed: usize) -> Result<Ack, Refused> {
+    ///
+    /// A mailbox with room takes the batch at once; only a full one is waited on, boxed: the
+    /// wait (a semaphore's queue entry) would otherwise be room in every vehicle stream's task.
+    #[allow(clippy::manual_async_fn)]
+    pub fn process(
+        &self,
+        samples: Vec<Sample>,
+        unparsed: usize,
+    ) -> impl Future<Output = Result<Ack, Refused>> + Send + '_ {
         let (reply, rx) = oneshot::channel();
-        let gone = || Refused::Gone(self.id.clone());
         let unparsed = u32::try_from(unparsed).unwrap_or(u32::MAX);
-        self.tx
-            .send(Message::Samples(Box::new(Batch {
-                samples,
-                from: Source::Vehicle { unparsed, reply },
-            })))
-            .await
-            .map_err(|_| gone())?;
-        rx.await.map_err(|_| gone())?
+        let batch = Message::Samples(Box::new(Batch {
+            samples,
+            from: Source::Vehicle { unparsed, reply },
+        }));
+        let queued = self.tx.try_send(batch);
+        async move {
+            let gone = || Refused::Gone(self.id.clone());
+            match queued {
+                Ok(()) => {}
+                Err(mpsc::error::TrySendError::Full(batch)) => {
+                    Box::pin(self.tx.send(batch)).await.map_err(|_| gone())?
+                }
+                Err(mpsc::error::TrySendError::Closed(_)) => return Err(gone()),
+            }
+            rx.await.map_err(|_| gone())?
+        }
     }
 
     /// Queues the samples of the cluster's stream message `seq` for the actor, without
