@@ -44,14 +44,27 @@ fn high_word(x: f64) -> u32 {
     ((x.to_bits() >> 32) as u32) & 0x7fff_ffff
 }
 
+/// The odd polynomial's part beyond x³: `S2 + S3 z + ... + S6 z⁴` for z = x².
+#[inline(always)]
+fn sin_rest(z: f64) -> f64 {
+    let w = z * z;
+    S2 + z * (S3 + z * S4) + z * w * (S5 + z * S6)
+}
+
 /// sin(x + y) for |x + y| ≤ π/4, y the tail of a reduced argument.
 #[inline(always)]
 fn kernel_sin(x: f64, y: f64) -> f64 {
     let z = x * x;
-    let w = z * z;
-    let r = S2 + z * (S3 + z * S4) + z * w * (S5 + z * S6);
-    let v = z * x;
+    let (r, v) = (sin_rest(z), z * x);
     x - ((z * (0.5 * y - v * r) - y) - v * S1)
+}
+
+/// sin x for |x| ≤ π/4 with no tail (musl's `__sin` with `iy = 0`).
+#[inline(always)]
+fn kernel_sin_plain(x: f64) -> f64 {
+    let z = x * x;
+    let (r, v) = (sin_rest(z), z * x);
+    x + v * (S1 + z * r)
 }
 
 /// cos(x + y) for |x + y| ≤ π/4.
@@ -65,45 +78,45 @@ fn kernel_cos(x: f64, y: f64) -> f64 {
     w + (((1.0 - w) - hz) + (z * r - x * y))
 }
 
+/// `r - f (head + tail)` as (r', w) with the result `r' - w`: one more piece of π/2 off.
+#[inline(always)]
+fn take_piece(r: f64, f: f64, head: f64, tail: f64) -> (f64, f64) {
+    let w = f * head;
+    let next = r - w;
+    (next, f * tail - ((r - next) - w))
+}
+
 /// x - n π/2 as a head and tail, and n, for |x| < 2²⁰ π/2 (musl's `__rem_pio2`, medium case).
 #[inline(always)]
 fn reduce(x: f64) -> (f64, f64, i32) {
-    let mut f = x * INV_PIO2 + TO_INT - TO_INT;
-    let mut n = f as i32;
-    let mut r = x - f * PIO2_1;
-    let mut w = f * PIO2_1T;
+    let nearest = x * INV_PIO2 + TO_INT - TO_INT;
+    let first = |f: f64| (x - f * PIO2_1, f * PIO2_1T);
+    let (mut r, mut w) = first(nearest);
     // Only under a directed rounding mode can the quotient be off by one.
-    if r - w < -PIO4 {
-        n -= 1;
-        f -= 1.0;
-        r = x - f * PIO2_1;
-        w = f * PIO2_1T;
+    let f = if r - w < -PIO4 {
+        nearest - 1.0
     } else if r - w > PIO4 {
-        n += 1;
-        f += 1.0;
-        r = x - f * PIO2_1;
-        w = f * PIO2_1T;
+        nearest + 1.0
+    } else {
+        nearest
+    };
+    if f != nearest {
+        (r, w) = first(f);
     }
     let mut y0 = r - w;
     let exponent = |v: f64| ((v.to_bits() >> 52) & 0x7ff) as i32;
     let ex = (high_word(x) >> 20) as i32;
     if ex - exponent(y0) > 16 {
         // Cancellation: a second piece of π/2, good to 118 bits.
-        let t = r;
-        w = f * PIO2_2;
-        r = t - w;
-        w = f * PIO2_2T - ((t - r) - w);
+        (r, w) = take_piece(r, f, PIO2_2, PIO2_2T);
         y0 = r - w;
         if ex - exponent(y0) > 49 {
             // And a third, good to 151 bits: enough for every double in range.
-            let t = r;
-            w = f * PIO2_3;
-            r = t - w;
-            w = f * PIO2_3T - ((t - r) - w);
+            (r, w) = take_piece(r, f, PIO2_3, PIO2_3T);
             y0 = r - w;
         }
     }
-    (y0, (r - y0) - w, n)
+    (y0, (r - y0) - w, f as i32)
 }
 
 /// (sin x, cos x), within one ulp of each.
@@ -131,16 +144,6 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
         2 => (-s, -c),
         _ => (-c, s),
     }
-}
-
-/// sin x for |x| ≤ π/4 with no tail (musl's `__sin` with `iy = 0`).
-#[inline(always)]
-fn kernel_sin_plain(x: f64) -> f64 {
-    let z = x * x;
-    let w = z * z;
-    let r = S2 + z * (S3 + z * S4) + z * w * (S5 + z * S6);
-    let v = z * x;
-    x + v * (S1 + z * r)
 }
 
 #[cfg(test)]
