@@ -89,19 +89,16 @@ fn take_piece(r: f64, f: f64, head: f64, tail: f64) -> (f64, f64) {
 /// x - n π/2 as a head and tail, and n, for |x| < 2²⁰ π/2 (musl's `__rem_pio2`, medium case).
 #[inline(always)]
 fn reduce(x: f64) -> (f64, f64, i32) {
-    let nearest = x * INV_PIO2 + TO_INT - TO_INT;
-    let first = |f: f64| (x - f * PIO2_1, f * PIO2_1T);
-    let (mut r, mut w) = first(nearest);
+    let mut f = x * INV_PIO2 + TO_INT - TO_INT;
+    let mut r = x - f * PIO2_1;
+    let mut w = f * PIO2_1T;
     // Only under a directed rounding mode can the quotient be off by one.
-    let f = if r - w < -PIO4 {
-        nearest - 1.0
+    if r - w < -PIO4 {
+        f -= 1.0;
+        (r, w) = (x - f * PIO2_1, f * PIO2_1T);
     } else if r - w > PIO4 {
-        nearest + 1.0
-    } else {
-        nearest
-    };
-    if f != nearest {
-        (r, w) = first(f);
+        f += 1.0;
+        (r, w) = (x - f * PIO2_1, f * PIO2_1T);
     }
     let mut y0 = r - w;
     let exponent = |v: f64| ((v.to_bits() >> 52) & 0x7ff) as i32;
