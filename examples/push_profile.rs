@@ -33,6 +33,7 @@ fn main() {
         .nth(2)
         .and_then(|a| a.parse().ok())
         .unwrap_or(1);
+    let t0 = std::time::Instant::now();
     let span = samples.last().map_or(0.0, |s| s.t) + 0.01;
     for pass in 0..passes {
         for s in &samples {
@@ -43,5 +44,5 @@ fn main() {
             }
         }
     }
-    println!("{} samples, {raised} events", samples.len());
+    println!("{} samples, {raised} events, {:.1} ns", samples.len(), t0.elapsed().as_nanos() as f64 / (passes * samples.len()) as f64);
 }

@@ -242,11 +242,13 @@ impl ObserverBank {
         self.disc.get(dt)
     }
 
-    /// `‖z_j[4..5]‖`: observer j's velocity estimate up to its H_j y part, whose norm is at
-    /// most `c |θ̇|` (see `thresholds::yaw_coupling`).
-    pub fn velocity_norm(&self, j: usize) -> f64 {
-        let (vx, vy) = (self.z[3][j], self.z[4][j]);
-        (vx * vx + vy * vy).sqrt()
+    /// `‖z_j[4..5]‖` of every observer j: its velocity estimate up to its H_j y part, whose
+    /// norm is at most `c |θ̇|` (see `thresholds::yaw_coupling`).
+    // Inlined into both builds of `Detector::push` (`detector::wide`).
+    #[inline(always)]
+    pub fn velocity_norms(&self) -> Lanes {
+        let z = &self.z;
+        std::array::from_fn(|j| (z[3][j] * z[3][j] + z[4][j] * z[4][j]).sqrt())
     }
 
     /// x̂_j = z_j - H_j y.

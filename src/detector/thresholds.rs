@@ -343,6 +343,35 @@ pub fn inter_sample_factor(
     }
 }
 
+/// A [`MismatchBound`] advanced over one interval with four candidate rates, one a lane.
+#[derive(Debug, Clone, Copy)]
+pub struct BoundCandidates {
+    state: [[f64; 4]; 2],
+    filtered: [f64; 4],
+    held: [f64; 4],
+    rate: [f64; 4],
+    hold: Decay,
+}
+
+impl BoundCandidates {
+    /// H of each candidate.
+    pub fn held(&self) -> [f64; 4] {
+        self.held
+    }
+
+    /// The bound advanced with candidate `j`'s rate.
+    #[inline(always)]
+    pub fn pick(&self, j: usize) -> MismatchBound {
+        MismatchBound {
+            state: [self.state[0][j], self.state[1][j]],
+            filtered: self.filtered[j],
+            last_rate: self.rate[j],
+            held: self.held[j],
+            hold: self.hold,
+        }
+    }
+}
+
 /// `H(t)`: the bias bound per unit of friction error, `B = g ∗ a`, held at its peak and
 /// decaying with time constant T.
 #[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
@@ -380,17 +409,44 @@ impl MismatchBound {
         dt: f64,
         rate: f64,
     ) -> f64 {
-        let (phi, gamma) = pos;
-        let input = rate.max(self.last_rate);
-        self.last_rate = rate;
-        let [p, v] = self.state;
-        self.state = [
-            flush(phi[(0, 0)] * p + phi[(0, 1)] * v + gamma[(0, 1)] * input),
-            flush(phi[(1, 0)] * p + phi[(1, 1)] * v + gamma[(1, 1)] * input),
-        ];
-        self.filtered = flush(self.filtered + (self.state[0] - self.filtered) * alpha);
-        self.held = flush(self.filtered.max(self.held * self.hold.factor(dt)));
+        let hold = self.hold_factor(dt);
+        *self = self.advanced(pos, alpha, hold, [rate; 4]).pick(0);
         self.held
+    }
+
+    /// The held peak's decay over an interval of `dt` (what [`Self::advanced`] takes).
+    pub fn hold_factor(&mut self, dt: f64) -> f64 {
+        self.hold.factor(dt)
+    }
+
+    /// [`Self::update`] for four candidate rates at once, one a lane, without changing
+    /// `self`; `hold` is the held peak's decay over the interval.
+    #[inline(always)]
+    pub fn advanced(
+        &self,
+        (phi, gamma): &(nalgebra::Matrix2<f64>, nalgebra::Matrix2<f64>),
+        alpha: f64,
+        hold: f64,
+        rate: [f64; 4],
+    ) -> BoundCandidates {
+        let [p, v] = self.state;
+        let mut c = BoundCandidates {
+            state: [[0.0; 4]; 2],
+            filtered: [0.0; 4],
+            held: [0.0; 4],
+            rate,
+            hold: self.hold,
+        };
+        for j in 0..4 {
+            let input = rate[j].max(self.last_rate);
+            let position = flush(phi[(0, 0)] * p + phi[(0, 1)] * v + gamma[(0, 1)] * input);
+            c.state[0][j] = position;
+            c.state[1][j] = flush(phi[(1, 0)] * p + phi[(1, 1)] * v + gamma[(1, 1)] * input);
+            let filtered = flush(self.filtered + (position - self.filtered) * alpha);
+            c.filtered[j] = filtered;
+            c.held[j] = flush(filtered.max(self.held * hold));
+        }
+        c
     }
 
     /// Starts over with the bias of steady motion at `rate` through the position `block`
