@@ -385,7 +385,35 @@ impl ActuatorFault {
 /// The representative of `angle` closest to `reference` (yaw arrives wrapped; the observers
 /// need it continuous).
 pub fn unwrap_angle(angle: f64, reference: f64) -> f64 {
-    angle - TAU * ((angle - reference + PI) * (1.0 / TAU)).floor()
+    angle - TAU * turns_between(angle, reference)
+}
+
+/// The whole turns [`unwrap_angle`] takes off `angle`.
+#[inline(always)]
+fn turns_between(angle: f64, reference: f64) -> f64 {
+    ((angle - reference + PI) * (1.0 / TAU)).floor()
+}
+
+/// [`unwrap_angle`] with a guess of its whole turns (the previous sample's), and the turns it
+/// took. The same number; but when the guess is right, on every sample but the one after a
+/// wrap, the result does not wait for the floor that checks it: the check only decides a
+/// branch. The detector's chain of dependent operations starts here.
+#[inline(always)]
+pub fn unwrap_angle_from(angle: f64, reference: f64, turns: f64) -> (f64, f64) {
+    let k = turns_between(angle, reference);
+    if k == turns {
+        (angle - TAU * turns, turns)
+    } else {
+        unwrap_by(angle, k)
+    }
+}
+
+/// `angle` less `turns` whole turns: out of line, so that [`unwrap_angle_from`] branches
+/// rather than selects.
+#[cold]
+#[inline(never)]
+fn unwrap_by(angle: f64, turns: f64) -> (f64, f64) {
+    (angle - TAU * turns, turns)
 }
 
 /// θ wrapped to (-π, π].
@@ -403,6 +431,25 @@ mod tests {
         assert!((unwrap_angle(-3.1, 3.1) - (TAU - 3.1)).abs() < 1e-12);
         assert!((unwrap_angle(0.2, 12.7) - (0.2 + 2.0 * TAU)).abs() < 1e-12);
         assert_eq!(unwrap_angle(0.5, 0.4), 0.5);
+    }
+
+    #[test]
+    fn a_guess_of_the_turns_changes_nothing_but_the_path() {
+        // Right, wrong and far-off guesses give unwrap_angle's bits and the turns it took.
+        for i in 0..10_000 {
+            // A grid of wrapped angles against references over eight turns either way, and
+            // the points where the turns change.
+            let angle = (i % 100) as f64 / 100.0 * TAU - PI;
+            let reference = (i / 100) as f64 * 0.987 - 50.0 + if i % 7 == 0 { PI } else { 0.0 };
+            let want = unwrap_angle(angle, reference);
+            let turns = ((angle - reference + PI) / TAU).floor();
+            for guess in [turns, turns - 1.0, turns + 1.0, 0.0, f64::NAN] {
+                let (got, took) = unwrap_angle_from(angle, reference, guess);
+                assert_eq!(got.to_bits(), want.to_bits(), "{angle} {reference} {guess}");
+                assert_eq!(took, turns);
+                assert!((got - reference).abs() <= PI + 1e-12);
+            }
+        }
         assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
     }
 

@@ -35,7 +35,7 @@ pub use gates::{Implausible, POSITION_BOUND, SampleLimits};
 pub use thresholds::ThresholdModel;
 
 use crate::alarm::AlarmKind;
-use crate::dynamics::{Sample, TorqueMeaning, VehicleParams, unwrap_angle};
+use crate::dynamics::{Sample, TorqueMeaning, VehicleParams, unwrap_angle, unwrap_angle_from};
 use crate::parameters::InvalidParameter;
 use bank::ObserverBank;
 use decision::{AlarmLogic, classify};
@@ -196,6 +196,10 @@ pub struct Detector {
     #[cfg(target_arch = "x86_64")]
     #[serde(skip, default = "wide::available")]
     wide: bool,
+    /// The whole turns the last sample's yaw was unwrapped by: the next one's guess
+    /// (`dynamics::unwrap_angle_from`). Only a guess, so a snapshot leaves it out.
+    #[serde(skip)]
+    turns: f64,
 }
 
 impl Detector {
@@ -259,6 +263,7 @@ impl Detector {
             control_period: 1.0 / config.threshold_model.control_rate,
             #[cfg(target_arch = "x86_64")]
             wide: wide::available(),
+            turns: 0.0,
         };
         det.block_norm = det.bank.design().position_block().norm();
         det.update_schedule();
@@ -525,7 +530,7 @@ impl Detector {
             }
             Admit::Step(p, dt) => (p, dt),
         };
-        y[2] = unwrap_angle(y[2], prev.y[2]);
+        (y[2], self.turns) = unwrap_angle_from(y[2], prev.y[2], self.turns);
 
         // Inputs held over the interval at their mid-point values: τ was constant over it, and
         // the mid-point of y and θ is second-order accurate for the rest.
