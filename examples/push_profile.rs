@@ -44,5 +44,9 @@ fn main() {
             }
         }
     }
-    println!("{} samples, {raised} events, {:.1} ns", samples.len(), t0.elapsed().as_nanos() as f64 / (passes * samples.len()) as f64);
+    println!(
+        "{} samples, {raised} events, {:.1} ns",
+        samples.len(),
+        t0.elapsed().as_nanos() as f64 / (passes * samples.len()) as f64
+    );
 }

@@ -437,8 +437,8 @@ impl MismatchBound {
             rate,
             hold: self.hold,
         };
-        for j in 0..4 {
-            let input = rate[j].max(self.last_rate);
+        for (j, a) in rate.iter().enumerate() {
+            let input = a.max(self.last_rate);
             let position = flush(phi[(0, 0)] * p + phi[(0, 1)] * v + gamma[(0, 1)] * input);
             c.state[0][j] = position;
             c.state[1][j] = flush(phi[(1, 0)] * p + phi[(1, 1)] * v + gamma[(1, 1)] * input);
