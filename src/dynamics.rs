@@ -431,6 +431,7 @@ mod tests {
         assert!((unwrap_angle(-3.1, 3.1) - (TAU - 3.1)).abs() < 1e-12);
         assert!((unwrap_angle(0.2, 12.7) - (0.2 + 2.0 * TAU)).abs() < 1e-12);
         assert_eq!(unwrap_angle(0.5, 0.4), 0.5);
+        assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
     }
 
     #[test]
@@ -442,7 +443,7 @@ mod tests {
             let angle = (i % 100) as f64 / 100.0 * TAU - PI;
             let reference = (i / 100) as f64 * 0.987 - 50.0 + if i % 7 == 0 { PI } else { 0.0 };
             let want = unwrap_angle(angle, reference);
-            let turns = ((angle - reference + PI) / TAU).floor();
+            let turns = turns_between(angle, reference);
             for guess in [turns, turns - 1.0, turns + 1.0, 0.0, f64::NAN] {
                 let (got, took) = unwrap_angle_from(angle, reference, guess);
                 assert_eq!(got.to_bits(), want.to_bits(), "{angle} {reference} {guess}");
@@ -450,7 +451,6 @@ mod tests {
                 assert!((got - reference).abs() <= PI + 1e-12);
             }
         }
-        assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
     }
 
     #[test]

@@ -325,8 +325,9 @@ impl Detector {
     /// `best` is known only once the residuals' square roots are compared, at the end of the
     /// sample's longest chain of dependent operations. So the bound is advanced for all four
     /// rates, which do not wait for it, and `best` only picks one: the same numbers as
-    /// advancing the bound with the best rate alone, in about 60 fewer cycles of latency
-    /// a sample.
+    /// advancing the bound with the best rate alone, and a tenth off the time of a sample
+    /// (`cargo bench --bench detector`), which waits on that chain more than on its
+    /// instruction count.
     #[inline(always)]
     fn update_thresholds(
         &mut self,
