@@ -305,10 +305,7 @@ impl Detector {
 
     /// δ from the held bias bound and the floor.
     fn refresh_thresholds(&mut self) {
-        self.thresholds = match self.config.thresholds {
-            Some(th) => th,
-            None => [self.threshold_at(self.bound.value()); 4],
-        };
+        self.thresholds = self.thresholds_at(self.threshold_at(self.bound.value()));
     }
 
     /// The scheduled δ for the mismatch bound's held value `h_a`.
@@ -317,10 +314,16 @@ impl Detector {
         self.schedule.at(h_a, self.inter.value()).max(self.floor)
     }
 
+    /// The four thresholds: the configured ones, or the scheduled `delta` for every observer.
+    #[inline(always)]
+    fn thresholds_at(&self, delta: f64) -> [f64; 4] {
+        self.config.thresholds.unwrap_or([delta; 4])
+    }
+
     /// Advances the bias bounds over an interval of `dt` with the residual filter's gain
     /// `alpha` and the accelerations its torques command, and sets δ. The mismatch rate is
     /// that of the observer `best`, the one that agrees best with the data (`rates` holds
-    /// each observer's).
+    /// each observer's, capped at the configured envelope's bound).
     ///
     /// `best` is known only once the residuals' square roots are compared, at the end of the
     /// sample's longest chain of dependent operations. So the bound is advanced for all four
@@ -358,11 +361,7 @@ impl Detector {
             self.inter.update(&zoh.pos, alpha, dt, kappa * change);
         }
         let hold = self.bound.hold_factor(dt);
-        let mut capped = rates;
-        for a in &mut capped {
-            *a = a.min(self.max_rate);
-        }
-        let bounds = self.bound.advanced(&zoh.pos, alpha, hold, capped);
+        let bounds = self.bound.advanced(&zoh.pos, alpha, hold, rates);
         if self.floor > 0.0 {
             self.floor = thresholds::flush(self.floor * self.floor_decay.factor(dt));
         }
@@ -372,7 +371,7 @@ impl Detector {
             *d = self.threshold_at(h);
         }
         self.bound = bounds.pick(best);
-        self.thresholds = self.config.thresholds.unwrap_or([deltas[best]; 4]);
+        self.thresholds = self.thresholds_at(deltas[best]);
     }
 
     /// The thresholds of the paper's single-δ design: the worst case over the configured
@@ -565,7 +564,7 @@ impl Detector {
         let best = (1..4).fold(0, |b, j| if r[j] < r[b] { j } else { b });
         let mut rates = self.bank.velocity_norms();
         for v in &mut rates {
-            *v = self.motion.of_observer(*v, y[3]);
+            *v = self.motion.of_observer(*v, y[3]).min(self.max_rate);
         }
         self.update_thresholds(dt, alpha, best, rates, &u);
         let signature = std::array::from_fn(|j| self.residuals[j] > self.thresholds[j]);
