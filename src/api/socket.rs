@@ -11,14 +11,15 @@ use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
 use futures_util::SinkExt;
 use std::time::Duration;
 
-/// Read buffer of each WebSocket. tungstenite reserves a frame's whole length on top of what
-/// it has read of it, so a frame of L bytes keeps a buffer of 2L: at 2 KiB, a binary frame of
-/// twenty samples (1,440 B) doubled every streaming vehicle's buffer to 4 KiB. At 1.5 KiB a
-/// ten-sample frame fits and a twenty-sample one doubles it once, to 3 KiB; a larger frame
-/// grows it to fit. tungstenite also zero-fills the free part of its buffer on every read: at
-/// the default 128 KiB that memset was 40 % of the server's CPU with thousands of small-frame
-/// streams.
-pub const READ_BUFFER: usize = 1536;
+/// The piece each WebSocket reads at a time, and its read buffer's first size. tungstenite
+/// reserves a frame's whole length on top of what it has read when it parses the frame's
+/// header, so its buffer settles at this plus the largest frame: about 1.6 KiB for a binary
+/// frame of twenty samples (1,440 B), where a 1.5 KiB buffer that read the whole frame at once
+/// doubled to 3 KiB. The connection layer serves the pieces from one read of the socket
+/// (`server::connections`), so a frame is still one system call. tungstenite also zero-fills
+/// the piece before each read: at its default 128 KiB that memset was 40 % of the server's CPU
+/// with thousands of small-frame streams.
+pub const READ_BUFFER: usize = 128;
 /// Bytes collected before a write reaches the socket.
 const WRITE_BUFFER: usize = 8 * 1024;
 /// The most a connection buffers for a peer that does not read (its kernel buffer aside).

@@ -13,11 +13,12 @@ use super::metrics::Metrics;
 use axum::Router;
 use hyper_util::rt::{TokioIo, TokioTimer};
 use hyper_util::service::TowerToHyperService;
+use std::cell::RefCell;
 use std::io;
 use std::pin::Pin;
 use std::sync::Arc;
 use std::sync::atomic::Ordering::Relaxed;
-use std::task::{Context, Poll};
+use std::task::{Context, Poll, ready};
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
@@ -69,12 +70,51 @@ impl ConnectionLimits {
     }
 }
 
+/// Reads that ask for less than this are served from one read of the socket into the
+/// worker thread's scratch buffer (see [`Counted`]); larger ones read the socket directly.
+const COALESCE_BELOW: usize = 4 * 1024;
+/// The most one coalescing read takes from the socket.
+const SCRATCH_BYTES: usize = 16 * 1024;
+
+thread_local! {
+    static SCRATCH: RefCell<Box<[u8]>> = RefCell::new(vec![0; SCRATCH_BYTES].into_boxed_slice());
+}
+
 /// A client connection holding its place under the limit for as long as the socket lives,
 /// through a WebSocket upgrade too.
+///
+/// It also serves small reads from one larger read of the socket. tungstenite reads a frame
+/// in pieces of its read buffer's size and keeps a buffer of what it had read when it parsed
+/// the header plus the frame's whole length, so a small read buffer is what keeps a streaming
+/// vehicle's buffer near one frame (`api::socket::READ_BUFFER`). Read from the
+/// socket, those pieces would each be a system call; here a frame takes one, and what the
+/// socket gave beyond the piece asked for waits in `spill`, allocated to its length and freed
+/// once taken: between frames it holds nothing.
 struct Counted {
     stream: TcpStream,
+    spill: Vec<u8>,
+    /// How much of `spill` has been taken.
+    taken: usize,
     _permit: OwnedSemaphorePermit,
     metrics: Arc<Metrics>,
+}
+
+impl Counted {
+    /// Serves `buf` from the spill; false when it is empty.
+    fn take_spill(&mut self, buf: &mut ReadBuf<'_>) -> bool {
+        let rest = &self.spill[self.taken..];
+        if rest.is_empty() {
+            return false;
+        }
+        let n = rest.len().min(buf.remaining());
+        buf.put_slice(&rest[..n]);
+        self.taken += n;
+        if self.taken == self.spill.len() {
+            self.spill = Vec::new();
+            self.taken = 0;
+        }
+        true
+    }
 }
 
 impl Drop for Counted {
@@ -89,7 +129,24 @@ impl AsyncRead for Counted {
         cx: &mut Context<'_>,
         buf: &mut ReadBuf<'_>,
     ) -> Poll<io::Result<()>> {
-        Pin::new(&mut self.stream).poll_read(cx, buf)
+        let this = &mut *self;
+        if this.take_spill(buf) {
+            return Poll::Ready(Ok(()));
+        }
+        if buf.remaining() >= COALESCE_BELOW {
+            return Pin::new(&mut this.stream).poll_read(cx, buf);
+        }
+        SCRATCH.with_borrow_mut(|scratch| {
+            let mut read = ReadBuf::new(scratch);
+            ready!(Pin::new(&mut this.stream).poll_read(cx, &mut read))?;
+            let got = read.filled();
+            let n = got.len().min(buf.remaining());
+            buf.put_slice(&got[..n]);
+            if n < got.len() {
+                this.spill = got[n..].to_vec();
+            }
+            Poll::Ready(Ok(()))
+        })
     }
 }
 
@@ -167,6 +224,8 @@ pub async fn accept_loop(
         metrics.connections_open.fetch_add(1, Relaxed);
         let io = TokioIo::new(Counted {
             stream,
+            spill: Vec::new(),
+            taken: 0,
             _permit: permit,
             metrics: metrics.clone(),
         });
@@ -203,4 +262,65 @@ fn is_transient(e: &io::Error) -> bool {
         e.raw_os_error(),
         Some(code) if code == 23 || code == 24 || code == 12 || code == 105
     ) // ENFILE, EMFILE, ENOMEM, ENOBUFS
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+    /// A connected pair: the server's side counted, and the peer's plain socket.
+    async fn pair() -> (Counted, TcpStream) {
+        let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let peer = TcpStream::connect(listener.local_addr().unwrap())
+            .await
+            .unwrap();
+        let (stream, _) = listener.accept().await.unwrap();
+        let metrics = Arc::new(Metrics::default());
+        let counted = Counted {
+            stream,
+            spill: Vec::new(),
+            taken: 0,
+            _permit: Arc::new(Semaphore::new(1)).try_acquire_owned().unwrap(),
+            metrics,
+        };
+        (counted, peer)
+    }
+
+    #[tokio::test]
+    async fn small_reads_take_the_socket_in_order_and_keep_nothing_after() {
+        let (mut counted, mut peer) = pair().await;
+        let sent: Vec<u8> = (0..5000u32).map(|i| (i * 7 % 251) as u8).collect();
+        peer.write_all(&sent).await.unwrap();
+        peer.shutdown().await.unwrap();
+        let mut got = Vec::new();
+        let mut piece = [0u8; 128];
+        loop {
+            let n = counted.read(&mut piece).await.unwrap();
+            if n == 0 {
+                break;
+            }
+            got.extend_from_slice(&piece[..n]);
+        }
+        assert_eq!(got, sent);
+        // Everything taken: the spill is freed, not kept empty.
+        assert_eq!(counted.spill.capacity(), 0);
+        assert_eq!(counted.taken, 0);
+    }
+
+    #[tokio::test]
+    async fn a_large_read_after_a_small_one_gets_the_spill_first() {
+        let (mut counted, mut peer) = pair().await;
+        peer.write_all(b"0123456789abcdef").await.unwrap();
+        // Let the bytes arrive, so that the first read sees them all.
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        let mut small = [0u8; 4];
+        assert_eq!(counted.read(&mut small).await.unwrap(), 4);
+        assert_eq!(&small, b"0123");
+        assert_eq!(counted.spill.len(), 12);
+        let mut large = vec![0u8; 2 * COALESCE_BELOW];
+        let n = counted.read(&mut large).await.unwrap();
+        assert_eq!(&large[..n], b"456789abcdef");
+        assert_eq!(counted.spill.capacity(), 0);
+    }
 }
