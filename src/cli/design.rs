@@ -89,8 +89,8 @@ pub fn design(a: &DesignArgs) -> Result<(), CliError> {
         "theta_dot": a.theta_dot,
         "B": rows(&params.input_matrix(a.theta)),
         "Abar": rows(&d.a_bar()),
-        "N": rows(&d.n),
-        "N_max_real_eigenvalue": max_real_eigenvalue(&d.n),
+        "N": rows(&d.n()),
+        "N_max_real_eigenvalue": max_real_eigenvalue(&d.n()),
         "observers": observers,
         "polytope": {
             "theta_dot_max": a.theta_dot_max, "beta_max": a.beta_max, "s_max": poly.s_max,
@@ -104,7 +104,7 @@ pub fn design(a: &DesignArgs) -> Result<(), CliError> {
     if stable {
         eprintln!(
             "N is Hurwitz at every vertex of the polytope (max Re λ = {:.3})",
-            max_real_eigenvalue(&d.n)
+            max_real_eigenvalue(&d.n())
         );
         Ok(())
     } else {

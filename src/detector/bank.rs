@@ -87,8 +87,7 @@ impl Endpoint {
         let w = y[3];
         let (r1, r2) = d.params.rho_sin_cos(sin_cos);
         let (inv_h, k) = d.inverse_h_and_yaw_friction();
-        // β̄/m: N's velocity entries are -β̄/m.
-        let dm = -d.n[(3, 3)];
+        let dm = d.beta_over_mass();
         let heading = -d.poles.heading * y[2] + y[3];
         // Across the observers: b_j's velocity rows, their θ-derivatives (dρ1/dθ = ρ2,
         // dρ2/dθ = -ρ1) and the sign of B's yaw row (`Design::h_column_rho`,
@@ -307,7 +306,7 @@ mod tests {
         bank.z = [[0.0; 4]; 6];
         let dt = 0.02;
         bank.propagate(dt, &tau, &y);
-        let (_, gamma, _) = super::super::discretize::block_diagonal(&d.n, dt);
+        let (_, gamma, _) = super::super::discretize::block_diagonal(&d.n(), dt);
         for j in 0..4 {
             let m = d.observer(j, y[2], y[3]);
             let want = gamma * (m.g * tau + m.l * y);
@@ -330,7 +329,7 @@ mod tests {
         let z0 = bank.clone();
         let dt = 0.1;
         bank.propagate(dt, &tau, &y1);
-        let (phi, gamma, ramp) = super::super::discretize::block_diagonal(&d.n, dt);
+        let (phi, gamma, ramp) = super::super::discretize::block_diagonal(&d.n(), dt);
         for j in 0..4 {
             let u = |y: &Vector4<f64>| {
                 let m = d.observer(j, y[2], y[3]);

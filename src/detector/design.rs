@@ -133,11 +133,10 @@ pub struct Design {
     pub l1: f64,
     /// See `l1`.
     pub l2: f64,
-    /// The constant N shared by all four observers.
-    pub n: Matrix6<f64>,
-    /// h, 1/h and β̄/I, precomputed for the per-sample path.
+    /// h, 1/h, β̄/m and β̄/I, precomputed for the per-sample path.
     h: f64,
     inv_h: f64,
+    beta_over_mass: f64,
     beta_over_inertia: f64,
 }
 
@@ -148,26 +147,34 @@ impl Design {
         let [p1, p2] = poles.position;
         let l1 = -(p1 + p2) - d;
         let l2 = p1 * p2 - l1 * d;
-        let mut n = Matrix6::zeros();
-        for (pos, vel) in [(0, 3), (1, 4)] {
-            n[(pos, pos)] = -l1;
-            n[(pos, vel)] = 1.0;
-            n[(vel, pos)] = -l2;
-            n[(vel, vel)] = -d;
-        }
-        n[(2, 2)] = poles.heading;
-        n[(5, 5)] = poles.yaw_rate;
         Self {
             params,
             beta_bar,
             poles,
             l1,
             l2,
-            n,
             h: params.h(),
             inv_h: 1.0 / params.h(),
+            beta_over_mass: d,
             beta_over_inertia: beta_bar / params.inertia,
         }
+    }
+
+    /// The constant N shared by all four observers: the position block on each (position,
+    /// velocity) pair, the heading and yaw-rate poles on the diagonal. Built when asked, from
+    /// the gains: every detector keeps a design, and the 6×6 matrix is mostly zeros.
+    pub fn n(&self) -> Matrix6<f64> {
+        let b = self.position_block();
+        let mut n = Matrix6::zeros();
+        for (pos, vel) in [(0, 3), (1, 4)] {
+            n[(pos, pos)] = b[(0, 0)];
+            n[(pos, vel)] = b[(0, 1)];
+            n[(vel, pos)] = b[(1, 0)];
+            n[(vel, vel)] = b[(1, 1)];
+        }
+        n[(2, 2)] = self.poles.heading;
+        n[(5, 5)] = self.poles.yaw_rate;
+        n
     }
 
     /// Ā(β̄), eq. 9.
@@ -177,12 +184,12 @@ impl Design {
 
     /// The (position, velocity) block of N.
     pub fn position_block(&self) -> Matrix2<f64> {
-        Matrix2::new(
-            self.n[(0, 0)],
-            self.n[(0, 3)],
-            self.n[(3, 0)],
-            self.n[(3, 3)],
-        )
+        Matrix2::new(-self.l1, 1.0, -self.l2, -self.beta_over_mass)
+    }
+
+    /// The heading and yaw-rate poles: N's two scalar blocks.
+    pub fn scalar_poles(&self) -> [f64; 2] {
+        [self.poles.heading, self.poles.yaw_rate]
     }
 
     /// `H_j[:, 4] = -b_j / (σ_j h)`: the only non-zero column of H_j, since `C b_j = σ_j h e₄`.
@@ -217,6 +224,11 @@ impl Design {
     /// `(1/h, β̄/I)`, for the bank's per-sample path.
     pub(super) fn inverse_h_and_yaw_friction(&self) -> (f64, f64) {
         (self.inv_h, self.beta_over_inertia)
+    }
+
+    /// β̄/m (N's velocity entries are -β̄/m), for the bank's per-sample path.
+    pub(super) fn beta_over_mass(&self) -> f64 {
+        self.beta_over_mass
     }
 
     /// [`Self::varying_entries`] from (ρ1, ρ2).
@@ -266,7 +278,7 @@ impl Design {
     /// C picks columns 1, 2, 3 and 6 of a 6×6 matrix, so `K[:, i]` is column `c_i` of `Ã - N`;
     /// columns 4 and 5 of Ã and N agree by construction (`[1, -β̄/m]` entries).
     pub fn gain(&self, a_tilde: &Matrix6<f64>) -> Matrix6x4<f64> {
-        let diff = a_tilde - self.n;
+        let diff = a_tilde - self.n();
         let mut k = Matrix6x4::zeros();
         for (i, col) in [0usize, 1, 2, 5].into_iter().enumerate() {
             k.set_column(i, &diff.column(col));
@@ -362,7 +374,7 @@ mod tests {
     #[test]
     fn n_has_the_chosen_poles() {
         let d = Design::new(VehicleParams::default(), 1.2, ObserverPoles::default());
-        let mut ev: Vec<f64> = d.n.complex_eigenvalues().iter().map(|e| e.re).collect();
+        let mut ev: Vec<f64> = d.n().complex_eigenvalues().iter().map(|e| e.re).collect();
         ev.sort_by(f64::total_cmp);
         let want = [-8.0, -4.0, -2.5, -2.5, -2.0, -2.0];
         for (a, b) in ev.iter().zip(want) {
@@ -376,7 +388,7 @@ mod tests {
         for j in 0..4 {
             for (th, thd) in [(0.0, 0.0), (1.1, -2.0), (-2.9, 2.9)] {
                 let m = d.observer(j, th, thd);
-                assert!((m.n - d.n).amax() < 1e-12);
+                assert!((m.n - d.n()).amax() < 1e-12);
                 // Eq. 15: P_j b_j = 0 and G_j = P_j B.
                 let b = d.params.input_matrix(th);
                 assert!((m.p * b.column(j)).amax() < 1e-12);

@@ -58,14 +58,15 @@ fn ramp_scalar(m: f64, gamma: f64, dt: f64) -> f64 {
 impl BlockZoh {
     /// Φ(Δt), Γ(Δt) of a matrix with the bank's block structure.
     pub fn new(n: &Matrix6<f64>, dt: f64) -> Self {
-        Self::with_exponential(n, &Exponential2::new(&position_block(n)), dt)
+        let scalars = SCALARS.map(|k| n[(k, k)]);
+        Self::with_exponential(scalars, &Exponential2::new(&position_block(n)), dt)
     }
 
-    /// [`Self::new`] with the position block's eigenstructure already at hand.
-    fn with_exponential(n: &Matrix6<f64>, block: &Exponential2, dt: f64) -> Self {
+    /// [`Self::new`] from N's two scalar blocks and the position block's eigenstructure.
+    fn with_exponential(scalars: [f64; 2], block: &Exponential2, dt: f64) -> Self {
         let h = block.hold(dt);
         let scalar = |k: usize| {
-            let m = n[(k, k)];
+            let m = scalars[k];
             let (f, g) = zoh::scalar(m, dt);
             (f, g, ramp_scalar(m, g, dt))
         };
@@ -73,8 +74,8 @@ impl BlockZoh {
             pos: (h.phi, h.gamma),
             pos_ramp: h.ramp,
             pos_start: h.gamma - h.ramp,
-            heading: scalar(SCALARS[0]),
-            yaw_rate: scalar(SCALARS[1]),
+            heading: scalar(0),
+            yaw_rate: scalar(1),
         }
     }
 
@@ -136,7 +137,8 @@ impl BlockZoh {
 /// Φ and Γ of one design, cached for the last Δt.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Discretizer {
-    n: Matrix6<f64>,
+    /// N's heading and yaw-rate entries.
+    scalars: [f64; 2],
     block: Exponential2,
     cached_dt: f64,
     zoh: BlockZoh,
@@ -145,11 +147,15 @@ pub struct Discretizer {
 impl Discretizer {
     /// A cache for the design's N.
     pub fn new(design: &Design) -> Self {
+        let (scalars, block) = (
+            design.scalar_poles(),
+            Exponential2::new(&design.position_block()),
+        );
         Self {
-            n: design.n,
-            block: Exponential2::new(&design.position_block()),
+            scalars,
+            block,
             cached_dt: f64::NAN,
-            zoh: BlockZoh::new(&design.n, 0.0),
+            zoh: BlockZoh::with_exponential(scalars, &block, 0.0),
         }
     }
 
@@ -157,7 +163,7 @@ impl Discretizer {
     #[inline(always)]
     pub fn get(&mut self, dt: f64) -> &BlockZoh {
         if !zoh::same_interval(dt, self.cached_dt) {
-            self.zoh = BlockZoh::with_exponential(&self.n, &self.block, dt);
+            self.zoh = BlockZoh::with_exponential(self.scalars, &self.block, dt);
             self.cached_dt = dt;
         }
         &self.zoh
@@ -197,8 +203,8 @@ mod tests {
         for beta in [0.0, 1.2, 3.0] {
             let d = Design::new(VehicleParams::default(), beta, ObserverPoles::default());
             for dt in [0.001, 0.01, 0.0123, 0.05, 0.1, 0.5, 3.0] {
-                let (p, g, r) = block_diagonal(&d.n, dt);
-                let (pr, gr, rr) = augmented(&d.n, dt);
+                let (p, g, r) = block_diagonal(&d.n(), dt);
+                let (pr, gr, rr) = augmented(&d.n(), dt);
                 assert!((p - pr).amax() < 1e-10, "Φ at Δt={dt}");
                 assert!((g - gr).amax() < 1e-10, "Γ at Δt={dt}");
                 assert!((r - rr).amax() < 1e-10, "Γ₁ at Δt={dt}");
@@ -209,7 +215,7 @@ mod tests {
     #[test]
     fn block_apply_equals_matrix_products() {
         let d = Design::new(VehicleParams::default(), 1.2, ObserverPoles::default());
-        let b = BlockZoh::new(&d.n, 0.013);
+        let b = BlockZoh::new(&d.n(), 0.013);
         let (phi, gamma, ramp) = b.matrices();
         let z0 = Matrix6x4::from_fn(|r, c| (r * 4 + c) as f64 * 0.1 - 1.0);
         let u0 = Matrix6x4::from_fn(|r, c| ((r + 2 * c) % 5) as f64 - 2.0);
@@ -223,7 +229,7 @@ mod tests {
     fn stable_at_half_a_second() {
         // Forward Euler with these poles diverges at Δt = 0.5 s (|1 - 8·0.5| = 3 > 1); ZOH does not.
         let d = Design::new(VehicleParams::default(), 1.2, ObserverPoles::default());
-        let (p, _, _) = block_diagonal(&d.n, 0.5);
+        let (p, _, _) = block_diagonal(&d.n(), 0.5);
         let rho = p
             .complex_eigenvalues()
             .iter()
