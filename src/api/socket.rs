@@ -13,13 +13,15 @@ use std::time::Duration;
 
 /// The piece each WebSocket reads at a time, and its read buffer's first size. tungstenite
 /// reserves a frame's whole length on top of what it has read when it parses the frame's
-/// header, so its buffer settles at this plus the largest frame: about 1.6 KiB for a binary
+/// header, so its buffer settles at about this plus the largest frame: 1.9 KiB for a binary
 /// frame of twenty samples (1,440 B), where a 1.5 KiB buffer that read the whole frame at once
 /// doubled to 3 KiB. The connection layer serves the pieces from one read of the socket
-/// (`server::connections`), so a frame is still one system call. tungstenite also zero-fills
-/// the piece before each read: at its default 128 KiB that memset was 40 % of the server's CPU
-/// with thousands of small-frame streams.
-pub const READ_BUFFER: usize = 128;
+/// (`server::connections`), so a frame is still one system call; each piece costs about 300
+/// instructions of tungstenite's and hyper's layers, so smaller pieces save little memory for
+/// their time (128 bytes: 0.8 KiB less a vehicle, 6 % more server instructions a sample;
+/// 512 bytes: 1.3 %). tungstenite also zero-fills the piece before each read: at its default
+/// 128 KiB that memset was 40 % of the server's CPU with thousands of small-frame streams.
+pub const READ_BUFFER: usize = 512;
 /// Bytes collected before a write reaches the socket.
 const WRITE_BUFFER: usize = 8 * 1024;
 /// The most a connection buffers for a peer that does not read (its kernel buffer aside).

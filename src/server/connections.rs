@@ -74,7 +74,7 @@ impl ConnectionLimits {
 /// worker thread's scratch buffer (see [`Counted`]); larger ones read the socket directly.
 const COALESCE_BELOW: usize = 4 * 1024;
 /// The most one coalescing read takes from the socket.
-const SCRATCH_BYTES: usize = 16 * 1024;
+const SCRATCH_BYTES: usize = 8 * 1024;
 
 thread_local! {
     static SCRATCH: RefCell<Box<[u8]>> = RefCell::new(vec![0; SCRATCH_BYTES].into_boxed_slice());
