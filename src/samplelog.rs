@@ -211,8 +211,38 @@ fn parse_f64(b: &[u8]) -> Option<f64> {
     std::str::from_utf8(b).ok()?.parse().ok()
 }
 
+/// A well-formed row's nine numbers in one pass, each parsed where it starts and the comma
+/// checked where it ends; `None` for anything else, which [`parse_csv_row`] then reads field
+/// by field to say what is wrong. Splitting first and parsing each field after scanned every
+/// byte twice: a third of `detect`'s time on a CSV log.
+#[cfg(feature = "fast-logs")]
+fn parse_csv_numbers(text: &[u8]) -> Option<[f64; 9]> {
+    let mut v = [0.0; 9];
+    let mut rest = text;
+    for (i, slot) in v.iter_mut().enumerate() {
+        rest = rest.trim_ascii_start();
+        let (x, used) = fast_float2::parse_partial::<f64, _>(rest).ok()?;
+        *slot = x;
+        rest = rest[used..].trim_ascii_start();
+        match rest.split_first() {
+            Some((b',', tail)) if i < 8 => rest = tail,
+            None if i == 8 => return Some(v),
+            _ => return None,
+        }
+    }
+    None
+}
+
 /// One CSV row, from its bytes: nine comma-separated numbers.
 fn parse_csv_row(text: &[u8], torque: TorqueMeaning) -> Result<Sample, LineProblem> {
+    #[cfg(feature = "fast-logs")]
+    if let Some(v) = parse_csv_numbers(text) {
+        return Ok(Sample {
+            t: v[0],
+            y: [v[1], v[2], v[3], v[4]],
+            tau: [v[5], v[6], v[7], v[8]],
+        });
+    }
     let mut v = [0.0; 9];
     let mut n = 0;
     for field in text.split(|b| *b == b',') {
@@ -254,6 +284,46 @@ pub fn write_csv<W: Write>(
 
 #[cfg(test)]
 mod tests {
+    #[cfg(feature = "fast-logs")]
+    #[test]
+    fn the_one_pass_row_reads_what_the_field_by_field_one_reads() {
+        use super::*;
+        // The field-by-field reading, without the one-pass shortcut.
+        let slow = |text: &str| -> Option<[u64; 9]> {
+            let mut v = Vec::new();
+            for field in text.as_bytes().split(|b| *b == b',') {
+                v.push(parse_f64(field.trim_ascii())?.to_bits());
+            }
+            v.try_into().ok()
+        };
+        let rows = [
+            "0,2.0021038021899473,0.010836762266140967,1.5702154354661741,0.49493366467435274,0.1567241379310345,-0.09672413793103452,0.05327586206896552,0.006724137931034463",
+            " 1 , -2e-3 ,3.5E+2,\t4,5,6,7,8,9 ",
+            "inf,-inf,NaN,1e308,1e-320,-0,+1.5,.5,5.",
+            "1,2,3,4,5,6,7,8",
+            "1,2,3,4,5,6,7,8,9,10",
+            "1,2,3,4,5,6,7,8,",
+            "1,2,,4,5,6,7,8,9",
+            "1,2,3 4,4,5,6,7,8,9",
+            "1,2,3,4,5,6,7,8,9e",
+            "1,2,3,4,5,6,7,8,0x10",
+            "1;2;3;4;5;6;7;8;9",
+        ];
+        for row in rows {
+            let fast = parse_csv_numbers(row.trim().as_bytes()).map(|v| v.map(f64::to_bits));
+            let want = slow(row.trim());
+            // The one pass may decline a row the fields read (the slow path then reads it),
+            // never read a row differently.
+            assert!(
+                fast.is_none() || fast == want,
+                "{row:?}: {fast:?} against {want:?}"
+            );
+            if want.is_some() {
+                assert_eq!(fast, want, "{row:?}: a well-formed row takes the one pass");
+            }
+        }
+    }
+
     #[test]
     fn numbers_parse_as_the_standard_library_parses_them() {
         let cases = [

@@ -1,9 +1,10 @@
 //! `detect`: a sample log through the detector, one JSON line per alarm event. The replay of
 //! a log and its summary are shared with `calibrate`.
 
-use super::input::{BagArgs, Input};
+use super::input::{At, BagArgs, Input, read_ahead};
 use super::{CliError, DetectorArgs};
 use crate::detector::{AlarmEvent, Detector, Excitation, Restart, SampleError, Transition};
+use crate::dynamics::Sample;
 use crate::samplelog::LogError;
 use clap::Args;
 use std::io::Write;
@@ -47,10 +48,9 @@ pub(super) fn replay(
     let name = path.display().to_string();
     let mut reader = Input::open(path, bag)?;
     let mut r = Replay::default();
-    let first = reader.next();
+    let first = reader.next().map(|item| (item, reader.at()));
     let mut det = args.build(reader.torque().unwrap_or_default())?;
-    let mut pending = first;
-    while let Some(item) = pending.take().or_else(|| reader.next()) {
+    let mut take = |item: Result<Sample, LogError>, at: At| -> Result<(), CliError> {
         let s = item.map_err(|source| CliError::Log {
             path: name.clone(),
             source,
@@ -58,26 +58,24 @@ pub(super) fn replay(
         let step = match det.push(&s) {
             Ok(step) => step,
             Err(e @ SampleError::Implausible(_)) => {
-                eprintln!("warning: {name}: {}: skipped: {e}", reader.at());
+                eprintln!("warning: {name}: {at}: skipped: {e}");
                 r.skipped += 1;
-                continue;
+                return Ok(());
             }
             Err(source) => {
                 return Err(CliError::Sample {
-                    path: name,
-                    at: reader.at(),
+                    path: name.clone(),
+                    at: at.to_string(),
                     source,
                 });
             }
         };
         match step.restart {
             Some(Restart::Healed) => eprintln!(
-                "warning: {name}: {}: detector_reset: the state was not finite; the bank restarted unarmed",
-                reader.at()
+                "warning: {name}: {at}: detector_reset: the state was not finite; the bank restarted unarmed"
             ),
             Some(Restart::ClockReset) => eprintln!(
-                "note: {name}: {}: the clock jumped to t = {}; the bank restarted unarmed",
-                reader.at(),
+                "note: {name}: {at}: the clock jumped to t = {}; the bank restarted unarmed",
                 s.t
             ),
             _ => {}
@@ -96,6 +94,11 @@ pub(super) fn replay(
             on_event(&e)?;
             r.events.push(e);
         }
+        Ok(())
+    };
+    if let Some((item, at)) = first {
+        take(item, at)?;
+        read_ahead(reader, &mut take)?;
     }
     if r.samples == 0 {
         return Err(CliError::Log {

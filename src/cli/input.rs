@@ -48,7 +48,7 @@ const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
 /// A log's samples, one by one.
 pub enum Input {
     /// CSV or NDJSON.
-    Text(Reader<Box<dyn BufRead>>),
+    Text(Reader<Box<dyn BufRead + Send>>),
     /// A bag, read whole; `next` is the 0-based index of the next sample.
     Bag { samples: Vec<Sample>, next: usize },
 }
@@ -62,7 +62,7 @@ impl Input {
         };
         // Reads of 256 KiB: a 33 MB log in 130 system calls instead of 4,000.
         const CHUNK: usize = 256 << 10;
-        let mut input: Box<dyn BufRead> = if path.as_os_str() == "-" {
+        let mut input: Box<dyn BufRead + Send> = if path.as_os_str() == "-" {
             Box::new(BufReader::with_capacity(CHUNK, std::io::stdin()))
         } else {
             Box::new(BufReader::with_capacity(
@@ -105,13 +105,76 @@ impl Input {
         }
     }
 
-    /// Where the last sample came from, for messages: `line 12`, or `sample 12` of a bag.
-    pub fn at(&self) -> String {
+    /// Where the last sample came from.
+    pub fn at(&self) -> At {
         match self {
-            Input::Text(r) => format!("line {}", r.line()),
-            Input::Bag { next, .. } => format!("sample {next}"),
+            Input::Text(r) => At::Line(r.line()),
+            Input::Bag { next, .. } => At::Sample(*next),
         }
     }
+}
+
+/// Where a sample came from, for messages: `line 12`, or `sample 12` of a bag.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum At {
+    /// The 1-based line of a text log.
+    Line(usize),
+    /// The 1-based index of a bag's sample.
+    Sample(usize),
+}
+
+impl std::fmt::Display for At {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            At::Line(n) => write!(f, "line {n}"),
+            At::Sample(n) => write!(f, "sample {n}"),
+        }
+    }
+}
+
+/// Samples read ahead at a time, and how many such chunks wait at most.
+const CHUNK_SAMPLES: usize = 1024;
+const CHUNKS_AHEAD: usize = 4;
+
+/// Reads `input` on a thread of `scope`, a chunk of samples ahead of `each`, which takes every
+/// sample with where it came from, in order, and stops the reading when it returns an error.
+/// Parsing a text log costs more than detecting on it: on two cores the two overlap.
+/// The reading stops after the first sample that does not parse, as `each` does.
+pub fn read_ahead<E>(
+    input: Input,
+    mut each: impl FnMut(Result<Sample, LogError>, At) -> Result<(), E>,
+) -> Result<(), E> {
+    std::thread::scope(|scope| {
+        let (tx, rx) = std::sync::mpsc::sync_channel(CHUNKS_AHEAD);
+        scope.spawn(move || {
+            let mut input = input;
+            loop {
+                let mut chunk = Vec::with_capacity(CHUNK_SAMPLES);
+                let mut end = false;
+                while chunk.len() < CHUNK_SAMPLES {
+                    let Some(item) = input.next() else {
+                        end = true;
+                        break;
+                    };
+                    end = item.is_err();
+                    chunk.push((item, input.at()));
+                    if end {
+                        break;
+                    }
+                }
+                // A closed channel: the consumer stopped, on an error of its own.
+                if tx.send(chunk).is_err() || end {
+                    return;
+                }
+            }
+        });
+        for chunk in rx {
+            for (item, at) in chunk {
+                each(item, at)?;
+            }
+        }
+        Ok(())
+    })
 }
 
 impl Iterator for Input {
