@@ -136,10 +136,10 @@ impl std::fmt::Display for At {
 const CHUNK_SAMPLES: usize = 1024;
 const CHUNKS_AHEAD: usize = 4;
 
-/// Reads `input` on a thread of `scope`, a chunk of samples ahead of `each`, which takes every
-/// sample with where it came from, in order, and stops the reading when it returns an error.
-/// Parsing a text log costs more than detecting on it: on two cores the two overlap.
-/// The reading stops after the first sample that does not parse, as `each` does.
+/// Reads `input` on a scoped thread, a few chunks of samples ahead of `each`, which takes every
+/// sample with where it came from, in order; an error from `each` ends the reading, and so
+/// does the first sample that does not parse (after `each` has it). Parsing a text log costs
+/// more than detecting on it: on two cores the two overlap.
 pub fn read_ahead<E>(
     input: Input,
     mut each: impl FnMut(Result<Sample, LogError>, At) -> Result<(), E>,
