@@ -236,13 +236,22 @@ fn parse_csv_numbers(text: &[u8]) -> Option<[f64; 9]> {
 /// One CSV row, from its bytes: nine comma-separated numbers.
 fn parse_csv_row(text: &[u8], torque: TorqueMeaning) -> Result<Sample, LineProblem> {
     #[cfg(feature = "fast-logs")]
-    if let Some(v) = parse_csv_numbers(text) {
-        return Ok(Sample {
-            t: v[0],
-            y: [v[1], v[2], v[3], v[4]],
-            tau: [v[5], v[6], v[7], v[8]],
-        });
-    }
+    let one_pass = parse_csv_numbers(text);
+    #[cfg(not(feature = "fast-logs"))]
+    let one_pass = None;
+    let v = match one_pass {
+        Some(v) => v,
+        None => parse_csv_fields(text, torque)?,
+    };
+    Ok(Sample {
+        t: v[0],
+        y: [v[1], v[2], v[3], v[4]],
+        tau: [v[5], v[6], v[7], v[8]],
+    })
+}
+
+/// A row's nine numbers field by field, or what is wrong with it.
+fn parse_csv_fields(text: &[u8], torque: TorqueMeaning) -> Result<[f64; 9], LineProblem> {
     let mut v = [0.0; 9];
     let mut n = 0;
     for field in text.split(|b| *b == b',') {
@@ -258,11 +267,7 @@ fn parse_csv_row(text: &[u8], torque: TorqueMeaning) -> Result<Sample, LineProbl
     if n != 9 {
         return Err(LineProblem::Columns(n));
     }
-    Ok(Sample {
-        t: v[0],
-        y: [v[1], v[2], v[3], v[4]],
-        tau: [v[5], v[6], v[7], v[8]],
-    })
+    Ok(v)
 }
 
 /// Writes samples in the CSV form `detect` reads, with the header of their torques' meaning.
@@ -288,13 +293,10 @@ mod tests {
     #[test]
     fn the_one_pass_row_reads_what_the_field_by_field_one_reads() {
         use super::*;
-        // The field-by-field reading, without the one-pass shortcut.
-        let slow = |text: &str| -> Option<[u64; 9]> {
-            let mut v = Vec::new();
-            for field in text.as_bytes().split(|b| *b == b',') {
-                v.push(parse_f64(field.trim_ascii())?.to_bits());
-            }
-            v.try_into().ok()
+        let slow = |text: &str| {
+            parse_csv_fields(text.as_bytes(), TorqueMeaning::Point)
+                .ok()
+                .map(|v| v.map(f64::to_bits))
         };
         let rows = [
             "0,2.0021038021899473,0.010836762266140967,1.5702154354661741,0.49493366467435274,0.1567241379310345,-0.09672413793103452,0.05327586206896552,0.006724137931034463",

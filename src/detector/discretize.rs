@@ -147,10 +147,8 @@ pub struct Discretizer {
 impl Discretizer {
     /// A cache for the design's N.
     pub fn new(design: &Design) -> Self {
-        let (scalars, block) = (
-            design.scalar_poles(),
-            Exponential2::new(&design.position_block()),
-        );
+        let scalars = design.scalar_poles();
+        let block = Exponential2::new(&design.position_block());
         Self {
             scalars,
             block,
