@@ -24,15 +24,21 @@ fn stream(jitter: f64) -> Vec<Sample> {
     Simulator::new(cfg).map(|r| r.sample).collect()
 }
 
-/// Times `iters` pushes, replaying the stream with its clock shifted on each pass.
-fn push_all(det: &mut Detector, samples: &[Sample], iters: u64) -> std::time::Duration {
+/// Times `iters` pushes, replaying the stream with its clock shifted on each pass and by
+/// `origin` (a clock that counts from the Unix epoch, as many robots' do).
+fn push_all(
+    det: &mut Detector,
+    samples: &[Sample],
+    origin: f64,
+    iters: u64,
+) -> std::time::Duration {
     let span = samples.last().unwrap().t + 0.01;
     let start = Instant::now();
     for i in 0..iters {
         let k = (i % samples.len() as u64) as usize;
         let pass = (i / samples.len() as u64) as f64;
         let mut s = samples[k];
-        s.t += pass * span;
+        s.t += origin + pass * span;
         let _ = black_box(det.push(black_box(&s)));
     }
     start.elapsed()
@@ -42,13 +48,27 @@ fn bench(c: &mut Criterion) {
     let regular = stream(0.0);
     let jittered = stream(0.2);
     let mut g = c.benchmark_group("detector");
-    for (name, samples, mode) in [
-        ("push/fixed-friction", &regular, FrictionMode::Fixed(1.2)),
-        ("push/auto-friction", &regular, FrictionMode::Auto),
+    // 2026-01-01, s since the Unix epoch.
+    let unix = 1_767_225_600.0;
+    for (name, samples, mode, origin) in [
+        (
+            "push/fixed-friction",
+            &regular,
+            FrictionMode::Fixed(1.2),
+            0.0,
+        ),
+        ("push/auto-friction", &regular, FrictionMode::Auto, 0.0),
         (
             "push/fixed-friction-jittered",
             &jittered,
             FrictionMode::Fixed(1.2),
+            0.0,
+        ),
+        (
+            "push/fixed-friction-unix-time",
+            &regular,
+            FrictionMode::Fixed(1.2),
+            unix,
         ),
     ] {
         g.bench_function(name, |b| {
@@ -59,7 +79,7 @@ fn bench(c: &mut Criterion) {
                     mode,
                 )
                 .unwrap();
-                push_all(&mut det, samples, iters)
+                push_all(&mut det, samples, origin, iters)
             })
         });
     }

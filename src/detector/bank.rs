@@ -236,6 +236,14 @@ impl ObserverBank {
         (b0 + b1) * 0.5
     }
 
+    /// The interval to step over for a measured `dt` that ends at the stamp `t`
+    /// ([`Discretizer::interval`]).
+    // Inlined into both builds of `Detector::push` (`detector::wide`).
+    #[inline(always)]
+    pub fn interval(&self, dt: f64, t: f64) -> f64 {
+        self.disc.interval(dt, t)
+    }
+
     /// Φ(Δt), Γ(Δt) in block form (cached: free for the Δt just propagated).
     pub fn discretization(&mut self, dt: f64) -> &BlockZoh {
         self.disc.get(dt)

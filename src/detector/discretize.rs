@@ -157,6 +157,18 @@ impl Discretizer {
         }
     }
 
+    /// The interval to step over for a measured `dt` that ends at the stamp `t`: the cached
+    /// one where the clock cannot tell them apart ([`zoh::indistinguishable`]), so that a
+    /// stream of regular intervals is regular to everything that caches on Δt.
+    #[inline(always)]
+    pub fn interval(&self, dt: f64, t: f64) -> f64 {
+        if zoh::indistinguishable(dt, self.cached_dt, t) {
+            self.cached_dt
+        } else {
+            dt
+        }
+    }
+
     /// (Φ(Δt), Γ(Δt)) for the design's N, in block form.
     #[inline(always)]
     pub fn get(&mut self, dt: f64) -> &BlockZoh {
@@ -195,6 +207,26 @@ mod tests {
     use super::*;
     use crate::detector::design::ObserverPoles;
     use crate::dynamics::VehicleParams;
+
+    #[test]
+    fn intervals_the_clock_cannot_tell_apart_are_one() {
+        let d = Design::new(VehicleParams::default(), 1.2, ObserverPoles::default());
+        let mut disc = Discretizer::new(&d);
+        // 100 Hz stamps since the Unix epoch: their differences take two values.
+        let origin = 1_767_225_600.0;
+        let stamps: Vec<f64> = (0..200).map(|k| origin + k as f64 * 0.01).collect();
+        let raw: Vec<f64> = stamps.windows(2).map(|w| w[1] - w[0]).collect();
+        assert!(raw.iter().any(|dt| *dt != raw[0]), "the rounding shows");
+        let first = disc.interval(raw[0], stamps[1]);
+        disc.get(first);
+        for (dt, t) in raw.iter().zip(&stamps[1..]) {
+            assert_eq!(disc.interval(*dt, *t).to_bits(), first.to_bits());
+        }
+        // An interval the clock resolves is its own, at Unix time and near zero.
+        let longer = first + 1e-5;
+        assert_eq!(disc.interval(longer, origin), longer);
+        assert_eq!(disc.interval(first + 1e-12, 1.0), first + 1e-12);
+    }
 
     #[test]
     fn closed_form_equals_augmented_exponential() {

@@ -528,7 +528,7 @@ impl Detector {
                 self.restart(s.t, &y, &tau);
                 return Ok(self.step([false; 4], Events::none(), Some(why)));
             }
-            Admit::Step(p, dt) => (p, dt),
+            Admit::Step(p, dt) => (p, self.bank.interval(dt, s.t)),
         };
         (y[2], self.turns) = unwrap_angle_from(y[2], prev.y[2], self.turns);
 
@@ -798,6 +798,42 @@ mod tests {
         // moved. Start over from here.
         far.t = 1.5;
         assert_eq!(d.push(&far).unwrap().restart, Some(Restart::Gap));
+    }
+
+    #[test]
+    fn the_clock_origin_changes_nothing_seen() {
+        // The same drive stamped from zero and from the Unix epoch: the same alarms, raised
+        // and cleared within two samples of each other (a residual at its threshold may cross
+        // it a sample apart), and residuals within 1e-5, a third of a percent of a
+        // threshold: the stamps' rounding at Unix time, 0.2 µs, is all that differs.
+        use crate::dynamics::ActuatorFault;
+        use crate::sim::{SimConfig, Simulator, trajectory::Trajectory};
+        let mut cfg = SimConfig::new(Trajectory::turning_circle(2.0, 1.0));
+        cfg.duration = 80.0;
+        cfg.faults.push(ActuatorFault::bias(2, 50.0, 0.5));
+        let samples: Vec<Sample> = Simulator::new(cfg).map(|r| r.sample).collect();
+        let origin = 1_767_225_600.0;
+        let build = || Detector::new(VehicleParams::default(), DetectorConfig::default()).unwrap();
+        let (mut zero, mut unix) = (build(), build());
+        let (mut seen_zero, mut seen_unix) = (Vec::new(), Vec::new());
+        for s in &samples {
+            let shifted = Sample {
+                t: s.t + origin,
+                ..*s
+            };
+            let (a, b) = (zero.push(s).unwrap(), unix.push(&shifted).unwrap());
+            for (ra, rb) in a.residuals.iter().zip(&b.residuals) {
+                assert!((ra - rb).abs() <= 1e-5, "t = {}: {ra} {rb}", s.t);
+            }
+            seen_zero.extend(a.events.iter().map(|e| (e.transition, e.kind, e.t)));
+            seen_unix.extend(b.events.iter().map(|e| (e.transition, e.kind, e.t - origin)));
+        }
+        assert!(!seen_zero.is_empty(), "the fault was raised");
+        assert_eq!(seen_zero.len(), seen_unix.len(), "{seen_zero:?} {seen_unix:?}");
+        for (a, b) in seen_zero.iter().zip(&seen_unix) {
+            assert_eq!((a.0, a.1), (b.0, b.1));
+            assert!((a.2 - b.2).abs() < 0.025, "{a:?} {b:?}");
+        }
     }
 
     #[test]
