@@ -86,7 +86,6 @@ impl Ranged for FrictionConfig {
     ];
 }
 
-const CHANNELS: usize = 6;
 
 /// Relative standard error up to which the data supports an estimate.
 pub const SUPPORTED_ERROR: f64 = 0.25;
@@ -118,12 +117,19 @@ struct StateVariableFilter {
     phi: Matrix2<f64>,
     gamma_b: Vector2<f64>,
     /// `[F q, sF q]` of each channel.
-    w: [[f64; CHANNELS]; 2],
+    w: [Channels; 2],
     current: Channels,
 }
 
-/// One value per channel: x, y, θ̇, u_x, u_y, u_θ.
-type Channels = [f64; CHANNELS];
+/// One value per channel, as two groups of four lanes: the measured `[x, y, θ̇, 0]` and the
+/// commanded `[u_x, u_y, u_θ, 0]`, so that the filter's step is vector arithmetic. Channel c
+/// is lane `c % 3` of group `c / 3`.
+type Channels = [[f64; 4]; 2];
+
+/// (group, lane) of channel c (x, y, θ̇, u_x, u_y, u_θ).
+const fn lane(c: usize) -> (usize, usize) {
+    (c / 3, c % 3)
+}
 
 impl StateVariableFilter {
     fn new(t: f64) -> Self {
@@ -134,13 +140,13 @@ impl StateVariableFilter {
             cached_dt: f64::NAN,
             phi: Matrix2::identity(),
             gamma_b: Vector2::zeros(),
-            w: [[0.0; CHANNELS]; 2],
-            current: [0.0; CHANNELS],
+            w: [[[0.0; 4]; 2]; 2],
+            current: [[0.0; 4]; 2],
         }
     }
 
     fn reset(&mut self, q: &Channels) {
-        self.w = [*q, [0.0; CHANNELS]];
+        self.w = [*q, [[0.0; 4]; 2]];
         self.current = *q;
     }
 
@@ -158,27 +164,32 @@ impl StateVariableFilter {
         let (p, g) = (&self.phi, &self.gamma_b);
         let (p00, p01, p10, p11) = (p[(0, 0)], p[(0, 1)], p[(1, 0)], p[(1, 1)]);
         let [w0, w1] = &mut self.w;
-        for c in 0..CHANNELS {
-            let (v, r) = (w0[c], w1[c]);
-            w0[c] = p00 * v + p01 * r + g[0] * held[c];
-            w1[c] = p10 * v + p11 * r + g[1] * held[c];
+        for ((w0, w1), held) in w0.iter_mut().zip(w1.iter_mut()).zip(held) {
+            for j in 0..4 {
+                let (v, r) = (w0[j], w1[j]);
+                w0[j] = p00 * v + p01 * r + g[0] * held[j];
+                w1[j] = p10 * v + p11 * r + g[1] * held[j];
+            }
         }
         self.current = *current;
     }
 
     fn value(&self, c: usize) -> f64 {
-        self.w[0][c]
+        let (g, j) = lane(c);
+        self.w[0][g][j]
     }
 
     fn rate(&self, c: usize) -> f64 {
-        self.w[1][c]
+        let (g, j) = lane(c);
+        self.w[1][g][j]
     }
 
     /// s²F q = (q - F q - 2T sF q)/T² at the end of the interval. It takes the input's value
     /// there, not the held one: with the held value a ramp would read an acceleration of
     /// -q̇Δt/(2T²), a bias of the order of the friction term itself.
     fn accel(&self, c: usize) -> f64 {
-        (self.current[c] - self.w[0][c] - 2.0 * self.t * self.w[1][c]) * self.inv_t2
+        let (g, j) = lane(c);
+        (self.current[g][j] - self.w[0][g][j] - 2.0 * self.t * self.w[1][g][j]) * self.inv_t2
     }
 }
 
@@ -251,7 +262,7 @@ impl FrictionRls {
     }
 
     fn inputs(y: &Vector4<f64>, u: &Vector3<f64>) -> Channels {
-        [y[0], y[1], y[3], u[0], u[1], u[2]]
+        [[y[0], y[1], y[3], 0.0], [u[0], u[1], u[2], 0.0]]
     }
 
     /// Restarts the filters from one measurement (after a start or a gap); what has been
