@@ -158,11 +158,15 @@ impl Discretizer {
     }
 
     /// The interval to step over for a measured `dt` that ends at the stamp `t`: the cached
-    /// one where the clock cannot tell them apart ([`zoh::indistinguishable`]), so that a
-    /// stream of regular intervals is regular to everything that caches on Δt.
+    /// one where the clock cannot tell them apart ([`zoh::indistinguishable`]) and the cache
+    /// would not serve `dt` ([`zoh::same_interval`]), so that a regular stream stamped far
+    /// from zero is regular to everything that caches on Δt. Where the cache serves `dt`
+    /// already, the measured interval is kept: the detector's sums of Δt (learning time, the
+    /// friction fit's blocks) stay the stamps' own.
     #[inline(always)]
     pub fn interval(&self, dt: f64, t: f64) -> f64 {
-        if zoh::indistinguishable(dt, self.cached_dt, t) {
+        if !zoh::same_interval(dt, self.cached_dt) && zoh::indistinguishable(dt, self.cached_dt, t)
+        {
             self.cached_dt
         } else {
             dt

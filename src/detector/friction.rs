@@ -86,7 +86,6 @@ impl Ranged for FrictionConfig {
     ];
 }
 
-
 /// Relative standard error up to which the data supports an estimate.
 pub const SUPPORTED_ERROR: f64 = 0.25;
 

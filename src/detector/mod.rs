@@ -826,10 +826,18 @@ mod tests {
                 assert!((ra - rb).abs() <= 1e-5, "t = {}: {ra} {rb}", s.t);
             }
             seen_zero.extend(a.events.iter().map(|e| (e.transition, e.kind, e.t)));
-            seen_unix.extend(b.events.iter().map(|e| (e.transition, e.kind, e.t - origin)));
+            seen_unix.extend(
+                b.events
+                    .iter()
+                    .map(|e| (e.transition, e.kind, e.t - origin)),
+            );
         }
         assert!(!seen_zero.is_empty(), "the fault was raised");
-        assert_eq!(seen_zero.len(), seen_unix.len(), "{seen_zero:?} {seen_unix:?}");
+        assert_eq!(
+            seen_zero.len(),
+            seen_unix.len(),
+            "{seen_zero:?} {seen_unix:?}"
+        );
         for (a, b) in seen_zero.iter().zip(&seen_unix) {
             assert_eq!((a.0, a.1), (b.0, b.1));
             assert!((a.2 - b.2).abs() < 0.025, "{a:?} {b:?}");
