@@ -805,7 +805,7 @@ mod tests {
         // The same drive stamped from zero and from the Unix epoch: the same alarms, raised
         // and cleared within two samples of each other (a residual at its threshold may cross
         // it a sample apart), and residuals within 1e-5, a third of a percent of a
-        // threshold: the stamps' rounding at Unix time, 0.2 µs, is all that differs.
+        // threshold: the stamps' rounding at Unix time, 0.24 µs, is all that differs.
         use crate::dynamics::ActuatorFault;
         use crate::sim::{SimConfig, Simulator, trajectory::Trajectory};
         let mut cfg = SimConfig::new(Trajectory::turning_circle(2.0, 1.0));
