@@ -117,7 +117,9 @@ struct StateVariableFilter {
     gamma_b: Vector2<f64>,
     /// `[F q, sF q]` of each channel.
     w: [Channels; 2],
-    current: Channels,
+    /// The measured channels at the end of the last interval (the commanded ones are held
+    /// over it, so their end is `w`'s input).
+    current: [f64; 4],
 }
 
 /// One value per channel, as two groups of four lanes: the measured `[x, y, θ̇, 0]` and the
@@ -140,20 +142,20 @@ impl StateVariableFilter {
             phi: Matrix2::identity(),
             gamma_b: Vector2::zeros(),
             w: [[[0.0; 4]; 2]; 2],
-            current: [[0.0; 4]; 2],
+            current: [0.0; 4],
         }
     }
 
     fn reset(&mut self, q: &Channels) {
         self.w = [*q, [[0.0; 4]; 2]];
-        self.current = *q;
+        self.current = q[0];
     }
 
-    /// Advances over `dt` with `held` as the input over the interval; `current` is the input's
-    /// value at the end of it.
+    /// Advances over `dt` with `held` as the input over the interval; `current` is the
+    /// measured channels' value at the end of it.
     // Inlined into both builds of `Detector::push` (`detector::wide`).
     #[inline(always)]
-    fn step(&mut self, dt: f64, held: &Channels, current: &Channels) {
+    fn step(&mut self, dt: f64, held: &Channels, current: &[f64; 4]) {
         if !zoh::same_interval(dt, self.cached_dt) {
             let h = self.m.hold(dt);
             self.phi = h.phi;
@@ -185,10 +187,10 @@ impl StateVariableFilter {
 
     /// s²F q = (q - F q - 2T sF q)/T² at the end of the interval. It takes the input's value
     /// there, not the held one: with the held value a ramp would read an acceleration of
-    /// -q̇Δt/(2T²), a bias of the order of the friction term itself.
+    /// -q̇Δt/(2T²), a bias of the order of the friction term itself. For a measured channel.
     fn accel(&self, c: usize) -> f64 {
-        let (g, j) = lane(c);
-        (self.current[g][j] - self.w[0][g][j] - 2.0 * self.t * self.w[1][g][j]) * self.inv_t2
+        let [w0, w1] = &self.w;
+        (self.current[c] - w0[0][c] - 2.0 * self.t * w1[0][c]) * self.inv_t2
     }
 }
 
@@ -261,7 +263,12 @@ impl FrictionRls {
     }
 
     fn inputs(y: &Vector4<f64>, u: &Vector3<f64>) -> Channels {
-        [[y[0], y[1], y[3], 0.0], [u[0], u[1], u[2], 0.0]]
+        [Self::measured(y), [u[0], u[1], u[2], 0.0]]
+    }
+
+    /// The measured channels of `y`: x, y and θ̇.
+    fn measured(y: &Vector4<f64>) -> [f64; 4] {
+        [y[0], y[1], y[3], 0.0]
     }
 
     /// Restarts the filters from one measurement (after a start or a gap); what has been
@@ -285,7 +292,7 @@ impl FrictionRls {
         learn: bool,
     ) {
         self.filter
-            .step(dt, &Self::inputs(y, u), &Self::inputs(y_end, u));
+            .step(dt, &Self::inputs(y, u), &Self::measured(y_end));
         self.since_reset += dt;
         if !learn {
             self.older = Sums::default();

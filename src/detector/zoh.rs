@@ -22,9 +22,9 @@ pub fn same_interval(dt: f64, cached: f64) -> bool {
 
 /// Whether a clock whose stamps are near `t` can tell the intervals `dt` and `other` apart.
 /// A stamp in an f64 is rounded to a relative 2⁻⁵³, so the interval between two of them is
-/// known to 2ε|t|, and two intervals differ by up to twice that for the rounding alone: at Unix
-/// time (1.8·10⁹ s) that is 1.6 µs, which a 100 Hz stream's intervals cross one sample in
-/// twelve, where an exact discretisation of the rounding would buy nothing.
+/// known to 2ε|t|, and two intervals differ by up to twice that for the rounding alone: 1.6 µs
+/// at Unix time (1.8·10⁹ s). A regular 100 Hz stream stamped there has intervals one rounding
+/// apart one sample in twelve; discretising each exactly would only follow the rounding.
 pub fn indistinguishable(dt: f64, other: f64, t: f64) -> bool {
     (dt - other).abs() <= 4.0 * f64::EPSILON * t.abs()
 }

@@ -100,6 +100,17 @@ struct Counted {
 }
 
 impl Counted {
+    /// A connection holding `permit`, counted in `metrics` (its drop uncounts it).
+    fn new(stream: TcpStream, permit: OwnedSemaphorePermit, metrics: Arc<Metrics>) -> Self {
+        Self {
+            stream,
+            spill: Vec::new(),
+            taken: 0,
+            _permit: permit,
+            metrics,
+        }
+    }
+
     /// Serves `buf` from the spill; false when it is empty.
     fn take_spill(&mut self, buf: &mut ReadBuf<'_>) -> bool {
         let rest = &self.spill[self.taken..];
@@ -222,13 +233,7 @@ pub async fn accept_loop(
         };
         let _ = stream.set_nodelay(true);
         metrics.connections_open.fetch_add(1, Relaxed);
-        let io = TokioIo::new(Counted {
-            stream,
-            spill: Vec::new(),
-            taken: 0,
-            _permit: permit,
-            metrics: metrics.clone(),
-        });
+        let io = TokioIo::new(Counted::new(stream, permit, metrics.clone()));
         let service = TowerToHyperService::new(app.clone());
         let metrics = metrics.clone();
         let cancel = cancel.clone();
@@ -276,15 +281,8 @@ mod tests {
             .await
             .unwrap();
         let (stream, _) = listener.accept().await.unwrap();
-        let metrics = Arc::new(Metrics::default());
-        let counted = Counted {
-            stream,
-            spill: Vec::new(),
-            taken: 0,
-            _permit: Arc::new(Semaphore::new(1)).try_acquire_owned().unwrap(),
-            metrics,
-        };
-        (counted, peer)
+        let permit = Arc::new(Semaphore::new(1)).try_acquire_owned().unwrap();
+        (Counted::new(stream, permit, Arc::default()), peer)
     }
 
     #[tokio::test]
