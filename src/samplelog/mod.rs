@@ -5,6 +5,9 @@
 //! that controls faster than it logs) says so: the CSV columns are `tau1_mean..tau4_mean`, the
 //! NDJSON key is `tau_mean`. [`Reader::torque`] reports which.
 
+#[cfg(feature = "fast-logs")]
+mod ndjson;
+
 use crate::dynamics::{Sample, TorqueMeaning};
 use serde::Deserialize;
 use std::io::{BufRead, Write};
@@ -123,21 +126,37 @@ impl<R: BufRead> Reader<R> {
 
 /// One NDJSON sample; `torque` is the log's torque form so far, and becomes this line's.
 fn parse_ndjson(text: &[u8], torque: &mut Option<TorqueMeaning>) -> Result<Sample, LineProblem> {
+    #[cfg(feature = "fast-logs")]
+    let usual = ndjson::usual_sample(text);
+    #[cfg(not(feature = "fast-logs"))]
+    let usual = None;
+    let (sample, meaning) = match usual {
+        Some(read) => read,
+        None => any_ndjson_sample(text)?,
+    };
+    match *torque {
+        Some(known) if known != meaning => return Err(LineProblem::MixedTorque(known)),
+        _ => *torque = Some(meaning),
+    }
+    Ok(sample)
+}
+
+/// One NDJSON sample as serde_json reads any JSON, or what is wrong with it.
+fn any_ndjson_sample(text: &[u8]) -> Result<(Sample, TorqueMeaning), LineProblem> {
     let l: Line = serde_json::from_slice(text).map_err(LineProblem::Json)?;
     let (tau, meaning) = match (l.tau, l.tau_mean) {
         (Some(t), None) => (t, TorqueMeaning::Point),
         (None, Some(t)) => (t, TorqueMeaning::IntervalMean),
         _ => return Err(LineProblem::TorqueForm),
     };
-    match *torque {
-        Some(known) if known != meaning => return Err(LineProblem::MixedTorque(known)),
-        _ => *torque = Some(meaning),
-    }
-    Ok(Sample {
-        t: l.t,
-        y: l.y,
-        tau,
-    })
+    Ok((
+        Sample {
+            t: l.t,
+            y: l.y,
+            tau,
+        },
+        meaning,
+    ))
 }
 
 impl<R: BufRead> Reader<R> {
