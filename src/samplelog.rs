@@ -5,9 +5,6 @@
 //! that controls faster than it logs) says so: the CSV columns are `tau1_mean..tau4_mean`, the
 //! NDJSON key is `tau_mean`. [`Reader::torque`] reports which.
 
-#[cfg(feature = "fast-logs")]
-mod ndjson;
-
 use crate::dynamics::{Sample, TorqueMeaning};
 use serde::Deserialize;
 use std::io::{BufRead, Write};
@@ -126,9 +123,9 @@ impl<R: BufRead> Reader<R> {
 
 /// One NDJSON sample; `torque` is the log's torque form so far, and becomes this line's.
 fn parse_ndjson(text: &[u8], torque: &mut Option<TorqueMeaning>) -> Result<Sample, LineProblem> {
-    #[cfg(feature = "fast-logs")]
-    let usual = ndjson::usual_sample(text);
-    #[cfg(not(feature = "fast-logs"))]
+    #[cfg(feature = "fast-parse")]
+    let usual = crate::wire::usual::sample(text);
+    #[cfg(not(feature = "fast-parse"))]
     let usual = None;
     let (sample, meaning) = match usual {
         Some(read) => read,
@@ -142,7 +139,7 @@ fn parse_ndjson(text: &[u8], torque: &mut Option<TorqueMeaning>) -> Result<Sampl
 }
 
 /// One NDJSON sample as serde_json reads any JSON, or what is wrong with it.
-fn any_ndjson_sample(text: &[u8]) -> Result<(Sample, TorqueMeaning), LineProblem> {
+pub(crate) fn any_ndjson_sample(text: &[u8]) -> Result<(Sample, TorqueMeaning), LineProblem> {
     let l: Line = serde_json::from_slice(text).map_err(LineProblem::Json)?;
     let (tau, meaning) = match (l.tau, l.tau_mean) {
         (Some(t), None) => (t, TorqueMeaning::Point),
@@ -219,13 +216,13 @@ fn columns(torque: TorqueMeaning) -> [&'static str; 9] {
 }
 
 /// A number as Rust spells one (`1.5`, `-2e-3`, `inf`), correctly rounded.
-#[cfg(feature = "fast-logs")]
+#[cfg(feature = "fast-parse")]
 fn parse_f64(b: &[u8]) -> Option<f64> {
     fast_float2::parse(b).ok()
 }
 
 /// A number as Rust spells one (`1.5`, `-2e-3`, `inf`), correctly rounded.
-#[cfg(not(feature = "fast-logs"))]
+#[cfg(not(feature = "fast-parse"))]
 fn parse_f64(b: &[u8]) -> Option<f64> {
     std::str::from_utf8(b).ok()?.parse().ok()
 }
@@ -234,7 +231,7 @@ fn parse_f64(b: &[u8]) -> Option<f64> {
 /// checked where it ends; `None` for anything else, which [`parse_csv_row`] then reads field
 /// by field to say what is wrong. Splitting first and parsing each field after scanned every
 /// byte twice: a third of `detect`'s time on a CSV log.
-#[cfg(feature = "fast-logs")]
+#[cfg(feature = "fast-parse")]
 fn parse_csv_numbers(text: &[u8]) -> Option<[f64; 9]> {
     let mut v = [0.0; 9];
     let mut rest = text;
@@ -254,9 +251,9 @@ fn parse_csv_numbers(text: &[u8]) -> Option<[f64; 9]> {
 
 /// One CSV row, from its bytes: nine comma-separated numbers.
 fn parse_csv_row(text: &[u8], torque: TorqueMeaning) -> Result<Sample, LineProblem> {
-    #[cfg(feature = "fast-logs")]
+    #[cfg(feature = "fast-parse")]
     let one_pass = parse_csv_numbers(text);
-    #[cfg(not(feature = "fast-logs"))]
+    #[cfg(not(feature = "fast-parse"))]
     let one_pass = None;
     let v = match one_pass {
         Some(v) => v,
@@ -308,7 +305,7 @@ pub fn write_csv<W: Write>(
 
 #[cfg(test)]
 mod tests {
-    #[cfg(feature = "fast-logs")]
+    #[cfg(feature = "fast-parse")]
     #[test]
     fn the_one_pass_row_reads_what_the_field_by_field_one_reads() {
         use super::*;

@@ -7,6 +7,9 @@
 
 #![warn(missing_docs)]
 
+#[cfg(feature = "fast-parse")]
+pub(crate) mod usual;
+
 use crate::alarm::Entry;
 use crate::detector::{Detector, DetectorConfig, FrictionMode, POSITION_BOUND};
 use crate::dynamics::{NoiseModel, Sample, TorqueMeaning, VehicleParams};
@@ -369,8 +372,13 @@ pub fn parse_json(body: &[u8]) -> Result<Parsed, FrameError> {
     let trimmed = text.trim_start();
     let mut p = Parsed::default();
     if trimmed.starts_with('[') {
-        // Fast path: a well-formed batch parses straight into samples.
-        if let Ok(samples) = serde_json::from_str::<Vec<Sample>>(text) {
+        // Fast paths: a batch as clients spell it, then any well-formed batch, parse straight
+        // into samples.
+        #[cfg(feature = "fast-parse")]
+        let usual = usual::batch(body);
+        #[cfg(not(feature = "fast-parse"))]
+        let usual = None;
+        if let Some(samples) = usual.or_else(|| serde_json::from_str::<Vec<Sample>>(text).ok()) {
             p.index = (0..samples.len()).collect();
             p.samples = samples;
             return Ok(p);
