@@ -53,7 +53,8 @@ impl Cursor<'_> {
         }
     }
 
-    /// Takes `expected` after any whitespace; leaves the cursor where it was otherwise.
+    /// Takes `expected` after any whitespace; otherwise the cursor moves past the whitespace
+    /// only, so that another token can be tried there.
     fn token(&mut self, expected: &[u8]) -> Option<()> {
         self.skip_whitespace();
         self.0 = self.0.strip_prefix(expected)?;
@@ -137,11 +138,13 @@ mod tests {
         crate::samplelog::any_ndjson_sample(text.as_bytes()).ok()
     }
 
-    fn bits(s: &(Sample, TorqueMeaning)) -> (Vec<u64>, TorqueMeaning) {
-        let (s, m) = s;
-        let mut v = vec![s.t.to_bits()];
-        v.extend(s.y.iter().chain(&s.tau).map(|x| x.to_bits()));
-        (v, *m)
+    /// Every number of the samples, as bits.
+    fn bits(samples: &[Sample]) -> Vec<u64> {
+        samples
+            .iter()
+            .flat_map(|s| [s.t].into_iter().chain(s.y).chain(s.tau))
+            .map(f64::to_bits)
+            .collect()
     }
 
     #[test]
@@ -170,7 +173,9 @@ mod tests {
                 )
             };
             let ours = sample(line.as_bytes()).unwrap_or_else(|| panic!("{line}"));
-            assert_eq!(bits(&ours), bits(&by_serde(&line).unwrap()), "{line}");
+            let serde = by_serde(&line).unwrap();
+            assert_eq!(ours.1, serde.1, "{line}");
+            assert_eq!(bits(&[ours.0]), bits(&[serde.0]), "{line}");
         }
     }
 
@@ -231,12 +236,6 @@ mod tests {
             let serde: Vec<Sample> = serde_json::from_str(&text).unwrap();
             for t in [&text, &spaced] {
                 let ours = batch(t.as_bytes()).unwrap_or_else(|| panic!("{t}"));
-                let bits = |v: &[Sample]| -> Vec<u64> {
-                    v.iter()
-                        .flat_map(|s| [s.t].into_iter().chain(s.y).chain(s.tau))
-                        .map(f64::to_bits)
-                        .collect()
-                };
                 assert_eq!(bits(&ours), bits(&serde));
                 assert_eq!(ours.capacity(), n, "sized once");
             }
