@@ -4,8 +4,8 @@
 //!
 //! The layers, from the bottom:
 //! - the math, with no I/O and no async, built with nalgebra and serde alone
-//!   (`default-features = false`): [`dynamics`], [`detector`], [`sim`], [`samplelog`], [`trig`], and
-//!   the vocabulary the server and its clients share, [`alarm`] and [`wire`];
+//!   (`default-features = false`): [`dynamics`], [`detector`], [`sim`], [`samplelog`], [`trig`],
+//!   [`exponential`], and the vocabulary the server and its clients share, [`alarm`] and [`wire`];
 //! - `server` (feature `server`): the store, the alarm log, one actor per vehicle, and `api`,
 //!   the HTTP and WebSocket interface;
 //! - `rosbag` (feature `ros2`): ROS 2 bags in MCAP as sample logs;
@@ -16,6 +16,7 @@
 pub mod alarm;
 pub mod detector;
 pub mod dynamics;
+pub mod exponential;
 pub mod parameters;
 pub mod samplelog;
 pub mod sim;

@@ -244,9 +244,11 @@ impl ObserverBank {
         self.disc.interval(dt, t)
     }
 
-    /// Φ(Δt), Γ(Δt) in block form (cached: free for the Δt just propagated).
-    pub fn discretization(&mut self, dt: f64) -> &BlockZoh {
-        self.disc.get(dt)
+    /// Φ, Γ and Γ₁ in block form of the interval [`Self::propagate`] stepped over last.
+    // Inlined into both builds of `Detector::push` (`detector::wide`).
+    #[inline(always)]
+    pub fn discretization(&self) -> &BlockZoh {
+        self.disc.current()
     }
 
     /// `‖z_j[4..5]‖` of every observer j: its velocity estimate up to its H_j y part, whose

@@ -46,15 +46,6 @@ fn position_block(n: &Matrix6<f64>) -> Matrix2<f64> {
     Matrix2::new(n[(p, p)], n[(p, v)], n[(v, p)], n[(v, v)])
 }
 
-/// Γ₁ of a scalar `m` with its Γ (see the module doc).
-fn ramp_scalar(m: f64, gamma: f64, dt: f64) -> f64 {
-    if m == 0.0 {
-        dt / 2.0
-    } else {
-        (gamma - dt) / (m * dt)
-    }
-}
-
 impl BlockZoh {
     /// Φ(Δt), Γ(Δt) of a matrix with the bank's block structure.
     pub fn new(n: &Matrix6<f64>, dt: f64) -> Self {
@@ -63,19 +54,15 @@ impl BlockZoh {
     }
 
     /// [`Self::new`] from N's two scalar blocks and the position block's eigenstructure.
+    #[inline(always)]
     fn with_exponential(scalars: [f64; 2], block: &Exponential2, dt: f64) -> Self {
-        let h = block.hold(dt);
-        let scalar = |k: usize| {
-            let m = scalars[k];
-            let (f, g) = zoh::scalar(m, dt);
-            (f, g, ramp_scalar(m, g, dt))
-        };
+        let (h, [heading, yaw_rate]) = block.hold_with_scalars(dt, scalars);
         Self {
             pos: (h.phi, h.gamma),
             pos_ramp: h.ramp,
             pos_start: h.gamma - h.ramp,
-            heading: scalar(0),
-            yaw_rate: scalar(1),
+            heading,
+            yaw_rate,
         }
     }
 
@@ -171,6 +158,12 @@ impl Discretizer {
         } else {
             dt
         }
+    }
+
+    /// The last [`Self::get`]'s.
+    #[inline(always)]
+    pub fn current(&self) -> &BlockZoh {
+        &self.zoh
     }
 
     /// (Φ(Δt), Γ(Δt)) for the design's N, in block form.

@@ -157,9 +157,9 @@ impl StateVariableFilter {
     #[inline(always)]
     fn step(&mut self, dt: f64, held: &Channels, current: &[f64; 4]) {
         if !zoh::same_interval(dt, self.cached_dt) {
-            let h = self.m.hold(dt);
-            self.phi = h.phi;
-            self.gamma_b = h.gamma.column(1) / (self.t * self.t);
+            let (phi, gamma) = self.m.zoh(dt);
+            self.phi = phi;
+            self.gamma_b = gamma.column(1) / (self.t * self.t);
             self.cached_dt = dt;
         }
         let (p, g) = (&self.phi, &self.gamma_b);

@@ -320,10 +320,10 @@ impl Detector {
         self.config.thresholds.unwrap_or([delta; 4])
     }
 
-    /// Advances the bias bounds over an interval of `dt` with the residual filter's gain
-    /// `alpha` and the accelerations its torques command, and sets δ. The mismatch rate is
-    /// that of the observer `best`, the one that agrees best with the data (`rates` holds
-    /// each observer's, capped at the configured envelope's bound).
+    /// Advances the bias bounds over the interval of `dt` the bank has just stepped over, with
+    /// the residual filter's gain `alpha` and the accelerations its torques command, and sets
+    /// δ. The mismatch rate is that of the observer `best`, the one that agrees best with the
+    /// data (`rates` holds each observer's, capped at the configured envelope's bound).
     ///
     /// `best` is known only once the residuals' square roots are compared, at the end of the
     /// sample's longest chain of dependent operations. So the bound is advanced for all four
@@ -356,7 +356,7 @@ impl Detector {
             }
             _ => 0.0,
         };
-        let zoh = self.bank.discretization(dt);
+        let zoh = self.bank.discretization();
         if kappa > 0.0 || self.inter.value() > 0.0 {
             self.inter.update(&zoh.pos, alpha, dt, kappa * change);
         }

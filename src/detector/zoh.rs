@@ -11,6 +11,7 @@
 //! general augmented-matrix exponential lives in `detector::discretize` as the reference the
 //! closed form is tested against.
 
+use crate::exponential;
 use nalgebra::Matrix2;
 
 /// Whether a cached discretisation for `cached` serves `dt`. Sample times like k·0.01 give
@@ -49,19 +50,28 @@ impl Decay {
     }
 
     /// `e^{-Δt/τ}`.
+    // Inlined into both builds of `Detector::push` (`detector::wide`), the exponential not:
+    // inlined at each of the decays, it crowded the registers of the per-sample path.
+    #[inline(always)]
     pub fn factor(&mut self, dt: f64) -> f64 {
         if !same_interval(dt, self.dt) {
-            self.dt = dt;
-            self.factor = if self.tau > 0.0 {
-                (-dt / self.tau).exp()
-            } else {
-                0.0
-            };
+            self.refresh(dt);
         }
         self.factor
     }
 
+    #[inline(never)]
+    fn refresh(&mut self, dt: f64) {
+        self.dt = dt;
+        self.factor = if self.tau > 0.0 {
+            exponential::exp(-dt / self.tau)
+        } else {
+            0.0
+        };
+    }
+
     /// `1 - e^{-Δt/τ}`: the gain of `x += gain · (input - x)`.
+    #[inline(always)]
     pub fn gain(&mut self, dt: f64) -> f64 {
         1.0 - self.factor(dt)
     }
@@ -73,8 +83,24 @@ pub fn scalar(m: f64, dt: f64) -> (f64, f64) {
     if m == 0.0 {
         return (1.0, dt);
     }
-    let e = (m * dt).exp_m1();
+    let e = exponential::exp_m1(m * dt);
     (1.0 + e, e / m)
+}
+
+/// `(Φ, Γ, Γ₁)` of a scalar `m` over `dt` ([`scalar`], and Γ₁ as [`Hold2::ramp`]).
+pub fn scalar_hold(m: f64, dt: f64) -> (f64, f64, f64) {
+    let (f, g) = scalar(m, dt);
+    (f, g, scalar_ramp(m, g, dt))
+}
+
+/// Γ₁ of a scalar `m` with its Γ.
+#[inline(always)]
+fn scalar_ramp(m: f64, gamma: f64, dt: f64) -> f64 {
+    if m == 0.0 {
+        dt / 2.0
+    } else {
+        (gamma - dt) / (m * dt)
+    }
 }
 
 /// Φ, Γ and Γ₁ of a 2×2 block over one interval (see `detector::discretize` for Γ₁, the
@@ -176,7 +202,7 @@ impl Exponential2 {
                 // The sum over the modes, starting from the identity of `Φ = I + Σ (e^{λᵢΔt} - 1) Pᵢ`.
                 let mut h = nothing;
                 for (l, p) in lambda.iter().zip(projector) {
-                    let e = (l * dt).exp_m1();
+                    let e = exponential::exp_m1(l * dt);
                     let g = e / l;
                     h.phi += p * e;
                     h.gamma += p * g;
@@ -185,16 +211,13 @@ impl Exponential2 {
                 h
             }
             Modes::Repeated { lambda, nilpotent } => {
-                let l = *lambda;
-                let e = (l * dt).exp_m1();
-                // Γ = g₀ I + g₁ N with g₀ = ∫ e^{λs}, g₁ = ∫ s e^{λs}; M⁻¹ = I/λ - N/λ².
-                let g0 = e / l;
-                let g1 = (dt * (1.0 + e) - g0) / l;
+                let (l, (phi, gamma, [g0, g1])) = (*lambda, repeated(*lambda, nilpotent, dt));
+                // M⁻¹ = I/λ - N/λ².
                 let r0 = (g0 - dt) / l;
                 let r1 = g1 / l - r0 / l;
                 Hold2 {
-                    phi: (i + nilpotent * dt) * (1.0 + e),
-                    gamma: i * g0 + nilpotent * g1,
+                    phi,
+                    gamma,
                     ramp: (i * r0 + nilpotent * r1) / dt,
                 }
             }
@@ -208,6 +231,68 @@ impl Exponential2 {
             }
         }
     }
+
+    /// Φ and Γ alone, over an interval of `dt` (the same numbers as [`Self::hold`]'s).
+    pub fn zoh(&self, dt: f64) -> (Matrix2<f64>, Matrix2<f64>) {
+        match &self.modes {
+            // The friction filter's: its Γ₁ would cost three divisions more.
+            Modes::Repeated { lambda, nilpotent } if dt > 0.0 => {
+                let (phi, gamma, _) = repeated(*lambda, nilpotent, dt);
+                (phi, gamma)
+            }
+            _ => {
+                let h = self.hold(dt);
+                (h.phi, h.gamma)
+            }
+        }
+    }
+
+    /// [`Self::hold`], and [`scalar_hold`] of the two scalars `m`, over the same interval: with
+    /// distinct eigenvalues (the observers' blocks) the four modes' exponentials are one vector
+    /// operation, and so is each of their quotients. The same numbers as the separate calls.
+    // Inlined into both builds of `Detector::push` (`detector::wide`).
+    #[inline(always)]
+    pub fn hold_with_scalars(&self, dt: f64, m: [f64; 2]) -> (Hold2, [(f64, f64, f64); 2]) {
+        let Modes::Distinct { lambda, projector } = &self.modes else {
+            return (self.hold(dt), m.map(|m| scalar_hold(m, dt)));
+        };
+        if dt <= 0.0 {
+            return (self.hold(dt), m.map(|m| scalar_hold(m, dt)));
+        }
+        let l = [lambda[0], lambda[1], m[0], m[1]];
+        let e = exponential::exp_m1_lanes(std::array::from_fn(|k| l[k] * dt));
+        let g: [f64; 4] = std::array::from_fn(|k| e[k] / l[k]);
+        let r: [f64; 4] = std::array::from_fn(|k| (g[k] - dt) / (l[k] * dt));
+        let mut h = Hold2 {
+            phi: Matrix2::identity(),
+            gamma: Matrix2::zeros(),
+            ramp: Matrix2::zeros(),
+        };
+        for (k, p) in projector.iter().enumerate() {
+            h.phi += p * e[k];
+            h.gamma += p * g[k];
+            h.ramp += p * r[k];
+        }
+        let scalars = std::array::from_fn(|k| {
+            if m[k] == 0.0 {
+                (1.0, dt, dt / 2.0)
+            } else {
+                (1.0 + e[2 + k], g[2 + k], r[2 + k])
+            }
+        });
+        (h, scalars)
+    }
+}
+
+/// Φ and Γ of `λ I + N` (`N² = 0`) over `dt > 0`, and Γ's coefficients: `Γ = g₀ I + g₁ N` with
+/// `g₀ = ∫ e^{λs}`, `g₁ = ∫ s e^{λs}`.
+#[inline(always)]
+fn repeated(l: f64, n: &Matrix2<f64>, dt: f64) -> (Matrix2<f64>, Matrix2<f64>, [f64; 2]) {
+    let i = Matrix2::identity();
+    let e = exponential::exp_m1(l * dt);
+    let g0 = e / l;
+    let g1 = (dt * (1.0 + e) - g0) / l;
+    ((i + n * dt) * (1.0 + e), i * g0 + n * g1, [g0, g1])
 }
 
 /// `(e^{MΔt}, ∫₀^Δt e^{Ms} ds)` for a 2×2 matrix with real eigenvalues (distinct or repeated).
