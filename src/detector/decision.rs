@@ -27,14 +27,16 @@ pub enum Isolation {
 /// Classifies a signature `bits[j] = γ_j > δ_j` by Table 2.
 #[inline]
 pub fn classify(bits: [bool; 4]) -> Isolation {
-    let high = bits.iter().filter(|b| **b).count();
-    match high {
+    classify_mask(bits.iter().rev().fold(0, |m, &b| m << 1 | u8::from(b)))
+}
+
+/// [`classify`] for the signature as a mask: bit j is `γ_j > δ_j`.
+#[inline(always)]
+pub fn classify_mask(high: u8) -> Isolation {
+    match high.count_ones() {
         0 => Isolation::Healthy,
         4 => Isolation::Unisolated,
-        3 => {
-            let j = bits.iter().position(|b| !*b).unwrap_or(0);
-            Isolation::Actuator(j as u8 + 1)
-        }
+        3 => Isolation::Actuator((!high & 0xf).trailing_zeros() as u8 + 1),
         _ => Isolation::Inconsistent,
     }
 }

@@ -38,7 +38,7 @@ use crate::alarm::AlarmKind;
 use crate::dynamics::{Sample, TorqueMeaning, VehicleParams, unwrap_angle, unwrap_angle_from};
 use crate::parameters::InvalidParameter;
 use bank::ObserverBank;
-use decision::{AlarmLogic, classify};
+use decision::{AlarmLogic, classify_mask};
 use friction::FrictionRls;
 use nalgebra::{Vector3, Vector4};
 use serde::{Deserialize, Serialize};
@@ -561,22 +561,30 @@ impl Detector {
         // The motion envelope: the speed of the observer that agrees best with the data, and
         // the measured yaw rate.
         let r = &self.residuals;
-        let best = (1..4).fold(0, |b, j| if r[j] < r[b] { j } else { b });
+        // The first of the least (the residuals are finite here).
+        let least = r[0].min(r[1]).min(r[2].min(r[3]));
+        let best = (0..4)
+            .rev()
+            .fold(0, |b, j| if r[j] == least { j } else { b });
         let mut rates = self.bank.velocity_norms();
         for v in &mut rates {
             *v = self.motion.of_observer(*v, y[3]).min(self.max_rate);
         }
         self.update_thresholds(dt, alpha, best, rates, &u);
-        let signature = std::array::from_fn(|j| self.residuals[j] > self.thresholds[j]);
+        // Bit j: γ_j > δ_j.
+        let high = (0..4).fold(0u8, |m, j| {
+            m | u8::from(self.residuals[j] > self.thresholds[j]) << j
+        });
+        let signature = std::array::from_fn(|j| high >> j & 1 == 1);
 
-        let healthy = self.logic.active().is_none() && (!self.armed || !signature.contains(&true));
+        let healthy = self.logic.active().is_none() && (!self.armed || high == 0);
         self.friction.update(dt, &mid, &y, &u, healthy);
 
         let mut events = Events::none();
         if self.armed {
             events = self
                 .logic
-                .update(s.t, classify(signature), self.residuals, self.thresholds);
+                .update(s.t, classify_mask(high), self.residuals, self.thresholds);
             if self.mode == FrictionMode::Auto && healthy {
                 self.adapt_friction(dt);
             }
