@@ -150,20 +150,24 @@ pub fn exp_m1(x: f64) -> f64 {
     exp_m1_reduced(x)
 }
 
-/// [`exp_m1`] of four arguments at once: one vector operation for those that need no
-/// reduction (the bank's modes over an interval), the others one by one.
+/// [`exp_m1`] of four arguments at once: one vector operation where none needs a reduction
+/// (the bank's modes over an interval), lane by lane otherwise.
 #[inline(always)]
 pub fn exp_m1_lanes(x: [f64; 4]) -> [f64; 4] {
+    if !x.iter().all(|&x| exp_m1_is_primary(x)) {
+        return exp_m1_each(x);
+    }
     let mut y = [0.0; 4];
     for (y, x) in y.iter_mut().zip(x) {
         *y = exp_m1_primary(x);
     }
-    for (y, x) in y.iter_mut().zip(x) {
-        if !exp_m1_is_primary(x) {
-            *y = exp_m1_reduced(x);
-        }
-    }
     y
+}
+
+#[cold]
+#[inline(never)]
+fn exp_m1_each(x: [f64; 4]) -> [f64; 4] {
+    std::array::from_fn(|k| exp_m1(x[k]))
 }
 
 /// [`exp_m1`] beyond ln2/2 and below 2⁻⁵⁴, and its special cases.
