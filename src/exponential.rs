@@ -7,10 +7,10 @@
 //! are one vector operation ([`exp_m1_lanes`]).
 //!
 //! Both are within one ulp of the true value, as glibc's are, and give the same bits on every
-//! machine and every libm (glibc's FMA build and its SSE2 one can differ in the last bit): the
-//! robot and the server, and a vehicle's watch moved between two nodes, compute the same
-//! residuals. The tests check them bit for bit against the `libm` crate's port of the same
-//! code.
+//! machine and every libm, which the platform's need not (glibc picks its build for the
+//! processor at run time; musl's and a robot's vendor libm are other code): the robot and the
+//! server, and a vehicle's watch moved between two nodes, compute the same residuals. The
+//! tests check them bit for bit against the `libm` crate's port of the same code.
 
 /// ln 2 in two pieces: the leading one has its low bits zero, so that k times it is exact.
 const LN2_HI: f64 = f64::from_bits(0x3FE6_2E42_FEE0_0000);
@@ -164,7 +164,7 @@ pub fn exp_m1_lanes(x: [f64; 4]) -> [f64; 4] {
     y
 }
 
-#[cold]
+/// [`exp_m1_lanes`] where a lane needs a reduction: a low rate's intervals with fast poles.
 #[inline(never)]
 fn exp_m1_each(x: [f64; 4]) -> [f64; 4] {
     std::array::from_fn(|k| exp_m1(x[k]))
