@@ -12,6 +12,8 @@
 //! server, and a vehicle's watch moved between two nodes, compute the same residuals. The
 //! tests check them bit for bit against the `libm` crate's port of the same code.
 
+use crate::trig::high_word;
+
 /// ln 2 in two pieces: the leading one has its low bits zero, so that k times it is exact.
 const LN2_HI: f64 = f64::from_bits(0x3FE6_2E42_FEE0_0000);
 const LN2_LO: f64 = f64::from_bits(0x3DEA_39EF_3579_3C76);
@@ -37,11 +39,6 @@ const TWO_1023: f64 = f64::from_bits(0x7FE0_0000_0000_0000);
 const OVERFLOW: f64 = f64::from_bits(0x4086_2E42_FEFA_39EF);
 /// Below ln(2⁻¹⁰⁷⁴) e^x rounds to 0.
 const UNDERFLOW: f64 = f64::from_bits(0xC087_4910_D52D_3051);
-
-/// The high word of |x|'s bits, as FreeBSD compares it.
-fn high_word(x: f64) -> u32 {
-    ((x.to_bits() >> 32) as u32) & 0x7fff_ffff
-}
 
 /// |x| ≤ ln2/2: no reduction (for both functions).
 const HALF_LN2: u32 = 0x3fd6_2e42;
@@ -238,6 +235,7 @@ fn exp_m1_reduced(x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::trig::tests::ulps;
 
     /// A deterministic spread of doubles: every sign, exponent and mantissa (xorshift bits),
     /// then arguments of the size an interval gives, and the functions' edges.
@@ -319,13 +317,6 @@ mod tests {
 
     #[test]
     fn within_one_ulp_of_the_platform() {
-        let ulps = |a: f64, b: f64| {
-            let key = |v: f64| {
-                let i = v.to_bits() as i64;
-                if i < 0 { i64::MIN - i } else { i }
-            };
-            key(a).abs_diff(key(b))
-        };
         let (mut differ, mut total) = (0, 0);
         for x in arguments().into_iter().filter(|x| x.abs() < 700.0) {
             let (e, m) = (exp(x), exp_m1(x));

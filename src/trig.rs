@@ -39,8 +39,9 @@ const C4: f64 = f64::from_bits(0xBE92_7E4F_809C_52AD);
 const C5: f64 = f64::from_bits(0x3E21_EE9E_BDB4_B1C4);
 const C6: f64 = f64::from_bits(0xBDA8_FAE9_BE88_38D4);
 
-/// The high word of |x|'s bits, as musl compares it.
-fn high_word(x: f64) -> u32 {
+/// The high word of |x|'s bits, as musl compares it (and `exponential`, FreeBSD's code too).
+#[inline(always)]
+pub(crate) fn high_word(x: f64) -> u32 {
     ((x.to_bits() >> 32) as u32) & 0x7fff_ffff
 }
 
@@ -144,11 +145,11 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// How many representable doubles lie between a and b.
-    fn ulps(a: f64, b: f64) -> u64 {
+    pub(crate) fn ulps(a: f64, b: f64) -> u64 {
         let key = |v: f64| {
             let i = v.to_bits() as i64;
             if i < 0 { i64::MIN - i } else { i }
