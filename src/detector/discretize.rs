@@ -54,6 +54,7 @@ impl BlockZoh {
     }
 
     /// [`Self::new`] from N's two scalar blocks and the position block's eigenstructure.
+    // Inlined into both builds of `Detector::push` (`detector::wide`).
     #[inline(always)]
     fn with_exponential(scalars: [f64; 2], block: &Exponential2, dt: f64) -> Self {
         let (h, [heading, yaw_rate]) = block.hold_with_scalars(dt, scalars);

@@ -435,6 +435,36 @@ mod tests {
     }
 
     #[test]
+    fn the_shared_forms_give_the_separate_ones_bits() {
+        let bits = |m: Matrix2<f64>| m.map(f64::to_bits);
+        let t = 0.5;
+        let blocks = [
+            Matrix2::new(-4.5, 1.0, -5.0, 0.0), // distinct: the observers' poles -2, -2.5
+            Matrix2::new(0.0, 1.0, -1.0 / (t * t), -2.0 / t), // repeated
+            Matrix2::new(-2.0, 1.0, 1e-7, -2.0), // the general form
+        ];
+        for m in blocks {
+            let e = Exponential2::new(&m);
+            for dt in [0.0, 1e-4, 0.0101, 0.1, 0.37, 2.0] {
+                let h = e.hold(dt);
+                let (phi, gamma) = e.zoh(dt);
+                assert_eq!((bits(phi), bits(gamma)), (bits(h.phi), bits(h.gamma)));
+                for scalars in [[-4.0, -8.0], [0.0, -8.0], [-40.0, -0.5]] {
+                    let (both, s) = e.hold_with_scalars(dt, scalars);
+                    assert_eq!(bits(both.phi), bits(h.phi), "{m} {dt}");
+                    assert_eq!(bits(both.gamma), bits(h.gamma), "{m} {dt}");
+                    assert_eq!(bits(both.ramp), bits(h.ramp), "{m} {dt}");
+                    for (k, m) in scalars.into_iter().enumerate() {
+                        let (f, g, r) = scalar_hold(m, dt);
+                        let want = [f, g, r].map(f64::to_bits);
+                        assert_eq!([s[k].0, s[k].1, s[k].2].map(f64::to_bits), want, "{m} {dt}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
     fn scalar_matches_analytic() {
         let (p, g) = scalar(-5.0, 0.2);
         assert!((p - (-1.0f64).exp()).abs() < 1e-15);
