@@ -3,7 +3,8 @@
 //! ([`super::bank`]): one 256-bit register holds a row, where the baseline's SSE2 needs two.
 //!
 //! Both builds give the same bits: the same IEEE operations in the same order, since Rust
-//! never fuses a multiply and an add on its own, and the same `libm` calls. The test below
+//! never fuses a multiply and an add on its own, and the crate's own sine, cosine and
+//! exponentials (`trig`, `exponential`), which are such operations too. The test below
 //! checks it on a stream with faults and jitter.
 
 use super::{Detector, SampleError, Step};
