@@ -508,6 +508,13 @@ impl Detector {
         if self.wide {
             return wide::push(self, s);
         }
+        self.push_baseline(s)
+    }
+
+    /// [`Self::push_lanes`] for the target's baseline. Not inlined: inside [`Self::push`] its
+    /// stack frame and saved registers were paid by the AVX2 build's calls too.
+    #[inline(never)]
+    fn push_baseline(&mut self, s: &Sample) -> Result<Step, SampleError> {
         self.push_lanes(s)
     }
 
