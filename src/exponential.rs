@@ -54,11 +54,17 @@ const EXP_TINY: u32 = 0x3e30_0000;
 pub fn exp(x: f64) -> f64 {
     let hx = high_word(x);
     if hx <= HALF_LN2 && hx > EXP_TINY {
-        let xx = x * x;
-        let c = x - xx * (P1 + xx * (P2 + xx * (P3 + xx * (P4 + xx * P5))));
+        let c = exp_rational(x);
         return 1.0 + (x * c / (2.0 - c) + x);
     }
     exp_reduced(x)
+}
+
+/// exp's kernel for |x| ≤ ln2/2: `c = x - x² R(x²)`, with `e^x = 1 + x + x c / (2 - c)`.
+#[inline(always)]
+fn exp_rational(x: f64) -> f64 {
+    let xx = x * x;
+    x - xx * (P1 + xx * (P2 + xx * (P3 + xx * (P4 + xx * P5))))
 }
 
 /// [`exp`] beyond ln2/2 and below 2⁻²⁸, and its special cases.
@@ -92,8 +98,7 @@ fn exp_reduced(x: f64) -> f64 {
     let hi = x - f64::from(k) * LN2_HI;
     let lo = f64::from(k) * LN2_LO;
     let x = hi - lo;
-    let xx = x * x;
-    let c = x - xx * (P1 + xx * (P2 + xx * (P3 + xx * (P4 + xx * P5))));
+    let c = exp_rational(x);
     let y = 1.0 + (x * c / (2.0 - c) - lo + hi);
     scale(y, k)
 }
@@ -123,12 +128,19 @@ fn scale(mut y: f64, mut n: i32) -> f64 {
 /// [`exp_m1_lanes`].
 #[inline(always)]
 fn exp_m1_primary(x: f64) -> f64 {
+    let (hxs, e) = exp_m1_kernel(x);
+    x - (x * e - hxs)
+}
+
+/// expm1's kernel for |x| ≤ ln2/2: `x²/2` and the correction `e` of
+/// `e^x - 1 = x - (x e - x²/2)`.
+#[inline(always)]
+fn exp_m1_kernel(x: f64) -> (f64, f64) {
     let hfx = 0.5 * x;
     let hxs = x * hfx;
     let r1 = 1.0 + hxs * (Q1 + hxs * (Q2 + hxs * (Q3 + hxs * (Q4 + hxs * Q5))));
     let t = 3.0 - r1 * hfx;
-    let e = hxs * ((r1 - t) / (6.0 - x * t));
-    x - (x * e - hxs)
+    (hxs, hxs * ((r1 - t) / (6.0 - x * t)))
 }
 
 /// Whether [`exp_m1_primary`] is [`exp_m1`] at x.
@@ -201,11 +213,7 @@ fn exp_m1_reduced(x: f64) -> f64 {
     };
     let x = hi - lo;
     let c = (hi - x) - lo;
-    let hfx = 0.5 * x;
-    let hxs = x * hfx;
-    let r1 = 1.0 + hxs * (Q1 + hxs * (Q2 + hxs * (Q3 + hxs * (Q4 + hxs * Q5))));
-    let t = 3.0 - r1 * hfx;
-    let e = hxs * ((r1 - t) / (6.0 - x * t));
+    let (hxs, e) = exp_m1_kernel(x);
     let e = (x * (e - c) - c) - hxs;
     // e^x ≈ 2^k (x - e + 1).
     match k {
