@@ -115,6 +115,17 @@ pub struct Hold2 {
     pub ramp: Matrix2<f64>,
 }
 
+impl Hold2 {
+    /// An empty interval's: Φ = I, nothing of the input.
+    fn nothing() -> Self {
+        Self {
+            phi: Matrix2::identity(),
+            gamma: Matrix2::zeros(),
+            ramp: Matrix2::zeros(),
+        }
+    }
+}
+
 /// The exponential of one 2×2 matrix for any Δt, from its eigenstructure found once. Distinct
 /// real eigenvalues (the observers' position blocks: their poles) take two `exp_m1` an interval
 /// and no inverse; a repeated one (the friction filter's double pole) one; anything else falls
@@ -189,26 +200,15 @@ impl Exponential2 {
     /// Φ, Γ and Γ₁ over an interval of `dt` (an empty interval changes nothing).
     pub fn hold(&self, dt: f64) -> Hold2 {
         let i = Matrix2::identity();
-        let nothing = Hold2 {
-            phi: i,
-            gamma: Matrix2::zeros(),
-            ramp: Matrix2::zeros(),
-        };
         if dt <= 0.0 {
-            return nothing;
+            return Hold2::nothing();
         }
         match &self.modes {
             Modes::Distinct { lambda, projector } => {
-                // The sum over the modes, starting from the identity of `Φ = I + Σ (e^{λᵢΔt} - 1) Pᵢ`.
-                let mut h = nothing;
-                for (l, p) in lambda.iter().zip(projector) {
-                    let e = exponential::exp_m1(l * dt);
-                    let g = e / l;
-                    h.phi += p * e;
-                    h.gamma += p * g;
-                    h.ramp += p * ((g - dt) / (l * dt));
-                }
-                h
+                let e = lambda.map(|l| exponential::exp_m1(l * dt));
+                let g = [0, 1].map(|k| e[k] / lambda[k]);
+                let r = [0, 1].map(|k| (g[k] - dt) / (lambda[k] * dt));
+                distinct(projector, e, g, r)
             }
             Modes::Repeated { lambda, nilpotent } => {
                 let (l, (phi, gamma, [g0, g1])) = (*lambda, repeated(*lambda, nilpotent, dt));
@@ -263,16 +263,7 @@ impl Exponential2 {
         let e = exponential::exp_m1_lanes(std::array::from_fn(|k| l[k] * dt));
         let g: [f64; 4] = std::array::from_fn(|k| e[k] / l[k]);
         let r: [f64; 4] = std::array::from_fn(|k| (g[k] - dt) / (l[k] * dt));
-        let mut h = Hold2 {
-            phi: Matrix2::identity(),
-            gamma: Matrix2::zeros(),
-            ramp: Matrix2::zeros(),
-        };
-        for (k, p) in projector.iter().enumerate() {
-            h.phi += p * e[k];
-            h.gamma += p * g[k];
-            h.ramp += p * r[k];
-        }
+        let h = distinct(projector, [e[0], e[1]], [g[0], g[1]], [r[0], r[1]]);
         let scalars = std::array::from_fn(|k| {
             if m[k] == 0.0 {
                 (1.0, dt, dt / 2.0)
@@ -282,6 +273,20 @@ impl Exponential2 {
         });
         (h, scalars)
     }
+}
+
+/// Φ, Γ and Γ₁ of distinct modes from their spectral projectors and, for each mode,
+/// `e = e^{λΔt} - 1`, `g = e/λ` and `r = (g - Δt)/(λΔt)`: `Φ = I + Σ e Pᵢ`, `Γ = Σ g Pᵢ`,
+/// `Γ₁ = Σ r Pᵢ`.
+#[inline(always)]
+fn distinct(projector: &[Matrix2<f64>; 2], e: [f64; 2], g: [f64; 2], r: [f64; 2]) -> Hold2 {
+    let mut h = Hold2::nothing();
+    for (k, p) in projector.iter().enumerate() {
+        h.phi += p * e[k];
+        h.gamma += p * g[k];
+        h.ramp += p * r[k];
+    }
+    h
 }
 
 /// Φ and Γ of `λ I + N` (`N² = 0`) over `dt > 0`, and Γ's coefficients: `Γ = g₀ I + g₁ N` with
