@@ -17,6 +17,7 @@ use crate::dynamics::Sample;
 use crate::server::cluster::{Cluster, PublishError};
 use crate::server::deadline;
 use crate::server::fleet::{Refused, VehicleHandle};
+use crate::server::poll_on_wake::PollOnWake;
 use crate::wire::{self, Ack, Parsed, VehicleMessage};
 use axum::Json;
 use axum::body::Bytes;
@@ -286,6 +287,7 @@ fn ingest_loop(
         }
         let ended = claim.cancelled();
         tokio::pin!(ended);
+        let mut ended = PollOnWake::new(ended);
         // The frames processed and not yet acknowledged (with `ack_every` > 1), and when the
         // last of them arrived. The timer is set when a group starts and moved on only when
         // it fires early: resetting it for every frame was a timer-wheel update a frame.

@@ -23,6 +23,7 @@ use tokio::time::Instant;
 
 use super::deadline;
 use super::fleet::{ConfigProblem, Refused, VehicleState};
+use super::poll_on_wake::PollOnWake;
 
 /// Alarm changes a vehicle may have waiting for the alarm log before it stops taking samples.
 pub const OUTBOX_LIMIT: usize = 1024;
@@ -175,6 +176,7 @@ impl Actor {
             // moved on only when it fires before `last_seen + stale_after`.
             let cancelled = self.ctx.cancel.clone().cancelled_owned();
             tokio::pin!(cancelled);
+            let mut cancelled = PollOnWake::new(cancelled);
             let alarms = self.ctx.alarms.clone();
             let stale_timer = tokio::time::sleep_until(self.last_seen + self.ctx.stale_after);
             tokio::pin!(stale_timer);

@@ -16,6 +16,7 @@ pub mod feed;
 pub mod fleet;
 pub mod metrics;
 pub mod notify;
+pub mod poll_on_wake;
 pub mod recorder;
 pub mod store;
 
