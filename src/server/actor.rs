@@ -2,6 +2,11 @@
 //! the vehicle (samples, a new configuration, its deletion, going stale) is handled here, in
 //! the order it arrived.
 //!
+//! A frame that finds the actor idle (its mailbox empty, its state not taken) is processed in
+//! the stream's own task, under the lock the actor takes for every message ([`try_process`]):
+//! the same order, without the two task wake-ups and the channel hop of a message and its
+//! reply, which were a fifth of the server's instructions a frame.
+//!
 //! Back-pressure: the vehicle's bounded mailbox is the only thing a vehicle waits on. Alarm
 //! changes go to a per-vehicle outbox that drains into the alarm log whenever the log has
 //! room, so a stalled database delays the alarms (in order) but not the acks; only a vehicle
@@ -48,6 +53,8 @@ pub(super) enum Message {
     },
     /// The flight recorder's points after a vehicle time.
     Recent(Box<RecentPoints>),
+    /// A frame processed in the stream's task left changes in the empty outbox.
+    Outbox,
 }
 
 /// A frame's samples, and who waits for them.
@@ -102,7 +109,53 @@ pub struct VehicleSnapshot {
     pub detector: Vec<u8>,
 }
 
+/// The actor's state, which its task and, for a frame that finds the actor idle, the
+/// vehicle's stream take in turn. A tokio lock: the actor holds it across the awaits of a
+/// release or a delete.
+pub(super) struct Shared(tokio::sync::Mutex<Actor>);
+
+impl std::fmt::Debug for Shared {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Shared(..)")
+    }
+}
+
+impl Shared {
+    pub(super) fn new(actor: Actor) -> Arc<Self> {
+        Arc::new(Self(tokio::sync::Mutex::new(actor)))
+    }
+
+    /// A frame processed in the caller's task, when the actor is idle: nothing in its mailbox
+    /// `tx` (the frame would pass it), its state not taken, not ended, and room in its outbox.
+    /// `None`: send it as a message.
+    pub(super) fn try_process(
+        &self,
+        tx: &mpsc::Sender<Message>,
+        samples: &[Sample],
+        unparsed: usize,
+    ) -> Option<Result<Ack, Refused>> {
+        if tx.capacity() < tx.max_capacity() {
+            return None;
+        }
+        let mut a = self.0.try_lock().ok()?;
+        if a.ended || a.outbox.len() >= OUTBOX_LIMIT {
+            return None;
+        }
+        let had_changes = !a.outbox.is_empty();
+        let answer = a.process(samples, unparsed, None);
+        if !had_changes && !a.outbox.is_empty() {
+            // The actor waits for messages, not for its outbox. A full mailbox needs no
+            // word: the actor comes round to the outbox after its messages.
+            let _ = tx.try_send(Message::Outbox);
+        }
+        Some(answer)
+    }
+}
+
 pub(super) struct Actor {
+    /// Set under the lock when the actor has ended (released, deleted, shut down): a frame
+    /// then goes to the mailbox, which refuses it, instead of being processed here.
+    ended: bool,
     id: String,
     generation: u64,
     /// The stream sequence of the last message taken in (0: none, or not in a cluster).
@@ -146,6 +199,7 @@ impl Actor {
         ctx: ActorContext,
     ) -> Self {
         Self {
+            ended: false,
             id,
             generation,
             applied,
@@ -163,58 +217,88 @@ impl Actor {
         self.status.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// The actor's life. Not an `async fn`: one of those keeps its arguments twice in its
-    /// state (once as passed, once bound), and the actor is mostly its detector, 3.4 kB.
+    /// The actor's life, over its state shared with the stream ([`try_process`]). Not an
+    /// `async fn`: one of those keeps its arguments twice in its state.
     #[allow(clippy::manual_async_fn)]
     pub(super) fn run(
-        mut self,
+        shared: Arc<Shared>,
         mut rx: mpsc::Receiver<Message>,
     ) -> impl Future<Output = ()> + Send {
         async move {
             // Made once, not once a message: before, every frame made a cancellation future,
             // cloned the alarm log's sender and put a timer in the wheel. The stale timer is
             // moved on only when it fires before `last_seen + stale_after`.
-            let cancelled = self.ctx.cancel.clone().cancelled_owned();
+            let (cancel, alarms, stale_after, last_seen) = {
+                let a = shared.0.lock().await;
+                let c = &a.ctx;
+                (
+                    c.cancel.clone(),
+                    c.alarms.clone(),
+                    c.stale_after,
+                    a.last_seen,
+                )
+            };
+            let cancelled = cancel.cancelled_owned();
             tokio::pin!(cancelled);
             let mut cancelled = PollOnWake::new(cancelled);
-            let alarms = self.ctx.alarms.clone();
-            let stale_timer = tokio::time::sleep_until(self.last_seen + self.ctx.stale_after);
+            let stale_timer = tokio::time::sleep_until(last_seen + stale_after);
             tokio::pin!(stale_timer);
             loop {
-                let watching = !self.stale && self.detector.is_ok();
+                let (watching, waiting, taking) = {
+                    let a = shared.0.lock().await;
+                    let waiting = a.outbox.len();
+                    (
+                        !a.stale && a.detector.is_ok(),
+                        waiting > 0,
+                        waiting < OUTBOX_LIMIT,
+                    )
+                };
                 tokio::select! {
                     biased;
                     () = &mut cancelled => break,
-                    permit = alarms.reserve(), if !self.outbox.is_empty() => match permit {
-                        Ok(p) => {
-                            if let Some(c) = self.outbox.pop_front() {
-                                p.send(Request::change(c));
+                    permit = alarms.reserve(), if waiting => {
+                        let mut a = shared.0.lock().await;
+                        match permit {
+                            Ok(p) => {
+                                if let Some(c) = a.outbox.pop_front() {
+                                    p.send(Request::change(c));
+                                }
+                            }
+                            // The alarm log is gone: only at the very end of a shutdown.
+                            Err(_) => a.outbox.clear(),
+                        }
+                    },
+                    msg = rx.recv(), if taking => match msg {
+                        Some(m) => {
+                            let mut a = shared.0.lock().await;
+                            if a.handle(m).await.is_break() {
+                                a.ended = true;
+                                return;
                             }
                         }
-                        // The alarm log is gone: only at the very end of a shutdown.
-                        Err(_) => self.outbox.clear(),
-                    },
-                    msg = rx.recv(), if self.outbox.len() < OUTBOX_LIMIT => match msg {
-                        Some(m) => if self.handle(m).await.is_break() { return },
                         None => break,
                     },
                     () = &mut stale_timer, if watching => {
-                        let stale_at = self.last_seen + self.ctx.stale_after;
+                        let mut a = shared.0.lock().await;
+                        let stale_at = a.last_seen + stale_after;
                         if deadline::passed_or_rearm(stale_timer.as_mut(), stale_at) {
-                            self.go_stale();
+                            a.go_stale();
                         }
                     }
                 }
             }
-            // Shutdown (or the last handle dropped): finish what is queued, then hand every pending
-            // change to the alarm log, which commits them before it ends.
+            // Shutdown (or the last handle dropped): no more frames in the stream's task;
+            // finish what is queued, then hand every pending change to the alarm log, which
+            // commits them before it ends.
+            let mut a = shared.0.lock().await;
+            a.ended = true;
             rx.close();
             while let Some(m) = rx.recv().await {
-                if self.handle(m).await.is_break() {
+                if a.handle(m).await.is_break() {
                     return;
                 }
             }
-            Box::pin(self.flush()).await;
+            Box::pin(a.flush()).await;
         }
     }
 
@@ -298,6 +382,8 @@ impl Actor {
             Message::Recent(ask) => {
                 let _ = ask.reply.send(self.recorder.since(ask.since));
             }
+            // The loop comes round and drains the outbox.
+            Message::Outbox => {}
             Message::Delete { reply } => {
                 let _ = reply.send(Box::pin(self.delete()).await);
                 return std::ops::ControlFlow::Break(());
@@ -452,12 +538,7 @@ impl Actor {
 mod tests {
     use super::*;
 
-    /// Every vehicle pays for its actor's task: the future must hold the actor (mostly its
-    /// detector) once, not twice as an `async fn` holds its arguments, and no room for the
-    /// rare ends (release, delete, shutdown), which are boxed: 4,144 bytes for an actor of
-    /// 3,640, where they made it 5,040.
-    #[test]
-    fn the_actor_task_holds_its_actor_once() {
+    fn actor() -> Actor {
         let (alarms, _log) = mpsc::channel(1);
         let ctx = ActorContext {
             alarms,
@@ -471,14 +552,60 @@ mod tests {
         let config = VehicleConfig::default();
         let det = config.detector().unwrap();
         let status = VehicleStatus::new("v", config, String::new(), Ok(&det));
-        let actor = Actor::new("v".into(), 0, Ok(det), 0, Arc::new(Mutex::new(status)), ctx);
-        let actor_size = size_of_val(&actor);
+        Actor::new("v".into(), 0, Ok(det), 0, Arc::new(Mutex::new(status)), ctx)
+    }
+
+    /// Every vehicle pays for its actor's task: it holds the shared state by its pointer,
+    /// and no room for the rare ends (release, delete, shutdown), which are boxed.
+    #[test]
+    fn the_actor_task_holds_its_state_by_pointer() {
+        let shared = Shared::new(actor());
         let (_tx, rx) = mpsc::channel(4);
-        let task = actor.run(rx);
+        let task = Actor::run(shared, rx);
         let task_size = size_of_val(&task);
+        assert!(task_size < 1024, "the actor's task is {task_size} bytes");
+    }
+
+    fn sample(t: f64) -> Sample {
+        Sample {
+            t,
+            y: [0.0; 4],
+            tau: [0.0; 4],
+        }
+    }
+
+    /// An idle actor's frame is answered in the caller's task; with a message queued first,
+    /// or the state taken, or the actor ended, it goes to the mailbox behind them.
+    #[tokio::test]
+    async fn a_frame_is_processed_in_place_only_when_the_actor_is_idle() {
+        let shared = Shared::new(actor());
+        let (tx, mut rx) = mpsc::channel(4);
+        let ack = shared.try_process(&tx, &[sample(0.0), sample(0.01)], 0);
+        let ack = ack.expect("processed in place").expect("accepted");
+        assert_eq!((ack.accepted, ack.last_t), (2, Some(0.01)));
         assert!(
-            task_size < actor_size + 1024,
-            "the actor is {actor_size} bytes, its task {task_size}"
+            rx.try_recv().is_err(),
+            "no word to the actor without changes"
+        );
+
+        tx.try_send(Message::Outbox).unwrap();
+        assert!(
+            shared.try_process(&tx, &[sample(0.02)], 0).is_none(),
+            "after the queued"
+        );
+        rx.try_recv().unwrap();
+
+        let taken = shared.0.try_lock().unwrap();
+        assert!(
+            shared.try_process(&tx, &[sample(0.02)], 0).is_none(),
+            "while taken"
+        );
+        drop(taken);
+
+        shared.0.try_lock().unwrap().ended = true;
+        assert!(
+            shared.try_process(&tx, &[sample(0.02)], 0).is_none(),
+            "once ended"
         );
     }
 

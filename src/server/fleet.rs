@@ -2,7 +2,9 @@
 //! (Alice Ryhl's "Actors with Tokio"). The registry's lock is held only to look up, insert or
 //! remove a handle, never while a sample is processed; a connection resolves its handle once.
 
-use super::actor::{self, Batch, Message, RecentPoints, Reconfiguration, Source, VehicleSnapshot};
+use super::actor::{
+    self, Batch, Message, RecentPoints, Reconfiguration, Shared, Source, VehicleSnapshot,
+};
 use super::alarm_log::{CommitError, Inbox};
 use super::metrics::Metrics;
 use super::recorder::TracePoint;
@@ -301,6 +303,15 @@ pub struct ActorSeed {
     pub samples_rejected: u64,
 }
 
+/// Where a batch went: answered in the caller's task, or sent to the actor.
+enum Path {
+    Answered(Result<Ack, Refused>),
+    Sent(
+        Result<(), mpsc::error::TrySendError<Message>>,
+        oneshot::Receiver<Result<Ack, Refused>>,
+    ),
+}
+
 /// A registered vehicle: who it is, and the mailbox of its actor. In a cluster, a vehicle
 /// processed on another node has a mirror here: its status as the owner last published it,
 /// and a mailbox that is closed.
@@ -313,6 +324,8 @@ pub struct VehicleHandle {
     /// See [`Registration::generation`].
     pub generation: u64,
     tx: mpsc::Sender<Message>,
+    /// The actor's state, for a frame that finds it idle; none for a mirror.
+    actor: Option<Arc<Shared>>,
     status: Arc<Mutex<VehicleStatus>>,
     /// Cancelled when a newer stream of this vehicle takes over.
     stream: Mutex<CancellationToken>,
@@ -332,10 +345,12 @@ impl VehicleHandle {
         claim
     }
 
-    /// Sends a batch to the actor and waits for what it made of it. `unparsed` counts the
-    /// items of the frame that were not samples at all, so that the vehicle counts them too.
+    /// The actor's answer to a batch. `unparsed` counts the items of the frame that were not
+    /// samples at all, so that the vehicle counts them too.
     ///
-    /// A mailbox with room takes the batch at once; only a full one is waited on, boxed: the
+    /// An idle actor's batch is processed at once, in the caller's task
+    /// ([`Shared::try_process`]); otherwise it is sent to the actor, and the answer awaited. A
+    /// mailbox with room takes the batch at once; only a full one is waited on, boxed: the
     /// wait (a semaphore's queue entry) would otherwise be room in every vehicle stream's task.
     #[allow(clippy::manual_async_fn)]
     pub fn process(
@@ -343,14 +358,27 @@ impl VehicleHandle {
         samples: Vec<Sample>,
         unparsed: usize,
     ) -> impl Future<Output = Result<Ack, Refused>> + Send + '_ {
-        let (reply, rx) = oneshot::channel();
-        let unparsed = u32::try_from(unparsed).unwrap_or(u32::MAX);
-        let batch = Message::Samples(Box::new(Batch {
-            samples,
-            from: Source::Vehicle { unparsed, reply },
-        }));
-        let queued = self.tx.try_send(batch);
+        let inline = self
+            .actor
+            .as_ref()
+            .and_then(|a| a.try_process(&self.tx, &samples, unparsed));
+        let path = match inline {
+            Some(answer) => Path::Answered(answer),
+            None => {
+                let (reply, rx) = oneshot::channel();
+                let unparsed = u32::try_from(unparsed).unwrap_or(u32::MAX);
+                let batch = Message::Samples(Box::new(Batch {
+                    samples,
+                    from: Source::Vehicle { unparsed, reply },
+                }));
+                Path::Sent(self.tx.try_send(batch), rx)
+            }
+        };
         async move {
+            let (queued, rx) = match path {
+                Path::Answered(answer) => return answer,
+                Path::Sent(queued, rx) => (queued, rx),
+            };
             let gone = || Refused::Gone(self.id.clone());
             match queued {
                 Ok(()) => {}
@@ -564,20 +592,21 @@ impl Fleet {
         status.processed_by = self.ctx.node.clone();
         let status = Arc::new(Mutex::new(status));
         let (tx, rx) = mpsc::channel(self.ctx.queue);
-        let actor = actor::Actor::new(
+        let actor = Shared::new(actor::Actor::new(
             reg.id.clone(),
             reg.generation,
             detector,
             seed.applied,
             status.clone(),
             self.ctx.clone(),
-        );
-        self.ctx.tasks.spawn(actor.run(rx));
+        ));
+        self.ctx.tasks.spawn(actor::Actor::run(actor.clone(), rx));
         self.insert(VehicleHandle {
             id: reg.id,
             token_hash: reg.token_hash,
             generation: reg.generation,
             tx,
+            actor: Some(actor),
             status,
             stream: Mutex::new(CancellationToken::new()),
         })
@@ -591,6 +620,7 @@ impl Fleet {
             token_hash: reg.token_hash.clone(),
             generation: reg.generation,
             tx,
+            actor: None,
             status: Arc::new(Mutex::new(status)),
             stream: Mutex::new(CancellationToken::new()),
         })
