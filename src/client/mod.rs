@@ -22,7 +22,7 @@ use tokio_tungstenite::{MaybeTlsStream, WebSocketStream};
 type Ws = WebSocketStream<MaybeTlsStream<TcpStream>>;
 
 /// Read buffer of each client socket (the server's frames are small).
-const READ_BUFFER: usize = 8 * 1024;
+const READ_BUFFER: usize = 1024;
 
 /// How a connection ended, when the server closed it.
 #[derive(Debug, Clone, PartialEq)]
