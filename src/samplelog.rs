@@ -206,6 +206,75 @@ impl<R: BufRead> Iterator for Reader<R> {
     }
 }
 
+/// Lines of a CSV log after its header, read but not parsed. A row parses alone, so chunks of
+/// them can be parsed on other threads and taken in order: [`Rows::parse`] gives what
+/// [`Reader`] would have given for them.
+pub struct Rows {
+    bytes: Vec<u8>,
+    /// Each line's end in `bytes`, and its 1-based number.
+    lines: Vec<(usize, usize)>,
+    torque: TorqueMeaning,
+    /// The read error that ended the chunk, and the number of the last line read before it.
+    failed: Option<(std::io::Error, usize)>,
+}
+
+impl Rows {
+    /// Whether the log cannot be read past these rows.
+    pub fn failed(&self) -> bool {
+        self.failed.is_some()
+    }
+
+    /// Each non-blank row's sample or error, with its line; a read error last.
+    pub fn parse(self) -> Vec<(Result<Sample, LogError>, usize)> {
+        let mut out = Vec::with_capacity(self.lines.len() + 1);
+        let mut start = 0;
+        for &(end, line) in &self.lines {
+            let text = self.bytes[start..end].trim_ascii();
+            start = end;
+            if text.is_empty() {
+                continue;
+            }
+            let row = parse_csv_row(text, self.torque)
+                .map_err(|problem| LogError::Line { line, problem });
+            out.push((row, line));
+        }
+        if let Some((e, line)) = self.failed {
+            out.push((Err(LogError::Io(e)), line));
+        }
+        out
+    }
+}
+
+impl<R: BufRead> Reader<R> {
+    /// Up to `n` lines of a CSV log whose header is read, unparsed; `None` at the end, and for
+    /// a log that is not CSV or whose header is not read yet.
+    pub fn rows(&mut self, n: usize) -> Option<Rows> {
+        if self.format != Some(Format::Csv) {
+            return None;
+        }
+        let mut rows = Rows {
+            bytes: Vec::with_capacity(n * 192),
+            lines: Vec::with_capacity(n),
+            torque: self.torque.unwrap_or_default(),
+            failed: None,
+        };
+        while rows.lines.len() < n {
+            match self.input.read_until(b'\n', &mut rows.bytes) {
+                Ok(0) => break,
+                Ok(_) => {
+                    self.line += 1;
+                    rows.lines.push((rows.bytes.len(), self.line));
+                }
+                Err(e) => {
+                    rows.failed = Some((e, self.line));
+                    break;
+                }
+            }
+        }
+        (!rows.lines.is_empty() || rows.failed.is_some()).then_some(rows)
+    }
+}
+
 /// The columns' names, for errors.
 fn columns(torque: TorqueMeaning) -> [&'static str; 9] {
     let mut names = [""; 9];
@@ -305,10 +374,47 @@ pub fn write_csv<W: Write>(
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
+    /// Each item as a comparable line: its line and its sample's bits or its error's text.
+    fn shown(item: &Result<Sample, LogError>, line: usize) -> String {
+        match item {
+            Ok(s) => format!("{line}: {:?}", s.t.to_bits()),
+            Err(e) => format!("{line}: {e}"),
+        }
+    }
+
+    #[test]
+    fn rows_parse_as_the_reader_reads_them() {
+        let log = "t,x,y,theta,theta_dot,tau1,tau2,tau3,tau4\r\n0,1,2,3,4,5,6,7,8\n\n  \n\
+                   0.01,1,2,3,4,5,6,7,8\r\n0.02,1,2,x,4,5,6,7,8\n0.03,1,2,3,4,5,6,7\n\
+                   0.04 , 1,2,3,4,5,6,7,8\n0.05,1,2,3,4,5,6,7,8";
+        let mut whole = Reader::new(log.as_bytes());
+        let mut want = Vec::new();
+        while let Some(item) = whole.next() {
+            want.push(shown(&item, whole.line()));
+        }
+        for n in [1, 2, 3, 100] {
+            let mut r = Reader::new(log.as_bytes());
+            let first = r.next().unwrap();
+            let mut got = vec![shown(&first, r.line())];
+            while let Some(rows) = r.rows(n) {
+                got.extend(rows.parse().iter().map(|(item, line)| shown(item, *line)));
+            }
+            assert_eq!(got, want, "{n} lines a chunk");
+        }
+    }
+
+    #[test]
+    fn an_ndjson_log_has_no_rows() {
+        let mut r = Reader::new(&b"{\"t\":0,\"y\":[0,0,0,0],\"tau\":[0,0,0,0]}\n"[..]);
+        assert!(r.next().unwrap().is_ok());
+        assert!(r.rows(10).is_none());
+    }
+
     #[cfg(feature = "fast-parse")]
     #[test]
     fn the_one_pass_row_reads_what_the_field_by_field_one_reads() {
-        use super::*;
         let slow = |text: &str| {
             parse_csv_fields(text.as_bytes(), TorqueMeaning::Point)
                 .ok()

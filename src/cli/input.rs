@@ -4,7 +4,7 @@
 use super::CliError;
 use crate::dynamics::{Sample, TorqueMeaning};
 use crate::rosbag::{self, Topics};
-use crate::samplelog::{LogError, Reader};
+use crate::samplelog::{LogError, Reader, Rows};
 use clap::Args;
 use std::io::{BufRead, BufReader, Read};
 use std::path::Path;
@@ -136,11 +136,26 @@ impl std::fmt::Display for At {
 const CHUNK_SAMPLES: usize = 1024;
 const CHUNKS_AHEAD: usize = 4;
 
-/// Reads `input` on a scoped thread, a few chunks of samples ahead of `each`, which takes every
+/// Reads `input` on scoped threads, a few chunks of samples ahead of `each`, which takes every
 /// sample with where it came from, in order; an error from `each` ends the reading, and so
 /// does the first sample that does not parse (after `each` has it). Parsing a text log costs
-/// more than detecting on it: on two cores the two overlap.
+/// more than detecting on it: on two cores the two overlap, and a CSV log's rows, which parse
+/// alone, are parsed on two threads ([`read_csv_ahead`]).
 pub fn read_ahead<E>(
+    input: Input,
+    each: impl FnMut(Result<Sample, LogError>, At) -> Result<(), E>,
+) -> Result<(), E> {
+    match input {
+        Input::Text(mut r) => match r.rows(CHUNK_SAMPLES) {
+            Some(first) => read_csv_ahead(r, first, each),
+            None => read_items_ahead(Input::Text(r), each),
+        },
+        bag => read_items_ahead(bag, each),
+    }
+}
+
+/// [`read_ahead`] for any input: one thread reads and parses, in chunks.
+fn read_items_ahead<E>(
     input: Input,
     mut each: impl FnMut(Result<Sample, LogError>, At) -> Result<(), E>,
 ) -> Result<(), E> {
@@ -177,6 +192,57 @@ pub fn read_ahead<E>(
     })
 }
 
+/// [`read_ahead`] for a CSV log past its header: one thread splits it into chunks of rows
+/// ([`Rows`]), two parse alternate chunks, and `each` takes them back in turn, so in order.
+/// The 200,000-sample log of the benchmarks: 118 → 104 ms for `detect` on two cores.
+fn read_csv_ahead<E>(
+    mut reader: Reader<Box<dyn BufRead + Send>>,
+    first: Rows,
+    mut each: impl FnMut(Result<Sample, LogError>, At) -> Result<(), E>,
+) -> Result<(), E> {
+    use std::sync::mpsc::sync_channel;
+    std::thread::scope(|scope| {
+        let (rows_to_0, rows_of_0) = sync_channel::<Rows>(CHUNKS_AHEAD / 2);
+        let (rows_to_1, rows_of_1) = sync_channel::<Rows>(CHUNKS_AHEAD / 2);
+        let (parsed_by_0, from_0) = sync_channel(CHUNKS_AHEAD / 2);
+        let (parsed_by_1, from_1) = sync_channel(CHUNKS_AHEAD / 2);
+        scope.spawn(move || {
+            let mut next = Some(first);
+            for k in 0.. {
+                let Some(rows) = next.take() else { return };
+                let failed = rows.failed();
+                let to = if k % 2 == 0 { &rows_to_0 } else { &rows_to_1 };
+                // A closed channel: the consumer stopped, on an error of its own.
+                if to.send(rows).is_err() || failed {
+                    return;
+                }
+                next = reader.rows(CHUNK_SAMPLES);
+            }
+        });
+        for (rows, parsed) in [(rows_of_0, parsed_by_0), (rows_of_1, parsed_by_1)] {
+            scope.spawn(move || {
+                for chunk in rows {
+                    if parsed.send(chunk.parse()).is_err() {
+                        return;
+                    }
+                }
+            });
+        }
+        for k in 0.. {
+            let from = if k % 2 == 0 { &from_0 } else { &from_1 };
+            let Ok(chunk) = from.recv() else { break };
+            for (item, line) in chunk {
+                let failed = item.is_err();
+                each(item, At::Line(line))?;
+                if failed {
+                    return Ok(());
+                }
+            }
+        }
+        Ok(())
+    })
+}
+
 impl Iterator for Input {
     type Item = Result<Sample, LogError>;
 
@@ -189,5 +255,88 @@ impl Iterator for Input {
                 Some(Ok(s))
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn csv(rows: usize, bad: usize) -> Vec<u8> {
+        let mut log = String::from("t,x,y,theta,theta_dot,tau1,tau2,tau3,tau4\n");
+        for i in 0..rows {
+            if i == bad {
+                log.push_str("oops\n");
+            } else if i % 7 == 3 {
+                log.push('\n');
+            } else {
+                log.push_str(&format!(
+                    "{},0.5,-1,2,0,0.1,0.2,0.3,0.4\n",
+                    i as f64 / 100.0
+                ));
+            }
+        }
+        log.into_bytes()
+    }
+
+    fn text(bytes: Vec<u8>) -> Input {
+        Input::Text(Reader::new(Box::new(std::io::Cursor::new(bytes))))
+    }
+
+    /// What a single reader gives, up to and including its first error.
+    fn one_by_one(bytes: Vec<u8>) -> Vec<String> {
+        let mut input = text(bytes);
+        let mut out = Vec::new();
+        while let Some(item) = input.next() {
+            let end = item.is_err();
+            out.push(format!("{} {:?}", input.at(), item.map(|s| s.t.to_bits())));
+            if end {
+                break;
+            }
+        }
+        out
+    }
+
+    fn read_all(bytes: Vec<u8>) -> Vec<String> {
+        let mut input = text(bytes);
+        let first = input.next().unwrap();
+        let mut out = vec![format!("{} {:?}", input.at(), first.map(|s| s.t.to_bits()))];
+        read_ahead(input, |item, at| {
+            out.push(format!("{at} {:?}", item.map(|s| s.t.to_bits())));
+            Ok::<_, ()>(())
+        })
+        .unwrap();
+        out
+    }
+
+    #[test]
+    fn a_csv_log_parsed_on_two_threads_comes_in_order_and_ends_at_its_first_error() {
+        for (rows, bad) in [
+            (10_000, usize::MAX),
+            (10_000, 5_555),
+            (10, 4),
+            (3 * 1024, 2048),
+        ] {
+            let log = csv(rows, bad);
+            assert_eq!(
+                read_all(log.clone()),
+                one_by_one(log),
+                "{rows} rows, bad at {bad}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_consumer_that_stops_stops_every_thread() {
+        let mut taken = 0;
+        let stopped = read_ahead(text(csv(50_000, usize::MAX)), |_, _| {
+            taken += 1;
+            if taken == 3_000 {
+                Err("enough")
+            } else {
+                Ok(())
+            }
+        });
+        assert_eq!((stopped, taken), (Err("enough"), 3_000));
     }
 }

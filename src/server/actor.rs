@@ -3,9 +3,9 @@
 //! the order it arrived.
 //!
 //! A frame that finds the actor idle (its mailbox empty, its state not taken) is processed in
-//! the stream's own task, under the lock the actor takes for every message ([`try_process`]):
-//! the same order, without the two task wake-ups and the channel hop of a message and its
-//! reply, which were a fifth of the server's instructions a frame.
+//! the stream's own task, under the lock the actor takes for every message
+//! ([`Shared::try_process`]): the same order, without the two task wake-ups and the channel
+//! hop of a message and its reply, a tenth of the server's instructions a frame.
 //!
 //! Back-pressure: the vehicle's bounded mailbox is the only thing a vehicle waits on. Alarm
 //! changes go to a per-vehicle outbox that drains into the alarm log whenever the log has
@@ -217,7 +217,7 @@ impl Actor {
         self.status.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// The actor's life, over its state shared with the stream ([`try_process`]). Not an
+    /// The actor's life, over its state shared with the stream ([`Shared::try_process`]). Not an
     /// `async fn`: one of those keeps its arguments twice in its state.
     #[allow(clippy::manual_async_fn)]
     pub(super) fn run(
