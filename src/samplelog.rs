@@ -495,8 +495,6 @@ mod tests {
         }
     }
 
-    use super::*;
-
     fn read(text: &str) -> Vec<Result<Sample, LogError>> {
         Reader::new(text.as_bytes()).collect()
     }
