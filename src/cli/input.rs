@@ -132,7 +132,7 @@ impl std::fmt::Display for At {
     }
 }
 
-/// Samples read ahead at a time, and how many such chunks wait at most.
+/// Samples read ahead at a time, and how many such chunks wait at most (in each channel).
 const CHUNK_SAMPLES: usize = 1024;
 const CHUNKS_AHEAD: usize = 4;
 
@@ -194,7 +194,8 @@ fn read_items_ahead<E>(
 
 /// [`read_ahead`] for a CSV log past its header: one thread splits it into chunks of rows
 /// ([`Rows`]), two parse alternate chunks, and `each` takes them back in turn, so in order.
-/// The 200,000-sample log of the benchmarks: 118 → 104 ms for `detect` on two cores.
+/// The 200,000-sample log of the benchmarks: 118-119 → 98-105 ms for `detect` on two cores
+/// (with two chunks a channel instead of four: 104-110 ms).
 fn read_csv_ahead<E>(
     mut reader: Reader<Box<dyn BufRead + Send>>,
     first: Rows,
@@ -202,10 +203,10 @@ fn read_csv_ahead<E>(
 ) -> Result<(), E> {
     use std::sync::mpsc::sync_channel;
     std::thread::scope(|scope| {
-        let (rows_to_0, rows_of_0) = sync_channel::<Rows>(CHUNKS_AHEAD / 2);
-        let (rows_to_1, rows_of_1) = sync_channel::<Rows>(CHUNKS_AHEAD / 2);
-        let (parsed_by_0, from_0) = sync_channel(CHUNKS_AHEAD / 2);
-        let (parsed_by_1, from_1) = sync_channel(CHUNKS_AHEAD / 2);
+        let (rows_to_0, rows_of_0) = sync_channel::<Rows>(CHUNKS_AHEAD);
+        let (rows_to_1, rows_of_1) = sync_channel::<Rows>(CHUNKS_AHEAD);
+        let (parsed_by_0, from_0) = sync_channel(CHUNKS_AHEAD);
+        let (parsed_by_1, from_1) = sync_channel(CHUNKS_AHEAD);
         scope.spawn(move || {
             let mut next = Some(first);
             for k in 0.. {
