@@ -203,21 +203,20 @@ fn read_csv_ahead<E>(
 ) -> Result<(), E> {
     use std::sync::mpsc::sync_channel;
     std::thread::scope(|scope| {
-        let (rows_to_0, rows_of_0) = sync_channel::<Rows>(CHUNKS_AHEAD);
-        let (rows_to_1, rows_of_1) = sync_channel::<Rows>(CHUNKS_AHEAD);
-        let (parsed_by_0, from_0) = sync_channel(CHUNKS_AHEAD);
-        let (parsed_by_1, from_1) = sync_channel(CHUNKS_AHEAD);
+        let [(rows_to_0, rows_of_0), (rows_to_1, rows_of_1)] =
+            [(); 2].map(|()| sync_channel::<Rows>(CHUNKS_AHEAD));
+        let [(parsed_by_0, from_0), (parsed_by_1, from_1)] =
+            [(); 2].map(|()| sync_channel(CHUNKS_AHEAD));
         scope.spawn(move || {
-            let mut next = Some(first);
-            for k in 0.. {
-                let Some(rows) = next.take() else { return };
+            let rows_to = [rows_to_0, rows_to_1];
+            let chunks =
+                std::iter::once(first).chain(std::iter::from_fn(|| reader.rows(CHUNK_SAMPLES)));
+            for (k, rows) in chunks.enumerate() {
                 let failed = rows.failed();
-                let to = if k % 2 == 0 { &rows_to_0 } else { &rows_to_1 };
                 // A closed channel: the consumer stopped, on an error of its own.
-                if to.send(rows).is_err() || failed {
+                if rows_to[k % 2].send(rows).is_err() || failed {
                     return;
                 }
-                next = reader.rows(CHUNK_SAMPLES);
             }
         });
         for (rows, parsed) in [(rows_of_0, parsed_by_0), (rows_of_1, parsed_by_1)] {
@@ -229,9 +228,9 @@ fn read_csv_ahead<E>(
                 }
             });
         }
+        let from = [from_0, from_1];
         for k in 0.. {
-            let from = if k % 2 == 0 { &from_0 } else { &from_1 };
-            let Ok(chunk) = from.recv() else { break };
+            let Ok(chunk) = from[k % 2].recv() else { break };
             for (item, line) in chunk {
                 let failed = item.is_err();
                 each(item, At::Line(line))?;
