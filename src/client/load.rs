@@ -77,6 +77,36 @@ pub struct Percentiles {
     pub count: usize,
 }
 
+/// The acks of one second of the run, by the send of the newest frame each answers: a tail
+/// that a start-up transient or a slow spell of the machine leaves shows in its seconds.
+#[derive(Debug, Clone, Serialize)]
+pub struct SecondLatency {
+    /// Whole seconds since the streaming started.
+    pub second: u32,
+    /// The acks of frames sent in that second.
+    #[serde(flatten)]
+    pub latency: Percentiles,
+}
+
+impl SecondLatency {
+    /// `(second, latency s)` pairs grouped by second, in time order.
+    fn of(pairs: &[(u32, f64)]) -> Vec<Self> {
+        let mut seconds: Vec<Vec<f64>> = Vec::new();
+        for &(second, latency) in pairs {
+            let k = second as usize;
+            if seconds.len() <= k {
+                seconds.resize_with(k + 1, Vec::new);
+            }
+            seconds[k].push(latency);
+        }
+        seconds
+            .into_iter()
+            .zip(0..)
+            .filter_map(|(v, second)| Percentiles::of(v).map(|latency| Self { second, latency }))
+            .collect()
+    }
+}
+
 impl Percentiles {
     fn of(mut v: Vec<f64>) -> Option<Self> {
         if v.is_empty() {
@@ -124,6 +154,8 @@ pub struct LoadReport {
     pub samples_processed: u64,
     /// Send → acknowledgement, per ack: from the send of the newest frame it answers.
     pub latency: Option<Percentiles>,
+    /// [`Self::latency`] second by second.
+    pub latency_by_second: Vec<SecondLatency>,
     /// Fault onset (the send of the frame that carries it) → the alarm on the stream.
     pub fault_to_alarm: Option<Percentiles>,
     /// Vehicles that carried a fault.
@@ -139,6 +171,13 @@ pub struct LoadReport {
 }
 
 impl LoadReport {
+    /// The second whose acks had the highest p99.
+    pub fn worst_second(&self) -> Option<&SecondLatency> {
+        self.latency_by_second
+            .iter()
+            .max_by(|a, b| a.latency.p99_ms.total_cmp(&b.latency.p99_ms))
+    }
+
     /// The report as a Markdown table.
     pub fn table(&self) -> String {
         let lat = |p: &Option<Percentiles>| match p {
@@ -156,6 +195,7 @@ impl LoadReport {
              | sent | {:.0} samples/s ({} samples) |\n\
              | processed | {:.0} samples/s ({} samples) |\n\
              | send → processed | {} |\n\
+             | the second of the highest p99 | {} |\n\
              | fault onset → alarm | {} ({} of {} faults) |\n\
              | errors | {}{} |\n\
              | moved to another server | {} |\n",
@@ -172,6 +212,9 @@ impl LoadReport {
             self.processed_samples_per_s,
             self.samples_processed,
             lat(&self.latency),
+            self.worst_second()
+                .map(|s| format!("second {}: {}", s.second, lat(&Some(s.latency.clone()))))
+                .unwrap_or_else(|| "-".into()),
             lat(&self.fault_to_alarm),
             self.alarms_received,
             self.faults_injected,
@@ -408,7 +451,8 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
             let mut on_ack = |ack: Ack, waiting: &mut VecDeque<Instant>| {
                 let answered = waiting.drain(..ack.frames.min(waiting.len())).next_back();
                 if let Some(sent_at) = answered {
-                    lat.push(sent_at.elapsed().as_secs_f64());
+                    let second = sent_at.saturating_duration_since(start).as_secs();
+                    lat.push((second as u32, sent_at.elapsed().as_secs_f64()));
                 }
                 totals.processed.fetch_add(ack.accepted as u64, Relaxed);
                 if ack.rejected_count > 0 {
@@ -507,7 +551,7 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
             (lat, Some(ws))
         }));
     }
-    let mut latencies = Vec::new();
+    let mut latencies: Vec<(u32, f64)> = Vec::new();
     let mut open = Vec::with_capacity(o.vehicles);
     for t in tasks {
         if let Ok((l, ws)) = t.await {
@@ -553,7 +597,8 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
         processed_samples_per_s: processed as f64 / elapsed,
         samples_sent: sent,
         samples_processed: processed,
-        latency: Percentiles::of(latencies),
+        latency_by_second: SecondLatency::of(&latencies),
+        latency: Percentiles::of(latencies.into_iter().map(|(_, l)| l).collect()),
         alarms_received: alarm_lat.len(),
         fault_to_alarm: Percentiles::of(alarm_lat),
         faults_injected,
@@ -570,6 +615,26 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn latencies_are_grouped_by_the_second_of_their_send() {
+        // Seconds 0 and 2 have acks, in any order; second 1 has none and is left out.
+        let pairs = [(2, 0.010), (0, 0.001), (2, 0.030), (0, 0.003), (2, 0.020)];
+        let seconds = SecondLatency::of(&pairs);
+        let got: Vec<_> = seconds
+            .iter()
+            .map(|s| {
+                (
+                    s.second,
+                    s.latency.count,
+                    s.latency.p50_ms,
+                    s.latency.max_ms,
+                )
+            })
+            .collect();
+        assert_eq!(got, [(0, 2, 3.0, 3.0), (2, 3, 20.0, 30.0)]);
+        assert!(SecondLatency::of(&[]).is_empty());
+    }
 
     #[test]
     fn the_formation_is_a_square_grid_one_vehicle_a_point() {

@@ -82,6 +82,21 @@ async fn load_generator_counts_add_up(db: Database) {
             r.latency.as_ref().unwrap().count,
             6 * 80 / ack_every as usize
         );
+        // Every ack in one of the run's 8 seconds, by the send of the frame it answers.
+        let seconds = &r.latency_by_second;
+        assert_eq!(
+            seconds.iter().map(|s| s.latency.count).sum::<usize>(),
+            6 * 80 / ack_every as usize
+        );
+        assert!(seconds.windows(2).all(|w| w[0].second < w[1].second));
+        assert!(seconds.last().unwrap().second < 8, "{seconds:?}");
+        let worst = r.worst_second().unwrap();
+        assert!(
+            seconds
+                .iter()
+                .all(|s| s.latency.p99_ms <= worst.latency.p99_ms)
+        );
+        assert!(r.table().contains(&format!("second {}:", worst.second)));
     }
     s.stop().await;
 }
