@@ -15,7 +15,7 @@ use super::socket::{self, Received};
 use super::vehicles::VehicleId;
 use crate::dynamics::Sample;
 use crate::server::cluster::{Cluster, PublishError};
-use crate::server::deadline;
+use crate::server::deadline::{self, IdleWait};
 use crate::server::fleet::{Refused, VehicleHandle};
 use crate::server::poll_on_wake::PollOnWake;
 use crate::wire::{self, Ack, Parsed, VehicleMessage};
@@ -31,7 +31,6 @@ use axum::response::Response;
 use serde::Deserialize;
 use std::sync::Arc;
 use std::sync::atomic::Ordering::Relaxed;
-use std::time::Duration;
 use tokio::sync::OwnedSemaphorePermit;
 
 /// A frame of the vehicle stream, as it arrived.
@@ -88,7 +87,8 @@ pub fn encode_ack(ack: Ack) -> String {
 pub struct StreamOptions {
     /// Ack every N frames instead of every frame (1 to 100, default 1). The ack then counts
     /// the N frames (`frames`); a frame with a refusal is acked at once, ending its group,
-    /// and frames left unacknowledged are acked once none has followed for 200 ms. Fewer
+    /// and frames left unacknowledged are acked once none has followed for 200 ms, or for twice
+    /// the stream's last interval between frames when that is longer (at most 1 s). Fewer
     /// acks cost the server (and the vehicle) fewer socket writes and wake-ups; the resume
     /// point (`hello.last_t`) is exact either way.
     #[param(minimum = 1, maximum = 100)]
@@ -97,8 +97,6 @@ pub struct StreamOptions {
 
 /// The most frames one ack answers.
 pub const MAX_ACK_EVERY: u32 = 100;
-/// Frames left unacknowledged are acked once no frame has followed for this long.
-pub const ACK_DELAY: Duration = Duration::from_millis(200);
 
 /// Not an `async fn`, which would keep `p` twice in every vehicle stream's task.
 #[allow(clippy::manual_async_fn)]
@@ -288,12 +286,12 @@ fn ingest_loop(
         let ended = claim.cancelled();
         tokio::pin!(ended);
         let mut ended = PollOnWake::new(ended);
-        // The frames processed and not yet acknowledged (with `ack_every` > 1), and when the
-        // last of them arrived. The timer is set when a group starts and moved on only when
-        // it fires early: resetting it for every frame was a timer-wheel update a frame.
+        // The frames processed and not yet acknowledged (with `ack_every` > 1), and how long
+        // they wait for more. The timer is set when a group starts and moved on only when it
+        // fires early: resetting it for every frame was a timer-wheel update a frame.
         let mut pending: Option<Ack> = None;
-        let mut last_frame = tokio::time::Instant::now();
-        let flush = tokio::time::sleep(ACK_DELAY);
+        let mut idle = IdleWait::new();
+        let flush = tokio::time::sleep(IdleWait::BASE);
         tokio::pin!(flush);
         loop {
             // In this order: the end of the stream first, then a frame that has come, and the
@@ -313,7 +311,7 @@ fn ingest_loop(
                 }
                 m = socket.recv() => m,
                 () = &mut flush, if pending.is_some() => {
-                    if !deadline::passed_or_rearm(flush.as_mut(), last_frame + ACK_DELAY) {
+                    if !deadline::passed_or_rearm(flush.as_mut(), idle.due()) {
                         continue;
                     }
                     if let Some(ack) = pending.take()
@@ -354,6 +352,9 @@ fn ingest_loop(
                     return;
                 }
             };
+            if ack_every > 1 {
+                idle.frame(tokio::time::Instant::now());
+            }
             let refused = ack.rejected_count > 0;
             let group = match pending.take() {
                 Some(mut group) => {
@@ -363,9 +364,8 @@ fn ingest_loop(
                 None => ack,
             };
             if group.frames < ack_every && !refused {
-                last_frame = tokio::time::Instant::now();
                 if group.frames == 1 {
-                    flush.as_mut().reset(last_frame + ACK_DELAY);
+                    flush.as_mut().reset(idle.due());
                 }
                 pending = Some(group);
                 continue;

@@ -1,8 +1,9 @@
 //! Timers for "nothing has happened for a while" (an idle ack, a stale vehicle): set once, and
 //! moved on only when they fire early, instead of reset on every event, which is a timer-wheel
-//! update per frame.
+//! update per frame; and how long "a while" is for a stream's idle ack ([`IdleWait`]).
 
 use std::pin::Pin;
+use std::time::Duration;
 use tokio::time::{Instant, Sleep};
 
 /// Called when `timer` has fired: whether `due` (the last event plus the wait) has passed. If
@@ -16,10 +17,75 @@ pub fn passed_or_rearm(timer: Pin<&mut Sleep>, due: Instant) -> bool {
     }
 }
 
+/// How long a stream waits after its last frame before it acks the frames still pending: a
+/// base wait, or twice the interval between its last two frames when that is longer, up to a
+/// cap. With the base alone, a vehicle whose frames come about as far apart as the base wait
+/// (20-sample frames at 100 Hz: 200 ms) would have the idle ack fire between two frames of
+/// steady streaming, every group split and each split ack reported an interval late.
+#[derive(Debug, Clone, Copy)]
+pub struct IdleWait {
+    last: Option<Instant>,
+    wait: Duration,
+}
+
+impl IdleWait {
+    /// The shortest wait.
+    pub const BASE: Duration = Duration::from_millis(200);
+    /// The longest.
+    pub const MAX: Duration = Duration::from_secs(1);
+
+    /// No frame yet: the base wait.
+    pub fn new() -> Self {
+        Self {
+            last: None,
+            wait: Self::BASE,
+        }
+    }
+
+    /// A frame arrived at `now`.
+    pub fn frame(&mut self, now: Instant) {
+        if let Some(prev) = self.last {
+            self.wait = (2 * now.saturating_duration_since(prev)).clamp(Self::BASE, Self::MAX);
+        }
+        self.last = Some(now);
+    }
+
+    /// When the pending frames are acked if no frame follows the last (now, before any).
+    pub fn due(&self) -> Instant {
+        self.last.map_or_else(Instant::now, |t| t + self.wait)
+    }
+}
+
+impl Default for IdleWait {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::time::Duration;
+
+    #[test]
+    fn the_idle_wait_is_twice_the_last_interval_within_its_bounds() {
+        let t0 = Instant::now();
+        let ms = Duration::from_millis;
+        let mut w = IdleWait::new();
+        w.frame(t0);
+        assert_eq!(w.due(), t0 + IdleWait::BASE, "one frame: the base wait");
+        // Frames 10 ms apart: still the base wait.
+        w.frame(t0 + ms(10));
+        assert_eq!(w.due(), t0 + ms(10) + IdleWait::BASE);
+        // 300 ms apart: 600 ms.
+        w.frame(t0 + ms(310));
+        assert_eq!(w.due(), t0 + ms(310) + ms(600));
+        // 5 s apart: the cap.
+        w.frame(t0 + ms(5310));
+        assert_eq!(w.due(), t0 + ms(5310) + IdleWait::MAX);
+        // Faster again: down with the next interval.
+        w.frame(t0 + ms(5320));
+        assert_eq!(w.due(), t0 + ms(5320) + IdleWait::BASE);
+    }
 
     #[tokio::test]
     async fn an_early_timer_moves_on_and_a_late_one_passes() {

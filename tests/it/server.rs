@@ -15,6 +15,7 @@ ugv_fdi::on_both_backends!(
     a_stalled_subscriber_stalls_nothing,
     reconnect_resumes_without_loss_or_duplicates,
     acks_every_n_frames_count_every_sample_and_resume_exactly,
+    frames_as_far_apart_as_the_idle_wait_are_acked_in_whole_groups,
     alarm_history_pages_with_a_cursor,
 );
 
@@ -806,6 +807,34 @@ async fn acks_every_n_frames_count_every_sample_and_resume_exactly(db: Database)
     let v = get_json(&s, "/vehicles/ugv1").await;
     assert_eq!(v["samples_processed"], 18 * 10 - 1);
     assert_eq!(v["samples_rejected"], 1);
+    s.stop().await;
+}
+
+/// Frames 300 ms apart with `?ack_every=3` (one frame in 300 ms of 100 Hz samples is 30 samples;
+/// 20-sample frames are 200 ms apart): the idle ack waits twice the stream's interval, not the
+/// base 200 ms, so steady streaming is acked in groups of three, not frame by frame an interval
+/// late. Only the first frame, before any interval is known, may be acked alone.
+async fn frames_as_far_apart_as_the_idle_wait_are_acked_in_whole_groups(db: Database) {
+    let s = TestServer::start(config(&db)).await;
+    let token = register(&s, "ugv1", default_config()).await;
+    let run = faulted_run(8, 3.0);
+    let frames: Vec<&[ugv_fdi::dynamics::Sample]> = run.chunks(20).take(7).collect();
+    let mut ws = VehicleStream::connect_acking(&s.url, "ugv1", &token, true, 3)
+        .await
+        .unwrap();
+    for f in &frames {
+        let frame = WsMessage::Binary(ugv_fdi::wire::encode_binary(f).into());
+        ws.push_raw(frame).await.unwrap();
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+    let acks = acks_for(&mut ws, 7).await;
+    let groups: Vec<usize> = acks.iter().map(|a| a.frames).collect();
+    assert_eq!(groups.iter().sum::<usize>(), 7);
+    assert!(
+        groups.iter().filter(|g| **g == 3).count() >= 2,
+        "groups of {groups:?} frames"
+    );
+    assert_eq!(acks.last().unwrap().last_t, Some(frames[6][19].t));
     s.stop().await;
 }
 
