@@ -19,9 +19,12 @@ pub fn passed_or_rearm(timer: Pin<&mut Sleep>, due: Instant) -> bool {
 
 /// How long a stream waits after its last frame before it acks the frames still pending: a
 /// base wait, or twice the interval between its last two frames when that is longer, up to a
-/// cap. With the base alone, a vehicle whose frames come about as far apart as the base wait
-/// (20-sample frames at 100 Hz: 200 ms) would have the idle ack fire between two frames of
-/// steady streaming, every group split and each split ack reported an interval late.
+/// cap; the cap after the first frame, whose interval is not known yet. With the base alone, a
+/// vehicle whose frames come about as far apart as the base wait (20-sample frames at 100 Hz:
+/// 200 ms) would have the idle ack fire between two frames of steady streaming, every group
+/// split and each split ack reported an interval late; and at the base after the first frame,
+/// half of 10,000 such vehicles had their first frame acked alone, 200 ms late, which was the
+/// run's p99.
 #[derive(Debug, Clone, Copy)]
 pub struct IdleWait {
     last: Option<Instant>,
@@ -34,11 +37,11 @@ impl IdleWait {
     /// The longest.
     pub const MAX: Duration = Duration::from_secs(1);
 
-    /// No frame yet: the base wait.
+    /// No frame yet.
     pub fn new() -> Self {
         Self {
             last: None,
-            wait: Self::BASE,
+            wait: Self::MAX,
         }
     }
 
@@ -72,7 +75,7 @@ mod tests {
         let ms = Duration::from_millis;
         let mut w = IdleWait::new();
         w.frame(t0);
-        assert_eq!(w.due(), t0 + IdleWait::BASE, "one frame: the base wait");
+        assert_eq!(w.due(), t0 + IdleWait::MAX, "one frame: the cap");
         // Frames 10 ms apart: still the base wait.
         w.frame(t0 + ms(10));
         assert_eq!(w.due(), t0 + ms(10) + IdleWait::BASE);

@@ -813,7 +813,8 @@ async fn acks_every_n_frames_count_every_sample_and_resume_exactly(db: Database)
 /// Frames 300 ms apart with `?ack_every=3` (one frame in 300 ms of 100 Hz samples is 30 samples;
 /// 20-sample frames are 200 ms apart): the idle ack waits twice the stream's interval, not the
 /// base 200 ms, so steady streaming is acked in groups of three, not frame by frame an interval
-/// late. Only the first frame, before any interval is known, may be acked alone.
+/// late; the first frame, before any interval is known, waits up to 1 s. The last one is acked
+/// alone once nothing has followed it.
 async fn frames_as_far_apart_as_the_idle_wait_are_acked_in_whole_groups(db: Database) {
     let s = TestServer::start(config(&db)).await;
     let token = register(&s, "ugv1", default_config()).await;
@@ -829,11 +830,7 @@ async fn frames_as_far_apart_as_the_idle_wait_are_acked_in_whole_groups(db: Data
     }
     let acks = acks_for(&mut ws, 7).await;
     let groups: Vec<usize> = acks.iter().map(|a| a.frames).collect();
-    assert_eq!(groups.iter().sum::<usize>(), 7);
-    assert!(
-        groups.iter().filter(|g| **g == 3).count() >= 2,
-        "groups of {groups:?} frames"
-    );
+    assert_eq!(groups, [3, 3, 1], "groups of {groups:?} frames");
     assert_eq!(acks.last().unwrap().last_t, Some(frames[6][19].t));
     s.stop().await;
 }
