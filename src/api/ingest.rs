@@ -89,9 +89,8 @@ pub struct StreamOptions {
     /// the N frames (`frames`); a frame with a refusal is acked at once, ending its group,
     /// and frames left unacknowledged are acked once none has followed for 200 ms, or for twice
     /// the stream's last interval between frames when that is longer (at most 1 s; 1 s after
-    /// the stream's first frame). Fewer
-    /// acks cost the server (and the vehicle) fewer socket writes and wake-ups; the resume
-    /// point (`hello.last_t`) is exact either way.
+    /// the stream's first frame). Fewer acks cost the server (and the vehicle) fewer socket
+    /// writes and wake-ups; the resume point (`hello.last_t`) is exact either way.
     #[param(minimum = 1, maximum = 100)]
     ack_every: Option<u32>,
 }
