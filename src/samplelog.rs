@@ -211,11 +211,13 @@ impl<R: BufRead> Iterator for Reader<R> {
 /// [`Reader`] would have given for them.
 pub struct Rows {
     bytes: Vec<u8>,
-    /// Each line's end in `bytes`, and its 1-based number.
-    lines: Vec<(usize, usize)>,
+    /// Each line's end in `bytes`.
+    ends: Vec<usize>,
+    /// The 1-based number of the first line; the others follow it.
+    first_line: usize,
     torque: TorqueMeaning,
-    /// The read error that ended the chunk, and the number of the last line read before it.
-    failed: Option<(std::io::Error, usize)>,
+    /// The read error that ended the chunk, after its lines.
+    failed: Option<std::io::Error>,
 }
 
 impl Rows {
@@ -226,9 +228,9 @@ impl Rows {
 
     /// Each non-blank row's sample or error, with its line; a read error last.
     pub fn parse(self) -> Vec<(Result<Sample, LogError>, usize)> {
-        let mut out = Vec::with_capacity(self.lines.len() + 1);
+        let mut out = Vec::with_capacity(self.ends.len() + 1);
         let mut start = 0;
-        for &(end, line) in &self.lines {
+        for (&end, line) in self.ends.iter().zip(self.first_line..) {
             let text = self.bytes[start..end].trim_ascii();
             start = end;
             if text.is_empty() {
@@ -238,8 +240,9 @@ impl Rows {
                 .map_err(|problem| LogError::Line { line, problem });
             out.push((row, line));
         }
-        if let Some((e, line)) = self.failed {
-            out.push((Err(LogError::Io(e)), line));
+        if let Some(e) = self.failed {
+            // Where the reader stood: at the last line read.
+            out.push((Err(LogError::Io(e)), self.first_line + self.ends.len() - 1));
         }
         out
     }
@@ -254,24 +257,25 @@ impl<R: BufRead> Reader<R> {
         }
         let mut rows = Rows {
             bytes: Vec::with_capacity(n * 192),
-            lines: Vec::with_capacity(n),
+            ends: Vec::with_capacity(n),
+            first_line: self.line + 1,
             torque: self.torque.unwrap_or_default(),
             failed: None,
         };
-        while rows.lines.len() < n {
+        while rows.ends.len() < n {
             match self.input.read_until(b'\n', &mut rows.bytes) {
                 Ok(0) => break,
                 Ok(_) => {
                     self.line += 1;
-                    rows.lines.push((rows.bytes.len(), self.line));
+                    rows.ends.push(rows.bytes.len());
                 }
                 Err(e) => {
-                    rows.failed = Some((e, self.line));
+                    rows.failed = Some(e);
                     break;
                 }
             }
         }
-        (!rows.lines.is_empty() || rows.failed.is_some()).then_some(rows)
+        (!rows.ends.is_empty() || rows.failed.is_some()).then_some(rows)
     }
 }
 

@@ -180,7 +180,7 @@ impl LoadReport {
 
     /// The report as a Markdown table.
     pub fn table(&self) -> String {
-        let lat = |p: &Option<Percentiles>| match p {
+        let lat = |p: Option<&Percentiles>| match p {
             Some(p) => format!(
                 "p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms (n = {})",
                 p.p50_ms, p.p99_ms, p.max_ms, p.count
@@ -211,11 +211,11 @@ impl LoadReport {
             self.samples_sent,
             self.processed_samples_per_s,
             self.samples_processed,
-            lat(&self.latency),
+            lat(self.latency.as_ref()),
             self.worst_second()
-                .map(|s| format!("second {}: {}", s.second, lat(&Some(s.latency.clone()))))
+                .map(|s| format!("second {}: {}", s.second, lat(Some(&s.latency))))
                 .unwrap_or_else(|| "-".into()),
-            lat(&self.fault_to_alarm),
+            lat(self.fault_to_alarm.as_ref()),
             self.alarms_received,
             self.faults_injected,
             self.errors,
