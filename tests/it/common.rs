@@ -101,7 +101,8 @@ pub fn http() -> reqwest::Client {
     reqwest::Client::new()
 }
 
-/// Posts samples to a vehicle's batch endpoint, 500 at a time; each batch must be accepted.
+/// Posts samples to a vehicle's batch endpoint, 500 at a time; every sample of each batch
+/// must be accepted.
 pub async fn post_samples(s: &TestServer, id: &str, token: &str, samples: &[Sample]) {
     for chunk in samples.chunks(500) {
         let r = http()
@@ -111,7 +112,10 @@ pub async fn post_samples(s: &TestServer, id: &str, token: &str, samples: &[Samp
             .send()
             .await
             .unwrap();
-        assert_eq!(r.status(), 200, "{}", r.text().await.unwrap());
+        let status = r.status();
+        let body: serde_json::Value = r.json().await.unwrap();
+        assert_eq!(status, 200, "{body}");
+        assert_eq!(body["accepted"], chunk.len(), "{body}");
     }
 }
 

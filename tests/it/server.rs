@@ -97,18 +97,7 @@ async fn stream_raise_ack_clear_and_batches_agree(db: Database) {
 
     // The same run as HTTP batches.
     let token2 = register(&s, "ugv2", default_config()).await;
-    for chunk in run.chunks(400) {
-        let r = http()
-            .post(s.api("/vehicles/ugv2/samples"))
-            .bearer_auth(&token2)
-            .json(&chunk)
-            .send()
-            .await
-            .unwrap();
-        assert_eq!(r.status(), 200);
-        let b: Value = r.json().await.unwrap();
-        assert_eq!(b["accepted"], chunk.len());
-    }
+    post_samples(&s, "ugv2", &token2, &run).await;
     eventually("ugv2's alarm to clear", || async {
         let a = alarms_of(&s, "ugv2").await;
         a.len() == 1 && a[0]["status"] == "CLEARED_UNACK"
@@ -160,16 +149,7 @@ async fn restart_keeps_vehicles_and_alarms_and_replays_since_seq(db: Database) {
 
     // The old device token still works; new alarms while no one listens.
     let run2 = faulted_run(3, 35.0);
-    for chunk in run2.chunks(500) {
-        let r = http()
-            .post(s.api("/vehicles/ugv1/samples"))
-            .bearer_auth(&t1)
-            .json(&chunk)
-            .send()
-            .await
-            .unwrap();
-        assert_eq!(r.status(), 200);
-    }
+    post_samples(&s, "ugv1", &t1, &run2).await;
     let _ = t2;
     eventually("the second run's alarm to clear", || async {
         let a = alarms_of(&s, "ugv1").await;
@@ -839,15 +819,9 @@ async fn alarm_history_pages_with_a_cursor(db: Database) {
     let s = TestServer::start(config(&db)).await;
     let run = faulted_run(6, 30.0);
     for k in 0..3 {
-        let token = register(&s, &format!("v{k}"), default_config()).await;
-        let r = http()
-            .post(s.api(&format!("/vehicles/v{k}/samples")))
-            .bearer_auth(&token)
-            .json(&run)
-            .send()
-            .await
-            .unwrap();
-        assert_eq!(r.status(), 200);
+        let id = format!("v{k}");
+        let token = register(&s, &id, default_config()).await;
+        post_samples(&s, &id, &token, &run).await;
     }
     eventually("three alarms", || async {
         get_json(&s, "/alarms?status=CLEARED").await["items"]
