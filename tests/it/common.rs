@@ -113,7 +113,7 @@ pub async fn post_samples(s: &TestServer, id: &str, token: &str, samples: &[Samp
             .await
             .unwrap();
         let status = r.status();
-        let body: serde_json::Value = r.json().await.unwrap();
+        let body: Value = r.json().await.unwrap();
         assert_eq!(status, 200, "{body}");
         assert_eq!(body["accepted"], chunk.len(), "{body}");
     }
