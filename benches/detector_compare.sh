@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # The detector's cost against an earlier commit, measured as issue 15 asks: `cargo bench
 # --bench detector` built at BASE (a worktree) and at the working tree, then run one after the
-# other, ROUNDS times: BASE with `--save-baseline before`, the working tree with `--baseline
-# before`. Prints each round's medians and their ratio, then the instructions a sample of both
+# other, ROUNDS times: BASE with `--save-baseline before`, the working tree with
+# `--baseline-lenient before`. Prints each round's medians and their ratio, then the instructions a sample of both
 # (`examples/push_profile` under callgrind, fixed and jittered), which do not depend on what
 # else the machine runs. Both builds are the math alone (`--no-default-features`).
 #
@@ -68,15 +68,15 @@ EOF
 done
 
 if command -v valgrind >/dev/null; then
-  echo "instructions a sample (push_profile, 60,001 samples twice): $base_rev, now"
+  echo "instructions a sample (push_profile, its figure-eight twice): $base_rev, now"
   for jitter in 0 0.2; do
     row="  jitter $jitter:"
     for name in base head; do
-      total=$(valgrind --tool=callgrind --callgrind-out-file="$work/cg" \
+      # One run: the profile's own line ("N samples, ...") and callgrind's total.
+      row+=" $(valgrind --tool=callgrind --callgrind-out-file="$work/cg" \
         --toggle-collect='*Detector*push*' "$work/$name.profile" "$jitter" 2 fixed 2>&1 |
-        awk '/refs:/ {gsub(",", "", $NF); print $NF}')
-      samples=$("$work/$name.profile" "$jitter" 1 fixed | awk '{print $1}')
-      row+=" $(( total / (2 * samples) ))"
+        awk '/ samples, / {n = $1} /refs:/ {gsub(",", "", $NF); i = $NF}
+             END {printf "%d", i / (2 * n)}')"
     done
     echo "$row"
   done
