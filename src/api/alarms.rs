@@ -227,9 +227,12 @@ pub async fn ack(
         by: b.by,
         comment: b.comment,
     });
-    let shutting_down = || ApiError::Unavailable("the server is shutting down".into());
-    state.alarms.send(req).await.map_err(|_| shutting_down())?;
-    let entries = match done.await.map_err(|_| shutting_down())? {
+    state
+        .alarms
+        .send(req)
+        .await
+        .map_err(|_| ApiError::shutting_down())?;
+    let entries = match done.await.map_err(|_| ApiError::shutting_down())? {
         Ok(entries) => entries,
         Err(e @ CommitError::Unavailable) => return Err(ApiError::Unavailable(e.to_string())),
         Err(e @ CommitError::Change(_)) => return Err(ApiError::internal(e)),
@@ -339,7 +342,7 @@ async fn subscriber(
                     alive = send(&state, &mut socket, message(&m)).await;
                 }
                 None => {
-                    socket::send_close(&mut socket, 1001, "server shutting down").await;
+                    socket::close_shutting_down(&mut socket).await;
                     break;
                 }
             },
@@ -350,7 +353,7 @@ async fn subscriber(
                 Received::Text(_) | Received::Binary(_) | Received::Handled => {}
             },
             _ = state.cancel.cancelled() => {
-                socket::send_close(&mut socket, 1001, "server shutting down").await;
+                socket::close_shutting_down(&mut socket).await;
                 break;
             }
         }

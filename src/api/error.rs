@@ -8,6 +8,9 @@ use crate::server::store::StoreError;
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 
+/// What a client hears when the server is going: a 503's detail, a 1001 close's reason.
+pub const SHUTTING_DOWN: &str = "server shutting down";
+
 /// Every way a request can fail, each with its status; the text is the problem's `detail`.
 #[derive(Debug, thiserror::Error)]
 pub enum ApiError {
@@ -41,6 +44,12 @@ pub enum ApiError {
 }
 
 impl ApiError {
+    /// The server is going: a request it can no longer serve (the client retries elsewhere,
+    /// or later).
+    pub fn shutting_down() -> Self {
+        ApiError::Unavailable(SHUTTING_DOWN.into())
+    }
+
     /// An internal error: its text is logged, the client sees a generic detail.
     pub fn internal(e: impl std::fmt::Display) -> Self {
         ApiError::Internal(e.to_string())

@@ -133,6 +133,11 @@ impl FromRequestParts<AppState> for Device {
         let t = presented(parts, &state.config.allowed_origins)?.ok_or_else(|| {
             ApiError::Unauthorized("this endpoint needs the vehicle's device token".into())
         })?;
+        if state.cancel.is_cancelled() {
+            // The fleet lets go of every vehicle at shutdown: past this point a vehicle would
+            // read its own token as invalid, and stop.
+            return Err(ApiError::shutting_down());
+        }
         // The token first: without a valid one, a registered id and an unknown one get the
         // same answer, so that ids cannot be enumerated.
         let h = hash_token(&t);
@@ -261,6 +266,27 @@ mod tests {
         assert_eq!(status, StatusCode::OK);
         assert_eq!(ack["accepted"], 1);
         s.shutdown().await;
+    }
+
+    #[tokio::test]
+    async fn a_device_at_shutdown_hears_that_the_server_is_going() {
+        let (s, _db) = server("extract-shutdown").await;
+        let token = register(&s, "ugv1").await;
+        // A request that comes once the fleet has let go of its vehicles, and before the
+        // shutdown is over (which waits for every handler, so for this state too).
+        let state = s.state();
+        let shutdown = tokio::spawn(s.shutdown());
+        while state.fleet.get("ugv1").is_some() {
+            tokio::task::yield_now().await;
+        }
+        let body = r#"[{"t": 0, "y": [0, 0, 0, 0], "tau": [0, 0, 0, 0]}]"#;
+        let post = request("POST", "/api/v1/vehicles/ugv1/samples", Some(&token), body);
+        let r = crate::api::app(state).oneshot(post).await.unwrap();
+        assert_eq!(r.status(), StatusCode::SERVICE_UNAVAILABLE);
+        let bytes = axum::body::to_bytes(r.into_body(), 1 << 20).await.unwrap();
+        let problem: Value = serde_json::from_slice(&bytes).unwrap();
+        assert_eq!(problem["detail"], "server shutting down", "{problem}");
+        shutdown.await.unwrap();
     }
 
     #[tokio::test]

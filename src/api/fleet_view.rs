@@ -401,7 +401,7 @@ pub async fn run(
         tokio::select! {
             changed = boards.changed() => {
                 if changed.is_err() {
-                    socket::send_close(&mut ws, 1001, "server shutting down").await;
+                    socket::close_shutting_down(&mut ws).await;
                     return;
                 }
                 let board = boards.borrow_and_update().clone();
@@ -426,7 +426,7 @@ pub async fn run(
                 Received::End => return,
             },
             _ = state.cancel.cancelled() => {
-                socket::send_close(&mut ws, 1001, "server shutting down").await;
+                socket::close_shutting_down(&mut ws).await;
                 return;
             }
         }

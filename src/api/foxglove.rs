@@ -424,7 +424,7 @@ async fn session(state: AppState, mut socket: WebSocket, _permit: OwnedSemaphore
                 }
                 Some(Item::Resync { .. }) => {}
                 None => {
-                    socket::send_close(&mut socket, 1001, "server shutting down").await;
+                    socket::close_shutting_down(&mut socket).await;
                     break;
                 }
             },
@@ -457,7 +457,7 @@ async fn session(state: AppState, mut socket: WebSocket, _permit: OwnedSemaphore
                 Received::End => break,
             },
             _ = state.cancel.cancelled() => {
-                socket::send_close(&mut socket, 1001, "server shutting down").await;
+                socket::close_shutting_down(&mut socket).await;
                 break;
             }
         }

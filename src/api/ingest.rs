@@ -9,7 +9,7 @@
 //! resume at `hello.last_t`).
 
 use super::AppState;
-use super::error::ApiError;
+use super::error::{ApiError, SHUTTING_DOWN};
 use super::extract::{AccessToken, Device};
 use super::socket::{self, Received};
 use super::vehicles::VehicleId;
@@ -54,6 +54,34 @@ pub enum FrameFailure {
     /// The cluster's stream did not take it (1011: reconnect, and resume at `hello.last_t`).
     #[error("{0}")]
     Unavailable(String),
+    /// The server is going (1001: reconnect, to another node in a cluster).
+    #[error("{SHUTTING_DOWN}")]
+    ShuttingDown,
+}
+
+impl FrameFailure {
+    /// At shutdown the fleet lets go of every vehicle, so a frame in flight finds its vehicle
+    /// gone as a deleted one is. The vehicle must hear that the server is going, or it stops
+    /// streaming a vehicle that still exists.
+    fn during(self, state: &AppState) -> Self {
+        match self {
+            FrameFailure::Refused(Refused::Gone(_)) if state.cancel.is_cancelled() => {
+                FrameFailure::ShuttingDown
+            }
+            f => f,
+        }
+    }
+}
+
+impl From<FrameFailure> for ApiError {
+    fn from(e: FrameFailure) -> Self {
+        match e {
+            FrameFailure::Refused(r) => ApiError::from(r),
+            FrameFailure::Invalid(e) => ApiError::BadRequest(e.to_string()),
+            FrameFailure::Unavailable(why) => ApiError::Unavailable(why),
+            FrameFailure::ShuttingDown => ApiError::shutting_down(),
+        }
+    }
 }
 
 impl From<PublishError> for FrameFailure {
@@ -174,7 +202,7 @@ async fn resume_point(state: &AppState, v: &VehicleHandle) -> Result<Option<f64>
         (status = 404, description = "the vehicle was deleted"),
         (status = 409, description = "the vehicle is out of service: its configuration cannot build a detector"),
         (status = 413, description = "body over the size limit"),
-        (status = 503, description = "a cluster node whose samples stream did not take the batch: nothing of it was accepted"),
+        (status = 503, description = "a cluster node whose samples stream did not take the batch, or a server shutting down: nothing of it was accepted"),
     )
 )]
 pub async fn post_samples(
@@ -184,16 +212,10 @@ pub async fn post_samples(
 ) -> Result<Json<Ack>, ApiError> {
     let parsed = wire::parse_json(&body?).map_err(|e| ApiError::BadRequest(e.to_string()))?;
     let ack = match &state.cluster {
-        Some(c) => answer_parsed(&state, c, &v, parsed)
-            .await
-            .map_err(|e| match e {
-                FrameFailure::Refused(r) => ApiError::from(r),
-                FrameFailure::Invalid(e) => ApiError::BadRequest(e.to_string()),
-                FrameFailure::Unavailable(why) => ApiError::Unavailable(why),
-            })?,
-        None => process(&v, parsed).await?,
+        Some(c) => answer_parsed(&state, c, &v, parsed).await,
+        None => process(&v, parsed).await.map_err(FrameFailure::from),
     };
-    Ok(Json(ack))
+    Ok(Json(ack.map_err(|e| e.during(&state))?))
 }
 
 /// The vehicle's sample stream (WebSocket). Text frames: a sample or an array of them; binary
@@ -302,7 +324,7 @@ fn ingest_loop(
                 biased;
                 () = &mut ended => {
                     let (code, reason) = if state.cancel.is_cancelled() {
-                        (1001, "server shutting down")
+                        (1001, SHUTTING_DOWN)
                     } else {
                         (1008, "replaced by a newer stream of this vehicle")
                     };
@@ -340,13 +362,14 @@ fn ingest_loop(
             let ack = match answered {
                 Ok(ack) => ack,
                 Err(failure) => {
-                    let (code, reason) = match failure {
+                    let (code, reason) = match failure.during(&state) {
                         FrameFailure::Invalid(e) => (1007, e.to_string()),
                         FrameFailure::Refused(Refused::Gone(_)) => (1008, "vehicle deleted".into()),
                         FrameFailure::Refused(e @ Refused::OutOfService { .. }) => {
                             (1008, e.to_string())
                         }
                         FrameFailure::Unavailable(why) => (1011, why),
+                        FrameFailure::ShuttingDown => (1001, SHUTTING_DOWN.into()),
                     };
                     Box::pin(end(&state, &mut socket, pending, code, &reason)).await;
                     return;
@@ -400,4 +423,59 @@ async fn send_ack(state: &AppState, socket: &mut WebSocket, ack: Ack) -> bool {
     socket::send(state, socket, Message::Text(encode_ack(ack).into()))
         .await
         .is_ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Frame, FrameFailure, answer};
+    use crate::server::fleet::Refused;
+    use crate::server::store::scratch::ScratchDatabase;
+    use crate::server::{Server, ServerConfig};
+    use axum::body::Body;
+    use axum::http::{Request, StatusCode, header};
+    use tower::ServiceExt;
+
+    const ADMIN: &str = "admin-secret";
+    const FRAME: &[u8] = br#"{"t": 0, "y": [0, 0, 0, 0], "tau": [0, 0, 0, 0]}"#;
+
+    #[tokio::test]
+    async fn a_frame_in_flight_at_shutdown_hears_that_the_server_is_going() {
+        let db = ScratchDatabase::sqlite("ingest-shutdown");
+        let mut cfg = ServerConfig {
+            db: db.database().clone(),
+            ..ServerConfig::default()
+        };
+        cfg.api.admin_token = Some(ADMIN.into());
+        let s = Server::open(&cfg).await.unwrap();
+        let state = s.state();
+        let put = Request::put("/api/v1/vehicles/ugv1")
+            .header(header::AUTHORIZATION, format!("Bearer {ADMIN}"))
+            .body(Body::from("{}"))
+            .unwrap();
+        let r = crate::api::app(state.clone()).oneshot(put).await.unwrap();
+        assert_eq!(r.status(), StatusCode::CREATED);
+        // The handle a stream holds from its start.
+        let v = state.fleet.get("ugv1").unwrap();
+        assert!(answer(&state, &v, Frame::Text(FRAME)).await.is_ok());
+        let gone = FrameFailure::Refused(Refused::Gone("ugv1".into()));
+        assert!(matches!(
+            gone.during(&state),
+            FrameFailure::Refused(Refused::Gone(_))
+        ));
+        let shutdown = tokio::spawn(s.shutdown());
+        while v.is_local() {
+            tokio::task::yield_now().await;
+        }
+        let failure = answer(&state, &v, Frame::Text(FRAME)).await.unwrap_err();
+        assert!(
+            matches!(failure, FrameFailure::Refused(Refused::Gone(_))),
+            "{failure}"
+        );
+        assert!(
+            matches!(failure.during(&state), FrameFailure::ShuttingDown),
+            "the stream closes with 1001, not as for a deleted vehicle"
+        );
+        drop((v, state));
+        shutdown.await.unwrap();
+    }
 }

@@ -7,6 +7,7 @@
 //! reach the socket within the send timeout, or the connection is dropped.
 
 use super::AppState;
+use super::error::SHUTTING_DOWN;
 use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
 use futures_util::SinkExt;
 use std::time::Duration;
@@ -48,6 +49,11 @@ pub fn close(code: u16, reason: &str) -> Message {
         code,
         reason: reason[..end].into(),
     }))
+}
+
+/// Closes with 1001 (going away): the server shuts down.
+pub async fn close_shutting_down(socket: &mut WebSocket) {
+    send_close(socket, 1001, SHUTTING_DOWN).await;
 }
 
 /// Sends a close frame if the peer takes it within a second; the caller then drops the socket.
