@@ -428,32 +428,16 @@ async fn send_ack(state: &AppState, socket: &mut WebSocket, ack: Ack) -> bool {
 #[cfg(test)]
 mod tests {
     use super::{Frame, FrameFailure, answer};
+    use crate::api::testing::{register, server};
     use crate::server::fleet::Refused;
-    use crate::server::store::scratch::ScratchDatabase;
-    use crate::server::{Server, ServerConfig};
-    use axum::body::Body;
-    use axum::http::{Request, StatusCode, header};
-    use tower::ServiceExt;
 
-    const ADMIN: &str = "admin-secret";
     const FRAME: &[u8] = br#"{"t": 0, "y": [0, 0, 0, 0], "tau": [0, 0, 0, 0]}"#;
 
     #[tokio::test]
     async fn a_frame_in_flight_at_shutdown_hears_that_the_server_is_going() {
-        let db = ScratchDatabase::sqlite("ingest-shutdown");
-        let mut cfg = ServerConfig {
-            db: db.database().clone(),
-            ..ServerConfig::default()
-        };
-        cfg.api.admin_token = Some(ADMIN.into());
-        let s = Server::open(&cfg).await.unwrap();
+        let (s, _db) = server("ingest-shutdown").await;
+        register(&s, "ugv1").await;
         let state = s.state();
-        let put = Request::put("/api/v1/vehicles/ugv1")
-            .header(header::AUTHORIZATION, format!("Bearer {ADMIN}"))
-            .body(Body::from("{}"))
-            .unwrap();
-        let r = crate::api::app(state.clone()).oneshot(put).await.unwrap();
-        assert_eq!(r.status(), StatusCode::CREATED);
         // The handle a stream holds from its start.
         let v = state.fleet.get("ugv1").unwrap();
         assert!(answer(&state, &v, Frame::Text(FRAME)).await.is_ok());

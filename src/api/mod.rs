@@ -13,6 +13,8 @@ mod ingest;
 mod meta;
 pub mod openapi;
 mod socket;
+#[cfg(test)]
+mod testing;
 mod vehicle_query;
 mod vehicles;
 
