@@ -21,13 +21,15 @@ cleanup() {
 trap cleanup EXIT
 git -C "$root" worktree add --detach "$work/base" "$base_rev" >/dev/null 2>&1
 
-# Builds the benchmark and the profiling example in DIR (one target directory for both trees,
-# so that the dependencies build once) and copies them to $work/NAME.bench and NAME.profile.
+# Builds the benchmark and the profiling example in DIR with the target directory TARGET, and
+# copies them to $work/NAME.bench and NAME.profile. Each tree has its own target directory:
+# in a shared one, cargo's copy of an example at release/examples/NAME is the last tree's to
+# build it, and a tree whose build is fresh would be measured with the other tree's binary.
 build() {
-  local dir=$1 name=$2
+  local dir=$1 name=$2 target=$3
   (
     cd "$dir"
-    CARGO_TARGET_DIR="$root/target" cargo bench --bench detector --no-default-features \
+    CARGO_TARGET_DIR="$target" cargo bench --bench detector --no-default-features \
       --no-run --message-format=json 2>/dev/null |
       python3 -c '
 import json, sys
@@ -35,14 +37,14 @@ for line in sys.stdin:
     m = json.loads(line)
     if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["name"] == "detector":
         print(m["executable"])' >"$work/$name.path"
-    CARGO_TARGET_DIR="$root/target" cargo build --release --example push_profile \
+    CARGO_TARGET_DIR="$target" cargo build --release --example push_profile \
       --no-default-features 2>/dev/null
   )
   cp "$(cat "$work/$name.path")" "$work/$name.bench"
-  cp "$root/target/release/examples/push_profile" "$work/$name.profile"
+  cp "$target/release/examples/push_profile" "$work/$name.profile"
 }
-build "$work/base" base
-build "$root" head
+build "$work/base" base "$work/target"
+build "$root" head "$root/target"
 
 export CRITERION_HOME="$work/criterion"
 for round in $(seq "$rounds"); do
