@@ -158,11 +158,9 @@ impl FromRequestParts<AppState> for Device {
 
 #[cfg(test)]
 mod tests {
-    use crate::api::testing::{ADMIN, call, register, request, server};
+    use crate::api::testing::{ADMIN, call, register, request, respond, server};
     use axum::body::Body;
     use axum::http::{Request, StatusCode, header};
-    use serde_json::Value;
-    use tower::ServiceExt;
 
     #[tokio::test]
     async fn operator_takes_only_the_admin_token() {
@@ -239,10 +237,8 @@ mod tests {
         }
         let body = r#"[{"t": 0, "y": [0, 0, 0, 0], "tau": [0, 0, 0, 0]}]"#;
         let post = request("POST", "/api/v1/vehicles/ugv1/samples", Some(&token), body);
-        let r = crate::api::app(state).oneshot(post).await.unwrap();
-        assert_eq!(r.status(), StatusCode::SERVICE_UNAVAILABLE);
-        let bytes = axum::body::to_bytes(r.into_body(), 1 << 20).await.unwrap();
-        let problem: Value = serde_json::from_slice(&bytes).unwrap();
+        let (status, problem) = respond(state, post).await;
+        assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE);
         assert_eq!(problem["detail"], "server shutting down", "{problem}");
         shutdown.await.unwrap();
     }

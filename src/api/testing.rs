@@ -1,6 +1,7 @@
 //! What the API's unit tests share: a server on a scratch database, requests through the
 //! router without a socket, and a registered vehicle.
 
+use crate::api::AppState;
 use crate::server::store::scratch::ScratchDatabase;
 use crate::server::{Server, ServerConfig};
 use axum::body::Body;
@@ -30,7 +31,12 @@ pub fn request(method: &str, uri: &str, token: Option<&str>, body: &str) -> Requ
 }
 
 pub async fn call(s: &Server, req: Request<Body>) -> (StatusCode, Value) {
-    let r = crate::api::app(s.state()).oneshot(req).await.unwrap();
+    respond(s.state(), req).await
+}
+
+/// [`call`] on a server's state alone: for a test whose server is already shutting down.
+pub async fn respond(state: AppState, req: Request<Body>) -> (StatusCode, Value) {
+    let r = crate::api::app(state).oneshot(req).await.unwrap();
     let status = r.status();
     let bytes = axum::body::to_bytes(r.into_body(), 1 << 20).await.unwrap();
     (
