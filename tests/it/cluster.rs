@@ -42,6 +42,32 @@ struct Node {
     child: tokio::process::Child,
     url: String,
     id: String,
+    log: crate::common::ProcessLog,
+}
+
+impl Node {
+    /// `/healthz`, asked as a supervisor's probe would: a request that fails is tried again
+    /// a few times, and then the failure comes with the node's last output (a node that
+    /// exited says why there).
+    async fn health(&self) -> Value {
+        let mut tries = 0;
+        loop {
+            match reqwest::get(format!("{}/healthz", self.url)).await {
+                Ok(r) => return r.json().await.unwrap(),
+                Err(e) if tries < 5 => {
+                    eprintln!("{}: /healthz: {e}; trying again", self.id);
+                    tries += 1;
+                    tokio::time::sleep(Duration::from_millis(200)).await;
+                }
+                Err(e) => panic!(
+                    "{} at {}: /healthz: {e:?}\nits last output:\n{}",
+                    self.id,
+                    self.url,
+                    self.log.tail()
+                ),
+            }
+        }
+    }
 }
 
 /// One cluster at a time: three nodes of one test already load two cores, and five clusters
@@ -90,7 +116,7 @@ impl Cluster {
         for _ in 0..n {
             c.add_node().await;
             if c.name.is_empty() {
-                let h = health(&c.live().next().unwrap().url).await;
+                let h = c.live().next().unwrap().health().await;
                 c.name = h["cluster"]["name"].as_str().unwrap().to_string();
                 assert!(c.name.starts_with("ugv-fdi-"), "{h}");
             }
@@ -115,8 +141,14 @@ impl Cluster {
         }
         args.extend(self.args.iter().map(String::as_str));
         let echo = Some((id.clone(), "cluster:"));
-        let (child, url) = crate::common::serve_process(&args, "ugv_fdi=info,warn", echo).await;
-        self.nodes.push(Some(Node { child, url, id }));
+        let (child, url, log) =
+            crate::common::serve_process(&args, "ugv_fdi=info,warn", echo).await;
+        self.nodes.push(Some(Node {
+            child,
+            url,
+            id,
+            log,
+        }));
         k
     }
 
@@ -181,7 +213,7 @@ impl Cluster {
             let mut owned = 0;
             let mut held = true;
             for n in self.live() {
-                let h = health(&n.url).await;
+                let h = n.health().await;
                 held &= h["cluster"]["leases_held"] == true;
                 owned += h["cluster"]["partitions_owned"].as_u64().unwrap_or(0);
             }
@@ -220,15 +252,6 @@ impl Cluster {
 }
 
 use crate::common::get_json_at as get;
-
-async fn health(base: &str) -> Value {
-    reqwest::get(format!("{base}/healthz"))
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap()
-}
 
 /// The paper's swarm at `speed`×, its vehicles round-robin over the nodes.
 fn swarm(
@@ -457,7 +480,7 @@ async fn nodes_joining_and_leaving_move_partitions_and_no_sample_is_lost_or_doub
     wait_for_time(&c, "ugv1", 30.0).await;
     let k = c.add_node().await;
     c.wait_until_settled().await;
-    let joined = health(&c.nodes[k].as_ref().unwrap().url).await;
+    let joined = c.nodes[k].as_ref().unwrap().health().await;
     assert!(
         joined["cluster"]["partitions_owned"].as_u64().unwrap() > 0,
         "{joined}"

@@ -213,15 +213,42 @@ where
     panic!("timed out waiting for {what}");
 }
 
+/// The last lines a server process wrote (stdout and stderr), to show when it misbehaves.
+#[derive(Clone, Default)]
+pub struct ProcessLog(std::sync::Arc<std::sync::Mutex<std::collections::VecDeque<String>>>);
+
+impl ProcessLog {
+    const KEPT: usize = 60;
+
+    fn push(&self, line: String) {
+        let mut lines = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        if lines.len() == Self::KEPT {
+            lines.pop_front();
+        }
+        lines.push_back(line);
+    }
+
+    /// The lines kept, oldest first, one a line.
+    pub fn tail(&self) -> String {
+        let lines = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        lines
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+}
+
 /// `ugv-fdi serve ARGS` in a process of its own (killed when dropped), with `RUST_LOG=log`;
-/// returns it and the URL it listens on, read from its log. The rest of its log is drained
-/// (or a full pipe would stall it); with `echo`, its warnings and errors and the lines
-/// holding `echo.1` go to stderr, prefixed with `echo.0`.
+/// returns it, the URL it listens on, read from its log, and the last lines of its output.
+/// The rest of its output is drained (or a full pipe would stall it); with `echo`, its
+/// warnings and errors, the lines holding `echo.1` and all of its stderr go to stderr,
+/// prefixed with `echo.0`.
 pub async fn serve_process(
     args: &[&str],
     log: &str,
     echo: Option<(String, &'static str)>,
-) -> (tokio::process::Child, String) {
+) -> (tokio::process::Child, String, ProcessLog) {
     use tokio::io::{AsyncBufReadExt, BufReader};
     let mut child = tokio::process::Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))
         .arg("serve")
@@ -229,30 +256,53 @@ pub async fn serve_process(
         .env("RUST_LOG", log)
         .env_remove("UGV_FDI_ADMIN_TOKEN")
         .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
         .kill_on_drop(true)
         .spawn()
         .unwrap();
+    let kept = ProcessLog::default();
+    let mut errors = BufReader::new(child.stderr.take().unwrap()).lines();
+    let (tag, also) = match echo {
+        Some((tag, also)) => (Some(tag), also),
+        None => (None, ""),
+    };
+    tokio::spawn({
+        let (kept, tag) = (kept.clone(), tag.clone());
+        async move {
+            while let Ok(Some(line)) = errors.next_line().await {
+                if let Some(tag) = &tag {
+                    eprintln!("[{tag}] {line}");
+                }
+                kept.push(format!("stderr: {line}"));
+            }
+        }
+    });
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
     let url = tokio::time::timeout(Duration::from_secs(30), async {
         while let Some(line) = lines.next_line().await.unwrap() {
+            kept.push(line.clone());
             if let Some(rest) = line.split("listening on ").nth(1) {
                 return rest.split_whitespace().next().unwrap().to_string();
             }
         }
-        panic!("the server ended before listening");
+        panic!("the server ended before listening:\n{}", kept.tail());
     })
     .await
     .expect("the server listens");
-    tokio::spawn(async move {
-        while let Ok(Some(line)) = lines.next_line().await {
-            if let Some((tag, also)) = &echo
-                && (line.contains("WARN") || line.contains("ERROR") || line.contains(also))
-            {
-                eprintln!("[{tag}] {line}");
+    tokio::spawn({
+        let kept = kept.clone();
+        async move {
+            while let Ok(Some(line)) = lines.next_line().await {
+                if let Some(tag) = &tag
+                    && (line.contains("WARN") || line.contains("ERROR") || line.contains(also))
+                {
+                    eprintln!("[{tag}] {line}");
+                }
+                kept.push(line);
             }
         }
     });
-    (child, url)
+    (child, url, kept)
 }
 
 /// An operator's GET of `path` under `/api/v1` of the server at `base`, as JSON.

@@ -43,7 +43,7 @@ impl Served {
         args.extend(["--admin-token", ADMIN, "--header-timeout", &header]);
         args.extend(["--send-timeout", "2"]);
         args.extend(extra);
-        let (child, url) =
+        let (child, url, _) =
             crate::common::serve_process(&args, "ugv_fdi::cli::serve=info,warn", None).await;
         let pid = child.id().unwrap();
         let addr = url.trim_start_matches("http://").parse().unwrap();

@@ -89,7 +89,13 @@ async fn load_generator_counts_add_up(db: Database) {
             6 * 80 / ack_every as usize
         );
         assert!(seconds.windows(2).all(|w| w[0].second < w[1].second));
-        assert!(seconds.last().unwrap().second < 8, "{seconds:?}");
+        // A frame is sent before the last ack, where the run's duration ends (a frame due
+        // in second 7 may go out in second 8 on a busy machine).
+        assert!(
+            f64::from(seconds.last().unwrap().second) <= r.duration_s,
+            "{seconds:?} in {} s",
+            r.duration_s
+        );
         let worst = r.worst_second().unwrap();
         assert!(
             seconds
