@@ -179,6 +179,59 @@ pub async fn register(
         .ok_or_else(|| DriveError::NoToken(id.to_string()))
 }
 
+/// How long the end of a drive waits for the alarms the vehicles' detectors hold to come on
+/// the alarm stream (a stalled database delays them).
+pub(super) const SETTLE_LIMIT: Duration = Duration::from_secs(30);
+
+/// The alarms the alarm stream says are active, vehicle by vehicle.
+#[derive(Debug, Default)]
+struct HeldAlarms(std::collections::HashMap<String, Vec<AlarmKind>>);
+
+impl HeldAlarms {
+    fn apply(&mut self, event: EventKind, vehicle: &str, kind: AlarmKind) {
+        let kinds = self.0.entry(vehicle.to_string()).or_default();
+        match event {
+            EventKind::Raised => kinds.push(kind),
+            EventKind::Cleared => kinds.retain(|k| *k != kind),
+            EventKind::Updated | EventKind::Acked => {}
+        }
+    }
+
+    fn holds(&self, vehicle: &str, kind: AlarmKind) -> bool {
+        self.0.get(vehicle).is_some_and(|k| k.contains(&kind))
+    }
+}
+
+/// The fault alarm the vehicle's detector holds, from its status; `None` when it holds none
+/// or the server does not say.
+pub(super) async fn held_by_detector(
+    http: &reqwest::Client,
+    server: &str,
+    admin: Option<&str>,
+    id: &str,
+) -> Option<AlarmKind> {
+    let mut r = http.get(format!("{server}/api/v1/vehicles/{id}"));
+    if let Some(t) = admin {
+        r = r.bearer_auth(t);
+    }
+    let status: serde_json::Value = r
+        .send()
+        .await
+        .ok()?
+        .error_for_status()
+        .ok()?
+        .json()
+        .await
+        .ok()?;
+    match status["state"].as_str()? {
+        "fault" => Some(AlarmKind::Actuator(
+            u8::try_from(status["isolated_actuator"].as_u64()?).ok()?,
+        )),
+        "unisolated" => Some(AlarmKind::Unisolated),
+        _ => None,
+    }
+}
+
 /// One vehicle's stream: where to, which samples, how fast.
 struct Streamer {
     /// Every server; the vehicle starts on `first` and moves to the next when one fails.
@@ -393,9 +446,11 @@ pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, Driv
         .await
         .map_err(DriveError::Alarms)?;
     let raised: Arc<Mutex<Vec<Alarm>>> = Arc::default();
+    let held: Arc<Mutex<HeldAlarms>> = Arc::default();
     let last_event = Arc::new(Mutex::new(Instant::now()));
     let collector = {
         let raised = raised.clone();
+        let held = held.clone();
         let last_event = last_event.clone();
         let names = names.clone();
         let on_alarm = opts.on_alarm;
@@ -427,6 +482,11 @@ pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, Driv
                 if let Some(f) = &on_alarm {
                     f(&m);
                 }
+                held.lock().unwrap_or_else(|e| e.into_inner()).apply(
+                    m.event,
+                    &m.alarm.vehicle,
+                    m.alarm.kind,
+                );
                 if m.event == EventKind::Raised {
                     raised
                         .lock()
@@ -489,7 +549,27 @@ pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, Driv
         collector.abort();
         return Err(e);
     }
-    // Alarms are committed, then published: wait until the stream has been quiet a moment.
+    // Alarms are committed, then published, after the acks of the samples that raised them.
+    // An alarm each vehicle's detector holds now is waited for until the stream brings it;
+    // then the stream must have been quiet a moment since the streaming ended, for alarms
+    // raised and cleared again near its end.
+    let settle_by = Instant::now() + SETTLE_LIMIT;
+    for name in &names {
+        while Instant::now() < settle_by {
+            let Some(kind) = held_by_detector(&http, &server, admin, name).await else {
+                break;
+            };
+            if held
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .holds(name, kind)
+            {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+    *last_event.lock().unwrap_or_else(|e| e.into_inner()) = Instant::now();
     loop {
         let quiet = last_event
             .lock()
@@ -536,5 +616,26 @@ fn judge(m: &Member, raised: &[Alarm]) -> Row {
         injected,
         verdict: Verdict::judge(&mine, fault, 2.0),
         raised: mine,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn held_alarms_follow_raises_and_clears_of_each_vehicle() {
+        let mut held = HeldAlarms::default();
+        let fault = AlarmKind::Actuator(3);
+        held.apply(EventKind::Raised, "ugv1", fault);
+        held.apply(EventKind::Raised, "ugv1", AlarmKind::Stale);
+        held.apply(EventKind::Acked, "ugv1", fault);
+        assert!(held.holds("ugv1", fault));
+        assert!(!held.holds("ugv1", AlarmKind::Actuator(2)));
+        assert!(!held.holds("ugv2", fault));
+        held.apply(EventKind::Cleared, "ugv1", AlarmKind::Stale);
+        assert!(held.holds("ugv1", fault));
+        held.apply(EventKind::Cleared, "ugv1", fault);
+        assert!(!held.holds("ugv1", fault));
     }
 }

@@ -569,8 +569,32 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
         let _ = c.await;
     }
     let close_s = closing.elapsed().as_secs_f64();
-    // Give the last alarms a moment to arrive.
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    // A vehicle whose fault went out but whose alarm has not come yet is waited for while
+    // its detector holds an alarm: alarms are committed, then published, after the acks.
+    let settle_by = Instant::now() + super::drive::SETTLE_LIMIT;
+    let unheard: Vec<String> = onsets
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .keys()
+        .cloned()
+        .collect();
+    for name in unheard {
+        let heard = || {
+            !onsets
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .contains_key(&name)
+        };
+        while !heard() && Instant::now() < settle_by {
+            if super::drive::held_by_detector(&http, &first, admin, &name)
+                .await
+                .is_none()
+            {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
     collector.abort();
     let faults_injected = if frames.onset_frame * o.batch < (o.duration * o.rate) as usize {
         faulty.iter().filter(|f| **f).count()

@@ -288,7 +288,7 @@ pub async fn serve_process(
         panic!("the server ended before listening:\n{}", kept.tail());
     })
     .await
-    .expect("the server listens");
+    .unwrap_or_else(|_| panic!("the server did not listen within 30 s:\n{}", kept.tail()));
     tokio::spawn({
         let kept = kept.clone();
         async move {

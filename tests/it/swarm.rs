@@ -3,6 +3,7 @@
 
 use crate::common::*;
 use serde_json::Value;
+use std::time::Duration;
 use ugv_fdi::client::drive::{self, Connection, Pace};
 use ugv_fdi::server::store::Database;
 use ugv_fdi::sim::formation;
@@ -50,6 +51,64 @@ async fn paper_swarm_raises_exactly_the_two_faults(db: Database) {
         got.sort();
         assert_eq!(got, vec![("ugv2".to_string(), 2), ("ugv5".to_string(), 3)]);
     }
+    s.stop().await;
+}
+
+/// PostgreSQL holds the alarm log back (its events table locked) while the swarm streams, and
+/// lets it go a while after every sample was processed: the drive waits for the alarms the
+/// detectors hold, where it would otherwise end on a stream that was quiet only because
+/// nothing could commit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_drive_waits_for_the_alarms_a_stalled_database_holds_back() {
+    use sqlx::Connection as _;
+    use ugv_fdi::server::store::{Backend, scratch::ScratchDatabase};
+    let Some(db) = ScratchDatabase::for_test(Backend::Postgres, "drive-held-back").await else {
+        return;
+    };
+    let Database::Postgres(url) = db.database() else {
+        unreachable!("a PostgreSQL scratch database")
+    };
+    let s = TestServer::start(config(db.database())).await;
+    // Answered once the server has opened (and migrated) the database.
+    get_json(&s, "/vehicles").await;
+    let mut lock = sqlx::PgConnection::connect(url).await.unwrap();
+    sqlx::query("BEGIN").execute(&mut lock).await.unwrap();
+    sqlx::query("LOCK TABLE alarm_events IN EXCLUSIVE MODE")
+        .execute(&mut lock)
+        .await
+        .unwrap();
+    let members = formation::paper_swarm(70.0, 11);
+    let names: Vec<String> = members.iter().map(|m| m.name.clone()).collect();
+    let release = {
+        let url = s.url.clone();
+        tokio::spawn(async move {
+            loop {
+                let mut done = 0;
+                for n in &names {
+                    let v = get_json_at(&url, &format!("/vehicles/{n}")).await;
+                    done += v["samples_processed"].as_u64().unwrap_or(0);
+                }
+                if done == 5 * 7001 {
+                    break;
+                }
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+            // Longer than the quiet moment a drive waits for at its end.
+            tokio::time::sleep(Duration::from_millis(1500)).await;
+            sqlx::query("COMMIT").execute(&mut lock).await.unwrap();
+        })
+    };
+    let conn = Connection {
+        servers: vec![s.url.clone()],
+        admin_token: Some(ADMIN.into()),
+        pace: Pace::AsFastAsPossible,
+        binary: true,
+        progress: false,
+        on_alarm: None,
+    };
+    let report = drive::run(conn, members).await.unwrap();
+    release.await.unwrap();
+    assert!(report.agree(), "{}", report.table());
     s.stop().await;
 }
 
