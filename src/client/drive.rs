@@ -9,6 +9,7 @@ use crate::dynamics::{FaultProfile, Sample};
 use crate::sim::evaluate::Verdict;
 use crate::sim::formation::Member;
 use crate::wire::{Rejection, VehicleConfig};
+use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -185,7 +186,7 @@ pub(super) const SETTLE_LIMIT: Duration = Duration::from_secs(30);
 
 /// The alarms the alarm stream says are active, vehicle by vehicle.
 #[derive(Debug, Default)]
-struct HeldAlarms(std::collections::HashMap<String, Vec<AlarmKind>>);
+struct HeldAlarms(HashMap<String, Vec<AlarmKind>>);
 
 impl HeldAlarms {
     fn apply(&mut self, event: EventKind, vehicle: &str, kind: AlarmKind) {
@@ -202,33 +203,85 @@ impl HeldAlarms {
     }
 }
 
-/// The fault alarm the vehicle's detector holds, from its status; `None` when it holds none
-/// or the server does not say.
-pub(super) async fn held_by_detector(
+/// The fault alarms the vehicles' detectors hold, from the server's listing of the vehicles in
+/// the fault and unisolated states: vehicle → alarm. Empty when the server does not say.
+pub(super) async fn held_by_detectors(
     http: &reqwest::Client,
     server: &str,
     admin: Option<&str>,
-    id: &str,
-) -> Option<AlarmKind> {
-    let mut r = http.get(format!("{server}/api/v1/vehicles/{id}"));
-    if let Some(t) = admin {
-        r = r.bearer_auth(t);
+) -> HashMap<String, AlarmKind> {
+    let mut held = HashMap::new();
+    let mut cursor: Option<String> = None;
+    loop {
+        let base = server.trim_end_matches('/');
+        let Ok(mut url) = reqwest::Url::parse(&format!("{base}/api/v1/vehicles")) else {
+            return held;
+        };
+        url.query_pairs_mut()
+            .extend_pairs([
+                ("state", "fault"),
+                ("state", "unisolated"),
+                ("limit", "1000"),
+            ])
+            .extend_pairs(cursor.iter().map(|c| ("cursor", c)));
+        let mut r = http.get(url);
+        if let Some(t) = admin {
+            r = r.bearer_auth(t);
+        }
+        let Some(page) = page_of(r).await else {
+            return held;
+        };
+        for v in page["items"].as_array().into_iter().flatten() {
+            let kind = match v["state"].as_str() {
+                Some("fault") => v["isolated_actuator"]
+                    .as_u64()
+                    .and_then(|j| u8::try_from(j).ok())
+                    .map(AlarmKind::Actuator),
+                Some("unisolated") => Some(AlarmKind::Unisolated),
+                _ => None,
+            };
+            if let (Some(id), Some(kind)) = (v["id"].as_str(), kind) {
+                held.insert(id.to_string(), kind);
+            }
+        }
+        match page["next_cursor"].as_str() {
+            Some(c) => cursor = Some(c.to_string()),
+            None => return held,
+        }
     }
-    let status: serde_json::Value = r
-        .send()
+}
+
+/// A page of a listing, or `None` when the request fails.
+async fn page_of(r: reqwest::RequestBuilder) -> Option<serde_json::Value> {
+    r.send()
         .await
         .ok()?
         .error_for_status()
         .ok()?
         .json()
         .await
-        .ok()?;
-    match status["state"].as_str()? {
-        "fault" => Some(AlarmKind::Actuator(
-            u8::try_from(status["isolated_actuator"].as_u64()?).ok()?,
-        )),
-        "unisolated" => Some(AlarmKind::Unisolated),
-        _ => None,
+        .ok()
+}
+
+/// Until every alarm that a vehicle of `waiting` holds (its detector, as the server lists it)
+/// has been `heard`, or until [`SETTLE_LIMIT`].
+pub(super) async fn await_held_alarms(
+    http: &reqwest::Client,
+    server: &str,
+    admin: Option<&str>,
+    waiting: &[String],
+    heard: impl Fn(&str, AlarmKind) -> bool,
+) {
+    let settle_by = Instant::now() + SETTLE_LIMIT;
+    while Instant::now() < settle_by {
+        let held = held_by_detectors(http, server, admin).await;
+        let unheard = waiting
+            .iter()
+            .any(|v| held.get(v).is_some_and(|k| !heard(v, *k)));
+        if !unheard {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
 
@@ -553,22 +606,10 @@ pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, Driv
     // An alarm each vehicle's detector holds now is waited for until the stream brings it;
     // then the stream must have been quiet a moment since the streaming ended, for alarms
     // raised and cleared again near its end.
-    let settle_by = Instant::now() + SETTLE_LIMIT;
-    for name in &names {
-        while Instant::now() < settle_by {
-            let Some(kind) = held_by_detector(&http, &server, admin, name).await else {
-                break;
-            };
-            if held
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .holds(name, kind)
-            {
-                break;
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-    }
+    await_held_alarms(&http, &server, admin, &names, |v, k| {
+        held.lock().unwrap_or_else(|e| e.into_inner()).holds(v, k)
+    })
+    .await;
     *last_event.lock().unwrap_or_else(|e| e.into_inner()) = Instant::now();
     loop {
         let quiet = last_event

@@ -571,30 +571,19 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
     let close_s = closing.elapsed().as_secs_f64();
     // A vehicle whose fault went out but whose alarm has not come yet is waited for while
     // its detector holds an alarm: alarms are committed, then published, after the acks.
-    let settle_by = Instant::now() + super::drive::SETTLE_LIMIT;
     let unheard: Vec<String> = onsets
         .lock()
         .unwrap_or_else(|e| e.into_inner())
         .keys()
         .cloned()
         .collect();
-    for name in unheard {
-        let heard = || {
-            !onsets
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .contains_key(&name)
-        };
-        while !heard() && Instant::now() < settle_by {
-            if super::drive::held_by_detector(&http, &first, admin, &name)
-                .await
-                .is_none()
-            {
-                break;
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-    }
+    super::drive::await_held_alarms(&http, &first, admin, &unheard, |v, _| {
+        !onsets
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .contains_key(v)
+    })
+    .await;
     collector.abort();
     let faults_injected = if frames.onset_frame * o.batch < (o.duration * o.rate) as usize {
         faulty.iter().filter(|f| **f).count()
