@@ -6,6 +6,7 @@ use serde_json::Value;
 use std::time::Duration;
 use ugv_fdi::client::drive::{self, Connection, Pace};
 use ugv_fdi::server::store::Database;
+use ugv_fdi::server::store::scratch::WriteLock;
 use ugv_fdi::sim::formation;
 
 ugv_fdi::on_both_backends!(
@@ -54,62 +55,87 @@ async fn paper_swarm_raises_exactly_the_two_faults(db: Database) {
     s.stop().await;
 }
 
-/// PostgreSQL holds the alarm log back (its events table locked) while the swarm streams, and
-/// lets it go a while after every sample was processed: the drive waits for the alarms the
-/// detectors hold, where it would otherwise end on a stream that was quiet only because
-/// nothing could commit.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_drive_waits_for_the_alarms_a_stalled_database_holds_back() {
-    use sqlx::Connection as _;
+/// A server on PostgreSQL whose alarm log cannot commit (another client holds the seq
+/// counter's [`WriteLock`]) until a while after it has accepted `samples`: longer than the
+/// quiet moment a client waits for at its end. Not on SQLite, whose write lock would also stop
+/// the registrations. `None` when PostgreSQL is skipped.
+async fn server_holding_alarms_back(label: &str, samples: u64) -> Option<HeldBack> {
     use ugv_fdi::server::store::{Backend, scratch::ScratchDatabase};
-    let Some(db) = ScratchDatabase::for_test(Backend::Postgres, "drive-held-back").await else {
-        return;
-    };
-    let Database::Postgres(url) = db.database() else {
-        unreachable!("a PostgreSQL scratch database")
-    };
+    let db = ScratchDatabase::for_test(Backend::Postgres, label).await?;
     let s = TestServer::start(config(db.database())).await;
     // Answered once the server has opened (and migrated) the database.
     get_json(&s, "/vehicles").await;
-    let mut lock = sqlx::PgConnection::connect(url).await.unwrap();
-    sqlx::query("BEGIN").execute(&mut lock).await.unwrap();
-    sqlx::query("LOCK TABLE alarm_events IN EXCLUSIVE MODE")
-        .execute(&mut lock)
-        .await
-        .unwrap();
-    let members = formation::paper_swarm(70.0, 11);
-    let names: Vec<String> = members.iter().map(|m| m.name.clone()).collect();
-    let release = {
-        let url = s.url.clone();
-        tokio::spawn(async move {
-            loop {
-                let mut done = 0;
-                for n in &names {
-                    let v = get_json_at(&url, &format!("/vehicles/{n}")).await;
-                    done += v["samples_processed"].as_u64().unwrap_or(0);
-                }
-                if done == 5 * 7001 {
-                    break;
-                }
-                tokio::time::sleep(Duration::from_millis(50)).await;
-            }
-            // Longer than the quiet moment a drive waits for at its end.
-            tokio::time::sleep(Duration::from_millis(1500)).await;
-            sqlx::query("COMMIT").execute(&mut lock).await.unwrap();
-        })
+    let lock = WriteLock::take(db.database()).await.unwrap();
+    let base = s.url.clone();
+    let release = tokio::spawn(async move {
+        while (metric(&base, "ugv_fdi_samples_accepted_total").await as u64) < samples {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        tokio::time::sleep(Duration::from_millis(1500)).await;
+        lock.release().await.unwrap();
+    });
+    Some(HeldBack {
+        server: s,
+        release,
+        _db: db,
+    })
+}
+
+struct HeldBack {
+    server: TestServer,
+    release: tokio::task::JoinHandle<()>,
+    _db: ugv_fdi::server::store::scratch::ScratchDatabase,
+}
+
+/// The swarm streams as fast as it can while the database holds its alarms back: the drive
+/// waits for the alarms the detectors hold, where it would otherwise end on a stream that was
+/// quiet only because nothing could commit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_drive_waits_for_the_alarms_a_stalled_database_holds_back() {
+    let Some(h) = server_holding_alarms_back("drive-held-back", 5 * 7001).await else {
+        return;
     };
     let conn = Connection {
-        servers: vec![s.url.clone()],
+        servers: vec![h.server.url.clone()],
         admin_token: Some(ADMIN.into()),
         pace: Pace::AsFastAsPossible,
         binary: true,
         progress: false,
         on_alarm: None,
     };
-    let report = drive::run(conn, members).await.unwrap();
-    release.await.unwrap();
+    let report = drive::run(conn, formation::paper_swarm(70.0, 11))
+        .await
+        .unwrap();
+    h.release.await.unwrap();
     assert!(report.agree(), "{}", report.table());
-    s.stop().await;
+    h.server.stop().await;
+}
+
+/// The same for the load generator: every injected fault is heard, late as its alarm is.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_load_generator_waits_for_the_alarms_a_stalled_database_holds_back() {
+    let Some(h) = server_holding_alarms_back("load-held-back", 6 * 800).await else {
+        return;
+    };
+    let r = ugv_fdi::client::load::run(ugv_fdi::client::load::LoadOptions {
+        servers: vec![h.server.url.clone()],
+        admin_token: Some(ADMIN.into()),
+        vehicles: 6,
+        rate: 100.0,
+        batch: 10,
+        binary: true,
+        duration: 8.0,
+        fault_every: 2,
+        ack_every: 1,
+        spacing: 6.0,
+    })
+    .await
+    .unwrap();
+    h.release.await.unwrap();
+    assert_eq!(r.samples_processed, 6 * 800);
+    assert_eq!(r.faults_injected, 3);
+    assert_eq!(r.alarms_received, 3, "{}", r.table());
+    h.server.stop().await;
 }
 
 /// The load generator against a real server: everything sent is processed, every injected
