@@ -211,12 +211,13 @@ pub(super) async fn held_by_detectors(
     admin: Option<&str>,
 ) -> HashMap<String, AlarmKind> {
     let mut held = HashMap::new();
+    let base = server.trim_end_matches('/');
+    let Ok(listing) = reqwest::Url::parse(&format!("{base}/api/v1/vehicles")) else {
+        return held;
+    };
     let mut cursor: Option<String> = None;
     loop {
-        let base = server.trim_end_matches('/');
-        let Ok(mut url) = reqwest::Url::parse(&format!("{base}/api/v1/vehicles")) else {
-            return held;
-        };
+        let mut url = listing.clone();
         url.query_pairs_mut()
             .extend_pairs([
                 ("state", "fault"),

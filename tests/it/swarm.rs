@@ -5,8 +5,8 @@ use crate::common::*;
 use serde_json::Value;
 use std::time::Duration;
 use ugv_fdi::client::drive::{self, Connection, Pace};
-use ugv_fdi::server::store::Database;
-use ugv_fdi::server::store::scratch::WriteLock;
+use ugv_fdi::server::store::scratch::{ScratchDatabase, WriteLock};
+use ugv_fdi::server::store::{Backend, Database};
 use ugv_fdi::sim::formation;
 
 ugv_fdi::on_both_backends!(
@@ -60,7 +60,6 @@ async fn paper_swarm_raises_exactly_the_two_faults(db: Database) {
 /// quiet moment a client waits for at its end. Not on SQLite, whose write lock would also stop
 /// the registrations. `None` when PostgreSQL is skipped.
 async fn server_holding_alarms_back(label: &str, samples: u64) -> Option<HeldBack> {
-    use ugv_fdi::server::store::{Backend, scratch::ScratchDatabase};
     let db = ScratchDatabase::for_test(Backend::Postgres, label).await?;
     let s = TestServer::start(config(db.database())).await;
     // Answered once the server has opened (and migrated) the database.
@@ -84,7 +83,7 @@ async fn server_holding_alarms_back(label: &str, samples: u64) -> Option<HeldBac
 struct HeldBack {
     server: TestServer,
     release: tokio::task::JoinHandle<()>,
-    _db: ugv_fdi::server::store::scratch::ScratchDatabase,
+    _db: ScratchDatabase,
 }
 
 /// The swarm streams as fast as it can while the database holds its alarms back: the drive
