@@ -85,7 +85,7 @@ impl Endpoint {
     #[inline(always)]
     fn set(&mut self, d: &Design, y: &Vector4<f64>, sin_cos: (f64, f64)) {
         let w = y[3];
-        let (r1, r2) = d.params.rho_sin_cos(sin_cos);
+        let (r1, r2) = d.rho_sin_cos(sin_cos);
         let (inv_h, k) = d.inverse_h_and_yaw_friction();
         let dm = d.beta_over_mass();
         let heading = -d.poles.heading * y[2] + y[3];

@@ -133,9 +133,10 @@ pub struct Design {
     pub l1: f64,
     /// See `l1`.
     pub l2: f64,
-    /// h, 1/h, β̄/m and β̄/I, precomputed for the per-sample path.
+    /// h, 1/h, β̄/m and β̄/I, and `1/(2 m R)` of (ρ1, ρ2), precomputed for the per-sample path.
     h: f64,
     inv_h: f64,
+    rho_scale: f64,
     beta_over_mass: f64,
     beta_over_inertia: f64,
 }
@@ -155,6 +156,7 @@ impl Design {
             l2,
             h: params.h(),
             inv_h: 1.0 / params.h(),
+            rho_scale: 1.0 / (2.0 * params.mass * params.wheel_radius),
             beta_over_mass: d,
             beta_over_inertia: beta_bar / params.inertia,
         }
@@ -219,6 +221,14 @@ impl Design {
     /// h of eq. 6, for the bank's per-sample path.
     pub(super) fn yaw_gain(&self) -> f64 {
         self.h
+    }
+
+    /// (ρ1, ρ2) of eq. 5 from (sin θ, cos θ), for the bank's per-sample path: the same as
+    /// [`VehicleParams::rho_sin_cos`] to rounding, with a product for its quotient, which would
+    /// wait on the sine and cosine at the head of the sample's longest chain.
+    #[inline(always)]
+    pub(super) fn rho_sin_cos(&self, (s, c): (f64, f64)) -> (f64, f64) {
+        ((c + s) * self.rho_scale, (c - s) * self.rho_scale)
     }
 
     /// `(1/h, β̄/I)`, for the bank's per-sample path.

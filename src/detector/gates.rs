@@ -91,6 +91,26 @@ pub enum Implausible {
 }
 
 impl SampleLimits {
+    /// Whether `s` is finite and meets every bound of [`Self::check`]: one test for the common
+    /// case, which says nothing of what failed. Every comparison is of floating-point numbers
+    /// (a NaN or an infinity fails `|x| ≤ bound` and `|x| < ∞`), so that the test stays in the
+    /// vector registers the sample is loaded into.
+    #[inline(always)]
+    pub fn admits(&self, s: &Sample) -> bool {
+        let t = self.max_torque;
+        let [x, y, theta, w] = s.y.map(f64::abs);
+        let tau = s.tau.map(f64::abs);
+        (s.t.abs() < f64::INFINITY)
+            & (theta < f64::INFINITY)
+            & (x <= POSITION_BOUND)
+            & (y <= POSITION_BOUND)
+            & (w <= self.max_yaw_rate)
+            & (tau[0] <= t)
+            & (tau[1] <= t)
+            & (tau[2] <= t)
+            & (tau[3] <= t)
+    }
+
     /// The bounds any sample must meet on its own.
     pub fn check(&self, s: &Sample) -> Result<(), Implausible> {
         // One test for the common case; which bound failed is looked for only after.

@@ -311,7 +311,7 @@ impl Detector {
     /// The scheduled δ for the mismatch bound's held value `h_a`.
     #[inline(always)]
     fn threshold_at(&self, h_a: f64) -> f64 {
-        self.schedule.at(h_a, self.inter.value()).max(self.floor)
+        self.schedule.at(h_a, self.inter.value(), self.floor)
     }
 
     /// The four thresholds: the configured ones, or the scheduled `delta` for every observer.
@@ -574,8 +574,9 @@ impl Detector {
             .rev()
             .fold(0, |b, j| if r[j] == least { j } else { b });
         let mut rates = self.bank.velocity_norms();
+        let yaw = self.motion.of_yaw_rate(y[3]);
         for v in &mut rates {
-            *v = self.motion.of_observer(*v, y[3]).min(self.max_rate);
+            *v = self.motion.of_speed(*v, yaw).min(self.max_rate);
         }
         self.update_thresholds(dt, alpha, best, rates, &u);
         // Bit j: γ_j > δ_j.
@@ -714,10 +715,9 @@ pub fn admit(
     last: Option<(f64, [f64; 2])>,
     s: &Sample,
 ) -> Result<Option<Restart>, SampleError> {
-    if !s.is_finite() {
-        return Err(SampleError::NotFinite);
+    if !config.limits.admits(s) {
+        refusal(config, s)?;
     }
-    config.limits.check(s)?;
     let Some((t, position)) = last else {
         return Ok(Some(Restart::Start));
     };
@@ -744,6 +744,17 @@ pub fn admit(
         .limits
         .check_jump(position, [s.y[0], s.y[1]], dt, max_speed)?;
     Ok(None)
+}
+
+/// Why [`admit`] refuses a sample that [`SampleLimits::admits`] does not take (`Ok` if it is
+/// not refused after all).
+#[cold]
+#[inline(never)]
+fn refusal(config: &DetectorConfig, s: &Sample) -> Result<(), SampleError> {
+    if !s.is_finite() {
+        return Err(SampleError::NotFinite);
+    }
+    Ok(config.limits.check(s)?)
 }
 
 /// What [`Detector::admit`] decided.

@@ -202,7 +202,22 @@ impl MotionRate {
 
     /// `a` for observer j's `‖z_v‖` and the measured yaw rate: `‖v̂‖ ≤ ‖z_v‖ + c |θ̇|`.
     pub fn of_observer(&self, z_speed: f64, yaw_rate: f64) -> f64 {
-        self.of(z_speed + self.coupling * yaw_rate.abs(), yaw_rate)
+        self.of_speed(z_speed, self.of_yaw_rate(yaw_rate))
+    }
+
+    /// [`Self::of_observer`] with its yaw-rate part [`Self::of_yaw_rate`] given.
+    #[inline(always)]
+    pub fn of_speed(&self, z_speed: f64, of_yaw_rate: f64) -> f64 {
+        z_speed * self.inv_mass + of_yaw_rate
+    }
+
+    /// The part of [`Self::of_observer`] that does not depend on the observer: `c |θ̇|` of the
+    /// speed bound, and the yaw row's own rate. Added last, after the observer's speed, whose
+    /// square root is on the sample's longest chain of dependent operations.
+    #[inline(always)]
+    pub fn of_yaw_rate(&self, yaw_rate: f64) -> f64 {
+        let w = yaw_rate.abs();
+        self.coupling * w * self.inv_mass + self.coupling_over_inertia * w
     }
 }
 
@@ -317,9 +332,13 @@ pub struct Schedule {
 }
 
 impl Schedule {
-    /// δ for the held mismatch bound `h_a` and inter-sample bound `h_d`.
-    pub fn at(&self, h_a: f64, h_d: f64) -> f64 {
-        (self.noise + self.slope * h_a + self.margin * h_d).max(FLOOR)
+    /// δ for the held mismatch bound `h_a` and inter-sample bound `h_d`, and at least `least`
+    /// (besides [`FLOOR`]).
+    // `h_a` comes last: it is known only at the end of the sample's longest chain of dependent
+    // operations (`Detector::update_thresholds`), the rest before it.
+    #[inline(always)]
+    pub fn at(&self, h_a: f64, h_d: f64, least: f64) -> f64 {
+        (self.noise + self.margin * h_d + self.slope * h_a).max(FLOOR.max(least))
     }
 }
 
@@ -359,14 +378,16 @@ impl BoundCandidates {
         self.held
     }
 
-    /// The bound advanced with candidate `j`'s rate.
+    /// The bound advanced with candidate `j`'s rate, its negligible values zero.
+    // The flush is here, on what is kept, and not on [`Self::held`]: a value below
+    // `NEGLIGIBLE` changes no threshold, and the thresholds wait on every operation before them.
     #[inline(always)]
     pub fn pick(&self, j: usize) -> MismatchBound {
         MismatchBound {
-            state: [self.state[0][j], self.state[1][j]],
-            filtered: self.filtered[j],
+            state: [flush(self.state[0][j]), flush(self.state[1][j])],
+            filtered: flush(self.filtered[j]),
             last_rate: self.rate[j],
-            held: self.held[j],
+            held: flush(self.held[j]),
             hold: self.hold,
         }
     }
@@ -439,12 +460,12 @@ impl MismatchBound {
         };
         for (j, a) in rate.iter().enumerate() {
             let input = a.max(self.last_rate);
-            let position = flush(phi[(0, 0)] * p + phi[(0, 1)] * v + gamma[(0, 1)] * input);
+            let position = phi[(0, 0)] * p + phi[(0, 1)] * v + gamma[(0, 1)] * input;
             c.state[0][j] = position;
-            c.state[1][j] = flush(phi[(1, 0)] * p + phi[(1, 1)] * v + gamma[(1, 1)] * input);
-            let filtered = flush(self.filtered + (position - self.filtered) * alpha);
+            c.state[1][j] = phi[(1, 0)] * p + phi[(1, 1)] * v + gamma[(1, 1)] * input;
+            let filtered = self.filtered + (position - self.filtered) * alpha;
             c.filtered[j] = filtered;
-            c.held[j] = flush(filtered.max(self.held * hold));
+            c.held[j] = filtered.max(self.held * hold);
         }
         c
     }
@@ -559,7 +580,8 @@ mod tests {
         let [p1, p2] = d.poles.position;
         assert!((b.value() - a / (p1 * p2)).abs() < 1e-9 * a);
         assert!(
-            (s.at(b.value(), 0.0) - m.thresholds(&d, 0.1, m.friction_uncertainty)[0]).abs() < 1e-9
+            (s.at(b.value(), 0.0, 0.0) - m.thresholds(&d, 0.1, m.friction_uncertainty)[0]).abs()
+                < 1e-9
         );
     }
 }
