@@ -138,7 +138,10 @@ impl Endpoint {
 pub struct ObserverBank {
     design: Design,
     disc: Discretizer,
-    /// `z[row][j]`: the six states of the four observers, row by row.
+    /// `z[row][j]`: the six states of the four observers, row by row. The sixth, z₆ = x̂₆ -
+    /// H_j[6, 4] θ̇ = x̂₆ - θ̇, is the yaw-rate estimate's error, and it is zero: [`Self::reset`]
+    /// starts it at θ̇ - θ̇, nothing drives it (N's yaw-rate block is diagonal and u_j has no
+    /// sixth row), so it is neither advanced nor filtered.
     z: [Lanes; 6],
     /// The last two samples' endpoints, written in place: `ends[last]` is the latest.
     ends: [Endpoint; 2],
@@ -213,7 +216,6 @@ impl ObserverBank {
         let (s00, s01, s10, s11) = (s[(0, 0)], s[(0, 1)], s[(1, 0)], s[(1, 1)]);
         let (r00, r01, r10, r11) = (r[(0, 0)], r[(0, 1)], r[(1, 0)], r[(1, 1)]);
         let (fh, gh, rh) = f.heading;
-        let (fr, _, _) = f.yaw_rate;
         // The heading row's input is the same for every observer.
         let heading = (gh - rh) * e0.ly[2][0] + rh * e1.ly[2][0];
         let z = &mut self.z;
@@ -230,9 +232,7 @@ impl ObserverBank {
         for v in &mut z[2] {
             *v = fh * *v + heading;
         }
-        for v in &mut z[5] {
-            *v *= fr;
-        }
+        // z₆ stays zero (see the struct).
         (b0 + b1) * 0.5
     }
 
@@ -285,8 +285,9 @@ impl ObserverBank {
         alpha: f64,
     ) -> Lanes {
         let z = &self.z;
-        // C H_j y = [0, 0, 0, -θ̇]: the errors are y - z for x, y, θ and -z₆ for θ̇.
-        let rows = [(0, y[0]), (1, y[1]), (2, y[2]), (5, 0.0)];
+        // C H_j y = [0, 0, 0, -θ̇]: the errors are y - z for x, y, θ and -z₆ = 0 for θ̇, whose
+        // filtered value stays zero.
+        let rows = [(0, y[0]), (1, y[1]), (2, y[2])];
         let mut norm2 = [0.0; 4];
         for (f, (r, v)) in filtered.iter_mut().zip(rows) {
             for j in 0..4 {

@@ -93,22 +93,18 @@ pub enum Implausible {
 impl SampleLimits {
     /// Whether `s` is finite and meets every bound of [`Self::check`]: one test for the common
     /// case, which says nothing of what failed. Every comparison is of floating-point numbers
-    /// (a NaN or an infinity fails `|x| ≤ bound` and `|x| < ∞`), so that the test stays in the
+    /// (a NaN or an infinity fails `|x| ≤ bound`, and `|x| ≤ f64::MAX` is finiteness), so that the test stays in the
     /// vector registers the sample is loaded into.
     #[inline(always)]
     pub fn admits(&self, s: &Sample) -> bool {
-        let t = self.max_torque;
-        let [x, y, theta, w] = s.y.map(f64::abs);
-        let tau = s.tau.map(f64::abs);
-        (s.t.abs() < f64::INFINITY)
-            & (theta < f64::INFINITY)
-            & (x <= POSITION_BOUND)
-            & (y <= POSITION_BOUND)
-            & (w <= self.max_yaw_rate)
-            & (tau[0] <= t)
-            & (tau[1] <= t)
-            & (tau[2] <= t)
-            & (tau[3] <= t)
+        let (y, tau) = (s.y.map(f64::abs), s.tau.map(f64::abs));
+        // θ only needs to be finite.
+        let bound = [POSITION_BOUND, POSITION_BOUND, f64::MAX, self.max_yaw_rate];
+        let mut within = s.t.abs() <= f64::MAX;
+        for k in 0..4 {
+            within &= (y[k] <= bound[k]) & (tau[k] <= self.max_torque);
+        }
+        within
     }
 
     /// The bounds any sample must meet on its own.

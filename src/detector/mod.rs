@@ -571,8 +571,8 @@ impl Detector {
         // The first of the least (the residuals are finite here).
         let least = r[0].min(r[1]).min(r[2].min(r[3]));
         let best = (0..4)
-            .rev()
-            .fold(0, |b, j| if r[j] == least { j } else { b });
+            .fold(0u32, |m, j| m | u32::from(r[j] == least) << j)
+            .trailing_zeros() as usize;
         let mut rates = self.bank.velocity_norms();
         let yaw = self.motion.of_yaw_rate(y[3]);
         for v in &mut rates {
