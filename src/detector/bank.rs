@@ -21,6 +21,7 @@
 
 use super::design::Design;
 use super::discretize::{BlockZoh, Discretizer};
+use super::zoh::Decays;
 use nalgebra::{Vector3, Vector4, Vector6};
 
 /// One value per observer.
@@ -149,9 +150,10 @@ pub struct ObserverBank {
 }
 
 impl ObserverBank {
-    /// A bank at rest (call [`Self::reset`] with the first measurement).
-    pub fn new(design: Design) -> Self {
-        let disc = Discretizer::new(&design);
+    /// A bank at rest (call [`Self::reset`] with the first measurement), whose intervals also
+    /// give the decays of the four `filters` ([`Self::decayed`]).
+    pub fn new(design: Design, filters: Decays) -> Self {
+        let disc = Discretizer::new(&design, filters);
         let end = Endpoint::new(&design, &Vector4::zeros());
         Self {
             design,
@@ -169,7 +171,7 @@ impl ObserverBank {
 
     /// Replaces the design (a new β̄); the observer states carry over.
     pub fn set_design(&mut self, design: Design) {
-        self.disc = Discretizer::new(&design);
+        self.disc = self.disc.redesigned(&design);
         let y = self.ends[self.last].y;
         self.ends[self.last].set(&design, &y, crate::trig::sin_cos(y[2]));
         self.design = design;
@@ -251,6 +253,13 @@ impl ObserverBank {
         self.disc.current()
     }
 
+    /// The filters' `e^{-Δt/τ} - 1` over the interval [`Self::propagate`] stepped over last.
+    // Inlined into both builds of `Detector::push` (`detector::wide`).
+    #[inline(always)]
+    pub fn decayed(&self) -> [f64; 4] {
+        self.disc.decayed()
+    }
+
     /// `‖z_j[4..5]‖` of every observer j: its velocity estimate up to its H_j y part, whose
     /// norm is at most `c |θ̇|` (see `thresholds::yaw_coupling`).
     // Inlined into both builds of `Detector::push` (`detector::wide`).
@@ -311,7 +320,7 @@ mod tests {
         let d = Design::new(VehicleParams::default(), 1.3, ObserverPoles::default());
         let tau = Vector4::new(0.3, -0.2, 0.15, 0.4);
         let y = Vector4::new(1.5, -0.7, 0.9, 0.6);
-        let mut bank = ObserverBank::new(d.clone());
+        let mut bank = ObserverBank::new(d.clone(), Decays::new([0.1; 4]));
         // Both ends at the same measurement: the input is constant over the interval.
         bank.reset(&y);
         bank.z = [[0.0; 4]; 6];
@@ -335,7 +344,7 @@ mod tests {
             Vector4::new(1.5, -0.7, 0.9, 0.6),
             Vector4::new(1.58, -0.66, 0.96, 0.64),
         );
-        let mut bank = ObserverBank::new(d.clone());
+        let mut bank = ObserverBank::new(d.clone(), Decays::new([0.1; 4]));
         bank.reset(&y0);
         let z0 = bank.clone();
         let dt = 0.1;

@@ -17,7 +17,7 @@
 //! free.
 
 use super::design::Design;
-use super::zoh::{self, Exponential2};
+use super::zoh::{self, Decays, Exponential2};
 use nalgebra::{Matrix2, Matrix6, Matrix6x4, SMatrix};
 
 /// (pos, vel) index pairs of the two 2×2 blocks, and the two scalar states.
@@ -122,27 +122,38 @@ impl BlockZoh {
     }
 }
 
-/// Φ and Γ of one design, cached for the last Δt.
+/// Φ and Γ of one design, and the decays of four first-order filters beside the bank, cached
+/// for the last Δt: everything that depends on the interval alone, computed once for it (the
+/// bank's four modes in one vector exponential, the filters' four in another).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Discretizer {
     /// N's heading and yaw-rate entries.
     scalars: [f64; 2],
     block: Exponential2,
+    filters: Decays,
     cached_dt: f64,
     zoh: BlockZoh,
+    decayed: [f64; 4],
 }
 
 impl Discretizer {
-    /// A cache for the design's N.
-    pub fn new(design: &Design) -> Self {
+    /// A cache for the design's N and the four `filters`.
+    pub fn new(design: &Design, filters: Decays) -> Self {
         let scalars = design.scalar_poles();
         let block = Exponential2::new(&design.position_block());
         Self {
             scalars,
             block,
+            filters,
             cached_dt: f64::NAN,
             zoh: BlockZoh::with_exponential(scalars, &block, 0.0),
+            decayed: [-1.0; 4],
         }
+    }
+
+    /// The same filters, for another design.
+    pub fn redesigned(&self, design: &Design) -> Self {
+        Self::new(design, self.filters)
     }
 
     /// The interval to step over for a measured `dt` that ends at the stamp `t`: the cached
@@ -167,11 +178,19 @@ impl Discretizer {
         &self.zoh
     }
 
-    /// (Φ(Δt), Γ(Δt)) for the design's N, in block form.
+    /// The filters' `e^{-Δt/τ} - 1` over the last [`Self::get`]'s interval
+    /// ([`Decays::over`]).
+    #[inline(always)]
+    pub fn decayed(&self) -> [f64; 4] {
+        self.decayed
+    }
+
+    /// (Φ(Δt), Γ(Δt)) for the design's N, in block form, and the filters' decays over `dt`.
     #[inline(always)]
     pub fn get(&mut self, dt: f64) -> &BlockZoh {
         if !zoh::same_interval(dt, self.cached_dt) {
             self.zoh = BlockZoh::with_exponential(self.scalars, &self.block, dt);
+            self.decayed = self.filters.over(dt);
             self.cached_dt = dt;
         }
         &self.zoh
@@ -209,7 +228,7 @@ mod tests {
     #[test]
     fn intervals_the_clock_cannot_tell_apart_are_one() {
         let d = Design::new(VehicleParams::default(), 1.2, ObserverPoles::default());
-        let mut disc = Discretizer::new(&d);
+        let mut disc = Discretizer::new(&d, Decays::new([0.1; 4]));
         // 100 Hz stamps since the Unix epoch: their differences take two values.
         let origin = 1_767_225_600.0;
         let stamps: Vec<f64> = (0..200).map(|k| origin + k as f64 * 0.01).collect();

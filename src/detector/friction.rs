@@ -56,6 +56,14 @@ impl Default for FrictionConfig {
     }
 }
 
+impl FrictionConfig {
+    /// The time constants of the estimator's two first-order decays, s: the forgetting's and
+    /// the filters' (the order [`FrictionRls::update`] takes their decays in).
+    pub fn time_constants(&self) -> [f64; 2] {
+        [self.forgetting_time, self.filter_time]
+    }
+}
+
 impl Ranged for FrictionConfig {
     const PARAMETERS: &'static [Parameter<Self>] = &[
         Parameter {
@@ -110,8 +118,9 @@ struct StateVariableFilter {
     t: f64,
     /// 1/T², for the per-sample path.
     inv_t2: f64,
-    /// `[[0, 1], [-1/T², -2/T]]`: a double pole at -1/T.
-    m: zoh::Exponential2,
+    /// `[[0, 1], [-1/T², -2/T]]` is `λ I + N` with the double pole λ = -1/T and `N² = 0`.
+    pole: f64,
+    nilpotent: Matrix2<f64>,
     cached_dt: f64,
     phi: Matrix2<f64>,
     gamma_b: Vector2<f64>,
@@ -134,10 +143,13 @@ const fn lane(c: usize) -> (usize, usize) {
 
 impl StateVariableFilter {
     fn new(t: f64) -> Self {
+        let m = Matrix2::new(0.0, 1.0, -1.0 / (t * t), -2.0 / t);
+        let pole = 0.5 * (m[(0, 0)] + m[(1, 1)]);
         Self {
             t,
             inv_t2: 1.0 / (t * t),
-            m: zoh::Exponential2::new(&Matrix2::new(0.0, 1.0, -1.0 / (t * t), -2.0 / t)),
+            pole,
+            nilpotent: m - Matrix2::identity() * pole,
             cached_dt: f64::NAN,
             phi: Matrix2::identity(),
             gamma_b: Vector2::zeros(),
@@ -152,12 +164,12 @@ impl StateVariableFilter {
     }
 
     /// Advances over `dt` with `held` as the input over the interval; `current` is the
-    /// measured channels' value at the end of it.
+    /// measured channels' value at the end of it, and `decayed` is `e^{-Δt/T} - 1`.
     // Inlined into both builds of `Detector::push` (`detector::wide`).
     #[inline(always)]
-    fn step(&mut self, dt: f64, held: &Channels, current: &[f64; 4]) {
+    fn step(&mut self, dt: f64, decayed: f64, held: &Channels, current: &[f64; 4]) {
         if !zoh::same_interval(dt, self.cached_dt) {
-            let (phi, gamma) = self.m.zoh(dt);
+            let (phi, gamma, _) = zoh::repeated_m1(self.pole, &self.nilpotent, dt, decayed);
             self.phi = phi;
             self.gamma_b = gamma.column(1) / (self.t * self.t);
             self.cached_dt = dt;
@@ -211,7 +223,6 @@ pub struct FrictionRls {
     older: Sums,
     newer: Sums,
     block_age: f64,
-    forgetting: zoh::Decay,
     /// The estimate before the last commit: convergence also asks that it has stopped moving.
     previous_estimate: Option<f64>,
 }
@@ -258,7 +269,6 @@ impl FrictionRls {
             newer: Sums::default(),
             block_age: 0.0,
             previous_estimate: None,
-            forgetting: zoh::Decay::new(cfg.forgetting_time),
         }
     }
 
@@ -280,19 +290,22 @@ impl FrictionRls {
 
     /// Advances the filters over `dt` with `y` = [x, y, θ, θ̇] and `u` = B_v(θ) τ held over the
     /// interval (`y_end` is the measurement at its end), and, when `learn` is true and the
-    /// filters have settled, adds the three rows to the fit.
+    /// filters have settled, adds the three rows to the fit. `decayed` is `e^{-Δt/τ} - 1` of
+    /// [`Self::time_constants`] over the interval ([`zoh::Decays::over`]).
     // Inlined into both builds of `Detector::push` (`detector::wide`).
     #[inline(always)]
     pub fn update(
         &mut self,
         dt: f64,
+        decayed: [f64; 2],
         y: &Vector4<f64>,
         y_end: &Vector4<f64>,
         u: &Vector3<f64>,
         learn: bool,
     ) {
+        let [forgetting, filter] = decayed;
         self.filter
-            .step(dt, &Self::inputs(y, u), &Self::measured(y_end));
+            .step(dt, filter, &Self::inputs(y, u), &Self::measured(y_end));
         self.since_reset += dt;
         if !learn {
             self.older = Sums::default();
@@ -311,7 +324,7 @@ impl FrictionRls {
             (f.value(4) - f.accel(1), f.rate(1) * self.inv_mass),
             (f.value(5) - f.rate(2), f.value(2) * self.inv_inertia),
         ];
-        let lambda = self.forgetting.factor(dt);
+        let lambda = 1.0 + forgetting;
         for s in [&mut self.committed, &mut self.older, &mut self.newer] {
             s.decay(lambda);
         }
@@ -454,6 +467,8 @@ mod tests {
             &Vector4::new(0.0, 0.0, 0.0, rate),
             &Vector3::new(0.0, 0.0, u_of(0.0)),
         );
+        let [forgetting, filter] = FrictionConfig::default().time_constants();
+        let decayed = zoh::Decays::new([forgetting, filter, 0.0, 0.0]).over(dt);
         for _ in 0..3000 {
             let u = u_of(t);
             // Exact solution of the linear ODE over one step with u held.
@@ -461,6 +476,7 @@ mod tests {
             let next = rate * (k * dt).exp() + u * (k * dt).exp_m1() / k;
             rls.update(
                 dt,
+                [decayed[0], decayed[1]],
                 &Vector4::new(0.0, 0.0, 0.0, 0.5 * (rate + next)),
                 &Vector4::new(0.0, 0.0, 0.0, next),
                 &Vector3::new(0.0, 0.0, u),
@@ -481,9 +497,12 @@ mod tests {
     fn no_excitation_no_estimate() {
         let mut rls = FrictionRls::new(FrictionConfig::default(), 6.0, 0.0945);
         rls.reset(&Vector4::zeros(), &Vector3::zeros());
+        let [forgetting, filter] = FrictionConfig::default().time_constants();
+        let decayed = zoh::Decays::new([forgetting, filter, 0.0, 0.0]).over(0.01);
         for _ in 0..1000 {
             rls.update(
                 0.01,
+                [decayed[0], decayed[1]],
                 &Vector4::zeros(),
                 &Vector4::zeros(),
                 &Vector3::zeros(),

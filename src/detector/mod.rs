@@ -43,7 +43,7 @@ use friction::FrictionRls;
 use nalgebra::{Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 use thresholds::{MismatchBound, MotionRate, Schedule, inter_sample_factor};
-use zoh::Decay;
+use zoh::{Decay, Decays};
 
 /// A forward clock jump longer than this, s, is counted as a clock reset rather than a gap
 /// (both restart the bank).
@@ -174,7 +174,6 @@ pub struct Detector {
     prev: Option<Previous>,
     /// The filtered output errors, component by component across the observers.
     filtered: [[f64; 4]; 4],
-    residual_decay: Decay,
     adapt_decay: Decay,
     residuals: [f64; 4],
     warmup_since: f64,
@@ -237,18 +236,17 @@ impl Detector {
                 slope: 0.0,
                 margin: 0.0,
             },
-            bound: MismatchBound::new(m.envelope_decay),
-            inter: MismatchBound::new(m.envelope_decay),
+            bound: MismatchBound::default(),
+            inter: MismatchBound::default(),
             last_accel: None,
             floor: 0.0,
             floor_decay: Decay::new(2.0 * config.poles.slowest_time_constant()),
-            bank: ObserverBank::new(design),
+            bank: ObserverBank::new(design, Self::filters(&config)),
             friction: FrictionRls::new(config.friction_estimator, params.mass, params.inertia),
             friction_target: params.friction,
             logic: AlarmLogic::new(config.holds),
             prev: None,
             filtered: [[0.0; 4]; 4],
-            residual_decay: Decay::new(config.residual_filter),
             adapt_decay: Decay::new(config.friction_adapt_time),
             residuals: [0.0; 4],
             warmup_since: 0.0,
@@ -269,6 +267,18 @@ impl Detector {
         det.update_schedule();
         det.refresh_thresholds();
         Ok(det)
+    }
+
+    /// The detector's four first-order filters besides the bank, whose decays each interval
+    /// gives ([`ObserverBank::decayed`]), in the lanes of [`filter`].
+    fn filters(config: &DetectorConfig) -> Decays {
+        let [forgetting, friction] = config.friction_estimator.time_constants();
+        Decays::new([
+            config.residual_filter,
+            config.threshold_model.envelope_decay,
+            forgetting,
+            friction,
+        ])
     }
 
     /// The relative friction error the thresholds tolerate now.
@@ -336,6 +346,7 @@ impl Detector {
         &mut self,
         dt: f64,
         alpha: f64,
+        hold: f64,
         best: usize,
         rates: [f64; 4],
         accel: &Vector3<f64>,
@@ -358,9 +369,8 @@ impl Detector {
         };
         let zoh = self.bank.discretization();
         if kappa > 0.0 || self.inter.value() > 0.0 {
-            self.inter.update(&zoh.pos, alpha, dt, kappa * change);
+            self.inter.update(&zoh.pos, alpha, hold, kappa * change);
         }
-        let hold = self.bound.hold_factor(dt);
         let bounds = self.bound.advanced(&zoh.pos, alpha, hold, rates);
         if self.floor > 0.0 {
             self.floor = thresholds::flush(self.floor * self.floor_decay.factor(dt));
@@ -551,7 +561,8 @@ impl Detector {
         let u = self.bank.propagate(dt, &tau_interval, &y);
         self.prev = Some(Previous { t: s.t, y, tau });
 
-        let alpha = self.residual_decay.gain(dt);
+        let decayed = self.bank.decayed();
+        let alpha = -decayed[filter::RESIDUAL];
         self.residuals = self.bank.filter_residuals(&y, &mut self.filtered, alpha);
         if !self.residuals.iter().all(|r| r.is_finite()) {
             // Whatever got through the gates, the bank never stays poisoned.
@@ -578,7 +589,7 @@ impl Detector {
         for v in &mut rates {
             *v = self.motion.of_speed(*v, yaw).min(self.max_rate);
         }
-        self.update_thresholds(dt, alpha, best, rates, &u);
+        self.update_thresholds(dt, alpha, 1.0 + decayed[filter::ENVELOPE], best, rates, &u);
         // Bit j: γ_j > δ_j.
         let high = (0..4).fold(0u8, |m, j| {
             m | u8::from(self.residuals[j] > self.thresholds[j]) << j
@@ -586,7 +597,8 @@ impl Detector {
         let signature = std::array::from_fn(|j| high >> j & 1 == 1);
 
         let healthy = self.logic.active().is_none() && (!self.armed || high == 0);
-        self.friction.update(dt, &mid, &y, &u, healthy);
+        let friction = [decayed[filter::FORGETTING], decayed[filter::FRICTION]];
+        self.friction.update(dt, friction, &mid, &y, &u, healthy);
 
         let mut events = Events::none();
         if self.armed {
@@ -755,6 +767,18 @@ fn refusal(config: &DetectorConfig, s: &Sample) -> Result<(), SampleError> {
         return Err(SampleError::NotFinite);
     }
     Ok(config.limits.check(s)?)
+}
+
+/// The lanes of [`Detector::filters`].
+mod filter {
+    /// The residual filter (`residual_filter`).
+    pub const RESIDUAL: usize = 0;
+    /// The mismatch bound's held peak (`threshold_model.envelope_decay`).
+    pub const ENVELOPE: usize = 1;
+    /// The friction fit's forgetting (`friction_estimator.forgetting_time`).
+    pub const FORGETTING: usize = 2;
+    /// The friction estimator's state-variable filters (`friction_estimator.filter_time`).
+    pub const FRICTION: usize = 3;
 }
 
 /// What [`Detector::admit`] decided.

@@ -369,7 +369,6 @@ pub struct BoundCandidates {
     filtered: [f64; 4],
     held: [f64; 4],
     rate: [f64; 4],
-    hold: Decay,
 }
 
 impl BoundCandidates {
@@ -388,14 +387,14 @@ impl BoundCandidates {
             filtered: flush(self.filtered[j]),
             last_rate: self.rate[j],
             held: flush(self.held[j]),
-            hold: self.hold,
         }
     }
 }
 
 /// `H(t)`: the bias bound per unit of friction error, `B = g ∗ a`, held at its peak and
-/// decaying with time constant T.
-#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
+/// decaying with time constant T (`envelope_decay`: the held peak decays by `hold` over an
+/// interval, `e^{-Δt/T}`).
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, serde::Deserialize)]
 pub struct MismatchBound {
     /// (position, velocity) of the bound's position block.
     state: [f64; 2],
@@ -404,40 +403,23 @@ pub struct MismatchBound {
     /// The mismatch rate at the previous sample.
     last_rate: f64,
     held: f64,
-    hold: Decay,
 }
 
 impl MismatchBound {
-    /// A bound at rest.
-    pub fn new(hold_time: f64) -> Self {
-        Self {
-            state: [0.0; 2],
-            filtered: 0.0,
-            last_rate: 0.0,
-            held: 0.0,
-            hold: Decay::new(hold_time),
-        }
-    }
-
     /// Advances over an interval with the bank's position-block discretisation `(Φ, Γ)`, the
-    /// residual filter's gain `alpha` and the mismatch rate `rate` at the interval's end.
+    /// residual filter's gain `alpha`, the held peak's decay `hold` and the mismatch rate
+    /// `rate` at the interval's end.
     // Inlined into both builds of `Detector::push` (`detector::wide`).
     #[inline(always)]
     pub fn update(
         &mut self,
         pos: &(nalgebra::Matrix2<f64>, nalgebra::Matrix2<f64>),
         alpha: f64,
-        dt: f64,
+        hold: f64,
         rate: f64,
     ) -> f64 {
-        let hold = self.hold_factor(dt);
         *self = self.advanced(pos, alpha, hold, [rate; 4]).pick(0);
         self.held
-    }
-
-    /// The held peak's decay over an interval of `dt` (what [`Self::advanced`] takes).
-    pub fn hold_factor(&mut self, dt: f64) -> f64 {
-        self.hold.factor(dt)
     }
 
     /// [`Self::update`] for four candidate rates at once, one a lane, without changing
@@ -456,7 +438,6 @@ impl MismatchBound {
             filtered: [0.0; 4],
             held: [0.0; 4],
             rate,
-            hold: self.hold,
         };
         for (j, a) in rate.iter().enumerate() {
             let input = a.max(self.last_rate);
@@ -506,7 +487,8 @@ mod tests {
         for dt in [0.01, 0.1] {
             let (phi, gamma) = crate::detector::zoh::block2(&block, dt);
             let alpha = Decay::new(0.1).gain(dt);
-            let mut bound = MismatchBound::new(2.0);
+            let hold = Decay::new(2.0).factor(dt);
+            let mut bound = MismatchBound::default();
             // The true bias: the same block, driven by a(t) held over each interval (exactly
             // what the bank integrates), then the residual filter.
             let (mut x, mut f) = ([0.0f64; 2], 0.0f64);
@@ -529,7 +511,7 @@ mod tests {
                     phi[(1, 0)] * x[0] + phi[(1, 1)] * x[1] + gamma[(1, 1)] * a_true,
                 ];
                 f += (x[0] - f) * alpha;
-                let h = bound.update(&(phi, gamma), alpha, dt, a_of(t));
+                let h = bound.update(&(phi, gamma), alpha, hold, a_of(t));
                 assert!(
                     f <= h + 1e-12,
                     "Δt = {dt}, t = {t}: bias {f} above the bound {h}"
@@ -567,10 +549,11 @@ mod tests {
         let m = ThresholdModel::default();
         let (phi, gamma) = crate::detector::zoh::block2(&d.position_block(), 0.01);
         let alpha = Decay::new(0.1).gain(0.01);
-        let mut b = MismatchBound::new(m.envelope_decay);
+        let mut b = MismatchBound::default();
         let a = m.max_mismatch_rate(&d.params);
+        let hold = Decay::new(m.envelope_decay).factor(0.01);
         for _ in 0..5000 {
-            b.update(&(phi, gamma), alpha, 0.01, a);
+            b.update(&(phi, gamma), alpha, hold, a);
         }
         let s = Schedule {
             noise: m.noise_term(0.1),

@@ -77,6 +77,32 @@ impl Decay {
     }
 }
 
+/// `e^{-Δt/τ} - 1` of four first-order filters over one interval, one a lane, so that an
+/// interval's decays are one vector exponential ([`exponential::exp_m1_lanes`]) where
+/// [`Decay`] takes one each. A filter decays by `1 + e` and its gain is `-e`; τ = 0 is a filter
+/// with no memory (`e = -1`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Decays {
+    /// `-1/τ` of each filter.
+    rates: [f64; 4],
+}
+
+impl Decays {
+    /// Four filters of time constants `tau`, s.
+    pub fn new(tau: [f64; 4]) -> Self {
+        Self {
+            rates: tau.map(|t| if t > 0.0 { -1.0 / t } else { f64::NEG_INFINITY }),
+        }
+    }
+
+    /// The four filters' `e^{-Δt/τ} - 1` over an interval of `dt` > 0.
+    // Inlined into both builds of `Detector::push` (`detector::wide`).
+    #[inline(always)]
+    pub fn over(&self, dt: f64) -> [f64; 4] {
+        exponential::exp_m1_lanes(self.rates.map(|r| r * dt))
+    }
+}
+
 /// `(e^{mΔt}, ∫₀^Δt e^{ms} ds)` for a scalar `m`: one `exp_m1`, which keeps Γ accurate for
 /// small |m Δt|.
 pub fn scalar(m: f64, dt: f64) -> (f64, f64) {
@@ -293,8 +319,19 @@ fn distinct(projector: &[Matrix2<f64>; 2], e: [f64; 2], g: [f64; 2], r: [f64; 2]
 /// `g₀ = ∫ e^{λs}`, `g₁ = ∫ s e^{λs}`.
 #[inline(always)]
 fn repeated(l: f64, n: &Matrix2<f64>, dt: f64) -> (Matrix2<f64>, Matrix2<f64>, [f64; 2]) {
+    repeated_m1(l, n, dt, exponential::exp_m1(l * dt))
+}
+
+/// [`repeated`] with `e = e^{λΔt} - 1` given (for a double pole at `λ = -1/τ`, what
+/// [`Decays::over`] gives for τ).
+#[inline(always)]
+pub fn repeated_m1(
+    l: f64,
+    n: &Matrix2<f64>,
+    dt: f64,
+    e: f64,
+) -> (Matrix2<f64>, Matrix2<f64>, [f64; 2]) {
     let i = Matrix2::identity();
-    let e = exponential::exp_m1(l * dt);
     let g0 = e / l;
     let g1 = (dt * (1.0 + e) - g0) / l;
     ((i + n * dt) * (1.0 + e), i * g0 + n * g1, [g0, g1])
