@@ -680,18 +680,13 @@ impl Detector {
         }
     }
 
+    /// β̄ follows β̂ (auto friction, armed and healthy): on every such sample, so inlined into
+    /// both builds of `Detector::push` (`detector::wide`), where a call would have every
+    /// vector register the sample holds saved and restored around it.
+    #[inline(always)]
     fn adapt_friction(&mut self, dt: f64) {
         if self.source == FrictionSource::Prior {
-            // The estimate converged while watching on the prior: move to it. The observers'
-            // bias from the prior decays through their own dynamics, so the thresholds come
-            // down no faster than that (the floor).
-            if self.friction.converged()
-                && let Some(b) = self.friction.estimate()
-            {
-                self.floor = self.thresholds[0];
-                self.source = FrictionSource::Estimated;
-                self.set_nominal_friction(b);
-            }
+            self.leave_prior();
             return;
         }
         let Some(b) = self.friction.estimate().filter(|b| *b >= 0.0) else {
@@ -707,6 +702,21 @@ impl Detector {
         }
     }
 
+    /// Once the estimate has converged while watching on the prior, moves to it. The observers'
+    /// bias from the prior decays through their own dynamics, so the thresholds come down no
+    /// faster than that (the floor).
+    #[inline(never)]
+    fn leave_prior(&mut self) {
+        if self.friction.converged()
+            && let Some(b) = self.friction.estimate()
+        {
+            self.floor = self.thresholds[0];
+            self.source = FrictionSource::Estimated;
+            self.set_nominal_friction(b);
+        }
+    }
+
+    #[inline(never)]
     fn set_nominal_friction(&mut self, beta_bar: f64) {
         self.params.friction = beta_bar;
         self.friction_target = beta_bar;
