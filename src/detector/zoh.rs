@@ -110,7 +110,7 @@ pub fn scalar(m: f64, dt: f64) -> (f64, f64) {
         return (1.0, dt);
     }
     let e = exponential::exp_m1(m * dt);
-    (1.0 + e, e / m)
+    (1.0 + e, e * (1.0 / m))
 }
 
 /// `(Φ, Γ, Γ₁)` of a scalar `m` over `dt` ([`scalar`], and Γ₁ as [`Hold2::ramp`]).
@@ -125,8 +125,16 @@ fn scalar_ramp(m: f64, gamma: f64, dt: f64) -> f64 {
     if m == 0.0 {
         dt / 2.0
     } else {
-        (gamma - dt) / (m * dt)
+        (gamma - dt) * ramp_scale(1.0 / m, 1.0 / dt)
     }
+}
+
+/// `1/(λΔt)` from `1/λ` and `1/Δt`, which Γ₁'s `(Γ - Δt)/(λΔt)` takes: Γ and Γ₁ of every mode
+/// are products of constants and the one quotient `1/Δt`, so that on a jittered stream, where
+/// they are recomputed on every sample, no division waits on the exponentials.
+#[inline(always)]
+fn ramp_scale(inv_lambda: f64, inv_dt: f64) -> f64 {
+    inv_lambda * inv_dt
 }
 
 /// Φ, Γ and Γ₁ of a 2×2 block over one interval (see `detector::discretize` for Γ₁, the
@@ -168,6 +176,8 @@ enum Modes {
     /// `M = λ₁ P₁ + λ₂ P₂` with the spectral projectors `P₁ + P₂ = I`: `e^{MΔt} = I + Σ (e^{λᵢΔt} - 1) Pᵢ`.
     Distinct {
         lambda: [f64; 2],
+        /// `1/λ`.
+        inverse: [f64; 2],
         projector: [Matrix2<f64>; 2],
     },
     /// `M = λ I + N` with `N² = 0`: `e^{MΔt} = e^{λΔt} (I + Δt N)`.
@@ -212,6 +222,7 @@ impl Exponential2 {
                 let d = lambda[0] - lambda[1];
                 Modes::Distinct {
                     lambda,
+                    inverse: lambda.map(|l| 1.0 / l),
                     projector: [(m - i * lambda[1]) / d, (i * lambda[0] - m) / d],
                 }
             } else {
@@ -230,10 +241,15 @@ impl Exponential2 {
             return Hold2::nothing();
         }
         match &self.modes {
-            Modes::Distinct { lambda, projector } => {
+            Modes::Distinct {
+                lambda,
+                inverse,
+                projector,
+            } => {
                 let e = lambda.map(|l| exponential::exp_m1(l * dt));
-                let g = [0, 1].map(|k| e[k] / lambda[k]);
-                let r = [0, 1].map(|k| (g[k] - dt) / (lambda[k] * dt));
+                let inv_dt = 1.0 / dt;
+                let g = [0, 1].map(|k| e[k] * inverse[k]);
+                let r = [0, 1].map(|k| (g[k] - dt) * ramp_scale(inverse[k], inv_dt));
                 distinct(projector, e, g, r)
             }
             Modes::Repeated { lambda, nilpotent } => {
@@ -279,16 +295,23 @@ impl Exponential2 {
     // Inlined into both builds of `Detector::push` (`detector::wide`).
     #[inline(always)]
     pub fn hold_with_scalars(&self, dt: f64, m: [f64; 2]) -> (Hold2, [(f64, f64, f64); 2]) {
-        let Modes::Distinct { lambda, projector } = &self.modes else {
+        let Modes::Distinct {
+            lambda,
+            inverse,
+            projector,
+        } = &self.modes
+        else {
             return (self.hold(dt), m.map(|m| scalar_hold(m, dt)));
         };
         if dt <= 0.0 {
             return (self.hold(dt), m.map(|m| scalar_hold(m, dt)));
         }
         let l = [lambda[0], lambda[1], m[0], m[1]];
+        let inv = [inverse[0], inverse[1], 1.0 / m[0], 1.0 / m[1]];
         let e = exponential::exp_m1_lanes(std::array::from_fn(|k| l[k] * dt));
-        let g: [f64; 4] = std::array::from_fn(|k| e[k] / l[k]);
-        let r: [f64; 4] = std::array::from_fn(|k| (g[k] - dt) / (l[k] * dt));
+        let inv_dt = 1.0 / dt;
+        let g: [f64; 4] = std::array::from_fn(|k| e[k] * inv[k]);
+        let r: [f64; 4] = std::array::from_fn(|k| (g[k] - dt) * ramp_scale(inv[k], inv_dt));
         let h = distinct(projector, [e[0], e[1]], [g[0], g[1]], [r[0], r[1]]);
         let scalars = std::array::from_fn(|k| {
             if m[k] == 0.0 {
