@@ -534,20 +534,26 @@ impl Detector {
     #[inline(always)]
     fn push_lanes(&mut self, s: &Sample) -> Result<Step, SampleError> {
         let admit = self.admit(s)?;
-        let mut y = Vector4::from(s.y);
         let tau = Vector4::from(s.tau);
         self.samples += 1;
+        // y is built whole, with θ unwrapped, not written a lane at a time: a vector read back
+        // after one of its lanes was stored waits for the store to reach the cache (a
+        // failed store-to-load forwarding), at the head of the sample's chain.
+        let [x, y_pos, theta, w] = s.y;
         let (prev, dt) = match admit {
             Admit::Restart(why) => {
-                if let (Some(p), Restart::Gap) = (self.prev, why) {
-                    y[2] = unwrap_angle(y[2], p.y[2]);
-                }
-                self.restart(s.t, &y, &tau);
+                let theta = match (self.prev, why) {
+                    (Some(p), Restart::Gap) => unwrap_angle(theta, p.y[2]),
+                    _ => theta,
+                };
+                self.restart(s.t, &Vector4::new(x, y_pos, theta, w), &tau);
                 return Ok(self.step([false; 4], Events::none(), Some(why)));
             }
             Admit::Step(p, dt) => (p, self.bank.interval(dt, s.t)),
         };
-        (y[2], self.turns) = unwrap_angle_from(y[2], prev.y[2], self.turns);
+        let (theta, turns) = unwrap_angle_from(theta, prev.y[2], self.turns);
+        self.turns = turns;
+        let y = Vector4::new(x, y_pos, theta, w);
 
         // Inputs held over the interval at their mid-point values: τ was constant over it, and
         // the mid-point of y and θ is second-order accurate for the rest.
