@@ -284,7 +284,8 @@ impl ObserverBank {
     }
 
     /// Filters the output errors at `y` through `filtered += α (e - filtered)`, component by
-    /// component across the observers (`filtered[c][j]`), and returns the four norms r_j.
+    /// component across the observers (`filtered[c][j]`), and returns the four norms' squares
+    /// r_j².
     // Inlined into both builds of `Detector::push` (`detector::wide`).
     #[inline(always)]
     pub fn filter_residuals(
@@ -298,13 +299,16 @@ impl ObserverBank {
         // filtered value stays zero.
         let rows = [(0, y[0]), (1, y[1]), (2, y[2])];
         let mut norm2 = [0.0; 4];
+        // `f += α (e - f)` as `(1 - α) f + α e`: from z, which the sample's chain of dependent
+        // operations has just reached, three operations instead of four.
+        let keep = 1.0 - alpha;
         for (f, (r, v)) in filtered.iter_mut().zip(rows) {
             for j in 0..4 {
-                f[j] += (v - z[r][j] - f[j]) * alpha;
+                f[j] = keep * f[j] + (v - z[r][j]) * alpha;
                 norm2[j] += f[j] * f[j];
             }
         }
-        norm2.map(f64::sqrt)
+        norm2
     }
 }
 

@@ -569,8 +569,12 @@ impl Detector {
 
         let decayed = self.bank.decayed();
         let alpha = -decayed[filter::RESIDUAL];
-        self.residuals = self.bank.filter_residuals(&y, &mut self.filtered, alpha);
-        if !self.residuals.iter().all(|r| r.is_finite()) {
+        let squares = self.bank.filter_residuals(&y, &mut self.filtered, alpha);
+        self.residuals = squares.map(f64::sqrt);
+        // The squares, not their roots, are tested and compared: the roots are what the sample
+        // reports, and what its alarms compare with the thresholds, but the square root's
+        // latency is not on the way to the checks and the best observer.
+        if !squares.iter().all(|r| r.is_finite()) {
             // Whatever got through the gates, the bank never stays poisoned.
             self.resets += 1;
             self.friction = FrictionRls::new(
@@ -584,7 +588,7 @@ impl Detector {
 
         // The motion envelope: the speed of the observer that agrees best with the data, and
         // the measured yaw rate.
-        let r = &self.residuals;
+        let r = &squares;
         // The first of the least (the residuals are finite here).
         let least = r[0].min(r[1]).min(r[2].min(r[3]));
         let best = (0..4)

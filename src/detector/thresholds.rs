@@ -433,6 +433,11 @@ impl MismatchBound {
         rate: [f64; 4],
     ) -> BoundCandidates {
         let [p, v] = self.state;
+        // B filtered, `f + α (B - f)`, as the part the rate does not reach, `(1 - α) f + α (Φ
+        // x)₁`, plus `α Γ₁₂ a`: the rates are known last of the sample's numbers, and each
+        // then takes two operations to the threshold, not five.
+        let free = (1.0 - alpha) * self.filtered + alpha * (phi[(0, 0)] * p + phi[(0, 1)] * v);
+        let reach = alpha * gamma[(0, 1)];
         let mut c = BoundCandidates {
             state: [[0.0; 4]; 2],
             filtered: [0.0; 4],
@@ -444,7 +449,7 @@ impl MismatchBound {
             let position = phi[(0, 0)] * p + phi[(0, 1)] * v + gamma[(0, 1)] * input;
             c.state[0][j] = position;
             c.state[1][j] = phi[(1, 0)] * p + phi[(1, 1)] * v + gamma[(1, 1)] * input;
-            let filtered = self.filtered + (position - self.filtered) * alpha;
+            let filtered = free + reach * input;
             c.filtered[j] = filtered;
             c.held[j] = filtered.max(self.held * hold);
         }
