@@ -29,13 +29,27 @@ type Lanes = [f64; 4];
 
 /// What the bank keeps of one sample: the part of U that does not depend on the torques,
 /// and what `G_j τ` needs there.
+///
+/// With `H_j[:,4] = [0, 0, 0, -a_j, -b_j, -1]`, where `(a_j, b_j)` are b_j's velocity rows over
+/// `σ_j h` (`Design::h_column_rho`), and their θ-derivatives `(-b_j, a_j)` (dρ1/dθ = ρ2,
+/// dρ2/dθ = -ρ1; `Design::varying_entries_rho`), `L_j y` is K y - N H_j[:,4] θ̇ (N's columns
+/// 4-6 meet rows 1, 2 and 4-6 only) plus Ã_j's varying entries times θ̇ in rows 4-5; in row 6,
+/// -p θ̇ + p θ̇ = 0. Written out, with c = β̄/I - β̄/m:
+///
+/// ```text
+/// (L_j y)₁,₂ = l1 (x, y) + θ̇ (a_j, b_j)
+/// (L_j y)₃   = -p_θ θ + θ̇                      (the same for every observer)
+/// (L_j y)₄,₅ = l2 (x, y) + c θ̇ (a_j, b_j) + θ̇² (b_j, -a_j)
+/// ```
 #[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 struct Endpoint {
     y: Vector4<f64>,
-    /// `L_j y`, rows 1-5 across the observers (row 6 is zero: the sixth state has no input).
-    ly: [Lanes; 5],
-    /// `H_j[4, 4]` and `H_j[5, 4]` across the observers.
-    h: [Lanes; 2],
+    /// `(L_j y)₁,₂` across the observers.
+    position: [Lanes; 2],
+    /// `(L_j y)₃`.
+    heading: f64,
+    /// `(a_j, b_j)` across the observers.
+    ab: [Lanes; 2],
     /// (ρ1, ρ2) of eq. 5 at this sample's θ.
     rho: (f64, f64),
 }
@@ -73,8 +87,9 @@ impl Endpoint {
     fn new(d: &Design, y: &Vector4<f64>) -> Self {
         let mut e = Self {
             y: *y,
-            ly: [[0.0; 4]; 5],
-            h: [[0.0; 4]; 2],
+            position: [[0.0; 4]; 2],
+            heading: 0.0,
+            ab: [[0.0; 4]; 2],
             rho: (0.0, 0.0),
         };
         e.set(d, y, crate::trig::sin_cos(y[2]));
@@ -87,50 +102,44 @@ impl Endpoint {
     fn set(&mut self, d: &Design, y: &Vector4<f64>, sin_cos: (f64, f64)) {
         let w = y[3];
         let (r1, r2) = d.rho_sin_cos(sin_cos);
-        let (inv_h, k) = d.inverse_h_and_yaw_friction();
-        let dm = d.beta_over_mass();
-        let heading = -d.poles.heading * y[2] + y[3];
-        // Across the observers: b_j's velocity rows, their θ-derivatives (dρ1/dθ = ρ2,
-        // dρ2/dθ = -ρ1) and the sign of B's yaw row (`Design::h_column_rho`,
-        // `varying_entries_rho`).
-        let b4 = [r2, r1, r2, r1];
-        let b5 = [r1, -r2, r1, -r2];
-        let db4 = [-r1, r2, -r1, r2];
-        let db5 = [r2, r1, r2, r1];
+        let (inv_h, _) = d.inverse_h_and_yaw_friction();
+        // b_j's velocity rows across the observers, and the sign of B's yaw row.
+        let rows = [[r2, r1, r2, r1], [r1, -r2, r1, -r2]];
         let sign = crate::dynamics::YAW_SIGN;
-        for j in 0..4 {
-            // H_j[:,4] = [0, 0, 0, h3, h4, -1]. Written out, `L_j y` is K y - N H_j[:,4] θ̇
-            // (N's columns 4-6 meet rows 1, 2 and 4-6 only) plus Ã_j's varying entries times
-            // θ̇ in rows 4-5; in row 6, -p θ̇ + p θ̇ = 0.
-            let s = sign[j] * inv_h;
-            let (h3, h4) = (-b4[j] * s, -b5[j] * s);
-            let v0 = (-db4[j] * w + b4[j] * k) * s;
-            let v1 = (-db5[j] * w + b5[j] * k) * s;
-            self.ly[0][j] = d.l1 * y[0] - h3 * w;
-            self.ly[1][j] = d.l1 * y[1] - h4 * w;
-            self.ly[2][j] = heading;
-            self.ly[3][j] = d.l2 * y[0] + (dm * h3 + v0) * w;
-            self.ly[4][j] = d.l2 * y[1] + (dm * h4 + v1) * w;
-            self.h[0][j] = h3;
-            self.h[1][j] = h4;
+        for (ab, row) in self.ab.iter_mut().zip(rows) {
+            for j in 0..4 {
+                ab[j] = row[j] * (sign[j] * inv_h);
+            }
         }
+        for ((l, ab), p) in self.position.iter_mut().zip(&self.ab).zip([y[0], y[1]]) {
+            for j in 0..4 {
+                l[j] = d.l1 * p + ab[j] * w;
+            }
+        }
+        self.heading = -d.poles.heading * y[2] + w;
         self.y = *y;
         self.rho = (r1, r2);
     }
 
     /// Rows 4-5 of U across the observers for the torques' accelerations `bt = B_v τ`:
-    /// `L_j y` plus `G_j τ`, which adds `(Bτ)₄₅ + H_j[4..5, 4] (Bτ)₆` (its row 6,
-    /// `(Bτ)₆ - (Bτ)₆`, is zero; rows 1-3 have none).
+    /// `(L_j y)₄,₅` plus `G_j τ`, which adds `(Bτ)₄₅ + H_j[4..5, 4] (Bτ)₆` (its row 6,
+    /// `(Bτ)₆ - (Bτ)₆`, is zero; rows 1-3 have none):
+    /// `l2 (x, y) + (Bτ)₄₅ + (c θ̇ - (Bτ)₆) (a_j, b_j) + θ̇² (b_j, -a_j)`. The part that is the same
+    /// for every observer is added first: (a_j, b_j) are the last numbers the sample's chain
+    /// of dependent operations reaches here.
     // Inlined into both builds of `Detector::push` (`detector::wide`).
     #[inline(always)]
-    fn velocity_input(&self, bt: &Vector3<f64>) -> [Lanes; 2] {
-        let mut u = [self.ly[3], self.ly[4]];
-        for (row, (h, b)) in u.iter_mut().zip([(self.h[0], bt[0]), (self.h[1], bt[1])]) {
-            for (u, h) in row.iter_mut().zip(h) {
-                *u += b + h * bt[2];
-            }
-        }
-        u
+    fn velocity_input(&self, d: &Design, bt: &Vector3<f64>) -> [Lanes; 2] {
+        let (y, w) = (&self.y, self.y[3]);
+        let (_, k) = d.inverse_h_and_yaw_friction();
+        let along = (k - d.beta_over_mass()) * w - bt[2];
+        let across = w * w;
+        let [a, b] = &self.ab;
+        let common = [d.l2 * y[0] + bt[0], d.l2 * y[1] + bt[1]];
+        [
+            std::array::from_fn(|j| common[0] + (along * a[j] + across * b[j])),
+            std::array::from_fn(|j| common[1] + (along * b[j] - across * a[j])),
+        ]
     }
 }
 
@@ -207,8 +216,8 @@ impl ObserverBank {
         let [e0, e1] = [&self.ends[start], &self.ends[next]];
         let sums = TorqueSums::new(tau, self.design.yaw_gain());
         let (b0, b1) = (sums.accel(e0.rho), sums.accel(e1.rho));
-        let [a3, a4] = e0.velocity_input(&b0);
-        let [c3, c4] = e1.velocity_input(&b1);
+        let [a3, a4] = e0.velocity_input(&self.design, &b0);
+        let [c3, c4] = e1.velocity_input(&self.design, &b1);
         let f = self.disc.get(dt);
         // `BlockZoh::apply` written out for this input, as Φ z + (Γ - Γ₁) u₀ + Γ₁ u₁, row by
         // row across the observers; row 6 has no input.
@@ -219,10 +228,10 @@ impl ObserverBank {
         let (r00, r01, r10, r11) = (r[(0, 0)], r[(0, 1)], r[(1, 0)], r[(1, 1)]);
         let (fh, gh, rh) = f.heading;
         // The heading row's input is the same for every observer.
-        let heading = (gh - rh) * e0.ly[2][0] + rh * e1.ly[2][0];
+        let heading = (gh - rh) * e0.heading + rh * e1.heading;
         let z = &mut self.z;
         for ((p, v), (av, cv)) in [(0, 3), (1, 4)].into_iter().zip([(a3, c3), (a4, c4)]) {
-            let (ap, cp) = (e0.ly[p], e1.ly[p]);
+            let (ap, cp) = (e0.position[p], e1.position[p]);
             for j in 0..4 {
                 let (zp, zv) = (z[p][j], z[v][j]);
                 z[p][j] =
