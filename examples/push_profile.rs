@@ -40,7 +40,7 @@ fn main() {
             let mut s = *s;
             s.t += pass as f64 * span;
             if let Ok(step) = det.push(black_box(&s)) {
-                raised += step.events.iter().count();
+                raised += step.events(s.t).iter().count();
             }
         }
     }

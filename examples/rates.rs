@@ -26,7 +26,7 @@ fn main() {
                 let fault = case.fault;
                 let out = evaluate::run_with(case.sim, &mut case.detector, |_, step, d| {
                     if let Some(s) = step
-                        && s.armed
+                        && s.armed()
                         && fault.is_none()
                     {
                         for (r, t) in s.residuals.iter().zip(d.thresholds()) {

@@ -70,7 +70,7 @@ pub(super) fn replay(
                 });
             }
         };
-        match step.restart {
+        match step.restart() {
             Some(Restart::Healed) => eprintln!(
                 "warning: {name}: {at}: detector_reset: the state was not finite; the bank restarted unarmed"
             ),
@@ -83,14 +83,14 @@ pub(super) fn replay(
         r.samples += 1;
         r.first_t.get_or_insert(s.t);
         r.last_t = s.t;
-        if step.armed {
+        if step.armed() {
             r.armed_at.get_or_insert(s.t);
             r.armed_samples += 1;
             for (m, v) in r.max_armed.iter_mut().zip(step.residuals) {
                 *m = m.max(v);
             }
         }
-        for e in step.events.iter() {
+        for e in step.events(s.t).iter() {
             on_event(&e)?;
             r.events.push(e);
         }

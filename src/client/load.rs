@@ -696,7 +696,7 @@ mod tests {
                 s.y[1] += offset[1];
                 let step = det.push(&s).unwrap();
                 out.extend(
-                    step.events
+                    step.events(s.t)
                         .iter()
                         .map(|e| (e.t, format!("{:?} {:?}", e.transition, e.kind))),
                 );

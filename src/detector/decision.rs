@@ -117,7 +117,7 @@ impl Events {
     }
 
     /// Adds an event (a third one in one sample is impossible by construction).
-    fn push(&mut self, transition: Transition, kind: AlarmKind) {
+    pub(super) fn push(&mut self, transition: Transition, kind: AlarmKind) {
         if let Some(slot) = self.which.get_mut(usize::from(self.len)) {
             *slot = (transition, kind);
             self.len += 1;
@@ -140,6 +140,46 @@ impl Events {
     /// No event.
     pub fn is_empty(&self) -> bool {
         self.len == 0
+    }
+
+    /// The count (bits 0-1) and each event's transition and kind (bits 8-15 and 16-23: bit 7
+    /// of each is `Cleared`), for [`super::Step`]'s word. The time, residuals and thresholds are
+    /// the step's.
+    #[inline(always)]
+    pub(super) fn packed(&self) -> u32 {
+        let code = |(transition, kind): (Transition, AlarmKind)| {
+            let kind = match kind {
+                AlarmKind::Unisolated => 0,
+                AlarmKind::Stale => 1,
+                AlarmKind::Actuator(n) => 2 + u32::from(n.min(125)),
+            };
+            kind | u32::from(transition == Transition::Cleared) << 7
+        };
+        u32::from(self.len) | code(self.which[0]) << 8 | code(self.which[1]) << 16
+    }
+
+    /// The events [`Self::packed`] gave `bits`, at the sample of time `t`, residuals and
+    /// thresholds.
+    pub(super) fn unpacked(bits: u32, t: f64, residuals: [f64; 4], thresholds: [f64; 4]) -> Self {
+        let event = |code: u32| {
+            let transition = if code >> 7 & 1 == 1 {
+                Transition::Cleared
+            } else {
+                Transition::Raised
+            };
+            let kind = match code & 0x7f {
+                0 => AlarmKind::Unisolated,
+                1 => AlarmKind::Stale,
+                n => AlarmKind::Actuator((n - 2) as u8),
+            };
+            (transition, kind)
+        };
+        let mut events = Self::at(t, residuals, thresholds);
+        for k in 0..(bits & 3).min(2) {
+            let (transition, kind) = event(bits >> (8 + 8 * k) & 0xff);
+            events.push(transition, kind);
+        }
+        events
     }
 }
 

@@ -8,7 +8,7 @@
 //!
 //! let mut det = Detector::new(VehicleParams::default(), DetectorConfig::default()).unwrap();
 //! let step = det.push(&Sample { t: 0.0, y: [0.0, 0.0, 0.0, 0.0], tau: [0.0; 4] }).unwrap();
-//! for e in step.events.iter() { println!("{:?} {:?} at {}", e.transition, e.kind, e.t); }
+//! for e in step.events(0.0).iter() { println!("{:?} {:?} at {}", e.transition, e.kind, e.t); }
 //! ```
 
 #![warn(missing_docs)]
@@ -22,6 +22,7 @@ pub mod friction;
 mod gates;
 #[cfg(feature = "snapshot")]
 pub mod snapshot;
+mod step;
 pub mod thresholds;
 #[cfg(target_arch = "x86_64")]
 mod wide;
@@ -32,6 +33,7 @@ pub use decision::{AlarmEvent, Events, Holds, Isolation, Transition};
 pub use design::{Design, ObserverPoles, Polytope};
 pub use friction::Excitation;
 pub use gates::{Implausible, POSITION_BOUND, SampleLimits};
+pub use step::Step;
 pub use thresholds::ThresholdModel;
 
 use crate::alarm::AlarmKind;
@@ -90,22 +92,6 @@ pub enum Restart {
     ClockReset,
     /// The state became non-finite (`detector_reset`): the bank never stays poisoned.
     Healed,
-}
-
-/// What one sample produced.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Step {
-    /// Filtered residuals r_j (γ_j when `residual_filter` is 0); zero on the sample that
-    /// (re)starts the bank.
-    pub residuals: [f64; 4],
-    /// `r_j > δ_j`.
-    pub signature: [bool; 4],
-    /// Whether alarms can be raised (the bank has settled since its last start).
-    pub armed: bool,
-    /// The alarm transitions this sample caused.
-    pub events: Events,
-    /// The bank started afresh on this sample, and why.
-    pub restart: Option<Restart>,
 }
 
 /// Where β̄ comes from.
@@ -547,7 +533,7 @@ impl Detector {
                     _ => theta,
                 };
                 self.restart(s.t, &Vector4::new(x, y_pos, theta, w), &tau);
-                return Ok(self.step([false; 4], Events::none(), Some(why)));
+                return Ok(self.step(0, Events::none(), Some(why)));
             }
             Admit::Step(p, dt) => (p, self.bank.interval(dt, s.t)),
         };
@@ -583,7 +569,7 @@ impl Detector {
                 self.params.inertia,
             );
             self.restart(s.t, &y, &tau);
-            return Ok(self.step([false; 4], Events::none(), Some(Restart::Healed)));
+            return Ok(self.step(0, Events::none(), Some(Restart::Healed)));
         }
 
         // The motion envelope: the speed of the observer that agrees best with the data, and
@@ -604,7 +590,6 @@ impl Detector {
         let high = (0..4).fold(0u8, |m, j| {
             m | u8::from(self.residuals[j] > self.thresholds[j]) << j
         });
-        let signature = std::array::from_fn(|j| high >> j & 1 == 1);
 
         let healthy = self.logic.active().is_none() && (!self.armed || high == 0);
         let friction = [decayed[filter::FORGETTING], decayed[filter::FRICTION]];
@@ -621,17 +606,20 @@ impl Detector {
         } else {
             self.try_arm(s.t);
         }
-        Ok(self.step(signature, events, None))
+        Ok(self.step(high, events, None))
     }
 
-    fn step(&self, signature: [bool; 4], events: Events, restart: Option<Restart>) -> Step {
-        Step {
-            residuals: self.residuals,
+    /// The step of this sample, whose signature's bit j is `r_j > δ_j`.
+    #[inline(always)]
+    fn step(&self, signature: u8, events: Events, restart: Option<Restart>) -> Step {
+        Step::new(
+            self.residuals,
+            self.thresholds,
             signature,
-            armed: self.armed,
-            events,
+            self.armed,
+            &events,
             restart,
-        }
+        )
     }
 
     fn restart(&mut self, t: f64, y: &Vector4<f64>, tau: &Vector4<f64>) {
@@ -841,14 +829,17 @@ mod tests {
     #[test]
     fn clocks_that_jump_restart_and_small_steps_back_are_refused() {
         let mut d = Detector::new(VehicleParams::default(), DetectorConfig::default()).unwrap();
-        assert_eq!(d.push(&at(100.0)).unwrap().restart, Some(Restart::Start));
-        assert_eq!(d.push(&at(100.01)).unwrap().restart, None);
+        assert_eq!(d.push(&at(100.0)).unwrap().restart(), Some(Restart::Start));
+        assert_eq!(d.push(&at(100.01)).unwrap().restart(), None);
         assert_eq!(d.push(&at(99.5)), Err(SampleError::TimeNotIncreasing));
         // Back by more than gap_limit: the robot's clock restarted.
-        assert_eq!(d.push(&at(0.0)).unwrap().restart, Some(Restart::ClockReset));
-        assert_eq!(d.push(&at(2.0)).unwrap().restart, Some(Restart::Gap));
         assert_eq!(
-            d.push(&at(2.0 + 2.0 * CLOCK_JUMP)).unwrap().restart,
+            d.push(&at(0.0)).unwrap().restart(),
+            Some(Restart::ClockReset)
+        );
+        assert_eq!(d.push(&at(2.0)).unwrap().restart(), Some(Restart::Gap));
+        assert_eq!(
+            d.push(&at(2.0 + 2.0 * CLOCK_JUMP)).unwrap().restart(),
             Some(Restart::ClockReset)
         );
     }
@@ -867,7 +858,7 @@ mod tests {
         // Still there after the gap limit: the reference was the glitch, or the vehicle was
         // moved. Start over from here.
         far.t = 1.5;
-        assert_eq!(d.push(&far).unwrap().restart, Some(Restart::Gap));
+        assert_eq!(d.push(&far).unwrap().restart(), Some(Restart::Gap));
     }
 
     #[test]
@@ -895,9 +886,9 @@ mod tests {
             for (ra, rb) in a.residuals.iter().zip(&b.residuals) {
                 assert!((ra - rb).abs() <= 1e-5, "t = {}: {ra} {rb}", s.t);
             }
-            seen_zero.extend(a.events.iter().map(|e| (e.transition, e.kind, e.t)));
+            seen_zero.extend(a.events(s.t).iter().map(|e| (e.transition, e.kind, e.t)));
             seen_unix.extend(
-                b.events
+                b.events(shifted.t)
                     .iter()
                     .map(|e| (e.transition, e.kind, e.t - origin)),
             );
@@ -927,9 +918,9 @@ mod tests {
         s.tau = [1e300; 4];
         d.push(&s).unwrap();
         let step = d.push(&at(1.01)).unwrap();
-        assert_eq!(step.restart, Some(Restart::Healed));
+        assert_eq!(step.restart(), Some(Restart::Healed));
         assert_eq!(d.resets(), 1);
-        assert!(!step.armed);
+        assert!(!step.armed());
         for k in 2..400 {
             let step = d.push(&at(1.0 + k as f64 * 0.01)).unwrap();
             assert!(step.residuals.iter().all(|r| r.is_finite()));

@@ -68,9 +68,9 @@ mod tests {
             "{:?} {:?} {:?} {} {:?} {:?} {:?}",
             step.residuals.map(f64::to_bits),
             d.thresholds().map(f64::to_bits),
-            step.events,
-            step.armed,
-            step.restart,
+            step.events(s.t),
+            step.armed(),
+            step.restart(),
             d.friction_estimate().map(f64::to_bits),
             d.friction_nominal().to_bits(),
         )

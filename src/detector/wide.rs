@@ -62,12 +62,12 @@ mod tests {
                 "t = {}",
                 s.t
             );
-            assert_eq!(a.events, b.events, "t = {}", s.t);
+            assert_eq!(a, b, "t = {}", s.t);
             assert_eq!(
                 wide.thresholds().map(f64::to_bits),
                 base.thresholds().map(f64::to_bits)
             );
-            events += a.events.iter().count();
+            events += a.events(s.t).iter().count();
         }
         assert!(events > 0, "the fault was raised");
     }

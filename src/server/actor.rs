@@ -431,7 +431,7 @@ impl Actor {
             match det.push(s) {
                 Ok(step) => {
                     ack.accepted += 1;
-                    match step.restart {
+                    match step.restart() {
                         Some(Restart::Healed) => {
                             metrics.detector_resets.fetch_add(1, Relaxed);
                             tracing::warn!(
@@ -465,7 +465,7 @@ impl Actor {
                             });
                         }
                     }
-                    for e in step.events.iter() {
+                    for e in step.events(s.t).iter() {
                         let change = change_for(&self.id, &e, &mut self.recorder);
                         // From the cluster's stream, a detector's change is committed once
                         // at its place, however many owners replay it.

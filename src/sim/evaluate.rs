@@ -44,7 +44,7 @@ impl Tally {
             .expect("the simulator produces valid, increasing samples");
         let out = &mut self.out;
         out.samples += 1;
-        if step.armed {
+        if step.armed() {
             out.armed_at.get_or_insert(rec.sample.t);
             if rec.sample.t < self.onset {
                 for (m, r) in out.max_healthy_residuals.iter_mut().zip(step.residuals) {
@@ -52,7 +52,7 @@ impl Tally {
                 }
             }
         }
-        out.events.extend(step.events.iter());
+        out.events.extend(step.events(rec.sample.t).iter());
         step
     }
 

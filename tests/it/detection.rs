@@ -129,7 +129,7 @@ fn table_2_reproduced_for_every_actuator() {
             {
                 total += 1;
                 let want: [bool; 4] = std::array::from_fn(|k| k + 1 != j as usize);
-                matching += usize::from(s.signature == want);
+                matching += usize::from(s.signature() == want);
             }
         });
         assert!(

@@ -108,11 +108,11 @@ fn auto_moves_from_the_prior_to_the_estimate_without_an_event() {
         let mut sources = vec![];
         for rec in Simulator::new(cfg) {
             let step = det.push(&rec.sample).unwrap();
-            assert!(step.events.is_empty(), "β = {beta}: {:?}", step.events);
+            assert!(!step.has_events(), "β = {beta}: {step:?}");
             assert!(
-                rec.sample.t == 0.0 || step.restart.is_none(),
+                rec.sample.t == 0.0 || step.restart().is_none(),
                 "{:?}",
-                step.restart
+                step.restart()
             );
             let s = det.friction_status().source;
             if sources.last() != Some(&s) {
@@ -163,7 +163,7 @@ fn accelerating_from_rest_to_3_m_s_raises_nothing() {
             let out = evaluate::run_with(cfg, &mut det, |rec, step, d| {
                 let Some(step) = step else { return };
                 let t = rec.sample.t;
-                if step.armed {
+                if step.armed() {
                     let worst = step.residuals.iter().cloned().fold(0.0, f64::max);
                     closest = closest.max(worst / d.thresholds()[0]);
                 }
@@ -202,8 +202,9 @@ fn faulted_run_through(
     cfg.faults.push(ActuatorFault::bias(2, 35.0, 0.3));
     let (mut events, mut refused) = (vec![], vec![]);
     for (i, rec) in Simulator::new(cfg).enumerate() {
-        match det.push(&edit(i, rec.sample)) {
-            Ok(step) => events.extend(step.events.iter()),
+        let sample = edit(i, rec.sample);
+        match det.push(&sample) {
+            Ok(step) => events.extend(step.events(sample.t).iter()),
             Err(e) => refused.push(e),
         }
     }
@@ -279,8 +280,8 @@ fn a_glitch_and_a_clock_reset_in_the_middle() {
             s.t -= 20.0;
         }
         if let Ok(step) = det.push(&s) {
-            events.extend(step.events.iter());
-            restarts.extend(step.restart.map(|r| (s.t, r)));
+            events.extend(step.events(s.t).iter());
+            restarts.extend(step.restart().map(|r| (s.t, r)));
         }
     }
     assert_eq!(
