@@ -43,7 +43,8 @@ for f in $(find "$logs/circle-fault" "$logs/swarm" "$logs/friction-mismatch" -pa
 done
 
 alarms() {
-  "$1" detect --input "$2" ${3:+--friction "$3"} | python3 -c '
+  # detect's summary goes to standard error; a failing run stops the script (pipefail).
+  "$1" detect --input "$2" ${3:+--friction "$3"} 2>/dev/null | python3 -c '
 import json, sys
 for line in sys.stdin:
     e = json.loads(line)
