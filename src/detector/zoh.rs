@@ -162,7 +162,7 @@ impl Hold2 {
 
 /// The exponential of one 2×2 matrix for any Δt, from its eigenstructure found once. Distinct
 /// real eigenvalues (the observers' position blocks: their poles) take two `exp_m1` an interval
-/// and no inverse; a repeated one (the friction filter's double pole) one; anything else falls
+/// and no inverse; a repeated one one (the friction filter's double pole uses its closed form, [`repeated_m1`], directly); anything else falls
 /// back to [`block2`]. The same numbers as [`block2`] to rounding: this is the closed form of
 /// the same exponential, not an approximation, and it is what a stream with jittered stamps
 /// pays for every sample.
@@ -270,21 +270,6 @@ impl Exponential2 {
                     None => i * (dt / 2.0),
                 };
                 Hold2 { phi, gamma, ramp }
-            }
-        }
-    }
-
-    /// Φ and Γ alone, over an interval of `dt` (the same numbers as [`Self::hold`]'s).
-    pub fn zoh(&self, dt: f64) -> (Matrix2<f64>, Matrix2<f64>) {
-        match &self.modes {
-            // The friction filter's: its Γ₁ would cost three divisions more.
-            Modes::Repeated { lambda, nilpotent } if dt > 0.0 => {
-                let (phi, gamma, _) = repeated(*lambda, nilpotent, dt);
-                (phi, gamma)
-            }
-            _ => {
-                let h = self.hold(dt);
-                (h.phi, h.gamma)
             }
         }
     }
@@ -512,8 +497,6 @@ mod tests {
             let e = Exponential2::new(&m);
             for dt in [0.0, 1e-4, 0.0101, 0.1, 0.37, 2.0] {
                 let h = e.hold(dt);
-                let (phi, gamma) = e.zoh(dt);
-                assert_eq!((bits(phi), bits(gamma)), (bits(h.phi), bits(h.gamma)));
                 for scalars in [[-4.0, -8.0], [0.0, -8.0], [-40.0, -0.5]] {
                     let (both, s) = e.hold_with_scalars(dt, scalars);
                     assert_eq!(bits(both.phi), bits(h.phi), "{m} {dt}");
