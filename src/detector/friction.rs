@@ -291,7 +291,7 @@ impl FrictionRls {
     /// Advances the filters over `dt` with `y` = [x, y, θ, θ̇] and `u` = B_v(θ) τ held over the
     /// interval (`y_end` is the measurement at its end), and, when `learn` is true and the
     /// filters have settled, adds the three rows to the fit. `decayed` is `e^{-Δt/τ} - 1` of
-    /// [`Self::time_constants`] over the interval ([`zoh::Decays::over`]).
+    /// [`FrictionConfig::time_constants`] over the interval ([`zoh::Decays::over`]).
     // Inlined into both builds of `Detector::push` (`detector::wide`).
     #[inline(always)]
     pub fn update(

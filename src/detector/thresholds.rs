@@ -333,7 +333,7 @@ pub struct Schedule {
 
 impl Schedule {
     /// δ for the held mismatch bound `h_a` and inter-sample bound `h_d`, and at least `least`
-    /// (besides [`FLOOR`]).
+    /// (besides the floor every threshold has).
     // `h_a` comes last: it is known only at the end of the sample's longest chain of dependent
     // operations (`Detector::update_thresholds`), the rest before it.
     #[inline(always)]
