@@ -13,14 +13,8 @@
 set -euo pipefail
 
 base_rev=$1
-root=$(git rev-parse --show-toplevel)
-work=$(mktemp -d)
-cleanup() {
-  git -C "$root" worktree remove --force "$work/base" >/dev/null 2>&1 || true
-  rm -rf "$work"
-}
-trap cleanup EXIT
-git -C "$root" worktree add --detach "$work/base" "$base_rev" >/dev/null 2>&1
+# shellcheck source=benches/support/base_worktree.sh
+source "$(dirname "$0")/support/base_worktree.sh"
 
 (cd "$work/base" && CARGO_TARGET_DIR="$work/target" cargo build --release --bin ugv-fdi 2>/dev/null)
 (cd "$root" && cargo build --release --bin ugv-fdi 2>/dev/null)

@@ -12,14 +12,8 @@ set -euo pipefail
 
 base_rev=$1
 rounds=${2:-3}
-root=$(git rev-parse --show-toplevel)
-work=$(mktemp -d)
-cleanup() {
-  git -C "$root" worktree remove --force "$work/base" >/dev/null 2>&1 || true
-  rm -rf "$work"
-}
-trap cleanup EXIT
-git -C "$root" worktree add --detach "$work/base" "$base_rev" >/dev/null 2>&1
+# shellcheck source=benches/support/base_worktree.sh
+source "$(dirname "$0")/support/base_worktree.sh"
 
 # Builds the benchmark and the profiling example in DIR with the target directory TARGET, and
 # copies them to $work/NAME.bench and NAME.profile. Each tree has its own target directory:
