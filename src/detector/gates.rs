@@ -93,8 +93,8 @@ pub enum Implausible {
 impl SampleLimits {
     /// Whether `s` is finite and meets every bound of [`Self::check`]: one test for the common
     /// case, which says nothing of what failed. Every comparison is of floating-point numbers
-    /// (a NaN or an infinity fails `|x| ≤ bound`, and `|x| ≤ f64::MAX` is finiteness), so that the test stays in the
-    /// vector registers the sample is loaded into.
+    /// (a NaN or an infinity fails `|x| ≤ bound`, and `|x| ≤ f64::MAX` is finiteness), so
+    /// that the test stays in the vector registers the sample is loaded into.
     #[inline(always)]
     pub fn admits(&self, s: &Sample) -> bool {
         let (y, tau) = (s.y.map(f64::abs), s.tau.map(f64::abs));
@@ -107,18 +107,9 @@ impl SampleLimits {
         within
     }
 
-    /// The bounds any sample must meet on its own.
+    /// The bounds any sample must meet on its own, and which one a finite sample fails first
+    /// ([`Self::admits`] is the test for the common case).
     pub fn check(&self, s: &Sample) -> Result<(), Implausible> {
-        // One test for the common case; which bound failed is looked for only after.
-        let t = self.max_torque;
-        let plausible = s.y[0].abs() <= POSITION_BOUND
-            && s.y[1].abs() <= POSITION_BOUND
-            && s.y[3].abs() <= self.max_yaw_rate
-            && (s.tau[0].abs() <= t) & (s.tau[1].abs() <= t)
-            && (s.tau[2].abs() <= t) & (s.tau[3].abs() <= t);
-        if plausible {
-            return Ok(());
-        }
         for v in [s.y[0], s.y[1]] {
             if v.abs() > POSITION_BOUND {
                 return Err(Implausible::Position(v));

@@ -30,7 +30,8 @@ pub struct Step {
 #[derive(Clone, Copy, PartialEq, Eq)]
 struct Outcome(NonZeroU64);
 
-const SET: u64 = 1 << 63;
+const SET: NonZeroU64 = NonZeroU64::new(1 << 63).unwrap();
+/// In their order of declaration, so that a restart's code is `1 + r as u64`.
 const RESTARTS: [Restart; 4] = [
     Restart::Start,
     Restart::Gap,
@@ -49,18 +50,15 @@ impl Step {
         events: &Events,
         restart: Option<Restart>,
     ) -> Self {
-        let restart = restart.map_or(0, |r| {
-            1 + RESTARTS.iter().position(|k| *k == r).unwrap_or(0)
-        });
+        let restart = restart.map_or(0, |r| 1 + r as u64);
         let word = u64::from(signature & 0xf)
             | u64::from(armed) << 4
-            | (restart as u64) << 5
-            | u64::from(events.packed()) << 8
-            | SET;
+            | restart << 5
+            | u64::from(events.packed()) << 8;
         Self {
             residuals,
             thresholds,
-            outcome: Outcome(NonZeroU64::new(word).unwrap_or(NonZeroU64::MIN)),
+            outcome: Outcome(SET | word),
         }
     }
 
@@ -95,9 +93,10 @@ impl Step {
         )
     }
 
-    /// Whether this sample caused any alarm transition.
+    /// Whether this sample caused any alarm transition (the events' count is in their bits
+    /// 0-1).
     pub fn has_events(&self) -> bool {
-        self.events(0.0).iter().next().is_some()
+        self.word() >> 8 & 3 != 0
     }
 }
 
