@@ -1,8 +1,11 @@
 #!/usr/bin/env bash
 # The detector's cost against an earlier commit, measured as issue 15 asks: `cargo bench
-# --bench detector` built at BASE (a worktree) and at the working tree, then run one after the
-# other, ROUNDS times: BASE with `--save-baseline before`, the working tree with
-# `--baseline-lenient before`. Prints each round's medians and their ratio, then the instructions a sample of both
+# --bench detector` built at BASE (a worktree) and at the working tree, run ROUNDS times: BASE
+# with `--save-baseline before`, the working tree with `--baseline-lenient before`. Within a
+# round each benchmark runs in both builds back to back, the two a minute apart rather than
+# the whole suite's length, and which build goes first alternates from round to round: on a
+# machine whose speed drifts from minute to minute, the pair sees the same machine. Prints
+# each round's medians and their ratio, then the instructions a sample of both
 # (`examples/push_profile` under callgrind, fixed and jittered), which do not depend on what
 # else the machine runs. Both builds are the math alone (`--no-default-features`).
 #
@@ -41,25 +44,51 @@ build "$work/base" base "$work/target"
 build "$root" head "$root/target"
 
 export CRITERION_HOME="$work/criterion"
+# The working tree's benchmarks; one BASE does not have is measured alone.
+mapfile -t benches < <("$work/head.bench" --bench --list | sed -n 's/: benchmark$//p')
+# One benchmark in one build: BASE saves the baseline, the working tree compares with it.
+# Either run writes the benchmark's `new/estimates.json`, so its median is kept at once, in
+# $work/results/NAME/BENCHMARK.json.
+run() {
+  local name=$1 id=$2
+  local flags=(--baseline-lenient before)
+  [[ $name == base ]] && flags=(--save-baseline before)
+  touch "$work/$name.log.start"
+  "$work/$name.bench" --bench "${flags[@]}" "^$id\$" >"$work/$name.log" 2>&1 ||
+    { cat "$work/$name.log"; exit 1; }
+  # Criterion's directory for `detector/push/x` is `detector/push_x`.
+  local dir=${id#detector/}
+  dir=${dir//\//_}
+  local estimates="$CRITERION_HOME/detector/$dir/new/estimates.json"
+  # A benchmark BASE does not have leaves no estimates of its own run.
+  if [[ -f $estimates && $estimates -nt $work/$name.log.start ]]; then
+    mkdir -p "$work/results/$name"
+    cp "$estimates" "$work/results/$name/$dir.json"
+  fi
+}
 for round in $(seq "$rounds"); do
-  # Lenient: a benchmark BASE does not have yet is reported alone.
-  "$work/base.bench" --bench --save-baseline before >"$work/base.log" 2>&1 ||
-    { cat "$work/base.log"; exit 1; }
-  "$work/head.bench" --bench --baseline-lenient before >"$work/head.log" 2>&1 ||
-    { cat "$work/head.log"; exit 1; }
-  python3 - "$CRITERION_HOME" "$round" "$base_rev" <<'EOF'
+  rm -rf "$work/results"
+  order=(base head)
+  (( round % 2 == 0 )) && order=(head base)
+  for id in "${benches[@]}"; do
+    for name in "${order[@]}"; do
+      run "$name" "$id"
+    done
+  done
+  python3 - "$work/results" "$round" "$base_rev" "${order[0]}" <<'EOF'
 import json, pathlib, sys
-home, round_, base = pathlib.Path(sys.argv[1]), sys.argv[2], sys.argv[3]
+results, round_, base, first = pathlib.Path(sys.argv[1]), sys.argv[2], sys.argv[3], sys.argv[4]
 def median(path):
     return json.loads(path.read_text())["median"]["point_estimate"]
-print(f"round {round_}: benchmark, {base} ns, now ns, now / {base}")
-for bench in sorted(p.parent.parent for p in home.glob("detector/*/new/estimates.json")):
-    now = median(bench / "new/estimates.json")
-    if (bench / "before/estimates.json").exists():
-        before = median(bench / "before/estimates.json")
-        print(f"  {bench.name:32} {before:8.1f} {now:8.1f} {now / before:6.3f}")
+first = base if first == "base" else "now"
+print(f"round {round_} ({first} first): benchmark, {base} ns, now ns, now / {base}")
+for path in sorted((results / "head").glob("*.json")):
+    now = median(path)
+    before = results / "base" / path.name
+    if before.exists():
+        print(f"  {path.stem:32} {median(before):8.1f} {now:8.1f} {now / median(before):6.3f}")
     else:
-        print(f"  {bench.name:32} {'-':>8} {now:8.1f}")
+        print(f"  {path.stem:32} {'-':>8} {now:8.1f}")
 EOF
 done
 
