@@ -147,6 +147,10 @@ impl Events {
     /// the step's.
     #[inline(always)]
     pub(super) fn packed(&self) -> u32 {
+        // Nearly every sample has none: its word is 0 without coding the two slots.
+        if self.len == 0 {
+            return 0;
+        }
         let code = |(transition, kind): (Transition, AlarmKind)| {
             let kind = match kind {
                 AlarmKind::Unisolated => 0,
