@@ -203,13 +203,13 @@ impl ObserverBank {
         Vector6::from_fn(|r, _| self.z[r][j])
     }
 
-    /// Advances all four observers over the interval of length `dt` from the previous sample
+    /// Advances all four observers over the last [`Self::interval`], from the previous sample
     /// to the measurement `y`, with the torques `tau` over it and the input linear between
     /// the two samples. Returns the mean of `B_v(θ) τ` at the two ends: the accelerations the
     /// torques alone command (the friction estimator's input).
     // Inlined into both builds of `Detector::push` (`detector::wide`).
     #[inline(always)]
-    pub fn propagate(&mut self, dt: f64, tau: &Vector4<f64>, y: &Vector4<f64>) -> Vector3<f64> {
+    pub fn propagate(&mut self, tau: &Vector4<f64>, y: &Vector4<f64>) -> Vector3<f64> {
         let (start, next) = (self.last, 1 - self.last);
         self.ends[next].set(&self.design, y, crate::trig::sin_cos(y[2]));
         self.last = next;
@@ -218,7 +218,7 @@ impl ObserverBank {
         let (b0, b1) = (sums.accel(e0.rho), sums.accel(e1.rho));
         let [a3, a4] = e0.velocity_input(&self.design, &b0);
         let [c3, c4] = e1.velocity_input(&self.design, &b1);
-        let f = self.disc.get(dt);
+        let f = self.disc.discretised();
         // `BlockZoh::apply` written out for this input, as Φ z + (Γ - Γ₁) u₀ + Γ₁ u₁, row by
         // row across the observers; row 6 has no input.
         let (phi, _) = &f.pos;
@@ -247,11 +247,11 @@ impl ObserverBank {
         (b0 + b1) * 0.5
     }
 
-    /// The interval to step over for a measured `dt` that ends at the stamp `t`
-    /// ([`Discretizer::interval`]).
+    /// The interval to step over for a measured `dt` that ends at the stamp `t`, discretised
+    /// for the next [`Self::propagate`] ([`Discretizer::interval`]).
     // Inlined into both builds of `Detector::push` (`detector::wide`).
     #[inline(always)]
-    pub fn interval(&self, dt: f64, t: f64) -> f64 {
+    pub fn interval(&mut self, dt: f64, t: f64) -> f64 {
         self.disc.interval(dt, t)
     }
 
@@ -338,7 +338,8 @@ mod tests {
         bank.reset(&y);
         bank.z = [[0.0; 4]; 6];
         let dt = 0.02;
-        bank.propagate(dt, &tau, &y);
+        bank.interval(dt, 0.0);
+        bank.propagate(&tau, &y);
         let (_, gamma, _) = super::super::discretize::block_diagonal(&d.n(), dt);
         for j in 0..4 {
             let m = d.observer(j, y[2], y[3]);
@@ -361,7 +362,8 @@ mod tests {
         bank.reset(&y0);
         let z0 = bank.clone();
         let dt = 0.1;
-        bank.propagate(dt, &tau, &y1);
+        bank.interval(dt, 0.0);
+        bank.propagate(&tau, &y1);
         let (phi, gamma, ramp) = super::super::discretize::block_diagonal(&d.n(), dt);
         for j in 0..4 {
             let u = |y: &Vector4<f64>| {

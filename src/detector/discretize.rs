@@ -132,6 +132,10 @@ pub struct Discretizer {
     block: Exponential2,
     filters: Decays,
     cached_dt: f64,
+    /// `zoh` and `decayed` are not yet `cached_dt`'s ([`Self::discretised`]). A snapshot is
+    /// taken between samples, when they are.
+    #[serde(skip)]
+    stale: bool,
     zoh: BlockZoh,
     decayed: [f64; 4],
 }
@@ -146,6 +150,7 @@ impl Discretizer {
             block,
             filters,
             cached_dt: f64::NAN,
+            stale: false,
             zoh: BlockZoh::with_exponential(scalars, &block, 0.0),
             decayed: [-1.0; 4],
         }
@@ -156,44 +161,54 @@ impl Discretizer {
         Self::new(design, self.filters)
     }
 
-    /// The interval to step over for a measured `dt` that ends at the stamp `t`: the cached
-    /// one where the clock cannot tell them apart ([`zoh::indistinguishable`]) and the cache
-    /// would not serve `dt` ([`zoh::same_interval`]), so that a regular stream stamped far
-    /// from zero is regular to everything that caches on Δt. Where the cache serves `dt`
-    /// already, the measured interval is kept: the detector's sums of Δt (learning time, the
-    /// friction fit's blocks) stay the stamps' own.
+    /// The interval to step over for a measured `dt` that ends at the stamp `t`, whose Φ, Γ
+    /// and filters' decays [`Self::discretised`] then gives. It is the cached one where the
+    /// clock cannot tell them apart ([`zoh::indistinguishable`]) and the cache would not serve
+    /// `dt` ([`zoh::same_interval`]), so that a regular stream stamped far from zero is
+    /// regular to everything that caches on Δt. Where the cache serves `dt` already, the
+    /// measured interval is kept: the detector's sums of Δt (learning time, the friction
+    /// fit's blocks) stay the stamps' own.
+    // One test of the cache a sample, where the interval and the lookup were two; the new
+    // interval's exponentials wait for the bank's step, where they were computed before.
     #[inline(always)]
-    pub fn interval(&self, dt: f64, t: f64) -> f64 {
-        if !zoh::same_interval(dt, self.cached_dt) && zoh::indistinguishable(dt, self.cached_dt, t)
-        {
-            self.cached_dt
-        } else {
-            dt
+    pub fn interval(&mut self, dt: f64, t: f64) -> f64 {
+        if zoh::same_interval(dt, self.cached_dt) {
+            return dt;
         }
+        if zoh::indistinguishable(dt, self.cached_dt, t) {
+            return self.cached_dt;
+        }
+        self.cached_dt = dt;
+        self.stale = true;
+        dt
     }
 
-    /// The last [`Self::get`]'s.
+    /// Φ, Γ and the filters' decays of the last [`Self::interval`], computed now if that
+    /// interval was new: where the bank steps, later in the sample than the interval is known.
     #[inline(always)]
-    pub fn current(&self) -> &BlockZoh {
+    pub fn discretised(&mut self) -> &BlockZoh {
+        if self.stale {
+            let dt = self.cached_dt;
+            self.zoh = BlockZoh::with_exponential(self.scalars, &self.block, dt);
+            self.decayed = self.filters.over(dt);
+            self.stale = false;
+        }
         &self.zoh
     }
 
-    /// The filters' `e^{-Δt/τ} - 1` over the last [`Self::get`]'s interval
+    /// Φ and Γ of the last [`Self::discretised`].
+    #[inline(always)]
+    pub fn current(&self) -> &BlockZoh {
+        debug_assert!(!self.stale, "an interval not yet discretised");
+        &self.zoh
+    }
+
+    /// The filters' `e^{-Δt/τ} - 1` over the last [`Self::discretised`] interval
     /// ([`Decays::over`]).
     #[inline(always)]
     pub fn decayed(&self) -> [f64; 4] {
+        debug_assert!(!self.stale, "an interval not yet discretised");
         self.decayed
-    }
-
-    /// (Φ(Δt), Γ(Δt)) for the design's N, in block form, and the filters' decays over `dt`.
-    #[inline(always)]
-    pub fn get(&mut self, dt: f64) -> &BlockZoh {
-        if !zoh::same_interval(dt, self.cached_dt) {
-            self.zoh = BlockZoh::with_exponential(self.scalars, &self.block, dt);
-            self.decayed = self.filters.over(dt);
-            self.cached_dt = dt;
-        }
-        &self.zoh
     }
 }
 
@@ -235,7 +250,6 @@ mod tests {
         let raw: Vec<f64> = stamps.windows(2).map(|w| w[1] - w[0]).collect();
         assert!(raw.iter().any(|dt| *dt != raw[0]), "the rounding shows");
         let first = disc.interval(raw[0], stamps[1]);
-        disc.get(first);
         for (dt, t) in raw.iter().zip(&stamps[1..]) {
             assert_eq!(disc.interval(*dt, *t).to_bits(), first.to_bits());
         }

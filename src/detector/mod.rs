@@ -550,7 +550,7 @@ impl Detector {
             TorqueMeaning::Point => prev.tau,
             TorqueMeaning::IntervalMean => tau,
         };
-        let u = self.bank.propagate(dt, &tau_interval, &y);
+        let u = self.bank.propagate(&tau_interval, &y);
         self.prev = Some(Previous { t: s.t, y, tau });
 
         let decayed = self.bank.decayed();
