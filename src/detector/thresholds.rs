@@ -445,7 +445,10 @@ impl MismatchBound {
             rate,
         };
         for (j, a) in rate.iter().enumerate() {
-            let input = a.max(self.last_rate);
+            // `a.max(last_rate)` without its NaN test, for rates that are never NaN: the
+            // motion's are capped with `min`, the inter-sample one comes from finite torques.
+            let (a, last) = (*a, self.last_rate);
+            let input = if a > last { a } else { last };
             let position = phi[(0, 0)] * p + phi[(0, 1)] * v + gamma[(0, 1)] * input;
             c.state[0][j] = position;
             c.state[1][j] = phi[(1, 0)] * p + phi[(1, 1)] * v + gamma[(1, 1)] * input;
