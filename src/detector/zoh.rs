@@ -163,9 +163,9 @@ impl Hold2 {
 /// The exponential of one 2×2 matrix for any Δt, from its eigenstructure found once. Distinct
 /// real eigenvalues (the observers' position blocks: their poles) take two `exp_m1` an interval
 /// and no inverse; a repeated one takes one; anything else falls back to [`block2`] (the
-/// friction filter's double pole takes its closed form, [`repeated_m1`], directly). The same numbers as [`block2`] to rounding: this is the closed form of
-/// the same exponential, not an approximation, and it is what a stream with jittered stamps
-/// pays for every sample.
+/// friction filter's double pole takes its closed form, [`repeated_m1`], directly). The same
+/// numbers as [`block2`] to rounding: this is the closed form of the same exponential, not an
+/// approximation, and it is what a stream with jittered stamps pays for every sample.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Exponential2 {
     modes: Modes,
@@ -330,8 +330,9 @@ fn repeated(l: f64, n: &Matrix2<f64>, dt: f64) -> (Matrix2<f64>, Matrix2<f64>, [
     repeated_m1(l, n, dt, exponential::exp_m1(l * dt))
 }
 
-/// Φ and Γ of `λ I + N` (`N² = 0`) over `dt > 0`, and Γ's coefficients, with `e = e^{λΔt} - 1` given (for a double pole at `λ = -1/τ`, what
-/// [`Decays::over`] gives for τ).
+/// Φ and Γ of `λ I + N` (`N² = 0`) over `dt > 0`, and Γ's coefficients, with
+/// `e = e^{λΔt} - 1` given (for a double pole at `λ = -1/τ`, what [`Decays::over`] gives for
+/// τ).
 #[inline(always)]
 pub fn repeated_m1(
     l: f64,
