@@ -314,6 +314,18 @@ impl AlarmLogic {
         let extend = |run, what| extend(run, what, t, prev, grace);
         let expire = |run: Option<Run<AlarmKind>>| run.filter(|r| t - r.last <= grace);
 
+        // Nearly every sample: healthy, nothing raised or pending, the healthy run going on.
+        // What the general path below does then, without its stores of unchanged runs.
+        if isolation == Isolation::Healthy
+            && self.active.is_none()
+            && self.candidate.is_none()
+            && let Some(run) = &mut self.healthy
+            && (run.last >= prev || t - run.last <= grace)
+        {
+            run.last = t;
+            return events;
+        }
+
         let target = alarm_for(isolation);
         match target {
             Some(kind) if Some(kind) == self.active => self.candidate = None,
