@@ -113,7 +113,7 @@ impl Endpoint {
         }
         for ((l, ab), p) in self.position.iter_mut().zip(&self.ab).zip([y[0], y[1]]) {
             for j in 0..4 {
-                l[j] = d.l1 * p + ab[j] * w;
+                l[j] = ab[j].mul_add(w, d.l1 * p);
             }
         }
         self.heading = -d.poles.heading * y[2] + w;
@@ -137,8 +137,8 @@ impl Endpoint {
         let [a, b] = &self.ab;
         let common = [d.l2 * y[0] + bt[0], d.l2 * y[1] + bt[1]];
         [
-            std::array::from_fn(|j| common[0] + (along * a[j] + across * b[j])),
-            std::array::from_fn(|j| common[1] + (along * b[j] - across * a[j])),
+            std::array::from_fn(|j| common[0] + along.mul_add(a[j], across * b[j])),
+            std::array::from_fn(|j| common[1] + along.mul_add(b[j], -(across * a[j]))),
         ]
     }
 }
@@ -220,7 +220,9 @@ impl ObserverBank {
         let [c3, c4] = e1.velocity_input(&self.design, &b1);
         let f = self.disc.discretised();
         // `BlockZoh::apply` written out for this input, as Φ z + (Γ - Γ₁) u₀ + Γ₁ u₁, row by
-        // row across the observers; row 6 has no input.
+        // row across the observers; row 6 has no input. Fused, the inputs' four terms first
+        // and the state's two last: z is the chain carried from sample to sample, and it then
+        // waits for two operations a sample, not six.
         let (phi, _) = &f.pos;
         let (s, r) = (&f.pos_start, &f.pos_ramp);
         let (p00, p01, p10, p11) = (phi[(0, 0)], phi[(0, 1)], phi[(1, 0)], phi[(1, 1)]);
@@ -234,10 +236,12 @@ impl ObserverBank {
             let (ap, cp) = (e0.position[p], e1.position[p]);
             for j in 0..4 {
                 let (zp, zv) = (z[p][j], z[v][j]);
-                z[p][j] =
-                    p00 * zp + p01 * zv + s00 * ap[j] + s01 * av[j] + r00 * cp[j] + r01 * cv[j];
-                z[v][j] =
-                    p10 * zp + p11 * zv + s10 * ap[j] + s11 * av[j] + r10 * cp[j] + r11 * cv[j];
+                let input = |s0: f64, s1: f64, r0: f64, r1: f64| {
+                    r1.mul_add(cv[j], r0.mul_add(cp[j], s1.mul_add(av[j], s0 * ap[j])))
+                };
+                let (up, uv) = (input(s00, s01, r00, r01), input(s10, s11, r10, r11));
+                z[p][j] = p00.mul_add(zp, p01.mul_add(zv, up));
+                z[v][j] = p10.mul_add(zp, p11.mul_add(zv, uv));
             }
         }
         for v in &mut z[2] {
@@ -313,8 +317,8 @@ impl ObserverBank {
         let keep = 1.0 - alpha;
         for (f, (r, v)) in filtered.iter_mut().zip(rows) {
             for j in 0..4 {
-                f[j] = keep * f[j] + (v - z[r][j]) * alpha;
-                norm2[j] += f[j] * f[j];
+                f[j] = keep.mul_add(f[j], (v - z[r][j]) * alpha);
+                norm2[j] = f[j].mul_add(f[j], norm2[j]);
             }
         }
         norm2

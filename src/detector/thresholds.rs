@@ -436,7 +436,11 @@ impl MismatchBound {
         // B filtered, `f + α (B - f)`, as the part the rate does not reach, `(1 - α) f + α (Φ
         // x)₁`, plus `α Γ₁₂ a`: the rates are known last of the sample's numbers, and each
         // then takes two operations to the threshold, not five.
-        let free = (1.0 - alpha) * self.filtered + alpha * (phi[(0, 0)] * p + phi[(0, 1)] * v);
+        let (free_position, free_velocity) = (
+            phi[(0, 1)].mul_add(v, phi[(0, 0)] * p),
+            phi[(1, 1)].mul_add(v, phi[(1, 0)] * p),
+        );
+        let free = (1.0 - alpha).mul_add(self.filtered, alpha * free_position);
         let reach = alpha * gamma[(0, 1)];
         let mut c = BoundCandidates {
             state: [[0.0; 4]; 2],
@@ -449,10 +453,9 @@ impl MismatchBound {
             // motion's are capped with `min`, the inter-sample one comes from finite torques.
             let (a, last) = (*a, self.last_rate);
             let input = if a > last { a } else { last };
-            let position = phi[(0, 0)] * p + phi[(0, 1)] * v + gamma[(0, 1)] * input;
-            c.state[0][j] = position;
-            c.state[1][j] = phi[(1, 0)] * p + phi[(1, 1)] * v + gamma[(1, 1)] * input;
-            let filtered = free + reach * input;
+            c.state[0][j] = gamma[(0, 1)].mul_add(input, free_position);
+            c.state[1][j] = gamma[(1, 1)].mul_add(input, free_velocity);
+            let filtered = reach.mul_add(input, free);
             c.filtered[j] = filtered;
             c.held[j] = filtered.max(self.held * hold);
         }

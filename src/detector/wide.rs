@@ -1,21 +1,24 @@
-//! The per-sample path built a second time with AVX2, chosen at run time on x86-64 processors
-//! that have it. The bank keeps each state row as four lanes, one per observer
+//! The per-sample path built a second time with AVX2 and FMA, chosen at run time on x86-64
+//! processors that have both. The bank keeps each state row as four lanes, one per observer
 //! ([`super::bank`]): one 256-bit register holds a row, where the baseline's SSE2 needs two.
 //!
 //! Both builds give the same bits: the same IEEE operations in the same order, since Rust
 //! never fuses a multiply and an add on its own, and the crate's own sine, cosine and
-//! exponentials (`trig`, `exponential`), which are such operations too. The test below
-//! checks it on a stream with faults and jitter.
+//! exponentials (`trig`, `exponential`), which are such operations too. The fused ones are
+//! written as `mul_add`, one correctly rounded operation wherever it runs: an FMA instruction
+//! here and on AArch64, the platform's `fma` in the x86-64 baseline (IEEE 754's
+//! fusedMultiplyAdd, which every libm rounds correctly, slower where there is no FMA unit).
+//! The test below checks it on a stream with faults and jitter.
 
 use super::{Detector, SampleError, Step};
 use crate::dynamics::Sample;
 
-/// Whether this processor has AVX2.
+/// Whether this processor has AVX2 and FMA.
 pub(super) fn available() -> bool {
-    std::is_x86_feature_detected!("avx2")
+    std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
 }
 
-/// [`Detector::push`] through the AVX2 build. Call only where [`available`] is true, which
+/// [`Detector::push`] through the AVX2 and FMA build. Call only where [`available`] is true, which
 /// `Detector::wide` records.
 #[allow(unsafe_code)]
 pub(super) fn push(det: &mut Detector, s: &Sample) -> Result<Step, SampleError> {
@@ -25,7 +28,7 @@ pub(super) fn push(det: &mut Detector, s: &Sample) -> Result<Step, SampleError> 
     unsafe { push_avx2(det, s) }
 }
 
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 fn push_avx2(det: &mut Detector, s: &Sample) -> Result<Step, SampleError> {
     det.push_lanes(s)
 }
