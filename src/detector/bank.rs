@@ -245,7 +245,7 @@ impl ObserverBank {
             }
         }
         for v in &mut z[2] {
-            *v = fh * *v + heading;
+            *v = fh.mul_add(*v, heading);
         }
         // z₆ stays zero (see the struct).
         (b0 + b1) * 0.5

@@ -202,7 +202,7 @@ impl StateVariableFilter {
     /// -q̇Δt/(2T²), a bias of the order of the friction term itself. For a measured channel.
     fn accel(&self, c: usize) -> f64 {
         let [w0, w1] = &self.w;
-        (self.current[c] - w0[0][c] - 2.0 * self.t * w1[0][c]) * self.inv_t2
+        (-2.0 * self.t).mul_add(w1[0][c], self.current[c] - w0[0][c]) * self.inv_t2
     }
 }
 
@@ -329,10 +329,11 @@ impl FrictionRls {
             s.decay(lambda);
         }
         for (yv, phi) in rows {
-            self.newer.pp += phi * phi;
-            self.newer.py += phi * yv;
-            self.newer.yy += yv * yv;
-            self.newer.n += 1.0;
+            let n = &mut self.newer;
+            n.pp = phi.mul_add(phi, n.pp);
+            n.py = phi.mul_add(yv, n.py);
+            n.yy = yv.mul_add(yv, n.yy);
+            n.n += 1.0;
         }
         self.newer.time += dt;
         self.block_age += dt;

@@ -208,7 +208,7 @@ impl MotionRate {
     /// [`Self::of_observer`] with its yaw-rate part [`Self::of_yaw_rate`] given.
     #[inline(always)]
     pub fn of_speed(&self, z_speed: f64, of_yaw_rate: f64) -> f64 {
-        z_speed * self.inv_mass + of_yaw_rate
+        z_speed.mul_add(self.inv_mass, of_yaw_rate)
     }
 
     /// The part of [`Self::of_observer`] that does not depend on the observer: `c |θ̇|` of the
@@ -217,7 +217,7 @@ impl MotionRate {
     #[inline(always)]
     pub fn of_yaw_rate(&self, yaw_rate: f64) -> f64 {
         let w = yaw_rate.abs();
-        self.coupling * w * self.inv_mass + self.coupling_over_inertia * w
+        (self.coupling * w).mul_add(self.inv_mass, self.coupling_over_inertia * w)
     }
 }
 
@@ -338,7 +338,9 @@ impl Schedule {
     // operations (`Detector::update_thresholds`), the rest before it.
     #[inline(always)]
     pub fn at(&self, h_a: f64, h_d: f64, least: f64) -> f64 {
-        (self.noise + self.margin * h_d + self.slope * h_a).max(FLOOR.max(least))
+        self.slope
+            .mul_add(h_a, self.margin.mul_add(h_d, self.noise))
+            .max(FLOOR.max(least))
     }
 }
 
