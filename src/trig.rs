@@ -12,7 +12,6 @@
 
 /// 1.5 · 2⁵²: adding and subtracting it rounds to an integer.
 const TO_INT: f64 = 6755399441055744.0;
-const PIO4: f64 = std::f64::consts::FRAC_PI_4;
 const INV_PIO2: f64 = std::f64::consts::FRAC_2_PI;
 // The constants as musl gives them, bit for bit. π/2 in pieces: each leading part has its low
 // bits zero, so that n times it is exact.
@@ -90,17 +89,11 @@ fn take_piece(r: f64, f: f64, head: f64, tail: f64) -> (f64, f64) {
 /// x - n π/2 as a head and tail, and n, for |x| < 2²⁰ π/2 (musl's `__rem_pio2`, medium case).
 #[inline(always)]
 fn reduce(x: f64) -> (f64, f64, i32) {
-    let mut f = x * INV_PIO2 + TO_INT - TO_INT;
+    // musl then corrects the quotient by one where a directed rounding mode made it off by
+    // one; Rust's floating point always rounds to nearest.
+    let f = x * INV_PIO2 + TO_INT - TO_INT;
     let mut r = x - f * PIO2_1;
     let mut w = f * PIO2_1T;
-    // Only under a directed rounding mode can the quotient be off by one.
-    if r - w < -PIO4 {
-        f -= 1.0;
-        (r, w) = (x - f * PIO2_1, f * PIO2_1T);
-    } else if r - w > PIO4 {
-        f += 1.0;
-        (r, w) = (x - f * PIO2_1, f * PIO2_1T);
-    }
     let mut y0 = r - w;
     let exponent = |v: f64| ((v.to_bits() >> 52) & 0x7ff) as i32;
     let ex = (high_word(x) >> 20) as i32;
