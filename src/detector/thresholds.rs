@@ -156,6 +156,13 @@ pub(super) fn flush(x: f64) -> f64 {
     if x.abs() < NEGLIGIBLE { 0.0 } else { x }
 }
 
+/// `a.max(b)` for a `b` that is never NaN: one comparison, where `max` also tests `a` for
+/// NaN (and gives `b` then, as this does).
+#[inline(always)]
+pub(super) fn at_least(a: f64, b: f64) -> f64 {
+    if a > b { a } else { b }
+}
+
 /// `c = ‖P_j[4..5, 6]‖ = 1/(√2 m R h)`: how strongly the yaw rate's friction reaches the
 /// velocity rows of every observer.
 pub fn yaw_coupling(p: &VehicleParams) -> f64 {
@@ -338,9 +345,9 @@ impl Schedule {
     // operations (`Detector::update_thresholds`), the rest before it.
     #[inline(always)]
     pub fn at(&self, h_a: f64, h_d: f64, least: f64) -> f64 {
-        self.slope
-            .mul_add(h_a, self.margin.mul_add(h_d, self.noise))
-            .max(FLOOR.max(least))
+        // The floors are never NaN.
+        let floor = at_least(least, FLOOR);
+        at_least(self.slope.mul_add(h_a, self.margin.mul_add(h_d, self.noise)), floor)
     }
 }
 
@@ -451,15 +458,15 @@ impl MismatchBound {
             rate,
         };
         for (j, a) in rate.iter().enumerate() {
-            // `a.max(last_rate)` without its NaN test, for rates that are never NaN: the
-            // motion's are capped with `min`, the inter-sample one comes from finite torques.
-            let (a, last) = (*a, self.last_rate);
-            let input = if a > last { a } else { last };
+            // The rate at the previous sample is never NaN: the motion's are capped with
+            // `min`, the inter-sample one comes from finite torques.
+            let input = at_least(*a, self.last_rate);
             c.state[0][j] = gamma[(0, 1)].mul_add(input, free_position);
             c.state[1][j] = gamma[(1, 1)].mul_add(input, free_velocity);
             let filtered = reach.mul_add(input, free);
             c.filtered[j] = filtered;
-            c.held[j] = filtered.max(self.held * hold);
+            // H is never NaN: it starts at 0 and is the larger of a number and itself.
+            c.held[j] = at_least(filtered, self.held * hold);
         }
         c
     }
