@@ -46,6 +46,8 @@ struct Endpoint {
     y: Vector4<f64>,
     /// `(L_j y)₁,₂` across the observers.
     position: [Lanes; 2],
+    /// `(L_j y)₄,₅` across the observers.
+    velocity: [Lanes; 2],
     /// `(L_j y)₃`.
     heading: f64,
     /// `(a_j, b_j)` across the observers.
@@ -88,6 +90,7 @@ impl Endpoint {
         let mut e = Self {
             y: *y,
             position: [[0.0; 4]; 2],
+            velocity: [[0.0; 4]; 2],
             heading: 0.0,
             ab: [[0.0; 4]; 2],
             rho: (0.0, 0.0),
@@ -116,6 +119,14 @@ impl Endpoint {
                 l[j] = ab[j].mul_add(w, d.l1 * p);
             }
         }
+        let (_, k) = d.inverse_h_and_yaw_friction();
+        let along = (k - d.beta_over_mass()) * w;
+        let across = w * w;
+        let [a, b] = &self.ab;
+        self.velocity = [
+            std::array::from_fn(|j| d.l2.mul_add(y[0], along.mul_add(a[j], across * b[j]))),
+            std::array::from_fn(|j| d.l2.mul_add(y[1], along.mul_add(b[j], -(across * a[j])))),
+        ];
         self.heading = -d.poles.heading * y[2] + w;
         self.y = *y;
         self.rho = (r1, r2);
@@ -123,22 +134,16 @@ impl Endpoint {
 
     /// Rows 4-5 of U across the observers for the torques' accelerations `bt = B_v τ`:
     /// `(L_j y)₄,₅` plus `G_j τ`, which adds `(Bτ)₄₅ + H_j[4..5, 4] (Bτ)₆` (its row 6,
-    /// `(Bτ)₆ - (Bτ)₆`, is zero; rows 1-3 have none):
-    /// `l2 (x, y) + (Bτ)₄₅ + (c θ̇ - (Bτ)₆) (a_j, b_j) + θ̇² (b_j, -a_j)`. The part that is the same
-    /// for every observer is added first: (a_j, b_j) are the last numbers the sample's chain
-    /// of dependent operations reaches here.
+    /// `(Bτ)₆ - (Bτ)₆`, is zero; rows 1-3 have none): `(L_j y)₄,₅ + (Bτ)₄₅ - (Bτ)₆ (a_j, b_j)`.
     // Inlined into both builds of `Detector::push` (`detector::wide`).
     #[inline(always)]
-    fn velocity_input(&self, d: &Design, bt: &Vector3<f64>) -> [Lanes; 2] {
-        let (y, w) = (&self.y, self.y[3]);
-        let (_, k) = d.inverse_h_and_yaw_friction();
-        let along = (k - d.beta_over_mass()) * w - bt[2];
-        let across = w * w;
+    fn velocity_input(&self, bt: &Vector3<f64>) -> [Lanes; 2] {
         let [a, b] = &self.ab;
-        let common = [d.l2 * y[0] + bt[0], d.l2 * y[1] + bt[1]];
+        let [l4, l5] = &self.velocity;
+        let yaw = -bt[2];
         [
-            std::array::from_fn(|j| common[0] + along.mul_add(a[j], across * b[j])),
-            std::array::from_fn(|j| common[1] + along.mul_add(b[j], -(across * a[j]))),
+            std::array::from_fn(|j| l4[j] + yaw.mul_add(a[j], bt[0])),
+            std::array::from_fn(|j| l5[j] + yaw.mul_add(b[j], bt[1])),
         ]
     }
 }
@@ -216,8 +221,8 @@ impl ObserverBank {
         let [e0, e1] = [&self.ends[start], &self.ends[next]];
         let sums = TorqueSums::new(tau, self.design.yaw_gain());
         let (b0, b1) = (sums.accel(e0.rho), sums.accel(e1.rho));
-        let [a3, a4] = e0.velocity_input(&self.design, &b0);
-        let [c3, c4] = e1.velocity_input(&self.design, &b1);
+        let [a3, a4] = e0.velocity_input(&b0);
+        let [c3, c4] = e1.velocity_input(&b1);
         let f = self.disc.discretised();
         // `BlockZoh::apply` written out for this input, as Φ z + (Γ - Γ₁) u₀ + Γ₁ u₁, row by
         // row across the observers; row 6 has no input. Fused, the inputs' four terms first

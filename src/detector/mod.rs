@@ -587,7 +587,11 @@ impl Detector {
             // velocity that overflowed, which the residuals show a sample later) gets the cap,
             // as with `min`.
             let rate = self.motion.of_speed(*v, yaw);
-            *v = if rate < self.max_rate { rate } else { self.max_rate };
+            *v = if rate < self.max_rate {
+                rate
+            } else {
+                self.max_rate
+            };
         }
         self.update_thresholds(dt, alpha, 1.0 + decayed[filter::ENVELOPE], best, rates, &u);
         // Bit j: γ_j > δ_j.

@@ -347,7 +347,11 @@ impl Schedule {
     pub fn at(&self, h_a: f64, h_d: f64, least: f64) -> f64 {
         // The floors are never NaN.
         let floor = at_least(least, FLOOR);
-        at_least(self.slope.mul_add(h_a, self.margin.mul_add(h_d, self.noise)), floor)
+        at_least(
+            self.slope
+                .mul_add(h_a, self.margin.mul_add(h_d, self.noise)),
+            floor,
+        )
     }
 }
 
