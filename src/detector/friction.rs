@@ -177,12 +177,13 @@ impl StateVariableFilter {
         let (p, g) = (&self.phi, &self.gamma_b);
         let (p00, p01, p10, p11) = (p[(0, 0)], p[(0, 1)], p[(1, 0)], p[(1, 1)]);
         let [w0, w1] = &mut self.w;
-        for ((w0, w1), held) in w0.iter_mut().zip(w1.iter_mut()).zip(held) {
-            for j in 0..4 {
-                let (v, r) = (w0[j], w1[j]);
-                w0[j] = p00 * v + p01 * r + g[0] * held[j];
-                w1[j] = p10 * v + p11 * r + g[1] * held[j];
-            }
+        // Both groups as one run of eight channels, which the compiler vectorises better than
+        // group by group. Not fused (`mul_add`): then it does not vectorise it at all.
+        let (w0, w1, held) = (w0.as_flattened_mut(), w1.as_flattened_mut(), held.as_flattened());
+        for j in 0..8 {
+            let (v, r) = (w0[j], w1[j]);
+            w0[j] = p00 * v + p01 * r + g[0] * held[j];
+            w1[j] = p10 * v + p11 * r + g[1] * held[j];
         }
         self.current = *current;
     }
