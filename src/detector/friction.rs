@@ -179,7 +179,11 @@ impl StateVariableFilter {
         let [w0, w1] = &mut self.w;
         // Both groups as one run of eight channels, which the compiler vectorises better than
         // group by group. Not fused (`mul_add`): then it does not vectorise it at all.
-        let (w0, w1, held) = (w0.as_flattened_mut(), w1.as_flattened_mut(), held.as_flattened());
+        let (w0, w1, held) = (
+            w0.as_flattened_mut(),
+            w1.as_flattened_mut(),
+            held.as_flattened(),
+        );
         for j in 0..8 {
             let (v, r) = (w0[j], w1[j]);
             w0[j] = p00 * v + p01 * r + g[0] * held[j];
