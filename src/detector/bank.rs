@@ -105,7 +105,7 @@ impl Endpoint {
     fn set(&mut self, d: &Design, y: &Vector4<f64>, sin_cos: (f64, f64)) {
         let w = y[3];
         let (r1, r2) = d.rho_sin_cos(sin_cos);
-        let (inv_h, _) = d.inverse_h_and_yaw_friction();
+        let (inv_h, k) = d.inverse_h_and_yaw_friction();
         // b_j's velocity rows across the observers, and the sign of B's yaw row.
         let rows = [[r2, r1, r2, r1], [r1, -r2, r1, -r2]];
         let sign = crate::dynamics::YAW_SIGN;
@@ -119,7 +119,6 @@ impl Endpoint {
                 l[j] = ab[j].mul_add(w, d.l1 * p);
             }
         }
-        let (_, k) = d.inverse_h_and_yaw_friction();
         let along = (k - d.beta_over_mass()) * w;
         let across = w * w;
         let [a, b] = &self.ab;

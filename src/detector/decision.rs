@@ -243,23 +243,18 @@ struct Run<T> {
 
 /// Continues `run` if it is the same pattern and was seen at the previous sample (`prev`) or
 /// within `grace`, else starts a new one. Consecutive samples never interrupt a run, however
-/// far apart the vehicle streams them: the holds are in seconds, not samples.
-fn extend<T: PartialEq>(
-    run: Option<Run<T>>,
-    what: T,
-    t: f64,
-    prev: f64,
-    grace: f64,
-) -> Option<Run<T>> {
+/// far apart the vehicle streams them: the holds are in seconds, not samples. In place: a run
+/// that goes on, nearly every sample's, stores only its last time.
+fn extend<T: PartialEq>(run: &mut Option<Run<T>>, what: T, t: f64, prev: f64, grace: f64) {
     match run {
-        Some(r) if r.what == what && (r.last >= prev || t - r.last <= grace) => {
-            Some(Run { last: t, ..r })
+        Some(r) if r.what == what && (r.last >= prev || t - r.last <= grace) => r.last = t,
+        _ => {
+            *run = Some(Run {
+                what,
+                since: t,
+                last: t,
+            })
         }
-        _ => Some(Run {
-            what,
-            since: t,
-            last: t,
-        }),
     }
 }
 
@@ -311,26 +306,12 @@ impl AlarmLogic {
         let grace = self.holds.grace;
         let prev = self.prev;
         self.prev = t;
-        let extend = |run, what| extend(run, what, t, prev, grace);
-        let expire = |run: Option<Run<AlarmKind>>| run.filter(|r| t - r.last <= grace);
-
-        // Nearly every sample: healthy, nothing raised or pending, the healthy run going on.
-        // What the general path below does then, without its stores of unchanged runs.
-        if isolation == Isolation::Healthy
-            && self.active.is_none()
-            && self.candidate.is_none()
-            && let Some(run) = &mut self.healthy
-            && (run.last >= prev || t - run.last <= grace)
-        {
-            run.last = t;
-            return events;
-        }
 
         let target = alarm_for(isolation);
         match target {
             Some(kind) if Some(kind) == self.active => self.candidate = None,
             Some(kind) => {
-                self.candidate = extend(self.candidate, kind);
+                extend(&mut self.candidate, kind, t, prev, grace);
                 if let Some(run) = self.candidate
                     && t - run.since >= self.holds.raise_hold
                 {
@@ -342,10 +323,14 @@ impl AlarmLogic {
                     self.candidate = None;
                 }
             }
-            None => self.candidate = expire(self.candidate),
+            None => {
+                if self.candidate.is_some_and(|r| t - r.last > grace) {
+                    self.candidate = None;
+                }
+            }
         }
         if isolation == Isolation::Healthy {
-            self.healthy = self::extend(self.healthy, (), t, prev, grace);
+            extend(&mut self.healthy, (), t, prev, grace);
             if let (Some(kind), Some(run)) = (self.active, self.healthy)
                 && t - run.since >= self.holds.clear_hold
             {

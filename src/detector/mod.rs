@@ -583,15 +583,9 @@ impl Detector {
         let mut rates = self.bank.velocity_norms();
         let yaw = self.motion.of_yaw_rate(y[3]);
         for v in &mut rates {
-            // `min(max_rate)` in one comparison: the cap is never NaN, and a NaN rate (a
-            // velocity that overflowed, which the residuals show a sample later) gets the cap,
-            // as with `min`.
-            let rate = self.motion.of_speed(*v, yaw);
-            *v = if rate < self.max_rate {
-                rate
-            } else {
-                self.max_rate
-            };
+            // A NaN rate (a velocity that overflowed, which the residuals show a sample
+            // later) gets the cap.
+            *v = thresholds::at_most(self.motion.of_speed(*v, yaw), self.max_rate);
         }
         self.update_thresholds(dt, alpha, 1.0 + decayed[filter::ENVELOPE], best, rates, &u);
         // Bit j: γ_j > δ_j.

@@ -163,6 +163,13 @@ pub(super) fn at_least(a: f64, b: f64) -> f64 {
     if a > b { a } else { b }
 }
 
+/// `a.min(b)` for a `b` that is never NaN, in one comparison (a NaN `a` gives `b`, as with
+/// `min`).
+#[inline(always)]
+pub(super) fn at_most(a: f64, b: f64) -> f64 {
+    if a < b { a } else { b }
+}
+
 /// `c = ‖P_j[4..5, 6]‖ = 1/(√2 m R h)`: how strongly the yaw rate's friction reaches the
 /// velocity rows of every observer.
 pub fn yaw_coupling(p: &VehicleParams) -> f64 {
