@@ -43,7 +43,7 @@ fn main() {
                                     (VehicleParams::default(), FrictionMode::Auto)
                                 } else {
                                     let off = if seed.is_multiple_of(2) { 1.1 } else { 0.9 };
-                                    (VehicleParams::default(), FrictionMode::Fixed(beta * off))
+                                    (VehicleParams::default(), FrictionMode::Told(beta * off))
                                 };
                                 let mut det =
                                     Detector::with_friction(params, config, friction).unwrap();
@@ -55,7 +55,12 @@ fn main() {
                                         isolated += 1;
                                         delay_sum += delay;
                                     }
-                                    Verdict::FalseAlarm { .. } => false_alarms += 1,
+                                    Verdict::FalseAlarm { kind, t } => {
+                                        false_alarms += 1;
+                                        eprintln!(
+                                            "{speed} {beta} {magnitude} {mode} {seed}: false {kind:?} at {t:.1}, fault {fault:?}"
+                                        );
+                                    }
                                     Verdict::Quiet | Verdict::Missed => {}
                                 }
                             }

@@ -136,7 +136,7 @@ impl Signal {
                 let f = s.friction?;
                 let source = match f.source {
                     FrictionSource::Fixed => "fixed",
-                    FrictionSource::Estimating => "estimating",
+                    FrictionSource::Disputed => "disputed",
                     FrictionSource::Prior => "prior",
                     FrictionSource::Estimated => "estimated",
                 };

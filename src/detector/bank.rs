@@ -202,6 +202,12 @@ impl ObserverBank {
         self.ends[self.last].set(&self.design, y, crate::trig::sin_cos(y[2]));
     }
 
+    /// The mean (ρ1, ρ2) of the two ends of the interval last stepped over.
+    pub fn rho_mean(&self) -> (f64, f64) {
+        let [(a1, a2), (b1, b2)] = [self.ends[0].rho, self.ends[1].rho];
+        ((a1 + b1) * 0.5, (a2 + b2) * 0.5)
+    }
+
     /// Observer j's state z_j.
     pub fn state(&self, j: usize) -> Vector6<f64> {
         Vector6::from_fn(|r, _| self.z[r][j])

@@ -14,31 +14,57 @@ use serde::{Deserialize, Serialize};
 /// How the detector knows the friction coefficient.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum FrictionMode {
-    /// β̄ is fixed at this value.
+    /// β̄ is this value, exactly and for good (`{"fixed": β}`, `--friction fixed:β`): the
+    /// paper's design, for its figures and the sweep.
     Fixed(f64),
-    /// Start unarmed, estimate β, arm once the estimate has converged, then keep adapting β̄
-    /// slowly while healthy.
+    /// β̄ is about this value (a number): armed at once on it, with thresholds for
+    /// `threshold_model.friction_uncertainty`, and refined online as `auto` is.
+    Told(f64),
+    /// β is not known: armed at once on the vehicle's `friction` as a prior, with thresholds for
+    /// `threshold_model.friction_prior_uncertainty`, tightening as the estimate converges.
     Auto,
 }
 
-/// A friction that is neither a non-negative number nor `auto`.
+impl FrictionMode {
+    /// The β̄ the detector starts from, for a vehicle whose parameters say `params_friction`.
+    pub fn initial(self, params_friction: f64) -> f64 {
+        match self {
+            FrictionMode::Fixed(b) | FrictionMode::Told(b) => b,
+            FrictionMode::Auto => params_friction,
+        }
+    }
+
+    /// Whether β̄ is refined online (told and auto).
+    pub fn adapts(self) -> bool {
+        !matches!(self, FrictionMode::Fixed(_))
+    }
+}
+
+/// A friction that is neither a number in range, `fixed:` one, nor `auto`.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("friction must be 0 to 100 N·m·s/rad or \"auto\", got {0:?}")]
+#[error("friction must be 0 to 100 N·m·s/rad (about), fixed:β (exactly) or \"auto\", got {0:?}")]
 pub struct InvalidFriction(pub String);
 
-/// Text formats (JSON) spell it a number or `"auto"`; binary ones (a detector's snapshot),
-/// which cannot tell a number from a word by looking, an optional number (none: auto).
+/// Text formats (JSON) spell it a number (told), `{"fixed": β}` or `"auto"`; binary ones (a
+/// detector's snapshot), which cannot tell a number from a word by looking, a tag and a number.
 impl Serialize for FrictionMode {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
         if !s.is_human_readable() {
-            let fixed = match self {
-                FrictionMode::Fixed(b) => Some(*b),
-                FrictionMode::Auto => None,
+            let tagged = match self {
+                FrictionMode::Fixed(b) => (0u8, *b),
+                FrictionMode::Told(b) => (1, *b),
+                FrictionMode::Auto => (2, 0.0),
             };
-            return fixed.serialize(s);
+            return tagged.serialize(s);
         }
         match self {
-            FrictionMode::Fixed(b) => s.serialize_f64(*b),
+            FrictionMode::Told(b) => s.serialize_f64(*b),
+            FrictionMode::Fixed(b) => {
+                let mut m = s.serialize_map(Some(1))?;
+                m.serialize_entry("fixed", b)?;
+                m.end()
+            }
             FrictionMode::Auto => s.serialize_str("auto"),
         }
     }
@@ -46,43 +72,68 @@ impl Serialize for FrictionMode {
 
 impl<'de> Deserialize<'de> for FrictionMode {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::Error;
         if !d.is_human_readable() {
-            return Ok(
-                Option::<f64>::deserialize(d)?.map_or(FrictionMode::Auto, FrictionMode::Fixed)
-            );
+            return match <(u8, f64)>::deserialize(d)? {
+                (0, b) => Ok(FrictionMode::Fixed(b)),
+                (1, b) => Ok(FrictionMode::Told(b)),
+                (2, _) => Ok(FrictionMode::Auto),
+                (tag, _) => Err(D::Error::custom(format!("friction mode tag {tag}"))),
+            };
+        }
+        #[derive(Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct Exact {
+            fixed: f64,
         }
         #[derive(Deserialize)]
         #[serde(untagged)]
         enum Raw {
             Number(f64),
             Word(String),
+            Fixed(Exact),
         }
-        match Raw::deserialize(d)? {
-            Raw::Number(b) => Ok(FrictionMode::Fixed(b)),
-            Raw::Word(w) => w.parse().map_err(serde::de::Error::custom),
+        match Raw::deserialize(d).map_err(|_| {
+            D::Error::custom("friction must be a number (about), {\"fixed\": number} or \"auto\"")
+        })? {
+            Raw::Number(b) => Ok(FrictionMode::Told(b)),
+            Raw::Fixed(Exact { fixed }) => Ok(FrictionMode::Fixed(fixed)),
+            Raw::Word(w) => w.parse().map_err(D::Error::custom),
         }
     }
 }
 
-/// A number in the range of [`VehicleParams::FRICTION`], or `"auto"`.
+/// A number in the range of [`VehicleParams::FRICTION`] (about β), `{"fixed": β}`, or
+/// `"auto"`.
 #[cfg(feature = "server")]
 impl utoipa::PartialSchema for FrictionMode {
     fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
         use utoipa::openapi::{ObjectBuilder, OneOfBuilder, Type};
         let r = VehicleParams::FRICTION;
+        let number = |what: &str| {
+            ObjectBuilder::new()
+                .schema_type(Type::Number)
+                .minimum(Some(r.lo))
+                .maximum(Some(r.hi))
+                .description(Some(format!("{what}. Range: {}.", r.expected)))
+        };
         OneOfBuilder::new()
+            .item(number("about β̄: armed at once on it, refined online"))
             .item(
                 ObjectBuilder::new()
-                    .schema_type(Type::Number)
-                    .minimum(Some(r.lo))
-                    .maximum(Some(r.hi))
-                    .description(Some(format!("β̄. Range: {}.", r.expected))),
+                    .property("fixed", number("β̄, exactly and for good"))
+                    .required("fixed")
+                    .additional_properties(Some(
+                        utoipa::openapi::schema::AdditionalProperties::FreeForm(false),
+                    )),
             )
             .item(
                 ObjectBuilder::new()
                     .schema_type(Type::String)
                     .enum_values(Some(["auto"]))
-                    .description(Some("estimate β")),
+                    .description(Some(
+                        "estimate β, armed at once on the vehicle's friction as a prior",
+                    )),
             )
             .into()
     }
@@ -97,10 +148,21 @@ impl std::str::FromStr for FrictionMode {
         if s.eq_ignore_ascii_case("auto") {
             return Ok(FrictionMode::Auto);
         }
-        s.parse::<f64>()
+        let (fixed, number) = match s.strip_prefix("fixed:") {
+            Some(rest) => (true, rest),
+            None => (false, s),
+        };
+        number
+            .parse::<f64>()
             .ok()
             .filter(|b| VehicleParams::FRICTION.contains(*b))
-            .map(FrictionMode::Fixed)
+            .map(|b| {
+                if fixed {
+                    FrictionMode::Fixed(b)
+                } else {
+                    FrictionMode::Told(b)
+                }
+            })
             .ok_or_else(|| InvalidFriction(s.to_string()))
     }
 }
@@ -128,8 +190,8 @@ pub struct DetectorConfig {
     pub settle_time: f64,
     /// See `settle_time`.
     pub settle_fraction: f64,
-    /// The bank arms regardless after this long (so that a fault present from the start is
-    /// still reported), s.
+    /// The bank arms regardless after this long, s. It arms sooner on a settled pattern: every
+    /// residual low (healthy), or one low and three high (a fault present from the start).
     pub max_warmup: f64,
     /// Settings of the least-squares friction estimator.
     pub friction_estimator: FrictionConfig,
@@ -255,12 +317,32 @@ mod tests {
     #[test]
     fn friction_mode_parses() {
         assert_eq!("auto".parse::<FrictionMode>(), Ok(FrictionMode::Auto));
-        assert_eq!("0.7".parse::<FrictionMode>(), Ok(FrictionMode::Fixed(0.7)));
+        assert_eq!("0.7".parse::<FrictionMode>(), Ok(FrictionMode::Told(0.7)));
+        assert_eq!(
+            "fixed:0.7".parse::<FrictionMode>(),
+            Ok(FrictionMode::Fixed(0.7))
+        );
         assert!("-1".parse::<FrictionMode>().is_err());
+        assert!("fixed:".parse::<FrictionMode>().is_err());
         let m: FrictionMode = serde_json::from_str("\"auto\"").unwrap();
         assert_eq!(m, FrictionMode::Auto);
         let m: FrictionMode = serde_json::from_str("1.5").unwrap();
+        assert_eq!(m, FrictionMode::Told(1.5));
+        let m: FrictionMode = serde_json::from_str(r#"{"fixed": 1.5}"#).unwrap();
         assert_eq!(m, FrictionMode::Fixed(1.5));
+        for m in [
+            FrictionMode::Told(1.5),
+            FrictionMode::Fixed(0.25),
+            FrictionMode::Auto,
+        ] {
+            let text = serde_json::to_string(&m).unwrap();
+            assert_eq!(
+                serde_json::from_str::<FrictionMode>(&text).unwrap(),
+                m,
+                "{text}"
+            );
+        }
+        assert!(serde_json::from_str::<FrictionMode>(r#"{"fixed": 1.5, "x": 1}"#).is_err());
     }
 
     /// Every range of a vehicle and its detector, with the names a request spells.

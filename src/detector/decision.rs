@@ -137,6 +137,15 @@ impl Events {
             })
     }
 
+    /// Whether one of the events raises a fault (isolated or not).
+    #[inline(always)]
+    pub fn raises_a_fault(&self) -> bool {
+        self.len > 0
+            && self.which[..usize::from(self.len)]
+                .iter()
+                .any(|(t, k)| *t == Transition::Raised && k.is_fault())
+    }
+
     /// No event.
     pub fn is_empty(&self) -> bool {
         self.len == 0
@@ -284,6 +293,19 @@ impl AlarmLogic {
     /// The active alarm.
     pub fn active(&self) -> Option<AlarmKind> {
         self.active
+    }
+
+    /// Takes `kind` as seen since `since` and last at `t` (the pattern the bank settled on
+    /// before it armed), so that its raise hold counts from then.
+    pub fn expect(&mut self, kind: AlarmKind, since: f64, t: f64) {
+        if self.active != Some(kind) {
+            self.candidate = Some(Run {
+                what: kind,
+                since,
+                last: t,
+            });
+            self.prev = t;
+        }
     }
 
     /// Forgets pending candidates (after a gap), keeping the active alarm.

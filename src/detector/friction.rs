@@ -21,6 +21,7 @@
 //! [`Eq17`] is the paper's estimator, corrected in sign and gated against small yaw rate:
 //! `β̂ = I/θ̇ · [h(τ1 - τ2 - τ3 + τ4) - θ̈]`, kept for comparison.
 
+use super::fault_fit::{self, FaultFit};
 use super::zoh;
 use crate::parameters::{Parameter, Range, Ranged};
 use nalgebra::{Matrix2, Vector2, Vector3, Vector4};
@@ -131,9 +132,10 @@ struct StateVariableFilter {
     current: [f64; 4],
 }
 
-/// One value per channel, as two groups of four lanes: the measured `[x, y, θ̇, 0]` and the
-/// commanded `[u_x, u_y, u_θ, 0]`, so that the filter's step is vector arithmetic. Channel c
-/// is lane `c % 3` of group `c / 3`.
+/// One value per channel, as two groups of four lanes: the measured `[x, y, θ̇, ρ1]` and the
+/// commanded `[u_x, u_y, u_θ, ρ2]`, so that the filter's step is vector arithmetic. Channel c
+/// (x, y, θ̇, u_x, u_y, u_θ) is lane `c % 3` of group `c / 3`; the fourth lanes carry the
+/// columns of `B_v(θ)` for the fault fit ([`super::fault_fit`]).
 type Channels = [[f64; 4]; 2];
 
 /// (group, lane) of channel c (x, y, θ̇, u_x, u_y, u_θ).
@@ -230,6 +232,15 @@ pub struct FrictionRls {
     block_age: f64,
     /// The estimate before the last commit: convergence also asks that it has stopped moving.
     previous_estimate: Option<f64>,
+    /// h = (a + b)/(2 I R), the yaw row's gain.
+    yaw_gain: f64,
+    /// The fault torques' fit over the same rows, learning from every row.
+    faults: FaultFit,
+    fault_decay: zoh::Decay,
+    /// Time since the fault fit started afresh, s: its rows wait out the filters' response to
+    /// the fault's onset (3 T, after which the step response is within 20 % of its end and
+    /// what it still misses is 2.5 % of a second's rows), which would bias the torque low.
+    fault_age: f64,
 }
 
 /// Exponentially weighted sums of one regression.
@@ -261,7 +272,7 @@ impl Sums {
 
 impl FrictionRls {
     /// An estimator with nothing learned, for a vehicle of this mass and inertia.
-    pub fn new(cfg: FrictionConfig, mass: f64, inertia: f64) -> Self {
+    pub fn new(cfg: FrictionConfig, mass: f64, inertia: f64, yaw_gain: f64) -> Self {
         Self {
             cfg,
             inv_mass: 1.0 / mass,
@@ -274,28 +285,45 @@ impl FrictionRls {
             newer: Sums::default(),
             block_age: 0.0,
             previous_estimate: None,
+            yaw_gain,
+            faults: FaultFit::default(),
+            fault_decay: zoh::Decay::new(fault_fit::WINDOW),
+            fault_age: 0.0,
         }
     }
 
-    fn inputs(y: &Vector4<f64>, u: &Vector3<f64>) -> Channels {
-        [Self::measured(y), [u[0], u[1], u[2], 0.0]]
+    fn inputs(y: &Vector4<f64>, u: &Vector3<f64>, (r1, r2): (f64, f64)) -> Channels {
+        [Self::measured(y, r1), [u[0], u[1], u[2], r2]]
     }
 
-    /// The measured channels of `y`: x, y and θ̇.
-    fn measured(y: &Vector4<f64>) -> [f64; 4] {
-        [y[0], y[1], y[3], 0.0]
+    /// The measured channels of `y`: x, y and θ̇ (and ρ1, which rides in the fourth lane).
+    fn measured(y: &Vector4<f64>, r1: f64) -> [f64; 4] {
+        [y[0], y[1], y[3], r1]
     }
 
-    /// Restarts the filters from one measurement (after a start or a gap); what has been
-    /// learned so far is kept.
-    pub fn reset(&mut self, y: &Vector4<f64>, u: &Vector3<f64>) {
-        self.filter.reset(&Self::inputs(y, u));
+    /// Restarts the filters from one measurement (after a start or a gap), with the (ρ1, ρ2)
+    /// of its heading; what has been learned so far is kept.
+    pub fn reset(&mut self, y: &Vector4<f64>, u: &Vector3<f64>, rho: (f64, f64)) {
+        self.filter.reset(&Self::inputs(y, u, rho));
         self.since_reset = 0.0;
+        self.restart_faults();
     }
 
-    /// Advances the filters over `dt` with `y` = [x, y, θ, θ̇] and `u` = B_v(θ) τ held over the
-    /// interval (`y_end` is the measurement at its end), and, when `learn` is true and the
-    /// filters have settled, adds the three rows to the fit. `decayed` is `e^{-Δt/τ} - 1` of
+    /// The fault torques' fit (see [`super::fault_fit`]).
+    pub fn faults(&self) -> &FaultFit {
+        &self.faults
+    }
+
+    /// Starts the fault fit afresh: a new fault pattern.
+    pub fn restart_faults(&mut self) {
+        self.faults.restart();
+        self.fault_age = 0.0;
+    }
+
+    /// Advances the filters over `dt` with `y` = [x, y, θ, θ̇], `u` = B_v(θ) τ and `rho` =
+    /// (ρ1, ρ2) held over the interval (`y_end` is the measurement at its end), and, once the
+    /// filters have settled, adds the three rows to the fault fit and, when `learn` is true,
+    /// to the friction fit. `decayed` is `e^{-Δt/τ} - 1` of
     /// [`FrictionConfig::time_constants`] over the interval ([`zoh::Decays::over`]).
     // Inlined into both builds of `Detector::push` (`detector::wide`).
     #[inline(always)]
@@ -306,29 +334,41 @@ impl FrictionRls {
         y: &Vector4<f64>,
         y_end: &Vector4<f64>,
         u: &Vector3<f64>,
+        rho: (f64, f64),
         learn: bool,
     ) {
         let [forgetting, filter] = decayed;
-        self.filter
-            .step(dt, filter, &Self::inputs(y, u), &Self::measured(y_end));
+        self.filter.step(
+            dt,
+            filter,
+            &Self::inputs(y, u, rho),
+            &Self::measured(y_end, rho.0),
+        );
         self.since_reset += dt;
-        if !learn {
-            self.older = Sums::default();
-            self.newer = Sums::default();
-            self.block_age = 0.0;
-            return;
-        }
         // The filters start from rest while the vehicle may be moving: their transient
         // (t/T)·e^{-t/T} is below 1e-3 of the initial error after 10 T.
-        if self.since_reset < 10.0 * self.cfg.filter_time {
-            return;
-        }
+        let settled = self.since_reset >= 10.0 * self.cfg.filter_time;
         let f = &self.filter;
         let rows = [
             (f.value(3) - f.accel(0), f.rate(0) * self.inv_mass),
             (f.value(4) - f.accel(1), f.rate(1) * self.inv_mass),
             (f.value(5) - f.rate(2), f.value(2) * self.inv_inertia),
         ];
+        self.fault_age += dt;
+        if settled && self.fault_age >= 3.0 * self.cfg.filter_time {
+            let lambda = self.fault_decay.factor(dt);
+            let rho_f = (f.w[0][0][3], f.w[0][1][3]);
+            self.faults.add(lambda, &rows, rho_f, self.yaw_gain);
+        }
+        if !learn {
+            self.older = Sums::default();
+            self.newer = Sums::default();
+            self.block_age = 0.0;
+            return;
+        }
+        if !settled {
+            return;
+        }
         let lambda = 1.0 + forgetting;
         for s in [&mut self.committed, &mut self.older, &mut self.newer] {
             s.decay(lambda);
@@ -358,10 +398,11 @@ impl FrictionRls {
         (c.pp > 1e-9).then(|| c.py / c.pp)
     }
 
-    /// β̂, once any excitation has been seen: the least-squares estimate under β ≥ 0 (for
-    /// one parameter, the unconstrained one clamped at 0).
+    /// β̂, once any excitation has been seen: the least-squares estimate within the physical
+    /// range (for one parameter, the unconstrained one clamped to it).
     pub fn estimate(&self) -> Option<f64> {
-        self.solution().map(|b| b.max(0.0))
+        let r = crate::dynamics::VehicleParams::FRICTION;
+        self.solution().map(|b| b.clamp(r.lo, r.hi))
     }
 
     /// The standard error of the unconstrained estimate.
@@ -463,7 +504,7 @@ mod tests {
     #[test]
     fn rls_recovers_friction_from_yaw_row() {
         let (m, i, beta) = (6.0, 0.0945, 0.8);
-        let mut rls = FrictionRls::new(FrictionConfig::default(), m, i);
+        let mut rls = FrictionRls::new(FrictionConfig::default(), m, i, 30.0);
         let mut eq17 = Eq17::new(i);
         let dt = 0.01;
         let mut rate: f64 = 0.5;
@@ -472,6 +513,7 @@ mod tests {
         rls.reset(
             &Vector4::new(0.0, 0.0, 0.0, rate),
             &Vector3::new(0.0, 0.0, u_of(0.0)),
+            (0.0, 0.0),
         );
         let [forgetting, filter] = FrictionConfig::default().time_constants();
         let decayed = zoh::Decays::new([forgetting, filter, 0.0, 0.0]).over(dt);
@@ -486,6 +528,7 @@ mod tests {
                 &Vector4::new(0.0, 0.0, 0.0, 0.5 * (rate + next)),
                 &Vector4::new(0.0, 0.0, 0.0, next),
                 &Vector3::new(0.0, 0.0, u),
+                (0.0, 0.0),
                 true,
             );
             eq17.update(dt, next, u);
@@ -501,8 +544,8 @@ mod tests {
 
     #[test]
     fn no_excitation_no_estimate() {
-        let mut rls = FrictionRls::new(FrictionConfig::default(), 6.0, 0.0945);
-        rls.reset(&Vector4::zeros(), &Vector3::zeros());
+        let mut rls = FrictionRls::new(FrictionConfig::default(), 6.0, 0.0945, 30.0);
+        rls.reset(&Vector4::zeros(), &Vector3::zeros(), (0.0, 0.0));
         let [forgetting, filter] = FrictionConfig::default().time_constants();
         let decayed = zoh::Decays::new([forgetting, filter, 0.0, 0.0]).over(0.01);
         for _ in 0..1000 {
@@ -512,6 +555,7 @@ mod tests {
                 &Vector4::zeros(),
                 &Vector4::zeros(),
                 &Vector3::zeros(),
+                (0.0, 0.0),
                 true,
             );
         }

@@ -18,6 +18,7 @@ mod config;
 pub mod decision;
 pub mod design;
 pub mod discretize;
+pub mod fault_fit;
 pub mod friction;
 mod gates;
 #[cfg(feature = "snapshot")]
@@ -31,6 +32,7 @@ pub mod zoh;
 pub use config::{DetectorConfig, FrictionMode, InvalidFriction};
 pub use decision::{AlarmEvent, Events, Holds, Isolation, Transition};
 pub use design::{Design, ObserverPoles, Polytope};
+pub use fault_fit::Magnitude;
 pub use friction::Excitation;
 pub use gates::{Implausible, POSITION_BOUND, SampleLimits};
 pub use step::Step;
@@ -99,15 +101,17 @@ pub enum Restart {
 #[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum FrictionSource {
-    /// Configured: `friction` is a number.
+    /// Configured exactly (`{"fixed": β}`).
     Fixed,
-    /// `auto`, not armed yet: estimating, until the estimate converges or `max_warmup` passes.
-    Estimating,
-    /// `auto` armed on the configured β̄ as a prior: the estimate had not converged by
-    /// `max_warmup` (slow or straight motion). It keeps estimating.
+    /// On the told β̄ (or, with `auto`, the vehicle's friction) as a prior, with its
+    /// uncertainty, while the estimate has not converged (slow or straight motion).
     Prior,
-    /// `auto` on its converged estimate.
+    /// On its converged estimate.
     Estimated,
+    /// The estimate converged far outside the prior's band (four times its uncertainty): the
+    /// detector stays on the prior and says so, rather than follow a fit that a fault or a
+    /// wrong model may have pulled there.
+    Disputed,
 }
 
 /// What the detector knows of friction now.
@@ -142,6 +146,8 @@ pub struct Detector {
     config: DetectorConfig,
     mode: FrictionMode,
     source: FrictionSource,
+    /// The β̄ told (or, with `auto`, the vehicle's friction), which the estimate refines.
+    prior: f64,
     thresholds: [f64; 4],
     schedule: Schedule,
     bound: MismatchBound,
@@ -163,7 +169,8 @@ pub struct Detector {
     adapt_decay: Decay,
     residuals: [f64; 4],
     warmup_since: f64,
-    settled_since: Option<f64>,
+    /// The pattern the bank has settled on while unarmed, and since when.
+    settled_since: Option<(Isolation, f64)>,
     armed: bool,
     samples: u64,
     resets: u64,
@@ -200,9 +207,7 @@ impl Detector {
         config: DetectorConfig,
         mode: FrictionMode,
     ) -> Result<Self, InvalidParameter> {
-        if let FrictionMode::Fixed(b) = mode {
-            params.friction = b;
-        }
+        params.friction = mode.initial(params.friction);
         params.validate()?;
         config.validate()?;
         let design = Design::new(params, params.friction, config.poles);
@@ -214,8 +219,9 @@ impl Detector {
             mode,
             source: match mode {
                 FrictionMode::Fixed(_) => FrictionSource::Fixed,
-                FrictionMode::Auto => FrictionSource::Estimating,
+                FrictionMode::Told(_) | FrictionMode::Auto => FrictionSource::Prior,
             },
+            prior: params.friction,
             thresholds: [0.0; 4],
             schedule: Schedule {
                 noise: 0.0,
@@ -228,7 +234,12 @@ impl Detector {
             floor: 0.0,
             floor_decay: Decay::new(2.0 * config.poles.slowest_time_constant()),
             bank: ObserverBank::new(design, Self::filters(&config)),
-            friction: FrictionRls::new(config.friction_estimator, params.mass, params.inertia),
+            friction: FrictionRls::new(
+                config.friction_estimator,
+                params.mass,
+                params.inertia,
+                params.h(),
+            ),
             friction_target: params.friction,
             logic: AlarmLogic::new(config.holds),
             prev: None,
@@ -271,14 +282,28 @@ impl Detector {
     fn uncertainty(&self) -> f64 {
         let m = &self.config.threshold_model;
         let beta_bar = self.bank.design().beta_bar.max(1e-3);
+        let prior = self.prior_uncertainty();
         match self.source {
-            FrictionSource::Fixed => m.friction_uncertainty,
-            FrictionSource::Estimating | FrictionSource::Prior => m.friction_prior_uncertainty,
-            // Three standard errors of the estimate, but never below the configured tolerance.
+            FrictionSource::Fixed | FrictionSource::Prior | FrictionSource::Disputed => prior,
+            // Three standard errors of the estimate, but never below the configured tolerance,
+            // and never above the prior's.
             FrictionSource::Estimated => match self.friction.std_error() {
-                Some(se) => m.auto_friction_uncertainty.max(3.0 * se / beta_bar),
-                None => m.friction_prior_uncertainty,
+                Some(se) => m
+                    .auto_friction_uncertainty
+                    .max(3.0 * se / beta_bar)
+                    .min(prior),
+                None => prior,
             },
+        }
+    }
+
+    /// The relative friction error of what was told: a fixed or told β̄'s tolerance, or the
+    /// prior's of `auto`.
+    fn prior_uncertainty(&self) -> f64 {
+        let m = &self.config.threshold_model;
+        match self.mode {
+            FrictionMode::Fixed(_) | FrictionMode::Told(_) => m.friction_uncertainty,
+            FrictionMode::Auto => m.friction_prior_uncertainty,
         }
     }
 
@@ -467,6 +492,17 @@ impl Detector {
         self.prev.map(|p| p.t)
     }
 
+    /// The size of the fault on `actuator` (1..4): its torque fitted, with β = β̄, over the
+    /// rows since the fault fit last started afresh (the bank's last restart or its last
+    /// raise), jointly with the other actuator alarmed now. `None` until the rows can tell.
+    pub fn fault_magnitude(&self, actuator: u8) -> Option<Magnitude> {
+        if !(1..=4).contains(&actuator) {
+            return None;
+        }
+        let beta = self.friction_nominal();
+        self.friction.faults().magnitudes(beta, &[actuator])?[usize::from(actuator - 1)]
+    }
+
     /// The alarm raised now, if any.
     pub fn active_alarm(&self) -> Option<AlarmKind> {
         self.logic.active()
@@ -567,6 +603,7 @@ impl Detector {
                 self.config.friction_estimator,
                 self.params.mass,
                 self.params.inertia,
+                self.params.h(),
             );
             self.restart(s.t, &y, &tau);
             return Ok(self.step(0, Events::none(), Some(Restart::Healed)));
@@ -594,19 +631,43 @@ impl Detector {
         });
 
         let healthy = self.logic.active().is_none() && (!self.armed || high == 0);
+        let learn = if self.mode.adapts() {
+            // One residual low and three high is a fault on that wheel, not friction on all
+            // four: the fit never learns from it, armed or not (else it absorbs the fault).
+            let on_prior = matches!(
+                self.source,
+                FrictionSource::Prior | FrictionSource::Disputed
+            );
+            // A fault's pattern: three residuals clearly above their thresholds (a friction
+            // error near the thresholds' tolerance can leave one low by chance).
+            let one_low = high.count_ones() == 3
+                && (0..4).all(|j| {
+                    high >> j & 1 == 0
+                        || self.config.settle_fraction * self.residuals[j] > self.thresholds[j]
+                });
+            self.logic.active().is_none()
+                && (high == 0 || (!self.armed && !one_low) || (on_prior && high == 0xf))
+        } else {
+            healthy
+        };
         let friction = [decayed[filter::FORGETTING], decayed[filter::FRICTION]];
-        self.friction.update(dt, friction, &mid, &y, &u, healthy);
+        let rho = self.bank.rho_mean();
+        self.friction.update(dt, friction, &mid, &y, &u, rho, learn);
 
         let mut events = Events::none();
         if self.armed {
             events = self
                 .logic
                 .update(s.t, classify_mask(high), self.residuals, self.thresholds);
-            if self.mode == FrictionMode::Auto && healthy {
+            if events.raises_a_fault() {
+                // A new fault pattern: its torque is constant from here on.
+                self.friction.restart_faults();
+            }
+            if self.mode.adapts() && healthy {
                 self.adapt_friction(dt);
             }
         } else {
-            self.try_arm(s.t);
+            self.try_arm(s.t, high);
         }
         Ok(self.step(high, events, None))
     }
@@ -632,7 +693,7 @@ impl Detector {
         self.last_accel = None;
         self.refresh_thresholds();
         let u = self.params.accel_matrix(y[2]) * tau;
-        self.friction.reset(y, &u);
+        self.friction.reset(y, &u, self.params.rho(y[2]));
         self.filtered = [[0.0; 4]; 4];
         self.residuals = [0.0; 4];
         self.logic.interrupt();
@@ -646,37 +707,59 @@ impl Detector {
         });
     }
 
-    fn try_arm(&mut self, t: f64) {
+    /// Arms once the bank has settled: on a pattern that has held for `settle_time` after the
+    /// observers' start-up transient, either every residual low (healthy) or one low and three
+    /// high. The second is a fault present from the start: the observer decoupled from the
+    /// faulted wheel settles while the fault drives the other three, so a bank that cannot
+    /// settle to healthy is evidence, not a reason to wait. It arms regardless at `max_warmup`.
+    fn try_arm(&mut self, t: f64, high: u8) {
         let since = t - self.warmup_since;
-        if self.source == FrictionSource::Estimating {
-            if self.friction.converged() {
-                self.source = FrictionSource::Estimated;
-                if let Some(b) = self.friction.estimate() {
-                    self.set_nominal_friction(b);
-                }
-                self.settled_since = None;
-            } else if since >= self.config.max_warmup {
-                // No estimate by now (slow or straight motion): watch on the prior rather than
-                // not at all, with thresholds for its uncertainty at the motion seen.
-                self.source = FrictionSource::Prior;
-                self.update_schedule();
-            } else {
-                return;
-            }
+        if matches!(
+            self.source,
+            FrictionSource::Prior | FrictionSource::Disputed
+        ) && self.friction.converged()
+        {
+            // Unarmed on a prior the data disagrees with (every residual high): move to the
+            // estimate, and settle again on it.
+            self.leave_prior();
+            self.settled_since = None;
         }
-        let settled =
-            (0..4).all(|j| self.residuals[j] < self.config.settle_fraction * self.thresholds[j]);
-        self.settled_since = if settled {
-            self.settled_since.or(Some(t))
-        } else {
-            None
+        let fraction = self.config.settle_fraction;
+        let (mut low, mut clearly_high) = (0u8, 0u8);
+        for j in 0..4 {
+            let (r, d) = (self.residuals[j], self.thresholds[j]);
+            low |= u8::from(r < fraction * d) << j;
+            clearly_high |= u8::from(fraction * r > d) << j;
+        }
+        // A fault's pattern is Table 2's (one at or below its threshold) with the other three
+        // clearly above theirs; it needs half the settle time, since it is a fault's own
+        // evidence rather than the absence of one.
+        // `auto` on its prior, which may be far from the truth, waits for the estimate (or
+        // `max_warmup`) before it arms on a healthy pattern; a fault's pattern arms it at once.
+        let waits = self.mode == FrictionMode::Auto && self.source == FrictionSource::Prior;
+        let pattern = match classify_mask(high) {
+            _ if low == 0xf && !waits => Some((Isolation::Healthy, self.config.settle_time)),
+            Isolation::Actuator(j) if clearly_high == high => {
+                Some((Isolation::Actuator(j), 0.5 * self.config.settle_time))
+            }
+            _ => None,
+        };
+        self.settled_since = match (pattern, self.settled_since) {
+            (Some((p, _)), Some((q, s0))) if p == q => Some((q, s0)),
+            (Some((p, _)), _) => Some((p, t)),
+            (None, _) => None,
         };
         let min_warmup = 5.0 * self.config.poles.slowest_time_constant();
-        let settled_long = self
+        let hold = pattern.map_or(f64::INFINITY, |(_, hold)| hold);
+        let settled = self
             .settled_since
-            .is_some_and(|s0| t - s0 >= self.config.settle_time);
-        if (since >= min_warmup && settled_long) || since >= self.config.max_warmup {
+            .filter(|(_, s0)| since >= min_warmup && t - s0 >= hold);
+        if settled.is_some() || since >= self.config.max_warmup {
             self.armed = true;
+        }
+        if let Some((Isolation::Actuator(j), s0)) = settled {
+            // The pattern has held since s0: the raise hold counts from then.
+            self.logic.expect(AlarmKind::Actuator(j), s0, t);
         }
     }
 
@@ -685,9 +768,10 @@ impl Detector {
     /// vector register the sample holds saved and restored around it.
     #[inline(always)]
     fn adapt_friction(&mut self, dt: f64) {
-        if self.source == FrictionSource::Prior {
-            self.leave_prior();
-            return;
+        match self.source {
+            FrictionSource::Prior | FrictionSource::Disputed => return self.leave_prior(),
+            FrictionSource::Fixed => return,
+            FrictionSource::Estimated => {}
         }
         let Some(b) = self.friction.estimate().filter(|b| *b >= 0.0) else {
             return;
@@ -710,8 +794,23 @@ impl Detector {
         if self.friction.converged()
             && let Some(b) = self.friction.estimate()
         {
-            self.floor = self.thresholds[0];
+            let band = 4.0 * self.prior_uncertainty() * self.prior;
+            if (b - self.prior).abs() > band {
+                self.source = FrictionSource::Disputed;
+                return;
+            }
+            let moved = (b - self.bank.design().beta_bar).abs();
             self.source = FrictionSource::Estimated;
+            if moved > self.prior_uncertainty() * self.prior && self.armed {
+                // Beyond what the prior's thresholds covered: the observers' bias from it is
+                // of a fault's size, so the bank settles again on the estimate.
+                self.set_nominal_friction(b);
+                if let Some(p) = self.prev {
+                    self.restart(p.t, &p.y, &p.tau);
+                }
+                return;
+            }
+            self.floor = self.thresholds[0];
             self.set_nominal_friction(b);
         }
     }
@@ -928,5 +1027,127 @@ mod tests {
             assert!(step.residuals.iter().all(|r| r.is_finite()));
         }
         assert!(d.is_armed(), "re-armed after healing");
+    }
+}
+
+#[cfg(test)]
+mod onset_tests {
+    use super::*;
+    use crate::dynamics::ActuatorFault;
+    use crate::sim::evaluate::{self, Verdict};
+    use crate::sim::{SimConfig, trajectory::Heading, trajectory::Path, trajectory::Trajectory};
+
+    fn line(speed: f64, beta: f64, seed: u64) -> SimConfig {
+        let path = Path::Line {
+            speed,
+            direction: 0.4,
+        };
+        let mut sim = SimConfig::new(Trajectory::new(path, Heading::Fixed(0.2)));
+        sim.plant.friction = beta;
+        sim.seed = seed;
+        sim
+    }
+
+    fn circle(beta: f64, seed: u64) -> SimConfig {
+        let path = Path::Circle {
+            radius: 2.0,
+            speed: 1.0,
+        };
+        let mut sim = SimConfig::new(Trajectory::new(path, Heading::AlongPath));
+        sim.plant.friction = beta;
+        sim.seed = seed;
+        sim
+    }
+
+    fn run(
+        mut sim: SimConfig,
+        mode: FrictionMode,
+        duration: f64,
+        fault: Option<(u8, f64, f64)>,
+    ) -> Verdict {
+        sim.duration = duration;
+        if let Some((j, onset, m)) = fault {
+            sim.faults.push(ActuatorFault::bias(j, onset, m));
+        }
+        let mut det =
+            Detector::with_friction(VehicleParams::default(), DetectorConfig::default(), mode)
+                .unwrap();
+        let out = evaluate::run(sim, &mut det);
+        out.verdict(fault.map(|(j, onset, _)| (j, onset)), 2.5)
+    }
+
+    /// A wheel faulted from 0.5 s is isolated by 3 s into the run, with friction told 10 %
+    /// off and with `auto`; the same drives without the fault raise nothing.
+    #[test]
+    fn a_fault_present_from_the_start_is_isolated_by_three_seconds() {
+        let cases = [
+            (line(0.4, 0.6, 1), 2u8, 0.4),
+            (line(0.8, 1.9, 2), 4, -0.3),
+            (circle(1.5, 3), 1, 0.5),
+            (circle(0.8, 4), 3, -0.35),
+        ];
+        for (k, (sim, j, m)) in cases.into_iter().enumerate() {
+            let beta = sim.plant.friction;
+            let off = if k % 2 == 0 { 1.1 } else { 0.9 };
+            for mode in [FrictionMode::Told(beta * off), FrictionMode::Auto] {
+                let v = run(sim.clone(), mode, 12.0, Some((j, 0.5, m)));
+                assert!(
+                    matches!(v, Verdict::Isolated { delay } if delay <= 2.5),
+                    "case {k} {mode:?}: {v:?}"
+                );
+                assert_eq!(
+                    run(sim.clone(), mode, 12.0, None),
+                    Verdict::Quiet,
+                    "case {k} {mode:?}"
+                );
+            }
+        }
+    }
+
+    /// `auto` on a slow straight line never estimates friction, and still isolates a fault
+    /// wherever it comes, instead of waiting for `max_warmup` or absorbing it into β̂.
+    #[test]
+    fn auto_on_a_slow_line_isolates_a_fault_at_any_time() {
+        for (k, onset) in [5.5, 12.0, 23.5].into_iter().enumerate() {
+            let sim = line(0.3, 0.58 + k as f64, 10 + k as u64);
+            let v = run(
+                sim,
+                FrictionMode::Auto,
+                onset + 6.0,
+                Some((1 + k as u8, onset, 0.3)),
+            );
+            assert!(
+                matches!(v, Verdict::Isolated { delay } if delay <= 2.0),
+                "{onset}: {v:?}"
+            );
+        }
+    }
+
+    /// The fault's size from the fault fit, a few seconds after its raise: within 20 % (or
+    /// 0.05 N·m) of the torque injected, sign included.
+    #[test]
+    fn a_raised_fault_carries_its_size() {
+        for (k, (j, m)) in [(1u8, 0.35), (2, -0.3), (3, 0.5), (4, -0.45)]
+            .into_iter()
+            .enumerate()
+        {
+            let mut sim = circle(1.2, 20 + k as u64);
+            sim.duration = 20.0;
+            sim.faults.push(ActuatorFault::bias(j, 10.0, m));
+            let mut det = Detector::with_friction(
+                VehicleParams::default(),
+                DetectorConfig::default(),
+                FrictionMode::Told(1.2),
+            )
+            .unwrap();
+            evaluate::run(sim, &mut det);
+            assert_eq!(det.active_alarm(), Some(AlarmKind::Actuator(j)));
+            let got = det.fault_magnitude(j).expect("a size once the rows tell");
+            assert!(
+                (got.torque - m).abs() <= (0.2 * m.abs()).max(0.05),
+                "actuator {j}: {got:?} against {m}"
+            );
+            assert!(got.std > 0.0 && got.std < 0.1, "{got:?}");
+        }
     }
 }

@@ -240,7 +240,8 @@ impl Context {
 fn friction_arg(det: &Detector) -> String {
     match det.friction_mode() {
         FrictionMode::Auto => "auto".to_string(),
-        FrictionMode::Fixed(b) => b.to_string(),
+        FrictionMode::Fixed(b) => format!("fixed:{b}"),
+        FrictionMode::Told(b) => b.to_string(),
     }
 }
 
