@@ -237,7 +237,51 @@ fn second(cases: &[Case]) {
     }
 }
 
+/// The fault's size 10 s after its onset against the torque injected, at 100 and 20 Hz, with
+/// friction told within ±10 %: a row a run, then the share within max(20 %, 0.05 N·m).
+fn magnitude() {
+    let mut rng = Rng::new(48);
+    println!("| rate Hz | path | β | actuator | truth N·m | estimate N·m | std N·m | error |");
+    println!("|---|---|---|---|---|---|---|---|");
+    for rate in [100.0, 20.0] {
+        let (mut within, mut runs) = (0, 0);
+        for k in 0..16u64 {
+            let speed = 0.5 + rng.uniform();
+            let beta = 0.6 + 1.3 * rng.uniform();
+            let p = path(k, speed, &mut rng);
+            let j = 1 + (k % 4) as u8;
+            let m = sign(&mut rng) * (0.15 + 0.45 * rng.uniform());
+            let mut c = case(&mut rng, p, speed, beta, 20.0, &[(j, 10.0, m)]);
+            c.sim.stream_at(rate);
+            let mut det = detector(&c, "±10%", k as usize);
+            evaluate::run(c.sim.clone(), &mut det);
+            runs += 1;
+            let name = ["line", "circle", "figure-eight"][(k % 3) as usize];
+            match det
+                .fault_magnitude(j)
+                .filter(|_| det.active_alarm() == Some(AlarmKind::Actuator(j)))
+            {
+                Some(e) => {
+                    let err = e.torque - m;
+                    within += usize::from(err.abs() <= (0.2 * m.abs()).max(0.05));
+                    println!(
+                        "| {rate} | {name} | {beta:.2} | {j} | {m:+.3} | {:+.3} | {:.3} | {err:+.3} |",
+                        e.torque, e.std
+                    );
+                }
+                None => {
+                    println!("| {rate} | {name} | {beta:.2} | {j} | {m:+.3} | not raised | | |")
+                }
+            }
+        }
+        println!("\n{rate} Hz: {within}/{runs} within max(20 %, 0.05 N·m)\n");
+    }
+}
+
 fn main() {
+    if std::env::args().nth(1).as_deref() == Some("magnitude") {
+        return magnitude();
+    }
     let which = std::env::args().nth(1).unwrap_or_else(|| "all".into());
     println!("| suite | friction | isolated | false alarms | p95 delay s |");
     println!("|---|---|---|---|---|");

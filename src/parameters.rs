@@ -25,6 +25,12 @@ impl InvalidParameter {
         self
     }
 
+    /// The same error under another name.
+    pub fn renamed(mut self, name: &str) -> Self {
+        self.name = name.to_string();
+        self
+    }
+
     /// `Ok` when `ok`, else this error: for rules that join several parameters.
     pub fn check(
         name: impl Into<String>,

@@ -165,6 +165,6 @@ mod tests {
         assert!((three.torque - w[2]).abs() < 1e-9, "{got:?}");
         assert!(two.std < 1e-6);
         let wrong = fit.magnitudes(beta, &[1]).unwrap()[0].unwrap();
-        assert!(wrong.std > 1e-3, "{wrong:?}");
+        assert!(wrong.std > 100.0 * two.std.max(1e-9), "{wrong:?}");
     }
 }

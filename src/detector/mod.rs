@@ -799,17 +799,7 @@ impl Detector {
                 self.source = FrictionSource::Disputed;
                 return;
             }
-            let moved = (b - self.bank.design().beta_bar).abs();
             self.source = FrictionSource::Estimated;
-            if moved > self.prior_uncertainty() * self.prior && self.armed {
-                // Beyond what the prior's thresholds covered: the observers' bias from it is
-                // of a fault's size, so the bank settles again on the estimate.
-                self.set_nominal_friction(b);
-                if let Some(p) = self.prev {
-                    self.restart(p.t, &p.y, &p.tau);
-                }
-                return;
-            }
             self.floor = self.thresholds[0];
             self.set_nominal_friction(b);
         }

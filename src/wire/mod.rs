@@ -139,7 +139,13 @@ impl VehicleConfig {
         }
         d.validate().map_err(|e| e.under("detector"))?;
         let mode = self.friction.unwrap_or(FrictionMode::Fixed(p.friction));
-        Detector::with_friction(p, d, mode)
+        Detector::with_friction(p, d, mode).map_err(|e| match mode {
+            // The friction is validated as the vehicle's; name it as the request spelled it.
+            FrictionMode::Fixed(_) if self.friction.is_some() && e.name == "friction" => {
+                e.renamed("friction.fixed")
+            }
+            _ => e,
+        })
     }
 }
 

@@ -106,8 +106,10 @@ fn auto_moves_from_the_prior_to_the_estimate_without_an_event() {
         cfg.seed = 9;
         let mut det = auto();
         let mut sources = vec![];
+        let mut armed_on_prior = false;
         for rec in Simulator::new(cfg) {
             let step = det.push(&rec.sample).unwrap();
+            armed_on_prior |= step.armed() && det.friction_status().source == FrictionSource::Prior;
             assert!(!step.has_events(), "β = {beta}: {step:?}");
             assert!(
                 rec.sample.t == 0.0 || step.restart().is_none(),
@@ -121,11 +123,8 @@ fn auto_moves_from_the_prior_to_the_estimate_without_an_event() {
         }
         use FrictionSource::*;
         // A high friction can show even in creeping motion: then the estimate comes first.
-        assert!(
-            sources == [Estimating, Prior, Estimated] || sources == [Estimating, Estimated],
-            "β = {beta}: {sources:?}"
-        );
-        through_prior += usize::from(sources.contains(&Prior));
+        assert!(sources == [Prior, Estimated], "β = {beta}: {sources:?}");
+        through_prior += usize::from(armed_on_prior);
         let s = det.friction_status();
         assert!((s.nominal - beta).abs() < 0.05 * beta, "β = {beta}: {s:?}");
     }
