@@ -714,13 +714,16 @@ impl Detector {
     /// settle to healthy is evidence, not a reason to wait. It arms regardless at `max_warmup`.
     fn try_arm(&mut self, t: f64, high: u8) {
         let since = t - self.warmup_since;
-        if matches!(
-            self.source,
-            FrictionSource::Prior | FrictionSource::Disputed
-        ) && self.friction.converged()
+        if self.mode == FrictionMode::Auto
+            && matches!(
+                self.source,
+                FrictionSource::Prior | FrictionSource::Disputed
+            )
+            && self.friction.converged()
         {
-            // Unarmed on a prior the data disagrees with (every residual high): move to the
-            // estimate, and settle again on it.
+            // `auto` unarmed on a prior the data disagrees with: move to the estimate, and
+            // settle again on it. A told β̄ is left only from armed, healthy data: a bank that
+            // cannot settle on it may have a wrong model, which the fit would only hide.
             self.leave_prior();
             self.settled_since = None;
         }

@@ -88,8 +88,9 @@ async fn stream_raise_ack_clear_and_batches_agree(db: Database) {
     assert_eq!(cleared["alarm"]["comment"], "wheel 3 checked");
     let t_cleared = cleared["alarm"]["cleared_t"].as_f64().unwrap();
     // The fault ends at 25 s; the residuals decay below the (motion-scheduled) threshold and
-    // the clear hold (1 s) follows.
-    assert!((25.0..28.5).contains(&t_cleared), "{t_cleared}");
+    // the clear hold (1 s) follows. The told friction has converged by then, so the threshold
+    // is its estimate's (±1 %), not the told ±10 %, and the decay below it takes longer.
+    assert!((25.0..29.5).contains(&t_cleared), "{t_cleared}");
     assert!(
         raised["seq"].as_i64() < ev["seq"].as_i64() && ev["seq"].as_i64() < cleared["seq"].as_i64()
     );
