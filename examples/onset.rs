@@ -22,7 +22,7 @@ fn path(kind: u64, speed: f64, rng: &mut Rng) -> Path {
     match kind % 3 {
         0 => Path::Line {
             speed,
-            direction: rng.uniform() * 6.28,
+            direction: rng.uniform() * std::f64::consts::TAU,
         },
         1 => Path::Circle {
             radius: 1.5 + rng.uniform(),
@@ -43,7 +43,7 @@ fn case(
     duration: f64,
     faults: &[(u8, f64, f64)],
 ) -> Case {
-    let heading = if rng.next_u64() % 2 == 0 {
+    let heading = if rng.next_u64().is_multiple_of(2) {
         Heading::AlongPath
     } else {
         Heading::Fixed(rng.uniform() - 0.5)
@@ -63,7 +63,19 @@ fn case(
 }
 
 fn sign(rng: &mut Rng) -> f64 {
-    if rng.next_u64() % 2 == 0 { 1.0 } else { -1.0 }
+    if rng.next_u64().is_multiple_of(2) {
+        1.0
+    } else {
+        -1.0
+    }
+}
+
+/// A bias of 0.25-0.6 N·m, either sign, on a wheel drawn at random, from the onset `onset`
+/// draws (after the wheel, before the size).
+fn bias(rng: &mut Rng, onset: impl FnOnce(&mut Rng) -> f64) -> Vec<(u8, f64, f64)> {
+    let j = 1 + (rng.next_u64() % 4) as u8;
+    let t = onset(rng);
+    vec![(j, t, sign(rng) * (0.25 + 0.35 * rng.uniform()))]
 }
 
 /// A fault of 0.25-0.6 N·m present from 0.5 s, on lines, circles and figure-eights, β 0.6-1.9,
@@ -78,8 +90,7 @@ fn start_suite() -> Vec<Case> {
             let faults = if k % 4 == 3 {
                 vec![]
             } else {
-                let j = 1 + (rng.next_u64() % 4) as u8;
-                vec![(j, 0.5, sign(&mut rng) * (0.25 + 0.35 * rng.uniform()))]
+                bias(&mut rng, |_| 0.5)
             };
             case(&mut rng, p, speed, beta, 20.0, &faults)
         })
@@ -95,14 +106,12 @@ fn slow_suite() -> Vec<Case> {
             let beta = 0.5 + 1.5 * rng.uniform();
             let p = Path::Line {
                 speed,
-                direction: rng.uniform() * 6.28,
+                direction: rng.uniform() * std::f64::consts::TAU,
             };
             let faults = if k % 5 == 4 {
                 vec![]
             } else {
-                let j = 1 + (rng.next_u64() % 4) as u8;
-                let onset = 5.0 + 23.0 * rng.uniform();
-                vec![(j, onset, sign(&mut rng) * (0.25 + 0.35 * rng.uniform()))]
+                bias(&mut rng, |r| 5.0 + 23.0 * r.uniform())
             };
             case(&mut rng, p, speed, beta, 40.0, &faults)
         })
@@ -138,7 +147,7 @@ fn detector(c: &Case, mode: &str, k: usize) -> Detector {
     let friction = if mode == "auto" {
         FrictionMode::Auto
     } else {
-        FrictionMode::Told(beta * if k % 2 == 0 { 1.1 } else { 0.9 })
+        FrictionMode::Told(beta * if k.is_multiple_of(2) { 1.1 } else { 0.9 })
     };
     Detector::with_friction(VehicleParams::default(), config, friction).unwrap()
 }

@@ -213,6 +213,16 @@ impl StateVariableFilter {
     }
 }
 
+/// What the torques command over an interval: `u` = B_v(θ) τ, and B_v's entries (ρ1, ρ2)
+/// (eq. 5), which the fault fit's columns are made of.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Commanded {
+    /// B_v(θ) τ.
+    pub u: Vector3<f64>,
+    /// (ρ1, ρ2) of θ.
+    pub rho: (f64, f64),
+}
+
 /// Exponentially weighted least-squares estimate of β from all three rows of the model.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct FrictionRls {
@@ -292,8 +302,9 @@ impl FrictionRls {
         }
     }
 
-    fn inputs(y: &Vector4<f64>, u: &Vector3<f64>, (r1, r2): (f64, f64)) -> Channels {
-        [Self::measured(y, r1), [u[0], u[1], u[2], r2]]
+    fn inputs(y: &Vector4<f64>, c: &Commanded) -> Channels {
+        let (r1, r2) = c.rho;
+        [Self::measured(y, r1), [c.u[0], c.u[1], c.u[2], r2]]
     }
 
     /// The measured channels of `y`: x, y and θ̇ (and ρ1, which rides in the fourth lane).
@@ -301,10 +312,10 @@ impl FrictionRls {
         [y[0], y[1], y[3], r1]
     }
 
-    /// Restarts the filters from one measurement (after a start or a gap), with the (ρ1, ρ2)
-    /// of its heading; what has been learned so far is kept.
-    pub fn reset(&mut self, y: &Vector4<f64>, u: &Vector3<f64>, rho: (f64, f64)) {
-        self.filter.reset(&Self::inputs(y, u, rho));
+    /// Restarts the filters from one measurement and its command (after a start or a gap);
+    /// what has been learned so far is kept.
+    pub fn reset(&mut self, y: &Vector4<f64>, c: &Commanded) {
+        self.filter.reset(&Self::inputs(y, c));
         self.since_reset = 0.0;
         self.restart_faults();
     }
@@ -320,8 +331,8 @@ impl FrictionRls {
         self.fault_age = 0.0;
     }
 
-    /// Advances the filters over `dt` with `y` = [x, y, θ, θ̇], `u` = B_v(θ) τ and `rho` =
-    /// (ρ1, ρ2) held over the interval (`y_end` is the measurement at its end), and, once the
+    /// Advances the filters over `dt` with `y` = [x, y, θ, θ̇] and the command `c` held over
+    /// the interval (`y_end` is the measurement at its end), and, once the
     /// filters have settled, adds the three rows to the fault fit and, when `learn` is true,
     /// to the friction fit. `decayed` is `e^{-Δt/τ} - 1` of
     /// [`FrictionConfig::time_constants`] over the interval ([`zoh::Decays::over`]).
@@ -333,16 +344,15 @@ impl FrictionRls {
         decayed: [f64; 2],
         y: &Vector4<f64>,
         y_end: &Vector4<f64>,
-        u: &Vector3<f64>,
-        rho: (f64, f64),
+        c: &Commanded,
         learn: bool,
     ) {
         let [forgetting, filter] = decayed;
         self.filter.step(
             dt,
             filter,
-            &Self::inputs(y, u, rho),
-            &Self::measured(y_end, rho.0),
+            &Self::inputs(y, c),
+            &Self::measured(y_end, c.rho.0),
         );
         self.since_reset += dt;
         // The filters start from rest while the vehicle may be moving: their transient
@@ -500,6 +510,14 @@ impl Eq17 {
 mod tests {
     use super::*;
 
+    /// A command of the yaw row alone.
+    fn yaw_only(u_theta: f64) -> Commanded {
+        Commanded {
+            u: Vector3::new(0.0, 0.0, u_theta),
+            rho: (0.0, 0.0),
+        }
+    }
+
     /// Exact yaw-only motion under a sinusoidal torque term: θ̈ = -(β/I) θ̇ + u_θ.
     #[test]
     fn rls_recovers_friction_from_yaw_row() {
@@ -510,11 +528,7 @@ mod tests {
         let mut rate: f64 = 0.5;
         let mut t = 0.0;
         let u_of = |t: f64| 6.0 + 4.0 * (0.7 * t).sin();
-        rls.reset(
-            &Vector4::new(0.0, 0.0, 0.0, rate),
-            &Vector3::new(0.0, 0.0, u_of(0.0)),
-            (0.0, 0.0),
-        );
+        rls.reset(&Vector4::new(0.0, 0.0, 0.0, rate), &yaw_only(u_of(0.0)));
         let [forgetting, filter] = FrictionConfig::default().time_constants();
         let decayed = zoh::Decays::new([forgetting, filter, 0.0, 0.0]).over(dt);
         for _ in 0..3000 {
@@ -527,8 +541,7 @@ mod tests {
                 [decayed[0], decayed[1]],
                 &Vector4::new(0.0, 0.0, 0.0, 0.5 * (rate + next)),
                 &Vector4::new(0.0, 0.0, 0.0, next),
-                &Vector3::new(0.0, 0.0, u),
-                (0.0, 0.0),
+                &yaw_only(u),
                 true,
             );
             eq17.update(dt, next, u);
@@ -545,7 +558,7 @@ mod tests {
     #[test]
     fn no_excitation_no_estimate() {
         let mut rls = FrictionRls::new(FrictionConfig::default(), 6.0, 0.0945, 30.0);
-        rls.reset(&Vector4::zeros(), &Vector3::zeros(), (0.0, 0.0));
+        rls.reset(&Vector4::zeros(), &yaw_only(0.0));
         let [forgetting, filter] = FrictionConfig::default().time_constants();
         let decayed = zoh::Decays::new([forgetting, filter, 0.0, 0.0]).over(0.01);
         for _ in 0..1000 {
@@ -554,8 +567,7 @@ mod tests {
                 [decayed[0], decayed[1]],
                 &Vector4::zeros(),
                 &Vector4::zeros(),
-                &Vector3::zeros(),
-                (0.0, 0.0),
+                &yaw_only(0.0),
                 true,
             );
         }

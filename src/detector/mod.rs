@@ -43,7 +43,7 @@ use crate::dynamics::{Sample, TorqueMeaning, VehicleParams, unwrap_angle, unwrap
 use crate::parameters::InvalidParameter;
 use bank::ObserverBank;
 use decision::{AlarmLogic, classify_mask};
-use friction::FrictionRls;
+use friction::{Commanded, FrictionRls};
 use nalgebra::{Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 use thresholds::{MismatchBound, MotionRate, Schedule, inter_sample_factor};
@@ -112,6 +112,13 @@ pub enum FrictionSource {
     /// detector stays on the prior and says so, rather than follow a fit that a fault or a
     /// wrong model may have pulled there.
     Disputed,
+}
+
+impl FrictionSource {
+    /// On what was told (or the prior), not on an estimate.
+    pub fn is_prior(self) -> bool {
+        matches!(self, FrictionSource::Prior | FrictionSource::Disputed)
+    }
 }
 
 /// What the detector knows of friction now.
@@ -494,7 +501,7 @@ impl Detector {
 
     /// The size of the fault on `actuator` (1..4): its torque fitted, with β = β̄, over the
     /// rows since the fault fit last started afresh (the bank's last restart or its last
-    /// raise), jointly with the other actuator alarmed now. `None` until the rows can tell.
+    /// raise). `None` until the rows can tell.
     pub fn fault_magnitude(&self, actuator: u8) -> Option<Magnitude> {
         if !(1..=4).contains(&actuator) {
             return None;
@@ -634,25 +641,21 @@ impl Detector {
         let learn = if self.mode.adapts() {
             // One residual low and three high is a fault on that wheel, not friction on all
             // four: the fit never learns from it, armed or not (else it absorbs the fault).
-            let on_prior = matches!(
-                self.source,
-                FrictionSource::Prior | FrictionSource::Disputed
-            );
-            // A fault's pattern: three residuals clearly above their thresholds (a friction
-            // error near the thresholds' tolerance can leave one low by chance).
-            let one_low = high.count_ones() == 3
-                && (0..4).all(|j| {
-                    high >> j & 1 == 0
-                        || self.config.settle_fraction * self.residuals[j] > self.thresholds[j]
-                });
+            let on_prior = self.source.is_prior();
             self.logic.active().is_none()
-                && (high == 0 || (!self.armed && !one_low) || (on_prior && high == 0xf))
+                && (high == 0
+                    || (!self.armed && !self.is_fault_pattern(high))
+                    || (on_prior && high == 0xf))
         } else {
             healthy
         };
         let friction = [decayed[filter::FORGETTING], decayed[filter::FRICTION]];
-        let rho = self.bank.rho_mean();
-        self.friction.update(dt, friction, &mid, &y, &u, rho, learn);
+        let command = Commanded {
+            u,
+            rho: self.bank.rho_mean(),
+        };
+        self.friction
+            .update(dt, friction, &mid, &y, &command, learn);
 
         let mut events = Events::none();
         if self.armed {
@@ -670,6 +673,19 @@ impl Detector {
             self.try_arm(s.t, high);
         }
         Ok(self.step(high, events, None))
+    }
+
+    /// Whether the signature `high` is a fault's: Table 2's one residual at or below its
+    /// threshold, with the other three clearly above theirs (`settle_fraction · r > δ`). A
+    /// friction error near the thresholds' tolerance can leave one low by chance, but not
+    /// the other three that far up.
+    #[inline(always)]
+    fn is_fault_pattern(&self, high: u8) -> bool {
+        high.count_ones() == 3
+            && (0..4).all(|j| {
+                high >> j & 1 == 0
+                    || self.config.settle_fraction * self.residuals[j] > self.thresholds[j]
+            })
     }
 
     /// The step of this sample, whose signature's bit j is `r_j > δ_j`.
@@ -692,8 +708,11 @@ impl Detector {
         self.bound.reset(rate.min(self.max_rate), &block);
         self.last_accel = None;
         self.refresh_thresholds();
-        let u = self.params.accel_matrix(y[2]) * tau;
-        self.friction.reset(y, &u, self.params.rho(y[2]));
+        let command = Commanded {
+            u: self.params.accel_matrix(y[2]) * tau,
+            rho: self.params.rho(y[2]),
+        };
+        self.friction.reset(y, &command);
         self.filtered = [[0.0; 4]; 4];
         self.residuals = [0.0; 4];
         self.logic.interrupt();
@@ -714,35 +733,23 @@ impl Detector {
     /// settle to healthy is evidence, not a reason to wait. It arms regardless at `max_warmup`.
     fn try_arm(&mut self, t: f64, high: u8) {
         let since = t - self.warmup_since;
-        if self.mode == FrictionMode::Auto
-            && matches!(
-                self.source,
-                FrictionSource::Prior | FrictionSource::Disputed
-            )
-            && self.friction.converged()
-        {
+        if self.mode == FrictionMode::Auto && self.source.is_prior() && self.friction.converged() {
             // `auto` unarmed on a prior the data disagrees with: move to the estimate, and
             // settle again on it. A told β̄ is left only from armed, healthy data: a bank that
             // cannot settle on it may have a wrong model, which the fit would only hide.
             self.leave_prior();
             self.settled_since = None;
         }
-        let fraction = self.config.settle_fraction;
-        let (mut low, mut clearly_high) = (0u8, 0u8);
-        for j in 0..4 {
-            let (r, d) = (self.residuals[j], self.thresholds[j]);
-            low |= u8::from(r < fraction * d) << j;
-            clearly_high |= u8::from(fraction * r > d) << j;
-        }
-        // A fault's pattern is Table 2's (one at or below its threshold) with the other three
-        // clearly above theirs; it needs half the settle time, since it is a fault's own
-        // evidence rather than the absence of one.
+        let low =
+            (0..4).all(|j| self.residuals[j] < self.config.settle_fraction * self.thresholds[j]);
+        // A fault's pattern needs half the settle time: it is a fault's own evidence rather
+        // than the absence of one.
         // `auto` on its prior, which may be far from the truth, waits for the estimate (or
         // `max_warmup`) before it arms on a healthy pattern; a fault's pattern arms it at once.
         let waits = self.mode == FrictionMode::Auto && self.source == FrictionSource::Prior;
         let pattern = match classify_mask(high) {
-            _ if low == 0xf && !waits => Some((Isolation::Healthy, self.config.settle_time)),
-            Isolation::Actuator(j) if clearly_high == high => {
+            _ if low && !waits => Some((Isolation::Healthy, self.config.settle_time)),
+            Isolation::Actuator(j) if self.is_fault_pattern(high) => {
                 Some((Isolation::Actuator(j), 0.5 * self.config.settle_time))
             }
             _ => None,
@@ -773,6 +780,7 @@ impl Detector {
     fn adapt_friction(&mut self, dt: f64) {
         match self.source {
             FrictionSource::Prior | FrictionSource::Disputed => return self.leave_prior(),
+            // `Fixed` never adapts (`FrictionMode::adapts`).
             FrictionSource::Fixed => return,
             FrictionSource::Estimated => {}
         }

@@ -109,7 +109,7 @@ fn auto_moves_from_the_prior_to_the_estimate_without_an_event() {
         let mut armed_on_prior = false;
         for rec in Simulator::new(cfg) {
             let step = det.push(&rec.sample).unwrap();
-            armed_on_prior |= step.armed() && det.friction_status().source == FrictionSource::Prior;
+            armed_on_prior |= step.armed() && det.friction_status().source == Prior;
             assert!(!step.has_events(), "β = {beta}: {step:?}");
             assert!(
                 rec.sample.t == 0.0 || step.restart().is_none(),
