@@ -208,6 +208,13 @@ impl ObserverBank {
         ((a1 + b1) * 0.5, (a2 + b2) * 0.5)
     }
 
+    /// The mean of `B_v(θ) v` at the two ends of the interval last stepped over: what the
+    /// torques `v` command there (as [`Self::propagate`] returns for its torques).
+    pub fn accel_mean(&self, v: &Vector4<f64>) -> Vector3<f64> {
+        let sums = TorqueSums::new(v, self.design.yaw_gain());
+        (sums.accel(self.ends[0].rho) + sums.accel(self.ends[1].rho)) * 0.5
+    }
+
     /// Observer j's state z_j.
     pub fn state(&self, j: usize) -> Vector6<f64> {
         Vector6::from_fn(|r, _| self.z[r][j])

@@ -267,11 +267,17 @@ fn extend<T: PartialEq>(run: &mut Option<Run<T>>, what: T, t: f64, prev: f64, gr
     }
 }
 
-/// The alarm state machine: at most one active alarm, raised and cleared with hysteresis.
+/// The alarm state machine: the bank's alarm, raised and cleared with hysteresis, and the
+/// actuator alarms the detector holds by their fault's size while it compensates them (so
+/// that a second fault is raised beside the first rather than in its place).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AlarmLogic {
     holds: Holds,
     active: Option<AlarmKind>,
+    /// Bit j - 1: actuator j's alarm is held (active, compensated, no longer the bank's).
+    held: u8,
+    /// A held actuator's own pattern has held for `raise_hold`: its fault has changed.
+    revised: bool,
     candidate: Option<Run<AlarmKind>>,
     healthy: Option<Run<()>>,
     /// Time of the previous update.
@@ -284,15 +290,57 @@ impl AlarmLogic {
         Self {
             holds,
             active: None,
+            held: 0,
+            revised: false,
             candidate: None,
             healthy: None,
             prev: f64::NEG_INFINITY,
         }
     }
 
-    /// The active alarm.
+    /// The bank's active alarm.
     pub fn active(&self) -> Option<AlarmKind> {
         self.active
+    }
+
+    /// No alarm at all, the bank's or held.
+    #[inline(always)]
+    pub fn quiet(&self) -> bool {
+        self.active.is_none() && self.held == 0
+    }
+
+    /// The actuators whose alarms are held, as a mask (bit j - 1).
+    pub fn held(&self) -> u8 {
+        self.held
+    }
+
+    /// Takes the bank's active alarm on `actuator` over as held: it stays active, without an
+    /// event, whatever the bank's pattern, until [`Self::release`].
+    pub fn hold(&mut self, actuator: u8) {
+        if self.active == Some(AlarmKind::Actuator(actuator)) {
+            self.active = None;
+            self.healthy = None;
+            self.held |= 1 << (actuator - 1);
+        }
+    }
+
+    /// Clears a held alarm (its fault has gone): the event, at the sample of `events`.
+    pub fn release(&mut self, actuator: u8, events: &mut Events) {
+        let bit = 1 << (actuator - 1);
+        if self.held & bit != 0 {
+            self.held &= !bit;
+            events.push(Transition::Cleared, AlarmKind::Actuator(actuator));
+        }
+    }
+
+    /// Whether a held actuator's own pattern has come back since the last call: the
+    /// compensation no longer matches its fault.
+    pub fn take_revised(&mut self) -> bool {
+        std::mem::take(&mut self.revised)
+    }
+
+    fn is_held(&self, kind: AlarmKind) -> bool {
+        matches!(kind, AlarmKind::Actuator(j) if (1..=4).contains(&j) && self.held >> (j - 1) & 1 == 1)
     }
 
     /// Takes `kind` as seen since `since` and last at `t` (the pattern the bank settled on
@@ -332,6 +380,16 @@ impl AlarmLogic {
         let target = alarm_for(isolation);
         match target {
             Some(kind) if Some(kind) == self.active => self.candidate = None,
+            Some(kind) if self.held != 0 && self.is_held(kind) => {
+                extend(&mut self.candidate, kind, t, prev, grace);
+                // Once a run: the fault fit starts afresh once per change, not every hold.
+                if let Some(run) = self.candidate
+                    && t - run.since >= self.holds.raise_hold
+                    && prev - run.since < self.holds.raise_hold
+                {
+                    self.revised = true;
+                }
+            }
             Some(kind) => {
                 extend(&mut self.candidate, kind, t, prev, grace);
                 if let Some(run) = self.candidate

@@ -49,6 +49,13 @@ use serde::{Deserialize, Serialize};
 use thresholds::{MismatchBound, MotionRate, Schedule, inter_sample_factor};
 use zoh::{Decay, Decays};
 
+/// How often the fault fit is reviewed while an actuator alarm is active, s.
+const REVIEW_EVERY: f64 = 1.0;
+/// A fault's size, N·m, from which its alarm is held and compensated; a held fault found
+/// smaller twice in a row has gone. Below it, a friction error of the prior's size can pass
+/// for a torque.
+const SIGNIFICANT_TORQUE: f64 = 0.05;
+
 /// A forward clock jump longer than this, s, is counted as a clock reset rather than a gap
 /// (both restart the bank).
 pub const CLOCK_JUMP: f64 = 3600.0;
@@ -170,6 +177,13 @@ pub struct Detector {
     /// β̄ follows β̂ through this first-order filter; the design follows it in steps.
     friction_target: f64,
     logic: AlarmLogic,
+    /// The held faults' torques, added to the bank's input (told and auto), N·m: the other
+    /// observers then see only what else goes wrong.
+    compensation: Vector4<f64>,
+    /// Vehicle time of the next review of the fault fit, s.
+    next_review: f64,
+    /// Per actuator: reviews in a row that found its held fault gone.
+    gone: [u8; 4],
     prev: Option<Previous>,
     /// The filtered output errors, component by component across the observers.
     filtered: [[f64; 4]; 4],
@@ -249,6 +263,9 @@ impl Detector {
             ),
             friction_target: params.friction,
             logic: AlarmLogic::new(config.holds),
+            compensation: Vector4::zeros(),
+            next_review: f64::NEG_INFINITY,
+            gone: [0; 4],
             prev: None,
             filtered: [[0.0; 4]; 4],
             adapt_decay: Decay::new(config.friction_adapt_time),
@@ -501,23 +518,30 @@ impl Detector {
 
     /// The size of the fault on `actuator` (1..4): its torque fitted, with β = β̄, over the
     /// rows since the fault fit last started afresh (the bank's last restart or its last
-    /// raise). `None` until the rows can tell.
+    /// raise), jointly with the other actuators alarmed now. `None` until the rows can tell.
     pub fn fault_magnitude(&self, actuator: u8) -> Option<Magnitude> {
         if !(1..=4).contains(&actuator) {
             return None;
         }
+        let (set, n) = self.alarmed_set(Some(actuator));
         let beta = self.friction_nominal();
-        self.friction.faults().magnitudes(beta, &[actuator])?[usize::from(actuator - 1)]
+        self.friction.faults().magnitudes(beta, &set[..n])?[usize::from(actuator - 1)]
     }
 
     /// The alarm raised now, if any.
     pub fn active_alarm(&self) -> Option<AlarmKind> {
-        self.logic.active()
+        self.logic.active().or_else(|| self.held_alarm())
+    }
+
+    /// The first actuator alarm held by its fault's size, if any.
+    fn held_alarm(&self) -> Option<AlarmKind> {
+        let held = self.logic.held();
+        (held != 0).then(|| AlarmKind::Actuator(held.trailing_zeros() as u8 + 1))
     }
 
     /// Where the detector is in its life cycle.
     pub fn state(&self) -> DetectorState {
-        match self.logic.active() {
+        match self.active_alarm() {
             Some(AlarmKind::Actuator(j)) => DetectorState::Fault(j),
             Some(AlarmKind::Unisolated | AlarmKind::Stale) => DetectorState::Unisolated,
             None if self.armed => DetectorState::Healthy,
@@ -593,7 +617,14 @@ impl Detector {
             TorqueMeaning::Point => prev.tau,
             TorqueMeaning::IntervalMean => tau,
         };
-        let u = self.bank.propagate(&tau_interval, &y);
+        let u = if self.logic.held() == 0 {
+            self.bank.propagate(&tau_interval, &y)
+        } else {
+            // The bank is given the held faults; the friction and fault fits, what was
+            // commanded.
+            self.bank.propagate(&(tau_interval + self.compensation), &y)
+                - self.bank.accel_mean(&self.compensation)
+        };
         self.prev = Some(Previous { t: s.t, y, tau });
 
         let decayed = self.bank.decayed();
@@ -637,12 +668,12 @@ impl Detector {
             m | u8::from(self.residuals[j] > self.thresholds[j]) << j
         });
 
-        let healthy = self.logic.active().is_none() && (!self.armed || high == 0);
+        let healthy = self.logic.quiet() && (!self.armed || high == 0);
         let learn = if self.mode.adapts() {
             // One residual low and three high is a fault on that wheel, not friction on all
             // four: the fit never learns from it, armed or not (else it absorbs the fault).
             let on_prior = self.source.is_prior();
-            self.logic.active().is_none()
+            self.logic.quiet()
                 && (high == 0
                     || (!self.armed && !self.is_fault_pattern(high))
                     || (on_prior && high == 0xf))
@@ -662,9 +693,13 @@ impl Detector {
             events = self
                 .logic
                 .update(s.t, classify_mask(high), self.residuals, self.thresholds);
-            if events.raises_a_fault() {
-                // A new fault pattern: its torque is constant from here on.
+            if events.raises_a_fault() || self.logic.take_revised() {
+                // A new fault pattern, or a held fault's own: the torques are constant from
+                // here on.
                 self.friction.restart_faults();
+            }
+            if self.mode.adapts() && events.is_empty() && s.t >= self.next_review {
+                self.review(s.t, &mut events);
             }
             if self.mode.adapts() && healthy {
                 self.adapt_friction(dt);
@@ -673,6 +708,66 @@ impl Detector {
             self.try_arm(s.t, high);
         }
         Ok(self.step(high, events, None))
+    }
+
+    /// Once a second (told and auto): sizes the alarmed actuators' faults jointly; holds the
+    /// bank's actuator alarm once its fault's size is clear, and compensates it, so that a
+    /// second fault is isolated among the other three and raised beside it; follows the held
+    /// ones' sizes, and clears one whose fault two reviews in a row found gone.
+    #[inline(never)]
+    fn review(&mut self, t: f64, events: &mut Events) {
+        self.next_review = t + REVIEW_EVERY;
+        let active = match self.logic.active() {
+            Some(AlarmKind::Actuator(j)) => Some(j),
+            _ => None,
+        };
+        let held = self.logic.held();
+        let (set, n) = self.alarmed_set(active);
+        if n == 0 {
+            return;
+        }
+        let Some(sizes) = self
+            .friction
+            .faults()
+            .magnitudes(self.friction_nominal(), &set[..n])
+        else {
+            return;
+        };
+        for &j in &set[..n] {
+            let (i, Some(m)) = (usize::from(j - 1), sizes[usize::from(j - 1)]) else {
+                continue;
+            };
+            if held >> i & 1 == 0 {
+                if m.torque.abs() >= SIGNIFICANT_TORQUE.max(3.0 * m.std) {
+                    self.logic.hold(j);
+                    self.compensation[i] = m.torque;
+                    self.gone[i] = 0;
+                }
+            } else if m.torque.abs() < SIGNIFICANT_TORQUE {
+                self.gone[i] += 1;
+                if self.gone[i] >= 2 && events.is_empty() {
+                    self.logic.release(j, events);
+                    self.compensation[i] = 0.0;
+                    self.gone[i] = 0;
+                }
+            } else {
+                self.gone[i] = 0;
+                self.compensation[i] = m.torque;
+            }
+        }
+    }
+
+    /// The held actuators and the bank's alarmed one (`active`), up to three, and how many.
+    fn alarmed_set(&self, active: Option<u8>) -> ([u8; 3], usize) {
+        let held = self.logic.held();
+        let (mut set, mut n) = ([0u8; 3], 0);
+        for j in 1..=4u8 {
+            if (held >> (j - 1) & 1 == 1 || active == Some(j)) && n < 3 {
+                set[n] = j;
+                n += 1;
+            }
+        }
+        (set, n)
     }
 
     /// Whether the signature `high` is a fault's: Table 2's one residual at or below its
@@ -1121,6 +1216,56 @@ mod onset_tests {
                 matches!(v, Verdict::Isolated { delay } if delay <= 2.0),
                 "{onset}: {v:?}"
             );
+        }
+    }
+
+    /// A second wheel faults 12 s after the first, which is still faulted: the first alarm
+    /// stays active to the end and the second is raised beside it within 2 s; once the first
+    /// fault goes, its alarm clears and the second's stays.
+    #[test]
+    fn a_second_fault_is_named_beside_the_first_and_each_clears_when_it_goes() {
+        for (k, (a, b)) in [(1u8, 3u8), (2, 4), (4, 1)].into_iter().enumerate() {
+            let beta = 0.9 + 0.3 * k as f64;
+            let mut sim = circle(beta, 30 + k as u64);
+            sim.duration = 50.0;
+            sim.faults.push(ActuatorFault::bias(a, 8.0, 0.4));
+            sim.faults.push(ActuatorFault::bias(b, 20.0, -0.35));
+            // The first fault ends at 35 s: the same wheel's opposite bias from then on.
+            sim.faults.push(ActuatorFault::bias(a, 35.0, -0.4));
+            for mode in [FrictionMode::Told(beta * 1.1), FrictionMode::Auto] {
+                let mut det = Detector::with_friction(
+                    VehicleParams::default(),
+                    DetectorConfig::default(),
+                    mode,
+                )
+                .unwrap();
+                let out = evaluate::run(sim.clone(), &mut det);
+                let at = |tr: Transition, kind: AlarmKind| {
+                    out.events
+                        .iter()
+                        .find(|e| e.transition == tr && e.kind == kind)
+                        .map(|e| e.t)
+                };
+                let (ka, kb) = (AlarmKind::Actuator(a), AlarmKind::Actuator(b));
+                let story: Vec<_> = out
+                    .events
+                    .iter()
+                    .map(|e| (e.transition, e.kind, e.t))
+                    .collect();
+                let raised_a = at(Transition::Raised, ka).expect("first raised");
+                let raised_b = at(Transition::Raised, kb).expect("second raised");
+                let cleared_a = at(Transition::Cleared, ka).unwrap_or_else(|| {
+                    panic!(
+                        "first not cleared: {mode:?} {story:?} {:?}",
+                        det.fault_magnitude(a)
+                    )
+                });
+                assert!((8.0..10.0).contains(&raised_a), "{mode:?} {story:?}");
+                assert!((20.0..22.0).contains(&raised_b), "{mode:?} {story:?}");
+                assert!(cleared_a > 35.0 && cleared_a < 42.0, "{mode:?} {story:?}");
+                assert!(at(Transition::Cleared, kb).is_none(), "{mode:?} {story:?}");
+                assert_eq!(det.active_alarm(), Some(kb), "{mode:?} {story:?}");
+            }
         }
     }
 

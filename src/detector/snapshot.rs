@@ -175,6 +175,6 @@ mod tests {
     fn a_fresh_detector_snapshot_has_the_known_size() {
         // Changes when the detector's layout does: bump SNAPSHOT_FORMAT with it.
         let n = detector().snapshot().unwrap().len();
-        assert_eq!(n, 2705, "snapshot of a fresh detector: {n} bytes");
+        assert_eq!(n, 2751, "snapshot of a fresh detector: {n} bytes");
     }
 }
