@@ -276,8 +276,8 @@ pub struct AlarmLogic {
     active: Option<AlarmKind>,
     /// Bit j - 1: actuator j's alarm is held (active, compensated, no longer the bank's).
     held: u8,
-    /// A held actuator's own pattern has held for `raise_hold`: its fault has changed.
-    revised: bool,
+    /// A held actuator whose own pattern has held for `raise_hold`: its fault has changed.
+    revised: Option<u8>,
     candidate: Option<Run<AlarmKind>>,
     healthy: Option<Run<()>>,
     /// Time of the previous update.
@@ -291,7 +291,7 @@ impl AlarmLogic {
             holds,
             active: None,
             held: 0,
-            revised: false,
+            revised: None,
             candidate: None,
             healthy: None,
             prev: f64::NEG_INFINITY,
@@ -330,13 +330,20 @@ impl AlarmLogic {
         if self.held & bit != 0 {
             self.held &= !bit;
             events.push(Transition::Cleared, AlarmKind::Actuator(actuator));
+            // Its pattern while held was the compensation's, not a new fault's.
+            if self
+                .candidate
+                .is_some_and(|r| r.what == AlarmKind::Actuator(actuator))
+            {
+                self.candidate = None;
+            }
         }
     }
 
-    /// Whether a held actuator's own pattern has come back since the last call: the
+    /// The held actuator whose own pattern has come back since the last call, if any: the
     /// compensation no longer matches its fault.
-    pub fn take_revised(&mut self) -> bool {
-        std::mem::take(&mut self.revised)
+    pub fn take_revised(&mut self) -> Option<u8> {
+        self.revised.take()
     }
 
     fn is_held(&self, kind: AlarmKind) -> bool {
@@ -387,7 +394,10 @@ impl AlarmLogic {
                     && t - run.since >= self.holds.raise_hold
                     && prev - run.since < self.holds.raise_hold
                 {
-                    self.revised = true;
+                    self.revised = match kind {
+                        AlarmKind::Actuator(j) => Some(j),
+                        AlarmKind::Unisolated | AlarmKind::Stale => None,
+                    };
                 }
             }
             Some(kind) => {

@@ -693,13 +693,19 @@ impl Detector {
             events = self
                 .logic
                 .update(s.t, classify_mask(high), self.residuals, self.thresholds);
-            if events.raises_a_fault() || self.logic.take_revised() {
+            let revised = self.logic.take_revised();
+            if events.raises_a_fault() || revised.is_some() {
                 // A new fault pattern, or a held fault's own: the torques are constant from
                 // here on.
                 self.friction.restart_faults();
             }
+            if let Some(j) = revised {
+                // Its compensation no longer matches: the bank sees the wheel as it is until
+                // the fit has sized it again.
+                self.compensation[usize::from(j - 1)] = 0.0;
+            }
             if self.mode.adapts() && events.is_empty() && s.t >= self.next_review {
-                self.review(s.t, &mut events);
+                self.review(s.t, high, &mut events);
             }
             if self.mode.adapts() && healthy {
                 self.adapt_friction(dt);
@@ -713,9 +719,10 @@ impl Detector {
     /// Once a second (told and auto): sizes the alarmed actuators' faults jointly; holds the
     /// bank's actuator alarm once its fault's size is clear, and compensates it, so that a
     /// second fault is isolated among the other three and raised beside it; follows the held
-    /// ones' sizes, and clears one whose fault two reviews in a row found gone.
+    /// ones' sizes, and clears one whose fault two reviews in a row found gone, once the bank
+    /// agrees (its signature `high` is healthy).
     #[inline(never)]
-    fn review(&mut self, t: f64, events: &mut Events) {
+    fn review(&mut self, t: f64, high: u8, events: &mut Events) {
         self.next_review = t + REVIEW_EVERY;
         let active = match self.logic.active() {
             Some(AlarmKind::Actuator(j)) => Some(j),
@@ -743,16 +750,17 @@ impl Detector {
                     self.compensation[i] = m.torque;
                     self.gone[i] = 0;
                 }
-            } else if m.torque.abs() < SIGNIFICANT_TORQUE {
-                self.gone[i] += 1;
-                if self.gone[i] >= 2 && events.is_empty() {
+            } else {
+                // The compensation follows the fit, and stops as the fault fades, so that the
+                // bank has settled on the truth by the time the alarm clears.
+                let gone = m.torque.abs() < SIGNIFICANT_TORQUE;
+                self.compensation[i] = if gone { 0.0 } else { m.torque };
+                self.gone[i] = if gone { self.gone[i] + 1 } else { 0 };
+                if self.gone[i] >= 2 && high == 0 && events.is_empty() {
                     self.logic.release(j, events);
                     self.compensation[i] = 0.0;
                     self.gone[i] = 0;
                 }
-            } else {
-                self.gone[i] = 0;
-                self.compensation[i] = m.torque;
             }
         }
     }
