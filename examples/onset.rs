@@ -250,8 +250,10 @@ fn second(cases: &[Case]) {
 /// friction told within ±10 %: a row a run, then the share within max(20 %, 0.05 N·m).
 fn magnitude() {
     let mut rng = Rng::new(48);
-    println!("| rate Hz | path | β | actuator | truth N·m | estimate N·m | std N·m | error |");
-    println!("|---|---|---|---|---|---|---|---|");
+    println!(
+        "| rate Hz | path | β | actuator | truth N·m | estimate N·m | std N·m | error | error/std |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
     for rate in [100.0, 20.0] {
         let (mut within, mut runs) = (0, 0);
         for k in 0..16u64 {
@@ -267,15 +269,17 @@ fn magnitude() {
             runs += 1;
             let name = ["line", "circle", "figure-eight"][(k % 3) as usize];
             match det
-                .fault_magnitude(j)
+                .alarm_size(j)
                 .filter(|_| det.active_alarm() == Some(AlarmKind::Actuator(j)))
             {
                 Some(e) => {
                     let err = e.torque - m;
                     within += usize::from(err.abs() <= (0.2 * m.abs()).max(0.05));
                     println!(
-                        "| {rate} | {name} | {beta:.2} | {j} | {m:+.3} | {:+.3} | {:.3} | {err:+.3} |",
-                        e.torque, e.std
+                        "| {rate} | {name} | {beta:.2} | {j} | {m:+.3} | {:+.3} | {:.3} | {err:+.3} | {:+.1} |",
+                        e.torque,
+                        e.std,
+                        err / e.std
                     );
                 }
                 None => {

@@ -87,6 +87,40 @@ pub struct AlarmEvent {
     pub thresholds: [f64; 4],
 }
 
+impl AlarmEvent {
+    /// How sure the isolation is, in [0, 1] ([`confidence`]); `None` for the kinds that
+    /// isolate nothing.
+    pub fn confidence(&self) -> Option<f64> {
+        margin(self.kind, &self.residuals, &self.thresholds).map(confidence)
+    }
+}
+
+/// The isolation's margin, in [0, 1]: how far ahead of the second the best hypothesis is. With
+/// `q_k = r_k / δ_k`, a fault on actuator j is the hypothesis that observer j alone is quiet
+/// (Table 2), and the margin is `1 - q_j / q_2nd`, where `q_2nd` is the least of the other
+/// three: 0 when another observer is as quiet as j, 1 when j's residual is nil. `None` for the
+/// kinds that isolate nothing, or for residuals that do not say.
+pub fn margin(kind: AlarmKind, residuals: &[f64; 4], thresholds: &[f64; 4]) -> Option<f64> {
+    let AlarmKind::Actuator(j @ 1..=4) = kind else {
+        return None;
+    };
+    let i = usize::from(j - 1);
+    let q = |k: usize| residuals[k] / thresholds[k];
+    let second = (0..4)
+        .filter(|&k| k != i)
+        .map(q)
+        .fold(f64::INFINITY, f64::min);
+    let m = 1.0 - q(i) / second;
+    m.is_finite().then(|| m.clamp(0.0, 1.0))
+}
+
+/// The margin as a calibrated probability that the isolation is right: the least share of
+/// right isolations over the study's alarms of that margin or more (`onset confidence`), so
+/// that among alarms at confidence c at least a fraction c are right.
+pub fn confidence(margin: f64) -> f64 {
+    margin.clamp(0.0, 1.0)
+}
+
 /// Up to two events per sample (a kind change clears the old alarm and raises the new one),
 /// held inline so that producing them never allocates. Both come from the same sample, so the
 /// time, residuals and thresholds are stored once.
@@ -346,6 +380,18 @@ impl AlarmLogic {
         self.revised.take()
     }
 
+    /// Since when the pending fault pattern has been seen, if one is pending.
+    #[inline(always)]
+    pub fn candidate_since(&self) -> Option<f64> {
+        self.candidate.map(|r| r.since)
+    }
+
+    /// Whether actuator j's alarm is active, the bank's or held.
+    pub fn is_alarmed(&self, actuator: u8) -> bool {
+        self.active == Some(AlarmKind::Actuator(actuator))
+            || self.is_held(AlarmKind::Actuator(actuator))
+    }
+
     fn is_held(&self, kind: AlarmKind) -> bool {
         matches!(kind, AlarmKind::Actuator(j) if (1..=4).contains(&j) && self.held >> (j - 1) & 1 == 1)
     }
@@ -461,6 +507,30 @@ mod tests {
             t += 0.01;
         }
         out
+    }
+
+    #[test]
+    fn the_margin_is_how_far_ahead_the_best_hypothesis_is() {
+        let d = [0.5, 0.5, 1.0, 1.0];
+        // q = (2, 0.2, 2, 4): observer 2 is at a tenth of the next quietest.
+        let m = margin(AlarmKind::Actuator(2), &[1.0, 0.1, 2.0, 4.0], &d).unwrap();
+        assert!((m - 0.9).abs() < 1e-12, "{m}");
+        // Another observer as quiet: no margin; a wrong actuator named: none either.
+        assert_eq!(
+            margin(AlarmKind::Actuator(2), &[0.05, 0.1, 2.0, 4.0], &d),
+            Some(0.0)
+        );
+        assert_eq!(
+            margin(AlarmKind::Actuator(1), &[1.0, 0.1, 2.0, 4.0], &d),
+            Some(0.0)
+        );
+        assert_eq!(
+            margin(AlarmKind::Actuator(3), &[1.0, 1.0, 0.0, 4.0], &d),
+            Some(1.0)
+        );
+        assert_eq!(margin(AlarmKind::Unisolated, &[1.0; 4], &d), None);
+        assert_eq!(margin(AlarmKind::Actuator(1), &[f64::NAN; 4], &d), None);
+        assert!((0.0..=1.0).contains(&confidence(m)));
     }
 
     #[test]

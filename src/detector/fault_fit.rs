@@ -21,6 +21,12 @@ use serde::{Deserialize, Serialize};
 /// enough that a change of the fault is followed.
 pub const WINDOW: f64 = 20.0;
 
+/// The error the model's rows leave in a fitted torque besides their scatter and β's, N·m:
+/// their filters' correlation and the plant's unmodelled dynamics. On the study's straight
+/// lines and figure-eights, where β's error passes on little, the fits are off by up to
+/// 0.003 N·m (`onset magnitude`), far more than the rows' scatter says.
+const RESOLUTION: f64 = 0.005;
+
 /// A fault torque and its standard error, N·m, signed as in ẋ = A x + B (τ + w).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
@@ -86,7 +92,17 @@ impl FaultFit {
     /// The torques of `set` (1-based actuators, up to three: any four are dependent, since
     /// τ ∝ (1, 1, -1, -1) moves nothing) fitted jointly with β = `beta`, each with its
     /// standard error; `None` while the rows cannot tell them apart.
-    pub fn magnitudes(&self, beta: f64, set: &[u8]) -> Option<[Option<Magnitude>; 4]> {
+    ///
+    /// The error has two parts: the rows' scatter, and β's own error `beta_std`, which the fit
+    /// holds fixed and so passes on through `∂w/∂β = -G⁻¹ c` (`G` the set's normal matrix, `c`
+    /// its columns' products with φ). On a circle the second dominates: φ and the fault's
+    /// columns are alike there, and a friction error reads as a torque.
+    pub fn magnitudes(
+        &self,
+        beta: f64,
+        beta_std: f64,
+        set: &[u8],
+    ) -> Option<[Option<Magnitude>; 4]> {
         let m = set.len();
         if m == 0 || m > 3 || self.n < 30.0 {
             return None;
@@ -95,14 +111,17 @@ impl FaultFit {
         let idx: Vec<usize> = set.iter().map(|&a| usize::from(a)).collect();
         let mut g = Matrix3::<f64>::identity();
         let mut b = Vector3::<f64>::zeros();
+        let mut c = Vector3::<f64>::zeros();
         for (p, &i) in idx.iter().enumerate() {
             for (q, &j) in idx.iter().enumerate() {
                 g[(p, q)] = s(i, j);
             }
             b[p] = s(i, Y) - beta * s(0, i);
+            c[p] = s(0, i);
         }
         let inv = g.try_inverse()?;
         let w = inv * b;
+        let dw = inv * c;
         let mut rss = s(Y, Y) - 2.0 * beta * s(0, Y) + beta * beta * s(0, 0);
         for p in 0..m {
             rss -= w[p] * b[p];
@@ -110,7 +129,8 @@ impl FaultFit {
         let var = rss.max(0.0) / (self.n - m as f64).max(1.0);
         let mut out = [None; 4];
         for (p, &a) in set.iter().enumerate() {
-            let std = (var * inv[(p, p)]).max(0.0).sqrt();
+            let scatter = (var * inv[(p, p)]).max(0.0);
+            let std = (scatter + (beta_std * dw[p]).powi(2) + RESOLUTION * RESOLUTION).sqrt();
             out[usize::from(a - 1)] = Some(Magnitude { torque: w[p], std });
         }
         w.iter().take(m).all(|x| x.is_finite()).then_some(out)
@@ -158,13 +178,24 @@ mod tests {
             });
             fit.add(0.999, &rows, (r1, r2), h);
         }
-        let got = fit.magnitudes(beta, &[2, 3]).unwrap();
+        let got = fit.magnitudes(beta, 0.0, &[2, 3]).unwrap();
         let (two, three) = (got[1].unwrap(), got[2].unwrap());
         assert!(got[0].is_none() && got[3].is_none());
         assert!((two.torque - w[1]).abs() < 1e-9, "{got:?}");
         assert!((three.torque - w[2]).abs() < 1e-9, "{got:?}");
-        assert!(two.std < 1e-6);
-        let wrong = fit.magnitudes(beta, &[1]).unwrap()[0].unwrap();
-        assert!(wrong.std > 100.0 * two.std.max(1e-9), "{wrong:?}");
+        assert!((two.std - RESOLUTION).abs() < 1e-9);
+        let wrong = fit.magnitudes(beta, 0.0, &[1]).unwrap()[0].unwrap();
+        let scatter = (wrong.std.powi(2) - RESOLUTION * RESOLUTION).sqrt();
+        assert!(scatter > 1e-4, "{wrong:?}");
+        // A β off by `e` moves each torque by e ∂w/∂β, which the error then covers.
+        let e = 0.05;
+        let off = fit.magnitudes(beta + e, 0.0, &[2, 3]).unwrap()[1].unwrap();
+        let told = fit.magnitudes(beta, e, &[2, 3]).unwrap()[1].unwrap();
+        let moved = (off.torque - two.torque).abs();
+        assert!(moved > 1e-5, "{off:?}");
+        assert!(
+            ((moved * moved + RESOLUTION * RESOLUTION).sqrt() - told.std).abs() < 1e-6 * told.std,
+            "{off:?} {told:?}"
+        );
     }
 }

@@ -56,6 +56,14 @@ const REVIEW_EVERY: f64 = 1.0;
 /// for a torque.
 const SIGNIFICANT_TORQUE: f64 = 0.05;
 
+/// Whether a new fit `m` of a fault's size is worth an `updated` event after `old`: the first
+/// one, a move of 3 % (or 0.01 N·m), or a standard error halved.
+fn resizes(old: Option<Magnitude>, m: Magnitude) -> bool {
+    old.is_none_or(|o| {
+        (m.torque - o.torque).abs() >= (0.03 * o.torque.abs()).max(0.01) || m.std < 0.5 * o.std
+    })
+}
+
 /// A forward clock jump longer than this, s, is counted as a clock reset rather than a gap
 /// (both restart the bank).
 pub const CLOCK_JUMP: f64 = 3600.0;
@@ -184,6 +192,14 @@ pub struct Detector {
     next_review: f64,
     /// Per actuator: reviews in a row that found its held fault gone.
     gone: [u8; 4],
+    /// Vehicle time the fault fit last started afresh, s.
+    fit_since: f64,
+    /// Per actuator: the size its active alarm last reported (at the raise, or an update).
+    sizes: [Option<Magnitude>; 4],
+    /// The actuators whose reported size this sample's review changed (bit j - 1): of one
+    /// sample only, so a snapshot leaves it out.
+    #[serde(skip)]
+    resized: u8,
     prev: Option<Previous>,
     /// The filtered output errors, component by component across the observers.
     filtered: [[f64; 4]; 4],
@@ -266,6 +282,9 @@ impl Detector {
             compensation: Vector4::zeros(),
             next_review: f64::NEG_INFINITY,
             gone: [0; 4],
+            fit_since: f64::NEG_INFINITY,
+            sizes: [None; 4],
+            resized: 0,
             prev: None,
             filtered: [[0.0; 4]; 4],
             adapt_decay: Decay::new(config.friction_adapt_time),
@@ -524,8 +543,7 @@ impl Detector {
             return None;
         }
         let (set, n) = self.alarmed_set(Some(actuator));
-        let beta = self.friction_nominal();
-        self.friction.faults().magnitudes(beta, &set[..n])?[usize::from(actuator - 1)]
+        self.sizes_of(&set[..n])?[usize::from(actuator - 1)]
     }
 
     /// The alarm raised now, if any.
@@ -567,6 +585,7 @@ impl Detector {
 
     /// Feeds one sample. A refused sample leaves the detector exactly as it was.
     pub fn push(&mut self, s: &Sample) -> Result<Step, SampleError> {
+        self.resized = 0;
         #[cfg(target_arch = "x86_64")]
         if self.wide {
             return wide::push(self, s);
@@ -690,21 +709,30 @@ impl Detector {
 
         let mut events = Events::none();
         if self.armed {
+            let quiet = self.logic.quiet();
             events = self
                 .logic
                 .update(s.t, classify_mask(high), self.residuals, self.thresholds);
             let revised = self.logic.take_revised();
-            if events.raises_a_fault() || revised.is_some() {
-                // A new fault pattern, or a held fault's own: the torques are constant from
-                // here on.
-                self.friction.restart_faults();
+            // The torques are constant from a new fault pattern on: from its first sample when
+            // nothing is alarmed (so that the raise already has rows to size it by), else from
+            // its raise; and from a held fault's own pattern coming back.
+            let onset = quiet
+                && self
+                    .logic
+                    .candidate_since()
+                    .is_some_and(|t0| t0 > self.fit_since);
+            if onset || revised.is_some() || (!quiet && events.raises_a_fault()) {
+                self.restart_fault_fit(s.t);
             }
             if let Some(j) = revised {
                 // Its compensation no longer matches: the bank sees the wheel as it is until
                 // the fit has sized it again.
                 self.compensation[usize::from(j - 1)] = 0.0;
             }
-            if self.mode.adapts() && events.is_empty() && s.t >= self.next_review {
+            if !events.is_empty() {
+                self.note_sizes(&events);
+            } else if s.t >= self.next_review {
                 self.review(s.t, high, &mut events);
             }
             if self.mode.adapts() && healthy {
@@ -716,11 +744,12 @@ impl Detector {
         Ok(self.step(high, events, None))
     }
 
-    /// Once a second (told and auto): sizes the alarmed actuators' faults jointly; holds the
-    /// bank's actuator alarm once its fault's size is clear, and compensates it, so that a
-    /// second fault is isolated among the other three and raised beside it; follows the held
-    /// ones' sizes, and clears one whose fault two reviews in a row found gone, once the bank
-    /// agrees (its signature `high` is healthy).
+    /// Once a second: sizes the alarmed actuators' faults jointly and reports the sizes that
+    /// changed ([`Self::resized`]). Told and auto also hold the bank's actuator alarm once its
+    /// fault's size is clear, and compensate it, so that a second fault is isolated among the
+    /// other three and raised beside it; they follow the held ones' sizes, and clear one whose
+    /// fault two reviews in a row found gone, once the bank agrees (its signature `high` is
+    /// healthy).
     #[inline(never)]
     fn review(&mut self, t: f64, high: u8, events: &mut Events) {
         self.next_review = t + REVIEW_EVERY;
@@ -728,19 +757,38 @@ impl Detector {
             Some(AlarmKind::Actuator(j)) => Some(j),
             _ => None,
         };
-        let held = self.logic.held();
         let (set, n) = self.alarmed_set(active);
         if n == 0 {
             return;
         }
-        let Some(sizes) = self
-            .friction
-            .faults()
-            .magnitudes(self.friction_nominal(), &set[..n])
-        else {
+        let Some(sizes) = self.sizes_of(&set[..n]) else {
             return;
         };
+        if self.mode.adapts() {
+            self.hold_or_release(&set[..n], &sizes, high, events);
+        }
         for &j in &set[..n] {
+            let i = usize::from(j - 1);
+            if let Some(m) = sizes[i]
+                && self.logic.is_alarmed(j)
+                && resizes(self.sizes[i], m)
+            {
+                self.sizes[i] = Some(m);
+                self.resized |= 1 << i;
+            }
+        }
+    }
+
+    /// The second-fault logic of [`Self::review`] over the alarmed `set` and their `sizes`.
+    fn hold_or_release(
+        &mut self,
+        set: &[u8],
+        sizes: &[Option<Magnitude>; 4],
+        high: u8,
+        events: &mut Events,
+    ) {
+        let held = self.logic.held();
+        for &j in set {
             let (i, Some(m)) = (usize::from(j - 1), sizes[usize::from(j - 1)]) else {
                 continue;
             };
@@ -760,9 +808,55 @@ impl Detector {
                     self.logic.release(j, events);
                     self.compensation[i] = 0.0;
                     self.gone[i] = 0;
+                    self.sizes[i] = None;
                 }
             }
         }
+    }
+
+    /// The sizes an alarm's raise or clear reports: an actuator alarm raised carries its
+    /// size so far (or none yet), one cleared no longer has one.
+    #[inline(never)]
+    fn note_sizes(&mut self, events: &Events) {
+        for e in events.iter() {
+            if let AlarmKind::Actuator(j @ 1..=4) = e.kind {
+                self.sizes[usize::from(j - 1)] = match e.transition {
+                    Transition::Raised => self.fault_magnitude(j),
+                    Transition::Cleared => None,
+                };
+            }
+        }
+    }
+
+    /// The fault fit of `set` at β̄, β̄'s error taken as half the friction error the
+    /// thresholds tolerate (a bound of two standard errors).
+    fn sizes_of(&self, set: &[u8]) -> Option<[Option<Magnitude>; 4]> {
+        let beta = self.friction_nominal();
+        let beta_std = 0.5 * self.uncertainty() * beta;
+        self.friction.faults().magnitudes(beta, beta_std, set)
+    }
+
+    fn restart_fault_fit(&mut self, t: f64) {
+        self.friction.restart_faults();
+        self.fit_since = t;
+    }
+
+    /// The size each active actuator alarm last reported: at its raise ([`Self::fault_magnitude`]
+    /// then), then as [`Self::review`] found it changed, at most once a second.
+    pub fn alarm_size(&self, actuator: u8) -> Option<Magnitude> {
+        let i = usize::from(actuator.checked_sub(1)?);
+        self.sizes.get(i).copied().flatten()
+    }
+
+    /// The actuator alarms whose size this sample changed (an `updated` event each), and the
+    /// new sizes.
+    pub fn resized(&self) -> impl Iterator<Item = (AlarmKind, Magnitude)> + '_ {
+        (1..=4u8).filter_map(|j| {
+            let i = usize::from(j - 1);
+            (self.resized >> i & 1 == 1)
+                .then(|| self.sizes[i].map(|m| (AlarmKind::Actuator(j), m)))
+                .flatten()
+        })
     }
 
     /// The held actuators and the bank's alarmed one (`active`), up to three, and how many.
@@ -801,6 +895,7 @@ impl Detector {
             self.armed,
             &events,
             restart,
+            self.resized != 0,
         )
     }
 
@@ -819,6 +914,7 @@ impl Detector {
         self.filtered = [[0.0; 4]; 4];
         self.residuals = [0.0; 4];
         self.logic.interrupt();
+        self.fit_since = t;
         self.armed = false;
         self.warmup_since = t;
         self.settled_since = None;
@@ -1294,14 +1390,45 @@ mod onset_tests {
                 FrictionMode::Told(1.2),
             )
             .unwrap();
-            evaluate::run(sim, &mut det);
+            // (time, size) of the raise and of every update.
+            let mut reports: Vec<(f64, Option<Magnitude>)> = vec![];
+            evaluate::run_with(sim, &mut det, |rec, step, det| {
+                let Some(step) = step else { return };
+                let t = rec.sample.t;
+                for e in step.events(t).iter() {
+                    if e.transition == Transition::Raised && e.kind == AlarmKind::Actuator(j) {
+                        reports.push((t, det.alarm_size(j)));
+                    }
+                }
+                if step.resized() {
+                    let sizes: Vec<_> = det.resized().collect();
+                    assert!(!sizes.is_empty(), "t = {t}");
+                    for (kind, size) in sizes {
+                        assert_eq!(kind, AlarmKind::Actuator(j), "t = {t}");
+                        reports.push((t, Some(size)));
+                    }
+                }
+            });
             assert_eq!(det.active_alarm(), Some(AlarmKind::Actuator(j)));
-            let got = det.fault_magnitude(j).expect("a size once the rows tell");
+            let got = det.alarm_size(j).expect("a size once the rows tell");
+            assert_eq!(reports.last().unwrap().1, Some(got));
             assert!(
                 (got.torque - m).abs() <= (0.2 * m.abs()).max(0.05),
                 "actuator {j}: {got:?} against {m}"
             );
-            assert!(got.std > 0.0 && got.std < 0.1, "{got:?}");
+            // Within three of its standard errors, which stay small.
+            assert!(
+                (got.torque - m).abs() <= 3.0 * got.std,
+                "{got:?} against {m}"
+            );
+            assert!(got.std > 0.0 && got.std < 0.05, "{got:?}");
+            // The raise first, within 2 s of the onset; then updates at most once a second.
+            let (raised, _) = reports[0];
+            assert!((10.0..12.0).contains(&raised), "{reports:?}");
+            assert!(reports.len() >= 2, "{reports:?}");
+            for w in reports.windows(2) {
+                assert!(w[1].0 - w[0].0 >= 0.99, "{reports:?}");
+            }
         }
     }
 }

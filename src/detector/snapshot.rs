@@ -12,7 +12,7 @@ use serde::Serialize;
 /// The layout of [`Detector::snapshot`]'s bytes. Bump it whenever a field of the detector or
 /// of anything it holds changes (the test `a_fresh_detector_snapshot_has_the_known_size` fails
 /// as a reminder).
-pub const SNAPSHOT_FORMAT: u32 = 6;
+pub const SNAPSHOT_FORMAT: u32 = 7;
 
 /// Why a snapshot could not be taken or restored.
 #[derive(Debug, thiserror::Error)]
@@ -175,6 +175,6 @@ mod tests {
     fn a_fresh_detector_snapshot_has_the_known_size() {
         // Changes when the detector's layout does: bump SNAPSHOT_FORMAT with it.
         let n = detector().snapshot().unwrap().len();
-        assert_eq!(n, 2751, "snapshot of a fresh detector: {n} bytes");
+        assert_eq!(n, 2763, "snapshot of a fresh detector: {n} bytes");
     }
 }

@@ -24,8 +24,8 @@ pub struct Step {
     outcome: Outcome,
 }
 
-/// The signature (bits 0-3), armed (bit 4), the restart (bits 5-7, 0 for none) and the
-/// events ([`Events::packed`], bits 8-31); bit 63 is always set, so that the word is never
+/// The signature (bits 0-3), armed (bit 4), the restart (bits 5-7, 0 for none), the
+/// events ([`Events::packed`], bits 8-31) and resized (bit 32); bit 63 is always set, so that the word is never
 /// zero and `Result<Step, _>` needs no tag of its own.
 #[derive(Clone, Copy, PartialEq, Eq)]
 struct Outcome(NonZeroU64);
@@ -49,12 +49,14 @@ impl Step {
         armed: bool,
         events: &Events,
         restart: Option<Restart>,
+        resized: bool,
     ) -> Self {
         let restart = restart.map_or(0, |r| 1 + r as u64);
         let word = u64::from(signature & 0xf)
             | u64::from(armed) << 4
             | restart << 5
-            | u64::from(events.packed()) << 8;
+            | u64::from(events.packed()) << 8
+            | u64::from(resized) << 32;
         Self {
             residuals,
             thresholds,
@@ -91,6 +93,12 @@ impl Step {
             self.residuals,
             self.thresholds,
         )
+    }
+
+    /// Whether this sample's review changed the size of an active alarm's fault
+    /// ([`super::Detector::resized`] says which).
+    pub fn resized(&self) -> bool {
+        self.word() >> 32 & 1 == 1
     }
 
     /// Whether this sample caused any alarm transition (the events' count is in their bits
@@ -152,7 +160,9 @@ mod tests {
                         events.push(Transition::Raised, *b);
                     }
                     let armed = mask % 3 == 0;
-                    let step = Step::new(r, d, mask, armed, &events, restart);
+                    let resized = mask % 5 == 1;
+                    let step = Step::new(r, d, mask, armed, &events, restart, resized);
+                    assert_eq!(step.resized(), resized);
                     assert_eq!(
                         step.signature(),
                         std::array::from_fn(|j| mask >> j & 1 == 1)
