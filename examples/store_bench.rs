@@ -77,6 +77,7 @@ fn change(i: usize) -> Change {
             t,
             residuals: Some([0.1, 0.2, 0.3, 0.4]),
             thresholds: Some([0.05; 4]),
+            assessment: Default::default(),
             trace: None,
         }
     } else {

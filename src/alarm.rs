@@ -356,6 +356,26 @@ named!(
     ]
 );
 
+/// The size of a fault: the additive torque on its actuator and its standard error, N·m,
+/// signed as in the model ẋ = A x + B (τ + w) (eq. 1), so that a wheel that gives less than
+/// it is commanded has a torque of the command's opposite sign.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
+pub struct Magnitude {
+    /// The additive fault torque w on the actuator, N·m.
+    pub torque: f64,
+    /// Its standard error, N·m.
+    pub std: f64,
+}
+
+/// As an operator reads it: `−0.35 ± 0.03 N·m`.
+impl fmt::Display for Magnitude {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let sign = if self.torque < 0.0 { "\u{2212}" } else { "+" };
+        write!(f, "{sign}{:.2} ± {:.2} N·m", self.torque.abs(), self.std)
+    }
+}
+
 /// One alarm as stored and as served: at most one is active per vehicle and kind.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
@@ -389,6 +409,14 @@ pub struct Alarm {
     pub residuals: Option<[f64; 4]>,
     /// The thresholds δ_j at the raise (or the latest update).
     pub thresholds: Option<[f64; 4]>,
+    /// The fault's size (actuator faults), as last estimated while the alarm was active;
+    /// null until the data can tell.
+    #[serde(default)]
+    pub magnitude: Option<Magnitude>,
+    /// How sure the isolation is (actuator faults), in [0, 1]: among alarms at confidence c,
+    /// at least a fraction c named the faulted wheel in the study it is calibrated on.
+    #[serde(default)]
+    pub confidence: Option<f64>,
 }
 
 /// One committed event of the alarm log: its place, what happened, and the alarm after it.
@@ -471,11 +499,18 @@ mod tests {
             comment: None,
             residuals: Some([0.1; 4]),
             thresholds: None,
+            magnitude: Some(Magnitude {
+                torque: -0.35,
+                std: 0.03,
+            }),
+            confidence: Some(0.9),
         };
         let v = serde_json::to_value(&a).unwrap();
         assert_eq!(v["kind"], "actuator_fault");
         assert_eq!(v["actuator"], 2);
         assert_eq!(v["status"], "ACTIVE_UNACK");
+        assert_eq!(v["magnitude"], json!({"torque": -0.35, "std": 0.03}));
+        assert_eq!(a.magnitude.unwrap().to_string(), "\u{2212}0.35 ± 0.03 N·m");
         assert_eq!(serde_json::from_value::<Alarm>(v).unwrap(), a);
     }
 }

@@ -476,11 +476,19 @@ function matches(a) {
   return !s || a.status === s;
 }
 
+// A fault's size as an operator reads it: "−0.35 ± 0.03 N·m".
+function magnitudeText(m) {
+  const sign = m.torque < 0 ? "\u2212" : "+";
+  return `${sign}${Math.abs(m.torque).toFixed(2)} ± ${m.std.toFixed(2)} N·m`;
+}
+
 function alarmItem(a, withAck) {
   const li = document.createElement("li");
   li.className = a.status;
   Object.assign(li.dataset, { alarmId: a.id, vehicle: a.vehicle, kind: a.kind, actuator: a.actuator ?? "", status: a.status });
-  const what = a.actuator ? `${a.kind.replace("_", " ")} · actuator ${a.actuator}` : a.kind.replace("_", " ");
+  let what = a.actuator ? `${a.kind.replace("_", " ")} · actuator ${a.actuator}` : a.kind.replace("_", " ");
+  if (a.actuator && a.magnitude) what += `: ${magnitudeText(a.magnitude)}`;
+  if (a.confidence != null) what += ` (confidence ${a.confidence.toFixed(2)})`;
   const t = a.raised_t == null ? "" : ` at t = ${a.raised_t.toFixed(2)} s`;
   li.innerHTML = `<strong></strong> <span class="what"></span><div class="meta"></div>`;
   li.querySelector("strong").textContent = a.vehicle;

@@ -3,6 +3,7 @@
 
 use super::input::{At, BagArgs, Input, read_ahead};
 use super::{CliError, DetectorArgs};
+use crate::alarm::{AlarmKind, Magnitude};
 use crate::detector::{AlarmEvent, Detector, Excitation, Restart, SampleError, Transition};
 use crate::dynamics::Sample;
 use crate::samplelog::LogError;
@@ -35,7 +36,29 @@ pub(super) struct Replay {
     skipped: u64,
 }
 
-/// Feeds every sample of the log to `det`, calling `on_event` for each alarm event. The first
+/// One line of `detect`'s output for an event of `det`'s last step: the event, and for a raised
+/// actuator fault its size so far (`magnitude`, null until the data tell) and the isolation's
+/// `confidence`.
+fn event_line(e: &AlarmEvent, det: &Detector) -> serde_json::Value {
+    let mut v = serde_json::to_value(e).unwrap_or_default();
+    if let (Transition::Raised, Some(j)) = (e.transition, e.kind.actuator()) {
+        v["magnitude"] = serde_json::to_value(det.alarm_size(j)).unwrap_or_default();
+        v["confidence"] = serde_json::to_value(e.confidence()).unwrap_or_default();
+    }
+    v
+}
+
+/// The `updated` line of an active alarm whose fault's size moved at vehicle time `t`.
+fn resized_line(kind: AlarmKind, t: f64, magnitude: Magnitude) -> serde_json::Value {
+    let mut v = serde_json::to_value(kind).unwrap_or_default();
+    v["event"] = "updated".into();
+    v["t"] = t.into();
+    v["magnitude"] = serde_json::to_value(magnitude).unwrap_or_default();
+    v
+}
+
+/// Feeds every sample of the log to `det`, calling `on_event` with each output line (an alarm
+/// event, or an active alarm's new size, at most once a second while it moves). The first
 /// malformed sample, or one that is not finite or goes back in time, stops the replay with an
 /// error naming its line; an implausible one (a glitch) is skipped with a warning naming it.
 /// The detector is built once the log has said what its torques are.
@@ -43,7 +66,7 @@ pub(super) fn replay(
     path: &Path,
     args: &DetectorArgs,
     bag: &BagArgs,
-    mut on_event: impl FnMut(&AlarmEvent) -> Result<(), CliError>,
+    mut on_event: impl FnMut(&serde_json::Value) -> Result<(), CliError>,
 ) -> Result<(Replay, Detector), CliError> {
     let name = path.display().to_string();
     let mut reader = Input::open(path, bag)?;
@@ -91,8 +114,13 @@ pub(super) fn replay(
             }
         }
         for e in step.events(s.t).iter() {
-            on_event(&e)?;
+            on_event(&event_line(&e, &det))?;
             r.events.push(e);
+        }
+        if step.resized() {
+            for (kind, m) in det.resized() {
+                on_event(&resized_line(kind, s.t, m))?;
+            }
         }
         Ok(())
     };

@@ -14,6 +14,7 @@
 //! of actuators are fitted jointly, with β held at β̄, by a small solve. It starts afresh at
 //! each new fault pattern: the faults are constant from there on.
 
+pub use crate::alarm::Magnitude;
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -26,16 +27,6 @@ pub const WINDOW: f64 = 20.0;
 /// lines and figure-eights, where β's error passes on little, the fits are off by up to
 /// 0.003 N·m (`onset magnitude`), far more than the rows' scatter says.
 const RESOLUTION: f64 = 0.005;
-
-/// A fault torque and its standard error, N·m, signed as in ẋ = A x + B (τ + w).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
-pub struct Magnitude {
-    /// The additive fault torque w on the actuator, N·m.
-    pub torque: f64,
-    /// Its standard error, N·m.
-    pub std: f64,
-}
 
 /// Index of the target in the regression vector `[φ, -g_1, -g_2, -g_3, -g_4, y]`.
 const Y: usize = 5;

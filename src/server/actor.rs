@@ -15,9 +15,9 @@
 use super::alarm_log::{CommitError, Request};
 use super::fleet::{ActorContext, VehicleStatus};
 use super::recorder::{Recorder, TracePoint};
-use super::store::{Change, StreamPosition};
+use super::store::{Assessment, Change, StreamPosition};
 use crate::alarm::AlarmKind;
-use crate::detector::{AlarmEvent, Detector, Restart, Transition};
+use crate::detector::{AlarmEvent, Detector, Restart, Step, Transition};
 use crate::dynamics::Sample;
 use crate::wire::{Ack, Rejection, VehicleConfig};
 use std::collections::VecDeque;
@@ -170,8 +170,32 @@ pub(super) struct Actor {
     stale: bool,
 }
 
-/// The change a detector event stands for; a raise keeps the recorder's trace.
-fn change_for(vehicle: &str, e: &AlarmEvent, recorder: &mut Recorder) -> Change {
+/// The changes one step of `det` stands for, in order: its events (a raise keeps the
+/// recorder's trace, and carries its fault's size so far and the isolation's confidence), then
+/// the sizes its review revised.
+fn changes_of(
+    vehicle: &str,
+    det: &Detector,
+    step: &Step,
+    t: f64,
+    recorder: &mut Recorder,
+    mut out: impl FnMut(Change),
+) {
+    for e in step.events(t).iter() {
+        out(change_for(vehicle, det, &e, recorder));
+    }
+    if step.resized() {
+        for (kind, magnitude) in det.resized() {
+            out(Change::Resize {
+                vehicle: vehicle.to_string(),
+                kind,
+                magnitude,
+            });
+        }
+    }
+}
+
+fn change_for(vehicle: &str, det: &Detector, e: &AlarmEvent, recorder: &mut Recorder) -> Change {
     match e.transition {
         Transition::Raised => Change::Raise {
             vehicle: vehicle.to_string(),
@@ -179,6 +203,10 @@ fn change_for(vehicle: &str, e: &AlarmEvent, recorder: &mut Recorder) -> Change 
             t: Some(e.t),
             residuals: Some(e.residuals),
             thresholds: Some(e.thresholds),
+            assessment: Assessment {
+                magnitude: e.kind.actuator().and_then(|j| det.alarm_size(j)),
+                confidence: e.confidence(),
+            },
             trace: Some(Box::new(recorder.raised(e.kind, e.t))),
         },
         Transition::Cleared => Change::Clear {
@@ -465,24 +493,23 @@ impl Actor {
                             });
                         }
                     }
-                    for e in step.events(s.t).iter() {
-                        let change = change_for(&self.id, &e, &mut self.recorder);
+                    let (id, outbox) = (&self.id, &mut self.outbox);
+                    changes_of(id, det, &step, s.t, &mut self.recorder, |change| {
                         // From the cluster's stream, a detector's change is committed once
                         // at its place, however many owners replay it.
-                        let change = match origin {
+                        outbox.push_back(match origin {
                             Some(seq) => {
                                 let index = events;
                                 events += 1;
                                 Change::Sequenced {
-                                    vehicle: self.id.clone(),
+                                    vehicle: id.clone(),
                                     origin: StreamPosition { seq, index },
                                     change: Box::new(change),
                                 }
                             }
                             None => change,
-                        };
-                        self.outbox.push_back(change);
-                    }
+                        });
+                    });
                 }
                 Err(e) => ack.rejected.push(Rejection::of(index, s, e)),
             }
@@ -530,6 +557,7 @@ impl Actor {
             t,
             residuals: None,
             thresholds: None,
+            assessment: Assessment::default(),
             trace: None,
         });
     }

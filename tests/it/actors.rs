@@ -86,16 +86,19 @@ async fn a_stalled_database_stalls_no_vehicle(db: Database) {
     let mut sub = ugv_fdi::client::AlarmStream::connect(&s.url, ADMIN, Some(0))
         .await
         .unwrap();
+    // Every event once, in order: each vehicle's raise, the sizes of its fault while it
+    // lasted, and its clear.
+    let last = sub.last_seq;
     let mut log: Vec<Value> = vec![];
-    for _ in 0..8 {
+    while log.len() < last as usize {
         log.push(next_json(&mut sub).await);
     }
     let seqs: Vec<i64> = log.iter().map(|e| e["seq"].as_i64().unwrap()).collect();
-    assert_eq!(seqs, (1..=8).collect::<Vec<_>>());
+    assert_eq!(seqs, (1..=last).collect::<Vec<_>>());
     for n in names {
         let mine: Vec<&str> = log
             .iter()
-            .filter(|e| e["alarm"]["vehicle"] == n)
+            .filter(|e| e["alarm"]["vehicle"] == n && e["event"] != "updated")
             .map(|e| e["event"].as_str().unwrap())
             .collect();
         assert_eq!(mine, ["raised", "cleared"], "{n}");

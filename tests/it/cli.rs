@@ -71,7 +71,8 @@ fn detect_reports_the_fault_from_csv_and_ndjson() {
         let log = tmp(if ndjson { "fault.ndjson" } else { "fault.csv" });
         write_log(&log, Some((3, 30.0)), ndjson);
         let out = run_ok([OsStr::new("detect"), "--input".as_ref(), log.as_os_str()]);
-        let ev = events(&out.stdout);
+        let all = events(&out.stdout);
+        let (ev, updates): (Vec<_>, Vec<_>) = all.iter().partition(|e| e["event"] != "updated");
         assert_eq!(ev.len(), 1, "{ev:?}");
         assert_eq!(ev[0]["event"], "raised");
         assert_eq!(ev[0]["kind"], "actuator_fault");
@@ -80,6 +81,16 @@ fn detect_reports_the_fault_from_csv_and_ndjson() {
         assert!((30.0..32.0).contains(&t), "{t}");
         assert_eq!(ev[0]["residuals"].as_array().unwrap().len(), 4);
         assert_eq!(ev[0]["thresholds"].as_array().unwrap().len(), 4);
+        let c = ev[0]["confidence"].as_f64().unwrap();
+        assert!((0.5..=1.0).contains(&c), "{c}");
+        // The fault's size follows, at most once a second, and ends near the 0.3 N·m injected.
+        assert!(!updates.is_empty(), "{all:?}");
+        let times: Vec<f64> = updates.iter().map(|u| u["t"].as_f64().unwrap()).collect();
+        assert!(times[0] > t && times.windows(2).all(|w| w[1] - w[0] >= 0.99), "{times:?}");
+        let last = &updates.last().unwrap()["magnitude"];
+        let torque = last["torque"].as_f64().unwrap();
+        assert!((torque - 0.3).abs() <= 0.06, "{last}");
+        assert!(last["std"].as_f64().unwrap() > 0.0, "{last}");
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(stderr.contains("1 alarm(s) raised"), "{stderr}");
     }

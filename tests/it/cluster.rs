@@ -290,7 +290,10 @@ async fn wait_for_time(c: &Cluster, vehicle: &str, t: f64) {
 }
 
 /// Every event of the alarm log, replayed from a node's `/alarms/stream?since_seq=0`.
-async fn event_log(base: &str) -> Vec<(i64, EventKind, String, AlarmKind, Option<f64>)> {
+/// (seq, event, vehicle, kind, raised_t, the fault's size as a string) of every event.
+type Logged = (i64, EventKind, String, AlarmKind, Option<f64>, String);
+
+async fn event_log(base: &str) -> Vec<Logged> {
     let mut ws = AlarmStream::connect(base, ADMIN, Some(0)).await.unwrap();
     let mut events = Vec::new();
     while let Ok(Ok(e)) = tokio::time::timeout(Duration::from_millis(500), ws.next_alarm()).await {
@@ -300,6 +303,7 @@ async fn event_log(base: &str) -> Vec<(i64, EventKind, String, AlarmKind, Option
             e.alarm.vehicle.clone(),
             e.alarm.kind,
             e.alarm.raised_t,
+            format!("{:?}", e.alarm.magnitude),
         ));
     }
     events
@@ -342,8 +346,16 @@ async fn assert_the_two_faults_once(c: &Cluster) {
     let log = event_log(&c.live().next().unwrap().url).await;
     let faults: Vec<_> = log.iter().filter(|e| e.3.is_fault()).collect();
     let raised = faults.iter().filter(|e| e.1 == EventKind::Raised).count();
-    let updated = faults.iter().filter(|e| e.1 == EventKind::Updated).count();
-    assert_eq!((raised, updated), (2, 0), "{faults:?}");
+    assert_eq!(raised, 2, "{faults:?}");
+    // Updates are the faults' sizes, each a new one: a change committed twice (a raise
+    // replayed as a refresh, or a resize) would repeat its alarm's size.
+    for (i, e) in faults.iter().enumerate() {
+        if e.1 == EventKind::Updated {
+            let same = |f: &&&Logged| f.2 == e.2 && f.3 == e.3 && f.5 == e.5;
+            assert!(!faults[..i].iter().any(|f| same(&f)), "{e:?} repeats: {faults:?}");
+            assert!(e.5.starts_with("Some"), "{e:?}");
+        }
+    }
     // The log has no gap: seqs 1..=n.
     for (i, e) in log.iter().enumerate() {
         assert_eq!(e.0, i as i64 + 1, "{log:?}");

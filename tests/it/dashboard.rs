@@ -259,6 +259,14 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it(db: Data
         .eval("[...document.querySelectorAll('#alarms li')].map(l => l.dataset.vehicle + ':' + l.dataset.actuator).sort().join(',')")
         .await;
     assert_eq!(kinds, "ugv2:2,ugv5:3");
+    // Each names its fault's size as the updates come in: "actuator 2: −0.35 ± 0.03 N·m".
+    b.wait_for(
+        "ugv2's fault sized",
+        &format!(
+            "/actuator 2: [+\\u2212]\\d\\.\\d\\d ± \\d\\.\\d\\d N·m/.test(document.querySelector(\"{sel} .what\").textContent)"
+        ),
+    )
+    .await;
     b.wait_for(
         "ugv2 shown in fault in the table",
         "document.querySelector(\"#vehicles tr[data-vehicle='ugv2'] td.state\").textContent === 'fault'",

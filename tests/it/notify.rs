@@ -9,7 +9,7 @@ use serde_json::Value;
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
-use ugv_fdi::client::VehicleStream;
+use ugv_fdi::client::{AlarmStream, VehicleStream};
 use ugv_fdi::server::notify::webhook::{SIGNATURE, signature};
 use ugv_fdi::server::store::Database;
 
@@ -85,10 +85,14 @@ async fn webhooks_are_signed_retried_and_in_order(db: Database) {
         .await
         .unwrap();
     assert_eq!(r.status(), 200);
-    // raised, cleared, acked: every event, each once, in seq order.
-    let events = eventually_some("three deliveries", || async {
+    // raised, the fault's sizes (updated), cleared, acked: every event, each once, in seq
+    // order.
+    let events = eventually_some("the ack's delivery", || async {
         let r = received.lock().unwrap();
-        (r.taken.len() >= 3).then(|| r.taken.clone())
+        r.taken
+            .iter()
+            .any(|e| e["event"] == "acked")
+            .then(|| r.taken.clone())
     })
     .await;
     tokio::time::sleep(Duration::from_millis(300)).await;
@@ -96,17 +100,25 @@ async fn webhooks_are_signed_retried_and_in_order(db: Database) {
         let r = received.lock().unwrap();
         (r.taken.len(), r.attempts.clone())
     };
-    assert_eq!(taken, 3, "no duplicates: {events:?}");
+    let last = AlarmStream::connect(&s.url, ADMIN, None)
+        .await
+        .unwrap()
+        .last_seq;
+    assert_eq!(taken as i64, last, "no duplicates, nothing missed: {events:?}");
     let seqs: Vec<i64> = events.iter().map(|e| e["seq"].as_i64().unwrap()).collect();
-    assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1), "{seqs:?}");
+    assert_eq!(seqs, (1..=last).collect::<Vec<_>>());
     let kinds: Vec<&str> = events
         .iter()
         .map(|e| e["event"].as_str().unwrap())
         .collect();
-    let mut sorted = kinds.clone();
-    sorted.sort();
-    assert_eq!(sorted, ["acked", "cleared", "raised"], "{kinds:?}");
-    assert_eq!(kinds[0], "raised");
+    let transitions: Vec<&str> = kinds.iter().copied().filter(|k| *k != "updated").collect();
+    assert_eq!(transitions, ["raised", "cleared", "acked"], "{kinds:?}");
+    let sizes: Vec<&Value> = events
+        .iter()
+        .filter(|e| e["event"] == "updated")
+        .map(|e| &e["alarm"]["magnitude"])
+        .collect();
+    assert!(!sizes.is_empty() && sizes.iter().all(|m| m["torque"].is_f64()), "{sizes:?}");
     assert!(
         events
             .iter()
@@ -119,7 +131,7 @@ async fn webhooks_are_signed_retried_and_in_order(db: Database) {
     )
     .await;
     let sent = metric(&s.url, "ugv_fdi_notifications_sent_total{sink=\"webhook\"}").await;
-    assert!(failed >= 1.0 && sent == 3.0, "failed {failed}, sent {sent}");
+    assert!(failed >= 1.0 && sent == last as f64, "failed {failed}, sent {sent}");
     s.stop().await;
 }
 
@@ -221,6 +233,15 @@ async fn alertmanager_shows_the_alert_then_resolves_it(db: Database) {
     );
     let a = &get_json(&s, "/alarms?vehicle=ugv1").await["items"][0];
     let starts = alert["startsAt"].as_str().unwrap();
+    // The fault's size, once sized, in the annotations: "+0.40 ± 0.01 N·m".
+    let size = eventually_some("the fault's size in Alertmanager", || async {
+        let alert = alerts(&am.url).await?.into_iter().next()?;
+        alert["annotations"]["magnitude"].as_str().map(String::from)
+    })
+    .await;
+    assert!(size.starts_with("+0.") && size.ends_with(" N·m"), "{size}");
+    let torque: f64 = size[1..5].parse().unwrap();
+    assert!((torque - 0.4).abs() <= 0.08, "{size}");
     assert_eq!(&starts[..19], &a["raised_at"].as_str().unwrap()[..19]);
 
     for chunk in run[split..].chunks(50) {

@@ -29,7 +29,10 @@ fn stderr(o: &Output) -> String {
 fn detect_isolates_wheel_2_of_the_bag_within_2_s_and_nothing_before() {
     let out = detect(&[]);
     assert!(out.status.success(), "{}", stderr(&out));
-    let events = events(&out);
+    let events: Vec<_> = events(&out)
+        .into_iter()
+        .filter(|e| e["event"] != "updated")
+        .collect();
     assert_eq!(events.len(), 1, "{events:?}");
     let e = &events[0];
     assert_eq!(

@@ -19,6 +19,19 @@ ugv_fdi::on_both_backends!(
     alarm_history_pages_with_a_cursor,
 );
 
+/// The next raise, clear or ack of the stream, with the `updated` events (a fault's new
+/// size) that came before it.
+async fn next_transition(sub: &mut AlarmStream) -> (Value, Vec<Value>) {
+    let mut updates = vec![];
+    loop {
+        let e = next_json(sub).await;
+        if e["event"] != "updated" {
+            return (e, updates);
+        }
+        updates.push(e);
+    }
+}
+
 async fn alarms_of(s: &TestServer, vehicle: &str) -> Vec<Value> {
     let v = get_json(s, &format!("/alarms?vehicle={vehicle}")).await;
     v["items"].as_array().unwrap().clone()
@@ -43,10 +56,12 @@ async fn stream_raise_ack_clear_and_batches_agree(db: Database) {
         assert_eq!(ack.accepted, chunk.len());
         assert!(ack.rejected.is_empty());
     }
-    let raised = tokio::time::timeout(Duration::from_secs(10), next_json(&mut sub))
+    let (raised, _) = tokio::time::timeout(Duration::from_secs(10), next_transition(&mut sub))
         .await
         .unwrap();
     assert_eq!(raised["event"], "raised");
+    let c = raised["alarm"]["confidence"].as_f64().unwrap();
+    assert!((0.5..=1.0).contains(&c), "{c}");
     assert_eq!(raised["alarm"]["vehicle"], "ugv1");
     assert_eq!(raised["alarm"]["kind"], "actuator_fault");
     assert_eq!(raised["alarm"]["actuator"], 3);
@@ -74,13 +89,21 @@ async fn stream_raise_ack_clear_and_batches_agree(db: Database) {
     let acked: Value = r.json().await.unwrap();
     assert_eq!(acked["status"], "ACTIVE_ACK");
     assert_eq!(acked["acked_by"], "operator-1");
-    let ev = next_json(&mut sub).await;
+    let (ev, updates) = next_transition(&mut sub).await;
     assert_eq!(ev["event"], "acked");
-
+    // The fault's size (0.4 N·m on actuator 3 from 15 s) followed the raise, at most once a
+    // second of vehicle time, and is what the history shows.
+    assert!(!updates.is_empty());
+    let size = &updates.last().unwrap()["alarm"]["magnitude"];
+    let torque = size["torque"].as_f64().unwrap();
+    assert!((torque - 0.4).abs() <= 0.08, "{size}");
+    assert!(size["std"].as_f64().unwrap() > 0.0, "{size}");
+    assert_eq!(alarms_of(&s, "ugv1").await[0]["magnitude"], *size);
+    assert_eq!(ev["alarm"]["magnitude"], *size);
     for chunk in run[split..].chunks(50) {
         ws.send(chunk).await.unwrap();
     }
-    let cleared = tokio::time::timeout(Duration::from_secs(10), next_json(&mut sub))
+    let (cleared, _) = tokio::time::timeout(Duration::from_secs(10), next_transition(&mut sub))
         .await
         .unwrap();
     assert_eq!(cleared["event"], "cleared");
@@ -109,6 +132,7 @@ async fn stream_raise_ack_clear_and_batches_agree(db: Database) {
     assert_eq!(a2[0]["raised_t"].as_f64().unwrap(), t_raised);
     assert_eq!(a2[0]["cleared_t"].as_f64().unwrap(), t_cleared);
     assert_eq!(a2[0]["residuals"], history[0]["residuals"]);
+    assert_eq!(a2[0]["magnitude"], alarms_of(&s, "ugv1").await[0]["magnitude"]);
 
     let all = get_json(&s, "/vehicles").await;
     let ugv1 = &all["items"][0];
@@ -160,17 +184,22 @@ async fn restart_keeps_vehicles_and_alarms_and_replays_since_seq(db: Database) {
     let mut sub = AlarmStream::connect(&s.url, ADMIN, Some(seen))
         .await
         .unwrap();
-    let a = next_json(&mut sub).await;
-    let b = next_json(&mut sub).await;
+    let (a, _) = next_transition(&mut sub).await;
+    let (b, updates) = next_transition(&mut sub).await;
     assert_eq!(
         (a["seq"].as_i64().unwrap(), a["event"].as_str().unwrap()),
         (seen + 1, "raised")
     );
+    // Between them, the fault's sizes: every seq once, in order.
+    let last = seen + 2 + updates.len() as i64;
+    for (k, u) in updates.iter().enumerate() {
+        assert_eq!(u["seq"].as_i64().unwrap(), seen + 2 + k as i64);
+    }
     assert_eq!(
         (b["seq"].as_i64().unwrap(), b["event"].as_str().unwrap()),
-        (seen + 2, "cleared")
+        (last, "cleared")
     );
-    assert_eq!(sub.last_seq, seen + 2);
+    assert_eq!(sub.last_seq, last);
     // Nothing more was missed: the next message does not come within a short wait.
     assert!(
         tokio::time::timeout(Duration::from_millis(300), sub.next())

@@ -53,10 +53,11 @@ pub fn alert(a: &Alarm, public_url: &str) -> Value {
     if let Some(j) = a.kind.actuator() {
         labels["actuator"] = json!(j.to_string());
     }
-    let what = match a.kind {
-        AlarmKind::Actuator(j) => format!("actuator {j} fault"),
-        AlarmKind::Unisolated => "a fault that cannot be isolated to one actuator".into(),
-        AlarmKind::Stale => "no samples".into(),
+    let what = match (a.kind, a.magnitude) {
+        (AlarmKind::Actuator(j), Some(m)) => format!("actuator {j} fault, {m}"),
+        (AlarmKind::Actuator(j), None) => format!("actuator {j} fault"),
+        (AlarmKind::Unisolated, _) => "a fault that cannot be isolated to one actuator".into(),
+        (AlarmKind::Stale, _) => "no samples".into(),
     };
     let base = public_url.trim_end_matches('/');
     let mut alert = json!({
@@ -74,6 +75,12 @@ pub fn alert(a: &Alarm, public_url: &str) -> Value {
         "startsAt": a.raised_at,
         "generatorURL": format!("{base}/api/v1/alarms/{}", a.id),
     });
+    if let Some(m) = a.magnitude {
+        alert["annotations"]["magnitude"] = json!(m.to_string());
+    }
+    if let Some(c) = a.confidence {
+        alert["annotations"]["confidence"] = json!(format!("{c:.2}"));
+    }
     if let Some(end) = &a.cleared_at {
         alert["endsAt"] = json!(end);
     }
@@ -213,8 +220,19 @@ mod tests {
             comment: None,
             residuals: Some([0.06, 0.001, 0.058, 0.084]),
             thresholds: Some([0.02; 4]),
+            magnitude: Some(crate::alarm::Magnitude {
+                torque: -0.351,
+                std: 0.028,
+            }),
+            confidence: Some(0.934),
         };
         let v = alert(&a, "http://fleet.example:8080/");
+        assert_eq!(v["annotations"]["magnitude"], "\u{2212}0.35 ± 0.03 N·m");
+        assert_eq!(v["annotations"]["confidence"], "0.93");
+        assert_eq!(
+            v["annotations"]["summary"],
+            "ugv2: actuator 2 fault, \u{2212}0.35 ± 0.03 N·m"
+        );
         assert_eq!(
             v["labels"],
             json!({"alertname": "UgvActuatorFault", "vehicle": "ugv2", "actuator": "2", "severity": "critical"})
@@ -236,6 +254,8 @@ mod tests {
             kind: AlarmKind::Stale,
             cleared_at: None,
             residuals: None,
+            magnitude: None,
+            confidence: None,
             ..a
         };
         let v = alert(&stale, "http://x");

@@ -18,8 +18,8 @@ macro_rules! backend {
     ) => {
         pub(super) mod $module {
             use super::super::{
-                ActiveAlarms, AlarmOverview, AlarmQuery, Change, StoreError, StreamPosition, Trace,
-                VehicleRow,
+                ActiveAlarms, AlarmOverview, AlarmQuery, Assessment, Change, StoreError,
+                StreamPosition, Trace, VehicleRow,
                 alarm_columns, decode_alarm, decode_entry, json4,
             };
             use crate::alarm::{Alarm, AlarmKind, AlarmStatus, Entry, EventKind, StatusFilter};
@@ -47,6 +47,11 @@ macro_rules! backend {
                         r.try_get("comment")?,
                     ),
                     (r.try_get("residuals")?, r.try_get("thresholds")?),
+                    (
+                        r.try_get("magnitude_torque")?,
+                        r.try_get("magnitude_std")?,
+                        r.try_get("confidence")?,
+                    ),
                 )
             }
 
@@ -414,14 +419,16 @@ macro_rules! backend {
                 vehicle: &str,
                 kind: AlarmKind,
                 t: Option<f64>,
-                residuals: Option<[f64; 4]>,
-                thresholds: Option<[f64; 4]>,
+                (residuals, thresholds): (Option<[f64; 4]>, Option<[f64; 4]>),
+                assessment: Assessment,
                 seq: i64,
                 now: &str,
             ) -> Result<(Alarm, EventKind), StoreError> {
                 const INSERT: &str = "INSERT INTO alarms (seq, vehicle, kind, actuator, status, \
-                     active, raised_t, raised_at, residuals, thresholds) \
-                     VALUES ($1, $2, $3, $4, $5, 1, $6, $7, $8, $9)";
+                     active, raised_t, raised_at, residuals, thresholds, magnitude_torque, \
+                     magnitude_std, confidence) \
+                     VALUES ($1, $2, $3, $4, $5, 1, $6, $7, $8, $9, $10, $11, $12)";
+                let size = assessment.magnitude;
                 // The new row's values, bound once for both forms of the statement.
                 let insert = |tail: &[&str]| {
                     let sql = std::iter::once(INSERT)
@@ -437,6 +444,9 @@ macro_rules! backend {
                         .bind(now)
                         .bind(json4(residuals))
                         .bind(json4(thresholds))
+                        .bind(size.map(|m| m.torque))
+                        .bind(size.map(|m| m.std))
+                        .bind(assessment.confidence)
                 };
                 if $upsert {
                     // The conflict target repeats the partial unique index, WHERE included;
@@ -445,7 +455,10 @@ macro_rules! backend {
                         " ON CONFLICT (vehicle, kind, (COALESCE(actuator, 0))) \
                          WHERE active = 1 \
                          DO UPDATE SET seq = EXCLUDED.seq, residuals = EXCLUDED.residuals, \
-                         thresholds = EXCLUDED.thresholds",
+                         thresholds = EXCLUDED.thresholds, \
+                         magnitude_torque = EXCLUDED.magnitude_torque, \
+                         magnitude_std = EXCLUDED.magnitude_std, \
+                         confidence = EXCLUDED.confidence",
                         RETURNING_ALARM,
                         ", (xmax = 0) AS inserted",
                     ])
@@ -462,8 +475,9 @@ macro_rules! backend {
                 if let Some(&(id, _)) = active(tx, vehicle, Some(kind)).await?.first() {
                     let row = sqlx::query(sqlx::AssertSqlSafe(
                         [
-                            "UPDATE alarms SET seq = $1, residuals = $2, thresholds = $3 \
-                             WHERE id = $4",
+                            "UPDATE alarms SET seq = $1, residuals = $2, thresholds = $3, \
+                             magnitude_torque = $4, magnitude_std = $5, confidence = $6 \
+                             WHERE id = $7",
                             RETURNING_ALARM,
                         ]
                         .concat(),
@@ -471,6 +485,9 @@ macro_rules! backend {
                     .bind(seq)
                     .bind(json4(residuals))
                     .bind(json4(thresholds))
+                    .bind(size.map(|m| m.torque))
+                    .bind(size.map(|m| m.std))
+                    .bind(assessment.confidence)
                     .bind(id)
                     .fetch_one(&mut **tx)
                     .await?;
@@ -495,11 +512,13 @@ macro_rules! backend {
                         t,
                         residuals,
                         thresholds,
+                        assessment,
                         trace,
                     } => {
                         let s = seq.take();
+                        let readings = (*residuals, *thresholds);
                         let (alarm, event) =
-                            raise(tx, vehicle, *kind, *t, *residuals, *thresholds, s, now).await?;
+                            raise(tx, vehicle, *kind, *t, readings, *assessment, s, now).await?;
                         // A new alarm keeps the trace of its raise; a refresh keeps the first.
                         if let (Some(trace), EventKind::Raised) = (trace, event) {
                             sqlx::query(
@@ -580,6 +599,34 @@ macro_rules! backend {
                         .await?;
                         // Its events were written by the inner change.
                         return Ok(entries);
+                    }
+                    Change::Resize {
+                        vehicle,
+                        kind,
+                        magnitude,
+                    } => {
+                        if let Some(&(id, _)) = active(tx, vehicle, Some(*kind)).await?.first() {
+                            let s = seq.take();
+                            let row = sqlx::query(sqlx::AssertSqlSafe(
+                                [
+                                    "UPDATE alarms SET seq = $1, magnitude_torque = $2, \
+                                     magnitude_std = $3 WHERE id = $4",
+                                    RETURNING_ALARM,
+                                ]
+                                .concat(),
+                            ))
+                            .bind(s)
+                            .bind(magnitude.torque)
+                            .bind(magnitude.std)
+                            .bind(id)
+                            .fetch_one(&mut **tx)
+                            .await?;
+                            entries.push(Entry {
+                                seq: s,
+                                event: EventKind::Updated,
+                                alarm: alarm(&row)?,
+                            });
+                        }
                     }
                     Change::ClearAll { vehicle } => {
                         for (id, status) in active(tx, vehicle, None).await? {

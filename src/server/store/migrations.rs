@@ -26,12 +26,14 @@ const SQLITE_FILES: Files = files_of!("sqlite":
     "0003_alarm_traces.sql",
     "0004_stream_marks.sql",
     "0005_cluster_name.sql",
+    "0006_alarm_size.sql",
 );
 const POSTGRES_FILES: Files = files_of!("postgres":
     "0001_init.sql",
     "0002_alarm_traces.sql",
     "0003_stream_marks.sql",
     "0004_cluster_name.sql",
+    "0005_alarm_size.sql",
 );
 
 // Built at run time, not by `sqlx::migrate!`: the macro needs sqlx's drivers (SQLite's C

@@ -18,7 +18,9 @@ pub use migrations::{MigrationState, MigrationStatus, planned_migrations};
 
 use super::metrics::{ACQUIRE_BUCKETS_NS, Histogram};
 use super::recorder::Trace;
-use crate::alarm::{Alarm, AlarmKind, AlarmStatus, Entry, InvalidKind, KindName, StatusFilter};
+use crate::alarm::{
+    Alarm, AlarmKind, AlarmStatus, Entry, InvalidKind, KindName, Magnitude, StatusFilter,
+};
 use sqlx::pool::PoolConnection;
 use sqlx::postgres::{PgConnectOptions, PgPoolOptions};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
@@ -116,6 +118,8 @@ pub enum Change {
         residuals: Option<[f64; 4]>,
         /// The thresholds at the raise.
         thresholds: Option<[f64; 4]>,
+        /// The fault's size at the raise, and the isolation's confidence.
+        assessment: Assessment,
         /// The flight recorder's trace up to the raise, kept with a new alarm.
         trace: Option<Box<Trace>>,
     },
@@ -137,6 +141,15 @@ pub enum Change {
         kind: AlarmKind,
         /// Vehicle time of the clear.
         t: Option<f64>,
+    },
+    /// A new estimate of an active actuator alarm's fault size (an `updated` event).
+    Resize {
+        /// The vehicle's id.
+        vehicle: String,
+        /// What the alarm is about.
+        kind: AlarmKind,
+        /// The size.
+        magnitude: Magnitude,
     },
     /// Clear every active alarm of a vehicle (it was deleted; there is no vehicle time).
     ClearAll {
@@ -163,6 +176,16 @@ pub enum Change {
         /// Why, or what was done.
         comment: Option<String>,
     },
+}
+
+/// What a raise knows of its fault besides the wheel: its size so far and the isolation's
+/// confidence (actuator faults; none for the other kinds).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Assessment {
+    /// The fault's size, if the data already tell.
+    pub magnitude: Option<Magnitude>,
+    /// How sure the isolation is, in [0, 1].
+    pub confidence: Option<f64>,
 }
 
 /// A change's place in a vehicle's sample stream: the stream sequence of the message whose
@@ -210,7 +233,8 @@ pub struct PoolStatus<'a> {
 macro_rules! alarm_columns {
     () => {
         "id, seq, vehicle, kind, actuator, status, raised_t, raised_at, cleared_t, cleared_at, \
-         acked_at, acked_by, comment, residuals, thresholds"
+         acked_at, acked_by, comment, residuals, thresholds, magnitude_torque, magnitude_std, \
+         confidence"
     };
 }
 use alarm_columns;
@@ -231,6 +255,7 @@ fn decode_alarm(
     (cleared_t, cleared_at): Times<Option<String>>,
     (acked_at, acked_by, comment): (Option<String>, Option<String>, Option<String>),
     (residuals, thresholds): (Option<String>, Option<String>),
+    (torque, std, confidence): (Option<f64>, Option<f64>, Option<f64>),
 ) -> Result<Alarm, StoreError> {
     let corrupt = |reason: String| StoreError::Corrupt {
         table: "alarms",
@@ -256,6 +281,8 @@ fn decode_alarm(
         comment,
         residuals: four(residuals),
         thresholds: four(thresholds),
+        magnitude: torque.zip(std).map(|(torque, std)| Magnitude { torque, std }),
+        confidence,
     })
 }
 

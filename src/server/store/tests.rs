@@ -13,6 +13,10 @@ pub(crate) fn raise(vehicle: &str, kind: AlarmKind) -> Change {
         t: Some(1.5),
         residuals: Some([0.1, 0.2, 0.01, 0.3]),
         thresholds: Some([0.05; 4]),
+        assessment: Assessment {
+            magnitude: None,
+            confidence: kind.actuator().map(|_| 0.875),
+        },
         trace: None,
     }
 }
@@ -43,7 +47,44 @@ on_both_backends!(
     concurrent_writers_never_show_a_reader_a_gap,
     a_new_alarm_keeps_its_trace_and_the_completion_replaces_it,
     a_sequenced_change_commits_once_at_its_stream_position,
+    a_fault_is_sized_at_its_raise_and_resized_while_active,
 );
+
+/// A raise stores its size and confidence; a resize of the active alarm is an `updated`
+/// event that changes the size alone; a resize of an alarm no longer active does nothing.
+async fn a_fault_is_sized_at_its_raise_and_resized_while_active(db: Database) {
+    let s = Store::open(&db, 4).await.unwrap();
+    let a3 = AlarmKind::Actuator(3);
+    let r = commit(&s, &[raise("ugv1", a3)]).await;
+    let raised = &r[0].as_ref().unwrap()[0].alarm;
+    assert_eq!((raised.magnitude, raised.confidence), (None, Some(0.875)));
+    let size = Magnitude {
+        torque: -0.3125,
+        std: 0.0234375,
+    };
+    let resize = |magnitude| Change::Resize {
+        vehicle: "ugv1".into(),
+        kind: a3,
+        magnitude,
+    };
+    let r = commit(&s, &[resize(size)]).await;
+    assert_eq!(events(&r), [(2, EventKind::Updated)]);
+    let a = s.alarm(raised.id).await.unwrap().unwrap();
+    assert_eq!((a.magnitude, a.confidence), (Some(size), Some(0.875)));
+    assert_eq!((a.residuals, a.status), (raised.residuals, raised.status));
+    // The event log carries the alarm as it was after the event.
+    let logged = s.events_since(1, 10).await.unwrap();
+    assert_eq!(logged[0].alarm.magnitude, Some(size));
+    let clear = Change::Clear {
+        vehicle: "ugv1".into(),
+        kind: a3,
+        t: Some(9.0),
+    };
+    let r = commit(&s, &[clear, resize(Magnitude { torque: 1.0, ..size })]).await;
+    assert_eq!(events(&r), [(3, EventKind::Cleared)]);
+    let a = s.alarm(raised.id).await.unwrap().unwrap();
+    assert_eq!(a.magnitude, Some(size), "the cleared alarm keeps its last size");
+}
 
 /// What a new owner replays after a handoff: changes at or before the vehicle's last
 /// committed stream position are skipped (no event, no seq), later ones commit.
@@ -122,6 +163,7 @@ async fn a_new_alarm_keeps_its_trace_and_the_completion_replaces_it(db: Database
         t: Some(t),
         residuals: Some([0.1, 0.2, 0.01, 0.3]),
         thresholds: Some([0.05; 4]),
+        assessment: Assessment::default(),
         trace: Some(trace(t, n, false)),
     };
     let r = commit(&s, &[with_trace(30.5, 201)]).await;
