@@ -91,8 +91,10 @@ pub struct ServeArgs {
     /// Seconds a partition's lease lasts unrenewed: how long a dead node's vehicles wait.
     #[arg(long, default_value_t = 6.0, requires = "cluster")]
     pub lease_ttl: f64,
-    /// Seconds between an owner's snapshots of its vehicles: how much a new owner replays.
-    #[arg(long, default_value_t = 5.0, requires = "cluster")]
+    /// Seconds between snapshots of each vehicle's detector: on a single server, saved in the
+    /// database (and once more at shutdown), so that a restart, even after a crash, goes on
+    /// watching from the last; in a cluster, how much a new owner replays.
+    #[arg(long, default_value_t = 5.0)]
     pub snapshot_every: f64,
     /// Seconds the samples stream keeps samples: how long a partition may go unprocessed
     /// without losing any, and a vehicle stay silent and still resume exactly. Applies when
@@ -149,6 +151,7 @@ pub fn config(a: &ServeArgs) -> Result<ServerConfig, CliError> {
         ("--header-timeout", a.header_timeout),
         ("--send-timeout", a.send_timeout),
         ("--alertmanager-resend", a.alertmanager_resend),
+        ("--snapshot-every", a.snapshot_every),
     ] {
         if !(v.is_finite() && (0.1..=3600.0).contains(&v)) {
             return Err(CliError::Usage(format!(
@@ -161,6 +164,7 @@ pub fn config(a: &ServeArgs) -> Result<ServerConfig, CliError> {
         db_pool: a.db_pool,
         migrate: !a.no_migrate,
         stale_after: Duration::from_secs_f64(a.stale_after),
+        snapshot_every: Duration::from_secs_f64(a.snapshot_every),
         connections: ConnectionLimits {
             max: a.max_connections.map(|m| m as usize),
             header_timeout: Duration::from_secs_f64(a.header_timeout),

@@ -15,7 +15,8 @@
 use super::alarm_log::{CommitError, Request};
 use super::fleet::{ActorContext, VehicleStatus};
 use super::recorder::{Recorder, TracePoint};
-use super::store::{Assessment, Change, StreamPosition};
+use super::saver;
+use super::store::{Assessment, Change, SavedDetector, StreamPosition};
 use crate::alarm::AlarmKind;
 use crate::detector::{AlarmEvent, Detector, Restart, Step, Transition};
 use crate::dynamics::Sample;
@@ -168,6 +169,10 @@ pub(super) struct Actor {
     recorder: Recorder,
     last_seen: Instant,
     stale: bool,
+    /// The registration's digest ([`saver::digest`]), which its saved detectors carry.
+    digest: String,
+    /// When the detector was last handed to the saver.
+    saved_at: Instant,
 }
 
 /// The changes one step of `det` stands for, in order: its events (a raise keeps the
@@ -226,6 +231,7 @@ impl Actor {
         status: Arc<Mutex<VehicleStatus>>,
         ctx: ActorContext,
     ) -> Self {
+        let digest = saver::digest(&status.lock().unwrap_or_else(|e| e.into_inner()).config);
         Self {
             ended: false,
             id,
@@ -238,6 +244,8 @@ impl Actor {
             recorder: Recorder::default(),
             last_seen: Instant::now(),
             stale: false,
+            digest,
+            saved_at: Instant::now(),
         }
     }
 
@@ -317,7 +325,7 @@ impl Actor {
             }
             // Shutdown (or the last handle dropped): no more frames in the stream's task;
             // finish what is queued, then hand every pending change to the alarm log, which
-            // commits them before it ends.
+            // commits them before it ends, and the detector to the saver.
             let mut a = shared.0.lock().await;
             a.ended = true;
             rx.close();
@@ -327,6 +335,9 @@ impl Actor {
                 }
             }
             Box::pin(a.flush()).await;
+            if let (Some(saver), Some(saved)) = (a.ctx.saver.clone(), a.saved()) {
+                saver.hand(saved).await;
+            }
         }
     }
 
@@ -349,6 +360,33 @@ impl Actor {
         let (req, done) = Request::with_reply(last);
         if self.ctx.alarms.send(req).await.is_ok() {
             let _ = done.await;
+        }
+    }
+
+    /// The detector as the saver keeps it, if it has one.
+    fn saved(&self) -> Option<SavedDetector> {
+        let s = self.snapshot()?;
+        Some(SavedDetector {
+            vehicle: self.id.clone(),
+            digest: self.digest.clone(),
+            saved_at_ms: saver::now_ms(),
+            samples_processed: s.samples_processed as i64,
+            samples_rejected: s.samples_rejected as i64,
+            state: s.detector,
+        })
+    }
+
+    /// Hands the detector to the saver if its interval has passed since the last time.
+    fn offer_snapshot(&mut self, now: Instant) {
+        let Some(saver) = &self.ctx.saver else {
+            return;
+        };
+        if now.saturating_duration_since(self.saved_at) < saver.every {
+            return;
+        }
+        self.saved_at = now;
+        if let Some(saved) = self.saved() {
+            saver.offer(saved);
         }
     }
 
@@ -544,6 +582,7 @@ impl Actor {
         s.last_seen_at = Some(std::time::SystemTime::now());
         s.observe(det, self.stale);
         drop(s);
+        self.offer_snapshot(Instant::from_std(end));
         Ok(ack)
     }
 
@@ -576,6 +615,7 @@ mod tests {
             stale_after: std::time::Duration::from_secs(1),
             queue: 4,
             node: None,
+            saver: None,
         };
         let config = VehicleConfig::default();
         let det = config.detector().unwrap();

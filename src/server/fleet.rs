@@ -512,6 +512,8 @@ pub struct ActorContext {
     pub queue: usize,
     /// In a cluster, this node's id.
     pub node: Option<String>,
+    /// On a single node, where each actor's detector is saved across restarts.
+    pub saver: Option<super::saver::Saver>,
 }
 
 #[derive(Default)]

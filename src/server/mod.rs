@@ -18,10 +18,12 @@ pub mod metrics;
 pub mod notify;
 pub mod poll_on_wake;
 pub mod recorder;
+pub mod saver;
 pub mod store;
 
 use crate::api::{self, ApiConfig, AppState, Inner};
 use connections::ConnectionLimits;
+use crate::detector::Detector;
 use fleet::{ActorContext, ActorSeed, Fleet, Registration};
 use metrics::Metrics;
 use std::future::Future;
@@ -58,6 +60,9 @@ pub struct ServerConfig {
     pub notify: notify::NotifyConfig,
     /// A node of a cluster (`serve --cluster`), or the single server.
     pub cluster: Option<cluster::ClusterConfig>,
+    /// How often a single server saves each streaming vehicle's detector (and it does once
+    /// more at shutdown), so that a restart goes on watching.
+    pub snapshot_every: Duration,
 }
 
 impl Default for ServerConfig {
@@ -77,6 +82,7 @@ impl Default for ServerConfig {
                 ..notify::NotifyConfig::default()
             },
             cluster: None,
+            snapshot_every: Duration::from_secs(5),
         }
     }
 }
@@ -163,6 +169,15 @@ impl Server {
             cluster.clone(),
         ));
 
+        // A single node saves each detector, so that a restart goes on watching.
+        let saver = match &cluster {
+            Some(_) => None,
+            None => {
+                let (saver, run) = saver::Saver::new(store.clone(), config.snapshot_every);
+                tasks.spawn(run);
+                Some(saver)
+            }
+        };
         let fleet = Arc::new(Fleet::new(ActorContext {
             alarms: alarm_tx.clone(),
             metrics: metrics.clone(),
@@ -171,6 +186,7 @@ impl Server {
             stale_after: config.stale_after,
             queue: config.vehicle_queue,
             node: config.cluster.as_ref().map(|c| c.node_id.clone()),
+            saver,
         }));
         match &cluster {
             // The registry bucket brings every vehicle, each an actor where its partition is
@@ -185,15 +201,7 @@ impl Server {
                 })
                 .await?
             }
-            None => {
-                for row in store.vehicles().await.map_err(db_error)? {
-                    // A restarted server starts each detector afresh: the vehicle is
-                    // initializing again. A configuration that no longer builds one keeps
-                    // the vehicle out of service, visibly.
-                    let (reg, detector) = Registration::of_row(row, 0);
-                    fleet.spawn(reg, detector, ActorSeed::default());
-                }
-            }
+            None => restore_vehicles(&store, &fleet).await.map_err(db_error)?,
         }
 
         // Each kind of WebSocket fits under the global limit, or its own cap would never bite.
@@ -288,6 +296,50 @@ impl Server {
         self.tasks.wait().await;
         self.store.close().await;
     }
+}
+
+/// Starts an actor for every registered vehicle, each with the detector it was saved with
+/// when that was under its current registration and restores; else afresh (initializing
+/// again). A configuration that no longer builds a detector keeps the vehicle out of
+/// service, visibly.
+async fn restore_vehicles(store: &Store, fleet: &Fleet) -> Result<(), StoreError> {
+    let mut saved: std::collections::HashMap<String, store::SavedDetector> = store
+        .saved_detectors()
+        .await?
+        .into_iter()
+        .map(|s| (s.vehicle.clone(), s))
+        .collect();
+    let mut restored = 0;
+    for row in store.vehicles().await? {
+        let (reg, built) = Registration::of_row(row, 0);
+        let snapshot = saved
+            .remove(&reg.id)
+            .filter(|s| built.is_ok() && s.digest == saver::digest(&reg.config));
+        let (detector, seed) = match snapshot.map(|s| (Detector::restore(&s.state), s)) {
+            Some((Ok(d), s)) => {
+                restored += 1;
+                let seed = ActorSeed {
+                    applied: 0,
+                    samples_processed: s.samples_processed as u64,
+                    samples_rejected: s.samples_rejected as u64,
+                };
+                (Ok(d), seed)
+            }
+            Some((Err(e), _)) => {
+                tracing::warn!(
+                    "vehicle {}: its saved detector does not restore ({e}): it starts afresh",
+                    reg.id
+                );
+                (built, ActorSeed::default())
+            }
+            None => (built, ActorSeed::default()),
+        };
+        fleet.spawn(reg, detector, seed);
+    }
+    if restored > 0 {
+        tracing::info!("{restored} vehicle(s) restored from their saved detectors");
+    }
+    Ok(())
 }
 
 /// Serves until `shutdown` resolves, then shuts down gracefully.

@@ -18,6 +18,7 @@ mod migrate;
 mod notify;
 mod recorder;
 mod refusals;
+mod restart;
 mod rosbag;
 mod scenarios;
 mod server;

@@ -19,7 +19,7 @@ macro_rules! backend {
         pub(super) mod $module {
             use super::super::{
                 ActiveAlarms, AlarmOverview, AlarmQuery, Assessment, Change, StoreError,
-                StreamPosition, Trace, VehicleRow,
+                SavedDetector, StreamPosition, Trace, VehicleRow,
                 alarm_columns, decode_alarm, decode_entry, json4,
             };
             use crate::alarm::{Alarm, AlarmKind, AlarmStatus, Entry, EventKind, StatusFilter};
@@ -112,6 +112,60 @@ macro_rules! backend {
                     .execute(&mut *c)
                     .await?;
                 Ok(r.rows_affected() > 0)
+            }
+
+            /// Saves detectors, each replacing its vehicle's last, in one transaction; a
+            /// vehicle no longer registered is skipped.
+            pub(crate) async fn save_detectors(
+                c: &mut Conn,
+                saved: &[SavedDetector],
+            ) -> Result<(), StoreError> {
+                let mut tx = c.begin().await?;
+                for d in saved {
+                    sqlx::query(
+                        "INSERT INTO detector_snapshots (vehicle, digest, saved_at_ms, \
+                         samples_processed, samples_rejected, state) \
+                         SELECT $1, $2, $3, $4, $5, $6 WHERE EXISTS \
+                         (SELECT 1 FROM vehicles WHERE id = $1) \
+                         ON CONFLICT (vehicle) DO UPDATE SET digest = excluded.digest, \
+                         saved_at_ms = excluded.saved_at_ms, \
+                         samples_processed = excluded.samples_processed, \
+                         samples_rejected = excluded.samples_rejected, state = excluded.state",
+                    )
+                    .bind(&d.vehicle)
+                    .bind(&d.digest)
+                    .bind(d.saved_at_ms)
+                    .bind(d.samples_processed)
+                    .bind(d.samples_rejected)
+                    .bind(&d.state)
+                    .execute(&mut *tx)
+                    .await?;
+                }
+                tx.commit().await?;
+                Ok(())
+            }
+
+            pub(crate) async fn saved_detectors(
+                c: &mut Conn,
+            ) -> Result<Vec<SavedDetector>, StoreError> {
+                let rows = sqlx::query(
+                    "SELECT vehicle, digest, saved_at_ms, samples_processed, samples_rejected, \
+                     state FROM detector_snapshots",
+                )
+                .fetch_all(&mut *c)
+                .await?;
+                rows.iter()
+                    .map(|r| {
+                        Ok(SavedDetector {
+                            vehicle: r.try_get("vehicle")?,
+                            digest: r.try_get("digest")?,
+                            saved_at_ms: r.try_get("saved_at_ms")?,
+                            samples_processed: r.try_get("samples_processed")?,
+                            samples_rejected: r.try_get("samples_rejected")?,
+                            state: r.try_get("state")?,
+                        })
+                    })
+                    .collect()
             }
 
             pub(crate) async fn last_seq(c: &mut Conn) -> Result<i64, StoreError> {

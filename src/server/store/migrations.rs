@@ -27,6 +27,7 @@ const SQLITE_FILES: Files = files_of!("sqlite":
     "0004_stream_marks.sql",
     "0005_cluster_name.sql",
     "0006_alarm_size.sql",
+    "0007_detector_snapshots.sql",
 );
 const POSTGRES_FILES: Files = files_of!("postgres":
     "0001_init.sql",
@@ -34,6 +35,7 @@ const POSTGRES_FILES: Files = files_of!("postgres":
     "0003_stream_marks.sql",
     "0004_cluster_name.sql",
     "0005_alarm_size.sql",
+    "0006_detector_snapshots.sql",
 );
 
 // Built at run time, not by `sqlx::migrate!`: the macro needs sqlx's drivers (SQLite's C

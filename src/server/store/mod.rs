@@ -103,6 +103,23 @@ pub struct VehicleRow {
     pub created_at: String,
 }
 
+/// A vehicle's detector as a single node saved it ([`crate::detector::Detector::snapshot`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SavedDetector {
+    /// The vehicle's id.
+    pub vehicle: String,
+    /// SHA-256 of the registration the detector was built for, hex.
+    pub digest: String,
+    /// When it was saved, ms since the Unix epoch.
+    pub saved_at_ms: i64,
+    /// Samples accepted since the vehicle was (re)registered.
+    pub samples_processed: i64,
+    /// Samples refused since the vehicle was (re)registered.
+    pub samples_rejected: i64,
+    /// The snapshot's bytes.
+    pub state: Vec<u8>,
+}
+
 /// An alarm change for the alarm log to commit.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Change {
@@ -465,6 +482,17 @@ impl Store {
         at: &str,
     ) -> Result<bool, StoreError> {
         on_backend!(self, update_vehicle(id, config, at))
+    }
+
+    /// Saves each detector over its vehicle's last (one transaction); vehicles no longer
+    /// registered are skipped.
+    pub async fn save_detectors(&self, saved: &[SavedDetector]) -> Result<(), StoreError> {
+        on_backend!(self, save_detectors(saved))
+    }
+
+    /// Every saved detector.
+    pub async fn saved_detectors(&self) -> Result<Vec<SavedDetector>, StoreError> {
+        on_backend!(self, saved_detectors())
     }
 
     /// Forgets a vehicle (its alarm history stays); false when there is no such vehicle.
