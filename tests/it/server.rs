@@ -162,9 +162,11 @@ async fn restart_keeps_vehicles_and_alarms_and_replays_since_seq(db: Database) {
     let before = alarms_of(&s, "ugv1").await;
     assert_eq!(before.len(), 1, "{before:?}");
     assert_eq!(before[0]["status"], "CLEARED_UNACK");
+    // The detector was saved at shutdown and restored: armed where it left off.
     let v = get_json(&s, "/vehicles/ugv1").await;
-    assert_eq!(v["state"], "initializing");
-    assert_eq!(v["samples_processed"], 0);
+    assert_eq!(v["state"], "healthy", "{v}");
+    assert_eq!(v["samples_processed"], run.len());
+    assert_eq!(v["last_t"].as_f64(), run.last().map(|x| x.t));
     let v2 = get_json(&s, "/vehicles/ugv2").await;
     assert_eq!(v2["config"]["friction"], "auto");
     let sub0 = AlarmStream::connect(&s.url, ADMIN, None).await.unwrap();
