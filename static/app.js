@@ -330,6 +330,22 @@ function select(id) {
     })
     .catch(() => {});
   loadVehicleAlarms();
+  loadFrictionHistory(id);
+}
+
+// The friction history's sparkline: a point a minute of streaming, the last 1,000 minutes.
+async function loadFrictionHistory(id) {
+  const since = new Date(Date.now() - 1000 * 60 * 1000).toISOString();
+  const c = $("#friction-history");
+  try {
+    const r = await api(`/vehicles/${encodeURIComponent(id)}/friction?since=${since}&limit=1000`);
+    if (state.selected !== id) return;
+    c.dataset.points = r.items.length;
+    const est = r.items.map((p) => p.estimate ?? p.nominal);
+    chart(c, [est], [r.items.map((p) => p.nominal)]);
+  } catch (_) {
+    c.dataset.points = 0;
+  }
 }
 
 // The chart opens full: the server's recent points (about 10 s) before what this page saw.

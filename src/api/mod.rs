@@ -9,6 +9,7 @@ pub mod extract;
 mod fleet;
 mod fleet_view;
 mod foxglove;
+mod friction;
 mod ingest;
 mod meta;
 pub mod openapi;
@@ -122,6 +123,7 @@ fn routes() -> OpenApiRouter<AppState> {
         .routes(routes!(vehicles::list))
         .routes(routes!(vehicles::put, vehicles::get, vehicles::delete))
         .routes(routes!(vehicles::recent))
+        .routes(routes!(friction::history))
         .routes(routes!(fleet::summary))
         .routes(routes!(fleet::stream))
         .routes(routes!(ingest::post_samples))

@@ -39,6 +39,12 @@ pub struct ServeArgs {
     /// Seconds without samples after which a vehicle is stale.
     #[arg(long, default_value_t = 5.0)]
     pub stale_after: f64,
+    /// Seconds between the points of each streaming vehicle's friction history.
+    #[arg(long, default_value_t = 60.0)]
+    pub friction_every: f64,
+    /// Days the friction history is kept.
+    #[arg(long, default_value_t = 90.0)]
+    pub friction_retention_days: f64,
     /// Open client connections at most, WebSockets included; more are closed at once.
     /// Default: the descriptor limit (raised to its hard value) less 256.
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
@@ -144,6 +150,14 @@ pub fn config(a: &ServeArgs) -> Result<ServerConfig, CliError> {
             a.bind
         )));
     }
+    if !(a.friction_retention_days.is_finite()
+        && (0.001..=36_500.0).contains(&a.friction_retention_days))
+    {
+        return Err(CliError::Usage(format!(
+            "--friction-retention-days must be 0.001 to 36500; got {}",
+            a.friction_retention_days
+        )));
+    }
     if !(a.stale_after.is_finite() && a.stale_after > 0.0) {
         return Err(CliError::Usage("--stale-after must be positive".into()));
     }
@@ -152,6 +166,7 @@ pub fn config(a: &ServeArgs) -> Result<ServerConfig, CliError> {
         ("--send-timeout", a.send_timeout),
         ("--alertmanager-resend", a.alertmanager_resend),
         ("--snapshot-every", a.snapshot_every),
+        ("--friction-every", a.friction_every),
     ] {
         if !(v.is_finite() && (0.1..=3600.0).contains(&v)) {
             return Err(CliError::Usage(format!(
@@ -165,6 +180,8 @@ pub fn config(a: &ServeArgs) -> Result<ServerConfig, CliError> {
         migrate: !a.no_migrate,
         stale_after: Duration::from_secs_f64(a.stale_after),
         snapshot_every: Duration::from_secs_f64(a.snapshot_every),
+        friction_every: Duration::from_secs_f64(a.friction_every),
+        friction_retention: Duration::from_secs_f64(a.friction_retention_days * 86_400.0),
         connections: ConnectionLimits {
             max: a.max_connections.map(|m| m as usize),
             header_timeout: Duration::from_secs_f64(a.header_timeout),

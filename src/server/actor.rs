@@ -16,7 +16,7 @@ use super::alarm_log::{CommitError, Request};
 use super::fleet::{ActorContext, VehicleStatus};
 use super::recorder::{Recorder, TracePoint};
 use super::saver;
-use super::store::{Assessment, Change, SavedDetector, StreamPosition};
+use super::store::{Assessment, AtText, Change, FrictionPoint, SavedDetector, StreamPosition};
 use crate::alarm::AlarmKind;
 use crate::detector::{AlarmEvent, Detector, Restart, Step, Transition};
 use crate::dynamics::Sample;
@@ -173,6 +173,8 @@ pub(super) struct Actor {
     digest: String,
     /// When the detector was last handed to the saver.
     saved_at: Instant,
+    /// When its friction was last recorded; none before the first samples.
+    friction_at: Option<Instant>,
 }
 
 /// The changes one step of `det` stands for, in order: its events (a raise keeps the
@@ -246,6 +248,7 @@ impl Actor {
             stale: false,
             digest,
             saved_at: Instant::now(),
+            friction_at: None,
         }
     }
 
@@ -376,17 +379,39 @@ impl Actor {
         })
     }
 
-    /// Hands the detector to the saver if its interval has passed since the last time.
-    fn offer_snapshot(&mut self, now: Instant) {
+    /// Hands the detector to the saver, and records its friction, each if its interval has
+    /// passed since the last time.
+    fn offer_to_saver(&mut self, now: Instant) {
         let Some(saver) = &self.ctx.saver else {
             return;
         };
-        if now.saturating_duration_since(self.saved_at) < saver.every {
-            return;
+        let schedule = saver.schedule;
+        if let Some(every) = schedule.snapshot_every
+            && now.saturating_duration_since(self.saved_at) >= every
+        {
+            self.saved_at = now;
+            if let Some(saved) = self.saved() {
+                saver.offer(saved);
+            }
         }
-        self.saved_at = now;
-        if let Some(saved) = self.saved() {
-            saver.offer(saved);
+        let due = self
+            .friction_at
+            .is_none_or(|at| now.saturating_duration_since(at) >= schedule.friction_every);
+        if let (true, Ok(det)) = (due, &self.detector) {
+            self.friction_at = Some(now);
+            let f = det.friction_status();
+            let at_ms = saver::now_ms();
+            saver.record(FrictionPoint {
+                vehicle: self.id.clone(),
+                at_ms,
+                at_text: AtText(at_ms),
+                t: det.last_time(),
+                estimate: f.estimate,
+                std_error: f.std_error,
+                nominal: f.nominal,
+                source: f.source,
+                excitation: f.excitation,
+            });
         }
     }
 
@@ -582,7 +607,7 @@ impl Actor {
         s.last_seen_at = Some(std::time::SystemTime::now());
         s.observe(det, self.stale);
         drop(s);
-        self.offer_snapshot(Instant::from_std(end));
+        self.offer_to_saver(Instant::from_std(end));
         Ok(ack)
     }
 

@@ -22,8 +22,8 @@ pub mod saver;
 pub mod store;
 
 use crate::api::{self, ApiConfig, AppState, Inner};
-use connections::ConnectionLimits;
 use crate::detector::Detector;
+use connections::ConnectionLimits;
 use fleet::{ActorContext, ActorSeed, Fleet, Registration};
 use metrics::Metrics;
 use std::future::Future;
@@ -63,6 +63,10 @@ pub struct ServerConfig {
     /// How often a single server saves each streaming vehicle's detector (and it does once
     /// more at shutdown), so that a restart goes on watching.
     pub snapshot_every: Duration,
+    /// How often each streaming vehicle's friction is recorded in the history.
+    pub friction_every: Duration,
+    /// How long the friction history is kept.
+    pub friction_retention: Duration,
 }
 
 impl Default for ServerConfig {
@@ -83,6 +87,8 @@ impl Default for ServerConfig {
             },
             cluster: None,
             snapshot_every: Duration::from_secs(5),
+            friction_every: Duration::from_secs(60),
+            friction_retention: Duration::from_secs(90 * 86_400),
         }
     }
 }
@@ -169,15 +175,18 @@ impl Server {
             cluster.clone(),
         ));
 
-        // A single node saves each detector, so that a restart goes on watching.
-        let saver = match &cluster {
-            Some(_) => None,
-            None => {
-                let (saver, run) = saver::Saver::new(store.clone(), config.snapshot_every);
-                tasks.spawn(run);
-                Some(saver)
-            }
-        };
+        // A single node saves each detector, so that a restart goes on watching; every node
+        // records its vehicles' friction.
+        let (saver, run) = saver::Saver::new(
+            store.clone(),
+            saver::Schedule {
+                snapshot_every: cluster.is_none().then_some(config.snapshot_every),
+                friction_every: config.friction_every,
+                friction_retention: config.friction_retention,
+            },
+        );
+        tasks.spawn(run);
+        let saver = Some(saver);
         let fleet = Arc::new(Fleet::new(ActorContext {
             alarms: alarm_tx.clone(),
             metrics: metrics.clone(),

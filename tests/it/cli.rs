@@ -86,7 +86,10 @@ fn detect_reports_the_fault_from_csv_and_ndjson() {
         // The fault's size follows, at most once a second, and ends near the 0.3 N·m injected.
         assert!(!updates.is_empty(), "{all:?}");
         let times: Vec<f64> = updates.iter().map(|u| u["t"].as_f64().unwrap()).collect();
-        assert!(times[0] > t && times.windows(2).all(|w| w[1] - w[0] >= 0.99), "{times:?}");
+        assert!(
+            times[0] > t && times.windows(2).all(|w| w[1] - w[0] >= 0.99),
+            "{times:?}"
+        );
         let last = &updates.last().unwrap()["magnitude"];
         let torque = last["torque"].as_f64().unwrap();
         assert!((torque - 0.3).abs() <= 0.06, "{last}");

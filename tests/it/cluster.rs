@@ -352,7 +352,10 @@ async fn assert_the_two_faults_once(c: &Cluster) {
     for (i, e) in faults.iter().enumerate() {
         if e.1 == EventKind::Updated {
             let same = |f: &&&Logged| f.2 == e.2 && f.3 == e.3 && f.5 == e.5;
-            assert!(!faults[..i].iter().any(|f| same(&f)), "{e:?} repeats: {faults:?}");
+            assert!(
+                !faults[..i].iter().any(|f| same(&f)),
+                "{e:?} repeats: {faults:?}"
+            );
             assert!(e.5.starts_with("Some"), "{e:?}");
         }
     }

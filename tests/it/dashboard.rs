@@ -386,6 +386,11 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it(db: Data
     )
     .await;
     b.wait_for(
+        "the friction history's sparkline (its first point, at the first samples)",
+        "+document.querySelector('#friction-history').dataset.points >= 1",
+    )
+    .await;
+    b.wait_for(
         "the chart prefilled from the server's recent residuals",
         "document.querySelector('#vehicle').dataset.prefilled !== undefined",
     )

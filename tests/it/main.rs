@@ -11,6 +11,7 @@ mod design_vectors;
 mod detection;
 mod fleet;
 mod foxglove;
+mod friction;
 mod health;
 mod hostile;
 mod low_rate;

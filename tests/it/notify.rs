@@ -104,7 +104,10 @@ async fn webhooks_are_signed_retried_and_in_order(db: Database) {
         .await
         .unwrap()
         .last_seq;
-    assert_eq!(taken as i64, last, "no duplicates, nothing missed: {events:?}");
+    assert_eq!(
+        taken as i64, last,
+        "no duplicates, nothing missed: {events:?}"
+    );
     let seqs: Vec<i64> = events.iter().map(|e| e["seq"].as_i64().unwrap()).collect();
     assert_eq!(seqs, (1..=last).collect::<Vec<_>>());
     let kinds: Vec<&str> = events
@@ -118,7 +121,10 @@ async fn webhooks_are_signed_retried_and_in_order(db: Database) {
         .filter(|e| e["event"] == "updated")
         .map(|e| &e["alarm"]["magnitude"])
         .collect();
-    assert!(!sizes.is_empty() && sizes.iter().all(|m| m["torque"].is_f64()), "{sizes:?}");
+    assert!(
+        !sizes.is_empty() && sizes.iter().all(|m| m["torque"].is_f64()),
+        "{sizes:?}"
+    );
     assert!(
         events
             .iter()
@@ -131,7 +137,10 @@ async fn webhooks_are_signed_retried_and_in_order(db: Database) {
     )
     .await;
     let sent = metric(&s.url, "ugv_fdi_notifications_sent_total{sink=\"webhook\"}").await;
-    assert!(failed >= 1.0 && sent == last as f64, "failed {failed}, sent {sent}");
+    assert!(
+        failed >= 1.0 && sent == last as f64,
+        "failed {failed}, sent {sent}"
+    );
     s.stop().await;
 }
 

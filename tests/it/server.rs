@@ -132,7 +132,10 @@ async fn stream_raise_ack_clear_and_batches_agree(db: Database) {
     assert_eq!(a2[0]["raised_t"].as_f64().unwrap(), t_raised);
     assert_eq!(a2[0]["cleared_t"].as_f64().unwrap(), t_cleared);
     assert_eq!(a2[0]["residuals"], history[0]["residuals"]);
-    assert_eq!(a2[0]["magnitude"], alarms_of(&s, "ugv1").await[0]["magnitude"]);
+    assert_eq!(
+        a2[0]["magnitude"],
+        alarms_of(&s, "ugv1").await[0]["magnitude"]
+    );
 
     let all = get_json(&s, "/vehicles").await;
     let ugv1 = &all["items"][0];

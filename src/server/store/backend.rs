@@ -19,8 +19,8 @@ macro_rules! backend {
         pub(super) mod $module {
             use super::super::{
                 ActiveAlarms, AlarmOverview, AlarmQuery, Assessment, Change, StoreError,
-                SavedDetector, StreamPosition, Trace, VehicleRow,
-                alarm_columns, decode_alarm, decode_entry, json4,
+                AtText, FrictionPoint, SavedDetector, StreamPosition, Trace, VehicleRow,
+                alarm_columns, decode_alarm, decode_entry, json4, name_of, named,
             };
             use crate::alarm::{Alarm, AlarmKind, AlarmStatus, Entry, EventKind, StatusFilter};
             use sqlx::{Connection, QueryBuilder, Row};
@@ -166,6 +166,82 @@ macro_rules! backend {
                         })
                     })
                     .collect()
+            }
+
+            pub(crate) async fn add_friction(
+                c: &mut Conn,
+                points: &[FrictionPoint],
+            ) -> Result<(), StoreError> {
+                let mut tx = c.begin().await?;
+                for p in points {
+                    sqlx::query(
+                        "INSERT INTO friction_history (vehicle, at_ms, t, estimate, std_error, \
+                         nominal, source, excitation) VALUES ($1, $2, $3, $4, $5, $6, $7, $8) \
+                         ON CONFLICT (vehicle, at_ms) DO NOTHING",
+                    )
+                    .bind(&p.vehicle)
+                    .bind(p.at_ms)
+                    .bind(p.t)
+                    .bind(p.estimate)
+                    .bind(p.std_error)
+                    .bind(p.nominal)
+                    .bind(name_of(&p.source))
+                    .bind(name_of(&p.excitation))
+                    .execute(&mut *tx)
+                    .await?;
+                }
+                tx.commit().await?;
+                Ok(())
+            }
+
+            pub(crate) async fn friction(
+                c: &mut Conn,
+                vehicle: &str,
+                since_ms: i64,
+                limit: i64,
+            ) -> Result<Vec<FrictionPoint>, StoreError> {
+                let rows = sqlx::query(
+                    "SELECT vehicle, at_ms, t, estimate, std_error, nominal, source, excitation \
+                     FROM friction_history WHERE vehicle = $1 AND at_ms >= $2 \
+                     ORDER BY at_ms LIMIT $3",
+                )
+                .bind(vehicle)
+                .bind(since_ms)
+                .bind(limit)
+                .fetch_all(&mut *c)
+                .await?;
+                rows.iter()
+                    .map(|r| {
+                        let at_ms: i64 = r.try_get("at_ms")?;
+                        let corrupt = |reason: String| StoreError::Corrupt {
+                            table: "friction_history",
+                            id: format!("{vehicle}@{at_ms}"),
+                            reason,
+                        };
+                        Ok(FrictionPoint {
+                            vehicle: r.try_get("vehicle")?,
+                            at_ms,
+                            at_text: AtText(at_ms),
+                            t: r.try_get("t")?,
+                            estimate: r.try_get("estimate")?,
+                            std_error: r.try_get("std_error")?,
+                            nominal: r.try_get("nominal")?,
+                            source: named(r.try_get("source")?).map_err(corrupt)?,
+                            excitation: named(r.try_get("excitation")?).map_err(corrupt)?,
+                        })
+                    })
+                    .collect()
+            }
+
+            pub(crate) async fn expire_friction(
+                c: &mut Conn,
+                before_ms: i64,
+            ) -> Result<u64, StoreError> {
+                let r = sqlx::query("DELETE FROM friction_history WHERE at_ms < $1")
+                    .bind(before_ms)
+                    .execute(&mut *c)
+                    .await?;
+                Ok(r.rows_affected())
             }
 
             pub(crate) async fn last_seq(c: &mut Conn) -> Result<i64, StoreError> {

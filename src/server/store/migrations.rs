@@ -28,6 +28,7 @@ const SQLITE_FILES: Files = files_of!("sqlite":
     "0005_cluster_name.sql",
     "0006_alarm_size.sql",
     "0007_detector_snapshots.sql",
+    "0008_friction_history.sql",
 );
 const POSTGRES_FILES: Files = files_of!("postgres":
     "0001_init.sql",
@@ -36,6 +37,7 @@ const POSTGRES_FILES: Files = files_of!("postgres":
     "0004_cluster_name.sql",
     "0005_alarm_size.sql",
     "0006_detector_snapshots.sql",
+    "0007_friction_history.sql",
 );
 
 // Built at run time, not by `sqlx::migrate!`: the macro needs sqlx's drivers (SQLite's C

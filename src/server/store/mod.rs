@@ -21,6 +21,7 @@ use super::recorder::Trace;
 use crate::alarm::{
     Alarm, AlarmKind, AlarmStatus, Entry, InvalidKind, KindName, Magnitude, StatusFilter,
 };
+use crate::detector::{Excitation, FrictionSource};
 use sqlx::pool::PoolConnection;
 use sqlx::postgres::{PgConnectOptions, PgPoolOptions};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
@@ -118,6 +119,43 @@ pub struct SavedDetector {
     pub samples_rejected: i64,
     /// The snapshot's bytes.
     pub state: Vec<u8>,
+}
+
+/// A vehicle's friction at one moment of its streaming, as the history keeps it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, utoipa::ToSchema)]
+pub struct FrictionPoint {
+    /// The vehicle's id.
+    #[serde(skip)]
+    pub vehicle: String,
+    /// Server time, ms since the Unix epoch.
+    #[serde(skip)]
+    pub at_ms: i64,
+    /// Server time (RFC 3339 UTC).
+    #[serde(rename = "at")]
+    #[schema(value_type = String, format = DateTime)]
+    pub at_text: AtText,
+    /// The vehicle's time of its last sample, s.
+    pub t: Option<f64>,
+    /// The estimate β̂, if the detector has one.
+    pub estimate: Option<f64>,
+    /// Its standard error.
+    pub std_error: Option<f64>,
+    /// β̄, the friction the observers use.
+    pub nominal: f64,
+    /// Where β̄ comes from.
+    pub source: FrictionSource,
+    /// How much the motion so far tells about β.
+    pub excitation: Excitation,
+}
+
+/// A server time kept as ms since the epoch and written as RFC 3339 text.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AtText(pub i64);
+
+impl serde::Serialize for AtText {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&super::clock::format_unix_millis(self.0))
+    }
 }
 
 /// An alarm change for the alarm log to commit.
@@ -298,7 +336,9 @@ fn decode_alarm(
         comment,
         residuals: four(residuals),
         thresholds: four(thresholds),
-        magnitude: torque.zip(std).map(|(torque, std)| Magnitude { torque, std }),
+        magnitude: torque
+            .zip(std)
+            .map(|(torque, std)| Magnitude { torque, std }),
         confidence,
     })
 }
@@ -317,6 +357,19 @@ fn decode_entry(seq: i64, event: String, alarm: String) -> Result<Entry, StoreEr
             .map_err(|e: crate::alarm::UnknownName| corrupt(e.to_string()))?,
         alarm: serde_json::from_str(&alarm).map_err(|e| corrupt(e.to_string()))?,
     })
+}
+
+/// The wire name of a unit enum (its serde spelling), as a column stores it.
+fn name_of<T: serde::Serialize>(v: &T) -> String {
+    match serde_json::to_value(v) {
+        Ok(serde_json::Value::String(s)) => s,
+        _ => String::new(),
+    }
+}
+
+/// A unit enum from the wire name a column stores.
+fn named<T: serde::de::DeserializeOwned>(name: String) -> Result<T, String> {
+    serde_json::from_value(serde_json::Value::String(name)).map_err(|e| e.to_string())
 }
 
 /// JSON text of four numbers (a non-finite one is written as null).
@@ -493,6 +546,27 @@ impl Store {
     /// Every saved detector.
     pub async fn saved_detectors(&self) -> Result<Vec<SavedDetector>, StoreError> {
         on_backend!(self, saved_detectors())
+    }
+
+    /// Adds points to the friction history (a point already there is kept).
+    pub async fn add_friction(&self, points: &[FrictionPoint]) -> Result<(), StoreError> {
+        on_backend!(self, add_friction(points))
+    }
+
+    /// A vehicle's friction history from `since_ms` on (inclusive), oldest first, at most
+    /// `limit` points.
+    pub async fn friction(
+        &self,
+        vehicle: &str,
+        since_ms: i64,
+        limit: i64,
+    ) -> Result<Vec<FrictionPoint>, StoreError> {
+        on_backend!(self, friction(vehicle, since_ms, limit))
+    }
+
+    /// Deletes the friction history older than `before_ms`; how many points went.
+    pub async fn expire_friction(&self, before_ms: i64) -> Result<u64, StoreError> {
+        on_backend!(self, expire_friction(before_ms))
     }
 
     /// Forgets a vehicle (its alarm history stays); false when there is no such vehicle.

@@ -80,10 +80,24 @@ async fn a_fault_is_sized_at_its_raise_and_resized_while_active(db: Database) {
         kind: a3,
         t: Some(9.0),
     };
-    let r = commit(&s, &[clear, resize(Magnitude { torque: 1.0, ..size })]).await;
+    let r = commit(
+        &s,
+        &[
+            clear,
+            resize(Magnitude {
+                torque: 1.0,
+                ..size
+            }),
+        ],
+    )
+    .await;
     assert_eq!(events(&r), [(3, EventKind::Cleared)]);
     let a = s.alarm(raised.id).await.unwrap().unwrap();
-    assert_eq!(a.magnitude, Some(size), "the cleared alarm keeps its last size");
+    assert_eq!(
+        a.magnitude,
+        Some(size),
+        "the cleared alarm keeps its last size"
+    );
 }
 
 /// What a new owner replays after a handoff: changes at or before the vehicle's last

@@ -1,0 +1,102 @@
+//! `GET /vehicles/{id}/friction?since=&limit=&cursor=`: the vehicle's friction history, once
+//! a minute of streaming, oldest first, a page at a time (the cursor is the last point's time).
+
+use super::AppState;
+use super::error::ApiError;
+use super::extract::Operator;
+use super::vehicles::VehicleId;
+use crate::server::clock::parse_rfc3339_utc;
+use crate::server::store::FrictionPoint;
+use axum::Json;
+use axum::extract::rejection::{PathRejection, QueryRejection};
+use axum::extract::{Path, Query, State};
+use serde::{Deserialize, Serialize};
+use std::time::UNIX_EPOCH;
+
+/// Points a page at most.
+const MAX_LIMIT: i64 = 1000;
+
+/// Where a page of the friction history starts, and its size.
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct FrictionQuery {
+    /// Points at or after this time (RFC 3339 UTC); the whole history when absent.
+    #[param(format = DateTime, pattern = "^[0-9]{4}-[0-9]{2}-[0-9]{2}T[0-9]{2}:[0-9]{2}:[0-9]{2}(\\.[0-9]{1,9})?(Z|\\+00:00)$")]
+    since: Option<String>,
+    /// Points a page, 100 by default.
+    #[param(minimum = 1, maximum = 1000)]
+    limit: Option<i64>,
+    /// `next_cursor` of the previous page.
+    #[param(pattern = "^[0-9]{1,18}$")]
+    cursor: Option<String>,
+}
+
+/// A page of a vehicle's friction history, oldest first.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+pub struct FrictionPage {
+    /// The points of this page.
+    pub items: Vec<FrictionPoint>,
+    /// Pass as `cursor` for the next page; null on the last.
+    pub next_cursor: Option<String>,
+}
+
+/// The vehicle's friction (β̂ with its standard error, β̄ and its source, the excitation),
+/// recorded once a minute while it streams, kept for the retention period.
+#[utoipa::path(
+    get,
+    path = "/vehicles/{id}/friction",
+    operation_id = "friction_history",
+    tag = "vehicles",
+    params(VehicleId, FrictionQuery),
+    responses(
+        (status = 200, description = "a page", body = FrictionPage),
+        (status = 400, description = "an invalid id, since, limit or cursor"),
+        (status = 401, description = "no operator token"),
+        (status = 403, description = "not the operator token"),
+        (status = 404, description = "no such vehicle"),
+    )
+)]
+pub async fn history(
+    State(state): State<AppState>,
+    _: Operator,
+    path: Result<Path<VehicleId>, PathRejection>,
+    q: Result<Query<FrictionQuery>, QueryRejection>,
+) -> Result<Json<FrictionPage>, ApiError> {
+    let Path(VehicleId { id }) = path?;
+    let Query(q) = q?;
+    let since_ms = match &q.since {
+        Some(s) => parse_rfc3339_utc(s)
+            .and_then(|t| t.duration_since(UNIX_EPOCH).ok())
+            .map(|d| d.as_millis() as i64)
+            .ok_or_else(|| {
+                ApiError::BadRequest(format!(
+                    "since must be an RFC 3339 UTC time such as 2026-12-13T08:00:00Z; got {s:?}"
+                ))
+            })?,
+        None => i64::MIN,
+    };
+    let limit = q.limit.unwrap_or(100);
+    if !(1..=MAX_LIMIT).contains(&limit) {
+        return Err(ApiError::BadRequest(format!(
+            "limit must be 1 to {MAX_LIMIT}; got {limit}"
+        )));
+    }
+    let from = match &q.cursor {
+        Some(c) => c
+            .parse::<i64>()
+            .ok()
+            .and_then(|ms| ms.checked_add(1))
+            .ok_or_else(|| ApiError::BadRequest(format!("invalid cursor {c:?}")))?
+            .max(since_ms),
+        None => since_ms,
+    };
+    if state.fleet.get(&id).is_none() {
+        return Err(ApiError::NotFound(format!("no vehicle {id:?}")));
+    }
+    let items = state.store.friction(&id, from, limit).await?;
+    let next_cursor = (items.len() as i64 == limit)
+        .then(|| items.last().map(|p| p.at_ms.to_string()))
+        .flatten();
+    Ok(Json(FrictionPage { items, next_cursor }))
+}
