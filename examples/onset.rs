@@ -1,7 +1,7 @@
 //! The cases a fleet meets that the envelope study does not: a wheel already faulted when the
 //! watch begins, slow straight lines faulted anywhere, and a second fault while the first is
 //! active; each with friction told within ±10 % and with `auto`.
-//! `cargo run --release --example onset [start|slow|second|all]`
+//! `cargo run --release --example onset [start|slow|second|all|magnitude|confidence]`
 
 use ugv_fdi::alarm::AlarmKind;
 use ugv_fdi::detector::{AlarmEvent, Detector, DetectorConfig, FrictionMode, Transition};
@@ -291,9 +291,75 @@ fn magnitude() {
     }
 }
 
+/// Plants unlike the model (mass and inertia off by up to 15 %, β 0.5-2.5), with faults of
+/// 0.1-0.4 N·m at 10-20 s: where isolations go wrong, if anywhere.
+fn robust_suite() -> Vec<Case> {
+    let mut rng = Rng::new(49);
+    (0..40)
+        .map(|k| {
+            let speed = 0.5 + 1.5 * rng.uniform();
+            let beta = 0.5 + 2.0 * rng.uniform();
+            let p = path(k, speed, &mut rng);
+            let j = 1 + (rng.next_u64() % 4) as u8;
+            let onset = 10.0 + 10.0 * rng.uniform();
+            let m = sign(&mut rng) * (0.1 + 0.3 * rng.uniform());
+            let mut c = case(&mut rng, p, speed, beta, onset + 10.0, &[(j, onset, m)]);
+            c.sim.plant.mass *= 1.0 + 0.3 * (rng.uniform() - 0.5);
+            c.sim.plant.inertia *= 1.0 + 0.3 * (rng.uniform() - 0.5);
+            c
+        })
+        .collect()
+}
+
+/// The confidence's calibration: every actuator alarm of the start, slow, second and robust
+/// suites (friction told ±10 % and `auto`), right when it names a wheel faulted by then, by
+/// confidence decile: among alarms at confidence c, at least a fraction c must be right.
+fn confidence() {
+    let mut alarms: Vec<(f64, bool)> = vec![];
+    let suites = [start_suite(), slow_suite(), second_suite(), robust_suite()];
+    for cases in &suites {
+        for mode in ["±10%", "auto"] {
+            for (k, c) in cases.iter().enumerate() {
+                let mut det = detector(c, mode, k);
+                let out = evaluate::run(c.sim.clone(), &mut det);
+                for e in out.raised() {
+                    let (AlarmKind::Actuator(j), Some(conf)) = (e.kind, e.confidence()) else {
+                        continue;
+                    };
+                    let right = c.faults.iter().any(|f| f.0 == j && f.1 <= e.t);
+                    alarms.push((conf, right));
+                }
+            }
+        }
+    }
+    println!("| confidence | alarms | right | share right |");
+    println!("|---|---|---|---|");
+    for d in 0..10 {
+        let lo = d as f64 / 10.0;
+        let hi = if d == 9 { 1.0 + 1e-9 } else { lo + 0.1 };
+        let bin: Vec<_> = alarms.iter().filter(|a| a.0 >= lo && a.0 < hi).collect();
+        let right = bin.iter().filter(|a| a.1).count();
+        let share = right as f64 / bin.len().max(1) as f64;
+        println!(
+            "| {lo:.1}-{:.1} | {} | {right} | {share:.3} |",
+            lo + 0.1,
+            bin.len()
+        );
+    }
+    let wrong: Vec<_> = alarms.iter().filter(|a| !a.1).collect();
+    println!(
+        "\n{} actuator alarms, {} wrong: {wrong:?}",
+        alarms.len(),
+        wrong.len()
+    );
+}
+
 fn main() {
     if std::env::args().nth(1).as_deref() == Some("magnitude") {
         return magnitude();
+    }
+    if std::env::args().nth(1).as_deref() == Some("confidence") {
+        return confidence();
     }
     let which = std::env::args().nth(1).unwrap_or_else(|| "all".into());
     println!("| suite | friction | isolated | false alarms | p95 delay s |");

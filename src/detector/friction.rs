@@ -213,6 +213,15 @@ impl StateVariableFilter {
     }
 }
 
+/// Which fits take a sample's rows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Fits {
+    /// The friction fit (healthy data only).
+    pub friction: bool,
+    /// The fault fit (while an alarm or a fault pattern needs a size).
+    pub faults: bool,
+}
+
 /// What the torques command over an interval: `u` = B_v(θ) τ, and B_v's entries (ρ1, ρ2)
 /// (eq. 5), which the fault fit's columns are made of.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -333,8 +342,7 @@ impl FrictionRls {
 
     /// Advances the filters over `dt` with `y` = [x, y, θ, θ̇] and the command `c` held over
     /// the interval (`y_end` is the measurement at its end), and, once the
-    /// filters have settled, adds the three rows to the fault fit and, when `learn` is true,
-    /// to the friction fit. `decayed` is `e^{-Δt/τ} - 1` of
+    /// filters have settled, adds the three rows to the fits `fits` names. `decayed` is `e^{-Δt/τ} - 1` of
     /// [`FrictionConfig::time_constants`] over the interval ([`zoh::Decays::over`]).
     // Inlined into both builds of `Detector::push` (`detector::wide`).
     #[inline(always)]
@@ -345,8 +353,12 @@ impl FrictionRls {
         y: &Vector4<f64>,
         y_end: &Vector4<f64>,
         c: &Commanded,
-        learn: bool,
+        fits: Fits,
     ) {
+        let Fits {
+            friction: learn,
+            faults: sizing,
+        } = fits;
         let [forgetting, filter] = decayed;
         self.filter.step(
             dt,
@@ -365,7 +377,7 @@ impl FrictionRls {
             (f.value(5) - f.rate(2), f.value(2) * self.inv_inertia),
         ];
         self.fault_age += dt;
-        if settled && self.fault_age >= 3.0 * self.cfg.filter_time {
+        if sizing && settled && self.fault_age >= 3.0 * self.cfg.filter_time {
             let lambda = self.fault_decay.factor(dt);
             let rho_f = (f.w[0][0][3], f.w[0][1][3]);
             self.faults.add(lambda, &rows, rho_f, self.yaw_gain);
@@ -542,7 +554,10 @@ mod tests {
                 &Vector4::new(0.0, 0.0, 0.0, 0.5 * (rate + next)),
                 &Vector4::new(0.0, 0.0, 0.0, next),
                 &yaw_only(u),
-                true,
+                Fits {
+                    friction: true,
+                    faults: true,
+                },
             );
             eq17.update(dt, next, u);
             rate = next;
@@ -568,7 +583,10 @@ mod tests {
                 &Vector4::zeros(),
                 &Vector4::zeros(),
                 &yaw_only(0.0),
-                true,
+                Fits {
+                    friction: true,
+                    faults: true,
+                },
             );
         }
         assert!(rls.estimate().is_none());

@@ -43,7 +43,7 @@ use crate::dynamics::{Sample, TorqueMeaning, VehicleParams, unwrap_angle, unwrap
 use crate::parameters::InvalidParameter;
 use bank::ObserverBank;
 use decision::{AlarmLogic, classify_mask};
-use friction::{Commanded, FrictionRls};
+use friction::{Commanded, Fits, FrictionRls};
 use nalgebra::{Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 use thresholds::{MismatchBound, MotionRate, Schedule, inter_sample_factor};
@@ -704,8 +704,14 @@ impl Detector {
             u,
             rho: self.bank.rho_mean(),
         };
-        self.friction
-            .update(dt, friction, &mid, &y, &command, learn);
+        // The fault fit serves an alarm or a pending fault pattern: it starts afresh at a
+        // pattern's first sample when nothing is alarmed, so rows before then are never used.
+        let sizing = !self.logic.quiet() || self.logic.candidate_since().is_some();
+        let fits = Fits {
+            friction: learn,
+            faults: sizing,
+        };
+        self.friction.update(dt, friction, &mid, &y, &command, fits);
 
         let mut events = Events::none();
         if self.armed {

@@ -167,6 +167,7 @@ fn the_description_names_every_endpoint_and_its_security() {
         "/api/v1/alarms/{id}",
         "/api/v1/alarms/{id}/ack",
         "/api/v1/vehicles/{id}/residuals",
+        "/api/v1/vehicles/{id}/friction",
         "/api/v1/alarms/stream",
         "/api/v1/fleet/summary",
         "/api/v1/fleet/stream",
@@ -177,7 +178,7 @@ fn the_description_names_every_endpoint_and_its_security() {
     ] {
         assert!(paths.contains_key(p), "{p}");
     }
-    assert_eq!(paths.len(), 15);
+    assert_eq!(paths.len(), 16);
     let mut ids: Vec<&str> = paths
         .values()
         .flat_map(|item| item.as_object().unwrap().values())
