@@ -948,12 +948,11 @@ impl Detector {
         let low =
             (0..4).all(|j| self.residuals[j] < self.config.settle_fraction * self.thresholds[j]);
         // A fault's pattern needs half the settle time: it is a fault's own evidence rather
-        // than the absence of one.
-        // `auto` on its prior, which may be far from the truth, waits for the estimate (or
-        // `max_warmup`) before it arms on a healthy pattern; a fault's pattern arms it at once.
-        let waits = self.mode == FrictionMode::Auto && self.source == FrictionSource::Prior;
+        // than the absence of one. `auto` arms on its prior like any other β̄; a prior too far
+        // from the truth for its tolerance does not settle, and arms once the estimate has
+        // replaced it.
         let pattern = match classify_mask(high) {
-            _ if low && !waits => Some((Isolation::Healthy, self.config.settle_time)),
+            _ if low => Some((Isolation::Healthy, self.config.settle_time)),
             Isolation::Actuator(j) if self.is_fault_pattern(high) => {
                 Some((Isolation::Actuator(j), 0.5 * self.config.settle_time))
             }
@@ -1326,6 +1325,36 @@ mod onset_tests {
                 matches!(v, Verdict::Isolated { delay } if delay <= 2.0),
                 "{onset}: {v:?}"
             );
+        }
+    }
+
+    /// `auto` arms on its prior as soon as the bank settles, without waiting for the estimate:
+    /// by 5 s on slow lines (which tell little of β) and on a circle within the prior's
+    /// tolerance. A circle at three times the prior's friction does not settle on it, and arms
+    /// once the estimate has replaced it. None raises anything in 60 fault-free seconds.
+    #[test]
+    fn auto_arms_on_its_prior_without_waiting_for_the_estimate() {
+        for (sim, what, by) in [
+            (line(0.2, 1.5, 31), "slow line", 5.0),
+            (line(0.3, 0.4, 32), "slow line, β 0.4", 5.0),
+            (circle(1.6, 33), "circle, β 1.6", 5.0),
+            (circle(3.0, 34), "circle, β 3", 16.0),
+        ] {
+            let mut sim = sim;
+            sim.duration = 60.0;
+            let mut det = Detector::with_friction(
+                VehicleParams::default(),
+                DetectorConfig::default(),
+                FrictionMode::Auto,
+            )
+            .unwrap();
+            let out = evaluate::run(sim, &mut det);
+            assert!(
+                out.armed_at.is_some_and(|t| t <= by),
+                "{what}: armed {:?}",
+                out.armed_at
+            );
+            assert_eq!(out.raised().count(), 0, "{what}: {:?}", out.events);
         }
     }
 
