@@ -94,13 +94,14 @@ pub async fn list(
         .map(str::parse::<KindName>)
         .transpose()
         .map_err(bad)?;
-    if let Some(s) = &q.since
-        && !crate::server::clock::is_rfc3339_utc(s)
-    {
-        return Err(ApiError::BadRequest(format!(
-            "since must be an RFC 3339 UTC time such as 2026-12-13T08:00:00Z; got {s:?}"
-        )));
-    }
+    let since = match &q.since {
+        Some(s) => Some(crate::server::clock::parse_rfc3339_utc(s).ok_or_else(|| {
+            ApiError::BadRequest(format!(
+                "since must be an RFC 3339 UTC time such as 2026-12-13T08:00:00Z; got {s:?}"
+            ))
+        })?),
+        None => None,
+    };
     let limit = q.limit.unwrap_or(50);
     if !(1..=500).contains(&limit) {
         return Err(ApiError::BadRequest(format!(
@@ -120,7 +121,7 @@ pub async fn list(
             vehicle: q.vehicle,
             status,
             kind,
-            since: q.since,
+            since,
             before_id,
             limit,
         })

@@ -404,8 +404,11 @@ macro_rules! backend {
                 if let Some(k) = q.kind {
                     b.push(" AND kind = ").push_bind(k.as_str());
                 }
-                if let Some(s) = &q.since {
-                    b.push(" AND raised_at >= ").push_bind(s.clone());
+                if let Some(t) = q.since {
+                    // Stored times are one fixed format (`clock::format_system_time`), so
+                    // the bound written the same way compares as the instants do.
+                    b.push(" AND raised_at >= ")
+                        .push_bind(crate::server::clock::format_system_time(t));
                 }
                 if let Some(id) = q.before_id {
                     b.push(" AND id < ").push_bind(id);

@@ -262,8 +262,8 @@ pub struct AlarmQuery {
     pub status: Option<StatusFilter>,
     /// One kind (every actuator of `actuator_fault`).
     pub kind: Option<KindName>,
-    /// Raised at or after this server time (RFC 3339).
-    pub since: Option<String>,
+    /// Raised at or after this server time.
+    pub since: Option<std::time::SystemTime>,
     /// Only alarms with an id below this (the cursor).
     pub before_id: Option<i64>,
     /// At most this many, newest first.

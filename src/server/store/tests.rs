@@ -530,11 +530,36 @@ async fn filters_and_cursor_select_the_history(db: Database) {
         .await
         .unwrap();
     assert_eq!(unack.len(), 6);
+    fn at(text: &str) -> Option<std::time::SystemTime> {
+        crate::server::clock::parse_rfc3339_utc(text)
+    }
     let none = s
-        .alarms(&q(|q| q.since = Some("2027-01-01T00:00:00Z".into())))
+        .alarms(&q(|q| q.since = at("2027-01-01T00:00:00Z")))
         .await
         .unwrap();
     assert!(none.is_empty());
+    // Every alarm was raised at 08:00:00.000Z: a bound of that second, with or without its
+    // fraction, takes them all (as text, '.' sorts before 'Z' and took none); a millisecond
+    // later, none.
+    let every = s.alarms(&q(|_| {})).await.unwrap();
+    for bound in [
+        "2026-12-13T08:00:00Z",
+        "2026-12-13T08:00:00.000Z",
+        "2026-12-13T08:00:00+00:00",
+    ] {
+        let query = AlarmQuery {
+            since: at(bound),
+            limit: 100,
+            ..AlarmQuery::default()
+        };
+        let got = s.alarms(&query).await.unwrap();
+        assert_eq!(ids(got), ids(every.clone()), "{bound}");
+    }
+    let later = s
+        .alarms(&q(|q| q.since = at("2026-12-13T08:00:00.001Z")))
+        .await
+        .unwrap();
+    assert!(later.is_empty());
     // Pages of three, by cursor, cover the history once.
     let mut seen = Vec::new();
     let mut cursor = None;
