@@ -713,41 +713,50 @@ impl Detector {
         };
         self.friction.update(dt, friction, &mid, &y, &command, fits);
 
-        let mut events = Events::none();
-        if self.armed {
-            let quiet = self.logic.quiet();
-            events = self
-                .logic
-                .update(s.t, classify_mask(high), self.residuals, self.thresholds);
-            let revised = self.logic.take_revised();
-            // The torques are constant from a new fault pattern on: from its first sample when
-            // nothing is alarmed (so that the raise already has rows to size it by), else from
-            // its raise; and from a held fault's own pattern coming back.
-            let onset = quiet
-                && self
-                    .logic
-                    .candidate_since()
-                    .is_some_and(|t0| t0 > self.fit_since);
-            if onset || revised.is_some() || (!quiet && events.raises_a_fault()) {
-                self.restart_fault_fit(s.t);
-            }
-            if let Some(j) = revised {
-                // Its compensation no longer matches: the bank sees the wheel as it is until
-                // the fit has sized it again.
-                self.compensation[usize::from(j - 1)] = 0.0;
-            }
-            if !events.is_empty() {
-                self.note_sizes(&events);
-            } else if s.t >= self.next_review {
-                self.review(s.t, high, &mut events);
-            }
-            if self.mode.adapts() && healthy {
-                self.adapt_friction(dt);
-            }
+        let events = if self.armed {
+            self.decide(s.t, dt, high, healthy)
         } else {
             self.try_arm(s.t, high);
-        }
+            Events::none()
+        };
         Ok(self.step(high, events, None))
+    }
+
+    /// An armed sample's alarms at vehicle time `t`: the alarm logic on the signature `high`,
+    /// the fault fit's restarts, the sizes and the once-a-second review, and β̄ following
+    /// β̂ on `healthy` samples. Inlined into both builds of `Detector::push`.
+    #[inline(always)]
+    fn decide(&mut self, t: f64, dt: f64, high: u8, healthy: bool) -> Events {
+        let quiet = self.logic.quiet();
+        let mut events = self
+            .logic
+            .update(t, classify_mask(high), self.residuals, self.thresholds);
+        let revised = self.logic.take_revised();
+        // The torques are constant from a new fault pattern on: from its first sample when
+        // nothing is alarmed (so that the size comes as soon as the filters allow), else from
+        // its raise; and from a held fault's own pattern coming back.
+        let onset = quiet
+            && self
+                .logic
+                .candidate_since()
+                .is_some_and(|t0| t0 > self.fit_since);
+        if onset || revised.is_some() || (!quiet && events.raises_a_fault()) {
+            self.restart_fault_fit(t);
+        }
+        if let Some(j) = revised {
+            // Its compensation no longer matches: the bank sees the wheel as it is until
+            // the fit has sized it again.
+            self.compensation[usize::from(j - 1)] = 0.0;
+        }
+        if !events.is_empty() {
+            self.note_sizes(&events);
+        } else if t >= self.next_review {
+            self.review(t, high, &mut events);
+        }
+        if self.mode.adapts() && healthy {
+            self.adapt_friction(dt);
+        }
+        events
     }
 
     /// Once a second: sizes the alarmed actuators' faults jointly and reports the sizes that
