@@ -362,7 +362,7 @@ pub fn block2(m: &Matrix2<f64>, dt: f64) -> (Matrix2<f64>, Matrix2<f64>) {
         let q = (-q2).sqrt();
         (q * dt).cos_sinc(dt)
     };
-    let e = (s * dt).exp();
+    let e = exponential::exp(s * dt);
     let shifted = m - Matrix2::identity() * s;
     let phi = (Matrix2::identity() * c + shifted * sh) * e;
     let gamma = match m.try_inverse() {
@@ -373,7 +373,10 @@ pub fn block2(m: &Matrix2<f64>, dt: f64) -> (Matrix2<f64>, Matrix2<f64>) {
     (phi, gamma)
 }
 
-/// `(cosh x, sinh(x)/q)` given `x = q·dt`, stable when `q → 0` (then `sinh(x)/q → dt`).
+/// `(cosh x, sinh(x)/q)` given `x = q·dt`, stable when `q → 0` (then `sinh(x)/q → dt`); and
+/// `(cos x, sin(x)/q)`. From the crate's own `exp_m1` and `sin_cos`, not the platform's, so that
+/// the bits do not vary with the libm: `sinh x = (e^x - e^{-x})/2` from the two `expm1`s, which
+/// keeps its relative precision for small x, and `cosh x = 1 + (expm1 x + expm1 -x)/2`.
 trait HyperbolicPair {
     fn cosh_sinhc(self, dt: f64) -> (f64, f64);
     fn cos_sinc(self, dt: f64) -> (f64, f64);
@@ -382,22 +385,24 @@ trait HyperbolicPair {
 impl HyperbolicPair for f64 {
     fn cosh_sinhc(self, dt: f64) -> (f64, f64) {
         let x = self;
+        let (up, down) = (exponential::exp_m1(x), exponential::exp_m1(-x));
         let ratio = if x.abs() < 1e-4 {
             1.0 + x * x / 6.0
         } else {
-            x.sinh() / x
+            0.5 * (up - down) / x
         };
-        (x.cosh(), ratio * dt)
+        (1.0 + 0.5 * (up + down), ratio * dt)
     }
 
     fn cos_sinc(self, dt: f64) -> (f64, f64) {
         let x = self;
+        let (sin, cos) = crate::trig::sin_cos(x);
         let ratio = if x.abs() < 1e-4 {
             1.0 - x * x / 6.0
         } else {
-            x.sin() / x
+            sin / x
         };
-        (x.cos(), ratio * dt)
+        (cos, ratio * dt)
     }
 }
 
