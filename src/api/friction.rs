@@ -102,7 +102,7 @@ pub async fn history(
     }
     let items = state.store.friction(&id, from, limit).await?;
     let next_cursor = (items.len() as i64 == limit)
-        .then(|| items.last().map(|p| p.at_ms.to_string()))
+        .then(|| items.last().map(|p| p.at.0.to_string()))
         .flatten();
     Ok(Json(FrictionPage { items, next_cursor }))
 }

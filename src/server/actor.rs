@@ -400,11 +400,9 @@ impl Actor {
         if let (true, Ok(det)) = (due, &self.detector) {
             self.friction_at = Some(now);
             let f = det.friction_status();
-            let at_ms = saver::now_ms();
             saver.record(FrictionPoint {
                 vehicle: self.id.clone(),
-                at_ms,
-                at_text: AtText(at_ms),
+                at: AtText(saver::now_ms()),
                 t: det.last_time(),
                 estimate: f.estimate,
                 std_error: f.std_error,

@@ -124,8 +124,7 @@ async fn the_friction_history_past_its_retention_is_deleted(db: Database) {
     let day = 86_400_000;
     let point = |age_days: i64| FrictionPoint {
         vehicle: "ugv1".into(),
-        at_ms: now - age_days * day,
-        at_text: AtText(now - age_days * day),
+        at: AtText(now - age_days * day),
         t: Some(1.0),
         estimate: Some(1.01),
         std_error: Some(0.01),

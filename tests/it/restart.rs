@@ -5,7 +5,7 @@
 //! friction estimate, instead of re-settling and re-estimating from the faulted samples (which
 //! absorbs the fault).
 
-use crate::common::{ProcessLog, serve_process};
+use crate::common::{ADMIN, ProcessLog, get_json_at, serve_process};
 use serde_json::{Value, json};
 use std::time::Duration;
 use ugv_fdi::client::{AlarmStream, VehicleStream};
@@ -14,7 +14,6 @@ use ugv_fdi::server::store::Database;
 use ugv_fdi::sim::trajectory::{Heading, Path, Trajectory};
 use ugv_fdi::sim::{SimConfig, Simulator};
 
-const ADMIN: &str = "restart-admin";
 /// The fault: actuator 2, from 24 s.
 const FAULT: (u8, f64, f64) = (2, 24.0, 0.35);
 
@@ -70,15 +69,7 @@ async fn start(db: &Database) -> Served {
 }
 
 async fn vehicle(s: &Served) -> Value {
-    reqwest::Client::new()
-        .get(format!("{}/api/v1/vehicles/ugv1", s.url))
-        .bearer_auth(ADMIN)
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap()
+    get_json_at(&s.url, "/vehicles/ugv1").await
 }
 
 /// Streams `samples` in frames of 50, each acked.

@@ -180,7 +180,7 @@ macro_rules! backend {
                          ON CONFLICT (vehicle, at_ms) DO NOTHING",
                     )
                     .bind(&p.vehicle)
-                    .bind(p.at_ms)
+                    .bind(p.at.0)
                     .bind(p.t)
                     .bind(p.estimate)
                     .bind(p.std_error)
@@ -220,8 +220,7 @@ macro_rules! backend {
                         };
                         Ok(FrictionPoint {
                             vehicle: r.try_get("vehicle")?,
-                            at_ms,
-                            at_text: AtText(at_ms),
+                            at: AtText(at_ms),
                             t: r.try_get("t")?,
                             estimate: r.try_get("estimate")?,
                             std_error: r.try_get("std_error")?,

@@ -127,13 +127,9 @@ pub struct FrictionPoint {
     /// The vehicle's id.
     #[serde(skip)]
     pub vehicle: String,
-    /// Server time, ms since the Unix epoch.
-    #[serde(skip)]
-    pub at_ms: i64,
-    /// Server time (RFC 3339 UTC).
-    #[serde(rename = "at")]
+    /// Server time (RFC 3339 UTC; kept as ms since the Unix epoch).
     #[schema(value_type = String, format = DateTime)]
-    pub at_text: AtText,
+    pub at: AtText,
     /// The vehicle's time of its last sample, s.
     pub t: Option<f64>,
     /// The estimate β̂, if the detector has one.
