@@ -92,14 +92,14 @@ async fn burst(db: &Database) -> (f64, (Duration, Duration)) {
         .expect("open the store");
     let (tx, rx) = mpsc::channel(ServerConfig::default().alarm_queue);
     let (hub, _) = broadcast::channel(16);
+    let (committed, _) = broadcast::channel(16);
     let metrics = Arc::new(Metrics::default());
     let log = tokio::spawn(alarm_log::run(
         store.clone(),
         rx,
-        hub,
+        alarm_log::Outlets { hub, committed },
         metrics,
         CancellationToken::new(),
-        None,
     ));
 
     let changes: Vec<Change> = (0..BURST).map(change).collect();

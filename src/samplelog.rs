@@ -124,10 +124,10 @@ impl<R: BufRead> Reader<R> {
 /// One NDJSON sample; `torque` is the log's torque form so far, and becomes this line's.
 fn parse_ndjson(text: &[u8], torque: &mut Option<TorqueMeaning>) -> Result<Sample, LineProblem> {
     #[cfg(feature = "fast-parse")]
-    let usual = crate::wire::usual::sample(text);
+    let fast = crate::wire::fast_json::sample(text);
     #[cfg(not(feature = "fast-parse"))]
-    let usual = None;
-    let (sample, meaning) = match usual {
+    let fast = None;
+    let (sample, meaning) = match fast {
         Some(read) => read,
         None => any_ndjson_sample(text)?,
     };

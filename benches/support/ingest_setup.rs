@@ -5,8 +5,9 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 use ugv_fdi::api::AppState;
-use ugv_fdi::server::fleet::{ActorSeed, Registration, VehicleHandle};
+use ugv_fdi::server::registry::VehicleHandle;
 use ugv_fdi::server::store::Database;
+use ugv_fdi::server::vehicle::{ActorSeed, Registration};
 use ugv_fdi::server::{Server, ServerConfig};
 use ugv_fdi::sim::trajectory::Trajectory;
 use ugv_fdi::sim::{SimConfig, Simulator};

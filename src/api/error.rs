@@ -2,14 +2,13 @@
 //! Internal errors are logged and never shown.
 
 use crate::parameters::InvalidParameter;
-use crate::server::cluster::PublishError;
-use crate::server::fleet::Refused;
+use crate::server::dispatch::{DispatchError, FrameFailure};
 use crate::server::store::StoreError;
+use crate::server::vehicle::Refused;
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 
-/// What a client hears when the server is going: a 503's detail, a 1001 close's reason.
-pub const SHUTTING_DOWN: &str = "server shutting down";
+pub use crate::server::dispatch::SHUTTING_DOWN;
 
 /// Every way a request can fail, each with its status; the text is the problem's `detail`.
 #[derive(Debug, thiserror::Error)]
@@ -123,13 +122,27 @@ impl From<InvalidParameter> for ApiError {
     }
 }
 
-impl From<PublishError> for ApiError {
-    fn from(e: PublishError) -> Self {
+impl From<DispatchError> for ApiError {
+    fn from(e: DispatchError) -> Self {
         match e {
-            PublishError::Refused(r) => r.into(),
-            PublishError::Nats(why) => {
-                ApiError::Unavailable(format!("the cluster is unavailable: {why}"))
+            DispatchError::NotFound(_) => ApiError::NotFound(e.to_string()),
+            DispatchError::Refused(r) => r.into(),
+            DispatchError::Store(e) => e.into(),
+            DispatchError::Unavailable(_) | DispatchError::NotCleared(_) => {
+                ApiError::Unavailable(e.to_string())
             }
+            DispatchError::Encode(e) => ApiError::internal(e),
+        }
+    }
+}
+
+impl From<FrameFailure> for ApiError {
+    fn from(e: FrameFailure) -> Self {
+        match e {
+            FrameFailure::Refused(r) => ApiError::from(r),
+            FrameFailure::Invalid(e) => ApiError::BadRequest(e.to_string()),
+            FrameFailure::Unavailable(why) => ApiError::Unavailable(why),
+            FrameFailure::ShuttingDown => ApiError::shutting_down(),
         }
     }
 }

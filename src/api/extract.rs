@@ -6,7 +6,8 @@
 
 use super::AppState;
 use super::error::ApiError;
-use crate::server::fleet::VehicleHandle;
+use crate::server::registry::VehicleHandle;
+use crate::wire::VehicleId;
 use axum::extract::{FromRequestParts, Path, Query};
 use axum::http::request::Parts;
 use axum::http::{HeaderMap, header};
@@ -45,6 +46,15 @@ fn is_websocket_upgrade(headers: &HeaderMap) -> bool {
 pub struct AccessToken {
     /// The token, for a browser's WebSocket upgrade from the server's own origin.
     access_token: Option<String>,
+}
+
+/// `{id}` of a vehicle's paths, refused with 400 unless it is a [`VehicleId`].
+#[derive(Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Path)]
+pub struct VehiclePath {
+    /// The vehicle's id: 1 to 64 of `A-Z a-z 0-9 _ . -`.
+    #[param(value_type = String, pattern = "^[A-Za-z0-9_.-]{1,64}$")]
+    pub id: VehicleId,
 }
 
 /// The token a request carries: the bearer header, or (browser WebSockets) `access_token`

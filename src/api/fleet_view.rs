@@ -9,9 +9,9 @@
 
 use super::AppState;
 use super::socket::{self, Received};
-use super::vehicles::valid_id;
 use crate::server::board::{self, Board, BoardEntry, Change, FleetSummary};
-use crate::server::fleet::{VehicleState, VehicleStatus};
+use crate::server::vehicle::{VehicleState, VehicleStatus};
+use crate::wire::VehicleId;
 use axum::extract::ws::{Message, WebSocket};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -210,7 +210,9 @@ impl View {
             return Err(Refusal::TooMany(ids.len()));
         }
         for id in ids.iter().chain(&focus) {
-            valid_id(id).map_err(|_| Refusal::Id(id.clone()))?;
+            if !VehicleId::is_valid(id) {
+                return Err(Refusal::Id(id.clone()));
+            }
         }
         let every = interval("interval_ms", interval_ms, MIN_INTERVAL, DEFAULT_INTERVAL)?;
         let fleet_every = interval(

@@ -17,7 +17,7 @@ use super::{AppState, extract::AccessToken};
 use crate::alarm::Entry;
 use crate::detector::FrictionSource;
 use crate::server::feed::{Feed, Item};
-use crate::server::fleet::VehicleStatus;
+use crate::server::vehicle::VehicleStatus;
 use crate::wire::AlarmMessage;
 use axum::extract::State;
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;

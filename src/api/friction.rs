@@ -4,7 +4,7 @@
 use super::AppState;
 use super::error::ApiError;
 use super::extract::Operator;
-use super::vehicles::VehicleId;
+use super::extract::VehiclePath;
 use crate::server::clock::parse_rfc3339_utc;
 use crate::server::store::FrictionPoint;
 use axum::Json;
@@ -57,7 +57,7 @@ pub struct FrictionPage {
     path = "/vehicles/{id}/friction",
     operation_id = "friction_history",
     tag = "vehicles",
-    params(VehicleId, FrictionQuery),
+    params(VehiclePath, FrictionQuery),
     responses(
         (status = 200, description = "a page", body = FrictionPage),
         (status = 400, description = "an invalid id, since, limit or cursor"),
@@ -69,10 +69,10 @@ pub struct FrictionPage {
 pub async fn history(
     State(state): State<AppState>,
     _: Operator,
-    path: Result<Path<VehicleId>, PathRejection>,
+    path: Result<Path<VehiclePath>, PathRejection>,
     q: Result<Query<FrictionQuery>, QueryRejection>,
 ) -> Result<Json<FrictionPage>, ApiError> {
-    let Path(VehicleId { id }) = path?;
+    let Path(VehiclePath { id }) = path?;
     let Query(q) = q?;
     let since_ms = match &q.since {
         Some(s) => parse_rfc3339_utc(s).map(unix_millis).ok_or_else(|| {

@@ -10,15 +10,15 @@
 
 use super::AppState;
 use super::error::{ApiError, SHUTTING_DOWN};
-use super::extract::{AccessToken, Device};
+use super::extract::{AccessToken, Device, VehiclePath};
 use super::socket::{self, Received};
-use super::vehicles::VehicleId;
 use crate::dynamics::Sample;
-use crate::server::cluster::{Cluster, PublishError};
 use crate::server::deadline::{self, IdleWait};
-use crate::server::fleet::{Refused, VehicleHandle};
+use crate::server::dispatch::{Frame, FrameFailure};
 use crate::server::poll_on_wake::PollOnWake;
-use crate::wire::{self, Ack, Parsed, VehicleMessage};
+use crate::server::registry::VehicleHandle;
+use crate::server::vehicle::Refused;
+use crate::wire::{Ack, VehicleMessage};
 use axum::Json;
 use axum::body::Bytes;
 use axum::extract::Query;
@@ -30,79 +30,7 @@ use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::response::Response;
 use serde::Deserialize;
 use std::sync::Arc;
-use std::sync::atomic::Ordering::Relaxed;
 use tokio::sync::OwnedSemaphorePermit;
-
-/// A frame of the vehicle stream, as it arrived.
-#[derive(Debug, Clone, Copy)]
-pub enum Frame<'a> {
-    /// JSON: a sample or an array of them.
-    Text(&'a [u8]),
-    /// 72-byte records.
-    Binary(&'a [u8]),
-}
-
-/// Why a frame got no ack.
-#[derive(Debug, thiserror::Error)]
-pub enum FrameFailure {
-    /// It is not a frame of samples (1007).
-    #[error(transparent)]
-    Invalid(#[from] wire::FrameError),
-    /// The vehicle takes no samples (1008).
-    #[error(transparent)]
-    Refused(#[from] Refused),
-    /// The cluster's stream did not take it (1011: reconnect, and resume at `hello.last_t`).
-    #[error("{0}")]
-    Unavailable(String),
-    /// The server is going (1001: reconnect, to another node in a cluster).
-    #[error("{SHUTTING_DOWN}")]
-    ShuttingDown,
-}
-
-impl FrameFailure {
-    /// At shutdown the fleet lets go of every vehicle, so a frame in flight finds its vehicle
-    /// gone as a deleted one is. The vehicle must hear that the server is going, or it stops
-    /// streaming a vehicle that still exists.
-    fn during(self, state: &AppState) -> Self {
-        match self {
-            FrameFailure::Refused(Refused::Gone(_)) if state.cancel.is_cancelled() => {
-                FrameFailure::ShuttingDown
-            }
-            f => f,
-        }
-    }
-}
-
-impl From<FrameFailure> for ApiError {
-    fn from(e: FrameFailure) -> Self {
-        match e {
-            FrameFailure::Refused(r) => ApiError::from(r),
-            FrameFailure::Invalid(e) => ApiError::BadRequest(e.to_string()),
-            FrameFailure::Unavailable(why) => ApiError::Unavailable(why),
-            FrameFailure::ShuttingDown => ApiError::shutting_down(),
-        }
-    }
-}
-
-impl From<PublishError> for FrameFailure {
-    fn from(e: PublishError) -> Self {
-        match e {
-            PublishError::Refused(r) => FrameFailure::Refused(r),
-            PublishError::Nats(why) => FrameFailure::Unavailable(why),
-        }
-    }
-}
-
-/// One frame through the ingest path without its socket: decoded, and processed in order by
-/// the vehicle's actor (its detector). What the stream does for each frame before it acks
-/// ([`encode_ack`]), and what `benches/ingest.rs` measures.
-pub async fn frame(v: &VehicleHandle, frame: Frame<'_>) -> Result<Ack, FrameFailure> {
-    let parsed = match frame {
-        Frame::Text(t) => wire::parse_json(t)?,
-        Frame::Binary(b) => wire::parse_binary(b)?,
-    };
-    Ok(process(v, parsed).await?)
-}
 
 /// An ack as the stream sends it.
 pub fn encode_ack(ack: Ack) -> String {
@@ -126,64 +54,6 @@ pub struct StreamOptions {
 /// The most frames one ack answers.
 pub const MAX_ACK_EVERY: u32 = 100;
 
-/// Not an `async fn`, which would keep `p` twice in every vehicle stream's task.
-#[allow(clippy::manual_async_fn)]
-fn process(v: &VehicleHandle, mut p: Parsed) -> impl Future<Output = Result<Ack, Refused>> + '_ {
-    let samples = std::mem::take(&mut p.samples);
-    let unparsed = p.rejected.len();
-    async move {
-        let ack = v.process(samples, unparsed).await?;
-        Ok(p.finish(ack))
-    }
-}
-
-/// A frame through this server's ingest: the vehicle's actor here, or in a cluster the
-/// samples stream (the owner's actor takes it from there).
-///
-/// The cluster's futures (JetStream publishes and KV reads, kilobytes of state) are boxed:
-/// inline, every vehicle stream of every server would hold room for them, used or not (the
-/// stream's task was 7 KiB, most of it this).
-async fn answer(state: &AppState, v: &VehicleHandle, f: Frame<'_>) -> Result<Ack, FrameFailure> {
-    let Some(cluster) = &state.cluster else {
-        return frame(v, f).await;
-    };
-    let parsed = match f {
-        Frame::Text(t) => wire::parse_json(t)?,
-        Frame::Binary(b) => wire::parse_binary(b)?,
-    };
-    Box::pin(answer_parsed(state, cluster, v, parsed)).await
-}
-
-async fn answer_parsed(
-    state: &AppState,
-    cluster: &Cluster,
-    v: &VehicleHandle,
-    p: Parsed,
-) -> Result<Ack, FrameFailure> {
-    // The registration now, not the one the connection began with: a new configuration
-    // (a new generation) takes this stream's next frame; a deletion ends the stream.
-    let current = state
-        .fleet
-        .get(&v.id)
-        .filter(|h| h.token_hash == v.token_hash)
-        .ok_or_else(|| Refused::Gone(v.id.clone()))?;
-    let ack = cluster.publish(&current, &p.samples).await?;
-    let metrics = &state.metrics;
-    let refused = (ack.rejected_count + p.rejected.len()) as u64;
-    metrics.samples_rejected.fetch_add(refused, Relaxed);
-    Ok(p.finish(ack))
-}
-
-/// Where the vehicle resumes: its last sample processed here, or in a cluster the last in
-/// the stream, through whichever node it came.
-async fn resume_point(state: &AppState, v: &VehicleHandle) -> Result<Option<f64>, FrameFailure> {
-    match &state.cluster {
-        // Boxed, as in `answer`.
-        Some(c) => Ok(Box::pin(c.resume_point(v)).await?),
-        None => Ok(v.status().last_t),
-    }
-}
-
 /// Post a batch of samples: a JSON array, or NDJSON (one sample a line). Each sample is
 /// accepted or refused on its own; the answer says which, and the resume point.
 #[utoipa::path(
@@ -191,7 +61,7 @@ async fn resume_point(state: &AppState, v: &VehicleHandle) -> Result<Option<f64>
     path = "/vehicles/{id}/samples",
     operation_id = "post_samples",
     tag = "ingest",
-    params(VehicleId),
+    params(VehiclePath),
     security(("device" = [])),
     request_body(content = Vec<Sample>, description = "a JSON array of samples (or NDJSON with `Content-Type: application/x-ndjson`)"),
     responses(
@@ -210,12 +80,8 @@ pub async fn post_samples(
     Device(v): Device,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Json<Ack>, ApiError> {
-    let parsed = wire::parse_json(&body?).map_err(|e| ApiError::BadRequest(e.to_string()))?;
-    let ack = match &state.cluster {
-        Some(c) => answer_parsed(&state, c, &v, parsed).await,
-        None => process(&v, parsed).await.map_err(FrameFailure::from),
-    };
-    Ok(Json(ack.map_err(|e| e.during(&state))?))
+    let body = body?;
+    Ok(Json(state.dispatch.submit(&v, Frame::Text(&body)).await?))
 }
 
 /// The vehicle's sample stream (WebSocket). Text frames: a sample or an array of them; binary
@@ -230,7 +96,7 @@ pub async fn post_samples(
     path = "/vehicles/{id}/stream",
     operation_id = "stream_samples",
     tag = "ingest",
-    params(VehicleId, AccessToken, StreamOptions),
+    params(VehiclePath, AccessToken, StreamOptions),
     security(("device" = [])),
     responses(
         (status = 101, description = "switching protocols"),
@@ -291,7 +157,7 @@ fn ingest_loop(
         // The claim is a child of the server's shutdown, so one future waits for both, made
         // once for the connection rather than once a frame.
         let claim = v.claim_stream(&state.cancel);
-        let last_t = match resume_point(&state, &v).await {
+        let last_t = match state.dispatch.resume_point(&v).await {
             Ok(t) => t,
             Err(e) => {
                 socket::send_close(&mut socket, 1011, &e.to_string()).await;
@@ -354,15 +220,15 @@ fn ingest_loop(
                 }
             }
             let answered = match socket::received(&state, &mut socket, msg).await {
-                Received::Text(t) => answer(&state, &v, Frame::Text(t.as_bytes())).await,
-                Received::Binary(b) => answer(&state, &v, Frame::Binary(&b)).await,
+                Received::Text(t) => state.dispatch.submit(&v, Frame::Text(t.as_bytes())).await,
+                Received::Binary(b) => state.dispatch.submit(&v, Frame::Binary(&b)).await,
                 Received::Handled => continue,
                 Received::End => return,
             };
             let ack = match answered {
                 Ok(ack) => ack,
                 Err(failure) => {
-                    let (code, reason) = match failure.during(&state) {
+                    let (code, reason) = match failure {
                         FrameFailure::Invalid(e) => (1007, e.to_string()),
                         FrameFailure::Refused(Refused::Gone(_)) => (1008, "vehicle deleted".into()),
                         FrameFailure::Refused(e @ Refused::OutOfService { .. }) => {
@@ -427,9 +293,8 @@ async fn send_ack(state: &AppState, socket: &mut WebSocket, ack: Ack) -> bool {
 
 #[cfg(test)]
 mod tests {
-    use super::{Frame, FrameFailure, answer};
     use crate::api::testing::{register, server};
-    use crate::server::fleet::Refused;
+    use crate::server::dispatch::{Frame, FrameFailure};
 
     const FRAME: &[u8] = br#"{"t": 0, "y": [0, 0, 0, 0], "tau": [0, 0, 0, 0]}"#;
 
@@ -440,26 +305,40 @@ mod tests {
         let state = s.state();
         // The handle a stream holds from its start.
         let v = state.fleet.get("ugv1").unwrap();
-        assert!(answer(&state, &v, Frame::Text(FRAME)).await.is_ok());
-        let gone = FrameFailure::Refused(Refused::Gone("ugv1".into()));
-        assert!(matches!(
-            gone.during(&state),
-            FrameFailure::Refused(Refused::Gone(_))
-        ));
+        assert!(state.dispatch.submit(&v, Frame::Text(FRAME)).await.is_ok());
         let shutdown = tokio::spawn(s.shutdown());
         while v.is_local() {
             tokio::task::yield_now().await;
         }
-        let failure = answer(&state, &v, Frame::Text(FRAME)).await.unwrap_err();
+        let failure = state
+            .dispatch
+            .submit(&v, Frame::Text(FRAME))
+            .await
+            .unwrap_err();
         assert!(
-            matches!(failure, FrameFailure::Refused(Refused::Gone(_))),
-            "{failure}"
-        );
-        assert!(
-            matches!(failure.during(&state), FrameFailure::ShuttingDown),
-            "the stream closes with 1001, not as for a deleted vehicle"
+            matches!(failure, FrameFailure::ShuttingDown),
+            "the stream closes with 1001, not as for a deleted vehicle: {failure}"
         );
         drop((v, state));
         shutdown.await.unwrap();
     }
+
+    /// Every streaming vehicle's task holds a submit future: the local branch inline, the
+    /// cluster's boxed (inline, its JetStream futures were most of a 7 KiB task).
+    #[tokio::test]
+    async fn a_submit_holds_the_local_path_inline_and_the_cluster_boxed() {
+        let (s, _db) = server("ingest-size").await;
+        register(&s, "ugv1").await;
+        let state = s.state();
+        let v = state.fleet.get("ugv1").unwrap();
+        let submit = state.dispatch.submit(&v, Frame::Text(FRAME));
+        let size = size_of_val(&submit);
+        println!("a submit's future: {size} bytes");
+        assert!(size <= SUBMIT_BYTES, "{size} bytes");
+        assert!(submit.await.is_ok());
+        drop((v, state));
+        s.shutdown().await;
+    }
+
+    const SUBMIT_BYTES: usize = 1024;
 }

@@ -1,6 +1,7 @@
 //! /healthz, /metrics and /openapi.json.
 
 use super::AppState;
+use crate::server::dispatch::ClusterHealth;
 use crate::server::metrics::Gauges;
 use axum::Json;
 use axum::extract::State;
@@ -24,23 +25,6 @@ pub struct Health {
     /// This node of its cluster (`serve --cluster` only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cluster: Option<ClusterHealth>,
-}
-
-/// A cluster node's leases, as its last lease round left them (every third of the TTL).
-#[derive(Debug, Serialize, utoipa::ToSchema)]
-pub struct ClusterHealth {
-    /// The node's id.
-    pub node: String,
-    /// The cluster's name: its stream is `<name>_samples`, its buckets `<name>_leases`, ….
-    pub name: String,
-    /// It holds the lease of every partition it should among the live nodes. False for a
-    /// round or two after a node joins or leaves, while leases move; the node takes samples
-    /// either way.
-    pub leases_held: bool,
-    /// Partitions whose lease it holds.
-    pub partitions_owned: u64,
-    /// Partitions it should hold.
-    pub partitions_preferred: u64,
 }
 
 /// See [`Health`].
@@ -103,16 +87,7 @@ pub async fn healthz(State(state): State<AppState>) -> impl IntoResponse {
     } else {
         (StatusCode::SERVICE_UNAVAILABLE, HealthStatus::Degraded)
     };
-    let cluster = state.cluster.as_ref().map(|c| {
-        let (leases_held, partitions_owned, partitions_preferred) = c.health();
-        ClusterHealth {
-            node: c.config.node_id.clone(),
-            name: c.names().cluster.clone(),
-            leases_held,
-            partitions_owned,
-            partitions_preferred,
-        }
-    });
+    let cluster = state.dispatch.health();
     let body = Health {
         status,
         vehicles: state.fleet.len(),
@@ -133,16 +108,13 @@ pub async fn healthz(State(state): State<AppState>) -> impl IntoResponse {
     responses((status = 200, description = "Prometheus text", body = String, content_type = "text/plain"))
 )]
 pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
-    let mut text = state.metrics.render(Gauges {
+    let text = state.dispatch.render_metrics(Gauges {
         vehicles: state.fleet.len(),
         ingest_connections: state.in_use(&state.ingest_permits),
         subscriber_connections: state.in_use(&state.subscriber_permits),
         pool: state.store.pool_status(),
         max_connections: state.connection_limit,
     });
-    if let Some(c) = &state.cluster {
-        c.render_metrics(&mut text);
-    }
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text)
 }
 

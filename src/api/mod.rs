@@ -19,13 +19,14 @@ mod testing;
 mod vehicle_query;
 mod vehicles;
 
-pub use ingest::{Frame, FrameFailure, encode_ack, frame};
+pub use crate::server::dispatch::{Frame, FrameFailure, frame};
+pub use ingest::encode_ack;
 
 use crate::server::alarm_log::{Hub, Inbox};
 use crate::server::board::BoardHub;
-use crate::server::cluster::Cluster;
-use crate::server::fleet::Fleet;
+use crate::server::dispatch::Dispatch;
 use crate::server::metrics::Metrics;
+use crate::server::registry::Fleet;
 use crate::server::store::Store;
 use axum::Router;
 use axum::extract::DefaultBodyLimit;
@@ -76,6 +77,8 @@ impl Default for ApiConfig {
 pub struct Inner {
     /// The registry of vehicles and their actors.
     pub fleet: Arc<Fleet>,
+    /// Where samples, registrations and deletions go: this node or its cluster.
+    pub dispatch: Arc<Dispatch>,
     /// The fleet read every tick for the operator's view.
     pub boards: Arc<BoardHub>,
     /// Vehicles and the alarm history.
@@ -98,10 +101,6 @@ pub struct Inner {
     pub tasks: TaskTracker,
     /// Cancelled at shutdown: WebSocket loops close with a reason.
     pub cancel: CancellationToken,
-    /// Serialises registrations, so that two PUTs of one id cannot both create it.
-    pub registry: tokio::sync::Mutex<()>,
-    /// This node's cluster, when it is one of several (`serve --cluster`).
-    pub cluster: Option<Arc<Cluster>>,
 }
 
 impl Inner {

@@ -11,7 +11,7 @@ use crate::detector::friction::FrictionConfig;
 use crate::detector::{DetectorConfig, Holds, ObserverPoles, SampleLimits, ThresholdModel};
 use crate::dynamics::NoiseModel;
 use crate::parameters::{Range, Ranged};
-use crate::server::fleet::VehicleState;
+use crate::server::vehicle::VehicleState;
 use crate::wire::{BodyParams, MAX_REFERENCE_POINTS};
 use serde_json::{Value, json};
 use std::sync::OnceLock;

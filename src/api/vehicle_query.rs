@@ -4,7 +4,8 @@
 //! key changed meanwhile may move across the cut, as on any live list).
 
 use super::error::ApiError;
-use crate::server::fleet::{VehicleHandle, VehicleState};
+use crate::server::registry::VehicleHandle;
+use crate::server::vehicle::VehicleState;
 use std::sync::Arc;
 use std::time::UNIX_EPOCH;
 
@@ -67,7 +68,7 @@ impl Cursor {
     fn parse(s: &str) -> Option<Self> {
         let (key, id) = s.split_once('~')?;
         let digits = !key.is_empty() && key.len() <= 19 && key.bytes().all(|b| b.is_ascii_digit());
-        if !digits || super::vehicles::valid_id(id).is_err() {
+        if !digits || !crate::wire::VehicleId::is_valid(id) {
             return None;
         }
         Some(Self {

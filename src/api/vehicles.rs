@@ -3,11 +3,11 @@
 
 use super::AppState;
 use super::error::ApiError;
-use super::extract::{Operator, hash_token, new_token};
+use super::extract::{Operator, VehiclePath, hash_token, new_token};
 use super::vehicle_query::{ListParams, ListQuery};
-use crate::server::fleet::{ActorSeed, DeleteError, Registration, VehicleStatus};
+use crate::server::dispatch::DeviceToken;
 use crate::server::recorder::TracePoint;
-use crate::server::store::VehicleRow;
+use crate::server::vehicle::VehicleStatus;
 use crate::wire::VehicleConfig;
 use axum::Json;
 use axum::body::Bytes;
@@ -16,31 +16,6 @@ use axum::extract::{Path, Query, RawQuery, State};
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde::Serialize;
-
-/// `{id}` of a vehicle's paths: 1 to 64 of `A-Z a-z 0-9 _ . -` ([`valid_id`]).
-#[derive(serde::Deserialize, utoipa::IntoParams)]
-#[into_params(parameter_in = Path)]
-pub struct VehicleId {
-    /// The vehicle's id.
-    #[param(pattern = "^[A-Za-z0-9_.-]{1,64}$")]
-    pub id: String,
-}
-
-/// Vehicle ids: 1 to 64 of `A-Z a-z 0-9 _ . -`.
-pub fn valid_id(id: &str) -> Result<(), ApiError> {
-    let ok = !id.is_empty()
-        && id.len() <= 64
-        && id
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b"_.-".contains(&b));
-    if ok {
-        Ok(())
-    } else {
-        Err(ApiError::BadRequest(format!(
-            "vehicle ids are 1 to 64 characters of A-Z, a-z, 0-9, '_', '.', '-'; got {id:?}"
-        )))
-    }
-}
 
 /// `GET /vehicles`.
 #[derive(Debug, Serialize, utoipa::ToSchema)]
@@ -70,7 +45,7 @@ pub struct Registered {
     path = "/vehicles/{id}",
     operation_id = "register_vehicle",
     tag = "vehicles",
-    params(VehicleId),
+    params(VehiclePath),
     request_body(content = Option<VehicleConfig>, description = "every field optional; the ranges are the physical ones, and every configuration within them builds a detector that can alarm"),
     responses(
         (status = 200, description = "reconfigured", body = VehicleStatus),
@@ -84,11 +59,10 @@ pub struct Registered {
 pub async fn put(
     State(state): State<AppState>,
     _: Operator,
-    path: Result<Path<VehicleId>, PathRejection>,
+    path: Result<Path<VehiclePath>, PathRejection>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
-    let Path(VehicleId { id }) = path?;
-    valid_id(&id)?;
+    let Path(VehiclePath { id }) = path?;
     let body = body?;
     let first = body.iter().find(|b| !b.is_ascii_whitespace());
     // No body, or JSON null: the defaults.
@@ -114,74 +88,20 @@ pub async fn put(
         config
     };
     let detector = config.detector()?;
-    let text = serde_json::to_string(&config).map_err(ApiError::internal)?;
-    let now = crate::server::clock::now_rfc3339();
-    let _guard = state.registry.lock().await;
-    if let Some(cluster) = &state.cluster {
-        // Every node hears of it from the registry bucket; the owner starts the detector.
-        let held = state.fleet.get(&id);
-        let (token, token_hash, created_at) = match &held {
-            Some(v) => (None, v.token_hash.clone(), v.status().created_at),
-            None => {
-                let token = new_token()?;
-                let hash = hash_token(&token);
-                (Some(token), hash, now.clone())
-            }
-        };
-        let row = VehicleRow {
-            id: id.clone(),
-            config: text,
-            token_hash,
-            created_at,
-        };
-        match held {
-            Some(_) => {
-                state.store.update_vehicle(&id, &row.config, &now).await?;
-            }
-            None => state.store.insert_vehicle(&row).await?,
-        }
-        let v = cluster.register(&state.fleet, &row).await?;
-        return Ok(match token {
-            Some(token) => {
-                let body = Registered {
-                    status: v.status(),
-                    token,
-                };
-                (StatusCode::CREATED, Json(body)).into_response()
-            }
-            None => (StatusCode::OK, Json(v.status())).into_response(),
-        });
-    }
-    match state.fleet.get(&id) {
-        Some(v) => {
-            state.store.update_vehicle(&id, &text, &now).await?;
-            v.reconfigure(config, detector).await?;
-            Ok((StatusCode::OK, Json(v.status())).into_response())
-        }
-        None => {
-            let token = new_token()?;
-            let row = VehicleRow {
-                id: id.clone(),
-                config: text,
-                token_hash: hash_token(&token),
-                created_at: now,
-            };
-            state.store.insert_vehicle(&row).await?;
-            let reg = Registration {
-                id: id.clone(),
-                config,
-                token_hash: row.token_hash,
-                created_at: row.created_at,
-                generation: 0,
-            };
-            let v = state.fleet.spawn(reg, Ok(detector), ActorSeed::default());
-            let body = Registered {
-                status: v.status(),
-                token,
-            };
-            Ok((StatusCode::CREATED, Json(body)).into_response())
-        }
-    }
+    let token = new_token()?;
+    let fresh = DeviceToken {
+        hash: hash_token(&token),
+        token,
+    };
+    let enrolled = state
+        .dispatch
+        .register(&id, config, detector, fresh)
+        .await?;
+    let status = enrolled.vehicle.status();
+    Ok(match enrolled.token {
+        Some(token) => (StatusCode::CREATED, Json(Registered { status, token })).into_response(),
+        None => (StatusCode::OK, Json(status)).into_response(),
+    })
 }
 
 /// The vehicles with their live status: filtered by state and id prefix, most urgent first
@@ -220,7 +140,7 @@ pub async fn list(
     path = "/vehicles/{id}",
     operation_id = "get_vehicle",
     tag = "vehicles",
-    params(VehicleId),
+    params(VehiclePath),
     responses(
         (status = 200, description = "the live status", body = VehicleStatus),
         (status = 400, description = "an invalid id"),
@@ -232,9 +152,9 @@ pub async fn list(
 pub async fn get(
     State(state): State<AppState>,
     _: Operator,
-    path: Result<Path<VehicleId>, PathRejection>,
+    path: Result<Path<VehiclePath>, PathRejection>,
 ) -> Result<Json<VehicleStatus>, ApiError> {
-    let Path(VehicleId { id }) = path?;
+    let Path(VehiclePath { id }) = path?;
     let v = state
         .fleet
         .get(&id)
@@ -265,7 +185,7 @@ pub struct RecentPoints {
     path = "/vehicles/{id}/residuals",
     operation_id = "recent_residuals",
     tag = "vehicles",
-    params(VehicleId, SinceQuery),
+    params(VehiclePath, SinceQuery),
     responses(
         (status = 200, description = "the recent points", body = RecentPoints),
         (status = 400, description = "an invalid id or since"),
@@ -277,10 +197,10 @@ pub struct RecentPoints {
 pub async fn recent(
     State(state): State<AppState>,
     _: Operator,
-    path: Result<Path<VehicleId>, PathRejection>,
+    path: Result<Path<VehiclePath>, PathRejection>,
     q: Result<Query<SinceQuery>, QueryRejection>,
 ) -> Result<Json<RecentPoints>, ApiError> {
-    let Path(VehicleId { id }) = path?;
+    let Path(VehiclePath { id }) = path?;
     let Query(q) = q?;
     let since = q.since.unwrap_or(f64::NEG_INFINITY);
     if since.is_nan() {
@@ -290,10 +210,7 @@ pub async fn recent(
         .fleet
         .get(&id)
         .ok_or_else(|| ApiError::NotFound(format!("no vehicle {id:?}")))?;
-    let points = match &state.cluster {
-        Some(c) => c.recent(&v, since).await?,
-        None => v.recent(since).await?,
-    };
+    let points = state.dispatch.recent(&v, since).await?;
     Ok(Json(RecentPoints { points }))
 }
 
@@ -303,7 +220,7 @@ pub async fn recent(
     path = "/vehicles/{id}",
     operation_id = "delete_vehicle",
     tag = "vehicles",
-    params(VehicleId),
+    params(VehiclePath),
     responses(
         (status = 204, description = "deleted"),
         (status = 400, description = "an invalid id"),
@@ -316,28 +233,9 @@ pub async fn recent(
 pub async fn delete(
     State(state): State<AppState>,
     _: Operator,
-    path: Result<Path<VehicleId>, PathRejection>,
+    path: Result<Path<VehiclePath>, PathRejection>,
 ) -> Result<StatusCode, ApiError> {
-    let Path(VehicleId { id }) = path?;
-    let _guard = state.registry.lock().await;
-    if state.fleet.get(&id).is_none() {
-        return Err(ApiError::NotFound(format!("no vehicle {id:?}")));
-    }
-    state.store.delete_vehicle(&id).await?;
-    if let Some(cluster) = &state.cluster {
-        // The owner clears its active alarms, here at once or when the registry tells it.
-        cluster.unregister(&state.fleet, &id).await?;
-        return Ok(StatusCode::NO_CONTENT);
-    }
-    let Some(v) = state.fleet.remove(&id) else {
-        return Err(ApiError::NotFound(format!("no vehicle {id:?}")));
-    };
-    // The actor finishes what was queued before, then clears the vehicle's active alarms
-    // (cleared_t stays null: there is no vehicle time for it) and ends.
-    match v.delete().await {
-        Ok(()) | Err(DeleteError::Gone) => Ok(StatusCode::NO_CONTENT),
-        Err(DeleteError::Commit(e)) => Err(ApiError::Unavailable(format!(
-            "the vehicle was deleted, but clearing its alarms failed: {e}"
-        ))),
-    }
+    let Path(VehiclePath { id }) = path?;
+    state.dispatch.unregister(&id).await?;
+    Ok(StatusCode::NO_CONTENT)
 }

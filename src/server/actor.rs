@@ -13,10 +13,10 @@
 //! whose outbox has grown past [`OUTBOX_LIMIT`] stops taking samples until it drains.
 
 use super::alarm_log::{CommitError, Request};
-use super::fleet::{ActorContext, VehicleStatus};
 use super::recorder::{Recorder, TracePoint};
 use super::saver;
 use super::store::{Assessment, AtText, Change, FrictionPoint, SavedDetector, StreamPosition};
+use super::vehicle::{ActorContext, VehicleStatus};
 use crate::alarm::AlarmKind;
 use crate::detector::{AlarmEvent, Detector, Restart, Step, Transition};
 use crate::dynamics::Sample;
@@ -28,8 +28,8 @@ use tokio::sync::{mpsc, oneshot};
 use tokio::time::Instant;
 
 use super::deadline;
-use super::fleet::{ConfigProblem, Refused, VehicleState};
 use super::poll_on_wake::PollOnWake;
+use super::vehicle::{ConfigProblem, Refused, VehicleState};
 
 /// Alarm changes a vehicle may have waiting for the alarm log before it stops taking samples.
 pub const OUTBOX_LIMIT: usize = 1024;

@@ -1,13 +1,14 @@
 //! The alarm log: one task that commits every alarm change to the store and only then
 //! publishes it, with its seq, on the hub the subscribers read. The store numbers events in
-//! commit order; being this server's only writer makes the hub's order the same.
+//! commit order; being this server's only writer makes the hub's order the same. It awaits
+//! the database and nothing else: publishing is a broadcast send, which never waits, and a
+//! cluster relays the committed events from its own subscription.
 //!
 //! A transaction that fails (the database is locked or unreachable) is retried with back-off
 //! until it commits: nothing a vehicle raised is dropped for a stall. A change that fails on
 //! its own is rolled back alone (a savepoint each), logged, counted and answered, and the rest
 //! of its batch commits.
 
-use super::cluster::Cluster;
 use super::metrics::Metrics;
 use super::store::{Change, Store, StoreError};
 use crate::alarm::Entry;
@@ -20,6 +21,15 @@ use tokio_util::sync::CancellationToken;
 
 /// The live feed of committed events.
 pub type Hub = broadcast::Sender<Arc<Entry>>;
+
+/// Where committed events go, without waiting for any reader.
+#[derive(Debug, Clone)]
+pub struct Outlets {
+    /// This node's subscribers (alarm streams, notifications, the dashboard).
+    pub hub: Hub,
+    /// The events this node committed, for a cluster to relay to the other nodes.
+    pub committed: Hub,
+}
 
 /// The alarm log's inbox: shared by every actor and the operator endpoints.
 pub type Inbox = mpsc::Sender<Request>;
@@ -80,10 +90,9 @@ impl Request {
 pub async fn run(
     store: Store,
     mut rx: mpsc::Receiver<Request>,
-    hub: Hub,
+    out: Outlets,
     metrics: Arc<Metrics>,
     cancel: CancellationToken,
-    cluster: Option<Arc<Cluster>>,
 ) {
     let mut batch = Vec::with_capacity(BATCH);
     while rx.recv_many(&mut batch, BATCH).await > 0 {
@@ -105,10 +114,9 @@ pub async fn run(
                                     EventKind::Updated | EventKind::Acked => 0,
                                 };
                                 // No subscriber is not an error.
-                                let _ = hub.send(Arc::new(e.clone()));
-                            }
-                            if let Some(c) = &cluster {
-                                c.publish_alarms(&entries).await;
+                                let e = Arc::new(e.clone());
+                                let _ = out.committed.send(e.clone());
+                                let _ = out.hub.send(e);
                             }
                             Ok(entries)
                         }
@@ -188,16 +196,20 @@ mod tests {
     }
 
     fn start(store: &Store) -> Log {
-        let (tx, rx) = mpsc::channel(16);
         let (hub, sub) = broadcast::channel(64);
+        let (committed, _) = broadcast::channel(64);
+        start_with(store, Outlets { hub, committed }, sub)
+    }
+
+    fn start_with(store: &Store, out: Outlets, sub: broadcast::Receiver<Arc<Entry>>) -> Log {
+        let (tx, rx) = mpsc::channel(16);
         let metrics = Arc::new(Metrics::default());
         let task = tokio::spawn(run(
             store.clone(),
             rx,
-            hub,
+            out,
             metrics.clone(),
             CancellationToken::new(),
-            None,
         ));
         Log {
             tx,
@@ -210,7 +222,42 @@ mod tests {
     on_both_backends!(
         publishes_what_it_committed_in_seq_order_and_answers_failures,
         a_locked_database_delays_changes_and_loses_none,
+        a_relay_that_never_completes_does_not_delay_a_commit,
     );
+
+    /// The cluster's relay (here: a reader that takes one event and then awaits forever, and
+    /// one that never reads) cannot hold the writer back: three times the channels' capacity
+    /// of changes, each answered once committed.
+    async fn a_relay_that_never_completes_does_not_delay_a_commit(db: Database) {
+        let store = Store::open(&db, 4).await.unwrap();
+        let (hub, sub) = broadcast::channel(8);
+        let (committed, mut stuck) = broadcast::channel(8);
+        let _never_read = committed.subscribe();
+        let relay = tokio::spawn(async move {
+            let _first = stuck.recv().await;
+            std::future::pending::<()>().await;
+        });
+        let log = start_with(&store, Outlets { hub, committed }, sub);
+        let mut answers = Vec::new();
+        for k in 0..24 {
+            let (req, done) = Request::with_reply(raise(&format!("v{k}"), AlarmKind::Stale));
+            log.tx.send(req).await.unwrap();
+            answers.push(done);
+        }
+        for (k, done) in answers.into_iter().enumerate() {
+            let entries = tokio::time::timeout(Duration::from_secs(20), done)
+                .await
+                .expect("a commit waited on the relay")
+                .unwrap()
+                .unwrap();
+            assert_eq!(entries[0].alarm.vehicle, format!("v{k}"));
+        }
+        assert_eq!(store.events_since(0, 100).await.unwrap().len(), 24);
+        assert!(!relay.is_finished(), "the relay is still stuck");
+        relay.abort();
+        drop(log.tx);
+        log.task.await.unwrap();
+    }
 
     async fn publishes_what_it_committed_in_seq_order_and_answers_failures(db: Database) {
         let store = Store::open(&db, 4).await.unwrap();

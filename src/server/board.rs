@@ -9,8 +9,9 @@
 //! actor alive.
 
 use super::alarm_log::Hub;
-use super::fleet::{Fleet, VehicleState};
+use super::registry::Fleet;
 use super::store::{ActiveAlarms, AlarmOverview, Store};
+use super::vehicle::VehicleState;
 use crate::alarm::Alarm;
 use serde::Serialize;
 use std::collections::VecDeque;

@@ -12,20 +12,23 @@ pub mod clock;
 pub mod cluster;
 pub mod connections;
 pub mod deadline;
+pub mod dispatch;
 pub mod feed;
-pub mod fleet;
+pub mod histogram;
 pub mod metrics;
 pub mod notify;
 pub mod poll_on_wake;
 pub mod recorder;
+pub mod registry;
 pub mod saver;
 pub mod store;
+pub mod vehicle;
 
 use crate::api::{self, ApiConfig, AppState, Inner};
-use crate::detector::Detector;
 use connections::ConnectionLimits;
-use fleet::{ActorContext, ActorSeed, Fleet, Registration};
+use dispatch::{Dispatch, Route, StartError, Startup};
 use metrics::Metrics;
+use registry::Fleet;
 use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;
@@ -34,6 +37,7 @@ use tokio::net::TcpListener;
 use tokio::sync::{Semaphore, broadcast, mpsc};
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
+use vehicle::ActorContext;
 
 /// How the server runs.
 #[derive(Debug, Clone)]
@@ -143,7 +147,7 @@ impl Server {
             Store::open_migrated(&config.db, config.db_pool).await
         }
         .map_err(db_error)?;
-        let cluster = match &config.cluster {
+        let route = match &config.cluster {
             Some(c) => {
                 if !matches!(config.db, Database::Postgres(_)) {
                     return Err(ServerError::ClusterNeedsPostgres(config.db.clone()));
@@ -156,23 +160,28 @@ impl Server {
                     let candidate = format!("ugv-fdi-{}", hex::encode(id));
                     c.name = Some(store.cluster_name(&candidate).await.map_err(db_error)?);
                 }
-                Some(Arc::new(cluster::Cluster::connect(c).await?))
+                Route::Cluster(Arc::new(cluster::Cluster::connect(c).await?))
             }
-            None => None,
+            None => Route::Local,
         };
+        let local = matches!(route, Route::Local);
         let metrics = Arc::new(Metrics::default());
         let cancel = CancellationToken::new();
         let tasks = TaskTracker::new();
         let (alarm_tx, alarm_rx) = mpsc::channel(config.alarm_queue);
         let (hub, _) = broadcast::channel(config.hub_capacity);
+        // What this node commits, for the cluster to relay: the log awaits no relay.
+        let (committed, relayed) = broadcast::channel(config.hub_capacity);
         notify::spawn(&config.notify, &hub, &store, &metrics, &tasks, &cancel).await?;
         tasks.spawn(alarm_log::run(
             store.clone(),
             alarm_rx,
-            hub.clone(),
+            alarm_log::Outlets {
+                hub: hub.clone(),
+                committed,
+            },
             metrics.clone(),
             cancel.clone(),
-            cluster.clone(),
         ));
 
         // A single node saves each detector, so that a restart goes on watching; every node
@@ -180,13 +189,12 @@ impl Server {
         let (saver, run) = saver::Saver::new(
             store.clone(),
             saver::Schedule {
-                snapshot_every: cluster.is_none().then_some(config.snapshot_every),
+                snapshot_every: local.then_some(config.snapshot_every),
                 friction_every: config.friction_every,
                 friction_retention: config.friction_retention,
             },
         );
         tasks.spawn(run);
-        let saver = Some(saver);
         let fleet = Arc::new(Fleet::new(ActorContext {
             alarms: alarm_tx.clone(),
             metrics: metrics.clone(),
@@ -195,23 +203,24 @@ impl Server {
             stale_after: config.stale_after,
             queue: config.vehicle_queue,
             node: config.cluster.as_ref().map(|c| c.node_id.clone()),
-            saver,
+            saver: Some(saver),
         }));
-        match &cluster {
-            // The registry bucket brings every vehicle, each an actor where its partition is
-            // processed.
-            Some(c) => {
-                c.start(cluster::NodeContext {
-                    fleet: fleet.clone(),
-                    store: store.clone(),
-                    hub: hub.clone(),
-                    tasks: tasks.clone(),
-                    cancel: cancel.clone(),
-                })
-                .await?
-            }
-            None => restore_vehicles(&store, &fleet).await.map_err(db_error)?,
-        }
+        let dispatch = Arc::new(Dispatch::new(
+            fleet.clone(),
+            store.clone(),
+            metrics.clone(),
+            cancel.clone(),
+            route,
+        ));
+        let startup = Startup {
+            hub: hub.clone(),
+            committed: relayed,
+            tasks: tasks.clone(),
+        };
+        dispatch.start(startup).await.map_err(|e| match e {
+            StartError::Store(source) => db_error(source),
+            StartError::Cluster(e) => ServerError::Cluster(e),
+        })?;
 
         // Each kind of WebSocket fits under the global limit, or its own cap would never bite.
         let connection_limit = config.connections.resolved_max();
@@ -228,6 +237,7 @@ impl Server {
         ));
         let state = Arc::new(Inner {
             fleet,
+            dispatch,
             boards,
             store: store.clone(),
             alarms: alarm_tx,
@@ -239,8 +249,6 @@ impl Server {
             connection_limit,
             tasks: tasks.clone(),
             cancel: cancel.clone(),
-            registry: tokio::sync::Mutex::new(()),
-            cluster,
         });
         Ok(Self {
             state,
@@ -264,15 +272,13 @@ impl Server {
     ) -> Result<(), ServerError> {
         let app = api::app(self.state.clone());
         let stop = self.cancel.clone();
-        let cluster = self.state.cluster.clone();
+        let dispatch = self.state.dispatch.clone();
         self.tasks.spawn(async move {
             tokio::select! {
                 _ = shutdown => {
                     tracing::info!("shutting down");
                     // Partitions are handed over while the actors still run.
-                    if let Some(c) = cluster {
-                        c.leave().await;
-                    }
+                    dispatch.leave().await;
                     stop.cancel();
                 }
                 _ = stop.cancelled() => {}
@@ -295,9 +301,7 @@ impl Server {
     /// Closes every socket with a reason, lets each actor finish its queue and hand over its
     /// last changes, and returns once the alarm log has committed everything.
     pub async fn shutdown(self) {
-        if let Some(c) = &self.state.cluster {
-            c.leave().await;
-        }
+        self.state.dispatch.leave().await;
         self.cancel.cancel();
         self.state.fleet.clear();
         drop(self.state);
@@ -305,50 +309,6 @@ impl Server {
         self.tasks.wait().await;
         self.store.close().await;
     }
-}
-
-/// Starts an actor for every registered vehicle, each with the detector it was saved with
-/// when that was under its current registration and restores; else afresh (initializing
-/// again). A configuration that no longer builds a detector keeps the vehicle out of
-/// service, visibly.
-async fn restore_vehicles(store: &Store, fleet: &Fleet) -> Result<(), StoreError> {
-    let mut saved: std::collections::HashMap<String, store::SavedDetector> = store
-        .saved_detectors()
-        .await?
-        .into_iter()
-        .map(|s| (s.vehicle.clone(), s))
-        .collect();
-    let mut restored = 0;
-    for row in store.vehicles().await? {
-        let (reg, built) = Registration::of_row(row, 0);
-        let snapshot = saved
-            .remove(&reg.id)
-            .filter(|s| built.is_ok() && s.digest == saver::digest(&reg.config));
-        let (detector, seed) = match snapshot.map(|s| (Detector::restore(&s.state), s)) {
-            Some((Ok(d), s)) => {
-                restored += 1;
-                let seed = ActorSeed {
-                    applied: 0,
-                    samples_processed: s.samples_processed as u64,
-                    samples_rejected: s.samples_rejected as u64,
-                };
-                (Ok(d), seed)
-            }
-            Some((Err(e), _)) => {
-                tracing::warn!(
-                    "vehicle {}: its saved detector does not restore ({e}): it starts afresh",
-                    reg.id
-                );
-                (built, ActorSeed::default())
-            }
-            None => (built, ActorSeed::default()),
-        };
-        fleet.spawn(reg, detector, seed);
-    }
-    if restored > 0 {
-        tracing::info!("{restored} vehicle(s) restored from their saved detectors");
-    }
-    Ok(())
 }
 
 /// Serves until `shutdown` resolves, then shuts down gracefully.

@@ -8,7 +8,10 @@
 #![warn(missing_docs)]
 
 #[cfg(feature = "fast-parse")]
-pub(crate) mod usual;
+pub(crate) mod fast_json;
+mod vehicle_id;
+
+pub use vehicle_id::{InvalidVehicleId, VEHICLE_ID_PATTERN, VehicleId};
 
 use crate::alarm::Entry;
 use crate::detector::{Detector, DetectorConfig, FrictionMode, POSITION_BOUND};
@@ -381,10 +384,10 @@ pub fn parse_json(body: &[u8]) -> Result<Parsed, FrameError> {
         // Fast paths: a batch as clients spell it, then any well-formed batch, parse straight
         // into samples.
         #[cfg(feature = "fast-parse")]
-        let usual = usual::batch(body);
+        let fast = fast_json::batch(body);
         #[cfg(not(feature = "fast-parse"))]
-        let usual = None;
-        if let Some(samples) = usual.or_else(|| serde_json::from_str::<Vec<Sample>>(text).ok()) {
+        let fast = None;
+        if let Some(samples) = fast.or_else(|| serde_json::from_str::<Vec<Sample>>(text).ok()) {
             p.index = (0..samples.len()).collect();
             p.samples = samples;
             return Ok(p);

@@ -27,8 +27,8 @@ pub use names::Names;
 
 use super::actor::VehicleSnapshot;
 use super::alarm_log::Hub;
-use super::fleet::Fleet;
 use super::metrics::write_metric;
+use super::registry::Fleet;
 use super::store::Store;
 use crate::alarm::Entry;
 use async_nats::jetstream::{self, kv, stream};
@@ -171,6 +171,9 @@ pub struct NodeContext {
     /// Cancelled at shutdown.
     pub cancel: CancellationToken,
 }
+
+/// How long one relayed alarm event may wait for the NATS client to take it.
+const RELAY_TIMEOUT: Duration = Duration::from_secs(2);
 
 fn nats<E: std::fmt::Display>(url: &str) -> impl Fn(E) -> ClusterError + '_ {
     move |e| ClusterError::Nats {
@@ -320,23 +323,39 @@ impl Cluster {
         }
     }
 
-    /// Publishes committed alarm events for the other nodes' subscribers (the alarm log
-    /// calls this after each commit; this node's hub already has them).
-    pub async fn publish_alarms(&self, entries: &[Entry]) {
-        for e in entries {
-            let Ok(body) = serde_json::to_vec(e) else {
+    /// Publishes the alarm events this node committed, for the other nodes' subscribers
+    /// (this node's hub already has them). It runs beside the alarm log, never in its way:
+    /// fallen behind, it skips ahead, and the other nodes' feeds fill the gap from the store.
+    /// It ends when the alarm log does, so the last clears of a shutdown go out too.
+    pub async fn relay_committed(
+        self: Arc<Self>,
+        mut rx: tokio::sync::broadcast::Receiver<Arc<Entry>>,
+    ) {
+        use tokio::sync::broadcast::error::RecvError;
+        loop {
+            let e = match rx.recv().await {
+                Ok(e) => e,
+                Err(RecvError::Lagged(n)) => {
+                    tracing::warn!("cluster: {n} committed alarm event(s) not relayed (behind)");
+                    continue;
+                }
+                Err(RecvError::Closed) => break,
+            };
+            let Ok(body) = serde_json::to_vec(&*e) else {
                 continue;
             };
             let mut headers = async_nats::HeaderMap::new();
             headers.insert(NODE_HEADER, self.config.node_id.as_str());
             let subject = self.names.alarm_subject(&e.alarm.vehicle);
-            if let Err(err) = self
+            let sent = self
                 .client
-                .publish_with_headers(subject, headers, body.into())
-                .await
-            {
-                // Other nodes' subscribers find the event in the store at their next one.
-                tracing::warn!("cluster: publishing alarm event {} failed: {err}", e.seq);
+                .publish_with_headers(subject, headers, body.into());
+            match tokio::time::timeout(RELAY_TIMEOUT, sent).await {
+                Ok(Ok(())) => {}
+                Ok(Err(err)) => {
+                    tracing::warn!("cluster: publishing alarm event {} failed: {err}", e.seq)
+                }
+                Err(_) => tracing::warn!("cluster: publishing alarm event {} timed out", e.seq),
             }
         }
     }

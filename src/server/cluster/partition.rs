@@ -13,7 +13,8 @@
 use super::names::{fnv1a, key, partition_key};
 use super::{Cluster, GENERATION_HEADER, NodeContext, decode_snapshot, encode_snapshot};
 use crate::detector::Detector;
-use crate::server::fleet::{ActorSeed, ConfigProblem, Fleet, Registration, VehicleHandle};
+use crate::server::registry::{Fleet, VehicleHandle};
+use crate::server::vehicle::{ActorSeed, ConfigProblem, Registration};
 use crate::wire;
 use async_nats::jetstream::consumer::{DeliverPolicy, pull};
 use futures_util::StreamExt;

@@ -2,8 +2,9 @@
 //! `GET /vehicles/{id}/recent` by asking the owner over NATS (request and reply).
 
 use super::{Cluster, NodeContext};
-use crate::server::fleet::{Refused, VehicleHandle};
 use crate::server::recorder::TracePoint;
+use crate::server::registry::VehicleHandle;
+use crate::server::vehicle::Refused;
 use futures_util::StreamExt;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;

@@ -5,8 +5,9 @@
 
 use super::names::{id_of_key, key};
 use super::{Cluster, NodeContext, PublishError};
-use crate::server::fleet::{ActorSeed, Fleet, Registration, VehicleHandle, VehicleStatus};
+use crate::server::registry::{Fleet, VehicleHandle};
 use crate::server::store::VehicleRow;
+use crate::server::vehicle::{ActorSeed, Registration, VehicleStatus};
 use async_nats::jetstream::kv;
 use futures_util::StreamExt;
 use std::sync::Arc;

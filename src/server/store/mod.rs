@@ -16,7 +16,7 @@ pub mod scratch;
 pub use database::{Backend, Database, InvalidDatabase};
 pub use migrations::{MigrationState, MigrationStatus, planned_migrations};
 
-use super::metrics::{ACQUIRE_BUCKETS_NS, Histogram};
+use super::histogram::{ACQUIRE_BUCKETS_NS, Histogram};
 use super::recorder::Trace;
 use crate::alarm::{
     Alarm, AlarmKind, AlarmStatus, Entry, InvalidKind, KindName, Magnitude, StatusFilter,
