@@ -7,8 +7,8 @@
 //! server compute the same residuals.
 //!
 //! The reduction is exact to 151 bits for |θ| < 2²⁰ π/2 (about 1.6 million radians, a
-//! quarter of a million turns of an unwrapped yaw); beyond that the standard library's is
-//! used.
+//! quarter of a million turns of an unwrapped yaw); beyond that the libm crate's (musl's
+//! code too, with its full Payne-Hanek reduction) is used, never the platform's.
 
 /// 1.5 · 2⁵²: adding and subtracting it rounds to an integer.
 const TO_INT: f64 = 6755399441055744.0;
@@ -124,8 +124,9 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
         return (kernel_sin_plain(x), kernel_cos(x, 0.0));
     }
     if ix >= 0x4139_21fb {
-        // Beyond the reduction's range, and infinities and NaN.
-        return x.sin_cos();
+        // Beyond the reduction's range, and infinities and NaN: the libm crate (musl's code,
+        // as ours), not the platform's, so that every machine gives the same bits.
+        return (libm::sin(x), libm::cos(x));
     }
     let (y0, y1, n) = reduce(x);
     let (s, c) = (kernel_sin(y0, y1), kernel_cos(y0, y1));
@@ -181,6 +182,34 @@ pub(crate) mod tests {
         assert!(differ * 20 < total, "{differ} of {total} differ");
     }
 
+    /// The same bits as the libm crate (musl's sin and cos, which ours ports) for 10⁶
+    /// arguments: half of them any finite double (every exponent), half within the yaws a
+    /// vehicle reaches.
+    #[test]
+    fn bit_for_bit_the_libm_crate_over_the_whole_range() {
+        let mut s: u64 = 0x2545_f491_4f6c_dd1d;
+        let mut next = move || {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            s
+        };
+        let any = std::iter::repeat_with(|| f64::from_bits(next()))
+            .filter(|x| x.is_finite())
+            .take(500_000);
+        let yaws = [0.7, 4.0, 100.0, 1e4, 1.6e6, 1e7]
+            .into_iter()
+            .flat_map(|scale| arguments(500_000 / 6 + 1, scale));
+        let mut n = 0;
+        for x in any.chain(yaws).take(1_000_000) {
+            let (s, c) = sin_cos(x);
+            assert_eq!(s.to_bits(), libm::sin(x).to_bits(), "sin {x:e}");
+            assert_eq!(c.to_bits(), libm::cos(x).to_bits(), "cos {x:e}");
+            n += 1;
+        }
+        assert_eq!(n, 1_000_000);
+    }
+
     #[test]
     fn near_multiples_of_a_quarter_turn_the_reduction_keeps_its_bits() {
         // Where x - nπ/2 cancels, the second and third pieces of π/2 matter.
@@ -217,8 +246,8 @@ pub(crate) mod tests {
         assert!(s < 0.0 && c < 0.0);
         let (s, c) = sin_cos(5.0);
         assert!(s < 0.0 && c > 0.0);
-        // Outside the reduction's range: the standard library's.
-        assert_eq!(sin_cos(1e7), 1e7f64.sin_cos());
+        // Outside the reduction's range: the libm crate's.
+        assert_eq!(sin_cos(1e7), (libm::sin(1e7), libm::cos(1e7)));
         assert!(sin_cos(f64::NAN).0.is_nan() && sin_cos(f64::INFINITY).1.is_nan());
     }
 }

@@ -338,7 +338,7 @@ async fn subscriber(
             item = feed.next() => match item {
                 Some(Item::Event(e)) => alive = send(&state, &mut socket, entry(&e)).await,
                 Some(Item::Resync { missed, from_seq }) => {
-                    state.metrics.subscribers_lagged.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    state.metrics.subscribers_lagged.inc();
                     let m = AlarmMessage::Resync { missed, from_seq };
                     alive = send(&state, &mut socket, message(&m)).await;
                 }

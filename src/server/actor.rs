@@ -22,7 +22,6 @@ use crate::detector::{AlarmEvent, Detector, Restart, Step, Transition};
 use crate::dynamics::Sample;
 use crate::wire::{Ack, Rejection, VehicleConfig};
 use std::collections::VecDeque;
-use std::sync::atomic::Ordering::Relaxed;
 use std::sync::{Arc, Mutex};
 use tokio::sync::{mpsc, oneshot};
 use tokio::time::Instant;
@@ -522,7 +521,7 @@ impl Actor {
                     ack.accepted += 1;
                     match step.restart() {
                         Some(Restart::Healed) => {
-                            metrics.detector_resets.fetch_add(1, Relaxed);
+                            metrics.detector_resets.inc();
                             tracing::warn!(
                                 "vehicle {}: detector_reset at t = {}: its state was not finite; the bank restarted unarmed",
                                 self.id,
@@ -530,7 +529,7 @@ impl Actor {
                             );
                         }
                         Some(Restart::ClockReset) => {
-                            metrics.clock_resets.fetch_add(1, Relaxed);
+                            metrics.clock_resets.inc();
                             tracing::info!(
                                 "vehicle {}: its clock jumped to t = {}; the bank restarted unarmed",
                                 self.id,
@@ -581,10 +580,10 @@ impl Actor {
         metrics.observe_samples_ns(spent, samples.len() as u64);
         metrics
             .samples_accepted
-            .fetch_add(ack.accepted as u64, Relaxed);
+            .inc_by(ack.accepted as u64);
         ack.rejected_count = ack.rejected.len();
         let refused = (ack.rejected_count + unparsed) as u64;
-        metrics.samples_rejected.fetch_add(refused, Relaxed);
+        metrics.samples_rejected.inc_by(refused);
         ack.last_t = det.last_time();
         if let Some(seq) = origin {
             self.applied = seq;

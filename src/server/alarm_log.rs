@@ -14,7 +14,6 @@ use super::store::{Change, Store, StoreError};
 use crate::alarm::Entry;
 use crate::alarm::EventKind;
 use std::sync::Arc;
-use std::sync::atomic::Ordering::Relaxed;
 use std::time::Duration;
 use tokio::sync::{broadcast, mpsc, oneshot};
 use tokio_util::sync::CancellationToken;
@@ -106,10 +105,10 @@ pub async fn run(
                             for e in &entries {
                                 match e.event {
                                     EventKind::Raised => {
-                                        metrics.alarms_raised.fetch_add(1, Relaxed)
+                                        metrics.alarms_raised.inc()
                                     }
                                     EventKind::Cleared => {
-                                        metrics.alarms_cleared.fetch_add(1, Relaxed)
+                                        metrics.alarms_cleared.inc()
                                     }
                                     EventKind::Updated | EventKind::Acked => 0,
                                 };
@@ -122,7 +121,7 @@ pub async fn run(
                         }
                         Err(e) => {
                             tracing::error!("alarm change {:?} failed: {e}", req.change);
-                            metrics.alarm_changes_failed.fetch_add(1, Relaxed);
+                            metrics.alarm_changes_failed.inc();
                             Err(CommitError::Change(e))
                         }
                     };
@@ -138,7 +137,7 @@ pub async fn run(
                 );
                 metrics
                     .alarm_changes_failed
-                    .fetch_add(batch.len() as u64, Relaxed);
+                    .inc_by(batch.len() as u64);
                 for req in batch.drain(..) {
                     if let Some(reply) = req.reply {
                         let _ = reply.send(Err(CommitError::Unavailable));
@@ -293,8 +292,8 @@ mod tests {
         let b = log.hub.recv().await.unwrap();
         assert_eq!((a.seq, a.alarm.vehicle.as_str()), (1, "ugv1"));
         assert_eq!((b.seq, b.alarm.vehicle.as_str()), (2, "ugv2"));
-        assert_eq!(log.metrics.alarm_changes_failed.load(Relaxed), 1);
-        assert_eq!(log.metrics.alarms_raised.load(Relaxed), 2);
+        assert_eq!(log.metrics.alarm_changes_failed.get(), 1);
+        assert_eq!(log.metrics.alarms_raised.get(), 2);
         // Every entry published was committed first.
         assert_eq!(store.events_since(0, 10).await.unwrap().len(), 2);
         drop(log.tx);

@@ -17,7 +17,6 @@ use std::cell::RefCell;
 use std::io;
 use std::pin::Pin;
 use std::sync::Arc;
-use std::sync::atomic::Ordering::Relaxed;
 use std::task::{Context, Poll, ready};
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
@@ -130,7 +129,7 @@ impl Counted {
 
 impl Drop for Counted {
     fn drop(&mut self) {
-        self.metrics.connections_open.fetch_sub(1, Relaxed);
+        self.metrics.connections_open.dec();
     }
 }
 
@@ -216,7 +215,7 @@ pub async fn accept_loop(
                 // Out of descriptors or memory despite the limit (another part of the process
                 // holds them): wait instead of spinning, and keep listening.
                 tracing::warn!("accept failed: {e}");
-                metrics.connections_refused.fetch_add(1, Relaxed);
+                metrics.connections_refused.inc();
                 tokio::time::sleep(Duration::from_millis(50)).await;
                 continue;
             }
@@ -227,12 +226,12 @@ pub async fn accept_loop(
         };
         let Ok(permit) = permits.clone().try_acquire_owned() else {
             // Closed at once: the client sees a reset, the process keeps its descriptors.
-            metrics.connections_refused.fetch_add(1, Relaxed);
+            metrics.connections_refused.inc();
             drop(stream);
             continue;
         };
         let _ = stream.set_nodelay(true);
-        metrics.connections_open.fetch_add(1, Relaxed);
+        metrics.connections_open.inc();
         let io = TokioIo::new(Counted::new(stream, permit, metrics.clone()));
         let service = TowerToHyperService::new(app.clone());
         let metrics = metrics.clone();
@@ -253,7 +252,7 @@ pub async fn accept_loop(
             };
             if let Err(e) = served {
                 if e.is_timeout() {
-                    metrics.connections_timed_out.fetch_add(1, Relaxed);
+                    metrics.connections_timed_out.inc();
                 }
                 tracing::debug!("connection: {e}");
             }

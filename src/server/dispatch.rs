@@ -22,7 +22,6 @@ use crate::wire::{self, Ack, Parsed, VehicleConfig, VehicleId};
 use serde::Serialize;
 use std::collections::HashMap;
 use std::sync::Arc;
-use std::sync::atomic::Ordering::Relaxed;
 use tokio::sync::broadcast;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
@@ -140,6 +139,15 @@ pub struct ClusterHealth {
     pub partitions_preferred: u64,
 }
 
+impl Route {
+    /// Registers the route's own series (a cluster node's), once, before the server starts.
+    pub fn register_metrics(&self, metrics: &mut Metrics) {
+        if let Route::Cluster(c) = self {
+            c.register_metrics(metrics.registry_mut());
+        }
+    }
+}
+
 /// What the node's background work shares, for [`Dispatch::start`].
 pub struct Startup {
     /// Where alarm events from other nodes go for this node's subscribers.
@@ -238,7 +246,7 @@ impl Dispatch {
             .ok_or_else(|| Refused::Gone(v.id.clone()))?;
         let ack = c.publish(&current, &p.samples).await?;
         let refused = (ack.rejected_count + p.rejected.len()) as u64;
-        self.metrics.samples_rejected.fetch_add(refused, Relaxed);
+        self.metrics.samples_rejected.inc_by(refused);
         Ok(p.finish(ack))
     }
 
@@ -358,11 +366,7 @@ impl Dispatch {
 
     /// `/metrics`: the server's series, and a cluster node's own.
     pub fn render_metrics(&self, gauges: Gauges) -> String {
-        let mut text = self.metrics.render(gauges);
-        if let Route::Cluster(c) = &self.route {
-            c.render_metrics(&mut text);
-        }
-        text
+        self.metrics.render(gauges)
     }
 }
 

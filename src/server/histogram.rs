@@ -2,7 +2,9 @@
 //! counted once for its n samples, each at the mean, which a library histogram (one
 //! observation a call) cannot do without n calls.
 
-use std::fmt::Write;
+use prometheus_client::encoding::{EncodeMetric, MetricEncoder, NoLabelSet};
+use prometheus_client::metrics::MetricType;
+use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 
 /// Bucket bounds of the per-sample processing time, ns.
@@ -63,26 +65,31 @@ impl Histogram {
         self.count.fetch_add(n, Relaxed);
         self.sum_ns.fetch_add(total_ns, Relaxed);
     }
+}
 
-    /// Appends the histogram, in seconds, as `name` with `labels` (`k="v"` pairs, or empty).
-    pub fn render(&self, s: &mut String, name: &str, help: &str, labels: &str) {
-        let _ = writeln!(s, "# HELP {name} {help}\n# TYPE {name} histogram");
-        let sep = if labels.is_empty() { "" } else { "," };
-        let braced = if labels.is_empty() {
-            String::new()
-        } else {
-            format!("{{{labels}}}")
-        };
-        let mut cumulative = 0;
-        for (b, n) in self.bounds.iter().zip(&self.buckets) {
-            cumulative += n.load(Relaxed);
-            let le = *b as f64 * 1e-9;
-            let _ = writeln!(s, "{name}_bucket{{{labels}{sep}le=\"{le}\"}} {cumulative}");
-        }
-        let count = self.count.load(Relaxed);
-        let sum = self.sum_ns.load(Relaxed) as f64 * 1e-9;
-        let _ = writeln!(s, "{name}_bucket{{{labels}{sep}le=\"+Inf\"}} {count}");
-        let _ = writeln!(s, "{name}_sum{braced} {sum}");
-        let _ = writeln!(s, "{name}_count{braced} {count}");
+/// A histogram as the registry holds it: the same counts its observers update.
+#[derive(Debug, Clone)]
+pub struct Exposed(pub Arc<Histogram>);
+
+impl EncodeMetric for Exposed {
+    /// In seconds. The bounds are computed as they always were (`ns as f64 * 1e-9`), so
+    /// that each bucket's `le` is the same number.
+    fn encode(&self, mut encoder: MetricEncoder) -> Result<(), std::fmt::Error> {
+        let h = &self.0;
+        let mut buckets: Vec<(f64, u64)> = h
+            .bounds
+            .iter()
+            .zip(&h.buckets)
+            .map(|(b, n)| (*b as f64 * 1e-9, n.load(Relaxed)))
+            .collect();
+        let count = h.count.load(Relaxed);
+        let bounded: u64 = buckets.iter().map(|(_, n)| n).sum();
+        buckets.push((f64::MAX, count.saturating_sub(bounded)));
+        let sum = h.sum_ns.load(Relaxed) as f64 * 1e-9;
+        encoder.encode_histogram::<NoLabelSet>(sum, count, &buckets, None)
+    }
+
+    fn metric_type(&self) -> MetricType {
+        MetricType::Histogram
     }
 }

@@ -1,24 +1,58 @@
-//! Counters, levels and histograms (per-sample processing time, database connection waits),
-//! rendered as Prometheus text.
+//! The server's counters, levels and histograms, registered once with a `prometheus-client`
+//! registry, which writes `/metrics` (OpenMetrics text). Only the shared-observation
+//! histogram ([`Histogram`]) is our own.
 
-use super::histogram::{Histogram, SAMPLE_BUCKETS_NS};
-use super::store::PoolStatus;
-use std::fmt::Write;
-use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use super::histogram::{Exposed, Histogram, SAMPLE_BUCKETS_NS};
+use super::store::{PoolStatus, Store};
+use prometheus_client::encoding::EncodeLabelSet;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::registry::Registry;
+use std::sync::Arc;
+
+/// The prefix of every series.
+const PREFIX: &str = "ugv_fdi";
 
 /// What one kind of notification sink did.
 #[derive(Debug, Default)]
 pub struct SinkCounters {
     /// Deliveries the receiver accepted (2xx).
-    pub sent: AtomicU64,
+    pub sent: Counter,
     /// Attempts that failed (no answer in time, or not 2xx); they are retried.
-    pub failed: AtomicU64,
+    pub failed: Counter,
     /// Notifications given up: a full queue behind a dead receiver, or one the receiver
     /// refused for good (4xx).
-    pub dropped: AtomicU64,
+    pub dropped: Counter,
 }
 
-/// The server's counters.
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct SinkLabel {
+    sink: &'static str,
+}
+
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct KindLabel {
+    kind: &'static str,
+}
+
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct BackendLabel {
+    backend: &'static str,
+}
+
+/// The levels read when `/metrics` is asked for.
+#[derive(Debug, Default)]
+struct Levels {
+    vehicles: Gauge,
+    open_connections: Family<KindLabel, Gauge>,
+    max_connections: Gauge,
+    pool_connections: Family<BackendLabel, Gauge>,
+    pool_idle: Family<BackendLabel, Gauge>,
+    pool_max: Family<BackendLabel, Gauge>,
+}
+
+/// The server's metrics: handles to update, and the registry that holds them.
 #[derive(Debug)]
 pub struct Metrics {
     /// Alertmanager notifications.
@@ -26,57 +60,71 @@ pub struct Metrics {
     /// Webhook deliveries.
     pub webhooks: SinkCounters,
     /// Samples a detector accepted.
-    pub samples_accepted: AtomicU64,
+    pub samples_accepted: Counter,
     /// Samples refused (bad values, time not increasing, unparseable).
-    pub samples_rejected: AtomicU64,
+    pub samples_rejected: Counter,
     /// Alarms raised and committed.
-    pub alarms_raised: AtomicU64,
+    pub alarms_raised: Counter,
     /// Alarms cleared and committed.
-    pub alarms_cleared: AtomicU64,
+    pub alarms_cleared: Counter,
     /// Alarm changes that could not be committed.
-    pub alarm_changes_failed: AtomicU64,
+    pub alarm_changes_failed: Counter,
     /// Alarm subscribers that fell behind and were re-synced.
-    pub subscribers_lagged: AtomicU64,
+    pub subscribers_lagged: Counter,
     /// Detectors whose state became non-finite and restarted.
-    pub detector_resets: AtomicU64,
+    pub detector_resets: Counter,
     /// Vehicle clocks that jumped back (or far forward): their banks restarted.
-    pub clock_resets: AtomicU64,
+    pub clock_resets: Counter,
     /// Client connections open (TCP, WebSockets included).
-    pub connections_open: AtomicU64,
+    pub connections_open: Gauge,
     /// Connections closed at accept: over `--max-connections`, or the process short of
     /// descriptors.
-    pub connections_refused: AtomicU64,
+    pub connections_refused: Counter,
     /// Connections closed because a request's headers did not arrive in time (or the
     /// connection sat idle between requests for as long).
-    pub connections_timed_out: AtomicU64,
-    sample_time: Histogram,
+    pub connections_timed_out: Counter,
+    sample_time: Arc<Histogram>,
+    levels: Levels,
+    registry: Registry,
 }
 
 impl Default for Metrics {
     fn default() -> Self {
-        let zero = || AtomicU64::new(0);
-        Self {
-            alertmanager: SinkCounters::default(),
-            webhooks: SinkCounters::default(),
-            samples_accepted: zero(),
-            samples_rejected: zero(),
-            alarms_raised: zero(),
-            alarms_cleared: zero(),
-            alarm_changes_failed: zero(),
-            subscribers_lagged: zero(),
-            detector_resets: zero(),
-            clock_resets: zero(),
-            connections_open: zero(),
-            connections_refused: zero(),
-            connections_timed_out: zero(),
-            sample_time: Histogram::new(&SAMPLE_BUCKETS_NS),
-        }
+        let sinks: [Family<SinkLabel, Counter>; 3] = Default::default();
+        let of = |sink| {
+            let handle = |f: &Family<SinkLabel, Counter>| f.get_or_create(&SinkLabel { sink }).clone();
+            SinkCounters {
+                sent: handle(&sinks[0]),
+                failed: handle(&sinks[1]),
+                dropped: handle(&sinks[2]),
+            }
+        };
+        let mut m = Self {
+            alertmanager: of("alertmanager"),
+            webhooks: of("webhook"),
+            samples_accepted: Counter::default(),
+            samples_rejected: Counter::default(),
+            alarms_raised: Counter::default(),
+            alarms_cleared: Counter::default(),
+            alarm_changes_failed: Counter::default(),
+            subscribers_lagged: Counter::default(),
+            detector_resets: Counter::default(),
+            clock_resets: Counter::default(),
+            connections_open: Gauge::default(),
+            connections_refused: Counter::default(),
+            connections_timed_out: Counter::default(),
+            sample_time: Arc::new(Histogram::new(&SAMPLE_BUCKETS_NS)),
+            levels: Levels::default(),
+            registry: Registry::with_prefix(PREFIX),
+        };
+        m.register(sinks);
+        m
     }
 }
 
 /// Levels read at render time.
 #[derive(Debug, Clone, Copy)]
-pub struct Gauges<'a> {
+pub struct Gauges {
     /// Registered vehicles.
     pub vehicles: usize,
     /// Open vehicle streams.
@@ -84,177 +132,98 @@ pub struct Gauges<'a> {
     /// Open alarm subscriptions.
     pub subscriber_connections: usize,
     /// The database's connection pool.
-    pub pool: PoolStatus<'a>,
+    pub pool: PoolStatus,
     /// The connection limit in force.
     pub max_connections: usize,
 }
 
-/// One metric of one series in Prometheus text: its help, its type and its value.
-pub fn write_metric(
-    s: &mut String,
-    name: &str,
-    kind: &str,
-    help: &str,
-    labels: &str,
-    value: impl std::fmt::Display,
-) {
-    let labels = if labels.is_empty() {
-        String::new()
-    } else {
-        format!("{{{labels}}}")
-    };
-    let _ = writeln!(
-        s,
-        "# HELP {name} {help}\n# TYPE {name} {kind}\n{name}{labels} {value}"
-    );
+/// The registry appends a full stop to every help text; ours are sentences already.
+fn help(text: &str) -> &str {
+    text.strip_suffix('.').unwrap_or(text)
 }
 
 impl Metrics {
+    fn register(&mut self, sinks: [Family<SinkLabel, Counter>; 3]) {
+        let r = &mut self.registry;
+        let counters = [
+            ("samples_accepted", "Samples accepted by a detector.", &self.samples_accepted),
+            ("samples_rejected", "Samples rejected (bad values, time not increasing).", &self.samples_rejected),
+            ("alarms_raised", "Alarms raised and committed.", &self.alarms_raised),
+            ("alarms_cleared", "Alarms cleared and committed.", &self.alarms_cleared),
+            ("alarm_changes_failed", "Alarm changes that could not be committed.", &self.alarm_changes_failed),
+            ("detector_resets", "Detectors whose state became non-finite and restarted unarmed.", &self.detector_resets),
+            ("clock_resets", "Vehicle clocks that jumped back by more than the gap limit (or forward by more than an hour).", &self.clock_resets),
+            ("connections_refused", "Connections closed at accept (over --max-connections, or short of descriptors).", &self.connections_refused),
+            ("connections_timed_out", "Connections closed because request headers did not arrive within --header-timeout.", &self.connections_timed_out),
+            ("subscribers_lagged", "Alarm subscribers that fell behind and were re-synced.", &self.subscribers_lagged),
+        ];
+        for (name, text, c) in counters {
+            r.register(name, help(text), c.clone());
+        }
+        let [sent, failed, dropped] = sinks;
+        for (name, text, family) in [
+            ("notifications_sent", "Notifications the receiver accepted.", sent),
+            ("notifications_failed", "Notification attempts that failed (retried).", failed),
+            ("notifications_dropped", "Notifications given up (a full queue behind a dead receiver, or refused for good).", dropped),
+        ] {
+            r.register(name, help(text), family);
+        }
+        let l = &self.levels;
+        r.register("open_connections", help("Open WebSocket connections."), l.open_connections.clone());
+        r.register("connections", help("Open client connections (TCP, WebSockets included)."), self.connections_open.clone());
+        r.register("max_connections", help("The connection limit (--max-connections)."), l.max_connections.clone());
+        r.register("vehicles", help("Registered vehicles."), l.vehicles.clone());
+        r.register(
+            "sample_processing_seconds",
+            help("Time to process one sample in its vehicle's actor (detector, flight recorder, alarm changes); a frame's time is shared among its samples."),
+            Exposed(self.sample_time.clone()),
+        );
+        r.register("db_pool_connections", help("Connections the database pool holds."), l.pool_connections.clone());
+        r.register("db_pool_idle", help("Idle connections in the database pool."), l.pool_idle.clone());
+        r.register("db_pool_max", help("The database pool's limit (--db-pool)."), l.pool_max.clone());
+    }
+
+    /// Registers the store's pool: its levels, read at each scrape, and its wait for a
+    /// connection, labelled with the backend.
+    pub fn watch_store(&mut self, store: &Store) {
+        let backend = store.pool_status().backend.as_str();
+        self.registry
+            .sub_registry_with_label(("backend".into(), backend.into()))
+            .register(
+                "db_acquire_wait_seconds",
+                help("Time a query waited for a connection from the database pool."),
+                Exposed(store.acquire_wait()),
+            );
+    }
+
+    /// Where a part of the server (a cluster node) registers series of its own.
+    pub fn registry_mut(&mut self) -> &mut Registry {
+        &mut self.registry
+    }
+
     /// Counts the processing time of a frame's `n` samples: two clock readings a frame
     /// instead of two a sample, and three shared counters touched instead of thirty.
     pub fn observe_samples_ns(&self, total_ns: u64, n: u64) {
         self.sample_time.observe_shared_ns(total_ns, n);
     }
 
-    /// Prometheus text exposition.
+    /// The OpenMetrics text of every series, with the levels `g` as they are now.
     pub fn render(&self, g: Gauges) -> String {
-        let mut s = String::new();
-        let counters = [
-            (
-                "ugv_fdi_samples_accepted_total",
-                "Samples accepted by a detector.",
-                &self.samples_accepted,
-            ),
-            (
-                "ugv_fdi_samples_rejected_total",
-                "Samples rejected (bad values, time not increasing).",
-                &self.samples_rejected,
-            ),
-            (
-                "ugv_fdi_alarms_raised_total",
-                "Alarms raised and committed.",
-                &self.alarms_raised,
-            ),
-            (
-                "ugv_fdi_alarms_cleared_total",
-                "Alarms cleared and committed.",
-                &self.alarms_cleared,
-            ),
-            (
-                "ugv_fdi_alarm_changes_failed_total",
-                "Alarm changes that could not be committed.",
-                &self.alarm_changes_failed,
-            ),
-            (
-                "ugv_fdi_detector_resets_total",
-                "Detectors whose state became non-finite and restarted unarmed.",
-                &self.detector_resets,
-            ),
-            (
-                "ugv_fdi_clock_resets_total",
-                "Vehicle clocks that jumped back by more than the gap limit (or forward by more than an hour).",
-                &self.clock_resets,
-            ),
-            (
-                "ugv_fdi_connections_refused_total",
-                "Connections closed at accept (over --max-connections, or short of descriptors).",
-                &self.connections_refused,
-            ),
-            (
-                "ugv_fdi_connections_timed_out_total",
-                "Connections closed because request headers did not arrive within --header-timeout.",
-                &self.connections_timed_out,
-            ),
-            (
-                "ugv_fdi_subscribers_lagged_total",
-                "Alarm subscribers that fell behind and were re-synced.",
-                &self.subscribers_lagged,
-            ),
-        ];
-        for (name, help, v) in counters {
-            write_metric(&mut s, name, "counter", help, "", v.load(Relaxed));
+        let l = &self.levels;
+        let level = |n: usize| i64::try_from(n).unwrap_or(i64::MAX);
+        l.vehicles.set(level(g.vehicles));
+        l.max_connections.set(level(g.max_connections));
+        for (kind, n) in [("ingest", g.ingest_connections), ("alarms", g.subscriber_connections)] {
+            l.open_connections.get_or_create(&KindLabel { kind }).set(level(n));
         }
-        for (name, help, pick) in [
-            (
-                "ugv_fdi_notifications_sent_total",
-                "Notifications the receiver accepted.",
-                (|c: &SinkCounters| &c.sent) as fn(&SinkCounters) -> &AtomicU64,
-            ),
-            (
-                "ugv_fdi_notifications_failed_total",
-                "Notification attempts that failed (retried).",
-                |c| &c.failed,
-            ),
-            (
-                "ugv_fdi_notifications_dropped_total",
-                "Notifications given up (a full queue behind a dead receiver, or refused for good).",
-                |c| &c.dropped,
-            ),
-        ] {
-            let _ = writeln!(
-                s,
-                "# HELP {name} {help}\n# TYPE {name} counter\n\
-                 {name}{{sink=\"alertmanager\"}} {}\n{name}{{sink=\"webhook\"}} {}",
-                pick(&self.alertmanager).load(Relaxed),
-                pick(&self.webhooks).load(Relaxed)
-            );
-        }
-        let _ = writeln!(
-            s,
-            "# HELP ugv_fdi_open_connections Open WebSocket connections.\n# TYPE ugv_fdi_open_connections gauge\n\
-             ugv_fdi_open_connections{{kind=\"ingest\"}} {}\nugv_fdi_open_connections{{kind=\"alarms\"}} {}",
-            g.ingest_connections, g.subscriber_connections
-        );
-        let _ = writeln!(
-            s,
-            "# HELP ugv_fdi_connections Open client connections (TCP, WebSockets included).\n\
-             # TYPE ugv_fdi_connections gauge\nugv_fdi_connections {}\n\
-             # HELP ugv_fdi_max_connections The connection limit (--max-connections).\n\
-             # TYPE ugv_fdi_max_connections gauge\nugv_fdi_max_connections {}",
-            self.connections_open.load(Relaxed),
-            g.max_connections
-        );
-        let _ = writeln!(
-            s,
-            "# HELP ugv_fdi_vehicles Registered vehicles.\n# TYPE ugv_fdi_vehicles gauge\nugv_fdi_vehicles {}",
-            g.vehicles
-        );
-        self.sample_time.render(
-            &mut s,
-            "ugv_fdi_sample_processing_seconds",
-            "Time to process one sample in its vehicle's actor (detector, flight recorder, alarm changes); a frame's time is shared among its samples.",
-            "",
-        );
         let p = g.pool;
-        let labels = format!("backend=\"{}\"", p.backend);
-        for (name, help, v) in [
-            (
-                "ugv_fdi_db_pool_connections",
-                "Connections the database pool holds.",
-                p.size,
-            ),
-            (
-                "ugv_fdi_db_pool_idle",
-                "Idle connections in the database pool.",
-                p.idle,
-            ),
-            (
-                "ugv_fdi_db_pool_max",
-                "The database pool's limit (--db-pool).",
-                p.max,
-            ),
-        ] {
-            let _ = writeln!(
-                s,
-                "# HELP {name} {help}\n# TYPE {name} gauge\n{name}{{{labels}}} {v}"
-            );
+        let backend = BackendLabel { backend: p.backend.as_str() };
+        for (family, n) in [(&l.pool_connections, p.size), (&l.pool_idle, p.idle), (&l.pool_max, p.max)] {
+            family.get_or_create(&backend).set(i64::try_from(n).unwrap_or(i64::MAX));
         }
-        p.acquire_wait.render(
-            &mut s,
-            "ugv_fdi_db_acquire_wait_seconds",
-            "Time a query waited for a connection from the database pool.",
-            &labels,
-        );
-        s
+        let mut text = String::new();
+        // Writing to a String does not fail.
+        let _ = prometheus_client::encoding::text::encode(&mut text, &self.registry);
+        text
     }
 }

@@ -165,7 +165,10 @@ impl Server {
             None => Route::Local,
         };
         let local = matches!(route, Route::Local);
-        let metrics = Arc::new(Metrics::default());
+        let mut metrics = Metrics::default();
+        metrics.watch_store(&store);
+        route.register_metrics(&mut metrics);
+        let metrics = Arc::new(metrics);
         let cancel = CancellationToken::new();
         let tasks = TaskTracker::new();
         let (alarm_tx, alarm_rx) = mpsc::channel(config.alarm_queue);

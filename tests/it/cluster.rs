@@ -450,6 +450,15 @@ async fn three_nodes_lose_one_before_the_faults_and_raise_each_once() {
     let subscribers: Vec<_> = c.live().map(|n| subscribe(&n.url)).collect();
     // ugv2's partition moves, restored from its snapshot.
     let victim = swarm_losing_the_node_of_ugv2_at(&mut c, 40.0).await;
+    // A node's own series, as the hand-written text had them (tests/data, from ea91613).
+    let node = c.live().next().unwrap();
+    let own: std::collections::BTreeSet<String> =
+        crate::common::series(&crate::common::metrics_text(&node.url).await)
+            .into_iter()
+            .filter(|s| s.contains("cluster_"))
+            .map(|s| s.replace(&format!("node=\"{}\"", node.id), "node=\"n1\""))
+            .collect();
+    assert_eq!(own, crate::common::series_file("metrics-cluster-series.txt"));
     assert!(c.metric("cluster_vehicles_restored_total").await >= 1);
     assert_eq!(c.metric("cluster_cold_starts_total").await, 0);
     for (k, s) in subscribers.into_iter().enumerate() {

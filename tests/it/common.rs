@@ -92,6 +92,35 @@ pub fn sample(text: &str, series: &str) -> f64 {
         .unwrap()
 }
 
+/// Every series of a Prometheus text (name and labels, without values), with each `le` as
+/// the number it is (a library may spell 2.5e-7 as `0.00000025…`); comments and `# EOF` left
+/// out.
+pub fn series(text: &str) -> std::collections::BTreeSet<String> {
+    text.lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .map(|l| {
+            let s = l.rsplit_once(' ').map_or(l, |(s, _)| s);
+            match s.split_once("le=\"") {
+                Some((head, rest)) => {
+                    let (le, tail) = rest.split_once('"').unwrap();
+                    let le = match le {
+                        "+Inf" => le.to_string(),
+                        _ => format!("{:e}", le.parse::<f64>().unwrap()),
+                    };
+                    format!("{head}le=\"{le}\"{tail}")
+                }
+                None => s.to_string(),
+            }
+        })
+        .collect()
+}
+
+/// The series of `tests/data/NAME`, as [`series`] reads them.
+pub fn series_file(name: &str) -> std::collections::BTreeSet<String> {
+    let path = format!("{}/tests/data/{name}", env!("CARGO_MANIFEST_DIR"));
+    series(&std::fs::read_to_string(path).unwrap())
+}
+
 /// The value of one series of the server at `base`.
 pub async fn metric(base: &str, series: &str) -> f64 {
     sample(&metrics_text(base).await, series)

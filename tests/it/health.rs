@@ -1,12 +1,24 @@
 //! What an operator's monitoring sees of the database: `/healthz` says whether it answers,
 //! `/metrics` shows the pool's levels and the wait for a connection.
 
-use crate::common::{TestServer, config, http, metrics_text, sample};
+use crate::common::{TestServer, config, http, metrics_text, sample, series, series_file};
 use serde_json::Value;
 use ugv_fdi::server::store::scratch::execute;
 use ugv_fdi::server::store::{Backend, Database};
 
 ugv_fdi::on_both_backends!(health_and_metrics_report_the_database,);
+
+/// `/metrics` through prometheus-client keeps every series, name and labels, that the
+/// hand-written text had (`tests/data/metrics-series.txt`, from ea91613).
+#[tokio::test]
+async fn every_series_of_metrics_is_the_one_it_was() {
+    let db = ugv_fdi::server::store::scratch::ScratchDatabase::sqlite("metrics-series");
+    let s = TestServer::start(config(db.database())).await;
+    let text = metrics_text(&s.url).await;
+    assert!(text.ends_with("# EOF\n"), "OpenMetrics text");
+    assert_eq!(series(&text), series_file("metrics-series.txt"));
+    s.stop().await;
+}
 
 async fn healthz(s: &TestServer) -> (u16, Value) {
     let r = http()

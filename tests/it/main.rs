@@ -9,6 +9,7 @@ mod dashboard;
 mod dashboard_scale;
 mod design_vectors;
 mod detection;
+mod docs;
 mod fleet;
 mod foxglove;
 mod friction;

@@ -20,7 +20,6 @@ use crate::wire::{self, Ack, RECORD_BYTES, Rejection};
 use async_nats::jetstream::context::PublishErrorKind;
 use async_nats::jetstream::stream::LastRawMessageErrorKind;
 use std::sync::Arc;
-use std::sync::atomic::Ordering::Relaxed;
 
 /// Samples in one stream message at most: well under NATS's default 1 MiB payload.
 const MESSAGE_SAMPLES: usize = 4096;
@@ -176,7 +175,7 @@ impl Cluster {
                 return Err(e);
             }
             if conflict {
-                self.metrics.publish_conflicts.fetch_add(1, Relaxed);
+                self.metrics.publish_conflicts.inc();
                 continue;
             }
             let mut ack = ack;
@@ -215,7 +214,7 @@ impl Cluster {
             .await;
         match ack {
             Ok(a) => {
-                self.metrics.frames_published.fetch_add(1, Relaxed);
+                self.metrics.frames_published.inc();
                 Ok(a.sequence)
             }
             Err(e) if e.kind() == PublishErrorKind::WrongLastSequence => Err(Appended::Conflict),

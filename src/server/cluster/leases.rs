@@ -64,7 +64,7 @@ impl Cluster {
                 .await;
         }
         let _ = self.nodes.delete(&self.config.node_id).await;
-        self.metrics.partitions_owned.store(0, Relaxed);
+        self.metrics.partitions_owned.set(0);
     }
 
     async fn lease_round(self: &Arc<Self>, ctx: &NodeContext, held: &mut BTreeMap<u32, Held>) {
@@ -159,8 +159,8 @@ impl Cluster {
         }
         let preferred = wanted.iter().filter(|w| **w).count() as u64;
         let m = &self.metrics;
-        m.partitions_owned.store(held.len() as u64, Relaxed);
-        m.partitions_preferred.store(preferred, Relaxed);
+        m.partitions_owned.set(held.len() as i64);
+        m.partitions_preferred.set(i64::try_from(preferred).unwrap_or(i64::MAX));
         m.leases_held.store(all_held, Relaxed);
     }
 }

@@ -27,12 +27,14 @@ pub use names::Names;
 
 use super::actor::VehicleSnapshot;
 use super::alarm_log::Hub;
-use super::metrics::write_metric;
 use super::registry::Fleet;
 use super::store::Store;
 use crate::alarm::Entry;
 use async_nats::jetstream::{self, kv, stream};
 use std::collections::{BTreeSet, HashMap};
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::registry::Registry;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -105,29 +107,57 @@ pub enum ClusterError {
     },
 }
 
-/// The cluster's counters, on `/metrics`.
+/// The cluster's counters and levels, on `/metrics` labelled with the node.
 #[derive(Debug, Default)]
 pub struct ClusterMetrics {
     /// Partitions whose lease this node holds.
-    pub partitions_owned: AtomicU64,
+    pub partitions_owned: Gauge,
     /// Partitions this node should hold among the live nodes.
-    pub partitions_preferred: AtomicU64,
+    pub partitions_preferred: Gauge,
+    /// Messages of owned partitions not yet delivered to this node.
+    pub consumer_lag: Gauge,
     /// Partitions taken over (a lease acquired).
-    pub handoffs: AtomicU64,
+    pub handoffs: Counter,
     /// Partitions given up: released to a joining node, or lost with the lease.
-    pub releases: AtomicU64,
+    pub releases: Counter,
     /// Vehicles restored from a snapshot on a takeover.
-    pub restored: AtomicU64,
+    pub restored: Counter,
     /// Vehicles started from cold on a takeover: no snapshot of their registration.
-    pub cold_starts: AtomicU64,
+    pub cold_starts: Counter,
     /// Snapshots written.
-    pub snapshots_written: AtomicU64,
+    pub snapshots_written: Counter,
     /// Frames published to the samples stream.
-    pub frames_published: AtomicU64,
+    pub frames_published: Counter,
     /// Publishes refused because another node had appended to the vehicle's subject.
-    pub publish_conflicts: AtomicU64,
+    pub publish_conflicts: Counter,
     /// Whether every lease this node should hold was renewed or taken at the last round.
     pub leases_held: AtomicBool,
+}
+
+impl ClusterMetrics {
+    /// Registers every series (the registry adds the full stop to each help).
+    fn register(&self, r: &mut Registry) {
+        let gauges = [
+            ("cluster_partitions_owned", "Partitions whose lease this node holds", &self.partitions_owned),
+            ("cluster_partitions_preferred", "Partitions this node should hold among the live nodes", &self.partitions_preferred),
+            ("cluster_consumer_lag", "Messages of owned partitions not yet delivered to this node", &self.consumer_lag),
+        ];
+        for (name, help, g) in gauges {
+            r.register(name, help, g.clone());
+        }
+        let counters = [
+            ("cluster_handoffs", "Partitions taken over by this node", &self.handoffs),
+            ("cluster_releases", "Partitions this node gave up or lost", &self.releases),
+            ("cluster_vehicles_restored", "Vehicles restored from a snapshot on a takeover", &self.restored),
+            ("cluster_cold_starts", "Vehicles started without a snapshot on a takeover", &self.cold_starts),
+            ("cluster_snapshots_written", "Vehicle snapshots written", &self.snapshots_written),
+            ("cluster_frames_published", "Frames published to the samples stream", &self.frames_published),
+            ("cluster_publish_conflicts", "Publishes retried because another node appended to the vehicle's subject first", &self.publish_conflicts),
+        ];
+        for (name, help, c) in counters {
+            r.register(name, help, c.clone());
+        }
+    }
 }
 
 /// A connected node of the cluster.
@@ -389,83 +419,26 @@ impl Cluster {
     /// Whether this node holds every lease it should (for `/healthz`), and how many.
     pub fn health(&self) -> (bool, u64, u64) {
         let m = &self.metrics;
+        let count = |g: &Gauge| u64::try_from(g.get()).unwrap_or(0);
         (
             m.leases_held.load(Relaxed),
-            m.partitions_owned.load(Relaxed),
-            m.partitions_preferred.load(Relaxed),
+            count(&m.partitions_owned),
+            count(&m.partitions_preferred),
         )
     }
 
-    /// The cluster's lines of `/metrics`.
-    pub fn render_metrics(&self, out: &mut String) {
-        let m = &self.metrics;
-        let node = &self.config.node_id;
-        let lines: [(&str, &str, &str, u64); 10] = [
-            (
-                "cluster_partitions_owned",
-                "gauge",
-                "Partitions whose lease this node holds.",
-                m.partitions_owned.load(Relaxed),
-            ),
-            (
-                "cluster_partitions_preferred",
-                "gauge",
-                "Partitions this node should hold among the live nodes.",
-                m.partitions_preferred.load(Relaxed),
-            ),
-            (
-                "cluster_consumer_lag",
-                "gauge",
-                "Messages of owned partitions not yet delivered to this node.",
-                self.lags.iter().map(|l| l.load(Relaxed)).sum(),
-            ),
-            (
-                "cluster_handoffs_total",
-                "counter",
-                "Partitions taken over by this node.",
-                m.handoffs.load(Relaxed),
-            ),
-            (
-                "cluster_releases_total",
-                "counter",
-                "Partitions this node gave up or lost.",
-                m.releases.load(Relaxed),
-            ),
-            (
-                "cluster_vehicles_restored_total",
-                "counter",
-                "Vehicles restored from a snapshot on a takeover.",
-                m.restored.load(Relaxed),
-            ),
-            (
-                "cluster_cold_starts_total",
-                "counter",
-                "Vehicles started without a snapshot on a takeover.",
-                m.cold_starts.load(Relaxed),
-            ),
-            (
-                "cluster_snapshots_written_total",
-                "counter",
-                "Vehicle snapshots written.",
-                m.snapshots_written.load(Relaxed),
-            ),
-            (
-                "cluster_frames_published_total",
-                "counter",
-                "Frames published to the samples stream.",
-                m.frames_published.load(Relaxed),
-            ),
-            (
-                "cluster_publish_conflicts_total",
-                "counter",
-                "Publishes retried because another node appended to the vehicle's subject first.",
-                m.publish_conflicts.load(Relaxed),
-            ),
-        ];
-        let labels = format!("node=\"{node}\"");
-        for (name, kind, help, value) in lines {
-            write_metric(out, &format!("ugv_fdi_{name}"), kind, help, &labels, value);
-        }
+    /// Registers the node's series, labelled `node`, once at start.
+    pub fn register_metrics(&self, registry: &mut Registry) {
+        let node = ("node".into(), self.config.node_id.clone().into());
+        self.metrics.register(registry.sub_registry_with_label(node));
+    }
+
+    /// A partition's messages not yet delivered here; the gauge moves by the change, so
+    /// that it stays the sum over the partitions.
+    fn set_lag(&self, p: u32, pending: u64) {
+        let old = self.lags[p as usize].swap(pending, Relaxed);
+        let change = i64::try_from(pending).unwrap_or(i64::MAX) - i64::try_from(old).unwrap_or(i64::MAX);
+        self.metrics.consumer_lag.inc_by(change);
     }
 }
 

@@ -135,7 +135,7 @@ impl Cluster {
                 }
             }
         }
-        self.lags[p as usize].store(0, Relaxed);
+        self.set_lag(p, 0);
         let write_back = write_back.load(Relaxed);
         self.give_up(fleet, p, delivered, write_back, &mut written)
             .await;
@@ -165,7 +165,7 @@ impl Cluster {
             }
         }
         drop(owned);
-        self.metrics.handoffs.fetch_add(1, Relaxed);
+        self.metrics.handoffs.inc();
         tracing::info!(
             "cluster: node {} took partition {p} (cursor {cursor})",
             self.config.node_id
@@ -200,7 +200,7 @@ impl Cluster {
             });
         let (detector, seed) = match restored {
             Some((d, s)) => {
-                self.metrics.restored.fetch_add(1, Relaxed);
+                self.metrics.restored.inc();
                 let seed = ActorSeed {
                     applied: s.applied,
                     samples_processed: s.samples_processed,
@@ -210,7 +210,7 @@ impl Cluster {
             }
             None => {
                 if had_samples {
-                    self.metrics.cold_starts.fetch_add(1, Relaxed);
+                    self.metrics.cold_starts.inc();
                     tracing::warn!(
                         "cluster: vehicle {id:?} has no snapshot of its registration: its detector starts from cold"
                     );
@@ -236,7 +236,7 @@ impl Cluster {
     /// Hands one stream message to its vehicle's actor; returns its stream sequence.
     async fn route(&self, fleet: &Fleet, p: u32, m: async_nats::jetstream::Message) -> Option<u64> {
         let (seq, pending) = m.info().map(|i| (i.stream_sequence, i.pending)).ok()?;
-        self.lags[p as usize].store(pending, Relaxed);
+        self.set_lag(p, pending);
         let id = self.names.vehicle_of_subject(&m.subject)?;
         let generation = m
             .headers
@@ -314,7 +314,7 @@ impl Cluster {
         };
         match self.snapshots.put(key(id), bytes.into()).await {
             Ok(_) => {
-                self.metrics.snapshots_written.fetch_add(1, Relaxed);
+                self.metrics.snapshots_written.inc();
                 w.snapshots.insert(id.to_string(), s.applied);
                 true
             }
@@ -395,7 +395,7 @@ impl Cluster {
             }
         }
         drop(owned);
-        self.metrics.releases.fetch_add(1, Relaxed);
+        self.metrics.releases.inc();
         tracing::info!(
             "cluster: node {} left partition {p} (cursor {delivered})",
             self.config.node_id

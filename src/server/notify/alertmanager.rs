@@ -12,7 +12,6 @@ use crate::server::store::{AlarmQuery, Store};
 use serde_json::{Value, json};
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::Arc;
-use std::sync::atomic::Ordering::Relaxed;
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 
@@ -109,7 +108,7 @@ impl Alertmanager {
                             active.remove(&a.id);
                             if resolved.len() == MAX_RESOLVED {
                                 resolved.pop_front();
-                                self.metrics.alertmanager.dropped.fetch_add(1, Relaxed);
+                                self.metrics.alertmanager.dropped.inc();
                             }
                             resolved.push_back(a.clone());
                             a
@@ -152,17 +151,17 @@ impl Alertmanager {
                 self.metrics
                     .alertmanager
                     .sent
-                    .fetch_add(body.len() as u64, Relaxed);
+                    .inc_by(body.len() as u64);
                 true
             }
             Ok(r) => {
                 tracing::warn!("alertmanager {}: {}", self.url, r.status());
-                self.metrics.alertmanager.failed.fetch_add(1, Relaxed);
+                self.metrics.alertmanager.failed.inc();
                 false
             }
             Err(e) => {
                 tracing::warn!("alertmanager {}: {e}", self.url);
-                self.metrics.alertmanager.failed.fetch_add(1, Relaxed);
+                self.metrics.alertmanager.failed.inc();
                 false
             }
         }

@@ -11,7 +11,6 @@ use crate::wire::AlarmMessage;
 use hmac::{Hmac, KeyInit, Mac};
 use sha2::Sha256;
 use std::sync::Arc;
-use std::sync::atomic::Ordering::Relaxed;
 use std::time::Duration;
 use tokio::sync::mpsc;
 use tokio_util::sync::CancellationToken;
@@ -69,7 +68,7 @@ impl Webhook {
                 };
                 let Some(e) = e else { break };
                 if let Err(mpsc::error::TrySendError::Full(e)) = tx.try_send(e) {
-                    metrics.webhooks.dropped.fetch_add(1, Relaxed);
+                    metrics.webhooks.dropped.inc();
                     tracing::warn!("webhook queue full: alarm event {} dropped", e.seq);
                 }
             }
@@ -84,7 +83,7 @@ impl Webhook {
                 match self.deliver(&body, &cancel).await {
                     Outcome::Delivered => {}
                     Outcome::Refused(status) => {
-                        self.metrics.webhooks.dropped.fetch_add(1, Relaxed);
+                        self.metrics.webhooks.dropped.inc();
                         tracing::warn!("webhook {} refused an alarm event ({status})", self.url);
                     }
                     Outcome::Cancelled => break,
@@ -108,7 +107,7 @@ impl Webhook {
                 .await;
             match sent {
                 Ok(r) if r.status().is_success() => {
-                    self.metrics.webhooks.sent.fetch_add(1, Relaxed);
+                    self.metrics.webhooks.sent.inc();
                     return Outcome::Delivered;
                 }
                 Ok(r)
@@ -124,7 +123,7 @@ impl Webhook {
                 ),
                 Err(e) => tracing::info!("webhook {}: {e}; retrying in {backoff:?}", self.url),
             }
-            self.metrics.webhooks.failed.fetch_add(1, Relaxed);
+            self.metrics.webhooks.failed.inc();
             tokio::select! {
                 _ = tokio::time::sleep(backoff) => {}
                 _ = cancel.cancelled() => return Outcome::Cancelled,

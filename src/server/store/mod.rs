@@ -11,6 +11,7 @@
 mod backend;
 mod database;
 mod migrations;
+#[cfg(any(test, feature = "testing"))]
 pub mod scratch;
 
 pub use database::{Backend, Database, InvalidDatabase};
@@ -266,9 +267,9 @@ pub struct AlarmQuery {
     pub limit: i64,
 }
 
-/// The connection pool, as `/metrics` shows it.
+/// The connection pool's levels, as `/metrics` shows them.
 #[derive(Debug, Clone, Copy)]
-pub struct PoolStatus<'a> {
+pub struct PoolStatus {
     /// `sqlite` or `postgres`.
     pub backend: Backend,
     /// Connections open.
@@ -277,8 +278,6 @@ pub struct PoolStatus<'a> {
     pub idle: u64,
     /// The limit.
     pub max: u64,
-    /// How long queries waited for a connection.
-    pub acquire_wait: &'a Histogram,
 }
 
 macro_rules! alarm_columns {
@@ -483,8 +482,13 @@ impl Store {
         Ok(c?)
     }
 
-    /// The pool's levels and waits.
-    pub fn pool_status(&self) -> PoolStatus<'_> {
+    /// How long queries waited for a connection.
+    pub fn acquire_wait(&self) -> Arc<Histogram> {
+        self.acquire_wait.clone()
+    }
+
+    /// The pool's levels.
+    pub fn pool_status(&self) -> PoolStatus {
         let (backend, size, idle, max) = match &self.pool {
             Pool::Sqlite(p) => (
                 Backend::Sqlite,
@@ -504,7 +508,6 @@ impl Store {
             size: u64::from(size),
             idle: idle as u64,
             max: u64::from(max),
-            acquire_wait: &self.acquire_wait,
         }
     }
 

@@ -48,7 +48,53 @@ on_both_backends!(
     a_new_alarm_keeps_its_trace_and_the_completion_replaces_it,
     a_sequenced_change_commits_once_at_its_stream_position,
     a_fault_is_sized_at_its_raise_and_resized_while_active,
+    since_compares_instants_whatever_the_fraction_or_offset,
 );
+
+/// Alarms raised at .000, .500 and .999 of one second, listed `since` that second spelled
+/// several ways: times compare as instants (as text, `'.'` sorts before `'Z'`, and
+/// `…48Z` dropped the alarm of `…48.595Z`).
+async fn since_compares_instants_whatever_the_fraction_or_offset(db: Database) {
+    let s = Store::open(&db, 4).await.unwrap();
+    for (vehicle, at) in [
+        ("v000", "2026-12-24T23:36:48.000Z"),
+        ("v500", "2026-12-24T23:36:48.500Z"),
+        ("v999", "2026-12-24T23:36:48.999Z"),
+    ] {
+        s.commit(&[raise(vehicle, AlarmKind::Stale)], at)
+            .await
+            .unwrap();
+    }
+    let listed = async |since: &str| {
+        let q = AlarmQuery {
+            since: Some(crate::server::clock::parse_rfc3339_utc(since).unwrap()),
+            limit: 100,
+            ..AlarmQuery::default()
+        };
+        let mut v: Vec<String> = s.alarms(&q).await.unwrap().into_iter().map(|a| a.vehicle).collect();
+        v.sort();
+        v
+    };
+    let all = ["v000", "v500", "v999"];
+    for (since, expected) in [
+        ("2026-12-24T23:36:48Z", &all[..]),
+        ("2026-12-24T23:36:48+00:00", &all[..]),
+        ("2026-12-24T23:36:48.000Z", &all[..]),
+        ("2026-12-24T23:36:48.5Z", &all[1..]),
+        ("2026-12-24T23:36:48.500+00:00", &all[1..]),
+        ("2026-12-24T23:36:48.501Z", &all[2..]),
+        ("2026-12-24T23:36:48.999Z", &all[2..]),
+        ("2026-12-24T23:36:49Z", &[]),
+        ("2026-12-24T23:36:47.999Z", &all[..]),
+    ] {
+        assert_eq!(listed(since).await, expected, "since {since}");
+    }
+    // The stored text is the one fixed format, whatever the spelling it came in.
+    let raised = s.alarms(&AlarmQuery { limit: 100, ..AlarmQuery::default() }).await.unwrap();
+    let mut at: Vec<String> = raised.iter().map(|a| a.raised_at.clone()).collect();
+    at.sort();
+    assert_eq!(at, ["2026-12-24T23:36:48.000Z", "2026-12-24T23:36:48.500Z", "2026-12-24T23:36:48.999Z"]);
+}
 
 /// A raise stores its size and confidence; a resize of the active alarm is an `updated`
 /// event that changes the size alone; a resize of an alarm no longer active does nothing.
