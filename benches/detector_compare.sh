@@ -6,7 +6,7 @@
 # the whole suite's length, and which build goes first alternates from round to round: on a
 # machine whose speed drifts from minute to minute, the pair sees the same machine. Prints
 # each round's medians and their ratio, then the instructions a sample of both
-# (`examples/push_profile` under callgrind, fixed and jittered), which do not depend on what
+# (`benches/support/push_profile.rs` under callgrind, fixed and jittered), which do not depend on what
 # else the machine runs. Both builds are the math alone (`--no-default-features`).
 #
 #   benches/detector_compare.sh BASE [ROUNDS]

@@ -157,18 +157,7 @@ fn ingest_loop(
         // The claim is a child of the server's shutdown, so one future waits for both, made
         // once for the connection rather than once a frame.
         let claim = v.claim_stream(&state.cancel);
-        let last_t = match state.dispatch.resume_point(&v).await {
-            Ok(t) => t,
-            Err(e) => {
-                socket::send_close(&mut socket, 1011, &e.to_string()).await;
-                return;
-            }
-        };
-        let hello = text(&VehicleMessage::Hello {
-            vehicle: v.id.clone(),
-            last_t,
-        });
-        if socket::send(&state, &mut socket, hello).await.is_err() {
+        if !Box::pin(hello(&state, &v, &mut socket)).await {
             return;
         }
         let ended = claim.cancelled();
@@ -228,15 +217,7 @@ fn ingest_loop(
             let ack = match answered {
                 Ok(ack) => ack,
                 Err(failure) => {
-                    let (code, reason) = match failure {
-                        FrameFailure::Invalid(e) => (1007, e.to_string()),
-                        FrameFailure::Refused(Refused::Gone(_)) => (1008, "vehicle deleted".into()),
-                        FrameFailure::Refused(e @ Refused::OutOfService { .. }) => {
-                            (1008, e.to_string())
-                        }
-                        FrameFailure::Unavailable(why) => (1011, why),
-                        FrameFailure::ShuttingDown => (1001, SHUTTING_DOWN.into()),
-                    };
+                    let (code, reason) = close_for(failure);
                     Box::pin(end(&state, &mut socket, pending, code, &reason)).await;
                     return;
                 }
@@ -244,26 +225,78 @@ fn ingest_loop(
             if ack_every > 1 {
                 idle.frame(tokio::time::Instant::now());
             }
-            let refused = ack.rejected_count > 0;
-            let group = match pending.take() {
-                Some(mut group) => {
-                    group.absorb(ack);
-                    group
+            match group(&mut pending, ack, ack_every) {
+                Grouped::Started => flush.as_mut().reset(idle.due()),
+                Grouped::Waiting => {}
+                Grouped::Due(group) => {
+                    if !send_ack(&state, &mut socket, group).await {
+                        return;
+                    }
                 }
-                None => ack,
-            };
-            if group.frames < ack_every && !refused {
-                if group.frames == 1 {
-                    flush.as_mut().reset(idle.due());
-                }
-                pending = Some(group);
-                continue;
-            }
-            if !send_ack(&state, &mut socket, group).await {
-                return;
             }
         }
     }
+}
+
+/// Says hello with the resume point; false when the stream ends here (1011 when the
+/// resume point is unavailable). Called boxed: it runs once a stream.
+async fn hello(state: &AppState, v: &VehicleHandle, socket: &mut WebSocket) -> bool {
+    let last_t = match state.dispatch.resume_point(v).await {
+        Ok(t) => t,
+        Err(e) => {
+            socket::send_close(socket, 1011, &e.to_string()).await;
+            return false;
+        }
+    };
+    let hello = text(&VehicleMessage::Hello {
+        vehicle: v.id.clone(),
+        last_t,
+    });
+    socket::send(state, socket, hello).await.is_ok()
+}
+
+/// The close code and reason of a frame that got no ack.
+fn close_for(failure: FrameFailure) -> (u16, String) {
+    match failure {
+        FrameFailure::Invalid(e) => (1007, e.to_string()),
+        FrameFailure::Refused(Refused::Gone(_)) => (1008, "vehicle deleted".into()),
+        FrameFailure::Refused(e @ Refused::OutOfService { .. }) => (1008, e.to_string()),
+        FrameFailure::Unavailable(why) => (1011, why),
+        FrameFailure::ShuttingDown => (1001, SHUTTING_DOWN.into()),
+    }
+}
+
+/// Where a frame's ack went.
+enum Grouped {
+    /// It starts a group, which waits for more (the idle timer starts).
+    Started,
+    /// It joined the waiting group.
+    Waiting,
+    /// The group is complete, or the frame had a refusal: send it now.
+    Due(Ack),
+}
+
+/// Adds a frame's ack to the pending group of up to `ack_every`; a refusal ends its group at
+/// once.
+fn group(pending: &mut Option<Ack>, ack: Ack, ack_every: usize) -> Grouped {
+    let refused = ack.rejected_count > 0;
+    let group = match pending.take() {
+        Some(mut group) => {
+            group.absorb(ack);
+            group
+        }
+        None => ack,
+    };
+    if group.frames < ack_every && !refused {
+        let first = group.frames == 1;
+        *pending = Some(group);
+        return if first {
+            Grouped::Started
+        } else {
+            Grouped::Waiting
+        };
+    }
+    Grouped::Due(group)
 }
 
 /// Acks what is pending, then closes with `code`: every processed frame is acknowledged

@@ -477,9 +477,126 @@ pub async fn run(conn: Connection, members: Vec<Member>) -> Result<Report, Drive
     })
 }
 
+/// What the alarm stream brought of the streamed vehicles.
+#[derive(Default)]
+struct Heard {
+    raised: Mutex<Vec<Alarm>>,
+    held: Mutex<HeldAlarms>,
+    last_event: Mutex<Option<Instant>>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Follows the alarm stream, moving to the next server when its own fails (every node serves
+/// every event, and the subscription goes on after the last one seen).
+fn follow_alarms(
+    mut ws: AlarmStream,
+    servers: Arc<[String]>,
+    admin_token: String,
+    names: Vec<String>,
+    on_alarm: Option<AlarmCallback>,
+    heard: Arc<Heard>,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let mut last_seq = None;
+        let mut at = 0;
+        loop {
+            let m = match ws.next_alarm().await {
+                Ok(m) => m,
+                Err(_) if servers.len() > 1 => {
+                    at += 1;
+                    let next = &servers[at % servers.len()];
+                    match AlarmStream::connect(next, &admin_token, last_seq).await {
+                        Ok(next) => ws = next,
+                        Err(_) => tokio::time::sleep(Duration::from_millis(100)).await,
+                    }
+                    continue;
+                }
+                Err(_) => break,
+            };
+            last_seq = Some(m.seq);
+            if !names.contains(&m.alarm.vehicle) {
+                continue;
+            }
+            *lock(&heard.last_event) = Some(Instant::now());
+            if let Some(f) = &on_alarm {
+                f(&m);
+            }
+            lock(&heard.held).apply(m.event, &m.alarm.vehicle, m.alarm.kind);
+            if m.event == EventKind::Raised {
+                lock(&heard.raised).push(m.alarm);
+            }
+        }
+    })
+}
+
+fn progress_bar(shown: bool, total: u64) -> indicatif::ProgressBar {
+    let bar = if shown {
+        indicatif::ProgressBar::new(total)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} samples ({per_sec})",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar
+}
+
+/// Streams every feed on its own task, with a progress bar; the samples sent, or the first
+/// error.
+async fn stream_feeds(
+    servers: &Arc<[String]>,
+    feeds: Vec<Feed>,
+    tokens: Vec<String>,
+    opts: &Connection,
+    start: Instant,
+) -> Result<u64, DriveError> {
+    let total: u64 = feeds.iter().map(|f| f.samples.len() as u64).sum();
+    let bar = progress_bar(opts.progress, total);
+    let sent = Arc::new(AtomicU64::new(0));
+    let mut tasks = Vec::new();
+    for (i, (f, token)) in feeds.into_iter().zip(tokens).enumerate() {
+        tasks.push(tokio::spawn(stream_vehicle(Streamer {
+            servers: servers.clone(),
+            first: i,
+            id: f.name,
+            token,
+            samples: f.samples,
+            pace: opts.pace,
+            binary: opts.binary,
+            start,
+            sent: sent.clone(),
+        })));
+    }
+    let ticker = {
+        let (bar, sent) = (bar.clone(), sent.clone());
+        tokio::spawn(async move {
+            loop {
+                bar.set_position(sent.load(Relaxed));
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+        })
+    };
+    let mut first_error = None;
+    for t in tasks {
+        if let Err(e) = t.await.map_err(DriveError::from).and_then(|r| r) {
+            first_error.get_or_insert(e);
+        }
+    }
+    ticker.abort();
+    bar.set_position(sent.load(Relaxed));
+    bar.finish_and_clear();
+    first_error.map_or(Ok(sent.load(Relaxed)), Err)
+}
+
 /// Registers each feed's vehicle (afresh), streams all of them concurrently over their
 /// WebSockets, and collects their alarms from the alarm stream until it has been quiet.
-pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, DriveError> {
+pub async fn stream(mut opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, DriveError> {
     let http = reqwest::Client::new();
     let servers: Arc<[String]> = opts
         .servers
@@ -496,138 +613,45 @@ pub async fn stream(opts: Connection, feeds: Vec<Feed>) -> Result<Streamed, Driv
     }
     let names: Vec<String> = feeds.iter().map(|f| f.name.clone()).collect();
     let admin_token = admin.unwrap_or("").to_string();
-    let mut alarms_ws = AlarmStream::connect(&server, &admin_token, None)
+    let alarms = AlarmStream::connect(&server, &admin_token, None)
         .await
         .map_err(DriveError::Alarms)?;
-    let raised: Arc<Mutex<Vec<Alarm>>> = Arc::default();
-    let held: Arc<Mutex<HeldAlarms>> = Arc::default();
-    let last_event = Arc::new(Mutex::new(Instant::now()));
-    let collector = {
-        let raised = raised.clone();
-        let held = held.clone();
-        let last_event = last_event.clone();
-        let names = names.clone();
-        let on_alarm = opts.on_alarm;
-        let servers = servers.clone();
-        tokio::spawn(async move {
-            let mut last_seq = None;
-            let mut at = 0;
-            loop {
-                let m = match alarms_ws.next_alarm().await {
-                    Ok(m) => m,
-                    // Its server failed: another takes the subscription on after the last
-                    // event seen (every node serves every event).
-                    Err(_) if servers.len() > 1 => {
-                        at += 1;
-                        let next = &servers[at % servers.len()];
-                        match AlarmStream::connect(next, &admin_token, last_seq).await {
-                            Ok(ws) => alarms_ws = ws,
-                            Err(_) => tokio::time::sleep(Duration::from_millis(100)).await,
-                        }
-                        continue;
-                    }
-                    Err(_) => break,
-                };
-                last_seq = Some(m.seq);
-                if !names.contains(&m.alarm.vehicle) {
-                    continue;
-                }
-                *last_event.lock().unwrap_or_else(|e| e.into_inner()) = Instant::now();
-                if let Some(f) = &on_alarm {
-                    f(&m);
-                }
-                held.lock().unwrap_or_else(|e| e.into_inner()).apply(
-                    m.event,
-                    &m.alarm.vehicle,
-                    m.alarm.kind,
-                );
-                if m.event == EventKind::Raised {
-                    raised
-                        .lock()
-                        .unwrap_or_else(|e| e.into_inner())
-                        .push(m.alarm);
-                }
-            }
-        })
-    };
-
-    let total: u64 = feeds.iter().map(|f| f.samples.len() as u64).sum();
-    let bar = if opts.progress {
-        indicatif::ProgressBar::new(total)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} samples ({per_sec})",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    let heard = Arc::new(Heard::default());
+    let on_alarm = opts.on_alarm.take();
+    let collector = follow_alarms(
+        alarms,
+        servers.clone(),
+        admin_token,
+        names.clone(),
+        on_alarm,
+        heard.clone(),
     );
-    let sent = Arc::new(AtomicU64::new(0));
     let start = Instant::now();
-    let mut tasks = Vec::new();
-    for (i, (f, token)) in feeds.into_iter().zip(tokens).enumerate() {
-        tasks.push(tokio::spawn(stream_vehicle(Streamer {
-            servers: servers.clone(),
-            first: i,
-            id: f.name,
-            token,
-            samples: f.samples,
-            pace: opts.pace,
-            binary: opts.binary,
-            start,
-            sent: sent.clone(),
-        })));
-    }
-    let ticker = {
-        let bar = bar.clone();
-        let sent = sent.clone();
-        tokio::spawn(async move {
-            loop {
-                bar.set_position(sent.load(Relaxed));
-                tokio::time::sleep(Duration::from_millis(100)).await;
-            }
-        })
-    };
-    let mut first_error = None;
-    for t in tasks {
-        let r = t.await.map_err(DriveError::from).and_then(|r| r);
-        if let Err(e) = r {
-            first_error.get_or_insert(e);
+    let sent = match stream_feeds(&servers, feeds, tokens, &opts, start).await {
+        Ok(sent) => sent,
+        Err(e) => {
+            collector.abort();
+            return Err(e);
         }
-    }
-    ticker.abort();
-    bar.set_position(sent.load(Relaxed));
-    bar.finish_and_clear();
-    if let Some(e) = first_error {
-        collector.abort();
-        return Err(e);
-    }
+    };
     // Alarms are committed, then published, after the acks of the samples that raised them.
     // An alarm each vehicle's detector holds now is waited for until the stream brings it;
     // then the stream must have been quiet a moment since the streaming ended, for alarms
     // raised and cleared again near its end.
     await_held_alarms(&http, &server, admin, &names, |v, k| {
-        held.lock().unwrap_or_else(|e| e.into_inner()).holds(v, k)
+        lock(&heard.held).holds(v, k)
     })
     .await;
-    *last_event.lock().unwrap_or_else(|e| e.into_inner()) = Instant::now();
-    loop {
-        let quiet = last_event
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .elapsed();
-        if quiet > Duration::from_millis(500) {
-            break;
-        }
+    *lock(&heard.last_event) = Some(Instant::now());
+    while lock(&heard.last_event).is_some_and(|t| t.elapsed() <= Duration::from_millis(500)) {
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     collector.abort();
     let wall = start.elapsed();
-    let raised = raised.lock().unwrap_or_else(|e| e.into_inner()).clone();
+    let raised = lock(&heard.raised).clone();
     Ok(Streamed {
         raised,
-        samples: sent.load(Relaxed),
+        samples: sent,
         wall,
     })
 }

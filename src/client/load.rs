@@ -337,69 +337,53 @@ async fn connect_any(
     }
 }
 
-/// Registers the vehicles, streams for the duration, and reports.
-pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
+/// Onsets of the faults sent and not yet alarmed, by vehicle.
+type Onsets = Arc<Mutex<HashMap<String, Instant>>>;
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn check(o: &LoadOptions) -> Result<(), LoadError> {
     let positive = |x: f64| x.is_finite() && x > 0.0;
-    if o.vehicles == 0
-        || o.batch == 0
-        || o.ack_every == 0
-        || !positive(o.rate)
-        || !positive(o.duration)
-        || !(o.spacing.is_finite() && o.spacing >= 0.0)
-    {
-        return Err(LoadError::Options);
-    }
-    let http = reqwest::Client::new();
-    let admin = o.admin_token.as_deref();
-    let Some(first) = o.servers.first().cloned() else {
-        return Err(LoadError::Options);
-    };
-    let names: Vec<String> = (1..=o.vehicles).map(|k| format!("load-{k:05}")).collect();
-    let servers: Arc<[String]> = o.servers.iter().cloned().collect();
-    let mut tokens = Vec::with_capacity(o.vehicles);
-    let cfg = VehicleConfig {
-        friction: Some(FrictionMode::Fixed(1.2)),
-        torque: Some(sim_config(&o).torque_meaning()),
-        ..VehicleConfig::default()
-    };
-    for n in &names {
-        tokens.push(super::drive::register(&http, &first, admin, n, &cfg).await?);
-    }
-    let frames = Arc::new(frames(&o));
-    let faulty: Vec<bool> = (0..o.vehicles)
-        .map(|k| o.fault_every > 0 && k % o.fault_every == 0)
-        .collect();
-    let onsets: Arc<Mutex<HashMap<String, Instant>>> = Arc::default();
-    let alarm_latencies: Arc<Mutex<Vec<f64>>> = Arc::default();
+    let valid = o.vehicles > 0
+        && o.batch > 0
+        && o.ack_every > 0
+        && positive(o.rate)
+        && positive(o.duration)
+        && o.spacing.is_finite()
+        && o.spacing >= 0.0
+        && !o.servers.is_empty();
+    valid.then_some(()).ok_or(LoadError::Options)
+}
 
-    let mut alarms = AlarmStream::connect(&first, admin.unwrap_or(""), None)
-        .await
-        .map_err(DriveError::Alarms)?;
-    let collector = {
-        let onsets = onsets.clone();
-        let lat = alarm_latencies.clone();
-        tokio::spawn(async move {
-            while let Ok(m) = alarms.next_alarm().await {
-                if m.event != EventKind::Raised {
-                    continue;
-                }
-                let v = m.alarm.vehicle;
-                if let Some(t0) = onsets.lock().unwrap_or_else(|e| e.into_inner()).remove(&v) {
-                    lat.lock()
-                        .unwrap_or_else(|e| e.into_inner())
-                        .push(t0.elapsed().as_secs_f64());
-                }
+/// The alarm stream's raises, each turned into the time from its vehicle's fault onset.
+fn collect_alarms(
+    mut alarms: AlarmStream,
+    onsets: Onsets,
+    latencies: Arc<Mutex<Vec<f64>>>,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        while let Ok(m) = alarms.next_alarm().await {
+            if m.event != EventKind::Raised {
+                continue;
             }
-        })
-    };
+            if let Some(t0) = lock(&onsets).remove(&m.alarm.vehicle) {
+                lock(&latencies).push(t0.elapsed().as_secs_f64());
+            }
+        }
+    })
+}
 
-    let totals = Arc::new(Totals::default());
-    // Every vehicle connects before the clock starts, and closes only once every vehicle has
-    // its last ack: thousands of handshakes (or closes) in the same instant are not
-    // streaming, and a frame sent among them would measure them, not the stream.
-    let connecting = Instant::now();
-    let mut connections = Vec::with_capacity(o.vehicles);
-    for (k, (name, token)) in names.iter().zip(&tokens).enumerate() {
+/// Every vehicle's stream, connected before the clock starts: thousands of handshakes in the
+/// same instant are not streaming, and a frame sent among them would measure them.
+async fn connect_all(
+    servers: &Arc<[String]>,
+    vehicles: &[(String, String)],
+    o: &LoadOptions,
+) -> Result<Vec<Connected>, LoadError> {
+    let mut connections = Vec::with_capacity(vehicles.len());
+    for (k, (name, token)) in vehicles.iter().enumerate() {
         let (servers, name, token) = (servers.clone(), name.clone(), token.clone());
         let (binary, ack_every) = (o.binary, o.ack_every);
         connections.push(tokio::spawn(async move {
@@ -408,150 +392,308 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
             (at, ws)
         }));
     }
-    let mut streams = Vec::with_capacity(o.vehicles);
+    let mut streams = Vec::with_capacity(vehicles.len());
     for c in connections {
         streams.push(c.await.map_err(|e| LoadError::Connect(e.to_string()))?);
     }
+    Ok(streams)
+}
+
+/// A stream as connecting left it: the index of its server, and the stream or why not.
+type Connected = (usize, Result<VehicleStream, super::ClientError>);
+
+/// The run's clock: every vehicle's frame `i` is due at `start + offset + i · interval`.
+#[derive(Debug, Clone, Copy)]
+struct Clock {
+    start: Instant,
+    end: Instant,
+    interval: Duration,
+}
+
+/// One simulated vehicle streaming its frames.
+struct Driver {
+    name: String,
+    token: String,
+    servers: Arc<[String]>,
+    frames: Arc<Frames>,
+    faulted: bool,
+    place: [f64; 2],
+    /// Where in the frame interval this vehicle sends, so that frames do not arrive in bursts.
+    offset: Duration,
+    binary: bool,
+    batch: usize,
+    ack_every: u32,
+    clock: Clock,
+    totals: Arc<Totals>,
+    onsets: Onsets,
+    /// (second of the run, ack latency s) of each answered frame.
+    latencies: Vec<(u32, f64)>,
+}
+
+/// Why a vehicle's stream stopped before its last frame: its server is gone.
+struct Lost(super::ClientError);
+
+impl Driver {
+    fn list(&self) -> &[Vec<Sample>] {
+        if self.faulted {
+            &self.frames.faulted
+        } else {
+            &self.frames.clean
+        }
+    }
+
+    fn due(&self, i: usize) -> Instant {
+        self.clock.start + self.offset + self.clock.interval.mul_f64(i as f64)
+    }
+
+    /// An ack answers the oldest frames still waiting.
+    fn on_ack(&mut self, ack: Ack, waiting: &mut VecDeque<Instant>) {
+        let answered = waiting.drain(..ack.frames.min(waiting.len())).next_back();
+        if let Some(sent_at) = answered {
+            let second = sent_at
+                .saturating_duration_since(self.clock.start)
+                .as_secs();
+            self.latencies
+                .push((second as u32, sent_at.elapsed().as_secs_f64()));
+        }
+        self.totals
+            .processed
+            .fetch_add(ack.accepted as u64, Relaxed);
+        if ack.rejected_count > 0 {
+            let e = format!("{}: {} samples rejected", self.name, ack.rejected_count);
+            self.totals.error(e);
+        }
+    }
+
+    /// Streams every frame due before the end, then takes the last acks; the stream, when
+    /// it is still open.
+    async fn run(
+        mut self,
+        mut at: usize,
+        ws: Result<VehicleStream, super::ClientError>,
+    ) -> (Vec<(u32, f64)>, Option<VehicleStream>) {
+        let mut ws = match ws {
+            Ok(ws) => ws,
+            Err(e) => {
+                self.totals.error(format!("{}: {e}", self.name));
+                return (self.latencies, None);
+            }
+        };
+        let mut waiting = VecDeque::new();
+        let mut i = 0;
+        while i < self.list().len() && self.due(i) < self.clock.end {
+            match self.step(&mut ws, &mut waiting, &mut i).await {
+                Ok(()) => continue,
+                Err(Lost(e)) => {
+                    match self.move_on(&mut at, e).await {
+                        Some(next) => ws = next,
+                        None => return (self.latencies, None),
+                    }
+                    waiting.clear();
+                    if let Some(t) = ws.resume_after {
+                        let list = self.list();
+                        i = list
+                            .iter()
+                            .position(|f| f[f.len() - 1].t > t)
+                            .unwrap_or(list.len());
+                    }
+                }
+            }
+        }
+        let open = self.drain(&mut ws, &mut waiting).await;
+        (self.latencies, open.then_some(ws))
+    }
+
+    /// One thing on the stream: an ack taken, or frame `i` sent when it is due. The vehicle
+    /// keeps at most `ack_every` frames waiting for an ack (one at a time when the server acks
+    /// each), so that a slow server slows its vehicles rather than queueing without bound.
+    async fn step(
+        &mut self,
+        ws: &mut VehicleStream,
+        waiting: &mut VecDeque<Instant>,
+        i: &mut usize,
+    ) -> Result<(), Lost> {
+        if waiting.len() >= self.ack_every as usize {
+            let ack = ws.next_ack().await.map_err(Lost)?;
+            self.on_ack(ack, waiting);
+            return Ok(());
+        }
+        tokio::select! {
+            biased;
+            ack = ws.next_ack() => {
+                self.on_ack(ack.map_err(Lost)?, waiting);
+                Ok(())
+            }
+            () = tokio::time::sleep_until(self.due(*i).into()) => {
+                let sent_at = Instant::now();
+                if self.faulted && *i == self.frames.onset_frame {
+                    lock(&self.onsets).insert(self.name.clone(), sent_at);
+                }
+                let msg = encode(&self.list()[*i], self.place, self.binary);
+                ws.push_raw(msg).await.map_err(Lost)?;
+                self.totals.sent.fetch_add(self.batch as u64, Relaxed);
+                waiting.push_back(sent_at);
+                *i += 1;
+                Ok(())
+            }
+        }
+    }
+
+    /// Its server is gone: with others, the next that takes the stream (frames sent and not
+    /// acknowledged are sent again if not taken); `None` when there is none.
+    async fn move_on(
+        &mut self,
+        at: &mut usize,
+        failed: super::ClientError,
+    ) -> Option<VehicleStream> {
+        if self.servers.len() == 1 {
+            self.totals.error(format!("{}: {failed}", self.name));
+            return None;
+        }
+        *at += 1;
+        let next = connect_any(
+            &self.servers,
+            at,
+            &self.name,
+            &self.token,
+            self.binary,
+            self.ack_every,
+        );
+        match next.await {
+            Ok(ws) => {
+                self.totals.moves.fetch_add(1, Relaxed);
+                Some(ws)
+            }
+            Err(e) => {
+                self.totals.error(format!("{}: {e}", self.name));
+                None
+            }
+        }
+    }
+
+    /// The last acks: asked for, rather than waited for until the server's idle delay (a
+    /// group that a stall split leaves the last one short). False when the stream failed.
+    async fn drain(&mut self, ws: &mut VehicleStream, waiting: &mut VecDeque<Instant>) -> bool {
+        if !waiting.is_empty()
+            && let Err(e) = ws.ask_for_acks().await
+        {
+            self.totals.error(format!("{}: {e}", self.name));
+            return false;
+        }
+        while !waiting.is_empty() {
+            match tokio::time::timeout(DRAIN, ws.next_ack()).await {
+                Ok(Ok(ack)) => self.on_ack(ack, waiting),
+                Ok(Err(e)) => {
+                    self.totals.error(format!("{}: {e}", self.name));
+                    break;
+                }
+                Err(_) => {
+                    let e = format!("{}: {} frames never acknowledged", self.name, waiting.len());
+                    self.totals.error(e);
+                    break;
+                }
+            }
+        }
+        true
+    }
+}
+
+/// What the vehicles' tasks measured.
+struct Measured {
+    latencies: Vec<(u32, f64)>,
+    elapsed_s: f64,
+    connect_s: f64,
+    close_s: f64,
+}
+
+/// Registers the vehicles, streams for the duration, and reports.
+pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
+    check(&o)?;
+    let http = reqwest::Client::new();
+    let admin = o.admin_token.as_deref();
+    let first = o.servers[0].clone();
+    let cfg = VehicleConfig {
+        friction: Some(FrictionMode::Fixed(1.2)),
+        torque: Some(sim_config(&o).torque_meaning()),
+        ..VehicleConfig::default()
+    };
+    let mut vehicles = Vec::with_capacity(o.vehicles);
+    for k in 1..=o.vehicles {
+        let name = format!("load-{k:05}");
+        let token = super::drive::register(&http, &first, admin, &name, &cfg).await?;
+        vehicles.push((name, token));
+    }
+    let frames = Arc::new(frames(&o));
+    let onsets: Onsets = Arc::default();
+    let alarm_latencies: Arc<Mutex<Vec<f64>>> = Arc::default();
+    let alarms = AlarmStream::connect(&first, admin.unwrap_or(""), None)
+        .await
+        .map_err(DriveError::Alarms)?;
+    let collector = collect_alarms(alarms, onsets.clone(), alarm_latencies.clone());
+    let totals = Arc::new(Totals::default());
+    let measured = stream_all(&o, vehicles, &frames, &totals, &onsets).await?;
+    // A vehicle whose fault went out but whose alarm has not come yet is waited for while
+    // its detector holds an alarm: alarms are committed, then published, after the acks.
+    let unheard: Vec<String> = lock(&onsets).keys().cloned().collect();
+    super::drive::await_held_alarms(&http, &first, admin, &unheard, |v, _| {
+        !lock(&onsets).contains_key(v)
+    })
+    .await;
+    collector.abort();
+    let faults_injected = if frames.onset_frame * o.batch < (o.duration * o.rate) as usize {
+        (0..o.vehicles).filter(|k| faulty(&o, *k)).count()
+    } else {
+        0
+    };
+    let alarm_lat = lock(&alarm_latencies).clone();
+    Ok(report(&o, measured, &totals, alarm_lat, faults_injected))
+}
+
+fn faulty(o: &LoadOptions, k: usize) -> bool {
+    o.fault_every > 0 && k % o.fault_every == 0
+}
+
+/// Connects every vehicle, streams them all on one clock, and closes every stream only once
+/// every vehicle has its last ack (thousands of closes at once are not streaming either).
+async fn stream_all(
+    o: &LoadOptions,
+    vehicles: Vec<(String, String)>,
+    frames: &Arc<Frames>,
+    totals: &Arc<Totals>,
+    onsets: &Onsets,
+) -> Result<Measured, LoadError> {
+    let servers: Arc<[String]> = o.servers.iter().cloned().collect();
+    let connecting = Instant::now();
+    let streams = connect_all(&servers, &vehicles, o).await?;
     let connect_s = connecting.elapsed().as_secs_f64();
     let interval = Duration::from_secs_f64(o.batch as f64 / o.rate);
     let start = Instant::now() + Duration::from_millis(200);
-    let end = start + Duration::from_secs_f64(o.duration);
+    let clock = Clock {
+        start,
+        end: start + Duration::from_secs_f64(o.duration),
+        interval,
+    };
     let mut tasks = Vec::with_capacity(o.vehicles);
-    for (k, ((name, token), (at, ws))) in names.iter().zip(tokens).zip(streams).enumerate() {
-        let frames = frames.clone();
-        let totals = totals.clone();
-        let onsets = onsets.clone();
-        let servers = servers.clone();
-        let (name, binary, batch) = (name.clone(), o.binary, o.batch);
-        let ack_every = o.ack_every;
-        let faulted = faulty[k];
-        let place = formation_offset(k, o.vehicles, o.spacing);
-        // Spread the vehicles over one frame interval, so that frames do not arrive in bursts.
-        let offset = interval.mul_f64(k as f64 / o.vehicles as f64);
-        tasks.push(tokio::spawn(async move {
-            let mut lat = Vec::new();
-            let list = if faulted {
-                &frames.faulted
-            } else {
-                &frames.clean
-            };
-            let mut at = at;
-            let mut ws = match ws {
-                Ok(ws) => ws,
-                Err(e) => {
-                    totals.error(format!("{name}: {e}"));
-                    return (lat, None);
-                }
-            };
-            // The vehicle streams on its own clock with at most `ack_every` frames waiting for
-            // an ack: one at a time when the server acks each frame, so that a slow server
-            // slows its vehicles rather than queueing without bound. Each ack answers the
-            // oldest frames still waiting.
-            let mut waiting: VecDeque<Instant> = VecDeque::new();
-            let mut on_ack = |ack: Ack, waiting: &mut VecDeque<Instant>| {
-                let answered = waiting.drain(..ack.frames.min(waiting.len())).next_back();
-                if let Some(sent_at) = answered {
-                    let second = sent_at.saturating_duration_since(start).as_secs();
-                    lat.push((second as u32, sent_at.elapsed().as_secs_f64()));
-                }
-                totals.processed.fetch_add(ack.accepted as u64, Relaxed);
-                if ack.rejected_count > 0 {
-                    totals.error(format!("{name}: {} samples rejected", ack.rejected_count));
-                }
-            };
-            let due = |i: usize| start + offset + interval.mul_f64(i as f64);
-            let mut i = 0;
-            while i < list.len() && due(i) < end {
-                let failed = if waiting.len() >= ack_every as usize {
-                    match ws.next_ack().await {
-                        Ok(ack) => {
-                            on_ack(ack, &mut waiting);
-                            continue;
-                        }
-                        Err(e) => e,
-                    }
-                } else {
-                    tokio::select! {
-                        biased;
-                        ack = ws.next_ack() => match ack {
-                            Ok(ack) => {
-                                on_ack(ack, &mut waiting);
-                                continue;
-                            }
-                            Err(e) => e,
-                        },
-                        () = tokio::time::sleep_until(due(i).into()) => {
-                            let sent_at = Instant::now();
-                            if faulted && i == frames.onset_frame {
-                                onsets
-                                    .lock()
-                                    .unwrap_or_else(|e| e.into_inner())
-                                    .insert(name.clone(), sent_at);
-                            }
-                            let msg = encode(&list[i], place, binary);
-                            match ws.push_raw(msg).await {
-                                Ok(()) => {
-                                    totals.sent.fetch_add(batch as u64, Relaxed);
-                                    waiting.push_back(sent_at);
-                                    i += 1;
-                                    continue;
-                                }
-                                Err(e) => e,
-                            }
-                        }
-                    }
-                };
-                // Its server is gone: with others, move on to the next and resume where the
-                // stream ends (frames sent and not acknowledged are sent again if not taken).
-                if servers.len() == 1 {
-                    totals.error(format!("{name}: {failed}"));
-                    return (lat, None);
-                }
-                at += 1;
-                ws = match connect_any(&servers, &mut at, &name, &token, binary, ack_every).await {
-                    Ok(ws) => ws,
-                    Err(e) => {
-                        totals.error(format!("{name}: {e}"));
-                        return (lat, None);
-                    }
-                };
-                totals.moves.fetch_add(1, Relaxed);
-                waiting.clear();
-                if let Some(t) = ws.resume_after {
-                    i = list
-                        .iter()
-                        .position(|f| f[f.len() - 1].t > t)
-                        .unwrap_or(list.len());
-                }
-            }
-            // The last acks: asked for, rather than waited for until the server's idle delay
-            // (a group that a stall split leaves the last one short).
-            if !waiting.is_empty()
-                && let Err(e) = ws.ask_for_acks().await
-            {
-                totals.error(format!("{name}: {e}"));
-                return (lat, None);
-            }
-            while !waiting.is_empty() {
-                match tokio::time::timeout(DRAIN, ws.next_ack()).await {
-                    Ok(Ok(ack)) => on_ack(ack, &mut waiting),
-                    Ok(Err(e)) => {
-                        totals.error(format!("{name}: {e}"));
-                        break;
-                    }
-                    Err(_) => {
-                        totals.error(format!(
-                            "{name}: {} frames never acknowledged",
-                            waiting.len()
-                        ));
-                        break;
-                    }
-                }
-            }
-            (lat, Some(ws))
-        }));
+    for (k, ((name, token), (at, ws))) in vehicles.into_iter().zip(streams).enumerate() {
+        let driver = Driver {
+            name,
+            token,
+            servers: servers.clone(),
+            frames: frames.clone(),
+            faulted: faulty(o, k),
+            place: formation_offset(k, o.vehicles, o.spacing),
+            offset: interval.mul_f64(k as f64 / o.vehicles as f64),
+            binary: o.binary,
+            batch: o.batch,
+            ack_every: o.ack_every,
+            clock,
+            totals: totals.clone(),
+            onsets: onsets.clone(),
+            latencies: Vec::new(),
+        };
+        tasks.push(tokio::spawn(driver.run(at, ws)));
     }
-    let mut latencies: Vec<(u32, f64)> = Vec::new();
+    let mut latencies = Vec::new();
     let mut open = Vec::with_capacity(o.vehicles);
     for t in tasks {
         if let Ok((l, ws)) = t.await {
@@ -559,7 +701,7 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
             open.extend(ws);
         }
     }
-    let elapsed = start.elapsed().as_secs_f64().max(1e-9);
+    let elapsed_s = start.elapsed().as_secs_f64().max(1e-9);
     let closing = Instant::now();
     let closes: Vec<_> = open
         .into_iter()
@@ -568,61 +710,47 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
     for c in closes {
         let _ = c.await;
     }
-    let close_s = closing.elapsed().as_secs_f64();
-    // A vehicle whose fault went out but whose alarm has not come yet is waited for while
-    // its detector holds an alarm: alarms are committed, then published, after the acks.
-    let unheard: Vec<String> = onsets
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .keys()
-        .cloned()
-        .collect();
-    super::drive::await_held_alarms(&http, &first, admin, &unheard, |v, _| {
-        !onsets
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .contains_key(v)
+    Ok(Measured {
+        latencies,
+        elapsed_s,
+        connect_s,
+        close_s: closing.elapsed().as_secs_f64(),
     })
-    .await;
-    collector.abort();
-    let faults_injected = if frames.onset_frame * o.batch < (o.duration * o.rate) as usize {
-        faulty.iter().filter(|f| **f).count()
-    } else {
-        0
-    };
-    let alarm_lat = alarm_latencies
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .clone();
+}
+
+fn report(
+    o: &LoadOptions,
+    m: Measured,
+    totals: &Totals,
+    alarm_lat: Vec<f64>,
+    faults_injected: usize,
+) -> LoadReport {
     let sent = totals.sent.load(Relaxed);
     let processed = totals.processed.load(Relaxed);
-    Ok(LoadReport {
+    let elapsed = m.elapsed_s;
+    LoadReport {
         vehicles: o.vehicles,
         rate_hz: o.rate,
         batch: o.batch,
         ack_every: o.ack_every,
         binary: o.binary,
         duration_s: elapsed,
-        connect_s,
-        close_s,
+        connect_s: m.connect_s,
+        close_s: m.close_s,
         target_samples_per_s: o.vehicles as f64 * o.rate,
         sent_samples_per_s: sent as f64 / elapsed,
         processed_samples_per_s: processed as f64 / elapsed,
         samples_sent: sent,
         samples_processed: processed,
-        latency_by_second: SecondLatency::of(&latencies),
-        latency: Percentiles::of(latencies.into_iter().map(|(_, l)| l).collect()),
+        latency_by_second: SecondLatency::of(&m.latencies),
+        latency: Percentiles::of(m.latencies.into_iter().map(|(_, l)| l).collect()),
         alarms_received: alarm_lat.len(),
         fault_to_alarm: Percentiles::of(alarm_lat),
         faults_injected,
         errors: totals.errors.load(Relaxed),
         moves: totals.moves.load(Relaxed),
-        first_error: totals
-            .first_error
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .clone(),
-    })
+        first_error: lock(&totals.first_error).clone(),
+    }
 }
 
 #[cfg(test)]

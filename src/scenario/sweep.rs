@@ -274,56 +274,48 @@ fn merit(kind: Kind, rows: &[(&Case, Verdicts)]) -> Merit {
     }
 }
 
-pub fn run(ctx: &Context) -> Result<Value, ScenarioError> {
-    let replicates = ctx.replicates.unwrap_or(DEFAULT_REPLICATES).max(1);
-    let onset = ctx.duration / 2.0;
-    let all = cases(replicates, ctx.seed);
-    let kinds = Kind::all();
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(ctx.jobs.unwrap_or(0))
-        .build()?;
-    let bar = if ctx.progress {
-        indicatif::ProgressBar::new(all.len() as u64).with_style(
-            indicatif::ProgressStyle::with_template(
-                "{elapsed_precise} [{bar:40}] {pos}/{len} runs, {per_sec}, eta {eta}",
-            )
-            .expect("a valid template")
-            .progress_chars("=> "),
+fn progress_bar(shown: bool, runs: usize) -> indicatif::ProgressBar {
+    if !shown {
+        return indicatif::ProgressBar::hidden();
+    }
+    indicatif::ProgressBar::new(runs as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {pos}/{len} runs, {per_sec}, eta {eta}",
         )
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
-    let started = Instant::now();
-    let results: Result<Vec<Vec<Verdicts>>, ScenarioError> = pool.install(|| {
-        all.par_iter()
-            .map(|case| {
-                let cfg = sim_config(case, ctx.duration, onset);
-                let mut dets = detectors(case)?;
-                let mut samples = Vec::new();
-                let outcomes = evaluate::run_many(cfg, &mut dets, |rec| {
-                    if ctx.log {
-                        samples.push(rec.sample);
-                    }
-                });
-                if ctx.log {
-                    let known =
-                        &dets[1 + RATIOS.iter().position(|&r| r == 1.0).expect("1 is a ratio")];
-                    ctx.log(&format!("case-{:04}", case.index), &samples, known)?;
-                }
-                bar.inc(1);
-                Ok(outcomes
-                    .iter()
-                    .zip(&kinds)
-                    .map(|(o, &k)| judge(o, k, case, onset))
-                    .collect())
-            })
-            .collect()
-    });
-    let results = results?;
-    bar.finish_and_clear();
-    let wall = started.elapsed().as_secs_f64();
+        .expect("a valid template")
+        .progress_chars("=> "),
+    )
+}
 
-    let mut case_table = Table::new([
+/// One case simulated once and judged by every detector (its log written with `--log`).
+fn run_case(
+    ctx: &Context,
+    case: &Case,
+    onset: f64,
+    kinds: &[Kind],
+) -> Result<Vec<Verdicts>, ScenarioError> {
+    let cfg = sim_config(case, ctx.duration, onset);
+    let mut dets = detectors(case)?;
+    let mut samples = Vec::new();
+    let outcomes = evaluate::run_many(cfg, &mut dets, |rec| {
+        if ctx.log {
+            samples.push(rec.sample);
+        }
+    });
+    if ctx.log {
+        let known = &dets[1 + RATIOS.iter().position(|&r| r == 1.0).expect("1 is a ratio")];
+        ctx.log(&format!("case-{:04}", case.index), &samples, known)?;
+    }
+    Ok(outcomes
+        .iter()
+        .zip(kinds)
+        .map(|(o, &k)| judge(o, k, case, onset))
+        .collect())
+}
+
+/// `cases.csv`: every case's parameters.
+fn case_table(all: &[Case]) -> Table {
+    let mut table = Table::new([
         "case",
         "friction",
         "trajectory",
@@ -332,8 +324,8 @@ pub fn run(ctx: &Context) -> Result<Value, ScenarioError> {
         "replicate",
         "seed",
     ]);
-    for c in &all {
-        case_table.push(vec![
+    for c in all {
+        table.push(vec![
             c.index as f64,
             c.friction,
             c.trajectory as f64,
@@ -343,8 +335,12 @@ pub fn run(ctx: &Context) -> Result<Value, ScenarioError> {
             c.seed as f64,
         ]);
     }
-    ctx.table("cases", &case_table)?;
-    let mut run_table = Table::labelled(
+    table
+}
+
+/// `runs.csv`: every detector's verdict on every case.
+fn run_table(all: &[Case], kinds: &[Kind], results: &[Vec<Verdicts>]) -> Table {
+    let mut table = Table::labelled(
         "detector",
         [
             "case",
@@ -358,10 +354,10 @@ pub fn run(ctx: &Context) -> Result<Value, ScenarioError> {
             "friction_error",
         ],
     );
-    for (c, row) in all.iter().zip(&results) {
+    let flag = |b: bool| f64::from(u8::from(b));
+    for (c, row) in all.iter().zip(results) {
         for (kind, v) in kinds.iter().zip(row) {
-            let flag = |b: bool| f64::from(u8::from(b));
-            run_table.push_labelled(
+            table.push_labelled(
                 kind.name(),
                 vec![
                     c.index as f64,
@@ -377,8 +373,33 @@ pub fn run(ctx: &Context) -> Result<Value, ScenarioError> {
             );
         }
     }
-    ctx.table("runs", &run_table)?;
+    table
+}
 
+pub fn run(ctx: &Context) -> Result<Value, ScenarioError> {
+    let replicates = ctx.replicates.unwrap_or(DEFAULT_REPLICATES).max(1);
+    let onset = ctx.duration / 2.0;
+    let all = cases(replicates, ctx.seed);
+    let kinds = Kind::all();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(ctx.jobs.unwrap_or(0))
+        .build()?;
+    let bar = progress_bar(ctx.progress, all.len());
+    let started = Instant::now();
+    let results: Result<Vec<Vec<Verdicts>>, ScenarioError> = pool.install(|| {
+        all.par_iter()
+            .map(|case| {
+                let verdicts = run_case(ctx, case, onset, &kinds);
+                bar.inc(1);
+                verdicts
+            })
+            .collect()
+    });
+    let results = results?;
+    bar.finish_and_clear();
+    let wall = started.elapsed().as_secs_f64();
+    ctx.table("cases", &case_table(&all))?;
+    ctx.table("runs", &run_table(&all, &kinds, &results))?;
     let merits: Vec<Merit> = kinds
         .iter()
         .enumerate()
@@ -390,11 +411,10 @@ pub fn run(ctx: &Context) -> Result<Value, ScenarioError> {
     let (fig, table) = merit_figure(&merits, ctx.duration, all.len());
     ctx.figure("mismatch-sweep", &fig, &table)?;
 
-    let detector_runs = all.len() * kinds.len();
     let trajectories: Vec<&str> = trajectories().iter().map(|t| t.0).collect();
     Ok(json!({
         "runs": all.len(),
-        "detector_runs": detector_runs,
+        "detector_runs": all.len() * kinds.len(),
         "replicates": replicates,
         "fault_onset": onset,
         "isolation_window_s": WITHIN,

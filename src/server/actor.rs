@@ -578,9 +578,7 @@ impl Actor {
         let end = std::time::Instant::now();
         let spent = end.saturating_duration_since(start).as_nanos() as u64;
         metrics.observe_samples_ns(spent, samples.len() as u64);
-        metrics
-            .samples_accepted
-            .inc_by(ack.accepted as u64);
+        metrics.samples_accepted.inc_by(ack.accepted as u64);
         ack.rejected_count = ack.rejected.len();
         let refused = (ack.rejected_count + unparsed) as u64;
         metrics.samples_rejected.inc_by(refused);

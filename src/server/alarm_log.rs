@@ -104,12 +104,8 @@ pub async fn run(
                         Ok(entries) => {
                             for e in &entries {
                                 match e.event {
-                                    EventKind::Raised => {
-                                        metrics.alarms_raised.inc()
-                                    }
-                                    EventKind::Cleared => {
-                                        metrics.alarms_cleared.inc()
-                                    }
+                                    EventKind::Raised => metrics.alarms_raised.inc(),
+                                    EventKind::Cleared => metrics.alarms_cleared.inc(),
                                     EventKind::Updated | EventKind::Acked => 0,
                                 };
                                 // No subscriber is not an error.
@@ -135,9 +131,7 @@ pub async fn run(
                     "alarm log: the database stayed unreachable during shutdown; {} change(s) not committed",
                     batch.len()
                 );
-                metrics
-                    .alarm_changes_failed
-                    .inc_by(batch.len() as u64);
+                metrics.alarm_changes_failed.inc_by(batch.len() as u64);
                 for req in batch.drain(..) {
                     if let Some(reply) = req.reply {
                         let _ = reply.send(Err(CommitError::Unavailable));

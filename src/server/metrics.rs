@@ -92,7 +92,8 @@ impl Default for Metrics {
     fn default() -> Self {
         let sinks: [Family<SinkLabel, Counter>; 3] = Default::default();
         let of = |sink| {
-            let handle = |f: &Family<SinkLabel, Counter>| f.get_or_create(&SinkLabel { sink }).clone();
+            let handle =
+                |f: &Family<SinkLabel, Counter>| f.get_or_create(&SinkLabel { sink }).clone();
             SinkCounters {
                 sent: handle(&sinks[0]),
                 failed: handle(&sinks[1]),
@@ -137,6 +138,85 @@ pub struct Gauges {
     pub max_connections: usize,
 }
 
+/// Each counter's name (without `ugv_fdi_` and `_total`) and help, in the order of
+/// [`Metrics::register`].
+const COUNTERS: [(&str, &str); 10] = [
+    ("samples_accepted", "Samples accepted by a detector."),
+    (
+        "samples_rejected",
+        "Samples rejected (bad values, time not increasing).",
+    ),
+    ("alarms_raised", "Alarms raised and committed."),
+    ("alarms_cleared", "Alarms cleared and committed."),
+    (
+        "alarm_changes_failed",
+        "Alarm changes that could not be committed.",
+    ),
+    (
+        "detector_resets",
+        "Detectors whose state became non-finite and restarted unarmed.",
+    ),
+    (
+        "clock_resets",
+        "Vehicle clocks that jumped back by more than the gap limit (or forward by more than an hour).",
+    ),
+    (
+        "connections_refused",
+        "Connections closed at accept (over --max-connections, or short of descriptors).",
+    ),
+    (
+        "connections_timed_out",
+        "Connections closed because request headers did not arrive within --header-timeout.",
+    ),
+    (
+        "subscribers_lagged",
+        "Alarm subscribers that fell behind and were re-synced.",
+    ),
+];
+
+/// The notification counters, each a family by `sink`.
+const SINKS: [(&str, &str); 3] = [
+    ("notifications_sent", "Notifications the receiver accepted."),
+    (
+        "notifications_failed",
+        "Notification attempts that failed (retried).",
+    ),
+    (
+        "notifications_dropped",
+        "Notifications given up (a full queue behind a dead receiver, or refused for good).",
+    ),
+];
+
+/// The levels set at each scrape: open WebSockets by kind, the limit, the vehicles.
+const LEVELS: [(&str, &str); 3] = [
+    ("open_connections", "Open WebSocket connections."),
+    (
+        "max_connections",
+        "The connection limit (--max-connections).",
+    ),
+    ("vehicles", "Registered vehicles."),
+];
+
+const CONNECTIONS: (&str, &str) = (
+    "connections",
+    "Open client connections (TCP, WebSockets included).",
+);
+
+const SAMPLE_TIME: (&str, &str) = (
+    "sample_processing_seconds",
+    "Time to process one sample in its vehicle's actor (detector, flight recorder, alarm changes); a frame's time is shared among its samples.",
+);
+
+/// The database pool's levels, each a family by `backend`.
+const POOL: [(&str, &str); 3] = [
+    (
+        "db_pool_connections",
+        "Connections the database pool holds.",
+    ),
+    ("db_pool_idle", "Idle connections in the database pool."),
+    ("db_pool_max", "The database pool's limit (--db-pool)."),
+];
+
 /// The registry appends a full stop to every help text; ours are sentences already.
 fn help(text: &str) -> &str {
     text.strip_suffix('.').unwrap_or(text)
@@ -146,41 +226,36 @@ impl Metrics {
     fn register(&mut self, sinks: [Family<SinkLabel, Counter>; 3]) {
         let r = &mut self.registry;
         let counters = [
-            ("samples_accepted", "Samples accepted by a detector.", &self.samples_accepted),
-            ("samples_rejected", "Samples rejected (bad values, time not increasing).", &self.samples_rejected),
-            ("alarms_raised", "Alarms raised and committed.", &self.alarms_raised),
-            ("alarms_cleared", "Alarms cleared and committed.", &self.alarms_cleared),
-            ("alarm_changes_failed", "Alarm changes that could not be committed.", &self.alarm_changes_failed),
-            ("detector_resets", "Detectors whose state became non-finite and restarted unarmed.", &self.detector_resets),
-            ("clock_resets", "Vehicle clocks that jumped back by more than the gap limit (or forward by more than an hour).", &self.clock_resets),
-            ("connections_refused", "Connections closed at accept (over --max-connections, or short of descriptors).", &self.connections_refused),
-            ("connections_timed_out", "Connections closed because request headers did not arrive within --header-timeout.", &self.connections_timed_out),
-            ("subscribers_lagged", "Alarm subscribers that fell behind and were re-synced.", &self.subscribers_lagged),
+            &self.samples_accepted,
+            &self.samples_rejected,
+            &self.alarms_raised,
+            &self.alarms_cleared,
+            &self.alarm_changes_failed,
+            &self.detector_resets,
+            &self.clock_resets,
+            &self.connections_refused,
+            &self.connections_timed_out,
+            &self.subscribers_lagged,
         ];
-        for (name, text, c) in counters {
+        for ((name, text), c) in COUNTERS.into_iter().zip(counters) {
             r.register(name, help(text), c.clone());
         }
-        let [sent, failed, dropped] = sinks;
-        for (name, text, family) in [
-            ("notifications_sent", "Notifications the receiver accepted.", sent),
-            ("notifications_failed", "Notification attempts that failed (retried).", failed),
-            ("notifications_dropped", "Notifications given up (a full queue behind a dead receiver, or refused for good).", dropped),
-        ] {
+        for ((name, text), family) in SINKS.into_iter().zip(sinks) {
             r.register(name, help(text), family);
         }
         let l = &self.levels;
-        r.register("open_connections", help("Open WebSocket connections."), l.open_connections.clone());
-        r.register("connections", help("Open client connections (TCP, WebSockets included)."), self.connections_open.clone());
-        r.register("max_connections", help("The connection limit (--max-connections)."), l.max_connections.clone());
-        r.register("vehicles", help("Registered vehicles."), l.vehicles.clone());
-        r.register(
-            "sample_processing_seconds",
-            help("Time to process one sample in its vehicle's actor (detector, flight recorder, alarm changes); a frame's time is shared among its samples."),
-            Exposed(self.sample_time.clone()),
-        );
-        r.register("db_pool_connections", help("Connections the database pool holds."), l.pool_connections.clone());
-        r.register("db_pool_idle", help("Idle connections in the database pool."), l.pool_idle.clone());
-        r.register("db_pool_max", help("The database pool's limit (--db-pool)."), l.pool_max.clone());
+        let [open, max, vehicles] = LEVELS;
+        r.register(open.0, help(open.1), l.open_connections.clone());
+        let (name, text) = CONNECTIONS;
+        r.register(name, help(text), self.connections_open.clone());
+        r.register(max.0, help(max.1), l.max_connections.clone());
+        r.register(vehicles.0, help(vehicles.1), l.vehicles.clone());
+        let (name, text) = SAMPLE_TIME;
+        r.register(name, help(text), Exposed(self.sample_time.clone()));
+        let pool = [&l.pool_connections, &l.pool_idle, &l.pool_max];
+        for ((name, text), family) in POOL.into_iter().zip(pool) {
+            r.register(name, help(text), family.clone());
+        }
     }
 
     /// Registers the store's pool: its levels, read at each scrape, and its wait for a
@@ -213,13 +288,26 @@ impl Metrics {
         let level = |n: usize| i64::try_from(n).unwrap_or(i64::MAX);
         l.vehicles.set(level(g.vehicles));
         l.max_connections.set(level(g.max_connections));
-        for (kind, n) in [("ingest", g.ingest_connections), ("alarms", g.subscriber_connections)] {
-            l.open_connections.get_or_create(&KindLabel { kind }).set(level(n));
+        for (kind, n) in [
+            ("ingest", g.ingest_connections),
+            ("alarms", g.subscriber_connections),
+        ] {
+            l.open_connections
+                .get_or_create(&KindLabel { kind })
+                .set(level(n));
         }
         let p = g.pool;
-        let backend = BackendLabel { backend: p.backend.as_str() };
-        for (family, n) in [(&l.pool_connections, p.size), (&l.pool_idle, p.idle), (&l.pool_max, p.max)] {
-            family.get_or_create(&backend).set(i64::try_from(n).unwrap_or(i64::MAX));
+        let backend = BackendLabel {
+            backend: p.backend.as_str(),
+        };
+        for (family, n) in [
+            (&l.pool_connections, p.size),
+            (&l.pool_idle, p.idle),
+            (&l.pool_max, p.max),
+        ] {
+            family
+                .get_or_create(&backend)
+                .set(i64::try_from(n).unwrap_or(i64::MAX));
         }
         let mut text = String::new();
         // Writing to a String does not fail.

@@ -137,124 +137,23 @@ impl Server {
     /// Opens the store (applying migrations), restores every registered vehicle and starts
     /// the alarm log.
     pub async fn open(config: &ServerConfig) -> Result<Self, ServerError> {
-        let db_error = |source| ServerError::Store {
-            database: config.db.clone(),
-            source,
-        };
         let store = if config.migrate {
             Store::open(&config.db, config.db_pool).await
         } else {
             Store::open_migrated(&config.db, config.db_pool).await
         }
-        .map_err(db_error)?;
-        let route = match &config.cluster {
-            Some(c) => {
-                if !matches!(config.db, Database::Postgres(_)) {
-                    return Err(ServerError::ClusterNeedsPostgres(config.db.clone()));
-                }
-                let mut c = c.clone();
-                if c.name.is_none() {
-                    // The nodes of one database share one name; another database, another.
-                    let mut id = [0u8; 4];
-                    getrandom::fill(&mut id).map_err(|e| std::io::Error::other(e.to_string()))?;
-                    let candidate = format!("ugv-fdi-{}", hex::encode(id));
-                    c.name = Some(store.cluster_name(&candidate).await.map_err(db_error)?);
-                }
-                Route::Cluster(Arc::new(cluster::Cluster::connect(c).await?))
-            }
-            None => Route::Local,
-        };
-        let local = matches!(route, Route::Local);
+        .map_err(|source| ServerError::Store {
+            database: config.db.clone(),
+            source,
+        })?;
+        let route = route(config, &store).await?;
         let mut metrics = Metrics::default();
         metrics.watch_store(&store);
         route.register_metrics(&mut metrics);
-        let metrics = Arc::new(metrics);
-        let cancel = CancellationToken::new();
-        let tasks = TaskTracker::new();
-        let (alarm_tx, alarm_rx) = mpsc::channel(config.alarm_queue);
-        let (hub, _) = broadcast::channel(config.hub_capacity);
-        // What this node commits, for the cluster to relay: the log awaits no relay.
-        let (committed, relayed) = broadcast::channel(config.hub_capacity);
-        notify::spawn(&config.notify, &hub, &store, &metrics, &tasks, &cancel).await?;
-        tasks.spawn(alarm_log::run(
-            store.clone(),
-            alarm_rx,
-            alarm_log::Outlets {
-                hub: hub.clone(),
-                committed,
-            },
-            metrics.clone(),
-            cancel.clone(),
-        ));
-
-        // A single node saves each detector, so that a restart goes on watching; every node
-        // records its vehicles' friction.
-        let (saver, run) = saver::Saver::new(
-            store.clone(),
-            saver::Schedule {
-                snapshot_every: local.then_some(config.snapshot_every),
-                friction_every: config.friction_every,
-                friction_retention: config.friction_retention,
-            },
-        );
-        tasks.spawn(run);
-        let fleet = Arc::new(Fleet::new(ActorContext {
-            alarms: alarm_tx.clone(),
-            metrics: metrics.clone(),
-            tasks: tasks.clone(),
-            cancel: cancel.clone(),
-            stale_after: config.stale_after,
-            queue: config.vehicle_queue,
-            node: config.cluster.as_ref().map(|c| c.node_id.clone()),
-            saver: Some(saver),
-        }));
-        let dispatch = Arc::new(Dispatch::new(
-            fleet.clone(),
-            store.clone(),
-            metrics.clone(),
-            cancel.clone(),
-            route,
-        ));
-        let startup = Startup {
-            hub: hub.clone(),
-            committed: relayed,
-            tasks: tasks.clone(),
-        };
-        dispatch.start(startup).await.map_err(|e| match e {
-            StartError::Store(source) => db_error(source),
-            StartError::Cluster(e) => ServerError::Cluster(e),
-        })?;
-
-        // Each kind of WebSocket fits under the global limit, or its own cap would never bite.
-        let connection_limit = config.connections.resolved_max();
-        let mut api_config = config.api.clone();
-        api_config.max_connections = api_config.max_connections.min(connection_limit);
-        let max = api_config.max_connections;
-        let boards = Arc::new(board::BoardHub::default());
-        tasks.spawn(board::run(
-            fleet.clone(),
-            store.clone(),
-            hub.clone(),
-            boards.clone(),
-            cancel.clone(),
-        ));
-        let state = Arc::new(Inner {
-            fleet,
-            dispatch,
-            boards,
-            store: store.clone(),
-            alarms: alarm_tx,
-            hub,
-            metrics,
-            ingest_permits: Arc::new(Semaphore::new(max)),
-            subscriber_permits: Arc::new(Semaphore::new(max)),
-            config: api_config,
-            connection_limit,
-            tasks: tasks.clone(),
-            cancel: cancel.clone(),
-        });
+        let core = Core::start(config, &store, route, Arc::new(metrics)).await?;
+        let (tasks, cancel) = (core.tasks.clone(), core.cancel.clone());
         Ok(Self {
-            state,
+            state: core.serving(config, &store),
             store,
             header_timeout: config.connections.header_timeout,
             tasks,
@@ -311,6 +210,154 @@ impl Server {
         self.tasks.close();
         self.tasks.wait().await;
         self.store.close().await;
+    }
+}
+
+/// This node alone, or a node of the cluster `config.cluster` names (its name, when not
+/// given, the one the database keeps for its nodes).
+async fn route(config: &ServerConfig, store: &Store) -> Result<Route, ServerError> {
+    let Some(c) = &config.cluster else {
+        return Ok(Route::Local);
+    };
+    if !matches!(config.db, Database::Postgres(_)) {
+        return Err(ServerError::ClusterNeedsPostgres(config.db.clone()));
+    }
+    let mut c = c.clone();
+    if c.name.is_none() {
+        // The nodes of one database share one name; another database, another.
+        let mut id = [0u8; 4];
+        getrandom::fill(&mut id).map_err(|e| std::io::Error::other(e.to_string()))?;
+        let candidate = format!("ugv-fdi-{}", hex::encode(id));
+        let name = store.cluster_name(&candidate).await;
+        c.name = Some(name.map_err(|source| ServerError::Store {
+            database: config.db.clone(),
+            source,
+        })?);
+    }
+    Ok(Route::Cluster(Arc::new(
+        cluster::Cluster::connect(c).await?,
+    )))
+}
+
+/// What runs before anything is served: the alarm log, the notifications, the saver, and the
+/// fleet behind its dispatch, with every vehicle brought.
+struct Core {
+    fleet: Arc<Fleet>,
+    dispatch: Arc<Dispatch>,
+    alarms: alarm_log::Inbox,
+    hub: alarm_log::Hub,
+    metrics: Arc<Metrics>,
+    tasks: TaskTracker,
+    cancel: CancellationToken,
+}
+
+impl Core {
+    async fn start(
+        config: &ServerConfig,
+        store: &Store,
+        route: Route,
+        metrics: Arc<Metrics>,
+    ) -> Result<Self, ServerError> {
+        let local = matches!(route, Route::Local);
+        let cancel = CancellationToken::new();
+        let tasks = TaskTracker::new();
+        let (alarms, alarm_rx) = mpsc::channel(config.alarm_queue);
+        let (hub, _) = broadcast::channel(config.hub_capacity);
+        // What this node commits, for the cluster to relay: the log awaits no relay.
+        let (committed, relayed) = broadcast::channel(config.hub_capacity);
+        notify::spawn(&config.notify, &hub, store, &metrics, &tasks, &cancel).await?;
+        let outlets = alarm_log::Outlets {
+            hub: hub.clone(),
+            committed,
+        };
+        let log = alarm_log::run(
+            store.clone(),
+            alarm_rx,
+            outlets,
+            metrics.clone(),
+            cancel.clone(),
+        );
+        tasks.spawn(log);
+        // A single node saves each detector, so that a restart goes on watching; every node
+        // records its vehicles' friction.
+        let schedule = saver::Schedule {
+            snapshot_every: local.then_some(config.snapshot_every),
+            friction_every: config.friction_every,
+            friction_retention: config.friction_retention,
+        };
+        let (saver, run) = saver::Saver::new(store.clone(), schedule);
+        tasks.spawn(run);
+        let fleet = Arc::new(Fleet::new(ActorContext {
+            alarms: alarms.clone(),
+            metrics: metrics.clone(),
+            tasks: tasks.clone(),
+            cancel: cancel.clone(),
+            stale_after: config.stale_after,
+            queue: config.vehicle_queue,
+            node: config.cluster.as_ref().map(|c| c.node_id.clone()),
+            saver: Some(saver),
+        }));
+        let dispatch = Dispatch::new(
+            fleet.clone(),
+            store.clone(),
+            metrics.clone(),
+            cancel.clone(),
+            route,
+        );
+        let dispatch = Arc::new(dispatch);
+        let startup = Startup {
+            hub: hub.clone(),
+            committed: relayed,
+            tasks: tasks.clone(),
+        };
+        dispatch.start(startup).await.map_err(|e| match e {
+            StartError::Store(source) => ServerError::Store {
+                database: config.db.clone(),
+                source,
+            },
+            StartError::Cluster(e) => ServerError::Cluster(e),
+        })?;
+        Ok(Self {
+            fleet,
+            dispatch,
+            alarms,
+            hub,
+            metrics,
+            tasks,
+            cancel,
+        })
+    }
+
+    /// The state every handler shares, with the dashboard's board task started.
+    fn serving(self, config: &ServerConfig, store: &Store) -> AppState {
+        // Each kind of WebSocket fits under the global limit, or its own cap would never bite.
+        let connection_limit = config.connections.resolved_max();
+        let mut api_config = config.api.clone();
+        api_config.max_connections = api_config.max_connections.min(connection_limit);
+        let max = api_config.max_connections;
+        let boards = Arc::new(board::BoardHub::default());
+        self.tasks.spawn(board::run(
+            self.fleet.clone(),
+            store.clone(),
+            self.hub.clone(),
+            boards.clone(),
+            self.cancel.clone(),
+        ));
+        Arc::new(Inner {
+            fleet: self.fleet,
+            dispatch: self.dispatch,
+            boards,
+            store: store.clone(),
+            alarms: self.alarms,
+            hub: self.hub,
+            metrics: self.metrics,
+            ingest_permits: Arc::new(Semaphore::new(max)),
+            subscriber_permits: Arc::new(Semaphore::new(max)),
+            config: api_config,
+            connection_limit,
+            tasks: self.tasks,
+            cancel: self.cancel,
+        })
     }
 }
 

@@ -458,7 +458,10 @@ async fn three_nodes_lose_one_before_the_faults_and_raise_each_once() {
             .filter(|s| s.contains("cluster_"))
             .map(|s| s.replace(&format!("node=\"{}\"", node.id), "node=\"n1\""))
             .collect();
-    assert_eq!(own, crate::common::series_file("metrics-cluster-series.txt"));
+    assert_eq!(
+        own,
+        crate::common::series_file("metrics-cluster-series.txt")
+    );
     assert!(c.metric("cluster_vehicles_restored_total").await >= 1);
     assert_eq!(c.metric("cluster_cold_starts_total").await, 0);
     for (k, s) in subscribers.into_iter().enumerate() {

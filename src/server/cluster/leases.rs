@@ -160,7 +160,8 @@ impl Cluster {
         let preferred = wanted.iter().filter(|w| **w).count() as u64;
         let m = &self.metrics;
         m.partitions_owned.set(held.len() as i64);
-        m.partitions_preferred.set(i64::try_from(preferred).unwrap_or(i64::MAX));
+        m.partitions_preferred
+            .set(i64::try_from(preferred).unwrap_or(i64::MAX));
         m.leases_held.store(all_held, Relaxed);
     }
 }

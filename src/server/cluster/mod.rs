@@ -31,10 +31,10 @@ use super::registry::Fleet;
 use super::store::Store;
 use crate::alarm::Entry;
 use async_nats::jetstream::{self, kv, stream};
-use std::collections::{BTreeSet, HashMap};
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::registry::Registry;
+use std::collections::{BTreeSet, HashMap};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering::Relaxed};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -138,21 +138,61 @@ impl ClusterMetrics {
     /// Registers every series (the registry adds the full stop to each help).
     fn register(&self, r: &mut Registry) {
         let gauges = [
-            ("cluster_partitions_owned", "Partitions whose lease this node holds", &self.partitions_owned),
-            ("cluster_partitions_preferred", "Partitions this node should hold among the live nodes", &self.partitions_preferred),
-            ("cluster_consumer_lag", "Messages of owned partitions not yet delivered to this node", &self.consumer_lag),
+            (
+                "cluster_partitions_owned",
+                "Partitions whose lease this node holds",
+                &self.partitions_owned,
+            ),
+            (
+                "cluster_partitions_preferred",
+                "Partitions this node should hold among the live nodes",
+                &self.partitions_preferred,
+            ),
+            (
+                "cluster_consumer_lag",
+                "Messages of owned partitions not yet delivered to this node",
+                &self.consumer_lag,
+            ),
         ];
         for (name, help, g) in gauges {
             r.register(name, help, g.clone());
         }
         let counters = [
-            ("cluster_handoffs", "Partitions taken over by this node", &self.handoffs),
-            ("cluster_releases", "Partitions this node gave up or lost", &self.releases),
-            ("cluster_vehicles_restored", "Vehicles restored from a snapshot on a takeover", &self.restored),
-            ("cluster_cold_starts", "Vehicles started without a snapshot on a takeover", &self.cold_starts),
-            ("cluster_snapshots_written", "Vehicle snapshots written", &self.snapshots_written),
-            ("cluster_frames_published", "Frames published to the samples stream", &self.frames_published),
-            ("cluster_publish_conflicts", "Publishes retried because another node appended to the vehicle's subject first", &self.publish_conflicts),
+            (
+                "cluster_handoffs",
+                "Partitions taken over by this node",
+                &self.handoffs,
+            ),
+            (
+                "cluster_releases",
+                "Partitions this node gave up or lost",
+                &self.releases,
+            ),
+            (
+                "cluster_vehicles_restored",
+                "Vehicles restored from a snapshot on a takeover",
+                &self.restored,
+            ),
+            (
+                "cluster_cold_starts",
+                "Vehicles started without a snapshot on a takeover",
+                &self.cold_starts,
+            ),
+            (
+                "cluster_snapshots_written",
+                "Vehicle snapshots written",
+                &self.snapshots_written,
+            ),
+            (
+                "cluster_frames_published",
+                "Frames published to the samples stream",
+                &self.frames_published,
+            ),
+            (
+                "cluster_publish_conflicts",
+                "Publishes retried because another node appended to the vehicle's subject first",
+                &self.publish_conflicts,
+            ),
         ];
         for (name, help, c) in counters {
             r.register(name, help, c.clone());
@@ -430,14 +470,16 @@ impl Cluster {
     /// Registers the node's series, labelled `node`, once at start.
     pub fn register_metrics(&self, registry: &mut Registry) {
         let node = ("node".into(), self.config.node_id.clone().into());
-        self.metrics.register(registry.sub_registry_with_label(node));
+        self.metrics
+            .register(registry.sub_registry_with_label(node));
     }
 
     /// A partition's messages not yet delivered here; the gauge moves by the change, so
     /// that it stays the sum over the partitions.
     fn set_lag(&self, p: u32, pending: u64) {
         let old = self.lags[p as usize].swap(pending, Relaxed);
-        let change = i64::try_from(pending).unwrap_or(i64::MAX) - i64::try_from(old).unwrap_or(i64::MAX);
+        let change =
+            i64::try_from(pending).unwrap_or(i64::MAX) - i64::try_from(old).unwrap_or(i64::MAX);
         self.metrics.consumer_lag.inc_by(change);
     }
 }

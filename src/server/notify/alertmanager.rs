@@ -148,10 +148,7 @@ impl Alertmanager {
         let body: Vec<Value> = alarms.iter().map(|a| alert(a, &self.public_url)).collect();
         match self.client.post(&self.url).json(&body).send().await {
             Ok(r) if r.status().is_success() => {
-                self.metrics
-                    .alertmanager
-                    .sent
-                    .inc_by(body.len() as u64);
+                self.metrics.alertmanager.sent.inc_by(body.len() as u64);
                 true
             }
             Ok(r) => {

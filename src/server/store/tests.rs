@@ -71,7 +71,13 @@ async fn since_compares_instants_whatever_the_fraction_or_offset(db: Database) {
             limit: 100,
             ..AlarmQuery::default()
         };
-        let mut v: Vec<String> = s.alarms(&q).await.unwrap().into_iter().map(|a| a.vehicle).collect();
+        let mut v: Vec<String> = s
+            .alarms(&q)
+            .await
+            .unwrap()
+            .into_iter()
+            .map(|a| a.vehicle)
+            .collect();
         v.sort();
         v
     };
@@ -90,10 +96,23 @@ async fn since_compares_instants_whatever_the_fraction_or_offset(db: Database) {
         assert_eq!(listed(since).await, expected, "since {since}");
     }
     // The stored text is the one fixed format, whatever the spelling it came in.
-    let raised = s.alarms(&AlarmQuery { limit: 100, ..AlarmQuery::default() }).await.unwrap();
+    let raised = s
+        .alarms(&AlarmQuery {
+            limit: 100,
+            ..AlarmQuery::default()
+        })
+        .await
+        .unwrap();
     let mut at: Vec<String> = raised.iter().map(|a| a.raised_at.clone()).collect();
     at.sort();
-    assert_eq!(at, ["2026-12-24T23:36:48.000Z", "2026-12-24T23:36:48.500Z", "2026-12-24T23:36:48.999Z"]);
+    assert_eq!(
+        at,
+        [
+            "2026-12-24T23:36:48.000Z",
+            "2026-12-24T23:36:48.500Z",
+            "2026-12-24T23:36:48.999Z"
+        ]
+    );
 }
 
 /// A raise stores its size and confidence; a resize of the active alarm is an `updated`

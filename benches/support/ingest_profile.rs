@@ -4,7 +4,7 @@
 //! N, is the server's instructions a frame (decode, actor hop, detector, ack encode).
 use ugv_fdi::api::{Frame, encode_ack, frame};
 
-#[path = "../benches/support/ingest_setup.rs"]
+#[path = "ingest_setup.rs"]
 mod setup;
 
 fn main() {
