@@ -97,15 +97,15 @@ pub async fn healthz(State(state): State<AppState>) -> impl IntoResponse {
     (code, Json(body))
 }
 
-/// Prometheus metrics (text format 0.0.4). Readable without a token: they name no vehicle
-/// and no secret.
+/// Prometheus metrics, as OpenMetrics text (what prometheus-client writes and Prometheus reads).
+/// Readable without a token: they name no vehicle and no secret.
 #[utoipa::path(
     get,
     path = "/metrics",
     operation_id = "metrics",
     tag = "meta",
     security(()),
-    responses((status = 200, description = "Prometheus text", body = String, content_type = "text/plain"))
+    responses((status = 200, description = "OpenMetrics text", body = String, content_type = "application/openmetrics-text"))
 )]
 pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
     let text = state.dispatch.render_metrics(Gauges {
@@ -115,7 +115,13 @@ pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
         pool: state.store.pool_status(),
         max_connections: state.connection_limit,
     });
-    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text)
+    (
+        [(
+            header::CONTENT_TYPE,
+            "application/openmetrics-text; version=1.0.0; charset=utf-8",
+        )],
+        text,
+    )
 }
 
 /// This document: the OpenAPI 3.1 description of every endpoint (also at
