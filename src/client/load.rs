@@ -650,7 +650,7 @@ pub async fn run(o: LoadOptions) -> Result<LoadReport, LoadError> {
 }
 
 fn faulty(o: &LoadOptions, k: usize) -> bool {
-    o.fault_every > 0 && k % o.fault_every == 0
+    o.fault_every > 0 && k.is_multiple_of(o.fault_every)
 }
 
 /// Connects every vehicle, streams them all on one clock, and closes every stream only once
