@@ -11,6 +11,33 @@ use serde_json::{Value, json};
 /// The formation is marked at multiples of this, s.
 const SNAPSHOT_EVERY: f64 = 20.0;
 
+/// The formation every [`SNAPSHOT_EVERY`] s: each vehicle's position then, and their outline.
+fn formation_outlines(mut paths: Panel, traces: &[(String, Vec<Point>)], duration: f64) -> Panel {
+    let mut at = 0.0;
+    while at <= duration + 1e-9 {
+        let positions: Vec<(f64, f64)> = traces
+            .iter()
+            .filter_map(|(_, pts)| {
+                pts.iter()
+                    .min_by(|a, b| (a.sample.t - at).abs().total_cmp(&(b.sample.t - at).abs()))
+                    .map(|p| (p.truth[0], p.truth[1]))
+            })
+            .collect();
+        let mut outline = convex_hull(&positions);
+        outline.extend(outline.first().copied());
+        let label = if at == 0.0 {
+            format!("formation every {SNAPSHOT_EVERY} s")
+        } else {
+            String::new()
+        };
+        paths = paths
+            .series(Series::new(label, Style::Line, 7).with_points(outline))
+            .series(Series::new("", Style::Points, 7).with_points(positions));
+        at += SNAPSHOT_EVERY;
+    }
+    paths
+}
+
 pub fn run(ctx: &Context) -> Result<Value, ScenarioError> {
     require_onset(ctx)?;
     let members = paper_swarm(ctx.duration, ctx.seed);
@@ -77,28 +104,7 @@ pub fn run(ctx: &Context) -> Result<Value, ScenarioError> {
         }));
         traces.push((m.name, points));
     }
-    let mut at = 0.0;
-    while at <= ctx.duration + 1e-9 {
-        let positions: Vec<(f64, f64)> = traces
-            .iter()
-            .filter_map(|(_, pts)| {
-                pts.iter()
-                    .min_by(|a, b| (a.sample.t - at).abs().total_cmp(&(b.sample.t - at).abs()))
-                    .map(|p| (p.truth[0], p.truth[1]))
-            })
-            .collect();
-        let mut outline = convex_hull(&positions);
-        outline.extend(outline.first().copied());
-        let label = if at == 0.0 {
-            format!("formation every {SNAPSHOT_EVERY} s")
-        } else {
-            String::new()
-        };
-        paths = paths
-            .series(Series::new(label, Style::Line, 7).with_points(outline))
-            .series(Series::new("", Style::Points, 7).with_points(positions));
-        at += SNAPSHOT_EVERY;
-    }
+    paths = formation_outlines(paths, &traces, ctx.duration);
     let fig = Figure::new(
         "Fig. 9: five UGVs in a triangle formation; UGV2 and UGV5 have actuator faults from 50 s",
         2,

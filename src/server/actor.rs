@@ -13,6 +13,7 @@
 //! whose outbox has grown past [`OUTBOX_LIMIT`] stops taking samples until it drains.
 
 use super::alarm_log::{CommitError, Request};
+use super::metrics::Metrics;
 use super::recorder::{Recorder, TracePoint};
 use super::saver;
 use super::store::{Assessment, AtText, Change, FrictionPoint, SavedDetector, StreamPosition};
@@ -519,24 +520,8 @@ impl Actor {
             match det.push(s) {
                 Ok(step) => {
                     ack.accepted += 1;
-                    match step.restart() {
-                        Some(Restart::Healed) => {
-                            metrics.detector_resets.inc();
-                            tracing::warn!(
-                                "vehicle {}: detector_reset at t = {}: its state was not finite; the bank restarted unarmed",
-                                self.id,
-                                s.t
-                            );
-                        }
-                        Some(Restart::ClockReset) => {
-                            metrics.clock_resets.inc();
-                            tracing::info!(
-                                "vehicle {}: its clock jumped to t = {}; the bank restarted unarmed",
-                                self.id,
-                                s.t
-                            );
-                        }
-                        _ => {}
+                    if let Some(r) = step.restart() {
+                        note_restart(metrics, &self.id, r, s.t);
                     }
                     if self.recorder.due(s.t) {
                         let point = TracePoint {
@@ -545,13 +530,7 @@ impl Actor {
                             thresholds: det.thresholds().map(|d| d as f32),
                             pose: [s.y[0] as f32, s.y[1] as f32, s.y[2] as f32],
                         };
-                        for done in self.recorder.push(point) {
-                            self.outbox.push_back(Change::Trace {
-                                vehicle: self.id.clone(),
-                                kind: done.kind,
-                                trace: Box::new(done.trace),
-                            });
-                        }
+                        record(&mut self.recorder, &mut self.outbox, &self.id, point);
                     }
                     let (id, outbox) = (&self.id, &mut self.outbox);
                     changes_of(id, det, &step, s.t, &mut self.recorder, |change| {
@@ -621,6 +600,35 @@ impl Actor {
         });
     }
 }
+/// A restarted bank, counted and logged (rare: a state no longer finite, a clock jump).
+#[cold]
+fn note_restart(metrics: &Metrics, id: &str, restart: Restart, t: f64) {
+    match restart {
+        Restart::Healed => {
+            metrics.detector_resets.inc();
+            tracing::warn!(
+                "vehicle {id}: detector_reset at t = {t}: its state was not finite; the bank restarted unarmed"
+            );
+        }
+        Restart::ClockReset => {
+            metrics.clock_resets.inc();
+            tracing::info!("vehicle {id}: its clock jumped to t = {t}; the bank restarted unarmed");
+        }
+        _ => {}
+    }
+}
+
+/// A point of the flight recorder; each alarm's trace it completes goes to the outbox.
+fn record(recorder: &mut Recorder, outbox: &mut VecDeque<Change>, id: &str, point: TracePoint) {
+    for done in recorder.push(point) {
+        outbox.push_back(Change::Trace {
+            vehicle: id.to_string(),
+            kind: done.kind,
+            trace: Box::new(done.trace),
+        });
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -705,61 +705,14 @@ macro_rules! backend {
                         origin,
                         change,
                     } => {
-                        let mark = sqlx::query("SELECT seq, idx FROM stream_marks WHERE vehicle = $1")
-                            .bind(vehicle)
-                            .fetch_optional(&mut **tx)
-                            .await?;
-                        if let Some(r) = mark {
-                            let committed = StreamPosition {
-                                seq: r.try_get::<i64, _>("seq")? as u64,
-                                index: r.try_get::<i32, _>("idx")? as u32,
-                            };
-                            if *origin <= committed {
-                                // Committed before, by this owner or the one before it.
-                                return Ok(entries);
-                            }
-                        }
-                        entries = Box::pin(apply(tx, change, seq, now)).await?;
-                        sqlx::query(
-                            "INSERT INTO stream_marks (vehicle, seq, idx) VALUES ($1, $2, $3) \
-                             ON CONFLICT (vehicle) DO UPDATE SET seq = excluded.seq, idx = excluded.idx",
-                        )
-                        .bind(vehicle)
-                        .bind(origin.seq as i64)
-                        .bind(origin.index as i32)
-                        .execute(&mut **tx)
-                        .await?;
                         // Its events were written by the inner change.
-                        return Ok(entries);
+                        return sequenced(tx, vehicle, origin, change, seq, now).await;
                     }
                     Change::Resize {
                         vehicle,
                         kind,
                         magnitude,
-                    } => {
-                        if let Some(&(id, _)) = active(tx, vehicle, Some(*kind)).await?.first() {
-                            let s = seq.take();
-                            let row = sqlx::query(sqlx::AssertSqlSafe(
-                                [
-                                    "UPDATE alarms SET seq = $1, magnitude_torque = $2, \
-                                     magnitude_std = $3 WHERE id = $4",
-                                    RETURNING_ALARM,
-                                ]
-                                .concat(),
-                            ))
-                            .bind(s)
-                            .bind(magnitude.torque)
-                            .bind(magnitude.std)
-                            .bind(id)
-                            .fetch_one(&mut **tx)
-                            .await?;
-                            entries.push(Entry {
-                                seq: s,
-                                event: EventKind::Updated,
-                                alarm: alarm(&row)?,
-                            });
-                        }
-                    }
+                    } => entries.extend(resize(tx, vehicle, *kind, magnitude, seq).await?),
                     Change::ClearAll { vehicle } => {
                         for (id, status) in active(tx, vehicle, None).await? {
                             let s = seq.take();
@@ -772,36 +725,123 @@ macro_rules! backend {
                         }
                     }
                     Change::Ack { id, by, comment } => {
-                        let s = seq.next;
-                        let row = sqlx::query(sqlx::AssertSqlSafe(
-                            [
-                                // Only the first acknowledgement is written: a second
-                                // would rewrite the audit of the first.
-                                "UPDATE alarms SET seq = $1, acked_at = $2, acked_by = $3, \
-                                 comment = $4, \
-                                 status = CASE active WHEN 1 THEN 'ACTIVE_ACK' \
-                                 ELSE 'CLEARED_ACK' END WHERE id = $5 AND acked_at IS NULL",
-                                RETURNING_ALARM,
-                            ]
-                            .concat(),
-                        ))
-                        .bind(s)
-                        .bind(now)
-                        .bind(by)
-                        .bind(comment)
-                        .bind(id)
-                        .fetch_optional(&mut **tx)
-                        .await?;
-                        if let Some(row) = row {
-                            entries.push(Entry {
-                                seq: seq.take(),
-                                event: EventKind::Acked,
-                                alarm: alarm(&row)?,
-                            });
-                        }
+                        entries.extend(ack(tx, *id, by, comment.as_deref(), seq, now).await?)
                     }
                 }
-                for e in &entries {
+                log_events(tx, &entries).await?;
+                Ok(entries)
+            }
+
+            /// A change from the cluster's stream, applied unless this or an earlier owner
+            /// committed it at its stream position, which it then marks.
+            async fn sequenced(
+                tx: &mut Tx<'_>,
+                vehicle: &str,
+                origin: &StreamPosition,
+                change: &Change,
+                seq: &mut Seq,
+                now: &str,
+            ) -> Result<Vec<Entry>, StoreError> {
+                let mark = sqlx::query("SELECT seq, idx FROM stream_marks WHERE vehicle = $1")
+                    .bind(vehicle)
+                    .fetch_optional(&mut **tx)
+                    .await?;
+                if let Some(r) = mark {
+                    let committed = StreamPosition {
+                        seq: r.try_get::<i64, _>("seq")? as u64,
+                        index: r.try_get::<i32, _>("idx")? as u32,
+                    };
+                    if *origin <= committed {
+                        // Committed before, by this owner or the one before it.
+                        return Ok(Vec::new());
+                    }
+                }
+                let entries = Box::pin(apply(tx, change, seq, now)).await?;
+                sqlx::query(
+                    "INSERT INTO stream_marks (vehicle, seq, idx) VALUES ($1, $2, $3) \
+                     ON CONFLICT (vehicle) DO UPDATE SET seq = excluded.seq, idx = excluded.idx",
+                )
+                .bind(vehicle)
+                .bind(origin.seq as i64)
+                .bind(origin.index as i32)
+                .execute(&mut **tx)
+                .await?;
+                Ok(entries)
+            }
+
+            /// A new size of the active alarm of this vehicle and kind (an `updated` event).
+            async fn resize(
+                tx: &mut Tx<'_>,
+                vehicle: &str,
+                kind: AlarmKind,
+                magnitude: &crate::alarm::Magnitude,
+                seq: &mut Seq,
+            ) -> Result<Option<Entry>, StoreError> {
+                let Some(&(id, _)) = active(tx, vehicle, Some(kind)).await?.first() else {
+                    return Ok(None);
+                };
+                let s = seq.take();
+                let row = sqlx::query(sqlx::AssertSqlSafe(
+                    [
+                        "UPDATE alarms SET seq = $1, magnitude_torque = $2, \
+                         magnitude_std = $3 WHERE id = $4",
+                        RETURNING_ALARM,
+                    ]
+                    .concat(),
+                ))
+                .bind(s)
+                .bind(magnitude.torque)
+                .bind(magnitude.std)
+                .bind(id)
+                .fetch_one(&mut **tx)
+                .await?;
+                Ok(Some(Entry {
+                    seq: s,
+                    event: EventKind::Updated,
+                    alarm: alarm(&row)?,
+                }))
+            }
+
+            /// The first acknowledgement of an alarm; a second writes nothing (it would rewrite
+            /// the audit of the first).
+            async fn ack(
+                tx: &mut Tx<'_>,
+                id: i64,
+                by: &str,
+                comment: Option<&str>,
+                seq: &mut Seq,
+                now: &str,
+            ) -> Result<Option<Entry>, StoreError> {
+                let row = sqlx::query(sqlx::AssertSqlSafe(
+                    [
+                        "UPDATE alarms SET seq = $1, acked_at = $2, acked_by = $3, \
+                         comment = $4, \
+                         status = CASE active WHEN 1 THEN 'ACTIVE_ACK' \
+                         ELSE 'CLEARED_ACK' END WHERE id = $5 AND acked_at IS NULL",
+                        RETURNING_ALARM,
+                    ]
+                    .concat(),
+                ))
+                .bind(seq.next)
+                .bind(now)
+                .bind(by)
+                .bind(comment)
+                .bind(id)
+                .fetch_optional(&mut **tx)
+                .await?;
+                let Some(row) = row else {
+                    return Ok(None);
+                };
+                Ok(Some(Entry {
+                    seq: seq.take(),
+                    event: EventKind::Acked,
+                    alarm: alarm(&row)?,
+                }))
+            }
+
+            /// Each event into the event log, with the alarm as it is after it.
+            async fn log_events(tx: &mut Tx<'_>, entries: &[Entry]) -> Result<(), StoreError> {
+                for e in entries {
                     let snapshot =
                         serde_json::to_string(&e.alarm).map_err(|err| StoreError::Corrupt {
                             table: "alarm_events",
@@ -819,7 +859,7 @@ macro_rules! backend {
                     .execute(&mut **tx)
                     .await?;
                 }
-                Ok(entries)
+                Ok(())
             }
         }
     };
