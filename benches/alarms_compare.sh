@@ -8,7 +8,7 @@
 # `--friction auto`, and compares each alarm's event, kind, actuator and time. The residuals
 # and thresholds in the alarms may differ in their last bits; the alarms may not.
 #
-#   benches/alarms_compare.sh BASE
+#   [BASE_BINARY=PATH] benches/alarms_compare.sh BASE    (BASE_BINARY: BASE's ugv-fdi, built already)
 #   benches/alarms_compare.sh e738583
 set -euo pipefail
 
@@ -16,9 +16,11 @@ base_rev=$1
 # shellcheck source=benches/support/base_worktree.sh
 source "$(dirname "$0")/support/base_worktree.sh"
 
-(cd "$work/base" && CARGO_TARGET_DIR="$work/target" cargo build --release --bin ugv-fdi 2>/dev/null)
+old=${BASE_BINARY:-$work/target/release/ugv-fdi}
+if [ -z "${BASE_BINARY:-}" ]; then
+  (cd "$work/base" && CARGO_TARGET_DIR="$work/target" cargo build --release --bin ugv-fdi 2>/dev/null)
+fi
 (cd "$root" && cargo build --release --bin ugv-fdi 2>/dev/null)
-old="$work/target/release/ugv-fdi"
 new="$root/target/release/ugv-fdi"
 
 logs="$work/logs"

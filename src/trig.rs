@@ -124,9 +124,7 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
         return (kernel_sin_plain(x), kernel_cos(x, 0.0));
     }
     if ix >= 0x4139_21fb {
-        // Beyond the reduction's range, and infinities and NaN: the libm crate (musl's code,
-        // as ours), not the platform's, so that every machine gives the same bits.
-        return (libm::sin(x), libm::cos(x));
+        return beyond_reduction(x);
     }
     let (y0, y1, n) = reduce(x);
     let (s, c) = (kernel_sin(y0, y1), kernel_cos(y0, y1));
@@ -136,6 +134,15 @@ pub fn sin_cos(x: f64) -> (f64, f64) {
         2 => (-s, -c),
         _ => (-c, s),
     }
+}
+
+/// Beyond the reduction's range, and infinities and NaN: the libm crate (musl's code, as
+/// ours), not the platform's, so that every machine gives the same bits. Out of line: inlined,
+/// its two calls would be room in every caller of the common path.
+#[cold]
+#[inline(never)]
+fn beyond_reduction(x: f64) -> (f64, f64) {
+    (libm::sin(x), libm::cos(x))
 }
 
 #[cfg(test)]

@@ -33,6 +33,8 @@ fn main() {
             accepted += ack.len();
         }
         println!("{count} frames, {accepted} bytes of acks");
+        // A handle keeps its actor's mailbox open, and shutdown waits for every actor to end.
+        drop(v);
         bench.close().await;
     });
 }
