@@ -315,3 +315,92 @@ impl Metrics {
         text
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::server::store::Backend;
+
+    fn gauges() -> Gauges {
+        Gauges {
+            vehicles: 7,
+            ingest_connections: 2,
+            subscriber_connections: 1,
+            pool: PoolStatus {
+                backend: Backend::Sqlite,
+                size: 3,
+                idle: 2,
+                max: 8,
+            },
+            max_connections: 100,
+        }
+    }
+
+    fn value(text: &str, series: &str) -> f64 {
+        text.lines()
+            .find_map(|l| l.strip_prefix(series)?.strip_prefix(' '))
+            .unwrap_or_else(|| panic!("{series} missing in\n{text}"))
+            .parse()
+            .unwrap()
+    }
+
+    #[test]
+    fn every_handle_shows_in_the_text_under_its_series() {
+        let m = Metrics::default();
+        m.samples_accepted.inc_by(3);
+        m.webhooks.dropped.inc();
+        m.connections_open.inc();
+        let text = m.render(gauges());
+        assert!(text.ends_with("# EOF\n"));
+        assert_eq!(value(&text, "ugv_fdi_samples_accepted_total"), 3.0);
+        assert_eq!(
+            value(
+                &text,
+                "ugv_fdi_notifications_dropped_total{sink=\"webhook\"}"
+            ),
+            1.0
+        );
+        assert_eq!(
+            value(
+                &text,
+                "ugv_fdi_notifications_dropped_total{sink=\"alertmanager\"}"
+            ),
+            0.0
+        );
+        assert_eq!(value(&text, "ugv_fdi_connections"), 1.0);
+        assert_eq!(
+            value(&text, "ugv_fdi_open_connections{kind=\"ingest\"}"),
+            2.0
+        );
+        assert_eq!(value(&text, "ugv_fdi_vehicles"), 7.0);
+        assert_eq!(
+            value(&text, "ugv_fdi_db_pool_idle{backend=\"sqlite\"}"),
+            2.0
+        );
+        assert!(
+            text.contains("# HELP ugv_fdi_vehicles Registered vehicles.\n"),
+            "one full stop"
+        );
+    }
+
+    #[test]
+    fn a_shared_observation_counts_each_sample_at_the_mean() {
+        let m = Metrics::default();
+        // Three samples in 3 µs: each 1 µs, in the bucket of 1 µs and every one above.
+        m.observe_samples_ns(3_000, 3);
+        // One of 20 ms: beyond the last bound, counted in +Inf only.
+        m.observe_samples_ns(20_000_000, 1);
+        let text = m.render(gauges());
+        let bucket = |le: &str| {
+            let series = format!("ugv_fdi_sample_processing_seconds_bucket{{le=\"{le}\"}}");
+            value(&text, &series)
+        };
+        assert_eq!(bucket("5.000000000000001e-7"), 0.0);
+        assert_eq!(bucket("0.0000010000000000000002"), 3.0);
+        assert_eq!(bucket("0.01"), 3.0);
+        assert_eq!(bucket("+Inf"), 4.0);
+        assert_eq!(value(&text, "ugv_fdi_sample_processing_seconds_count"), 4.0);
+        let sum = value(&text, "ugv_fdi_sample_processing_seconds_sum");
+        assert!((sum - 0.020003).abs() < 1e-12, "{sum}");
+    }
+}
