@@ -3,7 +3,7 @@
 //! server takes them), listens on the alarm stream, and compares the faults it injected with the
 //! alarms the server raised.
 
-use super::{AlarmStream, ClientError, VehicleStream};
+use super::{AlarmStream, ClientError, VehicleStream, lock};
 use crate::alarm::{Alarm, AlarmKind, Entry, EventKind};
 use crate::dynamics::{FaultProfile, Sample};
 use crate::sim::evaluate::Verdict;
@@ -483,10 +483,6 @@ struct Heard {
     raised: Mutex<Vec<Alarm>>,
     held: Mutex<HeldAlarms>,
     last_event: Mutex<Option<Instant>>,
-}
-
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// Follows the alarm stream, moving to the next server when its own fails (every node serves

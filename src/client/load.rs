@@ -4,7 +4,7 @@
 //! in it by then), and the latency from a fault's onset to its alarm on `/alarms/stream`.
 
 use super::drive::DriveError;
-use super::{AlarmStream, VehicleStream};
+use super::{AlarmStream, VehicleStream, lock};
 use crate::alarm::EventKind;
 use crate::detector::FrictionMode;
 use crate::dynamics::{ActuatorFault, Sample};
@@ -339,10 +339,6 @@ async fn connect_any(
 
 /// Onsets of the faults sent and not yet alarmed, by vehicle.
 type Onsets = Arc<Mutex<HashMap<String, Instant>>>;
-
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 fn check(o: &LoadOptions) -> Result<(), LoadError> {
     let positive = |x: f64| x.is_finite() && x > 0.0;

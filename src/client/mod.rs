@@ -237,3 +237,9 @@ impl AlarmStream {
         }
     }
 }
+
+/// A mutex's guard, also after a panic elsewhere: what it guards (counts, alarms heard) is
+/// still worth reading.
+pub(crate) fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
