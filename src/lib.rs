@@ -8,7 +8,8 @@
 //!   [`exponential`], and the vocabulary the server and its clients share, [`alarm`] and [`wire`];
 //! - `server` (feature `server`): the store, the alarm log, one actor per vehicle, and `api`,
 //!   the HTTP and WebSocket interface;
-//! - `rosbag` (feature `ros2`): ROS 2 bags in MCAP as sample logs;
+//! - `ros2` (feature `ros2`): ROS 2 messages in CDR, their pairing into samples, bags in MCAP
+//!   as sample logs, and their keys on Zenoh;
 //! - `client` (feature `client`): the API from the outside, the fleet driver and the load
 //!   generator;
 //! - `scenario` and `cli` (feature `tools`): the paper's figures and the command line.
@@ -29,7 +30,7 @@ pub mod api;
 pub mod server;
 
 #[cfg(feature = "ros2")]
-pub mod rosbag;
+pub mod ros2;
 
 #[cfg(feature = "client")]
 pub mod client;

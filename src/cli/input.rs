@@ -1,9 +1,9 @@
 //! Where a command's samples come from: a CSV or NDJSON log, read line by line, or a ROS 2
-//! bag in MCAP, read whole ([`crate::rosbag`]). Told apart by content, not by name.
+//! bag in MCAP, read whole ([`crate::ros2::bag`]). Told apart by content, not by name.
 
 use super::CliError;
 use crate::dynamics::{Sample, TorqueMeaning};
-use crate::rosbag::{self, Topics};
+use crate::ros2::bag::{self as rosbag, Topics};
 use crate::samplelog::{LogError, Reader, Rows};
 use clap::Args;
 use std::io::{BufRead, BufReader, Read};
@@ -30,7 +30,7 @@ pub struct BagArgs {
 }
 
 impl BagArgs {
-    fn topics(&self) -> Result<Topics, CliError> {
+    pub(super) fn topics(&self) -> Result<Topics, CliError> {
         let joints: [String; 4] = self.joints.clone().try_into().map_err(|j: Vec<String>| {
             CliError::Usage(format!("--joints names 4 joints, got {}", j.len()))
         })?;

@@ -10,6 +10,7 @@ mod input;
 mod load;
 mod migrate;
 mod replay;
+mod ros2;
 mod scenario;
 pub mod serve;
 mod simulate;
@@ -65,6 +66,9 @@ pub enum Command {
     Replay(replay::ReplayArgs),
     /// Load generator: many vehicles streaming at a fixed rate; reports throughput and latency.
     Load(load::LoadArgs),
+    /// ROS 2 on Zenoh: `ros2 topics` lists the topics seen, their types and rates, and the
+    /// vehicles they bind to.
+    Ros2(ros2::Ros2Args),
 }
 
 /// Why a command failed.
@@ -103,7 +107,7 @@ pub enum CliError {
         /// The bag.
         path: String,
         /// What is wrong.
-        source: crate::rosbag::BagError,
+        source: crate::ros2::bag::BagError,
     },
     /// A sample the detector refused.
     #[error("{path}: {at}: {source}")]
@@ -248,5 +252,6 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Replay(a) => replay::replay(&a),
         Command::Serve(a) => serve::serve(&a),
         Command::Migrate(a) => migrate::migrate(&a),
+        Command::Ros2(a) => ros2::ros2(&a),
     }
 }

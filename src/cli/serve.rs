@@ -107,6 +107,10 @@ pub struct ServeArgs {
     /// the stream is created.
     #[arg(long, default_value_t = 3600.0, requires = "cluster")]
     pub retention: f64,
+    /// Take the ROS 2 topics of vehicles registered with `ros2` from Zenoh, and publish their
+    /// diagnostics there.
+    #[command(flatten)]
+    pub zenoh: super::ros2::ZenohArgs,
 }
 
 pub fn init_logging() {
@@ -212,6 +216,7 @@ pub fn config(a: &ServeArgs) -> Result<ServerConfig, CliError> {
         .validate()
         .map_err(|e| CliError::Usage(e.to_string()))?;
     c.cluster = cluster_config(a)?;
+    c.zenoh = a.zenoh.config()?;
     Ok(c)
 }
 

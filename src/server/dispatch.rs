@@ -18,6 +18,7 @@ use super::store::{SavedDetector, Store, StoreError, VehicleRow};
 use super::vehicle::{ActorSeed, DeleteError, Refused, Registration};
 use crate::alarm::Entry;
 use crate::detector::Detector;
+use crate::dynamics::Sample;
 use crate::wire::{self, Ack, Parsed, VehicleConfig, VehicleId};
 use serde::Serialize;
 use std::collections::HashMap;
@@ -44,6 +45,8 @@ pub enum Frame<'a> {
     Text(&'a [u8]),
     /// 72-byte records.
     Binary(&'a [u8]),
+    /// Samples a source decoded itself (the ROS 2 subscriber, from Odometry and JointState).
+    Samples(&'a [Sample]),
 }
 
 /// Why a frame got no ack.
@@ -304,6 +307,7 @@ impl Dispatch {
             (Route::Cluster(c), _) => c.register(&self.fleet, &row).await?,
             (Route::Local, Some(v)) => {
                 v.reconfigure(config, detector).await?;
+                self.fleet.touch();
                 v
             }
             (Route::Local, None) => {
@@ -385,6 +389,11 @@ fn parse(frame: Frame<'_>) -> Result<Parsed, wire::FrameError> {
     match frame {
         Frame::Text(t) => wire::parse_json(t),
         Frame::Binary(b) => wire::parse_binary(b),
+        Frame::Samples(s) => Ok(Parsed {
+            samples: s.to_vec(),
+            index: (0..s.len()).collect(),
+            rejected: Vec::new(),
+        }),
     }
 }
 

@@ -36,6 +36,18 @@ struct KindLabel {
     kind: &'static str,
 }
 
+/// A vehicle's ROS 2 messages by what became of them.
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct TopicLabel {
+    /// The vehicle's id.
+    pub vehicle: String,
+    /// received, paired, unpaired, dropped or decode_error.
+    pub outcome: &'static str,
+}
+
+/// What [`TopicLabel::outcome`] can be, in the order of [`super::vehicle::TopicCounts`].
+pub const TOPIC_OUTCOMES: [&str; 5] = ["received", "paired", "unpaired", "dropped", "decode_error"];
+
 #[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
 struct BackendLabel {
     backend: &'static str,
@@ -83,6 +95,8 @@ pub struct Metrics {
     /// Connections closed because a request's headers did not arrive in time (or the
     /// connection sat idle between requests for as long).
     pub connections_timed_out: Counter,
+    /// Messages on bound vehicles' ROS 2 topics (`serve --zenoh`), by vehicle and outcome.
+    pub topic_messages: Family<TopicLabel, Counter>,
     sample_time: Arc<Histogram>,
     levels: Levels,
     registry: Registry,
@@ -114,6 +128,7 @@ impl Default for Metrics {
             connections_open: Gauge::default(),
             connections_refused: Counter::default(),
             connections_timed_out: Counter::default(),
+            topic_messages: Family::default(),
             sample_time: Arc::new(Histogram::new(&SAMPLE_BUCKETS_NS)),
             levels: Levels::default(),
             registry: Registry::with_prefix(PREFIX),
@@ -207,6 +222,11 @@ const SAMPLE_TIME: (&str, &str) = (
     "Time to process one sample in its vehicle's actor (detector, flight recorder, alarm changes); a frame's time is shared among its samples.",
 );
 
+const TOPIC_MESSAGES: (&str, &str) = (
+    "ros2_messages",
+    "Messages on vehicles' ROS 2 topics, by vehicle and outcome (received, paired, unpaired, dropped, decode_error).",
+);
+
 /// The database pool's levels, each a family by `backend`.
 const POOL: [(&str, &str); 3] = [
     (
@@ -252,6 +272,8 @@ impl Metrics {
         r.register(vehicles.0, help(vehicles.1), l.vehicles.clone());
         let (name, text) = SAMPLE_TIME;
         r.register(name, help(text), Exposed(self.sample_time.clone()));
+        let (name, text) = TOPIC_MESSAGES;
+        r.register(name, help(text), self.topic_messages.clone());
         let pool = [&l.pool_connections, &l.pool_idle, &l.pool_max];
         for ((name, text), family) in POOL.into_iter().zip(pool) {
             r.register(name, help(text), family.clone());

@@ -20,6 +20,7 @@ pub mod notify;
 pub mod poll_on_wake;
 pub mod recorder;
 pub mod registry;
+pub mod ros2;
 pub mod saver;
 pub mod store;
 pub mod vehicle;
@@ -71,6 +72,8 @@ pub struct ServerConfig {
     pub friction_every: Duration,
     /// How long the friction history is kept.
     pub friction_retention: Duration,
+    /// Take bound vehicles' ROS 2 topics from Zenoh, and publish their diagnostics there.
+    pub zenoh: Option<ros2::ZenohConfig>,
 }
 
 impl Default for ServerConfig {
@@ -93,6 +96,7 @@ impl Default for ServerConfig {
             snapshot_every: Duration::from_secs(5),
             friction_every: Duration::from_secs(60),
             friction_retention: Duration::from_secs(90 * 86_400),
+            zenoh: None,
         }
     }
 }
@@ -118,6 +122,8 @@ pub enum ServerError {
     #[error("cluster: {0}")]
     Cluster(#[from] cluster::ClusterError),
     /// The nodes of a cluster share one history.
+    #[error(transparent)]
+    Zenoh(#[from] ros2::ZenohError),
     #[error("a cluster keeps its history in PostgreSQL: --db postgres://..., not {0}")]
     ClusterNeedsPostgres(Database),
 }
@@ -317,6 +323,18 @@ impl Core {
             },
             StartError::Cluster(e) => ServerError::Cluster(e),
         })?;
+        if let Some(z) = &config.zenoh {
+            let session = ros2::open(z).await?;
+            let bridge = ros2::Bridge::new(
+                session,
+                dispatch.clone(),
+                store.clone(),
+                metrics.clone(),
+                tasks.clone(),
+                cancel.clone(),
+            );
+            tasks.spawn(bridge.run(hub.subscribe()));
+        }
         Ok(Self {
             fleet,
             dispatch,

@@ -7,14 +7,15 @@ use super::actor::{
 };
 use super::recorder::TracePoint;
 use super::vehicle::{
-    ActorContext, ActorSeed, ConfigProblem, DeleteError, Refused, Registration, VehicleStatus,
+    ActorContext, ActorSeed, ConfigProblem, DeleteError, Refused, Registration, TopicCounts,
+    VehicleStatus,
 };
 use crate::detector::Detector;
 use crate::dynamics::Sample;
 use crate::wire::{Ack, VehicleConfig};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, RwLock};
-use tokio::sync::{mpsc, oneshot};
+use tokio::sync::{mpsc, oneshot, watch};
 use tokio_util::sync::CancellationToken;
 
 /// Where a batch went: answered in the caller's task, or sent to the actor.
@@ -186,6 +187,11 @@ impl VehicleHandle {
             .map_err(DeleteError::Commit)
     }
 
+    /// Shows what its ROS 2 subscriber counted (`None`: unbound).
+    pub fn set_topic_counts(&self, counts: Option<TopicCounts>) {
+        self.status.lock().unwrap_or_else(|e| e.into_inner()).ros2 = counts;
+    }
+
     /// A copy of the live status.
     pub fn status(&self) -> VehicleStatus {
         self.with_status(VehicleStatus::clone)
@@ -209,6 +215,9 @@ struct Registry {
 pub struct Fleet {
     registry: RwLock<Registry>,
     ctx: ActorContext,
+    /// Bumped whenever a handle is added, replaced or removed, or a vehicle reconfigured:
+    /// what a watcher of the fleet's membership (the ROS 2 bridge) waits on.
+    changes: watch::Sender<u64>,
 }
 
 impl Fleet {
@@ -217,7 +226,18 @@ impl Fleet {
         Self {
             registry: RwLock::default(),
             ctx,
+            changes: watch::Sender::new(0),
         }
+    }
+
+    /// Changes to the fleet's handles or registrations, as a counter to wait on.
+    pub fn changes(&self) -> watch::Receiver<u64> {
+        self.changes.subscribe()
+    }
+
+    /// Tells the watchers that a vehicle changed in place (a new configuration).
+    pub fn touch(&self) {
+        self.changes.send_modify(|n| *n += 1);
     }
 
     fn read(&self) -> std::sync::RwLockReadGuard<'_, Registry> {
@@ -318,6 +338,8 @@ impl Fleet {
         }
         r.by_token
             .insert(handle.token_hash.clone(), handle.id.clone());
+        drop(r);
+        self.touch();
         handle
     }
 
@@ -326,11 +348,14 @@ impl Fleet {
         let mut r = self.write();
         let old = r.by_id.remove(id)?;
         r.by_token.remove(&old.token_hash);
+        drop(r);
+        self.touch();
         Some(old)
     }
 
     /// Drops every handle the registry holds.
     pub fn clear(&self) {
         *self.write() = Registry::default();
+        self.touch();
     }
 }

@@ -142,6 +142,32 @@ pub struct VehicleStatus {
     /// In a cluster, the node whose actor processes the vehicle.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub processed_by: Option<String>,
+    /// What arrived on its ROS 2 topics, for a vehicle registered with `ros2` on a server
+    /// that takes them (`serve --zenoh`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ros2: Option<TopicCounts>,
+}
+
+/// What a vehicle's ROS 2 subscriber received and made of it, since it was bound.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct TopicCounts {
+    /// Messages received on its Odometry and JointState topics.
+    pub received: u64,
+    /// Odometry paired with a JointState: samples.
+    pub paired: u64,
+    /// Odometry without a JointState of its stamp or within half a period before it.
+    pub unpaired: u64,
+    /// Messages dropped: duplicates, older than what was already decided, or more than the
+    /// subscriber could queue.
+    pub dropped: u64,
+    /// Messages that were not their topic's type, did not decode, or lacked a joint.
+    pub decode_errors: u64,
+    /// The key layout its data arrives in (`rmw_zenoh` or `bridge`), once any has.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub layout: Option<String>,
+    /// The latest message refused, and why.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_error: Option<String>,
 }
 
 impl VehicleStatus {
@@ -175,6 +201,7 @@ impl VehicleStatus {
             config,
             created_at,
             processed_by: None,
+            ros2: None,
         };
         if let Ok(d) = det {
             s.observe(d, false);

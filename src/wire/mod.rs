@@ -9,8 +9,10 @@
 
 #[cfg(feature = "fast-parse")]
 pub(crate) mod fast_json;
+mod ros2;
 mod vehicle_id;
 
+pub use ros2::{DEFAULT_JOINTS, InvalidBinding, MAX_DOMAIN, Ros2Binding};
 pub use vehicle_id::{InvalidVehicleId, VEHICLE_ID_PATTERN, VehicleId};
 
 use crate::alarm::Entry;
@@ -96,6 +98,11 @@ pub struct VehicleConfig {
     /// [`MAX_REFERENCE_POINTS`]). The detector does not use it.
     #[serde(default)]
     pub reference_path: Option<Vec<[f64; 2]>>,
+    /// The robot's ROS 2 topics, for a server that takes them from Zenoh (`serve --zenoh`):
+    /// its samples then come from its Odometry and JointState, and its verdict goes back as
+    /// a `diagnostic_msgs/msg/DiagnosticArray` on `<namespace>/diagnostics`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ros2: Option<Ros2Binding>,
 }
 
 /// Points of a reference path, at most.
@@ -117,6 +124,7 @@ impl VehicleConfig {
             noise: None,
             torque: None,
             reference_path: None,
+            ros2: None,
         }
     }
 
