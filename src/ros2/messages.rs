@@ -107,12 +107,39 @@ impl Time {
     }
 }
 
+/// A CDR string read as the sequence of bytes it is on the wire (a u32 length, then the
+/// bytes and a NUL): the `cdr` crate's own string reader allocates the length a payload
+/// claims before it reads a byte, so that 16 hostile bytes cost it half a gigabyte and
+/// seconds. A sequence is read element by element, bounded by the bytes there are.
+fn text<'de, D: Deserializer<'de>>(d: D) -> Result<String, D::Error> {
+    let mut bytes = Vec::<u8>::deserialize(d)?;
+    if bytes.last() == Some(&0) {
+        bytes.pop();
+    }
+    String::from_utf8(bytes).map_err(serde::de::Error::custom)
+}
+
+/// A sequence of CDR strings, each read as [`text`] reads one.
+fn texts<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<String>, D::Error> {
+    struct Text(String);
+    impl<'de> Deserialize<'de> for Text {
+        fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+            text(d).map(Text)
+        }
+    }
+    Ok(Vec::<Text>::deserialize(d)?
+        .into_iter()
+        .map(|t| t.0)
+        .collect())
+}
+
 /// `std_msgs/msg/Header`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Header {
     /// When.
     pub stamp: Time,
     /// The frame.
+    #[serde(deserialize_with = "text")]
     pub frame_id: String,
 }
 
@@ -189,6 +216,7 @@ struct TwistWithCovariance {
 #[derive(Deserialize)]
 struct Odometry {
     header: Header,
+    #[serde(deserialize_with = "text")]
     _child_frame_id: String,
     pose: PoseWithCovariance,
     twist: TwistWithCovariance,
@@ -198,6 +226,7 @@ struct Odometry {
 #[derive(Deserialize)]
 pub(super) struct JointState {
     pub(super) header: Header,
+    #[serde(deserialize_with = "texts")]
     pub(super) name: Vec<String>,
     pub(super) _position: Vec<f64>,
     pub(super) _velocity: Vec<f64>,
@@ -355,8 +384,10 @@ pub enum Level {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct KeyValue {
     /// What.
+    #[serde(deserialize_with = "text")]
     pub key: String,
     /// Its value, as text.
+    #[serde(deserialize_with = "text")]
     pub value: String,
 }
 
@@ -366,10 +397,13 @@ pub struct DiagnosticStatus {
     /// [`Level`] as a byte.
     pub level: u8,
     /// What it is about.
+    #[serde(deserialize_with = "text")]
     pub name: String,
     /// The verdict, for a person.
+    #[serde(deserialize_with = "text")]
     pub message: String,
     /// The hardware it is about.
+    #[serde(deserialize_with = "text")]
     pub hardware_id: String,
     /// The numbers behind it.
     pub values: Vec<KeyValue>,
@@ -518,5 +552,19 @@ mod tests {
             (-1, 999_999_999)
         );
         assert!(DiagnosticArray::decode(&bytes[..9]).is_err());
+    }
+
+    #[test]
+    fn a_claimed_length_costs_no_more_than_the_bytes_there_are() {
+        // "not " read as a string's length is 544 million: the cdr crate's own string reader
+        // would allocate and zero it all before failing.
+        let e = decode_odometry(b"\x00\x01\x00\x00not an odometry").unwrap_err();
+        assert!(matches!(e, DecodeError::Cdr { .. }), "{e}");
+        let mut names = vec![0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0];
+        names.extend_from_slice(&u32::MAX.to_le_bytes());
+        names.extend_from_slice(&u32::MAX.to_le_bytes());
+        let joints = crate::wire::DEFAULT_JOINTS.map(String::from);
+        assert!(decode_joint_state(&names, &joints).is_err());
+        assert!(decode_joint_state(b"\xff\xff", &joints).is_err());
     }
 }

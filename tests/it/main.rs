@@ -21,6 +21,7 @@ mod notify;
 mod recorder;
 mod refusals;
 mod restart;
+mod ros2_live;
 mod rosbag;
 mod scenarios;
 mod server;

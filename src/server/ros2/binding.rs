@@ -314,7 +314,10 @@ impl Watch {
                 self.refuse(format!("samples not taken: {why}"));
                 true
             }
-            Err(_) => false,
+            Err(e) => {
+                tracing::info!("vehicle {}: its watch ends: {e}", self.handle.id);
+                false
+            }
         }
     }
 
