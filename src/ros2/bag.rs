@@ -128,15 +128,29 @@ pub fn messages(bytes: &[u8], topics: &Topics) -> Result<Vec<RawMessage>, BagErr
         if !seen.contains(&channel.topic) {
             seen.push(channel.topic.clone());
         }
-        let role = if channel.topic == topics.odom {
-            (Role::Odometry, ODOMETRY.name, &mut odom_checked)
-        } else if channel.topic == topics.joint {
-            (Role::JointState, JOINT_STATE.name, &mut joint_checked)
-        } else {
-            continue;
-        };
-        let (role, expected, checked) = role;
-        if !*checked {
+        let roles = [
+            (
+                Role::Odometry,
+                &topics.odom,
+                ODOMETRY.name,
+                &mut odom_checked,
+            ),
+            (
+                Role::JointState,
+                &topics.joint,
+                JOINT_STATE.name,
+                &mut joint_checked,
+            ),
+        ];
+        let mut role = None;
+        for (r, topic, expected, checked) in roles {
+            if channel.topic != *topic {
+                continue;
+            }
+            role = Some(r);
+            if *checked {
+                continue;
+            }
             let schema = channel.schema.as_ref().map(|s| s.name.as_str());
             if schema != Some(expected) || channel.message_encoding != "cdr" {
                 return Err(BagError::WrongType {
@@ -151,6 +165,7 @@ pub fn messages(bytes: &[u8], topics: &Topics) -> Result<Vec<RawMessage>, BagErr
             }
             *checked = true;
         }
+        let Some(role) = role else { continue };
         out.push(RawMessage {
             role,
             data: message.data.into_owned(),

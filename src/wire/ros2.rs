@@ -38,7 +38,10 @@ pub struct Ros2Binding {
     pub joint_topic: String,
     /// The joint names of actuators 1-4, in the paper's numbering (front left, front right,
     /// rear left, rear right); the driver may publish them in any order.
-    #[cfg_attr(feature = "server", schema(default = json!(DEFAULT_JOINTS)))]
+    #[cfg_attr(
+        feature = "server",
+        schema(default = json!(DEFAULT_JOINTS), min_items = 4, max_items = 4)
+    )]
     pub joints: [String; 4],
 }
 

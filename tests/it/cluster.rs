@@ -818,3 +818,100 @@ async fn a_nats_restart_mid_run_loses_no_sample_and_no_alarm() {
     c.finish().await;
     nats.stop().await;
 }
+
+/// A robot on Zenoh (tests/ros2/robot.py, listening) and two nodes that connect to it: only
+/// the node whose actor runs the vehicle consumes its topics. That node is SIGKILLed before
+/// the fault; the other takes the vehicle, and its topics with it, and the fault is isolated
+/// once, with nothing processed twice.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_robots_topics_move_with_its_vehicle_when_the_node_consuming_them_is_killed() {
+    use crate::ros2_live::{actuator_faults, bound, free_port, python, spawn_robot, tempdir};
+    let label = "cluster-ros2";
+    let Some(python) = python(label) else { return };
+    let dir = tempdir();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let go = dir.join("go");
+    let robot = serde_json::json!({
+        "listen": [endpoint],
+        "robots": [{"namespace": "/robot7", "layout": "rmw_zenoh", "domain": 0}],
+        "until": 40.0,
+        "speed": 4.0,
+        "seed": 7,
+        "go_file": go,
+        "linger": 3.0,
+    });
+    let robot = spawn_robot(&python, &dir, robot);
+    let Some(mut c) = Cluster::start(label, 2, &["--zenoh", &endpoint]).await else {
+        return;
+    };
+    let first = c.live().next().unwrap().url.clone();
+    let r = crate::common::http()
+        .put(format!("{first}/api/v1/vehicles/robot7"))
+        .bearer_auth(ADMIN)
+        .json(&bound("/robot7"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201, "{}", r.text().await.unwrap());
+    let owner = c.processing("robot7").await;
+    // Both nodes have met the robot, and the owner has subscribed (its first verdict, STALE,
+    // reaches the robot through the same session).
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    std::fs::write(&go, "go").unwrap();
+    // Ten seconds of the drive (2.5 s here), then the consuming node dies.
+    let end = Instant::now() + Duration::from_secs(30);
+    let started = loop {
+        let s = get(&first, "/vehicles/robot7").await;
+        if let Some(t) = s["last_t"].as_f64() {
+            break t;
+        }
+        assert!(Instant::now() < end, "no sample arrived: {s}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    wait_for_time(&c, "robot7", started + 10.0).await;
+    // One node at a time: the other has received none of the robot's messages.
+    let other = c.nodes[1 - owner].as_ref().unwrap().url.clone();
+    let received = r#"ugv_fdi_ros2_messages_total{vehicle="robot7",outcome="received"}"#;
+    let owners = crate::common::metrics_text(&c.nodes[owner].as_ref().unwrap().url).await;
+    assert!(crate::common::sample(&owners, received) > 0.0, "{owners}");
+    let others = crate::common::metrics_text(&other).await;
+    assert!(!others.contains(received), "{others}");
+    c.kill(owner).await;
+    let out = tokio::time::timeout(Duration::from_secs(90), robot.wait_with_output())
+        .await
+        .expect("the robot finished")
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let survivor = c.live().next().unwrap().url.clone();
+    let alarms = get(&survivor, "/alarms?vehicle=robot7").await;
+    let faults = actuator_faults(&alarms);
+    assert_eq!(faults.len(), 1, "isolated once: {alarms}");
+    assert_eq!(faults[0].0, 2, "{alarms}");
+    let base = out["base_ns"].as_f64().unwrap() / 1e9;
+    assert!((30.0..=32.0).contains(&(faults[0].1 - base)), "{alarms}");
+    let status = get(&survivor, "/vehicles/robot7").await;
+    assert_ne!(
+        status["processed_by"].as_str(),
+        Some(format!("n{}", owner + 1).as_str()),
+        "{status}"
+    );
+    // Nothing twice: every sample the detector took was a new one (a repeat is refused as
+    // time not increasing), and no more than the robot sent.
+    let pairs = out["published"]["pairs"].as_u64().unwrap();
+    assert_eq!(status["samples_rejected"], 0, "{status}");
+    assert!(
+        status["samples_processed"].as_u64().unwrap() <= pairs,
+        "{status}"
+    );
+    assert_eq!(status["ros2"]["layout"], "rmw_zenoh", "{status}");
+    // The new owner's verdict reached the robot: wheel 2 ERROR.
+    let last = &out["diagnostics"]["/robot7"]["last"];
+    assert_eq!(last[1]["level"], 2, "{last}");
+    assert_eq!(last[0]["level"], 0, "{last}");
+    c.finish().await;
+}

@@ -81,20 +81,9 @@ pub fn fixture(dir: &Path) -> (PathBuf, f64) {
 }
 
 /// Runs the robot with `cfg` (its samples and joints filled in) and returns what it printed.
-pub async fn run_robot(python: &Path, dir: &Path, mut cfg: Value) -> Value {
-    let (samples, _) = fixture(dir);
-    cfg["samples"] = json!(samples);
-    cfg["joints"] = json!(DEFAULT_JOINTS);
-    // The fixture's driver order: rear_right, front_left, rear_left, front_right.
-    cfg["driver_order"] = json!([3, 0, 2, 1]);
-    let file = dir.join(format!("robot-{}.json", rand_suffix()));
-    std::fs::write(&file, cfg.to_string()).unwrap();
-    let out = tokio::process::Command::new(python)
-        .arg(ROBOT)
-        .arg(&file)
-        .kill_on_drop(true)
-        .output();
-    let out = tokio::time::timeout(Duration::from_secs(120), out)
+pub async fn run_robot(python: &Path, dir: &Path, cfg: Value) -> Value {
+    let out = spawn_robot(python, dir, cfg);
+    let out = tokio::time::timeout(Duration::from_secs(120), out.wait_with_output())
         .await
         .expect("the robot finished within 120 s")
         .unwrap();
@@ -109,6 +98,25 @@ pub async fn run_robot(python: &Path, dir: &Path, mut cfg: Value) -> Value {
             String::from_utf8_lossy(&out.stdout)
         )
     })
+}
+
+/// Starts the robot with `cfg` (its samples and joints filled in), its output piped.
+pub fn spawn_robot(python: &Path, dir: &Path, mut cfg: Value) -> tokio::process::Child {
+    let (samples, _) = fixture(dir);
+    cfg["samples"] = json!(samples);
+    cfg["joints"] = json!(DEFAULT_JOINTS);
+    // The fixture's driver order: rear_right, front_left, rear_left, front_right.
+    cfg["driver_order"] = json!([3, 0, 2, 1]);
+    let file = dir.join(format!("robot-{}.json", rand_suffix()));
+    std::fs::write(&file, cfg.to_string()).unwrap();
+    tokio::process::Command::new(python)
+        .arg(ROBOT)
+        .arg(&file)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .kill_on_drop(true)
+        .spawn()
+        .unwrap()
 }
 
 fn rand_suffix() -> u64 {

@@ -9,6 +9,7 @@ Prints one JSON object: what it published, and the diagnostics it received.
 
 import json
 import math
+import os
 import random
 import sys
 import threading
@@ -140,7 +141,12 @@ def main():
     diagnostics = Diagnostics(session, robots)
     if cfg.get("ready_file"):
         open(cfg["ready_file"], "w").write("ready\n")
-    time.sleep(cfg.get("settle", 1.0))
+    # Starts when told to (a file appears), or after a second for the subscribers to meet it.
+    if cfg.get("go_file"):
+        while not os.path.exists(cfg["go_file"]):
+            time.sleep(0.05)
+    else:
+        time.sleep(cfg.get("settle", 1.0))
     block = zenoh.CongestionControl.BLOCK
     pubs = []
     for r in robots:
