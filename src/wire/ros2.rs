@@ -17,31 +17,59 @@ pub const DEFAULT_JOINTS: [&str; 4] = [
 /// The highest `ROS_DOMAIN_ID` (REP 2000: 0 to 232, the ports DDS derives from it).
 pub const MAX_DOMAIN: u16 = 232;
 
-/// Where a vehicle's topics are: `{"namespace": "/robot7", "domain": 0, "odom_topic":
+/// Where a vehicle's topics are (the description's patterns say what [`Ros2Binding::check`]
+/// enforces: tokens of letters, digits and `_`, none starting with a digit, none holding
+/// `__`): `{"namespace": "/robot7", "domain": 0, "odom_topic":
 /// "odom", "joint_topic": "joint_states", "joints": [...]}`. Topic names are relative to the
 /// namespace unless they start with `/`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
-#[serde(try_from = "Unchecked")]
+// `deny_unknown_fields` for the description (`Unchecked` enforces it).
+#[serde(try_from = "Unchecked", deny_unknown_fields)]
 pub struct Ros2Binding {
     /// The robot's namespace, e.g. `/robot7`; `/` for none.
-    #[cfg_attr(feature = "server", schema(default = "/", example = "/robot7"))]
+    #[cfg_attr(
+        feature = "server",
+        schema(
+            required = false,
+            default = "/",
+            example = "/robot7",
+            pattern = r"^(/|(/(([A-Za-z]|_[A-Za-z0-9])([A-Za-z0-9]|_[A-Za-z0-9])*_?|_))+)$",
+            max_length = 256
+        )
+    )]
     pub namespace: String,
     /// The ROS domain (`ROS_DOMAIN_ID`, 0 to 232): the first chunk of rmw_zenoh's keys.
-    #[cfg_attr(feature = "server", schema(default = 0, maximum = 232))]
+    #[cfg_attr(
+        feature = "server",
+        schema(required = false, default = 0, maximum = 232)
+    )]
     pub domain: u16,
     /// The `nav_msgs/msg/Odometry` topic.
-    #[cfg_attr(feature = "server", schema(default = "odom"))]
+    #[cfg_attr(
+        feature = "server",
+        schema(
+            required = false,
+            default = "odom",
+            pattern = r"^/?(([A-Za-z]|_[A-Za-z0-9])([A-Za-z0-9]|_[A-Za-z0-9])*_?|_)(/(([A-Za-z]|_[A-Za-z0-9])([A-Za-z0-9]|_[A-Za-z0-9])*_?|_))*$",
+            max_length = 256
+        )
+    )]
     pub odom_topic: String,
     /// The `sensor_msgs/msg/JointState` topic, whose `effort` is the wheels' torques.
-    #[cfg_attr(feature = "server", schema(default = "joint_states"))]
+    #[cfg_attr(
+        feature = "server",
+        schema(
+            required = false,
+            default = "joint_states",
+            pattern = r"^/?(([A-Za-z]|_[A-Za-z0-9])([A-Za-z0-9]|_[A-Za-z0-9])*_?|_)(/(([A-Za-z]|_[A-Za-z0-9])([A-Za-z0-9]|_[A-Za-z0-9])*_?|_))*$",
+            max_length = 256
+        )
+    )]
     pub joint_topic: String,
     /// The joint names of actuators 1-4, in the paper's numbering (front left, front right,
     /// rear left, rear right); the driver may publish them in any order.
-    #[cfg_attr(
-        feature = "server",
-        schema(default = json!(DEFAULT_JOINTS), min_items = 4, max_items = 4)
-    )]
+    #[cfg_attr(feature = "server", schema(schema_with = joints_schema, required = false))]
     pub joints: [String; 4],
 }
 
@@ -57,20 +85,57 @@ impl Default for Ros2Binding {
     }
 }
 
-/// What a registration says before it is checked.
+/// `joints` in the OpenAPI description: four different names.
+#[cfg(feature = "server")]
+fn joints_schema() -> utoipa::openapi::schema::Array {
+    use utoipa::openapi::schema::{ArrayBuilder, ObjectBuilder, Type};
+    let name = ObjectBuilder::new()
+        .schema_type(Type::String)
+        .min_length(Some(1))
+        .max_length(Some(256));
+    ArrayBuilder::new()
+        .items(name)
+        .min_items(Some(4))
+        .max_items(Some(4))
+        .unique_items(true)
+        .default(Some(serde_json::json!(DEFAULT_JOINTS)))
+        .description(Some(
+            "The joint names of actuators 1-4, in the paper's numbering (front left, front \
+             right, rear left, rear right); the driver may publish them in any order.",
+        ))
+        .build()
+}
+
+/// What a registration says before it is checked: a missing field takes its default, a
+/// null is refused (the description says a string or a number).
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Unchecked {
+    #[serde(default = "Unchecked::namespace")]
+    namespace: String,
     #[serde(default)]
-    namespace: Option<String>,
-    #[serde(default)]
-    domain: Option<u16>,
-    #[serde(default)]
-    odom_topic: Option<String>,
-    #[serde(default)]
-    joint_topic: Option<String>,
-    #[serde(default)]
-    joints: Option<[String; 4]>,
+    domain: u16,
+    #[serde(default = "Unchecked::odom")]
+    odom_topic: String,
+    #[serde(default = "Unchecked::joint")]
+    joint_topic: String,
+    #[serde(default = "Unchecked::joints")]
+    joints: [String; 4],
+}
+
+impl Unchecked {
+    fn namespace() -> String {
+        Ros2Binding::default().namespace
+    }
+    fn odom() -> String {
+        Ros2Binding::default().odom_topic
+    }
+    fn joint() -> String {
+        Ros2Binding::default().joint_topic
+    }
+    fn joints() -> [String; 4] {
+        Ros2Binding::default().joints
+    }
 }
 
 /// Why a binding is refused.
@@ -97,13 +162,12 @@ pub enum InvalidBinding {
 impl TryFrom<Unchecked> for Ros2Binding {
     type Error = InvalidBinding;
     fn try_from(u: Unchecked) -> Result<Self, InvalidBinding> {
-        let d = Ros2Binding::default();
         let b = Ros2Binding {
-            namespace: u.namespace.unwrap_or(d.namespace),
-            domain: u.domain.unwrap_or(d.domain),
-            odom_topic: u.odom_topic.unwrap_or(d.odom_topic),
-            joint_topic: u.joint_topic.unwrap_or(d.joint_topic),
-            joints: u.joints.unwrap_or(d.joints),
+            namespace: u.namespace,
+            domain: u.domain,
+            odom_topic: u.odom_topic,
+            joint_topic: u.joint_topic,
+            joints: u.joints,
         };
         b.check()?;
         Ok(b)
@@ -240,6 +304,7 @@ mod tests {
             (r#"{"joints": ["a", "b", "", "c"]}"#, "four different"),
             (r#"{"joints": ["a", "b", "c"]}"#, "array of length 4"),
             (r#"{"topic": "odom"}"#, "unknown field"),
+            (r#"{"odom_topic": null}"#, "invalid type: null"),
         ] {
             let e = parse(json).unwrap_err();
             assert!(e.contains(says), "{json}: {e}");

@@ -137,7 +137,7 @@ pub(super) async fn run(
             }
             _ = tick.tick() => {
                 ticks = ticks.wrapping_add(1);
-                if ticks % RESYNC_EVERY == 0 {
+                if ticks.is_multiple_of(RESYNC_EVERY) {
                     w.resync().await;
                 }
                 w.count(Outcome::Dropped, overflow.swap(0, Relaxed));

@@ -27,12 +27,8 @@ pub const NAME: &str = "ugv_fdi";
 impl Verdict<'_> {
     /// Each wheel's level, then the detector's: what, when it changes, is published at once.
     pub fn levels(&self) -> [Level; 5] {
-        let mut l = [Level::Stale; 5];
-        for k in 0..4 {
-            l[k] = self.wheel(k as u8 + 1).0;
-        }
-        l[4] = self.detector().0;
-        l
+        let wheel = |k: u8| self.wheel(k).0;
+        [wheel(1), wheel(2), wheel(3), wheel(4), self.detector().0]
     }
 
     /// The array, stamped `now_ns` (ns since the Unix epoch, the robot's ROS time).
