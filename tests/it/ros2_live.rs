@@ -290,3 +290,190 @@ pub fn tempdir() -> PathBuf {
     std::fs::create_dir_all(&d).unwrap();
     d
 }
+
+/// Waits until `vehicle` is in `state`, read from the server.
+async fn wait_for_state(s: &TestServer, vehicle: &str, state: &str) -> Value {
+    crate::common::eventually_some(&format!("{vehicle} to be {state}"), || async {
+        let v = get_json(s, &format!("/vehicles/{vehicle}")).await;
+        (v["state"] == state).then_some(v)
+    })
+    .await
+}
+
+/// The commands by hand: `replay --zenoh` plays the bag as a robot under rmw_zenoh into
+/// `serve --zenoh-listen`, and `ros2 topics` lists what is on Zenoh, bound to the vehicle.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replay_plays_a_bag_onto_zenoh_and_ros2_topics_lists_it_bound() {
+    let Some(db) = ScratchDatabase::for_test(Backend::Sqlite, "ros2-cli").await else {
+        return;
+    };
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut cfg = config(db.database());
+    cfg.zenoh = Some(ZenohConfig {
+        listen: vec![endpoint.clone()],
+        ..ZenohConfig::default()
+    });
+    let s = TestServer::start(cfg).await;
+    register(&s, "robot9", bound("/site/robot9")).await;
+    let bin = env!("CARGO_BIN_EXE_ugv-fdi");
+    let replay = tokio::process::Command::new(bin)
+        .args(["replay", "--input", BAG, "--zenoh", &endpoint])
+        .args(["--namespace", "/site/robot9", "--speed", "15"])
+        .kill_on_drop(true)
+        .output();
+    let topics = async {
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        tokio::process::Command::new(bin)
+            .args(["ros2", "topics", "--zenoh", &endpoint, "--seconds", "1.5"])
+            .args(["--server", &s.url])
+            .env("UGV_FDI_ADMIN_TOKEN", ADMIN)
+            .output()
+            .await
+    };
+    let (replay, topics) = tokio::join!(replay, topics);
+    let (replay, topics) = (replay.unwrap(), topics.unwrap());
+    assert!(
+        replay.status.success(),
+        "{}",
+        String::from_utf8_lossy(&replay.stderr)
+    );
+    let table = String::from_utf8_lossy(&topics.stdout);
+    assert!(
+        topics.status.success(),
+        "{}",
+        String::from_utf8_lossy(&topics.stderr)
+    );
+    let row = |name: &str| {
+        table
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(name))
+            .unwrap_or_else(|| panic!("no {name} in\n{table}"))
+            .to_string()
+    };
+    let odom = row("/site/robot9/odom");
+    assert!(
+        odom.contains("nav_msgs/msg/Odometry") && odom.contains("rmw_zenoh"),
+        "{odom}"
+    );
+    assert!(odom.ends_with("robot9 (nav_msgs/msg/Odometry)"), "{odom}");
+    let rate: f64 = odom.split_whitespace().nth(3).unwrap().parse().unwrap();
+    // 100 Hz of the bag at 15×.
+    assert!((1000.0..2000.0).contains(&rate), "{odom}");
+    let joints = row("/site/robot9/joint_states");
+    assert!(
+        joints.ends_with("robot9 (sensor_msgs/msg/JointState)"),
+        "{joints}"
+    );
+    let diagnostics = row("/site/robot9/diagnostics");
+    assert!(
+        diagnostics.contains("diagnostic_msgs/msg/DiagnosticArray"),
+        "{diagnostics}"
+    );
+    let v = wait_for_state(&s, "robot9", "fault").await;
+    assert_eq!(v["isolated_actuator"], 2, "{v}");
+    assert_eq!(v["ros2"]["paired"], 6000, "{v}");
+    s.stop().await;
+}
+
+/// docs/ros2.md's TLS setup, run as written there (its openssl commands and its two JSON5
+/// files, with a scratch directory for /etc and localhost for the host): the server listens
+/// on TLS, a robot (`replay`, in the bridge's layout) connects with the CA, and is watched.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_documented_tls_setup_carries_a_robot() {
+    let has_openssl = std::process::Command::new("openssl")
+        .arg("version")
+        .output();
+    if !has_openssl.is_ok_and(|o| o.status.success()) {
+        eprintln!("\n******** SKIPPED the TLS setup: no openssl command ********\n");
+        return;
+    }
+    let Some(db) = ScratchDatabase::for_test(Backend::Sqlite, "ros2-tls").await else {
+        return;
+    };
+    let dir = tempdir();
+    let doc =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/ros2.md")).unwrap();
+    let tls = doc.split("### TLS").nth(1).unwrap();
+    let blocks = |lang: &str| -> Vec<String> {
+        tls.split(&format!("```{lang}\n"))
+            .skip(1)
+            .map(|b| b.split("```").next().unwrap().to_string())
+            .collect()
+    };
+    let port = free_port();
+    let local = |text: &str| {
+        text.replace("/etc/ugv-fdi/", &format!("{}/", dir.display()))
+            .replace("/etc/zenoh/", &format!("{}/", dir.display()))
+            .replace("fdi.example:7448", &format!("localhost:{port}"))
+            .replace("fdi.example", "localhost")
+    };
+    let script = local(&blocks("sh")[0]);
+    let made = std::process::Command::new("sh")
+        .args(["-euc", &script])
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    let json5 = blocks("json5");
+    let (server, robot) = (dir.join("server.json5"), dir.join("robot.json5"));
+    std::fs::write(&server, local(&json5[0])).unwrap();
+    std::fs::write(&robot, local(&json5[1])).unwrap();
+    let mut cfg = config(db.database());
+    cfg.zenoh = Some(ZenohConfig {
+        file: Some(server),
+        ..ZenohConfig::default()
+    });
+    let s = TestServer::start(cfg).await;
+    register(&s, "robot5", bound("/robot5")).await;
+    let replay = tokio::process::Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))
+        .args(["replay", "--input", BAG, "--zenoh-config"])
+        .arg(&robot)
+        .args([
+            "--namespace",
+            "/robot5",
+            "--layout",
+            "bridge",
+            "--speed",
+            "30",
+        ])
+        .kill_on_drop(true)
+        .output()
+        .await
+        .unwrap();
+    assert!(
+        replay.status.success(),
+        "{}",
+        String::from_utf8_lossy(&replay.stderr)
+    );
+    let v = wait_for_state(&s, "robot5", "fault").await;
+    assert_eq!(v["isolated_actuator"], 2, "{v}");
+    assert_eq!(v["ros2"]["layout"], "bridge", "{v}");
+    // A robot without the CA is not let in.
+    let plain = dir.join("no-ca.json5");
+    std::fs::write(
+        &plain,
+        local(&json5[1]).replace("root_ca_certificate", "unused"),
+    )
+    .unwrap();
+    let before = get_json(&s, "/vehicles/robot5").await["ros2"]["received"].clone();
+    let refused = tokio::process::Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))
+        .args(["replay", "--input", BAG, "--zenoh-config"])
+        .arg(&plain)
+        .args([
+            "--namespace",
+            "/robot5",
+            "--layout",
+            "bridge",
+            "--as-fast-as-possible",
+        ])
+        .kill_on_drop(true)
+        .output();
+    let _ = tokio::time::timeout(Duration::from_secs(20), refused).await;
+    let after = get_json(&s, "/vehicles/robot5").await["ros2"]["received"].clone();
+    assert_eq!(before, after, "a robot without the CA was heard");
+    s.stop().await;
+}

@@ -129,6 +129,7 @@ pub(super) async fn run(
                 if !w.submit().await {
                     break;
                 }
+                w.handle.set_topic_counts(Some(w.counts.clone()));
                 w.publish_if_changed().await;
             }
             Some(e) = alarms.recv() => {
