@@ -220,9 +220,10 @@ async fn a_robot_on_zenoh_is_watched_in_both_layouts_and_hears_its_verdict() {
             counts["dropped"].as_u64().unwrap() >= published["duplicates"].as_u64().unwrap() / 2,
             "{counts}"
         );
-        // Two malformed payloads each, and under rmw_zenoh one message of the wrong type:
-        // counted, and nothing stopped (every pair after them was processed).
-        let bad = if layout == "rmw_zenoh" { 3 } else { 2 };
+        // Two malformed payloads and a JointState without the wheels' joints each, and under
+        // rmw_zenoh one message of the wrong type: counted, and nothing stopped (every pair
+        // after them was processed).
+        let bad = if layout == "rmw_zenoh" { 4 } else { 3 };
         assert_eq!(counts["decode_errors"].as_u64(), Some(bad), "{counts}");
         assert!(counts["last_error"].is_string(), "{counts}");
         // The verdict, as a ROS 2 node deserialises it: wheel 2 (the bag's
@@ -258,7 +259,7 @@ async fn a_robot_on_zenoh_is_watched_in_both_layouts_and_hears_its_verdict() {
     }
     let text = metrics_text(&s.url).await;
     assert!(
-        text.contains(r#"ugv_fdi_ros2_messages_total{vehicle="robot7",outcome="decode_error"} 3"#),
+        text.contains(r#"ugv_fdi_ros2_messages_total{vehicle="robot7",outcome="decode_error"} 4"#),
         "{}",
         text.lines()
             .filter(|l| l.contains("ros2"))

@@ -192,7 +192,9 @@ def main():
             for r, (po, pj) in zip(robots, pubs):
                 po.put(b"\x00\x01\x00\x00not an odometry")
                 pj.put(b"\xff\xff")
-                counts["malformed"] += 2
+                # Well-formed, but naming none of the wheels.
+                pj.put(joint_state(ns, ["a", "b", "c", "d"], tau, order))
+                counts["malformed"] += 3
                 if r["layout"] == "rmw_zenoh":
                     wrong = key(r, "odom", "std_msgs/msg/String")
                     session.put(wrong, bytes(TS.serialize_cdr(T["std_msgs/msg/String"](data="hi"), "std_msgs/msg/String")))

@@ -11,7 +11,7 @@
 mod backend;
 mod database;
 mod migrations;
-#[cfg(any(test, feature = "testing"))]
+#[cfg(any(test, debug_assertions, feature = "testing"))]
 pub mod scratch;
 
 pub use database::{Backend, Database, InvalidDatabase};
