@@ -5,22 +5,12 @@ use super::AppState;
 use super::error::ApiError;
 use super::extract::Operator;
 use super::extract::VehiclePath;
-use crate::server::clock::parse_rfc3339_utc;
+use crate::server::clock::{parse_rfc3339_utc, unix_millis};
 use crate::server::store::FrictionPoint;
 use axum::Json;
 use axum::extract::rejection::{PathRejection, QueryRejection};
 use axum::extract::{Path, Query, State};
 use serde::{Deserialize, Serialize};
-use std::time::{SystemTime, UNIX_EPOCH};
-
-/// Milliseconds since the Unix epoch, negative before it (a `since` of year 605 is valid,
-/// and before every point).
-fn unix_millis(t: SystemTime) -> i64 {
-    match t.duration_since(UNIX_EPOCH) {
-        Ok(d) => i64::try_from(d.as_millis()).unwrap_or(i64::MAX),
-        Err(e) => i64::try_from(e.duration().as_millis()).map_or(i64::MIN, |ms| -ms),
-    }
-}
 
 /// Points a page at most.
 const MAX_LIMIT: i64 = 1000;
@@ -105,20 +95,4 @@ pub async fn history(
         .then(|| items.last().map(|p| p.at.0.to_string()))
         .flatten();
     Ok(Json(FrictionPage { items, next_cursor }))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use std::time::Duration;
-
-    #[test]
-    fn times_before_the_epoch_are_negative_milliseconds() {
-        let t = |s| parse_rfc3339_utc(s).map(unix_millis).unwrap();
-        assert_eq!(t("1970-01-01T00:00:01.5Z"), 1500);
-        assert_eq!(t("1969-12-31T23:59:59Z"), -1000);
-        // The case schemathesis found: a valid date-time of the year 605.
-        assert!(t("0605-11-02T02:31:40Z") < -40_000_000_000_000);
-        assert_eq!(unix_millis(UNIX_EPOCH + Duration::from_millis(7)), 7);
-    }
 }

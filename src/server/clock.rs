@@ -7,6 +7,20 @@ pub fn now_rfc3339() -> String {
     format_system_time(SystemTime::now())
 }
 
+/// Milliseconds since the Unix epoch now: how the store keeps the times of tokens and the audit.
+pub fn now_unix_millis() -> i64 {
+    unix_millis(SystemTime::now())
+}
+
+/// Milliseconds since the Unix epoch, negative before it (a `since` of year 605 is valid, and
+/// before everything).
+pub fn unix_millis(t: SystemTime) -> i64 {
+    match t.duration_since(UNIX_EPOCH) {
+        Ok(d) => i64::try_from(d.as_millis()).unwrap_or(i64::MAX),
+        Err(e) => i64::try_from(e.duration().as_millis()).map_or(i64::MIN, |ms| -ms),
+    }
+}
+
 /// A server time as RFC 3339 text.
 pub fn format_system_time(t: SystemTime) -> String {
     let d = t.duration_since(UNIX_EPOCH).unwrap_or_default();
@@ -179,5 +193,18 @@ mod tests {
         ] {
             assert!(!is_rfc3339_utc(impossible), "{impossible}");
         }
+    }
+
+    #[test]
+    fn times_before_the_epoch_are_negative_milliseconds() {
+        let t = |s| parse_rfc3339_utc(s).map(unix_millis).unwrap();
+        assert_eq!(t("1970-01-01T00:00:01.5Z"), 1500);
+        assert_eq!(t("1969-12-31T23:59:59Z"), -1000);
+        // The case schemathesis found: a valid date-time of the year 605.
+        assert!(t("0605-11-02T02:31:40Z") < -40_000_000_000_000);
+        assert_eq!(
+            unix_millis(UNIX_EPOCH + std::time::Duration::from_millis(7)),
+            7
+        );
     }
 }

@@ -272,9 +272,8 @@ async fn flood_until_closed(s: &Served, mut ws: tokio_tungstenite::WebSocketStre
     s.assert_recovered(rss0, fds0, 20 * 1024).await;
 }
 
-async fn partial_headers_are_closed_within_the_header_timeout(db: Database) {
-    let s = Served::start(&db, &[]).await;
-    let (rss0, fds0) = (s.rss_kib(), s.descriptors());
+/// 300 sockets that send half a request line and stop, each closed within the header timeout.
+async fn stall_headers(s: &Served) {
     let mut sockets = Vec::new();
     for _ in 0..300 {
         let mut c = TcpStream::connect(s.addr).await.unwrap();
@@ -304,8 +303,19 @@ async fn partial_headers_are_closed_within_the_header_timeout(db: Database) {
             .expect("closed within the header timeout + 2 s")
             .unwrap();
     }
-    assert!(s.metric("ugv_fdi_connections_timed_out_total").await >= 300.0);
-    s.assert_recovered(rss0, fds0, 20 * 1024).await;
+}
+
+async fn partial_headers_are_closed_within_the_header_timeout(db: Database) {
+    let s = Served::start(&db, &[]).await;
+    let fds0 = s.descriptors();
+    // The first round leaves what the allocator keeps of 300 connections' buffers (tens of
+    // MB under a loaded machine's thread arenas); a leak grows with every round after it.
+    stall_headers(&s).await;
+    s.assert_recovered(u64::MAX / 2, fds0, 0).await;
+    let rss1 = s.rss_kib();
+    stall_headers(&s).await;
+    assert!(s.metric("ugv_fdi_connections_timed_out_total").await >= 600.0);
+    s.assert_recovered(rss1, fds0, 10 * 1024).await;
     s.stop().await;
 }
 
