@@ -9,10 +9,11 @@
 
 use super::AppState;
 use super::error::ApiError;
-use super::extract::{AccessToken, Operator};
+use super::extract::{AccessToken, Operator, Viewer};
 use super::socket::{self, Received};
 use crate::alarm::{Alarm, Entry};
 use crate::alarm::{KindName, StatusFilter};
+use crate::server::access::Caller;
 use crate::server::alarm_log::{CommitError, Request};
 use crate::server::feed::{Feed, Item};
 use crate::server::recorder::Trace;
@@ -66,18 +67,17 @@ pub struct AlarmPage {
     get,
     path = "/alarms",
     operation_id = "list_alarms",
+    extensions(("x-role" = json!("viewer"))),
     tag = "alarms",
     params(ListQuery),
     responses(
         (status = 200, description = "a page", body = AlarmPage),
         (status = 400, description = "an invalid filter or cursor"),
-        (status = 401, description = "no operator token"),
-        (status = 403, description = "not the operator token"),
     )
 )]
 pub async fn list(
     State(state): State<AppState>,
-    _: Operator,
+    viewer: Viewer,
     q: Result<Query<ListQuery>, QueryRejection>,
 ) -> Result<Json<AlarmPage>, ApiError> {
     let Query(q) = q?;
@@ -119,6 +119,7 @@ pub async fn list(
         .store
         .alarms(&AlarmQuery {
             vehicle: q.vehicle,
+            prefix: viewer.caller.scope.as_prefix().map(Into::into),
             status,
             kind,
             since,
@@ -149,38 +150,44 @@ pub struct AlarmDetail {
     get,
     path = "/alarms/{id}",
     operation_id = "get_alarm",
+    extensions(("x-role" = json!("viewer"))),
     tag = "alarms",
     params(("id" = i64, Path, minimum = 1, description = "the alarm's id")),
     responses(
         (status = 200, description = "the alarm and its trace", body = AlarmDetail),
         (status = 400, description = "an invalid id"),
-        (status = 401, description = "no operator token"),
-        (status = 403, description = "not the operator token"),
         (status = 404, description = "no such alarm"),
     )
 )]
 pub async fn get(
     State(state): State<AppState>,
-    _: Operator,
+    viewer: Viewer,
     path: Result<Path<i64>, PathRejection>,
 ) -> Result<Json<AlarmDetail>, ApiError> {
     let Path(id) = path?;
-    let alarm = state
+    let alarm = visible(&state, &viewer.caller, id).await?;
+    let trace = state.store.trace(id).await?;
+    Ok(Json(AlarmDetail { alarm, trace }))
+}
+
+/// An alarm the caller's scope admits, or 404 as if there were none.
+async fn visible(state: &AppState, caller: &Caller, id: i64) -> Result<Alarm, ApiError> {
+    state
         .store
         .alarm(id)
         .await?
-        .ok_or_else(|| ApiError::NotFound(format!("no alarm {id}")))?;
-    let trace = state.store.trace(id).await?;
-    Ok(Json(AlarmDetail { alarm, trace }))
+        .filter(|a| caller.scope.admits(&a.vehicle))
+        .ok_or_else(|| ApiError::NotFound(format!("no alarm {id}")))
 }
 
 /// Who acknowledges an alarm, and why.
 #[derive(Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AckBody {
-    /// The operator's name.
-    #[schema(min_length = 1, max_length = 200, pattern = "\\S")]
-    by: String,
+    /// The operator's name: with a named token, its name (the default; another is refused);
+    /// with the bootstrap admin token, whoever it says (`bootstrap` by default).
+    #[schema(min_length = 1, max_length = 200, pattern = "\\S", required = false)]
+    by: Option<String>,
     /// A note for the history.
     #[schema(max_length = 2000)]
     comment: Option<String>,
@@ -191,14 +198,13 @@ pub struct AckBody {
     post,
     path = "/alarms/{id}/ack",
     operation_id = "ack_alarm",
+    extensions(("x-role" = json!("operator"))),
     tag = "alarms",
     params(("id" = i64, Path, minimum = 1, description = "the alarm's id")),
     request_body = AckBody,
     responses(
         (status = 200, description = "the alarm, acknowledged", body = Alarm),
         (status = 400, description = "an invalid id or body"),
-        (status = 401, description = "no operator token"),
-        (status = 403, description = "not the operator token"),
         (status = 404, description = "no such alarm"),
         (status = 409, description = "already acknowledged: the first acknowledgement stands"),
         (status = 503, description = "the database is unavailable"),
@@ -206,27 +212,44 @@ pub struct AckBody {
 )]
 pub async fn ack(
     State(state): State<AppState>,
-    _: Operator,
+    operator: Operator,
     path: Result<Path<i64>, PathRejection>,
     body: Result<Json<AckBody>, JsonRejection>,
 ) -> Result<Json<Alarm>, ApiError> {
     let Path(id) = path?;
     let Json(b) = body?;
+    let caller = &operator.caller;
     // Characters, as the description's maxLength counts them.
-    if b.by.trim().is_empty() || b.by.chars().count() > 200 {
+    if b.by
+        .as_ref()
+        .is_some_and(|by| by.trim().is_empty() || by.chars().count() > 200)
+    {
         return Err(ApiError::BadRequest(
             "`by` must be 1 to 200 characters".into(),
         ));
     }
+    let by = match b.by {
+        Some(by) if caller.is_bootstrap() || by == caller.name => by,
+        Some(by) => {
+            return Err(ApiError::BadRequest(format!(
+                "`by` is the token's name, {:?}, not {by:?}",
+                caller.name
+            )));
+        }
+        None => caller.name.clone(),
+    };
     if b.comment.as_ref().is_some_and(|c| c.chars().count() > 2000) {
         return Err(ApiError::BadRequest(
             "`comment` is limited to 2000 characters".into(),
         ));
     }
+    visible(&state, caller, id).await?;
+    let detail = serde_json::json!({"by": by, "comment": b.comment});
     let (req, done) = Request::with_reply(Change::Ack {
         id,
-        by: b.by,
+        by,
         comment: b.comment,
+        audit: Some(Box::new(operator.audit(Some(detail)))),
     });
     state
         .alarms
@@ -269,20 +292,19 @@ pub struct StreamQuery {
     get,
     path = "/alarms/stream",
     operation_id = "stream_alarms",
+    extensions(("x-role" = json!("viewer"))),
     tag = "alarms",
     params(StreamQuery, AccessToken),
     responses(
         (status = 101, description = "switching protocols"),
         (status = 400, description = "an invalid since_seq"),
-        (status = 401, description = "no operator token"),
-        (status = 403, description = "not the operator token, or `access_token` from another origin"),
         (status = 426, description = "a plain request: this endpoint speaks WebSocket only"),
         (status = 503, description = "too many alarm subscribers"),
     )
 )]
 pub async fn stream(
     State(state): State<AppState>,
-    _: Operator,
+    viewer: Viewer,
     q: Result<Query<StreamQuery>, QueryRejection>,
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
@@ -303,7 +325,13 @@ pub async fn stream(
     let tasks = state.tasks.clone();
     let max = state.config.max_frame_bytes;
     Ok(socket::configure(ws, max).on_upgrade(move |socket| {
-        tasks.track_future(subscriber(state, socket, q.since_seq, permit))
+        tasks.track_future(subscriber(
+            state,
+            socket,
+            q.since_seq,
+            permit,
+            viewer.0.caller,
+        ))
     }))
 }
 
@@ -329,6 +357,7 @@ async fn subscriber(
     mut socket: WebSocket,
     since: Option<i64>,
     _permit: OwnedSemaphorePermit,
+    caller: Caller,
 ) {
     let (mut feed, current) = Feed::new(&state.hub, state.store.clone(), since).await;
     let hello = AlarmMessage::Hello { last_seq: current };
@@ -336,7 +365,10 @@ async fn subscriber(
     while alive {
         tokio::select! {
             item = feed.next() => match item {
-                Some(Item::Event(e)) => alive = send(&state, &mut socket, entry(&e)).await,
+                Some(Item::Event(e)) if caller.scope.admits(&e.alarm.vehicle) => {
+                    alive = send(&state, &mut socket, entry(&e)).await
+                }
+                Some(Item::Event(_)) => {}
                 Some(Item::Resync { missed, from_seq }) => {
                     state.metrics.subscribers_lagged.inc();
                     let m = AlarmMessage::Resync { missed, from_seq };
@@ -355,6 +387,10 @@ async fn subscriber(
             },
             _ = state.cancel.cancelled() => {
                 socket::close_shutting_down(&mut socket).await;
+                break;
+            }
+            _ = caller.revoked.cancelled() => {
+                socket::send_close(&mut socket, 1008, socket::TOKEN_REVOKED).await;
                 break;
             }
         }

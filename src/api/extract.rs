@@ -1,14 +1,17 @@
-//! Authentication as extractors. Operators send `Authorization: Bearer <admin token>`
-//! ([`Operator`]); each vehicle's ingest endpoints take that vehicle's device token
+//! Authentication as extractors. Operators send `Authorization: Bearer <token>`, a named
+//! token or the bootstrap admin's, and each operation takes the role it needs ([`Viewer`],
+//! [`Operator`], [`Admin`]); each vehicle's ingest endpoints take that vehicle's device token
 //! ([`Device`]), stored only as a SHA-256 hash. A browser WebSocket, which cannot set headers,
 //! may pass the token as `?access_token=` on an upgrade request; such requests must come with
 //! an `Origin` that matches the `Host` they are sent to, or one the operator allowed.
 
 use super::AppState;
+use super::audit::Slot;
 use super::error::ApiError;
+use crate::server::access::{self, AuditEntry, Caller, Lookup, Outcome, Role};
 use crate::server::registry::VehicleHandle;
 use crate::wire::VehicleId;
-use axum::extract::{FromRequestParts, Path, Query};
+use axum::extract::{FromRequestParts, MatchedPath, Path, Query};
 use axum::http::request::Parts;
 use axum::http::{HeaderMap, header};
 use serde::Deserialize;
@@ -102,33 +105,175 @@ fn presented(parts: &Parts, allowed: &[String]) -> Result<Option<String>, ApiErr
     Ok(Some(t))
 }
 
-/// An operator: the request carries the admin token (any request, in development mode).
-#[derive(Debug, Clone, Copy)]
-pub struct Operator;
+/// A request's operator, authorized for the operation: who, and the audit entry's action
+/// (the operation id) and target (the path's resource, such as `vehicles/robot7`).
+#[derive(Debug, Clone)]
+pub struct Authorized {
+    /// Who.
+    pub caller: Caller,
+    /// The operation id.
+    pub action: &'static str,
+    /// What it acts on.
+    pub target: String,
+}
 
-impl FromRequestParts<AppState> for Operator {
-    type Rejection = ApiError;
+impl Authorized {
+    /// The audit entry of this operation, done, with what was asked.
+    pub fn audit(&self, detail: Option<serde_json::Value>) -> AuditEntry {
+        AuditEntry {
+            id: 0,
+            at_ms: access::now_ms(),
+            actor: self.caller.name.clone(),
+            role: Some(self.caller.role),
+            action: self.action.into(),
+            target: self.target.clone(),
+            detail: detail.map(|d| d.to_string()),
+            outcome: Outcome::Ok,
+        }
+    }
 
-    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
-        let Some(admin) = &state.config.admin_token else {
-            return Ok(Operator);
-        };
-        let Some(t) = presented(parts, &state.config.allowed_origins)? else {
-            return Err(ApiError::Unauthorized(
-                "this endpoint needs the operator token".into(),
-            ));
-        };
-        if same(t.as_bytes(), admin.as_bytes()) {
-            return Ok(Operator);
-        }
-        if state.fleet.owner_of(&hash_token(&t)).is_some() {
-            return Err(ApiError::Forbidden(
-                "a device token cannot be used for operator endpoints".into(),
-            ));
-        }
-        Err(ApiError::Unauthorized("invalid token".into()))
+    /// A vehicle this token may see, or 404 as if there were none.
+    pub fn vehicle(&self, state: &AppState, id: &str) -> Result<Arc<VehicleHandle>, ApiError> {
+        let v = self.caller.scope.admits(id).then(|| state.fleet.get(id));
+        v.flatten()
+            .ok_or_else(|| ApiError::NotFound(format!("no vehicle {id:?}")))
     }
 }
+
+/// The resource a path names, for the audit: `/api/v1/alarms/12/ack` → `alarms/12`.
+fn target_of(path: &str) -> String {
+    let rest = path
+        .strip_prefix("/api/v1/")
+        .unwrap_or(path.trim_start_matches('/'));
+    rest.split('/').take(2).collect::<Vec<_>>().join("/")
+}
+
+/// Who the request's token is, then whether its role suffices; what was decided is left in
+/// the request's audit slot, for [`super::audit::record`].
+async fn authorize(
+    parts: &mut Parts,
+    state: &AppState,
+    needed: Role,
+) -> Result<Authorized, ApiError> {
+    let action = parts
+        .extensions
+        .get::<MatchedPath>()
+        .and_then(|p| super::openapi::operation_id(&parts.method, p.as_str()))
+        .unwrap_or("unknown");
+    let target = target_of(parts.uri.path());
+    let slot = parts.extensions.get::<Slot>().cloned().unwrap_or_default();
+    let refuse = |outcome, key: String, caller: Option<&Caller>, e: ApiError| {
+        slot.refused(outcome, key, caller, action, &target, &e);
+        e
+    };
+    let presented = match presented(parts, &state.config.allowed_origins) {
+        Ok(p) => p,
+        Err(e @ ApiError::Unauthorized(_)) => {
+            return Err(refuse(Outcome::Unauthenticated, String::new(), None, e));
+        }
+        Err(e) => return Err(e),
+    };
+    let caller = match (presented, &state.config.admin_token) {
+        (None, None) => Caller::bootstrap(),
+        (None, Some(_)) => {
+            let e = ApiError::Unauthorized("this endpoint needs an operator token".into());
+            return Err(refuse(Outcome::Unauthenticated, String::new(), None, e));
+        }
+        (Some(t), admin)
+            if admin
+                .as_ref()
+                .is_some_and(|a| same(t.as_bytes(), a.as_bytes())) =>
+        {
+            Caller::bootstrap()
+        }
+        (Some(t), admin) => {
+            let h = hash_token(&t);
+            let why = match state.tokens.lookup(&h, access::now_ms()).await? {
+                Lookup::Valid(c) => Ok(c),
+                Lookup::Expired => Err("this token has expired"),
+                Lookup::Revoked => Err("this token has been revoked"),
+                // Development mode: a token that is not ours is no token.
+                Lookup::Unknown if admin.is_none() => Ok(Caller::bootstrap()),
+                Lookup::Unknown if state.fleet.owner_of(&h).is_some() => {
+                    let e = ApiError::Forbidden(
+                        "a device token cannot be used for operator endpoints".into(),
+                    );
+                    return Err(refuse(Outcome::Denied, h, None, e));
+                }
+                Lookup::Unknown => Err("invalid token"),
+            };
+            match why {
+                Ok(c) => c,
+                Err(why) => {
+                    let e = ApiError::Unauthorized(why.into());
+                    return Err(refuse(Outcome::Unauthenticated, h, None, e));
+                }
+            }
+        }
+    };
+    if caller.role < needed {
+        let e = ApiError::Forbidden(format!(
+            "{action} needs the {needed} role; {} is {} {}",
+            caller.name,
+            if caller.role == Role::Admin {
+                "an"
+            } else {
+                "a"
+            },
+            caller.role
+        ));
+        return Err(refuse(Outcome::Denied, String::new(), Some(&caller), e));
+    }
+    slot.authorized(&caller, action, &target);
+    Ok(Authorized {
+        caller,
+        action,
+        target,
+    })
+}
+
+macro_rules! role_extractor {
+    ($(#[$doc:meta])* $name:ident, $role:expr) => {
+        $(#[$doc])*
+        #[derive(Debug, Clone)]
+        pub struct $name(pub Authorized);
+
+        impl FromRequestParts<AppState> for $name {
+            type Rejection = ApiError;
+
+            async fn from_request_parts(
+                parts: &mut Parts,
+                state: &AppState,
+            ) -> Result<Self, ApiError> {
+                authorize(parts, state, $role).await.map($name)
+            }
+        }
+
+        impl std::ops::Deref for $name {
+            type Target = Authorized;
+
+            fn deref(&self) -> &Authorized {
+                &self.0
+            }
+        }
+    };
+}
+
+role_extractor!(
+    /// A token with the viewer role or above: every GET and the read-only streams.
+    Viewer,
+    Role::Viewer
+);
+role_extractor!(
+    /// A token with the operator role or above: acknowledgements and the like.
+    Operator,
+    Role::Operator
+);
+role_extractor!(
+    /// A token with the admin role: vehicles, tokens and the audit.
+    Admin,
+    Role::Admin
+);
 
 /// The vehicle of the path's `{id}`, authenticated by its own device token. A connection
 /// resolves it once and keeps the handle.

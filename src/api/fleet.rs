@@ -3,7 +3,7 @@
 
 use super::AppState;
 use super::error::ApiError;
-use super::extract::{AccessToken, Operator};
+use super::extract::{AccessToken, Viewer};
 use super::fleet_view;
 use super::socket;
 use crate::server::board::FleetSummary;
@@ -21,23 +21,27 @@ use serde::Deserialize;
     get,
     path = "/fleet/summary",
     operation_id = "fleet_summary",
+    extensions(("x-role" = json!("viewer"))),
     tag = "fleet",
     responses(
         (status = 200, description = "counts per state and per active alarm kind, and the oldest unacknowledged alarm", body = FleetSummary),
-        (status = 401, description = "no operator token"),
-        (status = 403, description = "not the operator token"),
         (status = 503, description = "the database is unavailable"),
     )
 )]
 pub async fn summary(
     State(state): State<AppState>,
-    _: Operator,
+    viewer: Viewer,
 ) -> Result<Json<FleetSummary>, ApiError> {
-    let alarms = state.store.alarm_overview().await?;
+    let scope = &viewer.caller.scope;
+    let alarms = state
+        .store
+        .alarm_overview(scope.as_prefix().unwrap_or(""))
+        .await?;
     let states: Vec<_> = state
         .fleet
         .all()
         .iter()
+        .filter(|h| scope.admits(&h.id))
         .map(|h| h.with_status(|s| s.state))
         .collect();
     Ok(Json(FleetSummary::new(states, alarms)))
@@ -62,24 +66,30 @@ pub struct FleetStreamQuery {
     get,
     path = "/fleet/stream",
     operation_id = "stream_fleet",
+    extensions(("x-role" = json!("viewer"))),
     tag = "fleet",
     params(FleetStreamQuery, AccessToken),
     responses(
         (status = 101, description = "switching protocols"),
         (status = 400, description = "an invalid since"),
-        (status = 401, description = "no operator token"),
-        (status = 403, description = "not the operator token, or `access_token` from another origin"),
         (status = 426, description = "a plain request: this endpoint speaks WebSocket only"),
         (status = 503, description = "too many subscribers"),
     )
 )]
 pub async fn stream(
     State(state): State<AppState>,
-    _: Operator,
+    viewer: Viewer,
     q: Result<Query<FleetStreamQuery>, QueryRejection>,
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
     let Query(q) = q?;
+    if let Some(p) = viewer.caller.scope.as_prefix() {
+        // The boards are the whole fleet's, summary and all: a scoped view of them is to come.
+        return Err(ApiError::Forbidden(format!(
+            "the fleet stream shows every vehicle; a token limited to {p:?} reads \
+             /vehicles, /fleet/summary and /alarms/stream instead"
+        )));
+    }
     let since = match q.since {
         Some(s) if s < 0 => {
             return Err(ApiError::BadRequest("since must be non-negative".into()));
@@ -94,6 +104,7 @@ pub async fn stream(
         .map_err(|_| ApiError::Unavailable("too many subscribers".into()))?;
     let tasks = state.tasks.clone();
     let max = state.config.max_frame_bytes;
-    Ok(socket::configure(ws, max)
-        .on_upgrade(move |ws| tasks.track_future(fleet_view::run(state, ws, since, permit))))
+    Ok(socket::configure(ws, max).on_upgrade(move |ws| {
+        tasks.track_future(fleet_view::run(state, ws, since, permit, viewer.0.caller))
+    }))
 }

@@ -9,6 +9,7 @@
 
 use super::AppState;
 use super::socket::{self, Received};
+use crate::server::access::Caller;
 use crate::server::board::{self, Board, BoardEntry, Change, FleetSummary};
 use crate::server::vehicle::{VehicleState, VehicleStatus};
 use crate::wire::VehicleId;
@@ -378,6 +379,7 @@ pub async fn run(
     mut ws: WebSocket,
     since: Option<u64>,
     _permit: OwnedSemaphorePermit,
+    caller: Caller,
 ) {
     let mut boards = state.boards.subscribe();
     let resumed_from = since.and_then(|s| state.boards.held(s));
@@ -429,6 +431,10 @@ pub async fn run(
             },
             _ = state.cancel.cancelled() => {
                 socket::close_shutting_down(&mut ws).await;
+                return;
+            }
+            _ = caller.revoked.cancelled() => {
+                socket::send_close(&mut ws, 1008, socket::TOKEN_REVOKED).await;
                 return;
             }
         }

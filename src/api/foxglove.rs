@@ -11,11 +11,12 @@
 //! the send timeout is dropped (1008), not queued for.
 
 use super::error::ApiError;
-use super::extract::Operator;
+use super::extract::Viewer;
 use super::socket::{self, Received};
 use super::{AppState, extract::AccessToken};
 use crate::alarm::Entry;
 use crate::detector::FrictionSource;
+use crate::server::access::Caller;
 use crate::server::feed::{Feed, Item};
 use crate::server::vehicle::VehicleStatus;
 use crate::wire::AlarmMessage;
@@ -239,19 +240,18 @@ struct Subscription {
     get,
     path = "/foxglove",
     operation_id = "foxglove",
+    extensions(("x-role" = json!("viewer"))),
     tag = "meta",
     params(AccessToken),
     responses(
         (status = 101, description = "switching protocols: foxglove.sdk.v1 or foxglove.websocket.v1"),
-        (status = 401, description = "no operator token"),
-        (status = 403, description = "not the operator token, or `access_token` from another origin"),
         (status = 426, description = "a plain request: this endpoint speaks WebSocket only"),
         (status = 503, description = "too many live sessions"),
     )
 )]
 pub async fn foxglove(
     State(state): State<AppState>,
-    _: Operator,
+    viewer: Viewer,
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
     let ws = ws?;
@@ -264,7 +264,9 @@ pub async fn foxglove(
     let max = state.config.max_frame_bytes;
     Ok(socket::configure(ws, max)
         .protocols(SUBPROTOCOLS)
-        .on_upgrade(move |socket| tasks.track_future(session(state, socket, permit))))
+        .on_upgrade(move |socket| {
+            tasks.track_future(session(state, socket, permit, viewer.0.caller))
+        }))
 }
 
 /// One client's channels and subscriptions.
@@ -290,9 +292,12 @@ impl Channels {
     }
 
     /// The fleet's topics now; returns the advertisements of new ones and the ids of gone ones.
-    fn update(&mut self, state: &AppState) -> (Vec<Value>, Vec<u32>) {
+    fn update(&mut self, state: &AppState, caller: &Caller) -> (Vec<Value>, Vec<u32>) {
         let mut now: Vec<Topic> = vec![Topic::Alarms];
         for v in state.fleet.all() {
+            if !caller.scope.admits(&v.id) {
+                continue;
+            }
             now.extend(Signal::ALL.map(|s| Topic::Vehicle(v.id.clone(), s)));
         }
         let gone: Vec<u32> = self
@@ -337,8 +342,13 @@ async fn send(state: &AppState, socket: &mut WebSocket, m: Message) -> bool {
 }
 
 /// Sends the advertisements and unadvertisements of the fleet's changes.
-async fn sync_channels(state: &AppState, socket: &mut WebSocket, ch: &mut Channels) -> bool {
-    let (added, gone) = ch.update(state);
+async fn sync_channels(
+    state: &AppState,
+    socket: &mut WebSocket,
+    ch: &mut Channels,
+    caller: &Caller,
+) -> bool {
+    let (added, gone) = ch.update(state, caller);
     if !gone.is_empty()
         && !send(
             state,
@@ -397,7 +407,12 @@ fn alarm_frame(ch: &Channels, e: &Entry) -> Vec<Message> {
         .collect()
 }
 
-async fn session(state: AppState, mut socket: WebSocket, _permit: OwnedSemaphorePermit) {
+async fn session(
+    state: AppState,
+    mut socket: WebSocket,
+    _permit: OwnedSemaphorePermit,
+    caller: Caller,
+) {
     let info = json!({
         "op": "serverInfo",
         "name": format!("ugv-fdi {}", env!("CARGO_PKG_VERSION")),
@@ -408,21 +423,21 @@ async fn session(state: AppState, mut socket: WebSocket, _permit: OwnedSemaphore
     let mut ch = Channels::default();
     let (mut feed, _) = Feed::new(&state.hub, state.store.clone(), None).await;
     let mut alive = send(&state, &mut socket, text(&info)).await
-        && sync_channels(&state, &mut socket, &mut ch).await;
+        && sync_channels(&state, &mut socket, &mut ch, &caller).await;
     let mut tick = tokio::time::interval(Duration::from_secs(1) / TICK);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let mut fleet_check = tokio::time::interval(FLEET_CHECK);
     while alive {
         tokio::select! {
             _ = tick.tick() => alive = publish(&state, &mut socket, &mut ch).await,
-            _ = fleet_check.tick() => alive = sync_channels(&state, &mut socket, &mut ch).await,
+            _ = fleet_check.tick() => alive = sync_channels(&state, &mut socket, &mut ch, &caller).await,
             item = feed.next() => match item {
-                Some(Item::Event(e)) => {
+                Some(Item::Event(e)) if caller.scope.admits(&e.alarm.vehicle) => {
                     for m in alarm_frame(&ch, &e) {
                         alive = alive && send(&state, &mut socket, m).await;
                     }
                 }
-                Some(Item::Resync { .. }) => {}
+                Some(Item::Event(_) | Item::Resync { .. }) => {}
                 None => {
                     socket::close_shutting_down(&mut socket).await;
                     break;
@@ -458,6 +473,10 @@ async fn session(state: AppState, mut socket: WebSocket, _permit: OwnedSemaphore
             },
             _ = state.cancel.cancelled() => {
                 socket::close_shutting_down(&mut socket).await;
+                break;
+            }
+            _ = caller.revoked.cancelled() => {
+                socket::send_close(&mut socket, 1008, socket::TOKEN_REVOKED).await;
                 break;
             }
         }

@@ -3,8 +3,8 @@
 
 use super::AppState;
 use super::error::ApiError;
-use super::extract::Operator;
 use super::extract::VehiclePath;
+use super::extract::Viewer;
 use crate::server::clock::{parse_rfc3339_utc, unix_millis};
 use crate::server::store::FrictionPoint;
 use axum::Json;
@@ -46,19 +46,18 @@ pub struct FrictionPage {
     get,
     path = "/vehicles/{id}/friction",
     operation_id = "friction_history",
+    extensions(("x-role" = json!("viewer"))),
     tag = "vehicles",
     params(VehiclePath, FrictionQuery),
     responses(
         (status = 200, description = "a page", body = FrictionPage),
         (status = 400, description = "an invalid id, since, limit or cursor"),
-        (status = 401, description = "no operator token"),
-        (status = 403, description = "not the operator token"),
         (status = 404, description = "no such vehicle"),
     )
 )]
 pub async fn history(
     State(state): State<AppState>,
-    _: Operator,
+    viewer: Viewer,
     path: Result<Path<VehiclePath>, PathRejection>,
     q: Result<Query<FrictionQuery>, QueryRejection>,
 ) -> Result<Json<FrictionPage>, ApiError> {
@@ -87,9 +86,7 @@ pub async fn history(
             .max(since_ms),
         None => since_ms,
     };
-    if state.fleet.get(&id).is_none() {
-        return Err(ApiError::NotFound(format!("no vehicle {id:?}")));
-    }
+    viewer.vehicle(&state, &id)?;
     let items = state.store.friction(&id, from, limit).await?;
     let next_cursor = (items.len() as i64 == limit)
         .then(|| items.last().map(|p| p.at.0.to_string()))

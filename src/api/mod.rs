@@ -3,6 +3,7 @@
 //! `oneshot` as well as over a real socket.
 
 mod alarms;
+mod audit;
 mod dashboard;
 pub mod error;
 pub mod extract;
@@ -16,12 +17,14 @@ pub mod openapi;
 mod socket;
 #[cfg(test)]
 mod testing;
+mod tokens;
 mod vehicle_query;
 mod vehicles;
 
 pub use crate::server::dispatch::{Frame, FrameFailure, frame};
 pub use ingest::encode_ack;
 
+use crate::server::access::{FailedLogins, Tokens};
 use crate::server::alarm_log::{Hub, Inbox};
 use crate::server::board::BoardHub;
 use crate::server::dispatch::Dispatch;
@@ -45,7 +48,8 @@ use utoipa_axum::routes;
 /// Limits and settings of a running server.
 #[derive(Debug, Clone)]
 pub struct ApiConfig {
-    /// `None`: development mode, operator endpoints open.
+    /// The bootstrap admin token. `None`: development mode, where a request without a
+    /// token (or with one that is not ours) acts as the bootstrap admin.
     pub admin_token: Option<String>,
     pub max_body_bytes: usize,
     pub max_frame_bytes: usize,
@@ -89,6 +93,10 @@ pub struct Inner {
     pub hub: Hub,
     /// Counters.
     pub metrics: Arc<Metrics>,
+    /// The named operator tokens.
+    pub tokens: Arc<Tokens>,
+    /// Failed authentications already audited (one row a token and a minute).
+    pub failed_logins: FailedLogins,
     /// Vehicle streams still allowed (a permit per open stream).
     pub ingest_permits: Arc<Semaphore>,
     /// Alarm subscriptions still allowed.
@@ -131,6 +139,9 @@ fn routes() -> OpenApiRouter<AppState> {
         .routes(routes!(alarms::stream))
         .routes(routes!(alarms::get))
         .routes(routes!(alarms::ack))
+        .routes(routes!(tokens::create, tokens::list))
+        .routes(routes!(tokens::revoke))
+        .routes(routes!(audit::list))
         // The description's own second address, documented once, at /openapi.json.
         .route("/openapi.json", get(meta::openapi));
     OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
@@ -167,6 +178,10 @@ pub fn app(state: AppState) -> Router {
                 "this endpoint does not take that method",
             )
         })
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            audit::record,
+        ))
         .layer(DefaultBodyLimit::max(body_limit))
         .layer(tower_http::timeout::TimeoutLayer::with_status_code(
             StatusCode::REQUEST_TIMEOUT,

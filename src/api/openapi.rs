@@ -22,8 +22,10 @@ use utoipa::{OpenApi, ToSchema};
     info(
         title = "ugv-fdi",
         description = "Actuator fault detection and isolation for fleets of four-mecanum-wheel UGVs. \
-            Operator endpoints take `Authorization: Bearer <admin token>`; a vehicle's ingest endpoints \
-            take its device token. WebSocket endpoints also take `?access_token=` from a browser on the \
+            Operator endpoints take `Authorization: Bearer <token>`: a named token (`POST /tokens`) \
+            or the bootstrap admin token, and each needs the role its description names (viewer, \
+            operator or admin); a token limited to some vehicles sees no other (404). A vehicle's \
+            ingest endpoints take its device token. WebSocket endpoints also take `?access_token=` from a browser on the \
             server's own origin. Every error is application/problem+json."
     ),
     security(("operator" = [])),
@@ -33,6 +35,7 @@ use utoipa::{OpenApi, ToSchema};
         (name = "ingest", description = "samples from a vehicle (its device token)"),
         (name = "alarms", description = "the alarm history, acknowledgement and the live alarm stream"),
         (name = "fleet", description = "the operator's view of the whole fleet: the summary and the live fleet stream"),
+        (name = "access", description = "named operator tokens and the audit trail"),
         (name = "meta", description = "health, metrics and this document"),
     )
 )]
@@ -123,9 +126,10 @@ pub fn spec() -> Value {
     let mut spec = serde_json::to_value(doc).unwrap_or_default();
     let bearer = |who: &str| json!({"type": "http", "scheme": "bearer", "description": who});
     spec["components"]["securitySchemes"] = json!({
-        "operator": bearer("the admin token (`serve --admin-token`)"),
+        "operator": bearer("a named token (`POST /tokens`), or the bootstrap admin token (`serve --admin-token`)"),
         "device": bearer("the vehicle's device token, returned once by its registration"),
     });
+    roles(&mut spec);
     problems(&mut spec);
     let schemas = &mut spec["components"]["schemas"];
     apply::<BodyParams>(schemas);
@@ -144,6 +148,60 @@ pub fn spec() -> Value {
         "description": "[x, y], m",
     });
     spec
+}
+
+/// The operation id of a route (its method and path template, as routed).
+pub fn operation_id(method: &axum::http::Method, template: &str) -> Option<&'static str> {
+    static IDS: OnceLock<Vec<(String, String, String)>> = OnceLock::new();
+    let ids = IDS.get_or_init(|| {
+        let spec = spec();
+        let mut ids = Vec::new();
+        for (path, item) in spec["paths"].as_object().into_iter().flatten() {
+            for (m, op) in item.as_object().into_iter().flatten() {
+                if let Some(id) = op["operationId"].as_str() {
+                    ids.push((m.to_uppercase(), path.clone(), id.to_string()));
+                }
+            }
+        }
+        ids
+    });
+    ids.iter()
+        .find(|(m, p, _)| m == method.as_str() && p == template)
+        .map(|(_, _, id)| id.as_str())
+}
+
+/// Each operator operation's role (its `x-role`) said in its description, with the two
+/// refusals every such operation can give.
+fn roles(spec: &mut Value) {
+    let Some(paths) = spec["paths"].as_object_mut() else {
+        return;
+    };
+    for op in paths.values_mut().filter_map(Value::as_object_mut) {
+        for op in op.values_mut() {
+            let Some(role) = op["x-role"].as_str().map(str::to_string) else {
+                continue;
+            };
+            let said = match role.as_str() {
+                "admin" => "Role: **admin**.".to_string(),
+                r => format!("Role: **{r}** or above."),
+            };
+            op["description"] = match op["description"].as_str() {
+                Some(d) => format!("{d}\n\n{said}").into(),
+                None => said.into(),
+            };
+            op["security"] = json!([{"operator": []}]);
+            let responses = &mut op["responses"];
+            let origin = responses["403"]["description"]
+                .as_str()
+                .is_some_and(|d| d.contains("origin"));
+            responses["401"] = json!({"description":
+                "no valid token: none, an unknown one, or one revoked or expired"});
+            responses["403"] = json!({"description": format!(
+                "the token's role is below {role}, or it is a device token{}",
+                if origin { ", or `access_token` from another origin" } else { "" }
+            )});
+        }
+    }
 }
 
 /// Every 4xx and 5xx answer is a [`Problem`] in application/problem+json.

@@ -23,6 +23,8 @@ use std::time::Duration;
 /// 512 bytes: 1.3 %). tungstenite also zero-fills the piece before each read: at its default
 /// 128 KiB that memset was 40 % of the server's CPU with thousands of small-frame streams.
 pub const READ_BUFFER: usize = 512;
+/// The close reason of a socket whose token was revoked (with 1008).
+pub const TOKEN_REVOKED: &str = "token revoked";
 /// Bytes collected before a write reaches the socket.
 const WRITE_BUFFER: usize = 8 * 1024;
 /// The most a connection buffers for a peer that does not read (its kernel buffer aside).

@@ -3,7 +3,7 @@
 
 use super::AppState;
 use super::error::ApiError;
-use super::extract::{Operator, VehiclePath, hash_token, new_token};
+use super::extract::{Admin, VehiclePath, Viewer, hash_token, new_token};
 use super::vehicle_query::{ListParams, ListQuery};
 use crate::server::dispatch::DeviceToken;
 use crate::server::recorder::TracePoint;
@@ -44,6 +44,7 @@ pub struct Registered {
     put,
     path = "/vehicles/{id}",
     operation_id = "register_vehicle",
+    extensions(("x-role" = json!("admin"))),
     tag = "vehicles",
     params(VehiclePath),
     request_body(content = Option<VehicleConfig>, description = "every field optional; the ranges are the physical ones, and every configuration within them builds a detector that can alarm"),
@@ -51,18 +52,19 @@ pub struct Registered {
         (status = 200, description = "reconfigured", body = VehicleStatus),
         (status = 201, description = "registered: the status and the device token, shown this once", body = Registered),
         (status = 400, description = "an invalid id or configuration; the detail names the field"),
-        (status = 401, description = "no operator token"),
-        (status = 403, description = "not the operator token"),
         (status = 413, description = "body over the size limit"),
     )
 )]
 pub async fn put(
     State(state): State<AppState>,
-    _: Operator,
+    admin: Admin,
     path: Result<Path<VehiclePath>, PathRejection>,
     body: Result<Bytes, BytesRejection>,
 ) -> Result<Response, ApiError> {
     let Path(VehiclePath { id }) = path?;
+    if !admin.caller.scope.admits(&id) {
+        return Err(ApiError::NotFound(format!("no vehicle {id:?}")));
+    }
     let body = body?;
     let first = body.iter().find(|b| !b.is_ascii_whitespace());
     // No body, or JSON null: the defaults.
@@ -93,9 +95,10 @@ pub async fn put(
         hash: hash_token(&token),
         token,
     };
+    let audit = admin.audit(serde_json::to_value(&config).ok());
     let enrolled = state
         .dispatch
-        .register(&id, config, detector, fresh)
+        .register(&id, config, detector, fresh, Some(&audit))
         .await?;
     let status = enrolled.vehicle.status();
     Ok(match enrolled.token {
@@ -110,22 +113,24 @@ pub async fn put(
     get,
     path = "/vehicles",
     operation_id = "list_vehicles",
+    extensions(("x-role" = json!("viewer"))),
     tag = "vehicles",
     params(ListParams),
     responses(
         (status = 200, description = "a page of vehicles; every match without `limit`", body = VehicleList),
         (status = 400, description = "an unknown state, sort or parameter, a limit out of range, or an invalid cursor"),
-        (status = 401, description = "no operator token"),
-        (status = 403, description = "not the operator token"),
     )
 )]
 pub async fn list(
     State(state): State<AppState>,
-    _: Operator,
+    viewer: Viewer,
     RawQuery(raw): RawQuery,
 ) -> Result<Json<VehicleList>, ApiError> {
     let q = ListQuery::parse(raw.as_deref())?;
-    let (page, next, total) = q.page(state.fleet.all());
+    let scope = &viewer.caller.scope;
+    let mut all = state.fleet.all();
+    all.retain(|v| scope.admits(&v.id));
+    let (page, next, total) = q.page(all);
     Ok(Json(VehicleList {
         items: page.iter().map(|v| v.status()).collect(),
         next_cursor: next.map(|c| c.text()),
@@ -139,27 +144,22 @@ pub async fn list(
     get,
     path = "/vehicles/{id}",
     operation_id = "get_vehicle",
+    extensions(("x-role" = json!("viewer"))),
     tag = "vehicles",
     params(VehiclePath),
     responses(
         (status = 200, description = "the live status", body = VehicleStatus),
         (status = 400, description = "an invalid id"),
-        (status = 401, description = "no operator token"),
-        (status = 403, description = "not the operator token"),
         (status = 404, description = "no such vehicle"),
     )
 )]
 pub async fn get(
     State(state): State<AppState>,
-    _: Operator,
+    viewer: Viewer,
     path: Result<Path<VehiclePath>, PathRejection>,
 ) -> Result<Json<VehicleStatus>, ApiError> {
     let Path(VehiclePath { id }) = path?;
-    let v = state
-        .fleet
-        .get(&id)
-        .ok_or_else(|| ApiError::NotFound(format!("no vehicle {id:?}")))?;
-    Ok(Json(v.status()))
+    Ok(Json(viewer.vehicle(&state, &id)?.status()))
 }
 
 /// `?since=` of the recent residuals.
@@ -184,19 +184,18 @@ pub struct RecentPoints {
     get,
     path = "/vehicles/{id}/residuals",
     operation_id = "recent_residuals",
+    extensions(("x-role" = json!("viewer"))),
     tag = "vehicles",
     params(VehiclePath, SinceQuery),
     responses(
         (status = 200, description = "the recent points", body = RecentPoints),
         (status = 400, description = "an invalid id or since"),
-        (status = 401, description = "no operator token"),
-        (status = 403, description = "not the operator token"),
         (status = 404, description = "no such vehicle"),
     )
 )]
 pub async fn recent(
     State(state): State<AppState>,
-    _: Operator,
+    viewer: Viewer,
     path: Result<Path<VehiclePath>, PathRejection>,
     q: Result<Query<SinceQuery>, QueryRejection>,
 ) -> Result<Json<RecentPoints>, ApiError> {
@@ -206,10 +205,7 @@ pub async fn recent(
     if since.is_nan() {
         return Err(ApiError::BadRequest("since must be a number".into()));
     }
-    let v = state
-        .fleet
-        .get(&id)
-        .ok_or_else(|| ApiError::NotFound(format!("no vehicle {id:?}")))?;
+    let v = viewer.vehicle(&state, &id)?;
     let points = state.dispatch.recent(&v, since).await?;
     Ok(Json(RecentPoints { points }))
 }
@@ -219,23 +215,26 @@ pub async fn recent(
     delete,
     path = "/vehicles/{id}",
     operation_id = "delete_vehicle",
+    extensions(("x-role" = json!("admin"))),
     tag = "vehicles",
     params(VehiclePath),
     responses(
         (status = 204, description = "deleted"),
         (status = 400, description = "an invalid id"),
-        (status = 401, description = "no operator token"),
-        (status = 403, description = "not the operator token"),
         (status = 404, description = "no such vehicle"),
         (status = 503, description = "deleted, but clearing its alarms failed"),
     )
 )]
 pub async fn delete(
     State(state): State<AppState>,
-    _: Operator,
+    admin: Admin,
     path: Result<Path<VehiclePath>, PathRejection>,
 ) -> Result<StatusCode, ApiError> {
     let Path(VehiclePath { id }) = path?;
-    state.dispatch.unregister(&id).await?;
+    admin.vehicle(&state, &id)?;
+    state
+        .dispatch
+        .unregister(&id, Some(&admin.audit(None)))
+        .await?;
     Ok(StatusCode::NO_CONTENT)
 }

@@ -265,7 +265,7 @@ pub async fn run(
                     continue;
                 }
                 if alarms_stale {
-                    match store.alarm_overview().await {
+                    match store.alarm_overview("").await {
                         Ok(o) => {
                             alarms = o;
                             alarms_stale = false;

@@ -7,6 +7,7 @@
 //! publishes and KV reads, kilobytes of state) would otherwise be room in every vehicle
 //! stream's task, used or not.
 
+use super::access::AuditEntry;
 use super::alarm_log::Hub;
 use super::clock;
 use super::cluster::{Cluster, ClusterError, NodeContext, PublishError};
@@ -282,6 +283,7 @@ impl Dispatch {
         config: VehicleConfig,
         detector: Detector,
         fresh: DeviceToken,
+        audit: Option<&AuditEntry>,
     ) -> Result<Enrolled, DispatchError> {
         let text = serde_json::to_string(&config)?;
         let now = clock::now_rfc3339();
@@ -297,9 +299,11 @@ impl Dispatch {
         };
         match &held {
             Some(_) => {
-                self.store.update_vehicle(id, &row.config, &now).await?;
+                self.store
+                    .update_vehicle(id, &row.config, &now, audit)
+                    .await?;
             }
-            None => self.store.insert_vehicle(&row).await?,
+            None => self.store.insert_vehicle(&row, audit).await?,
         }
         let token = held.is_none().then_some(fresh.token);
         let vehicle = match (&self.route, held) {
@@ -326,12 +330,16 @@ impl Dispatch {
 
     /// Deletes a vehicle: its active alarms are cleared (by its actor, once everything
     /// queued before is done), its history stays.
-    pub async fn unregister(&self, id: &str) -> Result<(), DispatchError> {
+    pub async fn unregister(
+        &self,
+        id: &str,
+        audit: Option<&AuditEntry>,
+    ) -> Result<(), DispatchError> {
         let _guard = self.registry.lock().await;
         if self.fleet.get(id).is_none() {
             return Err(DispatchError::NotFound(id.to_string()));
         }
-        self.store.delete_vehicle(id).await?;
+        self.store.delete_vehicle(id, audit).await?;
         let v = match &self.route {
             // The owner clears its active alarms, here at once or when the registry tells it.
             Route::Cluster(c) => return Ok(c.unregister(&self.fleet, id).await?),

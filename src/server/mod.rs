@@ -5,6 +5,7 @@
 //! socket with a reason, lets each actor finish its queue, and returns once the alarm log has
 //! committed everything it was handed.
 
+pub mod access;
 pub(crate) mod actor;
 pub mod alarm_log;
 pub mod board;
@@ -253,6 +254,7 @@ struct Core {
     alarms: alarm_log::Inbox,
     hub: alarm_log::Hub,
     metrics: Arc<Metrics>,
+    tokens: Arc<access::Tokens>,
     tasks: TaskTracker,
     cancel: CancellationToken,
 }
@@ -323,6 +325,13 @@ impl Core {
             },
             StartError::Cluster(e) => ServerError::Cluster(e),
         })?;
+        let tokens = access::Tokens::load(store.clone(), !local)
+            .await
+            .map_err(|source| ServerError::Store {
+                database: config.db.clone(),
+                source,
+            })?;
+        tasks.spawn(tokens.clone().run(cancel.clone()));
         if let Some(z) = &config.zenoh {
             let session = ros2::open(z).await?;
             let bridge = ros2::Bridge::new(
@@ -341,6 +350,7 @@ impl Core {
             alarms,
             hub,
             metrics,
+            tokens,
             tasks,
             cancel,
         })
@@ -369,6 +379,8 @@ impl Core {
             alarms: self.alarms,
             hub: self.hub,
             metrics: self.metrics,
+            tokens: self.tokens,
+            failed_logins: Default::default(),
             ingest_permits: Arc::new(Semaphore::new(max)),
             subscriber_permits: Arc::new(Semaphore::new(max)),
             config: api_config,

@@ -171,6 +171,9 @@ fn the_description_names_every_endpoint_and_its_security() {
         "/api/v1/alarms/stream",
         "/api/v1/fleet/summary",
         "/api/v1/fleet/stream",
+        "/api/v1/tokens",
+        "/api/v1/tokens/{id}",
+        "/api/v1/audit",
         "/foxglove",
         "/healthz",
         "/metrics",
@@ -178,7 +181,7 @@ fn the_description_names_every_endpoint_and_its_security() {
     ] {
         assert!(paths.contains_key(p), "{p}");
     }
-    assert_eq!(paths.len(), 16);
+    assert_eq!(paths.len(), 19);
     let mut ids: Vec<&str> = paths
         .values()
         .flat_map(|item| item.as_object().unwrap().values())
@@ -190,6 +193,26 @@ fn the_description_names_every_endpoint_and_its_security() {
     assert_eq!(ids.len(), n, "operation ids are unique: {ids:?}");
     assert_eq!(spec["security"], json!([{"operator": []}]));
     assert_eq!(paths["/healthz"]["get"]["security"], json!([{}]));
+    // Every operator operation names its role, in its description too.
+    for (path, item) in paths {
+        for (method, op) in item.as_object().unwrap() {
+            let secured =
+                op["security"] != json!([{}]) && op["security"] != json!([{"device": []}]);
+            let role = op["x-role"].as_str();
+            assert_eq!(secured, role.is_some(), "{method} {path}: {op}");
+            if let Some(r) = role {
+                assert!(["viewer", "operator", "admin"].contains(&r), "{path}: {r}");
+                let d = op["description"].as_str().unwrap();
+                assert!(d.contains(&format!("Role: **{r}**")), "{path}: {d}");
+                assert!(
+                    op["responses"]["403"]["description"]
+                        .as_str()
+                        .unwrap()
+                        .contains(r)
+                );
+            }
+        }
+    }
     assert_eq!(
         paths["/api/v1/vehicles/{id}/samples"]["post"]["security"],
         json!([{"device": []}])

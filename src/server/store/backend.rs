@@ -22,7 +22,9 @@ macro_rules! backend {
                 AtText, FrictionPoint, SavedDetector, StreamPosition, Trace, VehicleRow,
                 alarm_columns, decode_alarm, decode_entry, json4, name_of, named,
             };
+            use super::super::access::$module::audit as write_audit;
             use crate::alarm::{Alarm, AlarmKind, AlarmStatus, Entry, EventKind, StatusFilter};
+            use crate::server::access::AuditEntry;
             use sqlx::{Connection, QueryBuilder, Row};
 
             type Conn = <$db as sqlx::Database>::Connection;
@@ -76,7 +78,9 @@ macro_rules! backend {
             pub(crate) async fn insert_vehicle(
                 c: &mut Conn,
                 v: &VehicleRow,
+                audit: Option<&AuditEntry>,
             ) -> Result<(), StoreError> {
+                let mut tx = c.begin().await?;
                 sqlx::query(
                     "INSERT INTO vehicles (id, config, token_hash, created_at, updated_at) \
                      VALUES ($1, $2, $3, $4, $4)",
@@ -85,8 +89,12 @@ macro_rules! backend {
                 .bind(&v.config)
                 .bind(&v.token_hash)
                 .bind(&v.created_at)
-                .execute(&mut *c)
+                .execute(&mut *tx)
                 .await?;
+                if let Some(a) = audit {
+                    write_audit(&mut tx, a).await?;
+                }
+                tx.commit().await?;
                 Ok(())
             }
 
@@ -95,23 +103,40 @@ macro_rules! backend {
                 id: &str,
                 config: &str,
                 at: &str,
+                audit: Option<&AuditEntry>,
             ) -> Result<bool, StoreError> {
+                let mut tx = c.begin().await?;
                 let r =
                     sqlx::query("UPDATE vehicles SET config = $1, updated_at = $2 WHERE id = $3")
                         .bind(config)
                         .bind(at)
                         .bind(id)
-                        .execute(&mut *c)
+                        .execute(&mut *tx)
                         .await?;
-                Ok(r.rows_affected() > 0)
+                let changed = r.rows_affected() > 0;
+                if let (true, Some(a)) = (changed, audit) {
+                    write_audit(&mut tx, a).await?;
+                }
+                tx.commit().await?;
+                Ok(changed)
             }
 
-            pub(crate) async fn delete_vehicle(c: &mut Conn, id: &str) -> Result<bool, StoreError> {
+            pub(crate) async fn delete_vehicle(
+                c: &mut Conn,
+                id: &str,
+                audit: Option<&AuditEntry>,
+            ) -> Result<bool, StoreError> {
+                let mut tx = c.begin().await?;
                 let r = sqlx::query("DELETE FROM vehicles WHERE id = $1")
                     .bind(id)
-                    .execute(&mut *c)
+                    .execute(&mut *tx)
                     .await?;
-                Ok(r.rows_affected() > 0)
+                let deleted = r.rows_affected() > 0;
+                if let (true, Some(a)) = (deleted, audit) {
+                    write_audit(&mut tx, a).await?;
+                }
+                tx.commit().await?;
+                Ok(deleted)
             }
 
             /// Saves detectors, each replacing its vehicle's last, in one transaction; a
@@ -388,6 +413,12 @@ macro_rules! backend {
                 if let Some(v) = &q.vehicle {
                     b.push(" AND vehicle = ").push_bind(v.clone());
                 }
+                if let Some(p) = &q.prefix {
+                    b.push(" AND substr(vehicle, 1, ")
+                        .push_bind(p.chars().count() as i32)
+                        .push(") = ")
+                        .push_bind(p.clone());
+                }
                 match q.status {
                     Some(StatusFilter::Active) => {
                         b.push(" AND active = 1");
@@ -417,11 +448,17 @@ macro_rules! backend {
                 rows.iter().map(alarm).collect()
             }
 
-            pub(crate) async fn alarm_overview(c: &mut Conn) -> Result<AlarmOverview, StoreError> {
+            pub(crate) async fn alarm_overview(
+                c: &mut Conn,
+                prefix: &str,
+            ) -> Result<AlarmOverview, StoreError> {
+                // A prefix compared as text (LIKE would read `_` as a wildcard).
                 let rows = sqlx::query(
                     "SELECT kind, actuator, COUNT(*) AS n FROM alarms WHERE active = 1 \
+                     AND substr(vehicle, 1, length($1)) = $1 \
                      GROUP BY kind, actuator ORDER BY kind, actuator",
                 )
+                .bind(prefix)
                 .fetch_all(&mut *c)
                 .await?;
                 let mut active = Vec::with_capacity(rows.len());
@@ -443,8 +480,10 @@ macro_rules! backend {
                 let oldest = sqlx::query(concat!(
                     "SELECT ",
                     alarm_columns!(),
-                    " FROM alarms WHERE acked_at IS NULL ORDER BY id LIMIT 1"
+                    " FROM alarms WHERE acked_at IS NULL \
+                     AND substr(vehicle, 1, length($1)) = $1 ORDER BY id LIMIT 1"
                 ))
+                .bind(prefix)
                 .fetch_optional(&mut *c)
                 .await?;
                 Ok(AlarmOverview {
@@ -724,8 +763,17 @@ macro_rules! backend {
                             });
                         }
                     }
-                    Change::Ack { id, by, comment } => {
-                        entries.extend(ack(tx, *id, by, comment.as_deref(), seq, now).await?)
+                    Change::Ack {
+                        id,
+                        by,
+                        comment,
+                        audit,
+                    } => {
+                        let acked = ack(tx, *id, by, comment.as_deref(), seq, now).await?;
+                        if let (Some(_), Some(a)) = (&acked, audit) {
+                            write_audit(&mut **tx, a).await?;
+                        }
+                        entries.extend(acked)
                     }
                 }
                 log_events(tx, &entries).await?;

@@ -29,6 +29,7 @@ const SQLITE_FILES: Files = files_of!("sqlite":
     "0006_alarm_size.sql",
     "0007_detector_snapshots.sql",
     "0008_friction_history.sql",
+    "0009_tokens_audit.sql",
 );
 const POSTGRES_FILES: Files = files_of!("postgres":
     "0001_init.sql",
@@ -38,6 +39,7 @@ const POSTGRES_FILES: Files = files_of!("postgres":
     "0005_alarm_size.sql",
     "0006_detector_snapshots.sql",
     "0007_friction_history.sql",
+    "0008_tokens_audit.sql",
 );
 
 // Built at run time, not by `sqlx::migrate!`: the macro needs sqlx's drivers (SQLite's C

@@ -8,15 +8,18 @@
 //! PostgreSQL: the server's durability (`synchronous_commit`); the seq counter row orders
 //! committing writers, so several servers may share one database.
 
+mod access;
 mod backend;
 mod database;
 mod migrations;
 #[cfg(any(test, debug_assertions, feature = "testing"))]
 pub mod scratch;
 
+pub use access::AuditQuery;
 pub use database::{Backend, Database, InvalidDatabase};
 pub use migrations::{MigrationState, MigrationStatus, planned_migrations};
 
+use super::access::{AuditEntry, TokenRow};
 use super::histogram::{ACQUIRE_BUCKETS_NS, Histogram};
 use super::recorder::Trace;
 use crate::alarm::{
@@ -51,6 +54,9 @@ pub enum StoreError {
         /// How many.
         pending: usize,
     },
+    /// A row whose key or name is taken.
+    #[error("{0}")]
+    Duplicate(String),
     /// A row that does not decode (written by another program, or corrupted).
     #[error("row {table}/{id}: {reason}")]
     Corrupt {
@@ -227,6 +233,8 @@ pub enum Change {
         by: String,
         /// Why, or what was done.
         comment: Option<String>,
+        /// The audit entry, written with the acknowledgement when it changes the alarm.
+        audit: Option<Box<AuditEntry>>,
     },
 }
 
@@ -255,6 +263,8 @@ pub struct StreamPosition {
 pub struct AlarmQuery {
     /// One vehicle.
     pub vehicle: Option<String>,
+    /// Only vehicles whose id starts with this (a token's scope).
+    pub prefix: Option<String>,
     /// One status, or every active or every cleared alarm.
     pub status: Option<StatusFilter>,
     /// One kind (every actuator of `actuator_fault`).
@@ -387,16 +397,19 @@ enum Pool {
 
 /// Runs one backend operation on a connection from the pool, timing the wait for it.
 macro_rules! on_backend {
-    ($store:expr, $op:ident ( $($arg:expr),* )) => {{
+    ($store:expr, $op:ident ( $($arg:expr),* )) => {
+        on_backend!($store, backend::$op($($arg),*))
+    };
+    ($store:expr, $module:ident :: $op:ident ( $($arg:expr),* )) => {{
         let store = $store;
         match &store.pool {
             Pool::Sqlite(p) => {
                 let mut c = store.acquire(p).await?;
-                backend::sqlite::$op(&mut c, $($arg),*).await
+                $module::sqlite::$op(&mut c, $($arg),*).await
             }
             Pool::Postgres(p) => {
                 let mut c = store.acquire(p).await?;
-                backend::postgres::$op(&mut c, $($arg),*).await
+                $module::postgres::$op(&mut c, $($arg),*).await
             }
         }
     }};
@@ -521,19 +534,25 @@ impl Store {
         on_backend!(self, vehicles())
     }
 
-    /// Registers a vehicle.
-    pub async fn insert_vehicle(&self, v: &VehicleRow) -> Result<(), StoreError> {
-        on_backend!(self, insert_vehicle(v))
+    /// Registers a vehicle, with the audit entry of the registration.
+    pub async fn insert_vehicle(
+        &self,
+        v: &VehicleRow,
+        audit: Option<&AuditEntry>,
+    ) -> Result<(), StoreError> {
+        on_backend!(self, insert_vehicle(v, audit))
     }
 
-    /// Replaces a vehicle's configuration; false when there is no such vehicle.
+    /// Replaces a vehicle's configuration, with its audit entry; false when there is no such
+    /// vehicle (and no entry is written).
     pub async fn update_vehicle(
         &self,
         id: &str,
         config: &str,
         at: &str,
+        audit: Option<&AuditEntry>,
     ) -> Result<bool, StoreError> {
-        on_backend!(self, update_vehicle(id, config, at))
+        on_backend!(self, update_vehicle(id, config, at, audit))
     }
 
     /// Saves each detector over its vehicle's last (one transaction); vehicles no longer
@@ -568,9 +587,59 @@ impl Store {
         on_backend!(self, expire_friction(before_ms))
     }
 
-    /// Forgets a vehicle (its alarm history stays); false when there is no such vehicle.
-    pub async fn delete_vehicle(&self, id: &str) -> Result<bool, StoreError> {
-        on_backend!(self, delete_vehicle(id))
+    /// Forgets a vehicle (its alarm history stays), with the audit entry of the deletion;
+    /// false when there is no such vehicle (and no entry is written).
+    pub async fn delete_vehicle(
+        &self,
+        id: &str,
+        audit: Option<&AuditEntry>,
+    ) -> Result<bool, StoreError> {
+        on_backend!(self, delete_vehicle(id, audit))
+    }
+
+    /// Writes one audit entry (a refusal: a change's own entry is written with it).
+    pub async fn audit(&self, entry: &AuditEntry) -> Result<(), StoreError> {
+        on_backend!(self, access::audit(entry))
+    }
+
+    /// A page of the audit trail, newest first.
+    pub async fn audit_page(&self, q: &AuditQuery) -> Result<Vec<AuditEntry>, StoreError> {
+        on_backend!(self, access::audit_page(q))
+    }
+
+    /// Stores a new token with the audit entry of its creation; its id.
+    pub async fn insert_token(
+        &self,
+        token: &TokenRow,
+        audit: &AuditEntry,
+    ) -> Result<i64, StoreError> {
+        on_backend!(self, access::insert_token(token, audit))
+    }
+
+    /// Revokes a live token at `at_ms` with its audit entry; its secret's hash, or none when
+    /// no live token has that id.
+    pub async fn revoke_token(
+        &self,
+        id: i64,
+        at_ms: i64,
+        audit: &AuditEntry,
+    ) -> Result<Option<String>, StoreError> {
+        on_backend!(self, access::revoke_token(id, at_ms, audit))
+    }
+
+    /// Every token, revoked ones included.
+    pub async fn tokens(&self) -> Result<Vec<TokenRow>, StoreError> {
+        on_backend!(self, access::tokens())
+    }
+
+    /// The token of a secret's hash.
+    pub async fn token_by_hash(&self, hash: &str) -> Result<Option<TokenRow>, StoreError> {
+        on_backend!(self, access::token_by_hash(hash))
+    }
+
+    /// Moves tokens' last use forward: (id, ms) pairs.
+    pub async fn touch_tokens(&self, used: &[(i64, i64)]) -> Result<(), StoreError> {
+        on_backend!(self, access::touch_tokens(used))
     }
 
     /// The cluster name of this database: `candidate` if none was set before.
@@ -612,9 +681,10 @@ impl Store {
         on_backend!(self, alarms(q))
     }
 
-    /// The active alarms counted by kind, and the oldest alarm nobody has acknowledged.
-    pub async fn alarm_overview(&self) -> Result<AlarmOverview, StoreError> {
-        on_backend!(self, alarm_overview())
+    /// The active alarms counted by kind, and the oldest alarm nobody has acknowledged, of
+    /// the vehicles whose id starts with `prefix` (every vehicle: "").
+    pub async fn alarm_overview(&self, prefix: &str) -> Result<AlarmOverview, StoreError> {
+        on_backend!(self, alarm_overview(prefix))
     }
 
     /// Committed events after `seq`, oldest first.

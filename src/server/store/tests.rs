@@ -36,6 +36,8 @@ fn events(r: &[Result<Vec<Entry>, StoreError>]) -> Vec<(i64, EventKind)> {
 }
 
 on_both_backends!(
+    tokens_are_named_once_revoked_once_and_their_use_only_moves_forward,
+    a_change_and_its_audit_entry_commit_together_and_the_audit_is_append_only,
     migrations_are_listed_applied_once_and_checked,
     one_active_alarm_per_vehicle_kind_and_actuator,
     events_replay_by_seq_in_order,
@@ -390,6 +392,7 @@ async fn acks_change_the_status_and_keep_the_first_time(db: Database) {
         id,
         by: by.into(),
         comment: Some("checked".into()),
+        audit: None,
     };
     let r = commit(&s, &[ack("ana")]).await;
     let a = &r[0].as_ref().unwrap()[0].alarm;
@@ -408,6 +411,7 @@ async fn acks_change_the_status_and_keep_the_first_time(db: Database) {
                 id: 999,
                 by: "ana".into(),
                 comment: None,
+                audit: None,
             },
         ],
     )
@@ -518,25 +522,29 @@ async fn vehicles_are_inserted_updated_and_deleted(db: Database) {
         token_hash: "ab".repeat(32),
         created_at: "2026-12-13T08:00:00.000Z".into(),
     };
-    s.insert_vehicle(&row("ugv2")).await.unwrap();
-    s.insert_vehicle(&row("ugv1")).await.unwrap();
+    s.insert_vehicle(&row("ugv2"), None).await.unwrap();
+    s.insert_vehicle(&row("ugv1"), None).await.unwrap();
     assert!(
-        s.insert_vehicle(&row("ugv1")).await.is_err(),
+        s.insert_vehicle(&row("ugv1"), None).await.is_err(),
         "ids are unique"
     );
     assert!(
-        s.update_vehicle("ugv1", r#"{"friction":0.8}"#, "later")
+        s.update_vehicle("ugv1", r#"{"friction":0.8}"#, "later", None)
             .await
             .unwrap()
     );
-    assert!(!s.update_vehicle("nobody", "{}", "later").await.unwrap());
+    assert!(
+        !s.update_vehicle("nobody", "{}", "later", None)
+            .await
+            .unwrap()
+    );
     let all = s.vehicles().await.unwrap();
     let ids: Vec<&str> = all.iter().map(|v| v.id.as_str()).collect();
     assert_eq!(ids, ["ugv1", "ugv2"]);
     assert_eq!(all[0].config, r#"{"friction":0.8}"#);
     assert_eq!(all[0].created_at, "2026-12-13T08:00:00.000Z");
-    assert!(s.delete_vehicle("ugv2").await.unwrap());
-    assert!(!s.delete_vehicle("ugv2").await.unwrap());
+    assert!(s.delete_vehicle("ugv2", None).await.unwrap());
+    assert!(!s.delete_vehicle("ugv2", None).await.unwrap());
     assert_eq!(s.vehicles().await.unwrap().len(), 1);
 }
 
@@ -710,4 +718,155 @@ async fn concurrent_writers_never_show_a_reader_a_gap(db: Database) {
         assert_eq!(mine.len(), expected.len());
         assert!(mine.iter().zip(&expected).all(|(a, b)| *a == b));
     }
+}
+
+fn token_row(name: &str, hash: &str) -> TokenRow {
+    TokenRow {
+        id: 0,
+        name: name.into(),
+        role: crate::server::access::Role::Operator,
+        vehicles: Some("site_a-".into()),
+        secret_hash: hash.into(),
+        created_ms: 1_000,
+        expires_ms: Some(9_000),
+        revoked_ms: None,
+        last_used_ms: None,
+    }
+}
+
+fn entry(actor: &str, action: &str, target: &str) -> AuditEntry {
+    AuditEntry {
+        id: 0,
+        at_ms: 5_000,
+        actor: actor.into(),
+        role: Some(crate::server::access::Role::Admin),
+        action: action.into(),
+        target: target.into(),
+        detail: Some(r#"{"why":"test"}"#.into()),
+        outcome: crate::server::access::Outcome::Ok,
+    }
+}
+
+async fn tokens_are_named_once_revoked_once_and_their_use_only_moves_forward(db: Database) {
+    let s = Store::open(&db, 4).await.unwrap();
+    let made = entry("root", "create_token", "tokens");
+    let alice = s
+        .insert_token(&token_row("alice", "h1"), &made)
+        .await
+        .unwrap();
+    let e = s.insert_token(&token_row("alice", "h2"), &made).await;
+    assert!(matches!(e, Err(StoreError::Duplicate(_))), "{e:?}");
+    let audit = s
+        .audit_page(&AuditQuery {
+            limit: 10,
+            ..AuditQuery::default()
+        })
+        .await
+        .unwrap();
+    // The refused insert left no entry; the made one names its new id.
+    assert_eq!(audit.len(), 1);
+    assert_eq!(audit[0].target, format!("tokens/{alice}"));
+    assert_eq!(s.token_by_hash("h1").await.unwrap().unwrap().name, "alice");
+    assert!(s.token_by_hash("h2").await.unwrap().is_none());
+    s.touch_tokens(&[(alice, 7_000)]).await.unwrap();
+    s.touch_tokens(&[(alice, 6_000)]).await.unwrap();
+    let revoke = entry("root", "revoke_token", &format!("tokens/{alice}"));
+    assert_eq!(
+        s.revoke_token(alice, 8_000, &revoke)
+            .await
+            .unwrap()
+            .as_deref(),
+        Some("h1")
+    );
+    assert_eq!(s.revoke_token(alice, 8_500, &revoke).await.unwrap(), None);
+    let row = s.token_by_hash("h1").await.unwrap().unwrap();
+    assert_eq!(
+        (row.last_used_ms, row.revoked_ms, row.vehicles.as_deref()),
+        (Some(7_000), Some(8_000), Some("site_a-"))
+    );
+    // A revoked name is free again.
+    let again = s
+        .insert_token(&token_row("alice", "h3"), &made)
+        .await
+        .unwrap();
+    assert!(again > alice);
+    assert_eq!(s.tokens().await.unwrap().len(), 2);
+    let page = AuditQuery {
+        limit: 10,
+        ..AuditQuery::default()
+    };
+    assert_eq!(s.audit_page(&page).await.unwrap().len(), 3);
+    s.close().await;
+}
+
+async fn a_change_and_its_audit_entry_commit_together_and_the_audit_is_append_only(db: Database) {
+    let s = Store::open(&db, 4).await.unwrap();
+    let r = commit(&s, &[raise("site_a-1", AlarmKind::Actuator(2))]).await;
+    let id = r[0].as_ref().unwrap()[0].alarm.id;
+    let ack = |id| Change::Ack {
+        id,
+        by: "alice".into(),
+        comment: None,
+        audit: Some(Box::new(entry(
+            "alice",
+            "ack_alarm",
+            &format!("alarms/{id}"),
+        ))),
+    };
+    commit(&s, &[ack(id), ack(999)]).await;
+    // Unchanged rows write no entry: a second ack, an unknown alarm, a missing vehicle.
+    commit(&s, &[ack(id)]).await;
+    let e = entry("root", "delete_vehicle", "vehicles/nobody");
+    assert!(!s.delete_vehicle("nobody", Some(&e)).await.unwrap());
+    let v = VehicleRow {
+        id: "siteXa-2".into(),
+        config: "{}".into(),
+        token_hash: "t".into(),
+        created_at: "now".into(),
+    };
+    let e = entry("root", "register_vehicle", "vehicles/siteXa-2");
+    s.insert_vehicle(&v, Some(&e)).await.unwrap();
+    let page = |q: AuditQuery| {
+        let s = s.clone();
+        async move { s.audit_page(&AuditQuery { limit: 10, ..q }).await.unwrap() }
+    };
+    let all = page(AuditQuery::default()).await;
+    let targets: Vec<String> = all.iter().map(|e| e.target.clone()).collect();
+    assert_eq!(
+        targets,
+        ["vehicles/siteXa-2".to_string(), format!("alarms/{id}")],
+        "newest first"
+    );
+    let by = |a: &str| AuditQuery {
+        actor: Some(a.into()),
+        ..AuditQuery::default()
+    };
+    assert_eq!(page(by("alice")).await.len(), 1);
+    assert_eq!(page(by("bob")).await.len(), 0);
+    // A target ending in `/` is every target under it; any other, that one.
+    let under = |t: &str| AuditQuery {
+        target: Some(t.into()),
+        ..AuditQuery::default()
+    };
+    assert_eq!(page(under("vehicles/")).await.len(), 1);
+    assert_eq!(page(under("vehicles/siteXa-2")).await.len(), 1);
+    assert_eq!(page(under("vehicles/siteXa")).await.len(), 0);
+    assert_eq!(page(under("vehicles")).await.len(), 0);
+    let first = all[0].id;
+    let older = AuditQuery {
+        before_id: Some(first),
+        ..AuditQuery::default()
+    };
+    assert_eq!(page(older).await.len(), 1);
+    let since = AuditQuery {
+        since_ms: Some(5_001),
+        ..AuditQuery::default()
+    };
+    assert_eq!(page(since).await.len(), 0);
+    for sql in ["UPDATE audit SET actor = 'mallory'", "DELETE FROM audit"] {
+        let e = execute(&db, sql).await;
+        assert!(e.is_err(), "{sql} was allowed");
+    }
+    assert_eq!(page(AuditQuery::default()).await.len(), 2);
+    s.close().await;
 }
