@@ -298,6 +298,7 @@ pub struct StreamQuery {
     responses(
         (status = 101, description = "switching protocols"),
         (status = 400, description = "an invalid since_seq"),
+        (status = 403, description = "`access_token` from another origin"),
         (status = 426, description = "a plain request: this endpoint speaks WebSocket only"),
         (status = 503, description = "too many alarm subscribers"),
     )

@@ -112,7 +112,10 @@ impl From<axum::extract::ws::rejection::WebSocketUpgradeRejection> for ApiError 
 
 impl From<StoreError> for ApiError {
     fn from(e: StoreError) -> Self {
-        ApiError::internal(e)
+        match e {
+            StoreError::Duplicate(d) => ApiError::Conflict(d),
+            e => ApiError::internal(e),
+        }
     }
 }
 

@@ -72,6 +72,7 @@ pub struct FleetStreamQuery {
     responses(
         (status = 101, description = "switching protocols"),
         (status = 400, description = "an invalid since"),
+        (status = 403, description = "`access_token` from another origin, or a token limited to some vehicles (the fleet stream is the whole fleet's)"),
         (status = 426, description = "a plain request: this endpoint speaks WebSocket only"),
         (status = 503, description = "too many subscribers"),
     )

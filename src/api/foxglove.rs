@@ -245,6 +245,7 @@ struct Subscription {
     params(AccessToken),
     responses(
         (status = 101, description = "switching protocols: foxglove.sdk.v1 or foxglove.websocket.v1"),
+        (status = 403, description = "`access_token` from another origin"),
         (status = 426, description = "a plain request: this endpoint speaks WebSocket only"),
         (status = 503, description = "too many live sessions"),
     )

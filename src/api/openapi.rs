@@ -191,14 +191,15 @@ fn roles(spec: &mut Value) {
             };
             op["security"] = json!([{"operator": []}]);
             let responses = &mut op["responses"];
-            let origin = responses["403"]["description"]
+            // The operation's own reasons for a 403, after the two every one has.
+            let own = responses["403"]["description"]
                 .as_str()
-                .is_some_and(|d| d.contains("origin"));
+                .map(|d| format!(", or {d}"))
+                .unwrap_or_default();
             responses["401"] = json!({"description":
                 "no valid token: none, an unknown one, or one revoked or expired"});
             responses["403"] = json!({"description": format!(
-                "the token's role is below {role}, or it is a device token{}",
-                if origin { ", or `access_token` from another origin" } else { "" }
+                "the token's role is below {role}, or it is a device token{own}"
             )});
         }
     }

@@ -1,6 +1,7 @@
 //! Every integration test in one binary: each separate test binary links the whole crate,
 //! which is minutes of CI on two cores.
 
+mod access;
 mod actors;
 mod cli;
 mod cluster;

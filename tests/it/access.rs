@@ -1,0 +1,361 @@
+//! Operator teams against the real server: the role matrix generated from /openapi.json
+//! (every operator operation × seven kinds of caller), and a scripted session whose audit
+//! trail, acknowledgements and revocations are read back.
+
+use crate::common::{
+    ADMIN, TestServer, config, default_config, eventually, eventually_some, faulted_run, http,
+    post_samples, register,
+};
+use serde_json::{Value, json};
+use std::collections::BTreeMap;
+use std::time::Duration;
+use ugv_fdi::client::{AlarmStream, ClientError};
+use ugv_fdi::on_both_backends;
+use ugv_fdi::server::store::Database;
+
+on_both_backends!(
+    every_operation_answers_each_caller_as_its_description_says,
+    a_scripted_session_is_audited_and_a_revocation_closes_its_sockets,
+);
+
+/// Makes a named token with the bootstrap admin; its id and secret.
+async fn token(s: &TestServer, body: Value) -> (i64, String) {
+    let r = http()
+        .post(s.api("/tokens"))
+        .bearer_auth(ADMIN)
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201, "{}", r.text().await.unwrap());
+    let v: Value = r.json().await.unwrap();
+    assert_eq!(v["name"], body["name"]);
+    assert_eq!(v["role"], body["role"]);
+    (
+        v["id"].as_i64().unwrap(),
+        v["token"].as_str().unwrap().into(),
+    )
+}
+
+/// One cell of the matrix: the answer's status.
+async fn call(s: &TestServer, method: &str, path: &str, token: Option<&str>, n: usize) -> u16 {
+    let url = format!("{}{path}", s.url);
+    let mut r = http().request(method.parse().unwrap(), url);
+    if let Some(t) = token {
+        r = r.bearer_auth(t);
+    }
+    r = match (method, path) {
+        ("PUT", _) => r.json(&json!({"friction": 1.0})),
+        ("POST", p) if p.ends_with("/tokens") => {
+            r.json(&json!({"name": format!("made-{n}"), "role": "viewer"}))
+        }
+        ("POST", _) => r.json(&json!({"comment": "seen"})),
+        _ => r,
+    };
+    r.send().await.unwrap().status().as_u16()
+}
+
+async fn every_operation_answers_each_caller_as_its_description_says(db: Database) {
+    let s = TestServer::start(config(&db)).await;
+    let spec: Value = http()
+        .get(format!("{}/openapi.json", s.url))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    register(&s, "site-b-1", default_config()).await;
+    let (_, viewer) = token(&s, json!({"name": "vera", "role": "viewer"})).await;
+    let (_, operator) = token(&s, json!({"name": "otto", "role": "operator"})).await;
+    let (_, admin) = token(&s, json!({"name": "ada", "role": "admin"})).await;
+    let (_, scoped) = token(
+        &s,
+        json!({"name": "sam", "role": "viewer", "vehicles": "site-a-"}),
+    )
+    .await;
+    let (revoked_id, revoked) = token(&s, json!({"name": "rex", "role": "admin"})).await;
+    let r = http()
+        .delete(s.api(&format!("/tokens/{revoked_id}")))
+        .bearer_auth(ADMIN)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 204);
+    let soon = ugv_fdi::server::clock::format_system_time(
+        std::time::SystemTime::now() + Duration::from_millis(1500),
+    );
+    let (_, expired) = token(
+        &s,
+        json!({"name": "eve", "role": "admin", "expires_at": soon}),
+    )
+    .await;
+    tokio::time::sleep(Duration::from_millis(1600)).await;
+
+    // (caller, its token, its role's rank: none is below every role).
+    let callers: [(&str, Option<&str>, Option<u8>); 7] = [
+        ("no token", None, None),
+        ("viewer", Some(&viewer), Some(0)),
+        ("operator", Some(&operator), Some(1)),
+        ("admin", Some(&admin), Some(2)),
+        ("scoped viewer", Some(&scoped), Some(0)),
+        ("revoked", Some(&revoked), None),
+        ("expired", Some(&expired), None),
+    ];
+    let rank = |r: &str| ["viewer", "operator", "admin"].iter().position(|x| *x == r);
+    let mut cells = 0;
+    let mut seen: BTreeMap<u16, usize> = BTreeMap::new();
+    let mut n = 0;
+    for (template, item) in spec["paths"].as_object().unwrap() {
+        for (method, op) in item.as_object().unwrap() {
+            let Some(role) = op["x-role"].as_str() else {
+                continue;
+            };
+            let needed = rank(role).unwrap() as u8;
+            let documented: Vec<u16> = op["responses"]
+                .as_object()
+                .unwrap()
+                .keys()
+                .map(|k| k.parse().unwrap())
+                .collect();
+            // Vehicles out of the scoped viewer's scope; ids no alarm or token has.
+            let path = template
+                .replace("/vehicles/{id}", "/vehicles/site-b-1")
+                .replace("/alarms/{id}", "/alarms/987654")
+                .replace("/tokens/{id}", "/tokens/987654");
+            let names_a_vehicle = path.contains("/vehicles/site-b-1");
+            let method = method.to_uppercase();
+            for (who, t, have) in callers {
+                n += 1;
+                let got = call(&s, &method, &path, t, n).await;
+                let want: &[u16] = match have {
+                    None => &[401],
+                    Some(h) if h < needed => &[403],
+                    Some(_) if who == "scoped viewer" && names_a_vehicle => &[404],
+                    _ => &[],
+                };
+                let cell = format!("{method} {path} as {who}: {got}");
+                if want.is_empty() {
+                    assert!(
+                        documented.contains(&got),
+                        "{cell}, documented {documented:?}"
+                    );
+                    assert!(got != 401, "{cell}");
+                    // A 403 to a role that suffices is documented for scoped callers only.
+                    let forbidden = op["responses"]["403"]["description"].as_str().unwrap();
+                    assert!(
+                        got != 403 || (who == "scoped viewer" && forbidden.contains("limited")),
+                        "{cell}"
+                    );
+                } else {
+                    assert!(want.contains(&got), "{cell}, expected {want:?}");
+                    assert!(
+                        documented.contains(&got),
+                        "{cell}, documented {documented:?}"
+                    );
+                }
+                *seen.entry(got).or_default() += 1;
+                cells += 1;
+            }
+            if method == "DELETE" && path.contains("/vehicles/") {
+                // The admins deleted it: back for the next operation.
+                if http()
+                    .get(s.api("/vehicles/site-b-1"))
+                    .bearer_auth(ADMIN)
+                    .send()
+                    .await
+                    .unwrap()
+                    .status()
+                    == 404
+                {
+                    register(&s, "site-b-1", default_config()).await;
+                }
+            }
+        }
+    }
+    eprintln!("role matrix: {cells} cells, statuses {seen:?}");
+    assert_eq!(cells, 17 * 7, "17 operator operations × 7 callers");
+    s.stop().await;
+}
+
+async fn audit(s: &TestServer, query: &str) -> Vec<Value> {
+    let v: Value = http()
+        .get(s.api(&format!("/audit{query}")))
+        .bearer_auth(ADMIN)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    v["items"].as_array().unwrap().clone()
+}
+
+async fn a_scripted_session_is_audited_and_a_revocation_closes_its_sockets(db: Database) {
+    let s = TestServer::start(config(&db)).await;
+    let (alice_id, alice) = token(&s, json!({"name": "alice", "role": "operator"})).await;
+    let (bob_id, bob) = token(&s, json!({"name": "bob", "role": "viewer"})).await;
+    let r = http()
+        .post(s.api("/tokens"))
+        .bearer_auth(ADMIN)
+        .json(&json!({"name": "alice", "role": "viewer"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 409, "a live name is unique");
+    let device = register(&s, "ugv1", default_config()).await;
+    post_samples(&s, "ugv1", &device, &faulted_run(7, 20.0)).await;
+    let alarm = eventually_some("the fault's alarm", || async {
+        let v: Value = http()
+            .get(s.api("/alarms?vehicle=ugv1"))
+            .bearer_auth(&bob)
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        v["items"][0]["id"].as_i64()
+    })
+    .await;
+    let ack = |t: &str, body: Value| {
+        http()
+            .post(s.api(&format!("/alarms/{alarm}/ack")))
+            .bearer_auth(t.to_string())
+            .json(&body)
+            .send()
+    };
+    // Bob may look, not acknowledge; the refusal names the role.
+    let r = ack(&bob, json!({"comment": "mine"})).await.unwrap();
+    assert_eq!(r.status(), 403);
+    let p: Value = r.json().await.unwrap();
+    assert!(
+        p["detail"].as_str().unwrap().contains("operator role"),
+        "{p}"
+    );
+    let r = ack(&alice, json!({"by": "mallory"})).await.unwrap();
+    assert_eq!(r.status(), 400, "a named token acknowledges as itself");
+    let r = ack(&alice, json!({"comment": "wheel 3 replaced"}))
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let a: Value = r.json().await.unwrap();
+    assert_eq!(a["acked_by"], "alice");
+    // A wrong token, twice in a minute: one audit row.
+    for _ in 0..2 {
+        let r = ack("not-a-token", json!({})).await.unwrap();
+        assert_eq!(r.status(), 401);
+    }
+
+    // Bob's alarm stream closes with 1008 when his token is revoked.
+    let mut stream = AlarmStream::connect(&s.url, &bob, None).await.unwrap();
+    let r = http()
+        .delete(s.api(&format!("/tokens/{bob_id}")))
+        .bearer_auth(ADMIN)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 204);
+    let closed = tokio::time::timeout(Duration::from_secs(5), stream.next_alarm()).await;
+    match closed.expect("closed at once") {
+        Err(ClientError::Closed(c)) => {
+            assert_eq!((c.code, c.reason.as_str()), (1008, "token revoked"))
+        }
+        other => panic!("expected a close, got {other:?}"),
+    }
+    let r = http()
+        .get(s.api("/vehicles"))
+        .bearer_auth(&bob)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 401);
+
+    // GET /tokens: no secrets, the revoked one gone, alice's last use written.
+    eventually("alice's last use", || async {
+        let v: Value = http()
+            .get(s.api("/tokens"))
+            .bearer_auth(ADMIN)
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        let items = v["items"].as_array().unwrap();
+        assert!(
+            items
+                .iter()
+                .all(|t| t.get("token").is_none() && t["id"] != bob_id)
+        );
+        items
+            .iter()
+            .any(|t| t["id"] == alice_id && t["last_used_at"].is_string())
+    })
+    .await;
+
+    let rows = audit(&s, "").await;
+    let story: Vec<String> = rows
+        .iter()
+        .rev()
+        .map(|r| {
+            format!(
+                "{} {} {} {} {}",
+                r["actor"].as_str().unwrap(),
+                r["role"].as_str().unwrap_or("-"),
+                r["action"].as_str().unwrap(),
+                r["target"].as_str().unwrap(),
+                r["outcome"].as_str().unwrap()
+            )
+        })
+        .collect();
+    eprintln!(
+        "audit of the session, oldest first:\n  {}",
+        story.join("\n  ")
+    );
+    let alarm_target = format!("alarms/{alarm}");
+    assert_eq!(
+        story,
+        [
+            format!("bootstrap admin create_token tokens/{alice_id} ok"),
+            format!("bootstrap admin create_token tokens/{bob_id} ok"),
+            "bootstrap admin create_token tokens failed".into(),
+            "bootstrap admin register_vehicle vehicles/ugv1 ok".into(),
+            format!("bob viewer ack_alarm {alarm_target} denied"),
+            format!("alice operator ack_alarm {alarm_target} failed"),
+            format!("alice operator ack_alarm {alarm_target} ok"),
+            format!("anonymous - ack_alarm {alarm_target} unauthenticated"),
+            format!("bootstrap admin revoke_token tokens/{bob_id} ok"),
+            "anonymous - list_vehicles vehicles unauthenticated".into(),
+        ]
+    );
+    let acked = &rows
+        .iter()
+        .find(|r| r["outcome"] == "ok" && r["action"] == "ack_alarm")
+        .unwrap();
+    assert_eq!(acked["detail"]["comment"], "wheel 3 replaced");
+    // The filters and the cursor.
+    assert_eq!(audit(&s, "?actor=alice").await.len(), 2);
+    assert_eq!(audit(&s, &format!("?target={alarm_target}")).await.len(), 4);
+    assert_eq!(audit(&s, "?target=tokens/").await.len(), 3);
+    let page: Value = http()
+        .get(s.api("/audit?limit=4"))
+        .bearer_auth(ADMIN)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let cursor = page["next_cursor"].as_str().unwrap();
+    let rest = audit(&s, &format!("?limit=100&cursor={cursor}")).await;
+    assert_eq!(rest.len(), rows.len() - 4);
+    let r = http()
+        .get(s.api("/audit"))
+        .bearer_auth(&alice)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 403, "the audit is the admins'");
+    s.stop().await;
+}
