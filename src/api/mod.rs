@@ -17,7 +17,7 @@ pub mod openapi;
 mod socket;
 #[cfg(test)]
 mod testing;
-mod tokens;
+pub mod tokens;
 mod vehicle_query;
 mod vehicles;
 

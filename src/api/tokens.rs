@@ -98,7 +98,7 @@ fn id_chars(s: &str, extra: &[u8]) -> bool {
 }
 
 /// The row of a valid request, or what is wrong with it.
-fn validate(t: NewToken, within: &Scope, now: i64) -> Result<TokenRow, ApiError> {
+pub fn validate(t: NewToken, within: &Scope, now: i64) -> Result<TokenRow, ApiError> {
     if !id_chars(&t.name, b"@") {
         return Err(ApiError::BadRequest(format!(
             "name must be 1 to 64 of A-Z a-z 0-9 _ . @ -; got {:?}",

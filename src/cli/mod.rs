@@ -14,6 +14,7 @@ mod ros2;
 mod scenario;
 pub mod serve;
 mod simulate;
+mod token;
 
 use crate::client::drive::DriveError;
 use crate::client::load::LoadError;
@@ -69,6 +70,8 @@ pub enum Command {
     /// ROS 2 on Zenoh: `ros2 topics` lists the topics seen, their types and rates, and the
     /// vehicles they bind to.
     Ros2(ros2::Ros2Args),
+    /// Named operator tokens in the database: create (the secret printed once), list, revoke.
+    Token(token::TokenArgs),
 }
 
 /// Why a command failed.
@@ -252,6 +255,7 @@ pub fn run(cli: Cli) -> Result<(), CliError> {
         Command::Replay(a) => replay::replay(&a),
         Command::Serve(a) => serve::serve(&a),
         Command::Migrate(a) => migrate::migrate(&a),
+        Command::Token(a) => token::token(a),
         Command::Ros2(a) => ros2::ros2(&a),
     }
 }

@@ -3,9 +3,10 @@
 //! operators did and were refused. The bootstrap admin (`serve --admin-token`) is a token
 //! with no row, named `bootstrap`.
 //!
-//! In a cluster every node shares the tokens table: each node reloads it once a second, so a
-//! token made on one node is known on the others at once (a miss asks the store) and a
-//! revocation reaches them within a second, closing their sockets of that token.
+//! The tokens table is shared: by the nodes of a cluster, and by `ugv-fdi token` beside a
+//! running server. Each server reloads it once a second, so a token made elsewhere is known at
+//! once (a miss asks the store) and a revocation made elsewhere reaches it within a second,
+//! closing its sockets of that token.
 
 use super::clock;
 use super::store::{Store, StoreError};
@@ -258,20 +259,17 @@ impl Held {
 pub struct Tokens {
     store: Store,
     by_hash: RwLock<HashMap<String, Arc<Held>>>,
-    /// Other nodes change the table too: reload it, and ask the store on a miss.
-    shared: bool,
 }
 
-/// How often tokens' last use is written, and (in a cluster) the table reloaded.
+/// How often tokens' last use is written, and the table reloaded.
 pub const REFRESH_EVERY: Duration = Duration::from_secs(1);
 
 impl Tokens {
     /// Every token of the store, revoked ones included (so that they answer "revoked").
-    pub async fn load(store: Store, shared: bool) -> Result<Arc<Self>, StoreError> {
+    pub async fn load(store: Store) -> Result<Arc<Self>, StoreError> {
         let tokens = Arc::new(Tokens {
             store,
             by_hash: RwLock::new(HashMap::new()),
-            shared,
         });
         tokens.reload().await?;
         Ok(tokens)
@@ -290,12 +288,11 @@ impl Tokens {
         let held = self.read().get(hash).cloned();
         let held = match held {
             Some(h) => h,
-            // Another node may have made it a moment ago.
-            None if self.shared => match self.store.token_by_hash(hash).await? {
+            // Another node, or `ugv-fdi token`, may have made it a moment ago.
+            None => match self.store.token_by_hash(hash).await? {
                 Some(row) => self.hold(row),
                 None => return Ok(Lookup::Unknown),
             },
-            None => return Ok(Lookup::Unknown),
         };
         if held.revoked.is_cancelled() {
             return Ok(Lookup::Revoked);
@@ -385,8 +382,8 @@ impl Tokens {
         self.store.touch_tokens(&due).await
     }
 
-    /// Once a second until `cancel`: the last uses written, and in a cluster the table
-    /// reloaded. Once more at the end, so that a clean stop loses no use.
+    /// Once a second until `cancel`: the last uses written and the table reloaded. The uses
+    /// once more at the end, so that a clean stop loses none.
     pub async fn run(self: Arc<Self>, cancel: CancellationToken) {
         let mut tick = tokio::time::interval(REFRESH_EVERY);
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -398,9 +395,7 @@ impl Tokens {
             if let Err(e) = self.flush().await {
                 tracing::warn!("tokens: writing their last use: {e}");
             }
-            if self.shared
-                && let Err(e) = self.reload().await
-            {
+            if let Err(e) = self.reload().await {
                 tracing::warn!("tokens: reloading: {e}");
             }
         }

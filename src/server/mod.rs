@@ -325,7 +325,7 @@ impl Core {
             },
             StartError::Cluster(e) => ServerError::Cluster(e),
         })?;
-        let tokens = access::Tokens::load(store.clone(), !local)
+        let tokens = access::Tokens::load(store.clone())
             .await
             .map_err(|source| ServerError::Store {
                 database: config.db.clone(),

@@ -14,6 +14,7 @@ use ugv_fdi::on_both_backends;
 use ugv_fdi::server::store::Database;
 
 on_both_backends!(
+    the_token_command_beside_a_running_server_makes_and_revokes_tokens,
     every_operation_answers_each_caller_as_its_description_says,
     a_scripted_session_is_audited_and_a_revocation_closes_its_sockets,
 );
@@ -357,5 +358,86 @@ async fn a_scripted_session_is_audited_and_a_revocation_closes_its_sockets(db: D
         .await
         .unwrap();
     assert_eq!(r.status(), 403, "the audit is the admins'");
+    s.stop().await;
+}
+
+/// `ugv-fdi token ARGS --db DB`: its stdout, and whether it succeeded.
+async fn token_command(db: &Database, args: &[&str]) -> (String, bool) {
+    let db_arg = match db {
+        Database::Sqlite(p) => p.display().to_string(),
+        Database::Postgres(u) => u.clone(),
+    };
+    let out = tokio::process::Command::new(env!("CARGO_BIN_EXE_ugv-fdi"))
+        .arg("token")
+        .args(args)
+        .args(["--db", &db_arg])
+        .output()
+        .await
+        .unwrap();
+    if !out.status.success() {
+        eprintln!("token {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    (String::from_utf8(out.stdout).unwrap(), out.status.success())
+}
+
+async fn the_token_command_beside_a_running_server_makes_and_revokes_tokens(db: Database) {
+    let s = TestServer::start(config(&db)).await;
+    // Open (migrated) before the command opens the same database.
+    let health = format!("{}/healthz", s.url);
+    eventually("the server is up", || async {
+        http()
+            .get(&health)
+            .send()
+            .await
+            .is_ok_and(|r| r.status() == 200)
+    })
+    .await;
+    let (secret, ok) = token_command(&db, &["create", "--name", "ci-bot", "--role", "admin"]).await;
+    assert!(ok);
+    let secret = secret.trim().to_string();
+    assert_eq!(secret.len(), 64, "256 bits, hex");
+    let url = s.api("/tokens");
+    let status = |t: String| {
+        let url = url.clone();
+        async move {
+            http()
+                .get(url)
+                .bearer_auth(t)
+                .send()
+                .await
+                .unwrap()
+                .status()
+                .as_u16()
+        }
+    };
+    assert_eq!(status(secret.clone()).await, 200, "known at its first use");
+    let (_, ok) = token_command(&db, &["create", "--name", "ci-bot", "--role", "viewer"]).await;
+    assert!(!ok, "a live name is unique");
+    let (_, ok) = token_command(&db, &["create", "--name", "x", "--role", "root"]).await;
+    assert!(!ok, "no such role");
+    let (list, ok) = token_command(&db, &["list"]).await;
+    assert!(
+        ok && list.contains("ci-bot") && !list.contains(&secret),
+        "{list}"
+    );
+    let id = list
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .to_string();
+    let (_, ok) = token_command(&db, &["revoke", &id]).await;
+    assert!(ok);
+    eventually("the revocation reaches the server", || async {
+        status(secret.clone()).await == 401
+    })
+    .await;
+    let (_, ok) = token_command(&db, &["revoke", &id]).await;
+    assert!(!ok, "revoked once");
+    let rows = audit(&s, "?actor=cli").await;
+    let actions: Vec<&str> = rows.iter().map(|r| r["action"].as_str().unwrap()).collect();
+    assert_eq!(actions, ["revoke_token", "create_token"]);
     s.stop().await;
 }
