@@ -168,6 +168,8 @@ async fn authorize(
     };
     let presented = match presented(parts, &state.config.allowed_origins) {
         Ok(p) => p,
+        // Development mode: a malformed header is no token.
+        Err(ApiError::Unauthorized(_)) if state.config.admin_token.is_none() => None,
         Err(e @ ApiError::Unauthorized(_)) => {
             return Err(refuse(Outcome::Unauthenticated, String::new(), None, e));
         }

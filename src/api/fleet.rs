@@ -72,7 +72,7 @@ pub struct FleetStreamQuery {
     responses(
         (status = 101, description = "switching protocols"),
         (status = 400, description = "an invalid since"),
-        (status = 403, description = "`access_token` from another origin, or a token limited to some vehicles (the fleet stream is the whole fleet's)"),
+        (status = 403, description = "`access_token` from another origin"),
         (status = 426, description = "a plain request: this endpoint speaks WebSocket only"),
         (status = 503, description = "too many subscribers"),
     )
@@ -84,13 +84,6 @@ pub async fn stream(
     ws: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> Result<Response, ApiError> {
     let Query(q) = q?;
-    if let Some(p) = viewer.caller.scope.as_prefix() {
-        // The boards are the whole fleet's, summary and all: a scoped view of them is to come.
-        return Err(ApiError::Forbidden(format!(
-            "the fleet stream shows every vehicle; a token limited to {p:?} reads \
-             /vehicles, /fleet/summary and /alarms/stream instead"
-        )));
-    }
     let since = match q.since {
         Some(s) if s < 0 => {
             return Err(ApiError::BadRequest("since must be non-negative".into()));

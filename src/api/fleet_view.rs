@@ -9,8 +9,9 @@
 
 use super::AppState;
 use super::socket::{self, Received};
-use crate::server::access::Caller;
+use crate::server::access::{Caller, Scope};
 use crate::server::board::{self, Board, BoardEntry, Change, FleetSummary};
+use crate::server::store::AlarmOverview;
 use crate::server::vehicle::{VehicleState, VehicleStatus};
 use crate::wire::VehicleId;
 use axum::extract::ws::{Message, WebSocket};
@@ -161,6 +162,8 @@ struct View {
     /// The board a resuming client had reached: the base of its first fleet subscription.
     resumed_from: Option<Arc<Board>>,
     watched: BTreeMap<String, Watched>,
+    /// The vehicles the client's token sees; the others are as if absent.
+    scope: Scope,
 }
 
 /// Why a subscription was refused (the socket is closed with 1008 and this reason).
@@ -332,7 +335,7 @@ impl View {
                 continue;
             }
             w.due = now + w.every;
-            let Some(h) = state.fleet.get(id) else {
+            let Some(h) = state.fleet.get(id).filter(|h| self.scope.admits(&h.id)) else {
                 continue;
             };
             let delta = h.with_status(VehicleDelta::of);
@@ -373,6 +376,37 @@ fn text(u: &Update<'_>) -> Message {
     Message::Text(serde_json::to_string(u).unwrap_or_default().into())
 }
 
+/// The boards as a scoped token sees them, with the alarm overview of its vehicles: read
+/// from the store again only when the whole fleet's changes.
+#[derive(Default)]
+struct Scoped {
+    /// The whole fleet's summary the overview was read at.
+    at: Option<Arc<FleetSummary>>,
+    alarms: AlarmOverview,
+}
+
+impl Scoped {
+    async fn view(&mut self, state: &AppState, scope: &Scope, board: Arc<Board>) -> Arc<Board> {
+        let Some(prefix) = scope.as_prefix() else {
+            return board;
+        };
+        let changed = self.at.as_ref().is_none_or(|s| {
+            s.active_alarms != board.summary.active_alarms
+                || s.oldest_unacknowledged != board.summary.oldest_unacknowledged
+        });
+        if changed {
+            match state.store.alarm_overview(prefix).await {
+                Ok(o) => {
+                    self.alarms = o;
+                    self.at = Some(board.summary.clone());
+                }
+                Err(e) => tracing::warn!("a scoped fleet summary's alarms: {e}"),
+            }
+        }
+        Arc::new(board.scoped(prefix, self.alarms.clone()))
+    }
+}
+
 /// Runs one client's stream until it closes, breaks a rule or the server shuts down.
 pub async fn run(
     state: AppState,
@@ -382,7 +416,11 @@ pub async fn run(
     caller: Caller,
 ) {
     let mut boards = state.boards.subscribe();
-    let resumed_from = since.and_then(|s| state.boards.held(s));
+    let mut scoped = Scoped::default();
+    let resumed_from = match since.and_then(|s| state.boards.held(s)) {
+        Some(b) => Some(scoped.view(&state, &caller.scope, b).await),
+        None => None,
+    };
     let hello = Update::Hello {
         seq: boards.borrow().seq,
         resumed: resumed_from.is_some(),
@@ -400,6 +438,7 @@ pub async fn run(
         fleet: None,
         resumed_from,
         watched: BTreeMap::new(),
+        scope: caller.scope.clone(),
     };
     loop {
         tokio::select! {
@@ -409,6 +448,7 @@ pub async fn run(
                     return;
                 }
                 let board = boards.borrow_and_update().clone();
+                let board = scoped.view(&state, &caller.scope, board).await;
                 for m in view.updates(&state, &board, Instant::now()) {
                     if !socket::deliver(&state, &mut ws, m, who).await {
                         return;
@@ -451,6 +491,7 @@ mod tests {
             fleet: None,
             resumed_from: None,
             watched: BTreeMap::new(),
+            scope: Scope::all(),
         }
     }
 

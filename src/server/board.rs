@@ -142,6 +142,23 @@ impl Board {
         }
     }
 
+    /// This board as a token limited to the vehicles of `prefix` sees it: their entries, and
+    /// a summary of them alone with `alarms`, the history's overview of the same vehicles.
+    pub fn scoped(&self, prefix: &str, alarms: AlarmOverview) -> Board {
+        let entries: Vec<BoardEntry> = self
+            .entries
+            .iter()
+            .filter(|e| e.id.starts_with(prefix))
+            .cloned()
+            .collect();
+        let summary = FleetSummary::new(entries.iter().map(|e| e.state), alarms);
+        Board {
+            seq: self.seq,
+            entries,
+            summary: Arc::new(summary),
+        }
+    }
+
     /// The entry of `id`.
     pub fn get(&self, id: &str) -> Option<&BoardEntry> {
         self.entries

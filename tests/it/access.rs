@@ -9,11 +9,13 @@ use crate::common::{
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
 use std::time::Duration;
+use tokio_tungstenite::tungstenite::Message;
 use ugv_fdi::client::{AlarmStream, ClientError};
 use ugv_fdi::on_both_backends;
 use ugv_fdi::server::store::Database;
 
 on_both_backends!(
+    a_scoped_token_sees_only_its_vehicles_in_listings_summaries_and_streams,
     the_token_command_beside_a_running_server_makes_and_revokes_tokens,
     every_operation_answers_each_caller_as_its_description_says,
     a_scripted_session_is_audited_and_a_revocation_closes_its_sockets,
@@ -142,12 +144,7 @@ async fn every_operation_answers_each_caller_as_its_description_says(db: Databas
                         "{cell}, documented {documented:?}"
                     );
                     assert!(got != 401, "{cell}");
-                    // A 403 to a role that suffices is documented for scoped callers only.
-                    let forbidden = op["responses"]["403"]["description"].as_str().unwrap();
-                    assert!(
-                        got != 403 || (who == "scoped viewer" && forbidden.contains("limited")),
-                        "{cell}"
-                    );
+                    assert!(got != 403, "{cell}: the role suffices");
                 } else {
                     assert!(want.contains(&got), "{cell}, expected {want:?}");
                     assert!(
@@ -439,5 +436,136 @@ async fn the_token_command_beside_a_running_server_makes_and_revokes_tokens(db: 
     let rows = audit(&s, "?actor=cli").await;
     let actions: Vec<&str> = rows.iter().map(|r| r["action"].as_str().unwrap()).collect();
     assert_eq!(actions, ["revoke_token", "create_token"]);
+    s.stop().await;
+}
+
+type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+async fn ws(s: &TestServer, path: &str, token: &str) -> Ws {
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let mut req = s
+        .api(path)
+        .replace("http://", "ws://")
+        .into_client_request()
+        .unwrap();
+    let bearer = format!("Bearer {token}").parse().unwrap();
+    req.headers_mut().insert("authorization", bearer);
+    tokio_tungstenite::connect_async(req).await.unwrap().0
+}
+
+/// The text messages a socket sends within `quiet` of each other.
+async fn drain(ws: &mut Ws, quiet: Duration) -> Vec<Value> {
+    use futures_util::StreamExt;
+    let mut out = Vec::new();
+    while let Ok(Some(Ok(m))) = tokio::time::timeout(quiet, ws.next()).await {
+        if let Message::Text(t) = m {
+            out.push(serde_json::from_str(&t).unwrap());
+        }
+    }
+    out
+}
+
+async fn as_json(s: &TestServer, path: &str, token: &str) -> (u16, Value) {
+    let r = http()
+        .get(s.api(path))
+        .bearer_auth(token)
+        .send()
+        .await
+        .unwrap();
+    (r.status().as_u16(), r.json().await.unwrap_or(Value::Null))
+}
+
+async fn a_scoped_token_sees_only_its_vehicles_in_listings_summaries_and_streams(db: Database) {
+    let s = TestServer::start(config(&db)).await;
+    for (id, seed) in [("site-a-1", 3), ("site-b-1", 4)] {
+        let device = register(&s, id, default_config()).await;
+        post_samples(&s, id, &device, &faulted_run(seed, 20.0)).await;
+    }
+    let (_, sam) = token(
+        &s,
+        json!({"name": "sam", "role": "viewer", "vehicles": "site-a-"}),
+    )
+    .await;
+    eventually("both faults raised", || async {
+        let (_, v) = as_json(&s, "/alarms", ADMIN).await;
+        let items = v["items"].as_array().unwrap();
+        ["site-a-1", "site-b-1"]
+            .iter()
+            .all(|id| items.iter().any(|a| a["vehicle"] == *id))
+    })
+    .await;
+
+    let (_, list) = as_json(&s, "/vehicles", &sam).await;
+    assert_eq!(list["total"], 1);
+    assert_eq!(list["items"][0]["id"], "site-a-1");
+    assert_eq!(as_json(&s, "/vehicles/site-b-1", &sam).await.0, 404);
+    assert_eq!(
+        as_json(&s, "/vehicles/site-b-1/friction", &sam).await.0,
+        404
+    );
+    let (_, alarms) = as_json(&s, "/alarms", &sam).await;
+    let alarms = alarms["items"].as_array().unwrap().clone();
+    assert!(!alarms.is_empty() && alarms.iter().all(|a| a["vehicle"] == "site-a-1"));
+    let other = as_json(&s, "/alarms?vehicle=site-b-1", ADMIN).await.1["items"][0]["id"].clone();
+    assert_eq!(as_json(&s, &format!("/alarms/{other}"), &sam).await.0, 404);
+    let (_, mine) = as_json(&s, "/fleet/summary", &sam).await;
+    let (_, all) = as_json(&s, "/fleet/summary", ADMIN).await;
+    let active = |v: &Value| -> u64 {
+        v["active_alarms"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| a["count"].as_u64().unwrap())
+            .sum()
+    };
+    assert_eq!(
+        (mine["vehicles"].as_u64(), all["vehicles"].as_u64()),
+        (Some(1), Some(2))
+    );
+    assert!(
+        active(&mine) >= 1 && active(&all) == 2 * active(&mine),
+        "{mine} {all}"
+    );
+    assert!(
+        mine["oldest_unacknowledged"]["vehicle"] == "site-a-1",
+        "{mine}"
+    );
+
+    // The alarm stream, replayed from the start: only site-a-1's events.
+    let mut alarm_ws = ws(&s, "/alarms/stream?since_seq=0", &sam).await;
+    let events = drain(&mut alarm_ws, Duration::from_millis(700)).await;
+    let vehicles: std::collections::BTreeSet<&str> = events
+        .iter()
+        .filter(|m| m["type"] == "alarm")
+        .map(|m| m["alarm"]["vehicle"].as_str().unwrap())
+        .collect();
+    assert_eq!(vehicles.into_iter().collect::<Vec<_>>(), ["site-a-1"]);
+
+    // The fleet stream: its summary, the states and the deltas of site-a-1 alone, even when
+    // the subscription names site-b-1.
+    use futures_util::SinkExt;
+    let mut fleet_ws = ws(&s, "/fleet/stream", &sam).await;
+    let sub = json!({"type": "subscribe", "fleet": true, "ids": ["site-a-1", "site-b-1"]});
+    fleet_ws
+        .send(Message::Text(sub.to_string().into()))
+        .await
+        .unwrap();
+    let messages = drain(&mut fleet_ws, Duration::from_millis(1500)).await;
+    let of = |kind: &'static str| messages.iter().filter(move |m| m["type"] == kind);
+    let summary = of("summary").last().expect("a summary");
+    assert_eq!(summary["summary"]["vehicles"], 1, "{summary}");
+    let mut seen = std::collections::BTreeSet::new();
+    for m in of("states") {
+        for c in m["changes"].as_array().unwrap() {
+            seen.insert(c["id"].as_str().unwrap().to_string());
+        }
+    }
+    for m in of("vehicles") {
+        for v in m["items"].as_array().unwrap() {
+            seen.insert(v["id"].as_str().unwrap().to_string());
+        }
+    }
+    assert_eq!(seen.into_iter().collect::<Vec<_>>(), ["site-a-1"]);
     s.stop().await;
 }
