@@ -553,7 +553,7 @@ async fn a_scoped_token_sees_only_its_vehicles_in_listings_summaries_and_streams
         .unwrap();
     let messages = drain(&mut fleet_ws, Duration::from_millis(1500)).await;
     let of = |kind: &'static str| messages.iter().filter(move |m| m["type"] == kind);
-    let summary = of("summary").last().expect("a summary");
+    let summary = of("summary").next_back().expect("a summary");
     assert_eq!(summary["summary"]["vehicles"], 1, "{summary}");
     let mut seen = std::collections::BTreeSet::new();
     for m in of("states") {
