@@ -343,6 +343,10 @@ pub enum EventKind {
     Cleared,
     /// An operator acknowledged it.
     Acked,
+    /// An operator wrote a note on it (the entry's `remark`).
+    Noted,
+    /// An operator assigned it to someone, or to no one (the alarm's `assignee`).
+    Assigned,
 }
 
 named!(
@@ -353,6 +357,8 @@ named!(
         (Updated, "updated"),
         (Cleared, "cleared"),
         (Acked, "acked"),
+        (Noted, "noted"),
+        (Assigned, "assigned"),
     ]
 );
 
@@ -417,6 +423,21 @@ pub struct Alarm {
     /// at least a fraction c named the faulted wheel in the study it is calibrated on.
     #[serde(default)]
     pub confidence: Option<f64>,
+    /// Who is on it (`PUT /alarms/{id}/assignee`).
+    #[serde(default)]
+    pub assignee: Option<String>,
+}
+
+/// What an operator did to make an event: who, when, and a note's text.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
+pub struct Remark {
+    /// Server time (RFC 3339 UTC).
+    pub at: String,
+    /// The operator (a token's name).
+    pub by: String,
+    /// A note's text; none for an assignment (the alarm's `assignee` says to whom).
+    pub text: Option<String>,
 }
 
 /// One committed event of the alarm log: its place, what happened, and the alarm after it.
@@ -428,6 +449,9 @@ pub struct Entry {
     pub event: EventKind,
     /// The alarm after the event.
     pub alarm: Alarm,
+    /// Who made a `noted` or `assigned` event, and a note's text.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remark: Option<Remark>,
 }
 
 #[cfg(test)]
@@ -504,6 +528,7 @@ mod tests {
                 std: 0.03,
             }),
             confidence: Some(0.9),
+            assignee: None,
         };
         let v = serde_json::to_value(&a).unwrap();
         assert_eq!(v["kind"], "actuator_fault");

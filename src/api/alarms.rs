@@ -143,6 +143,50 @@ pub struct AlarmDetail {
     /// to 5 s after (`complete` once those have passed). Null for an alarm without one (a
     /// stale alarm, or one raised before the recorder existed).
     pub trace: Option<Trace>,
+    /// Its story, oldest first: raised, updated, acknowledged (with `acked_by` and `comment`
+    /// in the alarm as it was then), noted and assigned (with their remark), cleared.
+    pub events: Vec<StoryEvent>,
+}
+
+/// One event of an alarm's story.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+pub struct StoryEvent {
+    /// Its place in the event log.
+    pub seq: i64,
+    /// What happened.
+    #[schema(value_type = String)]
+    pub event: crate::alarm::EventKind,
+    /// Server time: of the raise, the clear, the acknowledgement or the remark; null for an
+    /// update.
+    pub at: Option<String>,
+    /// The operator: who acknowledged, noted or assigned.
+    pub by: Option<String>,
+    /// The acknowledgement's comment, or the note.
+    pub text: Option<String>,
+    /// Whoever is on the alarm after this event.
+    pub assignee: Option<String>,
+}
+
+impl From<Entry> for StoryEvent {
+    fn from(e: Entry) -> Self {
+        use crate::alarm::EventKind::*;
+        let a = e.alarm;
+        let (at, by, text) = match (e.event, e.remark) {
+            (_, Some(r)) => (Some(r.at), Some(r.by), r.text),
+            (Raised, None) => (Some(a.raised_at), None, None),
+            (Cleared, None) => (a.cleared_at, None, None),
+            (Acked, None) => (a.acked_at, a.acked_by, a.comment),
+            (Updated | Noted | Assigned, None) => (None, None, None),
+        };
+        StoryEvent {
+            seq: e.seq,
+            event: e.event,
+            at,
+            by,
+            text,
+            assignee: a.assignee,
+        }
+    }
 }
 
 /// One alarm and the residuals around its raise: what an operator needs to judge it.
@@ -154,7 +198,7 @@ pub struct AlarmDetail {
     tag = "alarms",
     params(("id" = i64, Path, minimum = 1, description = "the alarm's id")),
     responses(
-        (status = 200, description = "the alarm and its trace", body = AlarmDetail),
+        (status = 200, description = "the alarm, its trace and its story", body = AlarmDetail),
         (status = 400, description = "an invalid id"),
         (status = 404, description = "no such alarm"),
     )
@@ -167,11 +211,35 @@ pub async fn get(
     let Path(id) = path?;
     let alarm = visible(&state, &viewer.caller, id).await?;
     let trace = state.store.trace(id).await?;
-    Ok(Json(AlarmDetail { alarm, trace }))
+    let events = state.store.alarm_events(id).await?;
+    let events = events.into_iter().map(StoryEvent::from).collect();
+    Ok(Json(AlarmDetail {
+        alarm,
+        trace,
+        events,
+    }))
+}
+
+/// Hands one change to the alarm log and waits for its commit: its event, if it made one.
+pub(super) async fn commit(
+    state: &AppState,
+    req: Request,
+    done: tokio::sync::oneshot::Receiver<Result<Vec<Entry>, CommitError>>,
+) -> Result<Option<Entry>, ApiError> {
+    state
+        .alarms
+        .send(req)
+        .await
+        .map_err(|_| ApiError::shutting_down())?;
+    match done.await.map_err(|_| ApiError::shutting_down())? {
+        Ok(entries) => Ok(entries.into_iter().next()),
+        Err(e @ CommitError::Unavailable) => Err(ApiError::Unavailable(e.to_string())),
+        Err(e @ CommitError::Change(_)) => Err(ApiError::internal(e)),
+    }
 }
 
 /// An alarm the caller's scope admits, or 404 as if there were none.
-async fn visible(state: &AppState, caller: &Caller, id: i64) -> Result<Alarm, ApiError> {
+pub(super) async fn visible(state: &AppState, caller: &Caller, id: i64) -> Result<Alarm, ApiError> {
     state
         .store
         .alarm(id)
@@ -251,17 +319,7 @@ pub async fn ack(
         comment: b.comment,
         audit: Some(Box::new(operator.audit(Some(detail)))),
     });
-    state
-        .alarms
-        .send(req)
-        .await
-        .map_err(|_| ApiError::shutting_down())?;
-    let entries = match done.await.map_err(|_| ApiError::shutting_down())? {
-        Ok(entries) => entries,
-        Err(e @ CommitError::Unavailable) => return Err(ApiError::Unavailable(e.to_string())),
-        Err(e @ CommitError::Change(_)) => return Err(ApiError::internal(e)),
-    };
-    let Some(alarm) = entries.into_iter().next().map(|e| e.alarm) else {
+    let Some(alarm) = commit(&state, req, done).await?.map(|e| e.alarm) else {
         // No event: the alarm is unknown, or it was acknowledged before (which stands).
         return Err(match state.store.alarm(id).await? {
             Some(a) => ApiError::Conflict(format!(

@@ -14,6 +14,8 @@ mod friction;
 mod ingest;
 mod meta;
 pub mod openapi;
+mod remarks;
+mod silences;
 mod socket;
 #[cfg(test)]
 mod testing;
@@ -30,6 +32,7 @@ use crate::server::board::BoardHub;
 use crate::server::dispatch::Dispatch;
 use crate::server::metrics::Metrics;
 use crate::server::registry::Fleet;
+use crate::server::silences::Silences;
 use crate::server::store::Store;
 use axum::Router;
 use axum::extract::DefaultBodyLimit;
@@ -95,6 +98,8 @@ pub struct Inner {
     pub metrics: Arc<Metrics>,
     /// The named operator tokens.
     pub tokens: Arc<Tokens>,
+    /// The silences not yet over.
+    pub silences: Arc<Silences>,
     /// Failed authentications already audited (one row a token and a minute).
     pub failed_logins: FailedLogins,
     /// Vehicle streams still allowed (a permit per open stream).
@@ -139,6 +144,10 @@ fn routes() -> OpenApiRouter<AppState> {
         .routes(routes!(alarms::stream))
         .routes(routes!(alarms::get))
         .routes(routes!(alarms::ack))
+        .routes(routes!(remarks::note))
+        .routes(routes!(remarks::assign))
+        .routes(routes!(silences::create, silences::list))
+        .routes(routes!(silences::end))
         .routes(routes!(tokens::create, tokens::list))
         .routes(routes!(tokens::revoke))
         .routes(routes!(audit::list))

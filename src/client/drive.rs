@@ -194,7 +194,7 @@ impl HeldAlarms {
         match event {
             EventKind::Raised => kinds.push(kind),
             EventKind::Cleared => kinds.retain(|k| *k != kind),
-            EventKind::Updated | EventKind::Acked => {}
+            EventKind::Updated | EventKind::Acked | EventKind::Noted | EventKind::Assigned => {}
         }
     }
 

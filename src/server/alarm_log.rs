@@ -106,7 +106,10 @@ pub async fn run(
                                 match e.event {
                                     EventKind::Raised => metrics.alarms_raised.inc(),
                                     EventKind::Cleared => metrics.alarms_cleared.inc(),
-                                    EventKind::Updated | EventKind::Acked => 0,
+                                    EventKind::Updated
+                                    | EventKind::Acked
+                                    | EventKind::Noted
+                                    | EventKind::Assigned => 0,
                                 };
                                 // No subscriber is not an error.
                                 let e = Arc::new(e.clone());

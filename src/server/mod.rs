@@ -23,6 +23,7 @@ pub mod recorder;
 pub mod registry;
 pub mod ros2;
 pub mod saver;
+pub mod silences;
 pub mod store;
 pub mod vehicle;
 
@@ -255,6 +256,7 @@ struct Core {
     hub: alarm_log::Hub,
     metrics: Arc<Metrics>,
     tokens: Arc<access::Tokens>,
+    silences: Arc<silences::Silences>,
     tasks: TaskTracker,
     cancel: CancellationToken,
 }
@@ -273,7 +275,24 @@ impl Core {
         let (hub, _) = broadcast::channel(config.hub_capacity);
         // What this node commits, for the cluster to relay: the log awaits no relay.
         let (committed, relayed) = broadcast::channel(config.hub_capacity);
-        notify::spawn(&config.notify, &hub, store, &metrics, &tasks, &cancel).await?;
+        let store_error = |source| ServerError::Store {
+            database: config.db.clone(),
+            source,
+        };
+        let silences = silences::Silences::load(store.clone())
+            .await
+            .map_err(store_error)?;
+        tasks.spawn(silences.clone().run(cancel.clone()));
+        notify::spawn(
+            &config.notify,
+            &hub,
+            store,
+            &silences,
+            &metrics,
+            &tasks,
+            &cancel,
+        )
+        .await?;
         let outlets = alarm_log::Outlets {
             hub: hub.clone(),
             committed,
@@ -327,10 +346,7 @@ impl Core {
         })?;
         let tokens = access::Tokens::load(store.clone())
             .await
-            .map_err(|source| ServerError::Store {
-                database: config.db.clone(),
-                source,
-            })?;
+            .map_err(store_error)?;
         tasks.spawn(tokens.clone().run(cancel.clone()));
         if let Some(z) = &config.zenoh {
             let session = ros2::open(z).await?;
@@ -351,6 +367,7 @@ impl Core {
             hub,
             metrics,
             tokens,
+            silences,
             tasks,
             cancel,
         })
@@ -380,6 +397,7 @@ impl Core {
             hub: self.hub,
             metrics: self.metrics,
             tokens: self.tokens,
+            silences: self.silences,
             failed_logins: Default::default(),
             ingest_permits: Arc::new(Semaphore::new(max)),
             subscriber_permits: Arc::new(Semaphore::new(max)),

@@ -48,7 +48,9 @@ async fn call(s: &TestServer, method: &str, path: &str, token: Option<&str>, n: 
         r = r.bearer_auth(t);
     }
     r = match (method, path) {
+        ("PUT", p) if p.ends_with("/assignee") => r.json(&json!({"name": "otto"})),
         ("PUT", _) => r.json(&json!({"friction": 1.0})),
+        ("POST", p) if p.ends_with("/notes") => r.json(&json!({"text": "seen"})),
         ("POST", p) if p.ends_with("/tokens") => {
             r.json(&json!({"name": format!("made-{n}"), "role": "viewer"}))
         }
@@ -172,7 +174,7 @@ async fn every_operation_answers_each_caller_as_its_description_says(db: Databas
         }
     }
     eprintln!("role matrix: {cells} cells, statuses {seen:?}");
-    assert_eq!(cells, 17 * 7, "17 operator operations × 7 callers");
+    assert_eq!(cells, 19 * 7, "19 operator operations × 7 callers");
     s.stop().await;
 }
 
@@ -239,6 +241,69 @@ async fn a_scripted_session_is_audited_and_a_revocation_closes_its_sockets(db: D
     assert_eq!(r.status(), 200);
     let a: Value = r.json().await.unwrap();
     assert_eq!(a["acked_by"], "alice");
+    // Alice notes it and takes it; the alarm stream carries both, and the alarm its story.
+    let mut events = AlarmStream::connect(&s.url, &alice, None).await.unwrap();
+    let r = http()
+        .post(s.api(&format!("/alarms/{alarm}/notes")))
+        .bearer_auth(&alice)
+        .json(&json!({"text": "bearing noise on wheel 3"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let r = http()
+        .put(s.api(&format!("/alarms/{alarm}/assignee")))
+        .bearer_auth(&alice)
+        .json(&json!({"name": "alice"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.json::<Value>().await.unwrap()["assignee"], "alice");
+    let noted = events.next_alarm().await.unwrap();
+    assert_eq!(noted.event.as_str(), "noted");
+    let remark = noted.remark.unwrap();
+    assert_eq!(
+        (remark.by.as_str(), remark.text.as_deref()),
+        ("alice", Some("bearing noise on wheel 3"))
+    );
+    let assigned = events.next_alarm().await.unwrap();
+    assert_eq!(assigned.event.as_str(), "assigned");
+    assert_eq!(assigned.alarm.assignee.as_deref(), Some("alice"));
+    assert_eq!(assigned.seq, noted.seq + 1);
+    let r = http()
+        .post(s.api(&format!("/alarms/{alarm}/notes")))
+        .bearer_auth(&bob)
+        .json(&json!({"text": "I saw it too"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 403, "a viewer writes no notes");
+    let detail: Value = http()
+        .get(s.api(&format!("/alarms/{alarm}")))
+        .bearer_auth(&bob)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let story: Vec<String> = detail["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["event"] != "updated")
+        .map(|e| format!("{} {} {}", e["event"].as_str().unwrap(), e["by"], e["text"]))
+        .collect();
+    assert_eq!(
+        story,
+        [
+            "raised null null",
+            "acked \"alice\" \"wheel 3 replaced\"",
+            "noted \"alice\" \"bearing noise on wheel 3\"",
+            "assigned \"alice\" null",
+        ]
+    );
     // A wrong token, twice in a minute: one audit row.
     for _ in 0..2 {
         let r = ack("not-a-token", json!({})).await.unwrap();
@@ -322,6 +387,9 @@ async fn a_scripted_session_is_audited_and_a_revocation_closes_its_sockets(db: D
             format!("bob viewer ack_alarm {alarm_target} denied"),
             format!("alice operator ack_alarm {alarm_target} failed"),
             format!("alice operator ack_alarm {alarm_target} ok"),
+            format!("alice operator note_alarm {alarm_target} ok"),
+            format!("alice operator assign_alarm {alarm_target} ok"),
+            format!("bob viewer note_alarm {alarm_target} denied"),
             format!("anonymous - ack_alarm {alarm_target} unauthenticated"),
             format!("bootstrap admin revoke_token tokens/{bob_id} ok"),
             "anonymous - list_vehicles vehicles unauthenticated".into(),
@@ -333,8 +401,8 @@ async fn a_scripted_session_is_audited_and_a_revocation_closes_its_sockets(db: D
         .unwrap();
     assert_eq!(acked["detail"]["comment"], "wheel 3 replaced");
     // The filters and the cursor.
-    assert_eq!(audit(&s, "?actor=alice").await.len(), 2);
-    assert_eq!(audit(&s, &format!("?target={alarm_target}")).await.len(), 4);
+    assert_eq!(audit(&s, "?actor=alice").await.len(), 4);
+    assert_eq!(audit(&s, &format!("?target={alarm_target}")).await.len(), 7);
     assert_eq!(audit(&s, "?target=tokens/").await.len(), 3);
     let page: Value = http()
         .get(s.api("/audit?limit=4"))

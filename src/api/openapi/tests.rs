@@ -166,6 +166,8 @@ fn the_description_names_every_endpoint_and_its_security() {
         "/api/v1/alarms",
         "/api/v1/alarms/{id}",
         "/api/v1/alarms/{id}/ack",
+        "/api/v1/alarms/{id}/notes",
+        "/api/v1/alarms/{id}/assignee",
         "/api/v1/vehicles/{id}/residuals",
         "/api/v1/vehicles/{id}/friction",
         "/api/v1/alarms/stream",
@@ -181,7 +183,7 @@ fn the_description_names_every_endpoint_and_its_security() {
     ] {
         assert!(paths.contains_key(p), "{p}");
     }
-    assert_eq!(paths.len(), 19);
+    assert_eq!(paths.len(), 21);
     let mut ids: Vec<&str> = paths
         .values()
         .flat_map(|item| item.as_object().unwrap().values())

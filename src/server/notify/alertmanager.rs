@@ -5,7 +5,9 @@
 //! a cleared one once more with `endsAt`. The sink keeps only the active alerts and the
 //! resolutions not yet delivered ([`MAX_RESOLVED`] at most).
 
-use crate::alarm::{Alarm, AlarmKind, EventKind, StatusFilter};
+use super::{Held, RELEASE_EVERY};
+use crate::alarm::{Alarm, AlarmKind, Entry, EventKind, StatusFilter};
+use crate::server::access::now_ms;
 use crate::server::feed::Feed;
 use crate::server::metrics::Metrics;
 use crate::server::store::{AlarmQuery, Store};
@@ -88,11 +90,27 @@ pub fn alert(a: &Alarm, public_url: &str) -> Value {
 
 impl Alertmanager {
     /// Runs until `cancel`: the active alarms from the store, then the feed's changes.
-    pub async fn run(self, mut feed: Feed, store: Store, cancel: CancellationToken) {
+    /// Alarms a silence covers wait in `held`, and fire once it ends.
+    pub async fn run(
+        self,
+        mut feed: Feed,
+        store: Store,
+        mut held: Held,
+        cancel: CancellationToken,
+    ) {
         let mut active: BTreeMap<i64, Alarm> = BTreeMap::new();
         for a in active_alarms(&store).await {
-            active.insert(a.id, a);
+            let e = Entry {
+                seq: a.seq,
+                event: EventKind::Raised,
+                alarm: a,
+                remark: None,
+            };
+            if held.admit(&e, now_ms()) {
+                active.insert(e.alarm.id, e.alarm);
+            }
         }
+        let mut release = tokio::time::interval(RELEASE_EVERY);
         let mut resolved: VecDeque<Alarm> = VecDeque::new();
         let mut tick = tokio::time::interval(self.resend);
         // Whether the last delivery worked: while it does not, changes wait for the next
@@ -102,6 +120,9 @@ impl Alertmanager {
             tokio::select! {
                 e = feed.next_event() => {
                     let Some(e) = e else { break };
+                    if !held.admit(&e, now_ms()) {
+                        continue;
+                    }
                     let a = e.alarm;
                     let changed = match e.event {
                         EventKind::Cleared => {
@@ -113,7 +134,11 @@ impl Alertmanager {
                             resolved.push_back(a.clone());
                             a
                         }
-                        EventKind::Raised | EventKind::Updated | EventKind::Acked => {
+                        EventKind::Raised
+                        | EventKind::Updated
+                        | EventKind::Acked
+                        | EventKind::Noted
+                        | EventKind::Assigned => {
                             if !a.status.is_active() {
                                 continue;
                             }
@@ -126,6 +151,19 @@ impl Alertmanager {
                         if reachable && changed.cleared_at.is_some() {
                             resolved.retain(|r| r.id != changed.id);
                         }
+                    }
+                }
+                _ = release.tick() => {
+                    let freed: Vec<Alarm> =
+                        held.released(now_ms()).into_iter().map(|e| e.alarm).collect();
+                    if freed.is_empty() {
+                        continue;
+                    }
+                    for a in &freed {
+                        active.insert(a.id, a.clone());
+                    }
+                    if reachable {
+                        reachable = self.post(&freed.iter().collect::<Vec<_>>()).await;
                     }
                 }
                 _ = tick.tick() => {
@@ -221,6 +259,7 @@ mod tests {
                 std: 0.028,
             }),
             confidence: Some(0.934),
+            assignee: None,
         };
         let v = alert(&a, "http://fleet.example:8080/");
         assert_eq!(v["annotations"]["magnitude"], "\u{2212}0.35 ± 0.03 N·m");
@@ -252,6 +291,7 @@ mod tests {
             residuals: None,
             magnitude: None,
             confidence: None,
+            assignee: None,
             ..a
         };
         let v = alert(&stale, "http://x");

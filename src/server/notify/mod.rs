@@ -9,7 +9,10 @@ pub mod webhook;
 use super::alarm_log::Hub;
 use super::feed::Feed;
 use super::metrics::Metrics;
+use super::silences::Silences;
 use super::store::Store;
+use crate::alarm::{Entry, EventKind};
+use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
@@ -63,11 +66,70 @@ impl NotifyConfig {
     }
 }
 
+/// How often a sink looks for alarms whose silence has ended.
+pub const RELEASE_EVERY: Duration = Duration::from_secs(1);
+
+/// The events silences hold back from one sink: the latest of each alarm, until its silence
+/// ends. At most one an alarm, so bounded by the active alarms.
+pub struct Held {
+    silences: Arc<Silences>,
+    by_alarm: BTreeMap<i64, Entry>,
+}
+
+impl Held {
+    /// Nothing held yet.
+    pub fn new(silences: Arc<Silences>) -> Self {
+        Held {
+            silences,
+            by_alarm: BTreeMap::new(),
+        }
+    }
+
+    /// Whether `e` goes to the sink now. A silenced event waits here, as the latest state of
+    /// its alarm (a held raise stays a raise); the clear of a held alarm goes with it, since
+    /// the sink never heard of it. An event of a held alarm whose silence has ended takes
+    /// the held one's place and goes at once.
+    pub fn admit(&mut self, e: &Entry, now_ms: i64) -> bool {
+        let id = e.alarm.id;
+        if self.silences.silencing(&e.alarm, now_ms).is_none() {
+            let held = self.by_alarm.remove(&id);
+            return !(e.event == EventKind::Cleared && held.is_some());
+        }
+        if e.event == EventKind::Cleared {
+            // Heard of before the silence: its clear goes; held: both go unsaid.
+            return self.by_alarm.remove(&id).is_none();
+        }
+        match self.by_alarm.get_mut(&id) {
+            Some(h) => h.alarm = e.alarm.clone(),
+            None => {
+                self.by_alarm.insert(id, e.clone());
+            }
+        }
+        false
+    }
+
+    /// The held alarms whose silence has ended by `now_ms`, still active: what the sink is
+    /// told now.
+    pub fn released(&mut self, now_ms: i64) -> Vec<Entry> {
+        let free: Vec<i64> = self
+            .by_alarm
+            .values()
+            .filter(|e| self.silences.silencing(&e.alarm, now_ms).is_none())
+            .map(|e| e.alarm.id)
+            .collect();
+        free.iter()
+            .filter_map(|id| self.by_alarm.remove(id))
+            .filter(|e| e.alarm.status.is_active())
+            .collect()
+    }
+}
+
 /// Starts a task per sink, each on the task tracker, ending at `cancel`.
 pub async fn spawn(
     config: &NotifyConfig,
     hub: &Hub,
     store: &Store,
+    silences: &Arc<Silences>,
     metrics: &Arc<Metrics>,
     tasks: &TaskTracker,
     cancel: &CancellationToken,
@@ -86,7 +148,8 @@ pub async fn spawn(
             metrics: metrics.clone(),
         };
         let (feed, _) = Feed::new(hub, store.clone(), None).await;
-        tasks.spawn(sink.run(feed, store.clone(), cancel.clone()));
+        let held = Held::new(silences.clone());
+        tasks.spawn(sink.run(feed, store.clone(), held, cancel.clone()));
     }
     for url in &config.webhooks {
         let sink = webhook::Webhook {
@@ -96,7 +159,7 @@ pub async fn spawn(
             metrics: metrics.clone(),
         };
         let (feed, _) = Feed::new(hub, store.clone(), None).await;
-        sink.spawn(feed, tasks, cancel.clone());
+        sink.spawn(feed, Held::new(silences.clone()), tasks, cancel.clone());
     }
     Ok(())
 }

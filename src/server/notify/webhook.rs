@@ -3,8 +3,12 @@
 //! HMAC-SHA256 of the body under the shared secret. A delivery is retried with back-off until
 //! the receiver takes it (2xx); a refusal for good (4xx other than 408 and 429) is dropped and
 //! counted. Behind a dead receiver at most [`QUEUE`] events wait; more are dropped and counted.
+//! An alarm a silence covers is delivered when the silence ends, if it is still active: its
+//! latest state, with the seq of its event then (so after later seqs of other alarms).
 
+use super::{Held, RELEASE_EVERY};
 use crate::alarm::Entry;
+use crate::server::access::now_ms;
 use crate::server::feed::Feed;
 use crate::server::metrics::Metrics;
 use crate::wire::AlarmMessage;
@@ -56,20 +60,35 @@ enum Outcome {
 
 impl Webhook {
     /// A reader (the feed into the bounded queue) and a sender (the queue to the receiver).
-    pub fn spawn(self, mut feed: Feed, tasks: &TaskTracker, cancel: CancellationToken) {
+    /// Events a silence holds wait in `held`, and go once it ends.
+    pub fn spawn(
+        self,
+        mut feed: Feed,
+        mut held: Held,
+        tasks: &TaskTracker,
+        cancel: CancellationToken,
+    ) {
         let (tx, mut rx) = mpsc::channel::<Entry>(QUEUE);
         let metrics = self.metrics.clone();
         let stop = cancel.clone();
         tasks.spawn(async move {
+            let mut release = tokio::time::interval(RELEASE_EVERY);
             loop {
-                let e = tokio::select! {
-                    e = feed.next_event() => e,
-                    _ = stop.cancelled() => None,
+                let now = now_ms();
+                let out = tokio::select! {
+                    e = feed.next_event() => match e {
+                        Some(e) if held.admit(&e, now) => vec![e],
+                        Some(_) => Vec::new(),
+                        None => break,
+                    },
+                    _ = release.tick() => held.released(now),
+                    _ = stop.cancelled() => break,
                 };
-                let Some(e) = e else { break };
-                if let Err(mpsc::error::TrySendError::Full(e)) = tx.try_send(e) {
-                    metrics.webhooks.dropped.inc();
-                    tracing::warn!("webhook queue full: alarm event {} dropped", e.seq);
+                for e in out {
+                    if let Err(mpsc::error::TrySendError::Full(e)) = tx.try_send(e) {
+                        metrics.webhooks.dropped.inc();
+                        tracing::warn!("webhook queue full: alarm event {} dropped", e.seq);
+                    }
                 }
             }
         });

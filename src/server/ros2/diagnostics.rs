@@ -201,6 +201,7 @@ mod tests {
                 std: 0.02,
             }),
             confidence: None,
+            assignee: None,
         }
     }
 

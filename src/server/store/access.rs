@@ -1,4 +1,5 @@
-//! The store's tokens and audit trail, written once and instantiated for each backend as
+//! The store's operator records (tokens, the audit trail, silences), written once and
+//! instantiated for each backend as
 //! [`super::backend`] is. A change and the audit entry that records it share a transaction:
 //! [`audit`] is the one way an entry is written, on whatever connection or transaction the
 //! change holds.
@@ -45,6 +46,7 @@ macro_rules! access {
             use super::super::StoreError;
             use super::{AuditQuery, outcome_of, role_of};
             use crate::server::access::{AuditEntry, TokenRow};
+            use crate::server::silences::{SilenceRow, VehiclePattern};
             use sqlx::{Connection, QueryBuilder, Row};
 
             type Conn = <$db as sqlx::Database>::Connection;
@@ -186,6 +188,108 @@ macro_rules! access {
                 }
                 tx.commit().await?;
                 Ok(())
+            }
+
+            /// A new silence and its audit entry (whose target gains the new id).
+            pub(crate) async fn insert_silence(
+                c: &mut Conn,
+                s: &SilenceRow,
+                e: &AuditEntry,
+            ) -> Result<i64, StoreError> {
+                let mut tx = c.begin().await?;
+                let r = sqlx::query(
+                    "INSERT INTO silences (vehicles, kind, actuator, starts_ms, ends_ms, \
+                     comment, created_by, created_ms) VALUES ($1, $2, $3, $4, $5, $6, $7, $8) \
+                     RETURNING id",
+                )
+                .bind(s.vehicles.as_str())
+                .bind(s.kind.map(|k| k.as_str()))
+                .bind(s.actuator.map(i64::from))
+                .bind(s.starts_ms)
+                .bind(s.ends_ms)
+                .bind(&s.comment)
+                .bind(&s.created_by)
+                .bind(s.created_ms)
+                .fetch_one(&mut *tx)
+                .await?;
+                let id: i64 = r.try_get("id")?;
+                let e = AuditEntry {
+                    target: format!("silences/{id}"),
+                    ..e.clone()
+                };
+                audit(&mut tx, &e).await?;
+                tx.commit().await?;
+                Ok(id)
+            }
+
+            /// Ends a silence not yet over at `at_ms`, with its audit entry; false when it
+            /// was over already (or never was).
+            pub(crate) async fn end_silence(
+                c: &mut Conn,
+                id: i64,
+                at_ms: i64,
+                e: &AuditEntry,
+            ) -> Result<bool, StoreError> {
+                let mut tx = c.begin().await?;
+                let r = sqlx::query(
+                    "UPDATE silences SET ended_ms = $1 WHERE id = $2 AND ended_ms IS NULL \
+                     AND ends_ms > $1",
+                )
+                .bind(at_ms)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+                if r.rows_affected() == 0 {
+                    return Ok(false);
+                }
+                audit(&mut tx, e).await?;
+                tx.commit().await?;
+                Ok(true)
+            }
+
+            /// The silences not over at `now_ms` (in force, or to come).
+            pub(crate) async fn silences(
+                c: &mut Conn,
+                now_ms: i64,
+            ) -> Result<Vec<SilenceRow>, StoreError> {
+                let rows = sqlx::query(
+                    "SELECT id, vehicles, kind, actuator, starts_ms, ends_ms, comment, \
+                     created_by, created_ms, ended_ms FROM silences \
+                     WHERE ends_ms > $1 AND (ended_ms IS NULL OR ended_ms > $1) ORDER BY id",
+                )
+                .bind(now_ms)
+                .fetch_all(&mut *c)
+                .await?;
+                rows.iter()
+                    .map(|r| {
+                        let id: i64 = r.try_get("id")?;
+                        let bad = |reason: String| StoreError::Corrupt {
+                            table: "silences",
+                            id: id.to_string(),
+                            reason,
+                        };
+                        let vehicles: String = r.try_get("vehicles")?;
+                        let kind: Option<String> = r.try_get("kind")?;
+                        let actuator: Option<i64> = r.try_get("actuator")?;
+                        Ok(SilenceRow {
+                            id,
+                            vehicles: VehiclePattern::parse(&vehicles)
+                                .ok_or_else(|| bad(format!("vehicles {vehicles:?}")))?,
+                            kind: kind
+                                .map(|k| k.parse().map_err(|e: crate::alarm::UnknownName| bad(e.to_string())))
+                                .transpose()?,
+                            actuator: actuator
+                                .map(|j| u8::try_from(j).map_err(|e| bad(e.to_string())))
+                                .transpose()?,
+                            starts_ms: r.try_get("starts_ms")?,
+                            ends_ms: r.try_get("ends_ms")?,
+                            comment: r.try_get("comment")?,
+                            created_by: r.try_get("created_by")?,
+                            created_ms: r.try_get("created_ms")?,
+                            ended_ms: r.try_get("ended_ms")?,
+                        })
+                    })
+                    .collect()
             }
 
             /// A page of the audit trail, newest first.

@@ -23,7 +23,9 @@ macro_rules! backend {
                 alarm_columns, decode_alarm, decode_entry, json4, name_of, named,
             };
             use super::super::access::$module::audit as write_audit;
-            use crate::alarm::{Alarm, AlarmKind, AlarmStatus, Entry, EventKind, StatusFilter};
+            use crate::alarm::{
+                Alarm, AlarmKind, AlarmStatus, Entry, EventKind, Remark, StatusFilter,
+            };
             use crate::server::access::AuditEntry;
             use sqlx::{Connection, QueryBuilder, Row};
 
@@ -54,6 +56,7 @@ macro_rules! backend {
                         r.try_get("magnitude_std")?,
                         r.try_get("confidence")?,
                     ),
+                    r.try_get("assignee")?,
                 )
             }
 
@@ -498,7 +501,7 @@ macro_rules! backend {
                 limit: i64,
             ) -> Result<Vec<Entry>, StoreError> {
                 let rows = sqlx::query(
-                    "SELECT seq, event, alarm FROM alarm_events WHERE seq > $1 \
+                    "SELECT seq, event, alarm, remark FROM alarm_events WHERE seq > $1 \
                      ORDER BY seq LIMIT $2",
                 )
                 .bind(seq)
@@ -507,7 +510,12 @@ macro_rules! backend {
                 .await?;
                 rows.iter()
                     .map(|r| {
-                        decode_entry(r.try_get("seq")?, r.try_get("event")?, r.try_get("alarm")?)
+                        decode_entry(
+                            r.try_get("seq")?,
+                            r.try_get("event")?,
+                            r.try_get("alarm")?,
+                            r.try_get("remark")?,
+                        )
                     })
                     .collect()
             }
@@ -706,6 +714,7 @@ macro_rules! backend {
                             seq: s,
                             event,
                             alarm,
+                            remark: None,
                         });
                     }
                     Change::Trace {
@@ -736,6 +745,7 @@ macro_rules! backend {
                                 seq: s,
                                 event: EventKind::Cleared,
                                 alarm,
+                                remark: None,
                             });
                         }
                     }
@@ -760,6 +770,7 @@ macro_rules! backend {
                                 seq: s,
                                 event: EventKind::Cleared,
                                 alarm,
+                                remark: None,
                             });
                         }
                     }
@@ -774,6 +785,42 @@ macro_rules! backend {
                             write_audit(&mut **tx, a).await?;
                         }
                         entries.extend(acked)
+                    }
+                    Change::Note {
+                        id,
+                        by,
+                        text,
+                        audit,
+                    } => {
+                        let remark = Remark {
+                            at: now.to_string(),
+                            by: by.clone(),
+                            text: Some(text.clone()),
+                        };
+                        let noted = remarked(tx, *id, None, EventKind::Noted, remark, seq).await?;
+                        if let (Some(_), Some(a)) = (&noted, audit) {
+                            write_audit(&mut **tx, a).await?;
+                        }
+                        entries.extend(noted)
+                    }
+                    Change::Assign {
+                        id,
+                        by,
+                        name,
+                        audit,
+                    } => {
+                        let remark = Remark {
+                            at: now.to_string(),
+                            by: by.clone(),
+                            text: None,
+                        };
+                        let to = Some(name.as_deref());
+                        let assigned =
+                            remarked(tx, *id, to, EventKind::Assigned, remark, seq).await?;
+                        if let (Some(_), Some(a)) = (&assigned, audit) {
+                            write_audit(&mut **tx, a).await?;
+                        }
+                        entries.extend(assigned)
                     }
                 }
                 log_events(tx, &entries).await?;
@@ -847,6 +894,7 @@ macro_rules! backend {
                     seq: s,
                     event: EventKind::Updated,
                     alarm: alarm(&row)?,
+                    remark: None,
                 }))
             }
 
@@ -884,7 +932,67 @@ macro_rules! backend {
                     seq: seq.take(),
                     event: EventKind::Acked,
                     alarm: alarm(&row)?,
+                    remark: None,
                 }))
+            }
+
+            /// An operator's event on an alarm: its seq moves on and, with `assignee`, whoever
+            /// is on it changes. None when there is no such alarm.
+            async fn remarked(
+                tx: &mut Tx<'_>,
+                id: i64,
+                assignee: Option<Option<&str>>,
+                event: EventKind,
+                remark: Remark,
+                seq: &mut Seq,
+            ) -> Result<Option<Entry>, StoreError> {
+                let set = if assignee.is_some() {
+                    "UPDATE alarms SET seq = $1, assignee = $3 WHERE id = $2"
+                } else {
+                    "UPDATE alarms SET seq = $1 WHERE id = $2"
+                };
+                let row = sqlx::query(sqlx::AssertSqlSafe([set, RETURNING_ALARM].concat()))
+                    .bind(seq.next)
+                    .bind(id);
+                let row = match assignee {
+                    Some(a) => row.bind(a),
+                    None => row,
+                }
+                .fetch_optional(&mut **tx)
+                .await?;
+                let Some(row) = row else {
+                    return Ok(None);
+                };
+                Ok(Some(Entry {
+                    seq: seq.take(),
+                    event,
+                    alarm: alarm(&row)?,
+                    remark: Some(remark),
+                }))
+            }
+
+            /// An alarm's events, oldest first: its story.
+            pub(crate) async fn alarm_events(
+                c: &mut Conn,
+                alarm_id: i64,
+            ) -> Result<Vec<Entry>, StoreError> {
+                let rows = sqlx::query(
+                    "SELECT seq, event, alarm, remark FROM alarm_events WHERE alarm_id = $1 \
+                     ORDER BY seq LIMIT 1000",
+                )
+                .bind(alarm_id)
+                .fetch_all(&mut *c)
+                .await?;
+                rows.iter()
+                    .map(|r| {
+                        decode_entry(
+                            r.try_get("seq")?,
+                            r.try_get("event")?,
+                            r.try_get("alarm")?,
+                            r.try_get("remark")?,
+                        )
+                    })
+                    .collect()
             }
 
             /// Each event into the event log, with the alarm as it is after it.
@@ -896,14 +1004,25 @@ macro_rules! backend {
                             id: e.seq.to_string(),
                             reason: err.to_string(),
                         })?;
+                    let remark = e
+                        .remark
+                        .as_ref()
+                        .map(serde_json::to_string)
+                        .transpose()
+                        .map_err(|err| StoreError::Corrupt {
+                            table: "alarm_events",
+                            id: e.seq.to_string(),
+                            reason: err.to_string(),
+                        })?;
                     sqlx::query(
-                        "INSERT INTO alarm_events (seq, alarm_id, event, alarm) \
-                         VALUES ($1, $2, $3, $4)",
+                        "INSERT INTO alarm_events (seq, alarm_id, event, alarm, remark) \
+                         VALUES ($1, $2, $3, $4, $5)",
                     )
                     .bind(e.seq)
                     .bind(e.alarm.id)
                     .bind(e.event.as_str())
                     .bind(snapshot)
+                    .bind(remark)
                     .execute(&mut **tx)
                     .await?;
                 }

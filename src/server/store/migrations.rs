@@ -30,6 +30,8 @@ const SQLITE_FILES: Files = files_of!("sqlite":
     "0007_detector_snapshots.sql",
     "0008_friction_history.sql",
     "0009_tokens_audit.sql",
+    "0010_alarm_remarks.sql",
+    "0011_silences.sql",
 );
 const POSTGRES_FILES: Files = files_of!("postgres":
     "0001_init.sql",
@@ -40,6 +42,8 @@ const POSTGRES_FILES: Files = files_of!("postgres":
     "0006_detector_snapshots.sql",
     "0007_friction_history.sql",
     "0008_tokens_audit.sql",
+    "0009_alarm_remarks.sql",
+    "0010_silences.sql",
 );
 
 // Built at run time, not by `sqlx::migrate!`: the macro needs sqlx's drivers (SQLite's C

@@ -22,6 +22,7 @@ pub use migrations::{MigrationState, MigrationStatus, planned_migrations};
 use super::access::{AuditEntry, TokenRow};
 use super::histogram::{ACQUIRE_BUCKETS_NS, Histogram};
 use super::recorder::Trace;
+use super::silences::SilenceRow;
 use crate::alarm::{
     Alarm, AlarmKind, AlarmStatus, Entry, InvalidKind, KindName, Magnitude, StatusFilter,
 };
@@ -236,6 +237,28 @@ pub enum Change {
         /// The audit entry, written with the acknowledgement when it changes the alarm.
         audit: Option<Box<AuditEntry>>,
     },
+    /// An operator's note on an alarm (a `noted` event).
+    Note {
+        /// The alarm's id.
+        id: i64,
+        /// Who.
+        by: String,
+        /// What.
+        text: String,
+        /// The audit entry, written with the note.
+        audit: Option<Box<AuditEntry>>,
+    },
+    /// Who is on an alarm: someone, or (`None`) no one (an `assigned` event).
+    Assign {
+        /// The alarm's id.
+        id: i64,
+        /// Who assigns.
+        by: String,
+        /// The assignee.
+        name: Option<String>,
+        /// The audit entry, written with the assignment.
+        audit: Option<Box<AuditEntry>>,
+    },
 }
 
 /// What a raise knows of its fault besides the wheel: its size so far and the isolation's
@@ -294,7 +317,7 @@ macro_rules! alarm_columns {
     () => {
         "id, seq, vehicle, kind, actuator, status, raised_t, raised_at, cleared_t, cleared_at, \
          acked_at, acked_by, comment, residuals, thresholds, magnitude_torque, magnitude_std, \
-         confidence"
+         confidence, assignee"
     };
 }
 use alarm_columns;
@@ -316,6 +339,7 @@ fn decode_alarm(
     (acked_at, acked_by, comment): (Option<String>, Option<String>, Option<String>),
     (residuals, thresholds): (Option<String>, Option<String>),
     (torque, std, confidence): (Option<f64>, Option<f64>, Option<f64>),
+    assignee: Option<String>,
 ) -> Result<Alarm, StoreError> {
     let corrupt = |reason: String| StoreError::Corrupt {
         table: "alarms",
@@ -345,11 +369,17 @@ fn decode_alarm(
             .zip(std)
             .map(|(torque, std)| Magnitude { torque, std }),
         confidence,
+        assignee,
     })
 }
 
 /// An event-log entry from its columns.
-fn decode_entry(seq: i64, event: String, alarm: String) -> Result<Entry, StoreError> {
+fn decode_entry(
+    seq: i64,
+    event: String,
+    alarm: String,
+    remark: Option<String>,
+) -> Result<Entry, StoreError> {
     let corrupt = |reason: String| StoreError::Corrupt {
         table: "alarm_events",
         id: seq.to_string(),
@@ -361,6 +391,10 @@ fn decode_entry(seq: i64, event: String, alarm: String) -> Result<Entry, StoreEr
             .parse()
             .map_err(|e: crate::alarm::UnknownName| corrupt(e.to_string()))?,
         alarm: serde_json::from_str(&alarm).map_err(|e| corrupt(e.to_string()))?,
+        remark: remark
+            .map(|r| serde_json::from_str(&r))
+            .transpose()
+            .map_err(|e| corrupt(e.to_string()))?,
     })
 }
 
@@ -637,6 +671,30 @@ impl Store {
         on_backend!(self, access::token_by_hash(hash))
     }
 
+    /// Stores a silence with the audit entry of its making; its id.
+    pub async fn insert_silence(
+        &self,
+        silence: &SilenceRow,
+        audit: &AuditEntry,
+    ) -> Result<i64, StoreError> {
+        on_backend!(self, access::insert_silence(silence, audit))
+    }
+
+    /// Ends a silence at `at_ms` with its audit entry; false when it was over already.
+    pub async fn end_silence(
+        &self,
+        id: i64,
+        at_ms: i64,
+        audit: &AuditEntry,
+    ) -> Result<bool, StoreError> {
+        on_backend!(self, access::end_silence(id, at_ms, audit))
+    }
+
+    /// The silences not over at `now_ms`.
+    pub async fn silences(&self, now_ms: i64) -> Result<Vec<SilenceRow>, StoreError> {
+        on_backend!(self, access::silences(now_ms))
+    }
+
     /// Moves tokens' last use forward: (id, ms) pairs.
     pub async fn touch_tokens(&self, used: &[(i64, i64)]) -> Result<(), StoreError> {
         on_backend!(self, access::touch_tokens(used))
@@ -669,6 +727,12 @@ impl Store {
     /// One alarm by id.
     pub async fn alarm(&self, id: i64) -> Result<Option<Alarm>, StoreError> {
         on_backend!(self, alarm_by_id(id))
+    }
+
+    /// An alarm's events, oldest first (at most 1,000): raised, updated, acked, noted,
+    /// assigned, cleared.
+    pub async fn alarm_events(&self, alarm_id: i64) -> Result<Vec<Entry>, StoreError> {
+        on_backend!(self, alarm_events(alarm_id))
     }
 
     /// The flight recorder's trace of an alarm, when it has one.
