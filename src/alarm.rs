@@ -426,6 +426,21 @@ pub struct Alarm {
     /// Who is on it (`PUT /alarms/{id}/assignee`).
     #[serde(default)]
     pub assignee: Option<String>,
+    /// The silence that holds its notifications now, as the server serves it (not stored).
+    #[serde(default)]
+    pub silenced_by: Option<SilencedBy>,
+}
+
+/// What an alarm shows of the silence that holds its notifications (`POST /silences`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
+pub struct SilencedBy {
+    /// The silence's id.
+    pub silence: i64,
+    /// Who made it.
+    pub by: String,
+    /// When it ends (RFC 3339 UTC).
+    pub ends_at: String,
 }
 
 /// What an operator did to make an event: who, when, and a note's text.
@@ -529,6 +544,7 @@ mod tests {
             }),
             confidence: Some(0.9),
             assignee: None,
+            silenced_by: None,
         };
         let v = serde_json::to_value(&a).unwrap();
         assert_eq!(v["kind"], "actuator_fault");

@@ -13,7 +13,7 @@ use super::extract::{AccessToken, Operator, Viewer};
 use super::socket::{self, Received};
 use crate::alarm::{Alarm, Entry};
 use crate::alarm::{KindName, StatusFilter};
-use crate::server::access::Caller;
+use crate::server::access::{Caller, now_ms};
 use crate::server::alarm_log::{CommitError, Request};
 use crate::server::feed::{Feed, Item};
 use crate::server::recorder::Trace;
@@ -130,6 +130,11 @@ pub async fn list(
     let next_cursor = (items.len() as i64 == limit)
         .then(|| items.last().map(|a| a.id.to_string()))
         .flatten();
+    let mut items = items;
+    let now = now_ms();
+    for a in &mut items {
+        state.silences.mark(a, now);
+    }
     Ok(Json(AlarmPage { items, next_cursor }))
 }
 
@@ -238,14 +243,23 @@ pub(super) async fn commit(
     }
 }
 
-/// An alarm the caller's scope admits, or 404 as if there were none.
+/// An alarm the caller's scope admits (with the silence that holds it), or 404 as if there
+/// were none.
 pub(super) async fn visible(state: &AppState, caller: &Caller, id: i64) -> Result<Alarm, ApiError> {
-    state
+    let mut a = state
         .store
         .alarm(id)
         .await?
         .filter(|a| caller.scope.admits(&a.vehicle))
-        .ok_or_else(|| ApiError::NotFound(format!("no alarm {id}")))
+        .ok_or_else(|| ApiError::NotFound(format!("no alarm {id}")))?;
+    state.silences.mark(&mut a, now_ms());
+    Ok(a)
+}
+
+/// A committed alarm as served: with the silence that holds it.
+pub(super) fn served(state: &AppState, mut a: Alarm) -> Alarm {
+    state.silences.mark(&mut a, now_ms());
+    a
 }
 
 /// Who acknowledges an alarm, and why.
@@ -319,7 +333,10 @@ pub async fn ack(
         comment: b.comment,
         audit: Some(Box::new(operator.audit(Some(detail)))),
     });
-    let Some(alarm) = commit(&state, req, done).await?.map(|e| e.alarm) else {
+    let Some(alarm) = commit(&state, req, done)
+        .await?
+        .map(|e| served(&state, e.alarm))
+    else {
         // No event: the alarm is unknown, or it was acknowledged before (which stands).
         return Err(match state.store.alarm(id).await? {
             Some(a) => ApiError::Conflict(format!(
@@ -424,7 +441,8 @@ async fn subscriber(
     while alive {
         tokio::select! {
             item = feed.next() => match item {
-                Some(Item::Event(e)) if caller.scope.admits(&e.alarm.vehicle) => {
+                Some(Item::Event(mut e)) if caller.scope.admits(&e.alarm.vehicle) => {
+                    state.silences.mark(&mut e.alarm, now_ms());
                     alive = send(&state, &mut socket, entry(&e)).await
                 }
                 Some(Item::Event(_)) => {}

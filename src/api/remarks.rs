@@ -3,7 +3,7 @@
 //! with its audit entry.
 
 use super::AppState;
-use super::alarms::{commit, visible};
+use super::alarms::{commit, served, visible};
 use super::error::ApiError;
 use super::extract::Operator;
 use crate::alarm::Alarm;
@@ -84,7 +84,7 @@ pub async fn note(
     });
     let entry = commit(&state, req, done).await?;
     let alarm = entry.ok_or_else(|| ApiError::NotFound(format!("no alarm {id}")))?;
-    Ok((StatusCode::CREATED, Json(alarm.alarm)))
+    Ok((StatusCode::CREATED, Json(served(&state, alarm.alarm))))
 }
 
 /// Say who is on an alarm, or (null) no one: an `assigned` event.
@@ -124,5 +124,5 @@ pub async fn assign(
     });
     let entry = commit(&state, req, done).await?;
     let alarm = entry.ok_or_else(|| ApiError::NotFound(format!("no alarm {id}")))?;
-    Ok(Json(alarm.alarm))
+    Ok(Json(served(&state, alarm.alarm)))
 }

@@ -7,8 +7,7 @@
 use super::access::AuditEntry;
 use super::clock;
 use super::store::{Store, StoreError};
-use crate::alarm::{Alarm, KindName};
-use serde::{Deserialize, Serialize};
+use crate::alarm::{Alarm, KindName, SilencedBy};
 use std::sync::{Arc, RwLock};
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
@@ -98,18 +97,6 @@ impl SilenceRow {
     }
 }
 
-/// What an alarm shows of the silence that holds its notifications.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
-pub struct SilencedBy {
-    /// The silence's id.
-    pub silence: i64,
-    /// Who made it.
-    pub by: String,
-    /// When it ends (RFC 3339 UTC).
-    pub ends_at: String,
-}
-
 /// The silences not yet over, as the sinks and the API read them.
 #[derive(Debug)]
 pub struct Silences {
@@ -152,6 +139,11 @@ impl Silences {
                 by: s.created_by.clone(),
                 ends_at: clock::format_unix_millis(s.until_ms()),
             })
+    }
+
+    /// Marks `alarm` with the silence that holds it now, if one does.
+    pub fn mark(&self, alarm: &mut Alarm, now_ms: i64) {
+        alarm.silenced_by = self.silencing(alarm, now_ms);
     }
 
     /// Every silence not yet over (in force, or to come), by id.

@@ -51,6 +51,12 @@ async fn call(s: &TestServer, method: &str, path: &str, token: Option<&str>, n: 
         ("PUT", p) if p.ends_with("/assignee") => r.json(&json!({"name": "otto"})),
         ("PUT", _) => r.json(&json!({"friction": 1.0})),
         ("POST", p) if p.ends_with("/notes") => r.json(&json!({"text": "seen"})),
+        ("POST", p) if p.ends_with("/silences") => {
+            let ends = ugv_fdi::server::clock::format_system_time(
+                std::time::SystemTime::now() + Duration::from_secs(600),
+            );
+            r.json(&json!({"vehicle": "site-b-1", "ends_at": ends, "comment": "matrix"}))
+        }
         ("POST", p) if p.ends_with("/tokens") => {
             r.json(&json!({"name": format!("made-{n}"), "role": "viewer"}))
         }
@@ -127,7 +133,8 @@ async fn every_operation_answers_each_caller_as_its_description_says(db: Databas
             let path = template
                 .replace("/vehicles/{id}", "/vehicles/site-b-1")
                 .replace("/alarms/{id}", "/alarms/987654")
-                .replace("/tokens/{id}", "/tokens/987654");
+                .replace("/tokens/{id}", "/tokens/987654")
+                .replace("/silences/{id}", "/silences/987654");
             let names_a_vehicle = path.contains("/vehicles/site-b-1");
             let method = method.to_uppercase();
             for (who, t, have) in callers {
@@ -174,7 +181,7 @@ async fn every_operation_answers_each_caller_as_its_description_says(db: Databas
         }
     }
     eprintln!("role matrix: {cells} cells, statuses {seen:?}");
-    assert_eq!(cells, 19 * 7, "19 operator operations × 7 callers");
+    assert_eq!(cells, 22 * 7, "22 operator operations × 7 callers");
     s.stop().await;
 }
 

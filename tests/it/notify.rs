@@ -14,6 +14,7 @@ use ugv_fdi::server::notify::webhook::{SIGNATURE, signature};
 use ugv_fdi::server::store::Database;
 
 ugv_fdi::on_both_backends!(
+    a_silence_keeps_a_webhook_quiet_until_it_is_ended_early,
     webhooks_are_signed_retried_and_in_order,
     alertmanager_shows_the_alert_then_resolves_it,
 );
@@ -266,5 +267,137 @@ async fn alertmanager_shows_the_alert_then_resolves_it(db: Database) {
     )
     .await;
     assert!(sent >= 2.0, "{sent}");
+    s.stop().await;
+}
+
+/// Takes every delivery (200), and keeps its body.
+async fn take_all(State(r): State<Arc<Mutex<Vec<Value>>>>, body: Bytes) -> StatusCode {
+    r.lock()
+        .unwrap()
+        .push(serde_json::from_slice(&body).unwrap());
+    StatusCode::OK
+}
+
+async fn a_silence_keeps_a_webhook_quiet_until_it_is_ended_early(db: Database) {
+    let taken = Arc::new(Mutex::new(Vec::<Value>::new()));
+    let app = axum::Router::new()
+        .route("/hook", axum::routing::post(take_all))
+        .with_state(taken.clone());
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let hook = format!("http://{}/hook", listener.local_addr().unwrap());
+    tokio::spawn(async move { axum::serve(listener, app).await });
+    let mut cfg = config(&db);
+    cfg.notify.webhooks = vec![hook];
+    cfg.notify.webhook_secret = Some(SECRET.into());
+    let s = TestServer::start(cfg).await;
+
+    let ends = ugv_fdi::server::clock::format_system_time(
+        std::time::SystemTime::now() + Duration::from_secs(3600),
+    );
+    let r = http()
+        .post(s.api("/silences"))
+        .bearer_auth(ADMIN)
+        .json(&serde_json::json!({"vehicle": "bench-*", "ends_at": ends, "comment": "on the test bench"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let silence: Value = r.json().await.unwrap();
+    let id = silence["id"].as_i64().unwrap();
+    assert_eq!(silence["created_by"], "bootstrap");
+    // The same fault on a bench robot (silenced) and a field robot (not).
+    for v in ["bench-1", "field-1"] {
+        let token = register(&s, v, default_config()).await;
+        post_samples(&s, v, &token, &faulted_run(5, 20.0)).await;
+    }
+    let of = |v: &'static str| {
+        let taken = taken.clone();
+        move || {
+            taken
+                .lock()
+                .unwrap()
+                .iter()
+                .filter(|e| e["alarm"]["vehicle"] == v)
+                .cloned()
+                .collect::<Vec<_>>()
+        }
+    };
+    let (bench, field) = (of("bench-1"), of("field-1"));
+    eventually("the field robot's raise delivered", || async {
+        field().iter().any(|e| e["event"] == "raised")
+    })
+    .await;
+    // Stored, streamed and shown, with who silenced it; not delivered.
+    let alarm = eventually_some("the bench robot's alarm", || async {
+        let v = get_json(&s, "/alarms?vehicle=bench-1&status=ACTIVE").await;
+        v["items"].get(0).cloned()
+    })
+    .await;
+    assert_eq!(alarm["silenced_by"]["silence"], id, "{alarm}");
+    assert_eq!(alarm["silenced_by"]["by"], "bootstrap");
+    let mut stream = AlarmStream::connect(&s.url, ADMIN, Some(0)).await.unwrap();
+    let streamed = stream.next_alarm().await.unwrap();
+    assert!(streamed.alarm.vehicle == "field-1" || streamed.alarm.silenced_by.is_some());
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    assert!(
+        bench().is_empty(),
+        "a silenced alarm is not delivered: {:?}",
+        bench()
+    );
+    let listed = get_json(&s, "/silences").await;
+    assert_eq!(listed["items"][0]["id"], id);
+
+    // Ended early while the alarm is active: it is delivered then, as a raise.
+    let r = http()
+        .delete(s.api(&format!("/silences/{id}")))
+        .bearer_auth(ADMIN)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 204);
+    eventually("the bench robot's raise delivered", || async {
+        bench().iter().any(|e| e["event"] == "raised")
+    })
+    .await;
+    let delivered = bench();
+    assert_eq!(
+        delivered.len(),
+        1,
+        "once, with its latest state: {delivered:?}"
+    );
+    assert_eq!(delivered[0]["alarm"]["id"], alarm["id"]);
+    let now = get_json(&s, &format!("/alarms/{}", alarm["id"])).await;
+    assert!(now["silenced_by"].is_null(), "{now}");
+    assert!(
+        get_json(&s, "/silences").await["items"]
+            .as_array()
+            .unwrap()
+            .is_empty()
+    );
+    let r = http()
+        .delete(s.api(&format!("/silences/{id}")))
+        .bearer_auth(ADMIN)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 404, "over already");
+    let audit = get_json(&s, "/audit?target=silences/").await;
+    let actions: Vec<String> = audit["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| {
+            format!(
+                "{} {}",
+                e["action"].as_str().unwrap(),
+                e["outcome"].as_str().unwrap()
+            )
+        })
+        .collect();
+    assert_eq!(
+        actions,
+        ["end_silence failed", "end_silence ok", "create_silence ok"],
+        "newest first"
+    );
     s.stop().await;
 }

@@ -176,6 +176,8 @@ fn the_description_names_every_endpoint_and_its_security() {
         "/api/v1/tokens",
         "/api/v1/tokens/{id}",
         "/api/v1/audit",
+        "/api/v1/silences",
+        "/api/v1/silences/{id}",
         "/foxglove",
         "/healthz",
         "/metrics",
@@ -183,7 +185,7 @@ fn the_description_names_every_endpoint_and_its_security() {
     ] {
         assert!(paths.contains_key(p), "{p}");
     }
-    assert_eq!(paths.len(), 21);
+    assert_eq!(paths.len(), 23);
     let mut ids: Vec<&str> = paths
         .values()
         .flat_map(|item| item.as_object().unwrap().values())

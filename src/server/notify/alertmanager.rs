@@ -260,6 +260,7 @@ mod tests {
             }),
             confidence: Some(0.934),
             assignee: None,
+            silenced_by: None,
         };
         let v = alert(&a, "http://fleet.example:8080/");
         assert_eq!(v["annotations"]["magnitude"], "\u{2212}0.35 ± 0.03 N·m");
@@ -292,6 +293,7 @@ mod tests {
             magnitude: None,
             confidence: None,
             assignee: None,
+            silenced_by: None,
             ..a
         };
         let v = alert(&stale, "http://x");

@@ -74,14 +74,14 @@ impl Webhook {
         tasks.spawn(async move {
             let mut release = tokio::time::interval(RELEASE_EVERY);
             loop {
-                let now = now_ms();
+                // Now as each wait ends: a silence made during the wait counts.
                 let out = tokio::select! {
                     e = feed.next_event() => match e {
-                        Some(e) if held.admit(&e, now) => vec![e],
+                        Some(e) if held.admit(&e, now_ms()) => vec![e],
                         Some(_) => Vec::new(),
                         None => break,
                     },
-                    _ = release.tick() => held.released(now),
+                    _ = release.tick() => held.released(now_ms()),
                     _ = stop.cancelled() => break,
                 };
                 for e in out {

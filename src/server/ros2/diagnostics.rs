@@ -202,6 +202,7 @@ mod tests {
             }),
             confidence: None,
             assignee: None,
+            silenced_by: None,
         }
     }
 

@@ -370,6 +370,7 @@ fn decode_alarm(
             .map(|(torque, std)| Magnitude { torque, std }),
         confidence,
         assignee,
+        silenced_by: None,
     })
 }
 
