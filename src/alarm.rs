@@ -431,16 +431,21 @@ pub struct Alarm {
     pub silenced_by: Option<SilencedBy>,
 }
 
-/// What an alarm shows of the silence that holds its notifications (`POST /silences`).
+/// What an alarm shows of what holds its notifications: a silence (`POST /silences`), or its
+/// vehicle's maintenance (`PUT /vehicles/{id}/service`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "server", derive(utoipa::ToSchema))]
 pub struct SilencedBy {
-    /// The silence's id.
-    pub silence: i64,
-    /// Who made it.
+    /// The silence's id; null for a vehicle in maintenance.
+    pub silence: Option<i64>,
+    /// Who made the silence, or put the vehicle in maintenance.
     pub by: String,
-    /// When it ends (RFC 3339 UTC).
-    pub ends_at: String,
+    /// When the silence ends (RFC 3339 UTC); null for maintenance, which lasts until the
+    /// vehicle is back in service.
+    pub ends_at: Option<String>,
+    /// Whether it is the vehicle's maintenance.
+    #[serde(default)]
+    pub maintenance: bool,
 }
 
 /// What an operator did to make an event: who, when, and a note's text.

@@ -15,6 +15,7 @@ mod ingest;
 mod meta;
 pub mod openapi;
 mod remarks;
+mod service;
 mod silences;
 mod socket;
 #[cfg(test)]
@@ -32,6 +33,7 @@ use crate::server::board::BoardHub;
 use crate::server::dispatch::Dispatch;
 use crate::server::metrics::Metrics;
 use crate::server::registry::Fleet;
+use crate::server::service::Services;
 use crate::server::silences::Silences;
 use crate::server::store::Store;
 use axum::Router;
@@ -100,6 +102,8 @@ pub struct Inner {
     pub tokens: Arc<Tokens>,
     /// The silences not yet over.
     pub silences: Arc<Silences>,
+    /// Vehicles' service states.
+    pub services: Arc<Services>,
     /// Failed authentications already audited (one row a token and a minute).
     pub failed_logins: FailedLogins,
     /// Vehicle streams still allowed (a permit per open stream).
@@ -135,6 +139,7 @@ fn routes() -> OpenApiRouter<AppState> {
         .routes(routes!(vehicles::list))
         .routes(routes!(vehicles::put, vehicles::get, vehicles::delete))
         .routes(routes!(vehicles::recent))
+        .routes(routes!(service::set))
         .routes(routes!(friction::history))
         .routes(routes!(fleet::summary))
         .routes(routes!(fleet::stream))

@@ -29,7 +29,7 @@ use tokio::time::Instant;
 
 use super::deadline;
 use super::poll_on_wake::PollOnWake;
-use super::vehicle::{ConfigProblem, Refused, VehicleState};
+use super::vehicle::{ConfigProblem, Refused, ServiceState, VehicleState};
 
 /// Alarm changes a vehicle may have waiting for the alarm log before it stops taking samples.
 pub const OUTBOX_LIMIT: usize = 1024;
@@ -56,6 +56,10 @@ pub(super) enum Message {
     Recent(Box<RecentPoints>),
     /// A frame processed in the stream's task left changes in the empty outbox.
     Outbox,
+    /// Whether the vehicle is expected to work: a retired one raises no stale alarm (and
+    /// clears one it has), and one back in service starts its detector afresh from its
+    /// registration, friction baseline and all.
+    Service(ServiceState),
 }
 
 /// A frame's samples, and who waits for them.
@@ -287,7 +291,9 @@ impl Actor {
                     let a = shared.0.lock().await;
                     let waiting = a.outbox.len();
                     (
-                        !a.stale && a.detector.is_ok(),
+                        !a.stale
+                            && a.detector.is_ok()
+                            && a.status().service != ServiceState::Retired,
                         waiting > 0,
                         waiting < OUTBOX_LIMIT,
                     )
@@ -459,15 +465,10 @@ impl Actor {
                     detector,
                     reply,
                 } = *change;
-                let created_at = self.status().created_at.clone();
-                let mut fresh = VehicleStatus::new(&self.id, config, created_at, Ok(&detector));
-                if self.stale {
-                    fresh.set_state(VehicleState::Stale);
-                }
-                *self.status() = fresh;
-                self.detector = Ok(detector);
+                self.replace_detector(config, detector);
                 let _ = reply.send(());
             }
+            Message::Service(state) => self.serve_as(state),
             Message::Recent(ask) => {
                 let _ = ask.reply.send(self.recorder.since(ask.since));
             }
@@ -583,6 +584,47 @@ impl Actor {
         drop(s);
         self.offer_to_saver(Instant::from_std(end));
         Ok(ack)
+    }
+
+    /// A new configuration's detector, from its first sample on.
+    fn replace_detector(&mut self, config: VehicleConfig, detector: Detector) {
+        let (created_at, service) = {
+            let s = self.status();
+            (s.created_at.clone(), s.service)
+        };
+        let mut fresh = VehicleStatus::new(&self.id, config, created_at, Ok(&detector));
+        fresh.service = service;
+        if self.stale {
+            fresh.set_state(VehicleState::Stale);
+        }
+        *self.status() = fresh;
+        self.detector = Ok(detector);
+    }
+
+    fn serve_as(&mut self, state: ServiceState) {
+        let was = std::mem::replace(&mut self.status().service, state);
+        if was == state {
+            return;
+        }
+        if state == ServiceState::Retired && self.stale {
+            self.stale = false;
+            let t = self.status().last_t;
+            self.outbox.push_back(Change::Clear {
+                vehicle: self.id.clone(),
+                kind: AlarmKind::Stale,
+                t,
+            });
+            if let Ok(det) = &self.detector {
+                self.status().observe(det, false);
+            }
+        }
+        if state == ServiceState::InService {
+            let config = self.status().config.clone();
+            match config.detector() {
+                Ok(d) => self.replace_detector(config, d),
+                Err(e) => tracing::warn!("{}: back in service, no detector: {e}", self.id),
+            }
+        }
     }
 
     fn go_stale(&mut self) {

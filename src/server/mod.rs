@@ -23,6 +23,7 @@ pub mod recorder;
 pub mod registry;
 pub mod ros2;
 pub mod saver;
+pub mod service;
 pub mod silences;
 pub mod store;
 pub mod vehicle;
@@ -257,6 +258,7 @@ struct Core {
     metrics: Arc<Metrics>,
     tokens: Arc<access::Tokens>,
     silences: Arc<silences::Silences>,
+    services: Arc<service::Services>,
     tasks: TaskTracker,
     cancel: CancellationToken,
 }
@@ -279,7 +281,10 @@ impl Core {
             database: config.db.clone(),
             source,
         };
-        let silences = silences::Silences::load(store.clone())
+        let services = service::Services::load(store.clone())
+            .await
+            .map_err(store_error)?;
+        let silences = silences::Silences::load(store.clone(), services.clone())
             .await
             .map_err(store_error)?;
         tasks.spawn(silences.clone().run(cancel.clone()));
@@ -344,6 +349,7 @@ impl Core {
             },
             StartError::Cluster(e) => ServerError::Cluster(e),
         })?;
+        tasks.spawn(services.clone().run(fleet.clone(), cancel.clone()));
         let tokens = access::Tokens::load(store.clone())
             .await
             .map_err(store_error)?;
@@ -368,6 +374,7 @@ impl Core {
             metrics,
             tokens,
             silences,
+            services,
             tasks,
             cancel,
         })
@@ -398,6 +405,7 @@ impl Core {
             metrics: self.metrics,
             tokens: self.tokens,
             silences: self.silences,
+            services: self.services,
             failed_logins: Default::default(),
             ingest_permits: Arc::new(Semaphore::new(max)),
             subscriber_permits: Arc::new(Semaphore::new(max)),

@@ -7,8 +7,8 @@ use super::actor::{
 };
 use super::recorder::TracePoint;
 use super::vehicle::{
-    ActorContext, ActorSeed, ConfigProblem, DeleteError, Refused, Registration, TopicCounts,
-    VehicleStatus,
+    ActorContext, ActorSeed, ConfigProblem, DeleteError, Refused, Registration, ServiceState,
+    TopicCounts, VehicleStatus,
 };
 use crate::detector::Detector;
 use crate::dynamics::Sample;
@@ -185,6 +185,14 @@ impl VehicleHandle {
         rx.await
             .map_err(|_| DeleteError::Gone)?
             .map_err(DeleteError::Commit)
+    }
+
+    /// Tells the actor whether the vehicle is expected to work, in order with its samples.
+    pub async fn serve_as(&self, state: ServiceState) -> Result<(), Refused> {
+        self.tx
+            .send(Message::Service(state))
+            .await
+            .map_err(|_| Refused::Gone(self.id.clone()))
     }
 
     /// Shows what its ROS 2 subscriber counted (`None`: unbound).

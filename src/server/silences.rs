@@ -6,6 +6,7 @@
 
 use super::access::AuditEntry;
 use super::clock;
+use super::service::Services;
 use super::store::{Store, StoreError};
 use crate::alarm::{Alarm, KindName, SilencedBy};
 use std::sync::{Arc, RwLock};
@@ -101,6 +102,8 @@ impl SilenceRow {
 #[derive(Debug)]
 pub struct Silences {
     store: Store,
+    /// Vehicles in maintenance are silenced too.
+    services: Arc<Services>,
     rows: RwLock<Arc<[SilenceRow]>>,
 }
 
@@ -108,10 +111,12 @@ pub struct Silences {
 pub const RELOAD_EVERY: Duration = Duration::from_secs(1);
 
 impl Silences {
-    /// The silences of the store not yet over.
-    pub async fn load(store: Store) -> Result<Arc<Self>, StoreError> {
+    /// The silences of the store not yet over; vehicles in maintenance as `services` has
+    /// them.
+    pub async fn load(store: Store, services: Arc<Services>) -> Result<Arc<Self>, StoreError> {
         let s = Arc::new(Silences {
             store,
+            services,
             rows: RwLock::new(Arc::from(Vec::new())),
         });
         s.reload().await?;
@@ -128,16 +133,26 @@ impl Silences {
         Ok(())
     }
 
-    /// The silence in force at `now_ms` that covers `alarm` (the one that ends last).
+    /// What holds `alarm`'s notifications at `now_ms`: its vehicle's maintenance, or the
+    /// silence in force that covers it (the one that ends last).
     pub fn silencing(&self, alarm: &Alarm, now_ms: i64) -> Option<SilencedBy> {
+        if let Some(m) = self.services.maintenance(&alarm.vehicle) {
+            return Some(SilencedBy {
+                silence: None,
+                by: m.set_by,
+                ends_at: None,
+                maintenance: true,
+            });
+        }
         self.rows()
             .iter()
             .filter(|s| s.in_force(now_ms) && s.covers(alarm))
             .max_by_key(|s| s.until_ms())
             .map(|s| SilencedBy {
-                silence: s.id,
+                silence: Some(s.id),
                 by: s.created_by.clone(),
-                ends_at: clock::format_unix_millis(s.until_ms()),
+                ends_at: Some(clock::format_unix_millis(s.until_ms())),
+                maintenance: false,
             })
     }
 

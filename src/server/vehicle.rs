@@ -15,6 +15,42 @@ use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
 
+/// Whether a vehicle is expected to work (`PUT /vehicles/{id}/service`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ServiceState {
+    /// Working: watched, alarmed and notified.
+    #[default]
+    InService,
+    /// Being worked on: watched and alarmed, but its alarms are silenced.
+    Maintenance,
+    /// Out of use: not expected to stream, so it raises no stale alarm.
+    Retired,
+}
+
+impl ServiceState {
+    /// Every state.
+    pub const ALL: [ServiceState; 3] = [
+        ServiceState::InService,
+        ServiceState::Maintenance,
+        ServiceState::Retired,
+    ];
+
+    /// Its name on the wire and in the store.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ServiceState::InService => "in_service",
+            ServiceState::Maintenance => "maintenance",
+            ServiceState::Retired => "retired",
+        }
+    }
+
+    /// The state of a name.
+    pub fn parse(name: &str) -> Option<Self> {
+        ServiceState::ALL.into_iter().find(|s| s.as_str() == name)
+    }
+}
+
 /// What the operator sees of a vehicle's life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "snake_case")]
@@ -146,6 +182,10 @@ pub struct VehicleStatus {
     /// that takes them (`serve --zenoh`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ros2: Option<TopicCounts>,
+    /// Whether it is expected to work: in service, in maintenance (its alarms silenced) or
+    /// retired (no stale alarm).
+    #[serde(default)]
+    pub service: ServiceState,
 }
 
 /// What a vehicle's ROS 2 subscriber received and made of it, since it was bound.
@@ -202,6 +242,7 @@ impl VehicleStatus {
             created_at,
             processed_by: None,
             ros2: None,
+            service: ServiceState::default(),
         };
         if let Ok(d) = det {
             s.observe(d, false);

@@ -49,6 +49,7 @@ async fn call(s: &TestServer, method: &str, path: &str, token: Option<&str>, n: 
     }
     r = match (method, path) {
         ("PUT", p) if p.ends_with("/assignee") => r.json(&json!({"name": "otto"})),
+        ("PUT", p) if p.ends_with("/service") => r.json(&json!({"state": "maintenance"})),
         ("PUT", _) => r.json(&json!({"friction": 1.0})),
         ("POST", p) if p.ends_with("/notes") => r.json(&json!({"text": "seen"})),
         ("POST", p) if p.ends_with("/silences") => {
@@ -181,7 +182,7 @@ async fn every_operation_answers_each_caller_as_its_description_says(db: Databas
         }
     }
     eprintln!("role matrix: {cells} cells, statuses {seen:?}");
-    assert_eq!(cells, 22 * 7, "22 operator operations × 7 callers");
+    assert_eq!(cells, 23 * 7, "23 operator operations × 7 callers");
     s.stop().await;
 }
 

@@ -14,6 +14,7 @@ use ugv_fdi::server::notify::webhook::{SIGNATURE, signature};
 use ugv_fdi::server::store::Database;
 
 ugv_fdi::on_both_backends!(
+    maintenance_silences_retirement_ends_staleness_and_service_restarts_the_detector,
     a_silence_keeps_a_webhook_quiet_until_it_is_ended_early,
     webhooks_are_signed_retried_and_in_order,
     alertmanager_shows_the_alert_then_resolves_it,
@@ -399,5 +400,106 @@ async fn a_silence_keeps_a_webhook_quiet_until_it_is_ended_early(db: Database) {
         ["end_silence failed", "end_silence ok", "create_silence ok"],
         "newest first"
     );
+    s.stop().await;
+}
+
+async fn service(s: &TestServer, id: &str, state: &str) -> Value {
+    let r = http()
+        .put(s.api(&format!("/vehicles/{id}/service")))
+        .bearer_auth(ADMIN)
+        .json(&serde_json::json!({"state": state, "comment": "workshop"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    r.json().await.unwrap()
+}
+
+async fn maintenance_silences_retirement_ends_staleness_and_service_restarts_the_detector(
+    db: Database,
+) {
+    let taken = Arc::new(Mutex::new(Vec::<Value>::new()));
+    let app = axum::Router::new()
+        .route("/hook", axum::routing::post(take_all))
+        .with_state(taken.clone());
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let hook = format!("http://{}/hook", listener.local_addr().unwrap());
+    tokio::spawn(async move { axum::serve(listener, app).await });
+    let mut cfg = config(&db);
+    cfg.notify.webhooks = vec![hook];
+    cfg.notify.webhook_secret = Some(SECRET.into());
+    cfg.stale_after = Duration::from_secs(1);
+    let s = TestServer::start(cfg).await;
+    let delivered = |v: &'static str| {
+        let taken = taken.clone();
+        move || {
+            let t = taken.lock().unwrap();
+            t.iter()
+                .filter(|e| e["alarm"]["vehicle"] == v)
+                .cloned()
+                .collect::<Vec<_>>()
+        }
+    };
+
+    // In maintenance: the fault is raised and stored, silenced by the maintenance.
+    let m = register(&s, "m-1", default_config()).await;
+    let set = service(&s, "m-1", "maintenance").await;
+    assert_eq!(
+        (set["state"].as_str(), set["set_by"].as_str()),
+        (Some("maintenance"), Some("bootstrap"))
+    );
+    assert_eq!(
+        get_json(&s, "/vehicles/m-1").await["service"],
+        "maintenance"
+    );
+    post_samples(&s, "m-1", &m, &faulted_run(6, 20.0)).await;
+    let alarm = eventually_some("m-1's alarm", || async {
+        get_json(&s, "/alarms?vehicle=m-1&kind=actuator_fault").await["items"]
+            .get(0)
+            .cloned()
+    })
+    .await;
+    assert_eq!(alarm["silenced_by"]["maintenance"], true, "{alarm}");
+    assert_eq!(alarm["silenced_by"]["by"], "bootstrap");
+
+    // Retired and silent: no stale alarm; in service and silent: one (the control).
+    let r = register(&s, "r-1", default_config()).await;
+    let c = register(&s, "c-1", default_config()).await;
+    post_samples(&s, "r-1", &r, &faulted_run(7, 1.0)).await;
+    post_samples(&s, "c-1", &c, &faulted_run(8, 1.0)).await;
+    service(&s, "r-1", "retired").await;
+    eventually("c-1 goes stale", || async {
+        !get_json(&s, "/alarms?vehicle=c-1&kind=stale").await["items"]
+            .as_array()
+            .unwrap()
+            .is_empty()
+    })
+    .await;
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let stale = get_json(&s, "/alarms?vehicle=r-1&kind=stale").await;
+    assert!(stale["items"].as_array().unwrap().is_empty(), "{stale}");
+    assert!(delivered("m-1")().is_empty(), "maintenance is silenced");
+    assert!(
+        !delivered("c-1")().is_empty(),
+        "c-1's stale alarm is delivered"
+    );
+
+    // Back in service: the held alarm is delivered, and the detector starts afresh.
+    let before = get_json(&s, "/vehicles/m-1").await;
+    assert!(before["samples_processed"].as_u64().unwrap() > 0);
+    service(&s, "m-1", "in_service").await;
+    eventually("m-1's raise delivered", || async {
+        delivered("m-1")().iter().any(|e| e["event"] == "raised")
+    })
+    .await;
+    let after = get_json(&s, "/vehicles/m-1").await;
+    assert_eq!(after["service"], "in_service");
+    assert_eq!(after["samples_processed"], 0, "a fresh detector: {after}");
+    // Silent since its samples, it is stale; its fault is the old detector's.
+    assert_eq!(after["state"], "stale", "{after}");
+    assert!(after["isolated_actuator"].is_null(), "{after}");
+    assert!(after["friction_estimate"].is_null());
+    let audit = get_json(&s, "/audit?action=set_service").await;
+    assert_eq!(audit["items"].as_array().unwrap().len(), 3);
     s.stop().await;
 }

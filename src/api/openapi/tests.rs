@@ -178,6 +178,7 @@ fn the_description_names_every_endpoint_and_its_security() {
         "/api/v1/audit",
         "/api/v1/silences",
         "/api/v1/silences/{id}",
+        "/api/v1/vehicles/{id}/service",
         "/foxglove",
         "/healthz",
         "/metrics",
@@ -185,7 +186,7 @@ fn the_description_names_every_endpoint_and_its_security() {
     ] {
         assert!(paths.contains_key(p), "{p}");
     }
-    assert_eq!(paths.len(), 23);
+    assert_eq!(paths.len(), 24);
     let mut ids: Vec<&str> = paths
         .values()
         .flat_map(|item| item.as_object().unwrap().values())

@@ -1,4 +1,5 @@
-//! The store's operator records (tokens, the audit trail, silences), written once and
+//! The store's operator records (tokens, the audit trail, silences, service states), written
+//! once and
 //! instantiated for each backend as
 //! [`super::backend`] is. A change and the audit entry that records it share a transaction:
 //! [`audit`] is the one way an entry is written, on whatever connection or transaction the
@@ -47,6 +48,8 @@ macro_rules! access {
             use super::{AuditQuery, outcome_of, role_of};
             use crate::server::access::{AuditEntry, TokenRow};
             use crate::server::silences::{SilenceRow, VehiclePattern};
+            use crate::server::service::ServiceRow;
+            use crate::server::vehicle::ServiceState;
             use sqlx::{Connection, QueryBuilder, Row};
 
             type Conn = <$db as sqlx::Database>::Connection;
@@ -287,6 +290,65 @@ macro_rules! access {
                             created_by: r.try_get("created_by")?,
                             created_ms: r.try_get("created_ms")?,
                             ended_ms: r.try_get("ended_ms")?,
+                        })
+                    })
+                    .collect()
+            }
+
+            /// Sets a vehicle's service state with its audit entry; false when there is no
+            /// such vehicle.
+            pub(crate) async fn set_service(
+                c: &mut Conn,
+                row: &ServiceRow,
+                e: &AuditEntry,
+            ) -> Result<bool, StoreError> {
+                let mut tx = c.begin().await?;
+                let r = sqlx::query(
+                    "INSERT INTO vehicle_service (vehicle, state, comment, set_by, since_ms) \
+                     SELECT $1, $2, $3, $4, $5 WHERE EXISTS (SELECT 1 FROM vehicles WHERE id = $1) \
+                     ON CONFLICT (vehicle) DO UPDATE SET state = excluded.state, \
+                     comment = excluded.comment, set_by = excluded.set_by, \
+                     since_ms = excluded.since_ms",
+                )
+                .bind(&row.vehicle)
+                .bind(row.state.as_str())
+                .bind(&row.comment)
+                .bind(&row.set_by)
+                .bind(row.since_ms)
+                .execute(&mut *tx)
+                .await?;
+                if r.rows_affected() == 0 {
+                    return Ok(false);
+                }
+                audit(&mut tx, e).await?;
+                tx.commit().await?;
+                Ok(true)
+            }
+
+            /// Every vehicle's service state that is not the default (in service), and those
+            /// set back to it.
+            pub(crate) async fn services(c: &mut Conn) -> Result<Vec<ServiceRow>, StoreError> {
+                let rows = sqlx::query(
+                    "SELECT vehicle, state, comment, set_by, since_ms FROM vehicle_service",
+                )
+                .fetch_all(&mut *c)
+                .await?;
+                rows.iter()
+                    .map(|r| {
+                        let vehicle: String = r.try_get("vehicle")?;
+                        let state: String = r.try_get("state")?;
+                        Ok(ServiceRow {
+                            state: ServiceState::parse(&state).ok_or_else(|| {
+                                StoreError::Corrupt {
+                                    table: "vehicle_service",
+                                    id: vehicle.clone(),
+                                    reason: format!("unknown state {state:?}"),
+                                }
+                            })?,
+                            vehicle,
+                            comment: r.try_get("comment")?,
+                            set_by: r.try_get("set_by")?,
+                            since_ms: r.try_get("since_ms")?,
                         })
                     })
                     .collect()

@@ -134,6 +134,10 @@ macro_rules! backend {
                     .bind(id)
                     .execute(&mut *tx)
                     .await?;
+                sqlx::query("DELETE FROM vehicle_service WHERE vehicle = $1")
+                    .bind(id)
+                    .execute(&mut *tx)
+                    .await?;
                 let deleted = r.rows_affected() > 0;
                 if let (true, Some(a)) = (deleted, audit) {
                     write_audit(&mut tx, a).await?;

@@ -32,6 +32,7 @@ const SQLITE_FILES: Files = files_of!("sqlite":
     "0009_tokens_audit.sql",
     "0010_alarm_remarks.sql",
     "0011_silences.sql",
+    "0012_vehicle_service.sql",
 );
 const POSTGRES_FILES: Files = files_of!("postgres":
     "0001_init.sql",
@@ -44,6 +45,7 @@ const POSTGRES_FILES: Files = files_of!("postgres":
     "0008_tokens_audit.sql",
     "0009_alarm_remarks.sql",
     "0010_silences.sql",
+    "0011_vehicle_service.sql",
 );
 
 // Built at run time, not by `sqlx::migrate!`: the macro needs sqlx's drivers (SQLite's C

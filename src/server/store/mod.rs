@@ -22,6 +22,7 @@ pub use migrations::{MigrationState, MigrationStatus, planned_migrations};
 use super::access::{AuditEntry, TokenRow};
 use super::histogram::{ACQUIRE_BUCKETS_NS, Histogram};
 use super::recorder::Trace;
+use super::service::ServiceRow;
 use super::silences::SilenceRow;
 use crate::alarm::{
     Alarm, AlarmKind, AlarmStatus, Entry, InvalidKind, KindName, Magnitude, StatusFilter,
@@ -694,6 +695,21 @@ impl Store {
     /// The silences not over at `now_ms`.
     pub async fn silences(&self, now_ms: i64) -> Result<Vec<SilenceRow>, StoreError> {
         on_backend!(self, access::silences(now_ms))
+    }
+
+    /// Sets a vehicle's service state with its audit entry; false when there is no such
+    /// vehicle.
+    pub async fn set_service(
+        &self,
+        row: &ServiceRow,
+        audit: &AuditEntry,
+    ) -> Result<bool, StoreError> {
+        on_backend!(self, access::set_service(row, audit))
+    }
+
+    /// Every vehicle's service state as set (no row: in service).
+    pub async fn services(&self) -> Result<Vec<ServiceRow>, StoreError> {
+        on_backend!(self, access::services())
     }
 
     /// Moves tokens' last use forward: (id, ms) pairs.
