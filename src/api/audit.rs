@@ -5,8 +5,8 @@
 
 use super::AppState;
 use super::error::ApiError;
-use super::extract::Admin;
-use crate::server::access::{ANONYMOUS, AuditEntry, Caller, Outcome, Role, now_ms};
+use super::extract::{Admin, Decided, Slot};
+use crate::server::access::{AuditEntry, Outcome, Role};
 use crate::server::clock::{format_unix_millis, parse_rfc3339_utc, unix_millis};
 use crate::server::store::AuditQuery;
 use axum::Json;
@@ -16,69 +16,6 @@ use axum::http::Method;
 use axum::middleware::Next;
 use axum::response::Response;
 use serde::{Deserialize, Serialize};
-use std::sync::{Arc, Mutex};
-
-/// What the role extractor decided about a request, for [`record`].
-#[derive(Debug, Clone, Default)]
-pub struct Slot(Arc<Mutex<Option<Decided>>>);
-
-#[derive(Debug)]
-struct Decided {
-    entry: AuditEntry,
-    /// The token's hash, for the limit on failed authentications.
-    key: String,
-}
-
-impl Slot {
-    fn put(&self, d: Decided) {
-        *self.0.lock().unwrap_or_else(|e| e.into_inner()) = Some(d);
-    }
-
-    fn take(&self) -> Option<Decided> {
-        self.0.lock().unwrap_or_else(|e| e.into_inner()).take()
-    }
-
-    /// The request was refused.
-    pub fn refused(
-        &self,
-        outcome: Outcome,
-        key: String,
-        caller: Option<&Caller>,
-        action: &str,
-        target: &str,
-        why: &ApiError,
-    ) {
-        let entry = AuditEntry {
-            id: 0,
-            at_ms: now_ms(),
-            actor: caller.map_or(ANONYMOUS.into(), |c| c.name.clone()),
-            role: caller.map(|c| c.role),
-            action: action.into(),
-            target: target.into(),
-            detail: Some(serde_json::json!({"detail": why.to_string()}).to_string()),
-            outcome,
-        };
-        self.put(Decided { entry, key });
-    }
-
-    /// The request may go on: its handler writes the entry if it changes something.
-    pub fn authorized(&self, caller: &Caller, action: &str, target: &str) {
-        let entry = AuditEntry {
-            id: 0,
-            at_ms: now_ms(),
-            actor: caller.name.clone(),
-            role: Some(caller.role),
-            action: action.into(),
-            target: target.into(),
-            detail: None,
-            outcome: Outcome::Ok,
-        };
-        self.put(Decided {
-            entry,
-            key: String::new(),
-        });
-    }
-}
 
 /// The middleware: a slot in every request, and after the answer the entries its handler
 /// could not write.

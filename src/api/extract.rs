@@ -6,9 +6,8 @@
 //! an `Origin` that matches the `Host` they are sent to, or one the operator allowed.
 
 use super::AppState;
-use super::audit::Slot;
 use super::error::ApiError;
-use crate::server::access::{self, AuditEntry, Caller, Lookup, Outcome, Role};
+use crate::server::access::{ANONYMOUS, AuditEntry, Caller, Lookup, Outcome, Role, now_ms};
 use crate::server::registry::VehicleHandle;
 use crate::wire::VehicleId;
 use axum::extract::{FromRequestParts, MatchedPath, Path, Query};
@@ -16,7 +15,7 @@ use axum::http::request::Parts;
 use axum::http::{HeaderMap, header};
 use serde::Deserialize;
 use sha2::{Digest, Sha256};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 /// SHA-256 of a token, hex: what the store and the registry keep.
 pub fn hash_token(token: &str) -> String {
@@ -105,6 +104,71 @@ fn presented(parts: &Parts, allowed: &[String]) -> Result<Option<String>, ApiErr
     Ok(Some(t))
 }
 
+/// What the role extractor decided about a request, for [`super::audit::record`], which puts a
+/// slot in every request and reads it after the answer.
+#[derive(Debug, Clone, Default)]
+pub struct Slot(Arc<Mutex<Option<Decided>>>);
+
+#[derive(Debug)]
+pub struct Decided {
+    /// The entry, as far as the extractor can tell.
+    pub entry: AuditEntry,
+    /// The token's hash, for the limit on failed authentications.
+    pub key: String,
+}
+
+impl Slot {
+    fn put(&self, d: Decided) {
+        *self.0.lock().unwrap_or_else(|e| e.into_inner()) = Some(d);
+    }
+
+    /// What was decided, once.
+    pub fn take(&self) -> Option<Decided> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).take()
+    }
+
+    /// The request was refused.
+    pub fn refused(
+        &self,
+        outcome: Outcome,
+        key: String,
+        caller: Option<&Caller>,
+        action: &str,
+        target: &str,
+        why: &ApiError,
+    ) {
+        let entry = AuditEntry {
+            id: 0,
+            at_ms: now_ms(),
+            actor: caller.map_or(ANONYMOUS.into(), |c| c.name.clone()),
+            role: caller.map(|c| c.role),
+            action: action.into(),
+            target: target.into(),
+            detail: Some(serde_json::json!({"detail": why.to_string()}).to_string()),
+            outcome,
+        };
+        self.put(Decided { entry, key });
+    }
+
+    /// The request may go on: its handler writes the entry if it changes something.
+    pub fn authorized(&self, caller: &Caller, action: &str, target: &str) {
+        let entry = AuditEntry {
+            id: 0,
+            at_ms: now_ms(),
+            actor: caller.name.clone(),
+            role: Some(caller.role),
+            action: action.into(),
+            target: target.into(),
+            detail: None,
+            outcome: Outcome::Ok,
+        };
+        self.put(Decided {
+            entry,
+            key: String::new(),
+        });
+    }
+}
+
 /// A request's operator, authorized for the operation: who, and the audit entry's action
 /// (the operation id) and target (the path's resource, such as `vehicles/robot7`).
 #[derive(Debug, Clone)]
@@ -122,7 +186,7 @@ impl Authorized {
     pub fn audit(&self, detail: Option<serde_json::Value>) -> AuditEntry {
         AuditEntry {
             id: 0,
-            at_ms: access::now_ms(),
+            at_ms: now_ms(),
             actor: self.caller.name.clone(),
             role: Some(self.caller.role),
             action: self.action.into(),
@@ -190,7 +254,7 @@ async fn authorize(
         }
         (Some(t), admin) => {
             let h = hash_token(&t);
-            let why = match state.tokens.lookup(&h, access::now_ms()).await? {
+            let why = match state.tokens.lookup(&h, now_ms()).await? {
                 Lookup::Valid(c) => Ok(c),
                 Lookup::Expired => Err("this token has expired"),
                 Lookup::Revoked => Err("this token has been revoked"),

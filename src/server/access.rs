@@ -9,8 +9,8 @@
 //! closing its sockets of that token.
 
 use super::clock;
+pub use super::records::{AuditEntry, Outcome, Role, TokenRow};
 use super::store::{Store, StoreError};
-use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicI64, Ordering::Relaxed};
 use std::sync::{Arc, RwLock};
@@ -19,57 +19,6 @@ use tokio_util::sync::CancellationToken;
 
 /// The name the bootstrap admin token acts as.
 pub const BOOTSTRAP: &str = "bootstrap";
-
-/// What a token may do; each role may do everything the ones before it may.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    PartialOrd,
-    Ord,
-    Hash,
-    Serialize,
-    Deserialize,
-    utoipa::ToSchema,
-)]
-#[serde(rename_all = "lowercase")]
-pub enum Role {
-    /// Every GET and the read-only streams (alarms, fleet, Foxglove).
-    Viewer,
-    /// A viewer who also acknowledges alarms (and, to come, notes, assignees, silences and
-    /// service states).
-    Operator,
-    /// An operator who also registers, reconfigures and deletes vehicles, and manages tokens
-    /// and reads the audit.
-    Admin,
-}
-
-impl Role {
-    /// Every role, least first.
-    pub const ALL: [Role; 3] = [Role::Viewer, Role::Operator, Role::Admin];
-
-    /// Its name on the wire and in the store.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Role::Viewer => "viewer",
-            Role::Operator => "operator",
-            Role::Admin => "admin",
-        }
-    }
-
-    /// The role of a name.
-    pub fn parse(name: &str) -> Option<Role> {
-        Role::ALL.into_iter().find(|r| r.as_str() == name)
-    }
-}
-
-impl std::fmt::Display for Role {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
 
 /// The vehicles a token sees and acts on: those whose id starts with a prefix, or all.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -128,88 +77,6 @@ impl Caller {
     pub fn is_bootstrap(&self) -> bool {
         self.token.is_none()
     }
-}
-
-/// A token as stored: everything but its secret, whose SHA-256 it keeps.
-#[derive(Debug, Clone, PartialEq)]
-pub struct TokenRow {
-    /// Its id (0 before it is inserted).
-    pub id: i64,
-    /// Its name, unique among live tokens.
-    pub name: String,
-    /// Its role.
-    pub role: Role,
-    /// The vehicle id prefix it is limited to.
-    pub vehicles: Option<String>,
-    /// SHA-256 of the secret, hex.
-    pub secret_hash: String,
-    /// When it was made, ms since the epoch.
-    pub created_ms: i64,
-    /// When it stops working, if ever.
-    pub expires_ms: Option<i64>,
-    /// When it was revoked.
-    pub revoked_ms: Option<i64>,
-    /// When it last authenticated a request (to the second; written at most once a second).
-    pub last_used_ms: Option<i64>,
-}
-
-/// How an audited action ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
-#[serde(rename_all = "lowercase")]
-pub enum Outcome {
-    /// Done.
-    Ok,
-    /// Refused for the caller's role (403).
-    Denied,
-    /// Refused without a valid token (401): one row a token and a minute.
-    Unauthenticated,
-    /// Refused for another reason (the detail says which status and why).
-    Failed,
-}
-
-impl Outcome {
-    /// Its name in the store.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Outcome::Ok => "ok",
-            Outcome::Denied => "denied",
-            Outcome::Unauthenticated => "unauthenticated",
-            Outcome::Failed => "failed",
-        }
-    }
-
-    /// The outcome of a name.
-    pub fn parse(name: &str) -> Option<Outcome> {
-        [
-            Outcome::Ok,
-            Outcome::Denied,
-            Outcome::Unauthenticated,
-            Outcome::Failed,
-        ]
-        .into_iter()
-        .find(|o| o.as_str() == name)
-    }
-}
-
-/// One row of the audit trail.
-#[derive(Debug, Clone, PartialEq)]
-pub struct AuditEntry {
-    /// Its id (0 before it is written).
-    pub id: i64,
-    /// When, ms since the epoch.
-    pub at_ms: i64,
-    /// The token's name, [`BOOTSTRAP`], or `anonymous` (no valid token).
-    pub actor: String,
-    /// The actor's role; none without a valid token.
-    pub role: Option<Role>,
-    /// The operation (its OpenAPI operation id, such as `ack_alarm`).
-    pub action: String,
-    /// What it acted on, as the path names it: `vehicles/robot7`, `alarms/12`, `tokens/3`.
-    pub target: String,
-    /// What was asked or why it failed, as JSON text.
-    pub detail: Option<String>,
-    /// How it ended.
-    pub outcome: Outcome,
 }
 
 /// The actor of a request without a valid token.

@@ -20,6 +20,7 @@ pub mod metrics;
 pub mod notify;
 pub mod poll_on_wake;
 pub mod recorder;
+pub mod records;
 pub mod registry;
 pub mod ros2;
 pub mod saver;

@@ -7,6 +7,7 @@
 //! silences); retired it raises no stale alarm; back in service its detector starts afresh.
 
 use super::access::AuditEntry;
+pub use super::records::ServiceRow;
 use super::registry::Fleet;
 use super::store::{Store, StoreError};
 use super::vehicle::ServiceState;
@@ -14,21 +15,6 @@ use std::collections::HashMap;
 use std::sync::{Arc, RwLock};
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
-
-/// A vehicle's service state as set.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ServiceRow {
-    /// The vehicle's id.
-    pub vehicle: String,
-    /// Its state.
-    pub state: ServiceState,
-    /// Why.
-    pub comment: Option<String>,
-    /// Who set it.
-    pub set_by: String,
-    /// Since when, ms since the epoch.
-    pub since_ms: i64,
-}
 
 /// Every vehicle's service state that was set, by vehicle.
 #[derive(Debug)]

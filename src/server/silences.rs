@@ -6,97 +6,13 @@
 
 use super::access::AuditEntry;
 use super::clock;
+pub use super::records::{SilenceRow, VehiclePattern};
 use super::service::Services;
 use super::store::{Store, StoreError};
-use crate::alarm::{Alarm, KindName, SilencedBy};
+use crate::alarm::{Alarm, SilencedBy};
 use std::sync::{Arc, RwLock};
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
-
-/// Which vehicles a silence covers: one id, or (`site-a-*`) every id that starts with a
-/// prefix, or (`*`) every vehicle.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct VehiclePattern(String);
-
-impl VehiclePattern {
-    /// The pattern of a text: an id, optionally ending in `*`.
-    pub fn parse(text: &str) -> Option<Self> {
-        let stem = text.strip_suffix('*').unwrap_or(text);
-        let ok = stem.len() <= 64
-            && stem
-                .bytes()
-                .all(|b| b.is_ascii_alphanumeric() || b"_.-".contains(&b))
-            && (!stem.is_empty() || text == "*");
-        ok.then(|| VehiclePattern(text.to_string()))
-    }
-
-    /// Whether it covers vehicle `id`.
-    pub fn covers(&self, id: &str) -> bool {
-        match self.0.strip_suffix('*') {
-            Some(prefix) => id.starts_with(prefix),
-            None => self.0 == id,
-        }
-    }
-
-    /// Whether every vehicle it covers starts with `prefix` (a scoped token's reach).
-    pub fn within(&self, prefix: &str) -> bool {
-        self.0
-            .strip_suffix('*')
-            .unwrap_or(&self.0)
-            .starts_with(prefix)
-    }
-
-    /// As written.
-    pub fn as_str(&self) -> &str {
-        &self.0
-    }
-}
-
-/// A silence as stored.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SilenceRow {
-    /// Its id (0 before it is inserted).
-    pub id: i64,
-    /// The vehicles it covers.
-    pub vehicles: VehiclePattern,
-    /// One kind of alarm, or every kind.
-    pub kind: Option<KindName>,
-    /// One actuator (of actuator faults), or every one.
-    pub actuator: Option<u8>,
-    /// From when, ms since the epoch.
-    pub starts_ms: i64,
-    /// Until when, as made.
-    pub ends_ms: i64,
-    /// Why.
-    pub comment: String,
-    /// Who made it (a token's name).
-    pub created_by: String,
-    /// When it was made.
-    pub created_ms: i64,
-    /// When it was ended early (`DELETE`).
-    pub ended_ms: Option<i64>,
-}
-
-impl SilenceRow {
-    /// When it stops: at its end, or earlier if ended.
-    pub fn until_ms(&self) -> i64 {
-        self.ended_ms.map_or(self.ends_ms, |e| e.min(self.ends_ms))
-    }
-
-    /// Whether it is in force at `now_ms`.
-    pub fn in_force(&self, now_ms: i64) -> bool {
-        self.starts_ms <= now_ms && now_ms < self.until_ms()
-    }
-
-    /// Whether it covers `alarm` (at any time).
-    pub fn covers(&self, alarm: &Alarm) -> bool {
-        self.vehicles.covers(&alarm.vehicle)
-            && self.kind.is_none_or(|k| alarm.kind.name() == k)
-            && self
-                .actuator
-                .is_none_or(|j| alarm.kind.actuator() == Some(j))
-    }
-}
 
 /// The silences not yet over, as the sinks and the API read them.
 #[derive(Debug)]
@@ -204,68 +120,5 @@ impl Silences {
                 tracing::warn!("silences: reloading: {e}");
             }
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::alarm::AlarmKind;
-
-    fn row(vehicles: &str, kind: Option<KindName>, actuator: Option<u8>) -> SilenceRow {
-        SilenceRow {
-            id: 1,
-            vehicles: VehiclePattern::parse(vehicles).unwrap(),
-            kind,
-            actuator,
-            starts_ms: 100,
-            ends_ms: 200,
-            comment: "bench".into(),
-            created_by: "alice".into(),
-            created_ms: 50,
-            ended_ms: None,
-        }
-    }
-
-    fn alarm(vehicle: &str, kind: AlarmKind) -> Alarm {
-        serde_json::from_value(serde_json::json!({
-            "id": 1, "seq": 1, "vehicle": vehicle, "kind": kind.name(),
-            "actuator": kind.actuator(), "status": "ACTIVE_UNACK", "raised_t": null,
-            "raised_at": "2026-12-25T00:00:00.000Z", "cleared_t": null, "cleared_at": null,
-            "acked_at": null, "acked_by": null, "comment": null, "residuals": null,
-            "thresholds": null,
-        }))
-        .unwrap()
-    }
-
-    #[test]
-    fn a_pattern_is_an_id_a_prefix_or_everything() {
-        let one = VehiclePattern::parse("robot1").unwrap();
-        assert!(one.covers("robot1") && !one.covers("robot10"));
-        let site = VehiclePattern::parse("site-a-*").unwrap();
-        assert!(site.covers("site-a-7") && !site.covers("site-b-7"));
-        assert!(site.within("site-a-") && site.within("site-") && !site.within("site-a-7"));
-        assert!(VehiclePattern::parse("*").unwrap().covers("anything"));
-        for bad in ["", "a b", "a*b", "**", &"x".repeat(65)] {
-            assert_eq!(VehiclePattern::parse(bad), None, "{bad:?}");
-        }
-    }
-
-    #[test]
-    fn a_silence_covers_its_vehicles_kind_and_actuator_while_in_force() {
-        let wheel2 = row("ugv*", Some(KindName::ActuatorFault), Some(2));
-        assert!(wheel2.covers(&alarm("ugv1", AlarmKind::Actuator(2))));
-        assert!(!wheel2.covers(&alarm("ugv1", AlarmKind::Actuator(3))));
-        assert!(!wheel2.covers(&alarm("ugv1", AlarmKind::Stale)));
-        assert!(!wheel2.covers(&alarm("bot1", AlarmKind::Actuator(2))));
-        let any = row("ugv1", None, None);
-        assert!(any.covers(&alarm("ugv1", AlarmKind::Stale)));
-        assert!(!any.in_force(99) && any.in_force(100) && any.in_force(199) && !any.in_force(200));
-        let ended = SilenceRow {
-            ended_ms: Some(150),
-            ..any
-        };
-        assert_eq!(ended.until_ms(), 150);
-        assert!(!ended.in_force(150));
     }
 }

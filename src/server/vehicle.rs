@@ -4,6 +4,7 @@
 
 use super::alarm_log::{CommitError, Inbox};
 use super::metrics::Metrics;
+pub use super::records::ServiceState;
 use super::store::VehicleRow;
 use crate::alarm::AlarmKind;
 use crate::detector::{Detector, FrictionStatus};
@@ -14,42 +15,6 @@ use std::sync::Arc;
 use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 use tokio_util::task::TaskTracker;
-
-/// Whether a vehicle is expected to work (`PUT /vehicles/{id}/service`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
-#[serde(rename_all = "snake_case")]
-pub enum ServiceState {
-    /// Working: watched, alarmed and notified.
-    #[default]
-    InService,
-    /// Being worked on: watched and alarmed, but its alarms are silenced.
-    Maintenance,
-    /// Out of use: not expected to stream, so it raises no stale alarm.
-    Retired,
-}
-
-impl ServiceState {
-    /// Every state.
-    pub const ALL: [ServiceState; 3] = [
-        ServiceState::InService,
-        ServiceState::Maintenance,
-        ServiceState::Retired,
-    ];
-
-    /// Its name on the wire and in the store.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            ServiceState::InService => "in_service",
-            ServiceState::Maintenance => "maintenance",
-            ServiceState::Retired => "retired",
-        }
-    }
-
-    /// The state of a name.
-    pub fn parse(name: &str) -> Option<Self> {
-        ServiceState::ALL.into_iter().find(|s| s.as_str() == name)
-    }
-}
 
 /// What the operator sees of a vehicle's life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]

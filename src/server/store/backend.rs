@@ -22,11 +22,11 @@ macro_rules! backend {
                 AtText, FrictionPoint, SavedDetector, StreamPosition, Trace, VehicleRow,
                 alarm_columns, decode_alarm, decode_entry, json4, name_of, named,
             };
-            use super::super::access::$module::audit as write_audit;
+            use super::super::operators::$module::audit as write_audit;
             use crate::alarm::{
                 Alarm, AlarmKind, AlarmStatus, Entry, EventKind, Remark, StatusFilter,
             };
-            use crate::server::access::AuditEntry;
+            use crate::server::records::AuditEntry;
             use sqlx::{Connection, QueryBuilder, Row};
 
             type Conn = <$db as sqlx::Database>::Connection;

@@ -8,22 +8,20 @@
 //! PostgreSQL: the server's durability (`synchronous_commit`); the seq counter row orders
 //! committing writers, so several servers may share one database.
 
-mod access;
 mod backend;
 mod database;
 mod migrations;
+mod operators;
 #[cfg(any(test, debug_assertions, feature = "testing"))]
 pub mod scratch;
 
-pub use access::AuditQuery;
 pub use database::{Backend, Database, InvalidDatabase};
 pub use migrations::{MigrationState, MigrationStatus, planned_migrations};
+pub use operators::AuditQuery;
 
-use super::access::{AuditEntry, TokenRow};
 use super::histogram::{ACQUIRE_BUCKETS_NS, Histogram};
 use super::recorder::Trace;
-use super::service::ServiceRow;
-use super::silences::SilenceRow;
+use super::records::{AuditEntry, ServiceRow, SilenceRow, TokenRow};
 use crate::alarm::{
     Alarm, AlarmKind, AlarmStatus, Entry, InvalidKind, KindName, Magnitude, StatusFilter,
 };
@@ -635,12 +633,12 @@ impl Store {
 
     /// Writes one audit entry (a refusal: a change's own entry is written with it).
     pub async fn audit(&self, entry: &AuditEntry) -> Result<(), StoreError> {
-        on_backend!(self, access::audit(entry))
+        on_backend!(self, operators::audit(entry))
     }
 
     /// A page of the audit trail, newest first.
     pub async fn audit_page(&self, q: &AuditQuery) -> Result<Vec<AuditEntry>, StoreError> {
-        on_backend!(self, access::audit_page(q))
+        on_backend!(self, operators::audit_page(q))
     }
 
     /// Stores a new token with the audit entry of its creation; its id.
@@ -649,7 +647,7 @@ impl Store {
         token: &TokenRow,
         audit: &AuditEntry,
     ) -> Result<i64, StoreError> {
-        on_backend!(self, access::insert_token(token, audit))
+        on_backend!(self, operators::insert_token(token, audit))
     }
 
     /// Revokes a live token at `at_ms` with its audit entry; its secret's hash, or none when
@@ -660,17 +658,17 @@ impl Store {
         at_ms: i64,
         audit: &AuditEntry,
     ) -> Result<Option<String>, StoreError> {
-        on_backend!(self, access::revoke_token(id, at_ms, audit))
+        on_backend!(self, operators::revoke_token(id, at_ms, audit))
     }
 
     /// Every token, revoked ones included.
     pub async fn tokens(&self) -> Result<Vec<TokenRow>, StoreError> {
-        on_backend!(self, access::tokens())
+        on_backend!(self, operators::tokens())
     }
 
     /// The token of a secret's hash.
     pub async fn token_by_hash(&self, hash: &str) -> Result<Option<TokenRow>, StoreError> {
-        on_backend!(self, access::token_by_hash(hash))
+        on_backend!(self, operators::token_by_hash(hash))
     }
 
     /// Stores a silence with the audit entry of its making; its id.
@@ -679,7 +677,7 @@ impl Store {
         silence: &SilenceRow,
         audit: &AuditEntry,
     ) -> Result<i64, StoreError> {
-        on_backend!(self, access::insert_silence(silence, audit))
+        on_backend!(self, operators::insert_silence(silence, audit))
     }
 
     /// Ends a silence at `at_ms` with its audit entry; false when it was over already.
@@ -689,12 +687,12 @@ impl Store {
         at_ms: i64,
         audit: &AuditEntry,
     ) -> Result<bool, StoreError> {
-        on_backend!(self, access::end_silence(id, at_ms, audit))
+        on_backend!(self, operators::end_silence(id, at_ms, audit))
     }
 
     /// The silences not over at `now_ms`.
     pub async fn silences(&self, now_ms: i64) -> Result<Vec<SilenceRow>, StoreError> {
-        on_backend!(self, access::silences(now_ms))
+        on_backend!(self, operators::silences(now_ms))
     }
 
     /// Sets a vehicle's service state with its audit entry; false when there is no such
@@ -704,17 +702,17 @@ impl Store {
         row: &ServiceRow,
         audit: &AuditEntry,
     ) -> Result<bool, StoreError> {
-        on_backend!(self, access::set_service(row, audit))
+        on_backend!(self, operators::set_service(row, audit))
     }
 
     /// Every vehicle's service state as set (no row: in service).
     pub async fn services(&self) -> Result<Vec<ServiceRow>, StoreError> {
-        on_backend!(self, access::services())
+        on_backend!(self, operators::services())
     }
 
     /// Moves tokens' last use forward: (id, ms) pairs.
     pub async fn touch_tokens(&self, used: &[(i64, i64)]) -> Result<(), StoreError> {
-        on_backend!(self, access::touch_tokens(used))
+        on_backend!(self, operators::touch_tokens(used))
     }
 
     /// The cluster name of this database: `candidate` if none was set before.

@@ -724,7 +724,7 @@ fn token_row(name: &str, hash: &str) -> TokenRow {
     TokenRow {
         id: 0,
         name: name.into(),
-        role: crate::server::access::Role::Operator,
+        role: crate::server::records::Role::Operator,
         vehicles: Some("site_a-".into()),
         secret_hash: hash.into(),
         created_ms: 1_000,
@@ -739,11 +739,11 @@ fn entry(actor: &str, action: &str, target: &str) -> AuditEntry {
         id: 0,
         at_ms: 5_000,
         actor: actor.into(),
-        role: Some(crate::server::access::Role::Admin),
+        role: Some(crate::server::records::Role::Admin),
         action: action.into(),
         target: target.into(),
         detail: Some(r#"{"why":"test"}"#.into()),
-        outcome: crate::server::access::Outcome::Ok,
+        outcome: crate::server::records::Outcome::Ok,
     }
 }
 

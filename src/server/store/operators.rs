@@ -5,7 +5,7 @@
 //! [`audit`] is the one way an entry is written, on whatever connection or transaction the
 //! change holds.
 
-use crate::server::access::{Outcome, Role};
+use crate::server::records::{Outcome, Role};
 
 /// The audit trail's filters and page.
 #[derive(Debug, Clone, Default)]
@@ -46,10 +46,9 @@ macro_rules! access {
         pub(super) mod $module {
             use super::super::StoreError;
             use super::{AuditQuery, outcome_of, role_of};
-            use crate::server::access::{AuditEntry, TokenRow};
-            use crate::server::silences::{SilenceRow, VehiclePattern};
-            use crate::server::service::ServiceRow;
-            use crate::server::vehicle::ServiceState;
+            use crate::server::records::{
+                AuditEntry, ServiceRow, ServiceState, SilenceRow, TokenRow, VehiclePattern,
+            };
             use sqlx::{Connection, QueryBuilder, Row};
 
             type Conn = <$db as sqlx::Database>::Connection;
