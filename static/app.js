@@ -24,7 +24,11 @@ const state = {
   cursor: null,
   lastSeq: null,
   ws: null,
+  me: null, // GET /whoami: the signed-in token's name, role and scope
 };
+const ROLES = ["viewer", "operator", "admin"];
+// What the role cannot do is not offered: the server refuses it anyway (403).
+const can = (role) => !!state.me && ROLES.indexOf(state.me.role) >= ROLES.indexOf(role);
 const HISTORY = 600;
 const STATE_COLOUR = { healthy: "#1a9850", initializing: "#4575b4", fault: "#d73027", unisolated: "#f46d43", stale: "#9ca3af", out_of_service: "#6b21a8" };
 const LINE_COLOUR = ["#1f77b4", "#ff7f0e", "#2ca02c", "#9467bd"];
@@ -63,10 +67,16 @@ async function api(path, opts = {}) {
     banner("The server is unreachable; retrying…");
     throw e;
   }
-  if (r.status === 401 || r.status === 403) {
+  if (r.status === 401) {
     // An answer to a request sent before the operator signed in says nothing of the new token.
-    if (sent === state.token) askToken(r.status === 401 ? "The token is missing or wrong." : "That token is not an operator token.");
-    throw new Error(`auth ${r.status}`);
+    if (sent === state.token) askToken("The token is missing, wrong, revoked or expired.");
+    throw new Error("auth 401");
+  }
+  if (r.status === 403) {
+    // The role falls short: the server says which role it takes.
+    const p = await r.json().catch(() => ({}));
+    banner(`Refused: ${p.detail || "this token may not do that"}`);
+    throw new Error(p.detail || "forbidden");
   }
   if (!r.ok) {
     const p = await r.json().catch(() => ({}));
@@ -81,6 +91,7 @@ async function api(path, opts = {}) {
 const map = new FleetMap($("#map"), $("#map-tip"), STATE_COLOUR, (id) => select(id));
 map.visible = (v) => !state.filter.size || state.filter.has(v.state);
 window.ugvFdiMap = map; // for a look from the console (and the browser tests)
+window.ugvFdiApi = (path, opts) => api(path, opts); // the page's own requests, from the console
 $("#map-fit").addEventListener("click", () => map.fit());
 
 function remember(v) {
@@ -201,7 +212,8 @@ function drawTable() {
       const v = state.details.get(row.id) || row;
       const tr = document.createElement("tr");
       tr.dataset.vehicle = v.id;
-      tr.className = `row-${v.state}${v.id === state.selected ? " selected" : ""}`;
+      tr.dataset.service = v.service || "in_service";
+      tr.className = `row-${v.state}${v.id === state.selected ? " selected" : ""}${v.service === "maintenance" ? " maintenance" : ""}`;
       cells(v).forEach((c, i) => {
         const td = document.createElement("td");
         td.textContent = c;
@@ -228,7 +240,7 @@ function drawTable() {
 function drawRow(v) {
   const tr = document.querySelector(`#vehicles tr[data-vehicle="${CSS.escape(v.id)}"]`);
   if (!tr) return;
-  tr.className = `row-${v.state}${v.id === state.selected ? " selected" : ""}`;
+  tr.className = `row-${v.state}${v.id === state.selected ? " selected" : ""}${v.service === "maintenance" ? " maintenance" : ""}`;
   cells(v).forEach((c, i) => {
     const td = tr.children[i];
     if (td.textContent !== String(c)) td.textContent = c;
@@ -312,6 +324,32 @@ function connectFleet() {
   };
 }
 
+function drawService(v) {
+  const s = v.service || "in_service";
+  $("#service-state").textContent = s.replace("_", " ");
+  $("#vehicle").dataset.service = s;
+  const b = $("#maintenance");
+  b.hidden = !can("operator");
+  b.textContent = s === "maintenance" ? "Back in service" : "Put in maintenance";
+  b.dataset.next = s === "maintenance" ? "in_service" : "maintenance";
+}
+
+$("#maintenance").addEventListener("click", async () => {
+  const id = state.selected, b = $("#maintenance");
+  try {
+    await api(`/vehicles/${encodeURIComponent(id)}/service`, {
+      method: "PUT",
+      body: JSON.stringify({ state: b.dataset.next, comment: "from the dashboard" }),
+    });
+    const v = await api(`/vehicles/${encodeURIComponent(id)}`);
+    state.details.set(id, Object.assign(state.details.get(id) || {}, v));
+    drawService(v);
+    reloadPage();
+  } catch (err) {
+    banner(`Service state failed: ${err.message}`);
+  }
+});
+
 function select(id) {
   state.selected = id;
   $("#vehicle").hidden = false;
@@ -325,6 +363,7 @@ function select(id) {
     .then((v) => {
       state.details.set(id, Object.assign(state.details.get(id) || {}, v));
       remember(state.details.get(id));
+      drawService(v);
       prefill(id);
       drawVehicle();
     })
@@ -435,6 +474,16 @@ async function showTrace(a) {
     } else {
       c.getContext("2d").clearRect(0, 0, c.width, c.height);
     }
+    $("#snapshot-story").replaceChildren(
+      ...(detail.events || []).filter((e) => e.event !== "updated").map((e) => {
+        const li = document.createElement("li");
+        li.dataset.event = e.event;
+        const who = e.by ? ` by ${e.by}` : "";
+        const text = e.text ? `: “${e.text}”` : e.event === "assigned" ? ` to ${e.assignee ?? "no one"}` : "";
+        li.textContent = `${e.event}${who}${text}${e.at ? ` · ${new Date(e.at).toLocaleTimeString()}` : ""}`;
+        return li;
+      }),
+    );
     if (!d.open) d.showModal();
   } catch (err) {
     banner(`Trace failed: ${err.message}`);
@@ -510,29 +559,54 @@ function alarmItem(a, withAck) {
   li.querySelector("strong").textContent = a.vehicle;
   li.querySelector(".what").textContent = what;
   const acked = a.acked_by ? ` · acked by ${a.acked_by}${a.comment ? ` (“${a.comment}”)` : ""}` : "";
-  li.querySelector(".meta").textContent = `${a.status}${t} · raised ${new Date(a.raised_at).toLocaleTimeString()}${acked}`;
-  if (a.residuals) {
+  const on = a.assignee ? ` · on it: ${a.assignee}` : "";
+  const quiet = a.silenced_by ? ` · silenced (${a.silenced_by.maintenance ? "maintenance" : `silence ${a.silenced_by.silence}`}, ${a.silenced_by.by})` : "";
+  li.querySelector(".meta").textContent = `${a.status}${t} · raised ${new Date(a.raised_at).toLocaleTimeString()}${acked}${on}${quiet}`;
+  if (a.silenced_by) li.classList.add("silenced");
+  if (a.residuals || withAck) {
     const b = document.createElement("button");
     b.type = "button";
     b.className = "trace";
-    b.textContent = "Residuals";
+    b.textContent = a.residuals ? "Residuals" : "Story";
     b.addEventListener("click", () => showTrace(a));
     li.append(b);
   }
-  if (withAck && !a.acked_at) {
+  if (withAck && !a.acked_at && can("operator")) {
     const f = document.createElement("form");
     f.className = "ack";
     f.innerHTML = `<input name="comment" placeholder="comment"><button type="submit">Acknowledge</button>`;
     f.addEventListener("submit", async (e) => {
       e.preventDefault();
       try {
+        // `by` is the token's name: the server says who.
         const done = await api(`/alarms/${a.id}/ack`, {
           method: "POST",
-          body: JSON.stringify({ by: "dashboard", comment: f.comment.value || null }),
+          body: JSON.stringify({ comment: f.comment.value || null }),
         });
         upsert(done);
       } catch (err) {
         banner(`Acknowledge failed: ${err.message}`);
+      }
+    });
+    li.append(f);
+  }
+  if (withAck && can("operator")) {
+    const f = document.createElement("form");
+    f.className = "note";
+    f.innerHTML = `<input name="text" placeholder="note" required><button type="submit">Add note</button><button type="button" class="take">Take it</button>`;
+    f.addEventListener("submit", async (e) => {
+      e.preventDefault();
+      try {
+        upsert(await api(`/alarms/${a.id}/notes`, { method: "POST", body: JSON.stringify({ text: f.text.value }) }));
+      } catch (err) {
+        banner(`Note failed: ${err.message}`);
+      }
+    });
+    f.querySelector(".take").addEventListener("click", async () => {
+      try {
+        upsert(await api(`/alarms/${a.id}/assignee`, { method: "PUT", body: JSON.stringify({ name: state.me.name }) }));
+      } catch (err) {
+        banner(`Assign failed: ${err.message}`);
       }
     });
     li.append(f);
@@ -628,14 +702,74 @@ async function loadFilterChoices() {
   }
 }
 
+// ---- silences -------------------------------------------------------------
+
+async function loadSilences() {
+  try {
+    const r = await api("/silences");
+    $("#silence-list").replaceChildren(
+      ...r.items.map((s) => {
+        const li = document.createElement("li");
+        li.dataset.silenceId = s.id;
+        const what = [s.vehicle, s.kind, s.actuator && `actuator ${s.actuator}`].filter(Boolean).join(" · ");
+        li.innerHTML = `<strong></strong><div class="meta"></div>`;
+        li.querySelector("strong").textContent = what;
+        li.querySelector(".meta").textContent = `until ${new Date(s.ends_at).toLocaleString()} · by ${s.created_by} · ${s.comment}`;
+        if (can("operator")) {
+          const b = document.createElement("button");
+          b.type = "button";
+          b.textContent = "End";
+          b.addEventListener("click", async () => {
+            try {
+              await api(`/silences/${s.id}`, { method: "DELETE" });
+              loadSilences();
+              reloadAlarms();
+            } catch (err) {
+              banner(`Ending the silence failed: ${err.message}`);
+            }
+          });
+          li.append(b);
+        }
+        return li;
+      }),
+    );
+  } catch (_) {}
+}
+
+$("#silence-form").addEventListener("submit", async (e) => {
+  e.preventDefault();
+  const f = e.target;
+  const ends = new Date(Date.now() + Number(f.hours.value) * 3600e3).toISOString();
+  try {
+    await api("/silences", { method: "POST", body: JSON.stringify({ vehicle: f.vehicle.value.trim(), ends_at: ends, comment: f.comment.value }) });
+    f.reset();
+    loadSilences();
+    reloadAlarms();
+  } catch (err) {
+    banner(`Silence failed: ${err.message}`);
+  }
+});
+
+// Who the token is: its name and role in the header, and what it may do offered.
+async function loadMe() {
+  state.me = await api("/whoami");
+  const m = state.me;
+  $("#whoami").textContent = `${m.name} · ${m.role}${m.vehicles ? ` · ${m.vehicles}*` : ""}`;
+  document.body.dataset.role = m.role;
+  $("#silence-form").hidden = !can("operator");
+}
+
 // The tiles and the map at once, then the table and the live streams.
 async function start() {
   try {
+    await loadMe();
     state.summary = await api("/fleet/summary");
     drawSummary();
   } catch (_) {
     return; // the token dialog is open; signing in starts again
   }
+  drawAlarms();
+  loadSilences();
   firstPage();
   connectFleet();
 }
@@ -646,3 +780,4 @@ reloadAlarms();
 connectAlarms();
 start();
 setInterval(() => state.selected && loadVehicleAlarms(), 3000);
+setInterval(() => state.me && loadSilences(), 10000);

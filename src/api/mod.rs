@@ -155,6 +155,7 @@ fn routes() -> OpenApiRouter<AppState> {
         .routes(routes!(silences::end))
         .routes(routes!(tokens::create, tokens::list))
         .routes(routes!(tokens::revoke))
+        .routes(routes!(tokens::whoami))
         .routes(routes!(audit::list))
         // The description's own second address, documented once, at /openapi.json.
         .route("/openapi.json", get(meta::openapi));

@@ -4,7 +4,7 @@
 
 use super::AppState;
 use super::error::ApiError;
-use super::extract::{Admin, hash_token, new_token};
+use super::extract::{Admin, Viewer, hash_token, new_token};
 use crate::server::access::{ANONYMOUS, BOOTSTRAP, Role, Scope, TokenRow, now_ms};
 use crate::server::clock::{format_unix_millis, parse_rfc3339_utc, unix_millis};
 use axum::Json;
@@ -191,6 +191,37 @@ pub async fn create(
             token: secret,
         }),
     ))
+}
+
+/// Who a token is: what the dashboard shows, and what it offers.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+pub struct WhoAmI {
+    /// The token's name, or `bootstrap`.
+    pub name: String,
+    /// Its role.
+    pub role: Role,
+    /// The vehicle id prefix it is limited to; null for every vehicle.
+    pub vehicles: Option<String>,
+}
+
+/// The caller's own name, role and scope.
+#[utoipa::path(
+    get,
+    path = "/whoami",
+    operation_id = "whoami",
+    tag = "access",
+    extensions(("x-role" = json!("viewer"))),
+    responses(
+        (status = 200, description = "who the token is", body = WhoAmI),
+    )
+)]
+pub async fn whoami(viewer: Viewer) -> Json<WhoAmI> {
+    let c = &viewer.caller;
+    Json(WhoAmI {
+        name: c.name.clone(),
+        role: c.role,
+        vehicles: c.scope.as_prefix().map(Into::into),
+    })
 }
 
 /// Whether a scoped admin may see a token: its scope lies within the admin's.

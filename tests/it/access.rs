@@ -4,7 +4,7 @@
 
 use crate::common::{
     ADMIN, TestServer, config, default_config, eventually, eventually_some, faulted_run, http,
-    post_samples, register,
+    make_token, post_samples, register,
 };
 use serde_json::{Value, json};
 use std::collections::BTreeMap;
@@ -20,25 +20,6 @@ on_both_backends!(
     every_operation_answers_each_caller_as_its_description_says,
     a_scripted_session_is_audited_and_a_revocation_closes_its_sockets,
 );
-
-/// Makes a named token with the bootstrap admin; its id and secret.
-async fn token(s: &TestServer, body: Value) -> (i64, String) {
-    let r = http()
-        .post(s.api("/tokens"))
-        .bearer_auth(ADMIN)
-        .json(&body)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), 201, "{}", r.text().await.unwrap());
-    let v: Value = r.json().await.unwrap();
-    assert_eq!(v["name"], body["name"]);
-    assert_eq!(v["role"], body["role"]);
-    (
-        v["id"].as_i64().unwrap(),
-        v["token"].as_str().unwrap().into(),
-    )
-}
 
 /// One cell of the matrix: the answer's status.
 async fn call(s: &TestServer, method: &str, path: &str, token: Option<&str>, n: usize) -> u16 {
@@ -78,15 +59,15 @@ async fn every_operation_answers_each_caller_as_its_description_says(db: Databas
         .await
         .unwrap();
     register(&s, "site-b-1", default_config()).await;
-    let (_, viewer) = token(&s, json!({"name": "vera", "role": "viewer"})).await;
-    let (_, operator) = token(&s, json!({"name": "otto", "role": "operator"})).await;
-    let (_, admin) = token(&s, json!({"name": "ada", "role": "admin"})).await;
-    let (_, scoped) = token(
+    let (_, viewer) = make_token(&s, json!({"name": "vera", "role": "viewer"})).await;
+    let (_, operator) = make_token(&s, json!({"name": "otto", "role": "operator"})).await;
+    let (_, admin) = make_token(&s, json!({"name": "ada", "role": "admin"})).await;
+    let (_, scoped) = make_token(
         &s,
         json!({"name": "sam", "role": "viewer", "vehicles": "site-a-"}),
     )
     .await;
-    let (revoked_id, revoked) = token(&s, json!({"name": "rex", "role": "admin"})).await;
+    let (revoked_id, revoked) = make_token(&s, json!({"name": "rex", "role": "admin"})).await;
     let r = http()
         .delete(s.api(&format!("/tokens/{revoked_id}")))
         .bearer_auth(ADMIN)
@@ -97,7 +78,7 @@ async fn every_operation_answers_each_caller_as_its_description_says(db: Databas
     let soon = ugv_fdi::server::clock::format_system_time(
         std::time::SystemTime::now() + Duration::from_millis(1500),
     );
-    let (_, expired) = token(
+    let (_, expired) = make_token(
         &s,
         json!({"name": "eve", "role": "admin", "expires_at": soon}),
     )
@@ -182,7 +163,7 @@ async fn every_operation_answers_each_caller_as_its_description_says(db: Databas
         }
     }
     eprintln!("role matrix: {cells} cells, statuses {seen:?}");
-    assert_eq!(cells, 23 * 7, "23 operator operations × 7 callers");
+    assert_eq!(cells, 24 * 7, "24 operator operations × 7 callers");
     s.stop().await;
 }
 
@@ -201,8 +182,8 @@ async fn audit(s: &TestServer, query: &str) -> Vec<Value> {
 
 async fn a_scripted_session_is_audited_and_a_revocation_closes_its_sockets(db: Database) {
     let s = TestServer::start(config(&db)).await;
-    let (alice_id, alice) = token(&s, json!({"name": "alice", "role": "operator"})).await;
-    let (bob_id, bob) = token(&s, json!({"name": "bob", "role": "viewer"})).await;
+    let (alice_id, alice) = make_token(&s, json!({"name": "alice", "role": "operator"})).await;
+    let (bob_id, bob) = make_token(&s, json!({"name": "bob", "role": "viewer"})).await;
     let r = http()
         .post(s.api("/tokens"))
         .bearer_auth(ADMIN)
@@ -558,7 +539,7 @@ async fn a_scoped_token_sees_only_its_vehicles_in_listings_summaries_and_streams
         let device = register(&s, id, default_config()).await;
         post_samples(&s, id, &device, &faulted_run(seed, 20.0)).await;
     }
-    let (_, sam) = token(
+    let (_, sam) = make_token(
         &s,
         json!({"name": "sam", "role": "viewer", "vehicles": "site-a-"}),
     )

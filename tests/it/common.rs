@@ -346,3 +346,22 @@ pub async fn get_json_at(base: &str, path: &str) -> Value {
         .await
         .unwrap()
 }
+
+/// Makes a named token with the bootstrap admin (`{"name", "role", ...}`): its id and secret.
+pub async fn make_token(s: &TestServer, body: Value) -> (i64, String) {
+    let r = http()
+        .post(s.api("/tokens"))
+        .bearer_auth(ADMIN)
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201, "{}", r.text().await.unwrap());
+    let v: Value = r.json().await.unwrap();
+    assert_eq!(v["name"], body["name"]);
+    assert_eq!(v["role"], body["role"]);
+    (
+        v["id"].as_i64().unwrap(),
+        v["token"].as_str().unwrap().into(),
+    )
+}

@@ -449,7 +449,8 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it(db: Data
     );
     let a = get_json(&s, "/alarms?vehicle=ugv2").await;
     assert_eq!(a["items"][0]["status"], "ACTIVE_ACK");
-    assert_eq!(a["items"][0]["acked_by"], "dashboard");
+    // The bootstrap token acknowledges as itself.
+    assert_eq!(a["items"][0]["acked_by"], "bootstrap");
     assert_eq!(a["items"][0]["comment"], "wheel 2 inspected");
     b.screenshot("3-acknowledged.png").await;
 
@@ -477,4 +478,196 @@ async fn dashboard_shows_the_fleet_and_a_live_fault_and_acknowledges_it(db: Data
     )
     .await;
     b.screenshot("5-server-unreachable.png").await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_dashboard_offers_each_role_what_it_may_do() {
+    use ugv_fdi::server::store::{Backend, scratch::run_on};
+    run_on(Backend::Sqlite, "dashboard_roles", dashboard_roles).await
+}
+
+async fn dashboard_roles(db: Database) {
+    let Some(exe) = chromium("the dashboard roles test") else {
+        return;
+    };
+    let s = TestServer::start(config(&db)).await;
+    let device = register(&s, "ugv7", default_config()).await;
+    post_samples(&s, "ugv7", &device, &faulted_run(9, 20.0)).await;
+    let alarm = eventually_some("ugv7's alarm", || async {
+        get_json(&s, "/alarms?vehicle=ugv7").await["items"][0]["id"].as_i64()
+    })
+    .await;
+    let (_, vera) = make_token(&s, json!({"name": "vera", "role": "viewer"})).await;
+    let (_, otto) = make_token(&s, json!({"name": "otto", "role": "operator"})).await;
+    let li = format!("#alarms li[data-alarm-id='{alarm}']");
+
+    // A viewer: the alarm, no button to act on it, and a forged acknowledgement refused.
+    let mut b = Browser::launch(&exe, &format!("{}/", s.url)).await;
+    b.sign_in(&vera).await;
+    b.wait_for(
+        "vera's name and role",
+        "document.querySelector('#whoami').textContent === 'vera · viewer'",
+    )
+    .await;
+    b.wait_for("the alarm", &format!("!!document.querySelector(\"{li}\")"))
+        .await;
+    let offered = b
+        .eval(&format!(
+            "(() => {{ const li = document.querySelector(\"{li}\"); \
+             return [!!li.querySelector('form.ack'), !!li.querySelector('form.note'), \
+             !document.querySelector('#silence-form').hidden]; }})()"
+        ))
+        .await;
+    assert_eq!(
+        offered,
+        json!([false, false, false]),
+        "a viewer is offered nothing to do"
+    );
+    b.wait_for(
+        "ugv7's row",
+        "!!document.querySelector(\"#vehicles tr[data-vehicle='ugv7']\")",
+    )
+    .await;
+    b.eval("document.querySelector(\"#vehicles tr[data-vehicle='ugv7']\").click(); true")
+        .await;
+    b.wait_for("the vehicle", "!document.querySelector('#vehicle').hidden")
+        .await;
+    b.wait_for(
+        "the vehicle's service state",
+        "document.querySelector('#service-state').textContent === 'in service'",
+    )
+    .await;
+    assert_eq!(
+        b.eval("document.querySelector('#maintenance').hidden")
+            .await,
+        true
+    );
+    let forged = b
+        .eval(&format!(
+            "ugvFdiApi('/alarms/{alarm}/ack', {{ method: 'POST', body: '{{}}' }}).then(() => 'done', (e) => e.message)"
+        ))
+        .await;
+    assert_eq!(
+        forged,
+        "ack_alarm needs the operator role; vera is a viewer"
+    );
+    b.wait_for(
+        "the refusal shown",
+        "document.querySelector('#banner').textContent.includes('needs the operator role')",
+    )
+    .await;
+    b.screenshot("roles-1-viewer.png").await;
+    drop(b);
+    let a = get_json(&s, &format!("/alarms/{alarm}")).await;
+    assert!(
+        a["acked_at"].is_null(),
+        "the forged acknowledgement changed nothing"
+    );
+
+    // An operator: acknowledges, notes, takes the alarm, silences the vehicle and puts it in
+    // maintenance, all from the page.
+    let mut b = Browser::launch(&exe, &format!("{}/", s.url)).await;
+    b.sign_in(&otto).await;
+    b.wait_for(
+        "otto's name and role",
+        "document.querySelector('#whoami').textContent === 'otto · operator'",
+    )
+    .await;
+    b.wait_for(
+        "the acknowledge button",
+        &format!("!!document.querySelector(\"{li} form.ack\")"),
+    )
+    .await;
+    b.eval(&format!(
+        "(() => {{ const f = document.querySelector(\"{li} form.ack\"); f.comment.value = 'seen'; f.requestSubmit(); return true; }})()"
+    ))
+    .await;
+    b.wait_for(
+        "acknowledged",
+        &format!("document.querySelector(\"{li}\").dataset.status.endsWith('_ACK')"),
+    )
+    .await;
+    b.eval(&format!(
+        "(() => {{ const f = document.querySelector(\"{li} form.note\"); f.text.value = 'bearing noise'; f.requestSubmit(); return true; }})()"
+    ))
+    .await;
+    eventually("the note stored", || async {
+        let d = get_json(&s, &format!("/alarms/{alarm}")).await;
+        d["events"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|e| e["event"] == "noted")
+    })
+    .await;
+    b.eval(&format!(
+        "document.querySelector(\"{li} form.note .take\").click(); true"
+    ))
+    .await;
+    b.wait_for(
+        "otto on it",
+        &format!("document.querySelector(\"{li} .meta\").textContent.includes('on it: otto')"),
+    )
+    .await;
+    b.eval(
+        "(() => { const f = document.querySelector('#silence-form'); f.vehicle.value = 'ugv7'; \
+         f.comment.value = 'test bench'; f.requestSubmit(); return true; })()",
+    )
+    .await;
+    b.wait_for(
+        "the silence listed",
+        "document.querySelectorAll('#silence-list li').length === 1 && \
+         document.querySelector('#silence-list li .meta').textContent.includes('by otto')",
+    )
+    .await;
+    b.wait_for(
+        "the alarm shown silenced",
+        &format!("document.querySelector(\"{li}\").classList.contains('silenced')"),
+    )
+    .await;
+    b.wait_for(
+        "ugv7's row",
+        "!!document.querySelector(\"#vehicles tr[data-vehicle='ugv7']\")",
+    )
+    .await;
+    b.eval("document.querySelector(\"#vehicles tr[data-vehicle='ugv7']\").click(); true")
+        .await;
+    b.wait_for(
+        "the maintenance toggle",
+        "!document.querySelector('#maintenance').hidden && \
+         document.querySelector('#maintenance').textContent === 'Put in maintenance'",
+    )
+    .await;
+    b.eval("document.querySelector('#maintenance').click(); true")
+        .await;
+    b.wait_for(
+        "the vehicle greyed, in maintenance",
+        "document.querySelector(\"#vehicles tr[data-vehicle='ugv7']\").classList.contains('maintenance') && \
+         document.querySelector('#service-state').textContent === 'maintenance'",
+    )
+    .await;
+    // The alarm's story, in its dialog.
+    b.eval(&format!(
+        "document.querySelector(\"{li} button.trace\").click(); true"
+    ))
+    .await;
+    b.wait_for(
+        "the story",
+        "[...document.querySelectorAll('#snapshot-story li')].map(l => l.dataset.event).join() === 'raised,acked,noted,assigned'",
+    )
+    .await;
+    let story = b
+        .eval("[...document.querySelectorAll('#snapshot-story li')].map(l => l.textContent.split(' · ')[0]).join(' | ')")
+        .await;
+    assert_eq!(
+        story,
+        "raised | acked by otto: “seen” | noted by otto: “bearing noise” | assigned by otto to otto"
+    );
+    b.screenshot("roles-2-operator-story.png").await;
+    b.eval("document.querySelector('#snapshot form').requestSubmit(); true")
+        .await;
+    b.screenshot("roles-3-operator.png").await;
+    let v = get_json(&s, "/vehicles/ugv7").await;
+    assert_eq!(v["service"], "maintenance");
+    s.stop().await;
 }

@@ -179,6 +179,7 @@ fn the_description_names_every_endpoint_and_its_security() {
         "/api/v1/silences",
         "/api/v1/silences/{id}",
         "/api/v1/vehicles/{id}/service",
+        "/api/v1/whoami",
         "/foxglove",
         "/healthz",
         "/metrics",
@@ -186,7 +187,7 @@ fn the_description_names_every_endpoint_and_its_security() {
     ] {
         assert!(paths.contains_key(p), "{p}");
     }
-    assert_eq!(paths.len(), 24);
+    assert_eq!(paths.len(), 25);
     let mut ids: Vec<&str> = paths
         .values()
         .flat_map(|item| item.as_object().unwrap().values())
