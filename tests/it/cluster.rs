@@ -915,3 +915,95 @@ async fn a_robots_topics_move_with_its_vehicle_when_the_node_consuming_them_is_k
     assert_eq!(last[0]["level"], 0, "{last}");
     c.finish().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tokens_silences_and_service_states_reach_every_node() {
+    let Some(c) = Cluster::start("cluster-access", 2, &[]).await else {
+        return;
+    };
+    let (a, b) = (c.urls()[0].clone(), c.urls()[1].clone());
+    let http = reqwest::Client::new();
+    let r = http
+        .post(format!("{a}/api/v1/tokens"))
+        .bearer_auth(ADMIN)
+        .json(&serde_json::json!({"name": "nina", "role": "viewer"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let made: Value = r.json().await.unwrap();
+    let nina = made["token"].as_str().unwrap().to_string();
+    // Made on a, known on b at its first use.
+    let r = http
+        .get(format!("{b}/api/v1/whoami"))
+        .bearer_auth(&nina)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.json::<Value>().await.unwrap()["name"], "nina");
+    // Revoked on a: nina's alarm stream on b closes with 1008.
+    let mut stream = ugv_fdi::client::AlarmStream::connect(&b, &nina, None)
+        .await
+        .unwrap();
+    let r = http
+        .delete(format!("{a}/api/v1/tokens/{}", made["id"]))
+        .bearer_auth(ADMIN)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 204);
+    let closed = tokio::time::timeout(Duration::from_secs(5), stream.next_alarm())
+        .await
+        .expect("closed within a second or so");
+    match closed {
+        Err(ugv_fdi::client::ClientError::Closed(c)) => {
+            assert_eq!((c.code, c.reason.as_str()), (1008, "token revoked"))
+        }
+        other => panic!("expected a close, got {other:?}"),
+    }
+    // A silence made on a is listed on b; a service state set on a is the vehicle's on
+    // every node, whichever owns it.
+    let (code, _) = put(&a, "svc-1", serde_json::json!({})).await;
+    assert_eq!(code, 201);
+    let ends = ugv_fdi::server::clock::format_system_time(
+        std::time::SystemTime::now() + Duration::from_secs(600),
+    );
+    let r = http
+        .post(format!("{a}/api/v1/silences"))
+        .bearer_auth(ADMIN)
+        .json(&serde_json::json!({"vehicle": "svc-*", "ends_at": ends, "comment": "cluster"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 201);
+    let end = Instant::now() + Duration::from_secs(10);
+    loop {
+        let v: Value = http
+            .get(format!("{b}/api/v1/silences"))
+            .bearer_auth(ADMIN)
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        if v["items"].as_array().unwrap().len() == 1 {
+            break;
+        }
+        assert!(Instant::now() < end, "the silence never reached b: {v}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let r = http
+        .put(format!("{a}/api/v1/vehicles/svc-1/service"))
+        .bearer_auth(ADMIN)
+        .json(&serde_json::json!({"state": "retired"}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    until_every_node(&c, "svc-1", "retired everywhere", |s| {
+        s["service"] == "retired"
+    })
+    .await;
+}
