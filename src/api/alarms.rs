@@ -9,7 +9,7 @@
 
 use super::AppState;
 use super::error::ApiError;
-use super::extract::{AccessToken, Operator, Viewer};
+use super::extract::{AccessToken, JsonObject, Operator, Viewer};
 use super::socket::{self, Received};
 use crate::alarm::{Alarm, Entry};
 use crate::alarm::{KindName, StatusFilter};
@@ -20,7 +20,7 @@ use crate::server::recorder::Trace;
 use crate::server::store::{AlarmQuery, Change};
 use crate::wire::AlarmMessage;
 use axum::Json;
-use axum::extract::rejection::{JsonRejection, PathRejection, QueryRejection};
+use axum::extract::rejection::{PathRejection, QueryRejection};
 use axum::extract::ws::rejection::WebSocketUpgradeRejection;
 use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
 use axum::extract::{Path, Query, State};
@@ -296,10 +296,10 @@ pub async fn ack(
     State(state): State<AppState>,
     operator: Operator,
     path: Result<Path<i64>, PathRejection>,
-    body: Result<Json<AckBody>, JsonRejection>,
+    body: Result<JsonObject<AckBody>, ApiError>,
 ) -> Result<Json<Alarm>, ApiError> {
     let Path(id) = path?;
-    let Json(b) = body?;
+    let JsonObject(b) = body?;
     let caller = &operator.caller;
     // Characters, as the description's maxLength counts them.
     if b.by

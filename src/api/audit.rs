@@ -137,6 +137,17 @@ pub async fn list(
     q: Result<Query<AuditParams>, QueryRejection>,
 ) -> Result<Json<AuditPage>, ApiError> {
     let Query(q) = q?;
+    for (name, v) in [
+        ("actor", &q.actor),
+        ("action", &q.action),
+        ("target", &q.target),
+    ] {
+        if v.as_ref().is_some_and(|v| v.chars().count() > 256) {
+            return Err(ApiError::BadRequest(format!(
+                "{name} is at most 256 characters"
+            )));
+        }
+    }
     let since_ms = match &q.since {
         Some(s) => Some(parse_rfc3339_utc(s).map(unix_millis).ok_or_else(|| {
             ApiError::BadRequest(format!(

@@ -50,6 +50,41 @@ pub struct AccessToken {
     access_token: Option<String>,
 }
 
+/// A JSON object body as `T`: serde alone would also read a struct from an array of its
+/// fields, which the description does not admit. Refused with 400 naming what is wrong
+/// (413 over the size limit).
+#[derive(Debug)]
+pub struct JsonObject<T>(pub T);
+
+impl<T: serde::de::DeserializeOwned, S: Send + Sync> axum::extract::FromRequest<S>
+    for JsonObject<T>
+{
+    type Rejection = ApiError;
+
+    async fn from_request(req: axum::extract::Request, state: &S) -> Result<Self, ApiError> {
+        let json = req
+            .headers()
+            .get(header::CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.split(';').next())
+            .is_some_and(|m| {
+                let m = m.trim();
+                m == "application/json" || (m.starts_with("application/") && m.ends_with("+json"))
+            });
+        if !json {
+            return Err(ApiError::BadRequest(
+                "expected `Content-Type: application/json`".into(),
+            ));
+        }
+        let body = axum::body::Bytes::from_request(req, state).await?;
+        if body.iter().find(|b| !b.is_ascii_whitespace()) != Some(&b'{') {
+            return Err(ApiError::BadRequest("the body is a JSON object".into()));
+        }
+        let axum::Json(t) = axum::Json::<T>::from_bytes(&body)?;
+        Ok(JsonObject(t))
+    }
+}
+
 /// `{id}` of a vehicle's paths, refused with 400 unless it is a [`VehicleId`].
 #[derive(Deserialize, utoipa::IntoParams)]
 #[into_params(parameter_in = Path)]

@@ -5,12 +5,12 @@
 use super::AppState;
 use super::alarms::{commit, served, visible};
 use super::error::ApiError;
-use super::extract::Operator;
+use super::extract::{JsonObject, Operator};
 use crate::alarm::Alarm;
 use crate::server::alarm_log::Request;
 use crate::server::store::Change;
 use axum::Json;
-use axum::extract::rejection::{JsonRejection, PathRejection};
+use axum::extract::rejection::PathRejection;
 use axum::extract::{Path, State};
 use axum::http::StatusCode;
 use serde::Deserialize;
@@ -69,10 +69,10 @@ pub async fn note(
     State(state): State<AppState>,
     operator: Operator,
     path: Result<Path<i64>, PathRejection>,
-    body: Result<Json<NoteBody>, JsonRejection>,
+    body: Result<JsonObject<NoteBody>, ApiError>,
 ) -> Result<(StatusCode, Json<Alarm>), ApiError> {
     let Path(id) = path?;
-    let Json(b) = body?;
+    let JsonObject(b) = body?;
     bounded("text", &b.text, MAX_NOTE)?;
     visible(&state, &operator.caller, id).await?;
     let detail = serde_json::json!({"text": b.text});
@@ -107,10 +107,10 @@ pub async fn assign(
     State(state): State<AppState>,
     operator: Operator,
     path: Result<Path<i64>, PathRejection>,
-    body: Result<Json<AssigneeBody>, JsonRejection>,
+    body: Result<JsonObject<AssigneeBody>, ApiError>,
 ) -> Result<Json<Alarm>, ApiError> {
     let Path(id) = path?;
-    let Json(b) = body?;
+    let JsonObject(b) = body?;
     if let Some(n) = &b.name {
         bounded("name", n, MAX_NAME)?;
     }

@@ -4,13 +4,13 @@
 
 use super::AppState;
 use super::error::ApiError;
-use super::extract::{Operator, VehiclePath};
+use super::extract::{JsonObject, Operator, VehiclePath};
 use crate::server::access::now_ms;
 use crate::server::clock::format_unix_millis;
 use crate::server::service::ServiceRow;
 use crate::server::vehicle::ServiceState;
 use axum::Json;
-use axum::extract::rejection::{JsonRejection, PathRejection};
+use axum::extract::rejection::PathRejection;
 use axum::extract::{Path, State};
 use serde::{Deserialize, Serialize};
 
@@ -60,10 +60,10 @@ pub async fn set(
     State(state): State<AppState>,
     operator: Operator,
     path: Result<Path<VehiclePath>, PathRejection>,
-    body: Result<Json<ServiceBody>, JsonRejection>,
+    body: Result<JsonObject<ServiceBody>, ApiError>,
 ) -> Result<Json<Service>, ApiError> {
     let Path(VehiclePath { id }) = path?;
-    let Json(b) = body?;
+    let JsonObject(b) = body?;
     if b.comment.as_ref().is_some_and(|c| c.chars().count() > 2000) {
         return Err(ApiError::BadRequest(
             "comment is limited to 2000 characters".into(),

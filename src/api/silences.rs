@@ -4,13 +4,13 @@
 
 use super::AppState;
 use super::error::ApiError;
-use super::extract::{Operator, Viewer};
+use super::extract::{JsonObject, Operator, Viewer};
 use crate::alarm::{AlarmKind, KindName};
 use crate::server::access::{Scope, now_ms};
 use crate::server::clock::{format_unix_millis, parse_rfc3339_utc, unix_millis};
 use crate::server::silences::{SilenceRow, VehiclePattern};
 use axum::Json;
-use axum::extract::rejection::{JsonRejection, PathRejection};
+use axum::extract::rejection::PathRejection;
 use axum::extract::{Path, State};
 use axum::http::StatusCode;
 use serde::{Deserialize, Serialize};
@@ -191,9 +191,9 @@ fn validate(s: NewSilence, by: &str, scope: &Scope, now: i64) -> Result<SilenceR
 pub async fn create(
     State(state): State<AppState>,
     operator: Operator,
-    body: Result<Json<NewSilence>, JsonRejection>,
+    body: Result<JsonObject<NewSilence>, ApiError>,
 ) -> Result<(StatusCode, Json<Silence>), ApiError> {
-    let Json(body) = body?;
+    let JsonObject(body) = body?;
     let caller = &operator.caller;
     let row = validate(body, &caller.name, &caller.scope, now_ms())?;
     let detail = serde_json::to_value(Silence::from(&row)).ok();

@@ -4,11 +4,11 @@
 
 use super::AppState;
 use super::error::ApiError;
-use super::extract::{Admin, Viewer, hash_token, new_token};
+use super::extract::{Admin, JsonObject, Viewer, hash_token, new_token};
 use crate::server::access::{ANONYMOUS, BOOTSTRAP, Role, Scope, TokenRow, now_ms};
 use crate::server::clock::{format_unix_millis, parse_rfc3339_utc, unix_millis};
 use axum::Json;
-use axum::extract::rejection::{JsonRejection, PathRejection};
+use axum::extract::rejection::PathRejection;
 use axum::extract::{Path, State};
 use axum::http::StatusCode;
 use serde::{Deserialize, Serialize};
@@ -171,9 +171,9 @@ pub fn validate(t: NewToken, within: &Scope, now: i64) -> Result<TokenRow, ApiEr
 pub async fn create(
     State(state): State<AppState>,
     admin: Admin,
-    body: Result<Json<NewToken>, JsonRejection>,
+    body: Result<JsonObject<NewToken>, ApiError>,
 ) -> Result<(StatusCode, Json<CreatedToken>), ApiError> {
-    let Json(body) = body?;
+    let JsonObject(body) = body?;
     let now = now_ms();
     let mut row = validate(body, &admin.caller.scope, now)?;
     let secret = new_token()?;

@@ -113,8 +113,9 @@ fn joints_schema() -> utoipa::openapi::schema::Array {
 struct Unchecked {
     #[serde(default = "Unchecked::namespace")]
     namespace: String,
+    /// A number, as JSON Schema's integers are: `161.0` is 161.
     #[serde(default)]
-    domain: u16,
+    domain: f64,
     #[serde(default = "Unchecked::odom")]
     odom_topic: String,
     #[serde(default = "Unchecked::joint")]
@@ -152,8 +153,8 @@ pub enum InvalidBinding {
         why: &'static str,
     },
     /// A domain out of range.
-    #[error("ros2.domain {0} is out of range: 0 to 232")]
-    Domain(u16),
+    #[error("ros2.domain {0} is not an integer from 0 to 232")]
+    Domain(f64),
     /// A joint named twice, or not at all.
     #[error("ros2.joints must be four different, non-empty names; got {0:?}")]
     Joints([String; 4]),
@@ -162,9 +163,13 @@ pub enum InvalidBinding {
 impl TryFrom<Unchecked> for Ros2Binding {
     type Error = InvalidBinding;
     fn try_from(u: Unchecked) -> Result<Self, InvalidBinding> {
+        let d = u.domain;
+        if d.fract() != 0.0 || !(0.0..=f64::from(MAX_DOMAIN)).contains(&d) {
+            return Err(InvalidBinding::Domain(d));
+        }
         let b = Ros2Binding {
             namespace: u.namespace,
-            domain: u.domain,
+            domain: d as u16,
             odom_topic: u.odom_topic,
             joint_topic: u.joint_topic,
             joints: u.joints,
@@ -192,7 +197,7 @@ impl Ros2Binding {
             tokens(field, topic, topic.strip_prefix('/').unwrap_or(topic))?;
         }
         if self.domain > MAX_DOMAIN {
-            return Err(InvalidBinding::Domain(self.domain));
+            return Err(InvalidBinding::Domain(f64::from(self.domain)));
         }
         let j = &self.joints;
         let distinct = (0..4).all(|a| (a + 1..4).all(|b| j[a] != j[b]));
@@ -299,7 +304,9 @@ mod tests {
             (r#"{"odom_topic": "a__b"}"#, "reserved"),
             (r#"{"joint_topic": "a//b"}"#, "empty token"),
             (r#"{"joint_topic": "$x"}"#, "only letters"),
-            (r#"{"domain": 233}"#, "out of range"),
+            (r#"{"domain": 233}"#, "not an integer from 0 to 232"),
+            (r#"{"domain": 1.5}"#, "not an integer from 0 to 232"),
+            (r#"{"domain": -1}"#, "not an integer from 0 to 232"),
             (r#"{"joints": ["a", "b", "a", "c"]}"#, "four different"),
             (r#"{"joints": ["a", "b", "", "c"]}"#, "four different"),
             (r#"{"joints": ["a", "b", "c"]}"#, "array of length 4"),
@@ -320,6 +327,9 @@ mod tests {
         .unwrap();
         let text = serde_json::to_string(&b).unwrap();
         assert_eq!(parse(&text).unwrap(), b);
+        // JSON Schema's integers: 42.0 is 42.
+        let d = parse(r#"{"namespace": "/site/robot7", "domain": 42.0}"#).unwrap();
+        assert_eq!(d.domain, 42);
         assert_eq!(b.odom(), "/site/robot7/odometry/filtered");
     }
 }
