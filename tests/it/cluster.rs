@@ -943,9 +943,7 @@ async fn tokens_silences_and_service_states_reach_every_node() {
     assert_eq!(r.status(), 200);
     assert_eq!(r.json::<Value>().await.unwrap()["name"], "nina");
     // Revoked on a: nina's alarm stream on b closes with 1008.
-    let mut stream = AlarmStream::connect(&b, &nina, None)
-        .await
-        .unwrap();
+    let mut stream = AlarmStream::connect(&b, &nina, None).await.unwrap();
     let r = http
         .delete(format!("{a}/api/v1/tokens/{}", made["id"]))
         .bearer_auth(ADMIN)
