@@ -10,6 +10,7 @@
 use super::AppState;
 use super::error::ApiError;
 use super::extract::{AccessToken, JsonObject, Operator, Viewer};
+use super::page;
 use super::socket::{self, Received};
 use crate::alarm::{Alarm, Entry};
 use crate::alarm::{KindName, StatusFilter};
@@ -94,27 +95,9 @@ pub async fn list(
         .map(str::parse::<KindName>)
         .transpose()
         .map_err(bad)?;
-    let since = match &q.since {
-        Some(s) => Some(crate::server::clock::parse_rfc3339_utc(s).ok_or_else(|| {
-            ApiError::BadRequest(format!(
-                "since must be an RFC 3339 UTC time such as 2026-12-13T08:00:00Z; got {s:?}"
-            ))
-        })?),
-        None => None,
-    };
-    let limit = q.limit.unwrap_or(50);
-    if !(1..=500).contains(&limit) {
-        return Err(ApiError::BadRequest(format!(
-            "limit must be 1 to 500; got {limit}"
-        )));
-    }
-    let before_id = match &q.cursor {
-        Some(c) => Some(
-            c.parse::<i64>()
-                .map_err(|_| ApiError::BadRequest(format!("invalid cursor {c:?}")))?,
-        ),
-        None => None,
-    };
+    let since = page::since(q.since.as_deref())?;
+    let limit = page::limit(q.limit, 50, 500)?;
+    let before_id = page::cursor(q.cursor.as_deref())?;
     let items = state
         .store
         .alarms(&AlarmQuery {
@@ -127,9 +110,7 @@ pub async fn list(
             limit,
         })
         .await?;
-    let next_cursor = (items.len() as i64 == limit)
-        .then(|| items.last().map(|a| a.id.to_string()))
-        .flatten();
+    let next_cursor = page::next(&items, limit, |a| a.id);
     let mut items = items;
     let now = now_ms();
     for a in &mut items {

@@ -6,8 +6,9 @@
 use super::AppState;
 use super::error::ApiError;
 use super::extract::{Admin, Decided, Slot};
+use super::page;
 use crate::server::access::{AuditEntry, Outcome, Role};
-use crate::server::clock::{format_unix_millis, parse_rfc3339_utc, unix_millis};
+use crate::server::clock::{format_unix_millis, unix_millis};
 use crate::server::store::AuditQuery;
 use axum::Json;
 use axum::extract::rejection::QueryRejection;
@@ -148,28 +149,9 @@ pub async fn list(
             )));
         }
     }
-    let since_ms = match &q.since {
-        Some(s) => Some(parse_rfc3339_utc(s).map(unix_millis).ok_or_else(|| {
-            ApiError::BadRequest(format!(
-                "since must be an RFC 3339 UTC time such as 2026-12-13T08:00:00Z; got {s:?}"
-            ))
-        })?),
-        None => None,
-    };
-    let limit = q.limit.unwrap_or(100);
-    if !(1..=1000).contains(&limit) {
-        return Err(ApiError::BadRequest(format!(
-            "limit must be 1 to 1000; got {limit}"
-        )));
-    }
-    let before_id = q
-        .cursor
-        .as_deref()
-        .map(|c| {
-            c.parse::<i64>()
-                .map_err(|_| ApiError::BadRequest(format!("invalid cursor {c:?}")))
-        })
-        .transpose()?;
+    let since_ms = page::since(q.since.as_deref())?.map(unix_millis);
+    let limit = page::limit(q.limit, 100, 1000)?;
+    let before_id = page::cursor(q.cursor.as_deref())?;
     let items = state
         .store
         .audit_page(&AuditQuery {
@@ -181,9 +163,7 @@ pub async fn list(
             limit,
         })
         .await?;
-    let next_cursor = (items.len() as i64 == limit)
-        .then(|| items.last().map(|e| e.id.to_string()))
-        .flatten();
+    let next_cursor = page::next(&items, limit, |e| e.id);
     Ok(Json(AuditPage {
         items: items.into_iter().map(AuditRecord::from).collect(),
         next_cursor,

@@ -5,7 +5,8 @@ use super::AppState;
 use super::error::ApiError;
 use super::extract::VehiclePath;
 use super::extract::Viewer;
-use crate::server::clock::{parse_rfc3339_utc, unix_millis};
+use super::page;
+use crate::server::clock::unix_millis;
 use crate::server::store::FrictionPoint;
 use axum::Json;
 use axum::extract::rejection::{PathRejection, QueryRejection};
@@ -63,33 +64,18 @@ pub async fn history(
 ) -> Result<Json<FrictionPage>, ApiError> {
     let Path(VehiclePath { id }) = path?;
     let Query(q) = q?;
-    let since_ms = match &q.since {
-        Some(s) => parse_rfc3339_utc(s).map(unix_millis).ok_or_else(|| {
-            ApiError::BadRequest(format!(
-                "since must be an RFC 3339 UTC time such as 2026-12-13T08:00:00Z; got {s:?}"
-            ))
-        })?,
-        None => i64::MIN,
-    };
-    let limit = q.limit.unwrap_or(100);
-    if !(1..=MAX_LIMIT).contains(&limit) {
-        return Err(ApiError::BadRequest(format!(
-            "limit must be 1 to {MAX_LIMIT}; got {limit}"
-        )));
-    }
-    let from = match &q.cursor {
-        Some(c) => c
-            .parse::<i64>()
-            .ok()
-            .and_then(|ms| ms.checked_add(1))
-            .ok_or_else(|| ApiError::BadRequest(format!("invalid cursor {c:?}")))?
+    let since_ms = page::since(q.since.as_deref())?.map_or(i64::MIN, unix_millis);
+    let limit = page::limit(q.limit, 100, MAX_LIMIT)?;
+    // The cursor is the last point's time: the next page starts after it.
+    let from = match page::cursor(q.cursor.as_deref())? {
+        Some(ms) => ms
+            .checked_add(1)
+            .ok_or_else(|| ApiError::BadRequest(format!("invalid cursor {ms}")))?
             .max(since_ms),
         None => since_ms,
     };
     viewer.vehicle(&state, &id)?;
     let items = state.store.friction(&id, from, limit).await?;
-    let next_cursor = (items.len() as i64 == limit)
-        .then(|| items.last().map(|p| p.at.0.to_string()))
-        .flatten();
+    let next_cursor = page::next(&items, limit, |p| p.at.0);
     Ok(Json(FrictionPage { items, next_cursor }))
 }

@@ -14,6 +14,7 @@ mod friction;
 mod ingest;
 mod meta;
 pub mod openapi;
+mod page;
 mod remarks;
 mod service;
 mod silences;

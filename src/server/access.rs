@@ -252,20 +252,15 @@ impl Tokens {
     /// Once a second until `cancel`: the last uses written and the table reloaded. The uses
     /// once more at the end, so that a clean stop loses none.
     pub async fn run(self: Arc<Self>, cancel: CancellationToken) {
-        let mut tick = tokio::time::interval(REFRESH_EVERY);
-        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        loop {
-            tokio::select! {
-                _ = tick.tick() => {}
-                _ = cancel.cancelled() => break,
-            }
+        super::deadline::every(REFRESH_EVERY, &cancel, || async {
             if let Err(e) = self.flush().await {
                 tracing::warn!("tokens: writing their last use: {e}");
             }
             if let Err(e) = self.reload().await {
                 tracing::warn!("tokens: reloading: {e}");
             }
-        }
+        })
+        .await;
         if let Err(e) = self.flush().await {
             tracing::warn!("tokens: writing their last use: {e}");
         }

@@ -1,10 +1,12 @@
 //! Timers for "nothing has happened for a while" (an idle ack, a stale vehicle): set once, and
 //! moved on only when they fire early, instead of reset on every event, which is a timer-wheel
-//! update per frame; and how long "a while" is for a stream's idle ack ([`IdleWait`]).
+//! update per frame; how long "a while" is for a stream's idle ack ([`IdleWait`]); and
+//! [`every`], the loop of what is read again on a schedule.
 
 use std::pin::Pin;
 use std::time::Duration;
 use tokio::time::{Instant, Sleep};
+use tokio_util::sync::CancellationToken;
 
 /// Called when `timer` has fired: whether `due` (the last event plus the wait) has passed. If
 /// it has not, the timer is moved on to `due` and the caller waits again.
@@ -62,6 +64,25 @@ impl IdleWait {
 impl Default for IdleWait {
     fn default() -> Self {
         Self::new()
+    }
+}
+
+/// Runs `round` once every `period` (the first after one period) until `cancel`: what is read
+/// again on a schedule (tokens, silences, service states). A slow round delays the next.
+pub async fn every<F, Fut>(period: Duration, cancel: &CancellationToken, mut round: F)
+where
+    F: FnMut() -> Fut,
+    Fut: Future<Output = ()>,
+{
+    let mut tick = tokio::time::interval(period);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    tick.tick().await;
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {}
+            _ = cancel.cancelled() => break,
+        }
+        round().await;
     }
 }
 

@@ -88,17 +88,12 @@ impl Services {
 
     /// Reads the states again and tells the actors, once a second until `cancel`.
     pub async fn run(self: Arc<Self>, fleet: Arc<Fleet>, cancel: CancellationToken) {
-        let mut tick = tokio::time::interval(RELOAD_EVERY);
-        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        loop {
-            tokio::select! {
-                _ = tick.tick() => {}
-                _ = cancel.cancelled() => break,
-            }
+        super::deadline::every(RELOAD_EVERY, &cancel, || async {
             match self.reload().await {
                 Ok(()) => self.tell(&fleet).await,
                 Err(e) => tracing::warn!("service states: reloading: {e}"),
             }
-        }
+        })
+        .await;
     }
 }

@@ -109,16 +109,11 @@ impl Silences {
 
     /// Reads the table again once a second until `cancel`.
     pub async fn run(self: Arc<Self>, cancel: CancellationToken) {
-        let mut tick = tokio::time::interval(RELOAD_EVERY);
-        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        loop {
-            tokio::select! {
-                _ = tick.tick() => {}
-                _ = cancel.cancelled() => break,
-            }
+        super::deadline::every(RELOAD_EVERY, &cancel, || async {
             if let Err(e) = self.reload().await {
                 tracing::warn!("silences: reloading: {e}");
             }
-        }
+        })
+        .await;
     }
 }

@@ -60,6 +60,16 @@ macro_rules! backend {
                 )
             }
 
+            /// An event-log row (`seq, event, alarm, remark`).
+            fn entry(r: &<$db as sqlx::Database>::Row) -> Result<Entry, StoreError> {
+                decode_entry(
+                    r.try_get("seq")?,
+                    r.try_get("event")?,
+                    r.try_get("alarm")?,
+                    r.try_get("remark")?,
+                )
+            }
+
             pub(crate) async fn vehicles(c: &mut Conn) -> Result<Vec<VehicleRow>, StoreError> {
                 let rows = sqlx::query(
                     "SELECT id, config, token_hash, created_at FROM vehicles ORDER BY id",
@@ -512,16 +522,7 @@ macro_rules! backend {
                 .bind(limit)
                 .fetch_all(&mut *c)
                 .await?;
-                rows.iter()
-                    .map(|r| {
-                        decode_entry(
-                            r.try_get("seq")?,
-                            r.try_get("event")?,
-                            r.try_get("alarm")?,
-                            r.try_get("remark")?,
-                        )
-                    })
-                    .collect()
+                rows.iter().map(entry).collect()
             }
 
             /// The seqs of the transaction's events, counted locally from the locked counter.
@@ -987,16 +988,7 @@ macro_rules! backend {
                 .bind(alarm_id)
                 .fetch_all(&mut *c)
                 .await?;
-                rows.iter()
-                    .map(|r| {
-                        decode_entry(
-                            r.try_get("seq")?,
-                            r.try_get("event")?,
-                            r.try_get("alarm")?,
-                            r.try_get("remark")?,
-                        )
-                    })
-                    .collect()
+                rows.iter().map(entry).collect()
             }
 
             /// Each event into the event log, with the alarm as it is after it.
