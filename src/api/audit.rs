@@ -130,13 +130,20 @@ pub struct AuditPage {
     responses(
         (status = 200, description = "a page", body = AuditPage),
         (status = 400, description = "an invalid filter or cursor"),
+        (status = 403, description = "a token limited to some vehicles"),
     )
 )]
 pub async fn list(
     State(state): State<AppState>,
-    _: Admin,
+    admin: Admin,
     q: Result<Query<AuditParams>, QueryRejection>,
 ) -> Result<Json<AuditPage>, ApiError> {
+    if let Some(p) = admin.caller.scope.as_prefix() {
+        // The trail names every vehicle and token: none of it is a scoped token's to read.
+        return Err(ApiError::Forbidden(format!(
+            "the audit covers every vehicle; a token limited to {p:?} cannot read it"
+        )));
+    }
     let Query(q) = q?;
     for (name, v) in [
         ("actor", &q.actor),

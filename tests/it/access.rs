@@ -412,6 +412,22 @@ async fn a_scripted_session_is_audited_and_a_revocation_closes_its_sockets(db: D
         .await
         .unwrap();
     assert_eq!(r.status(), 403, "the audit is the admins'");
+    let (_, site_admin) = make_token(
+        &s,
+        json!({"name": "sia", "role": "admin", "vehicles": "site-a-"}),
+    )
+    .await;
+    let r = http()
+        .get(s.api("/audit"))
+        .bearer_auth(&site_admin)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(
+        r.status(),
+        403,
+        "nor a scoped admin's: it names every vehicle"
+    );
     s.stop().await;
 }
 
