@@ -48,6 +48,21 @@ fn bounded(what: &str, text: &str, max: usize) -> Result<(), ApiError> {
     Ok(())
 }
 
+/// Commits an operator's `change` to alarm `id`, one the token sees: the alarm after it, as
+/// served, or 404 as if there were none.
+async fn on_alarm(
+    state: &AppState,
+    operator: &Operator,
+    id: i64,
+    change: Change,
+) -> Result<Alarm, ApiError> {
+    visible(state, &operator.caller, id).await?;
+    let (req, done) = Request::with_reply(change);
+    let entry = commit(state, req, done).await?;
+    let entry = entry.ok_or_else(|| ApiError::NotFound(format!("no alarm {id}")))?;
+    Ok(served(state, entry.alarm))
+}
+
 /// Add a note to an alarm (201): a `noted` event, whose remark has the note, its author (the
 /// token's name) and time.
 #[utoipa::path(
@@ -74,17 +89,15 @@ pub async fn note(
     let Path(id) = path?;
     let JsonObject(b) = body?;
     bounded("text", &b.text, MAX_NOTE)?;
-    visible(&state, &operator.caller, id).await?;
     let detail = serde_json::json!({"text": b.text});
-    let (req, done) = Request::with_reply(Change::Note {
+    let change = Change::Note {
         id,
         by: operator.caller.name.clone(),
         text: b.text,
         audit: Some(Box::new(operator.audit(Some(detail)))),
-    });
-    let entry = commit(&state, req, done).await?;
-    let alarm = entry.ok_or_else(|| ApiError::NotFound(format!("no alarm {id}")))?;
-    Ok((StatusCode::CREATED, Json(served(&state, alarm.alarm))))
+    };
+    let alarm = on_alarm(&state, &operator, id, change).await?;
+    Ok((StatusCode::CREATED, Json(alarm)))
 }
 
 /// Say who is on an alarm, or (null) no one: an `assigned` event.
@@ -114,15 +127,12 @@ pub async fn assign(
     if let Some(n) = &b.name {
         bounded("name", n, MAX_NAME)?;
     }
-    visible(&state, &operator.caller, id).await?;
     let detail = serde_json::json!({"name": b.name});
-    let (req, done) = Request::with_reply(Change::Assign {
+    let change = Change::Assign {
         id,
         by: operator.caller.name.clone(),
         name: b.name,
         audit: Some(Box::new(operator.audit(Some(detail)))),
-    });
-    let entry = commit(&state, req, done).await?;
-    let alarm = entry.ok_or_else(|| ApiError::NotFound(format!("no alarm {id}")))?;
-    Ok(Json(served(&state, alarm.alarm)))
+    };
+    Ok(Json(on_alarm(&state, &operator, id, change).await?))
 }

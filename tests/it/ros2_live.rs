@@ -385,6 +385,9 @@ async fn the_documented_tls_setup_carries_a_robot() {
         .arg("version")
         .output();
     if !has_openssl.is_ok_and(|o| o.status.success()) {
+        if std::env::var("CI").as_deref() == Ok("true") {
+            panic!("CI=true and the TLS setup cannot run: no openssl command");
+        }
         eprintln!("\n******** SKIPPED the TLS setup: no openssl command ********\n");
         return;
     }

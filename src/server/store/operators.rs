@@ -90,6 +90,20 @@ macro_rules! access {
                 Ok(())
             }
 
+            /// The audit entry of a row just made in `table`: its target gains the new id.
+            async fn audit_made(
+                c: &mut Conn,
+                e: &AuditEntry,
+                table: &str,
+                id: i64,
+            ) -> Result<(), StoreError> {
+                let e = AuditEntry {
+                    target: format!("{table}/{id}"),
+                    ..e.clone()
+                };
+                audit(c, &e).await
+            }
+
             /// A new token and its audit entry (whose target gains the new id).
             pub(crate) async fn insert_token(
                 c: &mut Conn,
@@ -116,11 +130,7 @@ macro_rules! access {
                     _ => StoreError::Database(e),
                 })?;
                 let id: i64 = r.try_get("id")?;
-                let e = AuditEntry {
-                    target: format!("tokens/{id}"),
-                    ..e.clone()
-                };
-                audit(&mut tx, &e).await?;
+                audit_made(&mut tx, e, "tokens", id).await?;
                 tx.commit().await?;
                 Ok(id)
             }
@@ -215,11 +225,7 @@ macro_rules! access {
                 .fetch_one(&mut *tx)
                 .await?;
                 let id: i64 = r.try_get("id")?;
-                let e = AuditEntry {
-                    target: format!("silences/{id}"),
-                    ..e.clone()
-                };
-                audit(&mut tx, &e).await?;
+                audit_made(&mut tx, e, "silences", id).await?;
                 tx.commit().await?;
                 Ok(id)
             }
